@@ -1,0 +1,44 @@
+# Two commands a user needs: `make demo` and `make test`. Both set up on demand.
+SHELL := /bin/bash
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+DEPS_STAMP := $(VENV)/.deps-installed
+BUILD_STAMP := install/.build-stamp
+PKG_SOURCES := package.xml setup.py setup.cfg resource/bifocal_reid_ros $(shell find msg_defs -type f 2>/dev/null)
+
+.PHONY: setup demo test bench lock clean
+
+setup: $(BUILD_STAMP)
+
+$(PY):
+	bash tools/check_system.sh
+	$(PYTHON) -m venv $(VENV)
+
+$(DEPS_STAMP): requirements.lock | $(PY)
+	$(PY) -m pip install --quiet --no-deps -r requirements.lock
+	$(PY) tools/fix_cmake_paths.py
+	touch $@
+
+$(BUILD_STAMP): $(DEPS_STAMP) $(PKG_SOURCES)
+	bash tools/build.sh
+	touch $@
+
+demo: setup
+	bash tools/with_env.sh python -m bifocal_reid_ros.demo
+
+test: setup
+	bash tools/with_env.sh python -m pytest test
+
+bench: setup
+	bash tools/with_env.sh python -m bifocal_reid_ros.bench
+
+# Re-resolve requirements.txt in a scratch venv and write the full lock.
+lock:
+	rm -rf .lock-venv && $(PYTHON) -m venv .lock-venv
+	.lock-venv/bin/pip install --quiet -r requirements.txt
+	.lock-venv/bin/python tools/lock.py requirements.lock
+	rm -rf .lock-venv
+
+clean:
+	rm -rf build install log $(VENV)

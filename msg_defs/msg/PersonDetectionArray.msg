@@ -1,0 +1,3 @@
+# Detections in one image; header copied from that image.
+std_msgs/Header header
+PersonDetection[] detections
