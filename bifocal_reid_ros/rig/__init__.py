@@ -1,0 +1,1 @@
+"""Rig geometry: camera models, the rig file, Kalibr import and CameraInfo export."""
