@@ -1,0 +1,1 @@
+"""Image resampling: fisheye dewarping and bifocal stereo rectification."""

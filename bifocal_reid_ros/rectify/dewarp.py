@@ -1,0 +1,45 @@
+"""Perspective (virtual pinhole) view of a fisheye camera for the near path."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..rig.camera_model import CameraModel
+from .remap import Remap
+
+
+def virtual_pinhole(width: int, height: int, focal_px: float, frame_id: str = "") -> CameraModel:
+    """Distortion-free pinhole with the principal point at the image centre."""
+    return CameraModel("pinhole", width, height, focal_px, focal_px, (width - 1) / 2.0, (height - 1) / 2.0,
+                       frame_id=frame_id)
+
+
+class PerspectiveDewarper:
+    """Resample ``camera`` images to a ``width`` x ``height`` pinhole looking along the same axis.
+
+    Focal length: ``focal_px``, or from the horizontal opening angle ``hfov_deg``, or by
+    default the source's focal length at the image centre (keeps the central resolution).
+    """
+
+    def __init__(self, camera: CameraModel, width: int, height: int, focal_px: float | None = None,
+                 hfov_deg: float | None = None):
+        if focal_px is not None and hfov_deg is not None:
+            raise ValueError(f"focal_px and hfov_deg are exclusive, got {focal_px!r} and {hfov_deg!r}")
+        if hfov_deg is not None:
+            if not 0.0 < hfov_deg < 180.0:
+                raise ValueError(f"hfov_deg: must be within (0, 180), got {hfov_deg!r}")
+            focal_px = (width / 2.0) / math.tan(math.radians(hfov_deg) / 2.0)
+        elif focal_px is None:
+            focal_px = camera.central_fx
+        self.camera = virtual_pinhole(width, height, focal_px, camera.frame_id)
+        self._remap = Remap(camera, self.camera, np.eye(3))
+
+    @property
+    def source(self) -> CameraModel:
+        """The calibrated camera whose images are dewarped."""
+        return self._remap.source
+
+    def apply(self, image: np.ndarray) -> np.ndarray:
+        """Dewarped image; ValueError if ``image`` does not have the calibrated size."""
+        return self._remap.apply(image)

@@ -1,0 +1,54 @@
+"""Rectify the bifocal pair (rectilinear = left, fisheye = right) to two row-aligned pinholes."""
+from __future__ import annotations
+
+import numpy as np
+
+from ..rig.rig import Rig
+from .dewarp import virtual_pinhole
+from .remap import Remap
+
+
+def rectifying_rotation(rotation: np.ndarray, translation: np.ndarray) -> np.ndarray:
+    """Rectified-from-left rotation: x along the baseline, z the mean optical axis made orthogonal.
+
+    ``rotation``/``translation`` give ``X_left = rotation @ X_right + translation``.
+    """
+    e1 = translation / np.linalg.norm(translation)
+    mean_axis = np.array([0.0, 0.0, 1.0]) + rotation[:, 2]
+    e2 = np.cross(mean_axis, e1)
+    e2 /= np.linalg.norm(e2)
+    return np.vstack([e1, e2, np.cross(e1, e2)])
+
+
+class StereoRectifier:
+    """Maps for the overlap pair; both outputs share size, focal length and principal point.
+
+    In rectified coordinates the right (fisheye) centre is at x = +baseline, so a point at
+    depth Z has disparity ``d = x_left - x_right = f * baseline / Z``.
+    """
+
+    def __init__(self, rig: Rig, width: int | None = None, height: int | None = None,
+                 focal_px: float | None = None):
+        left, right = rig.rectilinear, rig.fisheye
+        if rig.translation[0] <= 0:
+            raise ValueError("rig.fisheye_in_rectilinear.translation: the fisheye must lie to the right "
+                             f"(+x) of the rectilinear camera, got {rig.translation.tolist()}")
+        width = left.width if width is None else width
+        height = left.height if height is None else height
+        focal = left.central_fx if focal_px is None else focal_px
+        rect = rectifying_rotation(rig.rotation, rig.translation)
+        self.rotation_left = rect
+        self.rotation_right = rect @ rig.rotation
+        self.baseline_m = rig.baseline_m
+        self.left_camera = virtual_pinhole(width, height, focal, left.frame_id)
+        self.right_camera = virtual_pinhole(width, height, focal, right.frame_id)
+        k = self.left_camera.K
+        self.projection_left = np.hstack([k, np.zeros((3, 1))])
+        self.projection_right = self.projection_left.copy()
+        self.projection_right[0, 3] = -focal * self.baseline_m
+        self._left = Remap(left, self.left_camera, self.rotation_left)
+        self._right = Remap(right, self.right_camera, self.rotation_right)
+
+    def apply(self, rectilinear_image: np.ndarray, fisheye_image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(left_rect, right_rect) from the raw rectilinear and fisheye images."""
+        return self._left.apply(rectilinear_image), self._right.apply(fisheye_image)
