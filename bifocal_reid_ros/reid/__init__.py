@@ -1,0 +1,1 @@
+"""Person re-identification core: features, metric learning, data sets, evaluation."""
