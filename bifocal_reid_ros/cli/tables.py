@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bifocal_reid_ros.cli.parser import ArgumentParser
 from bifocal_reid_ros.rig import precision as P
 
 
@@ -21,8 +22,8 @@ def _float_list(text: str) -> list[float]:
     return values
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="bifocal_tables", description=__doc__)
+def build_parser() -> ArgumentParser:
+    p = ArgumentParser(prog="bifocal_tables", description=__doc__)
     a = p.add_argument
     a("--focal-px", type=float, default=853.0, help="focal length after rectification [px] (5 mm / 5.86 um)")
     a("--baseline", type=float, default=0.21, help="stereo baseline B [m]")
