@@ -89,7 +89,8 @@ def _as_matrix(name: str, array, dim: int) -> np.ndarray:
         raise GalleryError(f"{name}: expected shape (N, {dim}) or ({dim},), got {array.shape}")
     if array.shape[0] == 0:
         raise GalleryError(f"{name}: no vectors given")
-    matrix = np.ascontiguousarray(array, dtype=_VECTOR_DTYPE)
+    with np.errstate(over="ignore"):  # overflow becomes inf, refused just below
+        matrix = np.ascontiguousarray(array, dtype=_VECTOR_DTYPE)
     if not np.isfinite(matrix).all():
         raise GalleryError(f"{name}: contains NaN or infinity (or values beyond float32)")
     return matrix
