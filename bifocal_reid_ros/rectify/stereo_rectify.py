@@ -49,6 +49,14 @@ class StereoRectifier:
         self._left = Remap(left, self.left_camera, self.rotation_left)
         self._right = Remap(right, self.right_camera, self.rotation_right)
 
+    def apply_left(self, rectilinear_image: np.ndarray) -> np.ndarray:
+        """Rectified left image from the raw rectilinear image."""
+        return self._left.apply(rectilinear_image)
+
+    def apply_right(self, fisheye_image: np.ndarray) -> np.ndarray:
+        """Rectified right image from the raw fisheye image."""
+        return self._right.apply(fisheye_image)
+
     def apply(self, rectilinear_image: np.ndarray, fisheye_image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(left_rect, right_rect) from the raw rectilinear and fisheye images."""
-        return self._left.apply(rectilinear_image), self._right.apply(fisheye_image)
+        return self.apply_left(rectilinear_image), self.apply_right(fisheye_image)
