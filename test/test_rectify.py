@@ -1,10 +1,12 @@
 """Dewarping and bifocal rectification, checked by rendering dots at true projections."""
 import math
 
+import cv2
 import numpy as np
 import pytest
 
-from bifocal_reid_ros.rectify.dewarp import PerspectiveDewarper
+from bifocal_reid_ros.rectify.dewarp import PerspectiveDewarper, virtual_pinhole
+from bifocal_reid_ros.rectify.remap import Remap
 from bifocal_reid_ros.rectify.stereo_rectify import StereoRectifier
 from bifocal_reid_ros.rig.camera_model import CameraModel
 from bifocal_reid_ros.rig.rig import Mounting, Rig, default_rig
@@ -163,3 +165,17 @@ def test_dewarper_defaults_and_errors():
     out = dewarper.apply(np.full((608, 968, 3), 200, np.uint8))
     assert out.shape == (240, 320, 3) and out.dtype == np.uint8
     assert (out[100:140, 140:180] == 200).all()
+
+
+def test_dewarp_map_matches_opencv_omnidir_perspective_map():
+    fisheye = _half_size(default_rig().fisheye, distortion=(-0.2, 0.15, 4e-4, -3e-4))
+    target = virtual_pinhole(400, 300, 180.0)
+    remap = Remap(fisheye, target)
+    theirs_x, theirs_y = cv2.omnidir.initUndistortRectifyMap(
+        fisheye.K, fisheye.D, np.array([fisheye.xi]), np.eye(3), target.K, (400, 300), cv2.CV_32FC1,
+        cv2.omnidir.RECTIFY_PERSPECTIVE)
+    # Decode the fixed-point map: integer part in map1, 5-bit x and y fractions in map2.
+    frac = remap.map2.astype(np.int32)
+    ours_x = remap.map1[..., 0] + (frac & 31) / 32.0
+    ours_y = remap.map1[..., 1] + (frac >> 5) / 32.0
+    assert np.abs(ours_x - theirs_x).max() < 1 / 32 and np.abs(ours_y - theirs_y).max() < 1 / 32
