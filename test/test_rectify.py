@@ -118,6 +118,9 @@ def test_rectified_cameras_and_projection_matrices(rig, rectifier):
     np.testing.assert_allclose(rectifier.projection_right[:, :3], left.K)
     assert rectifier.projection_right[0, 3] == pytest.approx(-left.fx * rectifier.baseline_m)
     assert rectifier.projection_left[0, 3] == 0.0
+    info = rectifier.camera_info("right")
+    assert info["p"][3] == pytest.approx(-left.fx * rectifier.baseline_m) and info["distortion_model"] == "plumb_bob"
+    np.testing.assert_allclose(np.reshape(info["r"], (3, 3)), rectifier.rotation_right)
     # The baseline becomes the rectified x axis in both rectified frames.
     np.testing.assert_allclose(rectifier.rotation_left @ rig.translation, [rectifier.baseline_m, 0, 0], atol=1e-12)
     for rot in (rectifier.rotation_left, rectifier.rotation_right):
@@ -157,6 +160,8 @@ def test_dewarper_defaults_and_errors():
     assert PerspectiveDewarper(fisheye, 320, 240, focal_px=200.0).camera.fx == 200.0
     with pytest.raises(ValueError, match="exclusive"):
         PerspectiveDewarper(fisheye, 320, 240, focal_px=200.0, hfov_deg=90.0)
+    with pytest.raises(ValueError, match="focal_px.*-5"):
+        PerspectiveDewarper(fisheye, 320, 240, focal_px=-5.0)
     with pytest.raises(ValueError, match="hfov_deg"):
         PerspectiveDewarper(fisheye, 320, 240, hfov_deg=180.0)
     dewarper = PerspectiveDewarper(fisheye, 320, 240)

@@ -11,6 +11,8 @@ from .remap import Remap
 
 def virtual_pinhole(width: int, height: int, focal_px: float, frame_id: str = "") -> CameraModel:
     """Distortion-free pinhole with the principal point at the image centre."""
+    if not focal_px > 0:
+        raise ValueError(f"focal_px: must be > 0, got {focal_px!r}")
     return CameraModel("pinhole", width, height, focal_px, focal_px, (width - 1) / 2.0, (height - 1) / 2.0,
                        frame_id=frame_id)
 

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..rig.camera_info import camera_info_fields
 from ..rig.rig import Rig
 from .dewarp import virtual_pinhole
 from .remap import Remap
@@ -16,6 +17,8 @@ def rectifying_rotation(rotation: np.ndarray, translation: np.ndarray) -> np.nda
     e1 = translation / np.linalg.norm(translation)
     mean_axis = np.array([0.0, 0.0, 1.0]) + rotation[:, 2]
     e2 = np.cross(mean_axis, e1)
+    if np.linalg.norm(e2) < 1e-9:
+        raise ValueError(f"translation: baseline {translation.tolist()} is along the optical axes; cannot rectify")
     e2 /= np.linalg.norm(e2)
     return np.vstack([e1, e2, np.cross(e1, e2)])
 
@@ -48,6 +51,15 @@ class StereoRectifier:
         self.projection_right[0, 3] = -focal * self.baseline_m
         self._left = Remap(left, self.left_camera, self.rotation_left)
         self._right = Remap(right, self.right_camera, self.rotation_right)
+
+    def camera_info(self, side: str) -> dict:
+        """CameraInfo fields of the rectified ``left`` or ``right`` image (r and p as stereo_image_proc expects)."""
+        if side not in ("left", "right"):
+            raise ValueError(f"side: must be left or right, got {side!r}")
+        fields = camera_info_fields(getattr(self, f"{side}_camera"))
+        fields["r"] = getattr(self, f"rotation_{side}").ravel().tolist()
+        fields["p"] = getattr(self, f"projection_{side}").ravel().tolist()
+        return fields
 
     def apply_left(self, rectilinear_image: np.ndarray) -> np.ndarray:
         """Rectified left image from the raw rectilinear image."""
