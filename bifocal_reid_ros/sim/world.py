@@ -1,0 +1,102 @@
+"""The simulated world: ground plane, people, and where the rig's cameras are in it.
+
+World frame: z up, origin on the ground straight below the rectilinear camera, x forward
+(the rig's heading), y left. The rectilinear camera sits at (0, 0, mounting height),
+pitched down by the mounting pitch about its x axis; the fisheye follows from the rig
+extrinsics ``X_rectilinear = R @ X_fisheye + t``.
+
+A person is a vertical cylinder of radius PERSON_RADIUS_M (0.5 m wide) and the person's
+height, standing on the ground. Its texture is wrapped over the half facing the rig, so
+the rig sees a curved surface (disparity varies across the body); the solid cylinder with
+a top cap keeps the silhouette consistent from both cameras and from above.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..rig.rig import Rig
+from .textures import Appearance
+
+PERSON_RADIUS_M = 0.25
+
+
+@dataclass(frozen=True, eq=False)
+class Person:
+    """One person at one instant: ground position [m], heading [rad, CCW from x], height [m]."""
+
+    id: str
+    x: float
+    y: float
+    heading_rad: float
+    height_m: float
+    appearance: Appearance
+
+    @property
+    def foot(self) -> np.ndarray:
+        """Foot point (axis on the ground) in the world frame."""
+        return np.array([self.x, self.y, 0.0])
+
+    @property
+    def head(self) -> np.ndarray:
+        """Head point (axis at the person's height) in the world frame."""
+        return np.array([self.x, self.y, self.height_m])
+
+
+@dataclass(frozen=True, eq=False)
+class WorldState:
+    """Everything that moves, at time ``t`` [s]."""
+
+    people: tuple
+    t: float = 0.0
+
+
+@dataclass(frozen=True, eq=False)
+class CameraPose:
+    """``X_camera = rotation @ (X_world - centre)``."""
+
+    rotation: np.ndarray
+    centre: np.ndarray
+
+    def to_camera(self, points_world) -> np.ndarray:
+        """World points (..., 3) -> camera optical frame."""
+        return (np.asarray(points_world, dtype=np.float64) - self.centre) @ self.rotation.T
+
+
+def rectilinear_pose(rig: Rig) -> CameraPose:
+    """Rectilinear camera at the mounting height, optical axis pitched down by the pitch."""
+    b = math.radians(rig.mounting.pitch_deg)
+    forward = np.array([math.cos(b), 0.0, -math.sin(b)])
+    right = np.array([0.0, -1.0, 0.0])
+    down = np.cross(forward, right)  # optical frame is right-handed: x right, y down, z forward
+    return CameraPose(np.stack([right, down, forward]), np.array([0.0, 0.0, rig.mounting.height_m]))
+
+
+def camera_poses(rig: Rig) -> dict:
+    """World poses of both cameras, keyed ``fisheye`` / ``rectilinear``."""
+    rect = rectilinear_pose(rig)
+    # X_fish = R^T (X_rect - t) = R^T R_rect (X_w - C_rect) - R^T t; the centre is X_rect = t.
+    fisheye = CameraPose(rig.rotation.T @ rect.rotation, rect.centre + rect.rotation.T @ rig.translation)
+    return {"fisheye": fisheye, "rectilinear": rect}
+
+
+def rig_centre(rig: Rig) -> np.ndarray:
+    """Midpoint between the two camera centres (the point the people's textures face)."""
+    poses = camera_poses(rig)
+    return 0.5 * (poses["fisheye"].centre + poses["rectilinear"].centre)
+
+
+def facing_direction(person: Person, rig: Rig) -> np.ndarray:
+    """Unit ground vector from the person's axis toward the rig (the textured side)."""
+    d = rig_centre(rig)[:2] - np.array([person.x, person.y])
+    n = np.linalg.norm(d)
+    return d / n if n > 1e-9 else np.array([-1.0, 0.0])
+
+
+def relative_heading(person: Person, rig: Rig) -> float:
+    """Person heading minus the direction to the rig, wrapped to (-pi, pi]."""
+    f = facing_direction(person, rig)
+    angle = person.heading_rad - math.atan2(f[1], f[0])
+    return math.atan2(math.sin(angle), math.cos(angle))
