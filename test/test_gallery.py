@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from bifocal_reid_ros.reid.bench_gallery import bench_match
 from bifocal_reid_ros.reid.gallery import SCHEMA_VERSION, Gallery, GalleryError
 
 REPO = Path(__file__).resolve().parents[1]
@@ -339,23 +340,23 @@ def test_forget_leaves_no_bytes_in_database_or_wal(tmp_path):
         for i in range(150):
             g.enroll(f"other-{i:03d}", rng.random((3, dim), dtype=np.float32),
                      thumbnails=[PNG + rng.bytes(300)] * 3)
-        g.enroll(secret_id, np.stack([secret_vec, secret_vec[::-1]]), thumbnails=[secret_thumb, None])
-        g._conn.execute("PRAGMA wal_checkpoint(PASSIVE)")  # secrets now in the file and the WAL
+        g.enroll(secret_id, secret_vec, thumbnails=[secret_thumb])
+    wal = Path(str(path) + "-wal")
+    assert not wal.exists()  # closing checkpointed the first secret sample into the file
+    with Gallery.open(path, "m", dim, store_thumbnails=True) as g:
+        g.enroll(secret_id, secret_vec[::-1])
         g.enroll("later", rng.random((2, dim), dtype=np.float32))
-        traces = [secret_vec.tobytes(), secret_vec[::-1].tobytes(), b"SECRET-THUMBNAIL",
-                  secret_id.encode()]
+        assert secret_vec.tobytes() in path.read_bytes() and b"SECRET-THUMB" in path.read_bytes()
+        assert secret_vec[::-1].tobytes() in wal.read_bytes()
+        traces = [secret_vec.tobytes(), secret_vec[::-1].tobytes(), b"SECRET-THUMB", secret_id.encode()]
 
-        def contents():
-            return b"".join(p.read_bytes() for p in tmp_path.iterdir() if p.name.startswith("g.db"))
-
-        before = contents()
-        assert all(t in before for t in traces)
         assert g.forget(secret_id) == 2
-        after = contents()
+        after = b"".join(p.read_bytes() for p in tmp_path.iterdir() if p.name.startswith("g.db"))
         assert [t for t in traces if t in after] == []
-        assert Path(str(path) + "-wal").stat().st_size == 0
+        assert wal.stat().st_size == 0
         assert len(g.list()) == 151
-        assert g._conn.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
+    with sqlite3.connect(path) as conn:
+        assert conn.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
 
 
 # -- crash safety ---------------------------------------------------------------------------
@@ -363,6 +364,7 @@ def test_forget_leaves_no_bytes_in_database_or_wal(tmp_path):
 CRASH_CHILD = """
 import sys
 import numpy as np
+from bifocal_reid_ros.reid.bench_gallery import bench_match
 from bifocal_reid_ros.reid.gallery import Gallery
 path, first = sys.argv[1], int(sys.argv[2])
 g = Gallery.open(path, "crash-model", 16, store_thumbnails=True)
@@ -431,3 +433,10 @@ def test_match_100k_samples_is_fast(tmp_path):
         elapsed = time.perf_counter() - start
     assert ranking[0][0] == "p0421" and len(ranking) == 10
     assert elapsed < 0.5, f"match over 100 000 samples took {elapsed:.3f} s"
+
+
+def test_bench_reports_every_size_and_dim():
+    result = bench_match(n=300, dims=(4, 8), repeats=2, samples_per_person=7)
+    assert set(result) == {"dim4_n300", "dim8_n300"}
+    assert result["dim8_n300"]["persons"] == 43
+    assert all(r["match_ms"] > 0 and r["distance_ms"] > 0 for r in result.values())
