@@ -5,7 +5,8 @@ VENV := .venv
 PY := $(VENV)/bin/python
 DEPS_STAMP := $(VENV)/.deps-installed
 BUILD_STAMP := install/.build-stamp
-PKG_SOURCES := package.xml setup.py setup.cfg resource/bifocal_reid_ros $(shell find msg_defs -type f 2>/dev/null)
+PKG_SOURCES := package.xml setup.py setup.cfg resource/bifocal_reid_ros $(shell find msg_defs -type f) \
+  $(wildcard config/*.yaml config/*.xml config/scenarios/*.yaml launch/*.py)
 
 .PHONY: setup demo test bench lock clean
 

@@ -1,0 +1,1 @@
+"""Frame sources for the capture node: devices, video files, image folders."""

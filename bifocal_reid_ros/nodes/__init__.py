@@ -1,0 +1,1 @@
+"""One rclpy node per concern: declare parameters, convert messages, call the core, publish."""

@@ -1,0 +1,122 @@
+"""camera_node: captures the fisheye and the rectilinear camera as stamped pairs.
+
+Publishes ``fisheye/image_raw``, ``fisheye/camera_info``, ``rectilinear/image_raw``,
+``rectilinear/camera_info``; both images of a pair carry one identical stamp. CameraInfo
+comes from the ``rig.*`` parameters (config/rig.yaml).
+"""
+import cv2
+from rclpy.node import Node
+from sensor_msgs.msg import CameraInfo, Image
+from std_msgs.msg import Header
+
+from bifocal_reid_ros.capture.sources import (SOURCE_TYPES, EndOfStream, FrameReadError,
+                                              SourceError, open_source)
+from bifocal_reid_ros.rig.rig import CAMERAS
+from bifocal_reid_ros.ros_io.camera_info import camera_info_from_model
+from bifocal_reid_ros.ros_io.image import array_to_image
+from bifocal_reid_ros.ros_io.parameters import Param, ParameterSchema
+from bifocal_reid_ros.ros_io.qos import PUBLISHER
+from bifocal_reid_ros.ros_io.rig_parameters import incomplete_rig, rig_error, rig_from_values, rig_params
+from bifocal_reid_ros.ros_io.spin import StartupError, main_for, request_exit
+
+ENCODINGS = {"rgb8": None, "bgr8": cv2.COLOR_RGB2BGR, "mono8": cv2.COLOR_RGB2GRAY}
+
+
+def _source_params(cam: str) -> list[Param]:
+    return [
+        Param(f"{cam}.source", "", f"{cam} source: device index or /dev/videoN, video file, "
+              "image folder or glob", read_only=True),
+        Param(f"{cam}.source_type", "auto", f"how to open {cam}.source", choices=SOURCE_TYPES,
+              read_only=True),
+    ]
+
+
+PARAMS = [
+    *_source_params("fisheye"), *_source_params("rectilinear"),
+    Param("rate_hz", 10.0, "pair rate [Hz]", min=0.1, max=120.0),
+    Param("loop", True, "restart video files and image folders at their end", read_only=True),
+    Param("encoding", "rgb8", "published image encoding", choices=tuple(ENCODINGS)),
+    Param("on_read_error", "retry", "a frame that cannot be read: skip the pair and retry "
+          "at the next tick, or stop the node (exit code 2)", choices=("retry", "stop")),
+    *rig_params(),
+]
+
+
+class CameraNode(Node):
+    def __init__(self):
+        super().__init__("camera_node")
+        self.schema = ParameterSchema(PARAMS, cross_check=rig_error, overrides_check=incomplete_rig)
+        values = self.schema.declare(self)
+        self.sources = {}
+        for cam in CAMERAS:
+            try:
+                self.sources[cam] = open_source(values[f"{cam}.source"], values[f"{cam}.source_type"],
+                                                values["loop"])
+            except SourceError as err:
+                raise StartupError(f"{cam}.source: {err}") from None
+        self._apply(values)
+        # The first pair is read now so that a size that contradicts the calibration stops
+        # the node at start-up instead of at every frame.
+        self._pending = self._read_pair()
+        if self._pending is None:
+            raise StartupError("the first frame pair could not be read")
+        for cam, frame in self._pending.items():
+            camera = self.rig.camera(cam)
+            if frame.shape[1::-1] != (camera.width, camera.height):
+                raise StartupError(
+                    f"{cam}.source '{values[f'{cam}.source']}' delivers {frame.shape[1]}x{frame.shape[0]} "
+                    f"frames but rig.{cam}.width x rig.{cam}.height is {camera.width}x{camera.height}")
+        self.image_pubs = {cam: self.create_publisher(Image, f"{cam}/image_raw", PUBLISHER) for cam in CAMERAS}
+        self.info_pubs = {cam: self.create_publisher(CameraInfo, f"{cam}/camera_info", PUBLISHER)
+                          for cam in CAMERAS}
+        self.add_post_set_parameters_callback(lambda _: self._apply(self.schema.values))
+        self.get_logger().info(
+            f"publishing pairs at {values['rate_hz']} Hz from {values['fisheye.source']} | "
+            f"{values['rectilinear.source']}")
+
+    def _apply(self, values):
+        self.values = values
+        self.rig = rig_from_values(values)
+        self.infos = {cam: camera_info_from_model(self.rig.camera(cam)) for cam in CAMERAS}
+        if getattr(self, "timer", None) is not None:
+            self.destroy_timer(self.timer)
+        self.timer = self.create_timer(1.0 / values["rate_hz"], self._tick)
+
+    def _read_pair(self):
+        try:
+            return {cam: source.read() for cam, source in self.sources.items()}
+        except FrameReadError as err:
+            if self.values["on_read_error"] == "stop":
+                self.get_logger().error(f"{err}; stopping (on_read_error=stop)")
+                request_exit(self, 2)
+            else:
+                self.get_logger().warning(f"{err}; pair skipped (on_read_error=retry)",
+                                          throttle_duration_sec=1.0)
+        except EndOfStream as end:
+            self.get_logger().info(f"end of stream '{end}'; stopping")
+            request_exit(self, 0)
+        return None
+
+    def _tick(self):
+        frames, self._pending = self._pending or self._read_pair(), None
+        if frames is None:
+            return
+        stamp = self.get_clock().now().to_msg()
+        conversion = ENCODINGS[self.values["encoding"]]
+        for cam, frame in frames.items():
+            header = Header(stamp=stamp, frame_id=self.rig.camera(cam).frame_id)
+            info = self.infos[cam]
+            info.header = header
+            self.info_pubs[cam].publish(info)
+            if self.image_pubs[cam].get_subscription_count() == 0:
+                continue  # converting 7 MB frames nobody reads is the main cost
+            pixels = frame if conversion is None else cv2.cvtColor(frame, conversion)
+            self.image_pubs[cam].publish(array_to_image(pixels, self.values["encoding"], header))
+
+    def destroy_node(self):
+        for source in self.sources.values():
+            source.close()
+        super().destroy_node()
+
+
+main = main_for(CameraNode, "camera_node")

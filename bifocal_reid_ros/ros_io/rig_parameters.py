@@ -1,0 +1,53 @@
+"""The rig calibration as node parameters (``rig.*``), shared by every node that needs it."""
+from bifocal_reid_ros.rig.rig import RIG_PARAMETER_DEFAULTS, Rig, RigError, rig_from_parameters
+from bifocal_reid_ros.ros_io.parameters import Param
+
+_DESCRIPTIONS = {
+    "model": "camera model: mei (Mei unified, fisheye) or pinhole",
+    "width": "image width [px]", "height": "image height [px]",
+    "fx": "focal length x [px]", "fy": "focal length y [px]",
+    "cx": "principal point x [px]", "cy": "principal point y [px]",
+    "distortion": "radial-tangential distortion [k1, k2, p1, p2] (cv2.omnidir order)",
+    "xi": "Mei mirror parameter (0 for a pinhole)", "frame_id": "optical frame id of the camera",
+    "translation": "fisheye origin in the rectilinear optical frame [m]",
+    "rotation": "fisheye orientation in the rectilinear optical frame, quaternion [x, y, z, w]",
+    "height_m": "rig height above the ground [m]", "pitch_deg": "rig pitch toward the ground [deg]",
+}
+
+
+def rig_params() -> list[Param]:
+    """Param specs of the rig with the reference hardware as defaults."""
+    return [Param(name, default, f"rig: {name.split('.')[1]} {_DESCRIPTIONS[name.rsplit('.', 1)[1]]}")
+            for name, default in RIG_PARAMETER_DEFAULTS.items()]
+
+
+def rig_error(values) -> str | None:
+    """Cross-parameter check for a ParameterSchema: why these rig values are invalid, or None."""
+    try:
+        rig_from_parameters({k: v for k, v in values.items() if k.startswith("rig.")})
+    except RigError as err:
+        return str(err)
+    return None
+
+
+def rig_from_values(values) -> Rig:
+    return rig_from_parameters({k: v for k, v in values.items() if k.startswith("rig.")})
+
+
+# A calibration is all or nothing: a rig file that sets some intrinsics of a camera (or one
+# half of the pose) but lacks the others is malformed, not something to fill with defaults.
+_GROUPS = {
+    **{cam: [k for k in RIG_PARAMETER_DEFAULTS if k.startswith(f"rig.{cam}.") and not k.endswith(".frame_id")]
+       for cam in ("fisheye", "rectilinear")},
+    "pose": [k for k in RIG_PARAMETER_DEFAULTS if k.startswith("rig.fisheye_in_rectilinear.")],
+}
+
+
+def incomplete_rig(given) -> str | None:
+    """Why the rig parameters ``given`` (from a params file / -p) are incomplete, or None."""
+    given = set(given)
+    for keys in _GROUPS.values():
+        missing = [k for k in keys if k not in given]
+        if missing and len(missing) < len(keys):
+            return f"{missing[0]}: missing rig parameter (the rig file sets {sorted(given & set(keys))[0]})"
+    return None

@@ -1,0 +1,173 @@
+"""Test harness: real node processes on an isolated DDS domain, a real rclpy observer.
+
+Each test that uses ``ros`` gets a ROS_DOMAIN_ID of its own, held by an flock so that
+concurrent pytest runs on one machine never share a domain; discovery is limited to
+localhost, logs go to the test's temp dir, and every started process group is ended.
+"""
+import fcntl
+import os
+import shutil
+import signal
+import subprocess
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+
+from bifocal_reid_ros.ros_io.qos import SENSOR_SUBSCRIBER
+
+DOMAIN_LOCK_DIR = Path(tempfile.gettempdir()) / "bifocal_reid_ros_domains"
+
+
+def acquire_domain_id():
+    """Lock and return (domain_id, lock_file) for an unused ROS_DOMAIN_ID in 1..100."""
+    DOMAIN_LOCK_DIR.mkdir(exist_ok=True)
+    start = os.getpid() % 100
+    for offset in range(100):
+        domain = 1 + (start + offset) % 100
+        handle = open(DOMAIN_LOCK_DIR / f"{domain}.lock", "w")
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            return domain, handle
+        except BlockingIOError:
+            handle.close()
+    raise RuntimeError("no free ROS_DOMAIN_ID in 1..100")
+
+
+class NodeProcess:
+    """One executable started in its own process group; output goes to a log file."""
+
+    def __init__(self, argv, env, log_path: Path):
+        self.argv, self.log_path = argv, log_path
+        self._log = open(log_path, "wb")
+        self.popen = subprocess.Popen(argv, env=env, stdout=self._log, stderr=subprocess.STDOUT,
+                                      stdin=subprocess.DEVNULL, start_new_session=True)
+
+    @property
+    def returncode(self):
+        return self.popen.poll()
+
+    def wait(self, timeout: float) -> int:
+        return self.popen.wait(timeout=timeout)
+
+    def output(self) -> str:
+        self._log.flush()
+        return self.log_path.read_text(errors="replace")
+
+    def signal(self, sig) -> None:
+        if self.popen.poll() is None:
+            os.killpg(self.popen.pid, sig)
+
+    def stop(self, timeout: float = 5.0) -> int:
+        """SIGINT the group, SIGKILL it after ``timeout``; returns the exit code."""
+        self.signal(signal.SIGINT)
+        try:
+            code = self.popen.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            self.signal(signal.SIGKILL)
+            code = self.popen.wait(timeout=timeout)
+        try:  # children of the group (none expected) must not outlive the test
+            os.killpg(self.popen.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        self._log.close()
+        return code
+
+
+class Collector:
+    """Messages received on one topic, with their arrival times (time.monotonic)."""
+
+    def __init__(self):
+        self.messages, self.times = [], []
+        self._lock = threading.Lock()
+
+    def __call__(self, msg):
+        with self._lock:
+            self.messages.append(msg)
+            self.times.append(time.monotonic())
+
+    def __len__(self):
+        return len(self.messages)
+
+
+class RosTest:
+    """Started processes plus an observer node on the test's own domain."""
+
+    def __init__(self, domain_id: int, tmp_path: Path):
+        self.domain_id, self.tmp_path = domain_id, tmp_path
+        self.env = dict(os.environ, ROS_DOMAIN_ID=str(domain_id), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+                        ROS_LOG_DIR=str(tmp_path / "ros_log"), PYTHONUNBUFFERED="1",
+                        RCUTILS_LOGGING_BUFFERED_STREAM="0")
+        self.processes: list[NodeProcess] = []
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=domain_id)
+        self.node = rclpy.create_node("test_observer", context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self._spinner = threading.Thread(target=self._spin, daemon=True)
+        self._spinner.start()
+
+    def _spin(self):
+        try:
+            self.executor.spin()
+        except Exception:  # the context is shut down at teardown
+            pass
+
+    def start(self, executable: str, *ros_args: str, params: dict | None = None,
+              params_file=None, name: str | None = None) -> NodeProcess:
+        path = shutil.which(executable, path=self.env["PATH"])
+        assert path, f"executable {executable} not on PATH (run through tools/with_env.sh)"
+        argv = [path, "--ros-args", *ros_args]
+        if params_file:
+            argv += ["--params-file", str(params_file)]
+        for key, value in (params or {}).items():
+            argv += ["-p", f"{key}:={_ros_value(value)}"]
+        log = self.tmp_path / f"{name or executable}-{len(self.processes)}.log"
+        process = NodeProcess(argv, self.env, log)
+        self.processes.append(process)
+        return process
+
+    def collect(self, msg_type, topic: str, qos=SENSOR_SUBSCRIBER, raw: bool = False) -> Collector:
+        collector = Collector()
+        self.node.create_subscription(msg_type, topic, collector, qos, raw=raw)
+        return collector
+
+    def wait_for(self, predicate, timeout: float, poll: float = 0.02, process: NodeProcess | None = None) -> bool:
+        """Wait until predicate() is true; fail early if ``process`` died."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if predicate():
+                return True
+            if process is not None and process.returncode is not None:
+                return bool(predicate())
+            time.sleep(poll)
+        return bool(predicate())
+
+    def close(self):
+        for process in self.processes:
+            process.stop()
+        self.executor.shutdown(timeout_sec=1.0)
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+        self._spinner.join(timeout=2.0)
+
+
+def _ros_value(value) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (list, tuple)):
+        return "[" + ",".join(_ros_value(v) for v in value) + "]"
+    if isinstance(value, str):
+        return value if value else "''"
+    return repr(value)
+
+
+def clean_shared_memory(env) -> None:
+    """Remove Fast DDS shared-memory segments whose owners are gone."""
+    fastdds = shutil.which("fastdds", path=env.get("PATH"))
+    if fastdds:
+        subprocess.run([fastdds, "shm", "clean"], env=env, capture_output=True, timeout=30)

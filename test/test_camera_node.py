@@ -1,0 +1,192 @@
+"""camera_node end to end: real processes over real DDS, video and image-folder sources."""
+import dataclasses
+
+import cv2
+import numpy as np
+import pytest
+from rcl_interfaces.srv import SetParameters
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import CameraInfo, Image
+
+from bifocal_reid_ros.rig.rig import default_rig, save_rig
+from bifocal_reid_ros.ros_io.image import image_to_array
+
+TOPICS = ["fisheye/image_raw", "rectilinear/image_raw", "fisheye/camera_info", "rectilinear/camera_info"]
+
+
+def rig_for_size(width, height):
+    """The reference rig with both cameras cropped to width x height (principal point centred)."""
+    rig = default_rig()
+    crop = {cam: dataclasses.replace(rig.camera(cam), width=width, height=height,
+                                     cx=(width - 1) / 2, cy=(height - 1) / 2)
+            for cam in ("fisheye", "rectilinear")}
+    return dataclasses.replace(rig, **crop)
+
+
+@pytest.fixture
+def video(shared_data):
+    return str(shared_data / "video" / "vtest.avi")
+
+
+@pytest.fixture
+def video_rig(tmp_path):
+    path = tmp_path / "rig.yaml"
+    save_rig(rig_for_size(768, 576), path)
+    return path
+
+
+def image_folder(tmp_path, count, size=(40, 30), corrupt_index=None):
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    frames = []
+    rng = np.random.default_rng(3)
+    for i in range(count):
+        rgb = rng.integers(0, 256, (size[1], size[0], 3), dtype=np.uint8)
+        path = folder / f"frame_{i:03d}.png"
+        if i == corrupt_index:
+            path.write_bytes(b"not a png")
+        else:
+            cv2.imwrite(str(path), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+            frames.append(rgb)
+    return folder, frames
+
+
+def collect_all(ros):
+    return {t: ros.collect(Image if "image" in t else CameraInfo, t) for t in TOPICS}
+
+
+def test_video_pairs_share_stamps_and_match_the_rig(ros, video, video_rig):
+    got = collect_all(ros)
+    node = ros.start("camera_node", params_file=video_rig,
+                     params={"fisheye.source": video, "rectilinear.source": video, "rate_hz": 15.0})
+    assert ros.wait_for(lambda: all(len(got[t]) >= 6 for t in TOPICS), 20, process=node), node.output()
+    fish = {(m.header.stamp.sec, m.header.stamp.nanosec) for m in got["fisheye/image_raw"].messages}
+    rect = {(m.header.stamp.sec, m.header.stamp.nanosec) for m in got["rectilinear/image_raw"].messages}
+    assert len(fish & rect) >= 4, "pairs must carry identical stamps"
+    rig = rig_for_size(768, 576)
+    for cam in ("fisheye", "rectilinear"):
+        image = got[f"{cam}/image_raw"].messages[0]
+        assert (image.width, image.height, image.encoding) == (768, 576, "rgb8")
+        assert image.header.frame_id == rig.camera(cam).frame_id
+        info = got[f"{cam}/camera_info"].messages[0]
+        assert (info.width, info.height) == (768, 576)
+        np.testing.assert_allclose(np.reshape(info.k, (3, 3)), rig.camera(cam).K)
+    assert got["fisheye/camera_info"].messages[0].distortion_model == "mei"
+    assert got["fisheye/camera_info"].messages[0].d[4] == pytest.approx(rig.fisheye.xi)
+    assert got["rectilinear/camera_info"].messages[0].distortion_model == "plumb_bob"
+    # Discovery may miss the first pairs: the frame must be one of the clip's first frames, exactly.
+    capture = cv2.VideoCapture(video)
+    clip = [cv2.cvtColor(capture.read()[1], cv2.COLOR_BGR2RGB) for _ in range(300)]
+    received = image_to_array(got["fisheye/image_raw"].messages[0])
+    assert any(np.array_equal(received, frame) for frame in clip)
+
+def test_image_folder_frames_arrive_in_order_then_the_node_ends(ros, tmp_path):
+    folder, frames = image_folder(tmp_path, 24)
+    rig_path = tmp_path / "rig.yaml"
+    save_rig(rig_for_size(40, 30), rig_path)
+    got = collect_all(ros)
+    # -p overrides win over the params file.
+    node = ros.start("camera_node", params_file=rig_path, params={
+        "fisheye.source": str(folder), "rectilinear.source": str(folder / "*.png"),
+        "loop": False, "rate_hz": 4.0, "rig.rectilinear.frame_id": "front_optical"})
+    assert ros.wait_for(lambda: node.returncode is not None, 20), node.output()
+    assert node.returncode == 0, node.output()
+    assert "end of stream" in node.output()
+    received = [image_to_array(m) for m in got["fisheye/image_raw"].messages]
+    # Discovery may miss the first frame; the rest arrive complete and in file order.
+    assert len(received) >= 3
+    offset = len(frames) - len(received)
+    for i, image in enumerate(received):
+        np.testing.assert_array_equal(image, frames[offset + i])
+    assert got["rectilinear/image_raw"].messages[-1].header.frame_id == "front_optical"
+
+
+def test_mono8_encoding_by_parameter(ros, tmp_path):
+    folder, frames = image_folder(tmp_path, 2)
+    rig_path = tmp_path / "rig.yaml"
+    save_rig(rig_for_size(40, 30), rig_path)
+    images = ros.collect(Image, "fisheye/image_raw")
+    node = ros.start("camera_node", params_file=rig_path, params={
+        "fisheye.source": str(folder), "rectilinear.source": str(folder), "encoding": "mono8"})
+    assert ros.wait_for(lambda: len(images) >= 2, 15, process=node), node.output()
+    msg = images.messages[-1]
+    assert msg.encoding == "mono8" and image_to_array(msg).shape == (30, 40)
+
+
+def test_unreadable_frame_is_retried_or_stops(ros, tmp_path):
+    folder, _ = image_folder(tmp_path, 4, corrupt_index=1)
+    rig_path = tmp_path / "rig.yaml"
+    save_rig(rig_for_size(40, 30), rig_path)
+    images = ros.collect(Image, "fisheye/image_raw")
+    common = {"fisheye.source": str(folder), "rectilinear.source": str(folder), "rate_hz": 20.0}
+    retry = ros.start("camera_node", params_file=rig_path, params=common)
+    assert ros.wait_for(lambda: len(images) >= 8, 15, process=retry), retry.output()
+    assert retry.returncode is None
+    assert "frame_001.png" in retry.output() and "retry" in retry.output()
+    retry.stop()
+    stop = ros.start("camera_node", params_file=rig_path, params={**common, "on_read_error": "stop"})
+    assert stop.wait(20) == 2
+    assert "frame_001.png" in stop.output()
+
+
+@pytest.mark.parametrize("params, expected", [
+    ({"fisheye.source": "/nonexistent/clip.avi"}, "/nonexistent/clip.avi"),
+    ({"fisheye.source": ""}, "fisheye.source"),
+    ({"rate_hz": 0.0}, "rate_hz"),
+    ({"encoding": "yuv422"}, "encoding"),
+    ({"rig.fisheye.xi": -3.0}, "rig.fisheye.xi"),
+])
+def test_bad_start_up_input_exits_1_naming_it(ros, tmp_path, params, expected):
+    folder, _ = image_folder(tmp_path, 2)
+    rig_path = tmp_path / "rig.yaml"
+    save_rig(rig_for_size(40, 30), rig_path)
+    node = ros.start("camera_node", params_file=rig_path,
+                     params={"fisheye.source": str(folder), "rectilinear.source": str(folder), **params})
+    assert node.wait(20) == 1
+    assert expected in node.output()
+
+
+def test_size_different_from_calibration_is_refused(ros, tmp_path):
+    folder, _ = image_folder(tmp_path, 2)
+    node = ros.start("camera_node", params={"fisheye.source": str(folder), "rectilinear.source": str(folder)})
+    assert node.wait(20) == 1
+    assert "40x30" in node.output() and "1936x1216" in node.output()
+
+
+@pytest.mark.parametrize("edit, key", [
+    (lambda text: text.replace("        xi: 0.0\n", "", 1), "rig.rectilinear.xi"),
+    (lambda text: text.replace("width: 40", "width: forty", 1), "rig.fisheye.width"),
+])
+def test_malformed_rig_file_names_the_key(ros, tmp_path, edit, key):
+    folder, _ = image_folder(tmp_path, 2)
+    rig_path = tmp_path / "rig.yaml"
+    save_rig(rig_for_size(40, 30), rig_path)
+    rig_path.write_text(edit(rig_path.read_text()))
+    node = ros.start("camera_node", params_file=rig_path,
+                     params={"fisheye.source": str(folder), "rectilinear.source": str(folder)})
+    assert node.wait(20) == 1
+    assert key.rsplit(".", 1)[1] in node.output()
+
+
+def test_live_parameter_change_is_validated(ros, tmp_path):
+    folder, _ = image_folder(tmp_path, 2)
+    rig_path = tmp_path / "rig.yaml"
+    save_rig(rig_for_size(40, 30), rig_path)
+    infos = ros.collect(CameraInfo, "fisheye/camera_info")
+    node = ros.start("camera_node", params_file=rig_path,
+                     params={"fisheye.source": str(folder), "rectilinear.source": str(folder)})
+    client = ros.node.create_client(SetParameters, "/camera_node/set_parameters")
+    assert client.wait_for_service(timeout_sec=15), node.output()
+
+    def set_parameter(name, value):
+        future = client.call_async(SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()]))
+        assert ros.wait_for(future.done, 10)
+        return future.result().results[0]
+
+    rejected = set_parameter("rate_hz", 500.0)
+    assert not rejected.successful and "rate_hz" in rejected.reason
+    rejected = set_parameter("rig.fisheye.fx", -1.0)
+    assert not rejected.successful and "fx" in rejected.reason
+    assert set_parameter("rig.fisheye.fx", 300.0).successful
+    assert ros.wait_for(lambda: infos.messages and infos.messages[-1].k[0] == 300.0, 10)
+    assert node.returncode is None

@@ -1,0 +1,90 @@
+"""sensor_msgs/Image <-> numpy for every supported encoding, through real serialisation."""
+import array
+
+import numpy as np
+import pytest
+from rclpy.serialization import deserialize_message, serialize_message
+from sensor_msgs.msg import Image
+
+from bifocal_reid_ros.ros_io.image import ENCODINGS, ImageConversionError, array_to_image, image_to_array
+
+RNG = np.random.default_rng(7)
+
+
+def _random_pixels(encoding, height=5, width=7):
+    dtype, channels = ENCODINGS[encoding]
+    shape = (height, width) if channels == 1 else (height, width, channels)
+    if np.dtype(dtype).kind == "f":
+        return RNG.normal(size=shape).astype(dtype)
+    return RNG.integers(0, np.iinfo(dtype).max, size=shape, endpoint=True).astype(dtype)
+
+
+@pytest.mark.parametrize("encoding", sorted(ENCODINGS))
+def test_round_trip_through_serialisation(encoding):
+    pixels = _random_pixels(encoding)
+    wire = serialize_message(array_to_image(pixels, encoding))
+    received = deserialize_message(wire, Image)
+    assert received.encoding == encoding
+    back = image_to_array(received)
+    assert back.dtype == pixels.dtype and back.shape == pixels.shape
+    np.testing.assert_array_equal(back, pixels)
+
+
+def test_receive_is_zero_copy():
+    msg = deserialize_message(serialize_message(array_to_image(_random_pixels("rgb8"), "rgb8")), Image)
+    view = image_to_array(msg)
+    assert not view.flags.owndata
+    msg.data[0] = (int(msg.data[0]) + 1) % 256  # the view sees the message's own buffer
+    assert view[0, 0, 0] == msg.data[0]
+
+
+def _padded_message(pixels, encoding, pad, big_endian):
+    """An Image with ``pad`` bytes after every row, written independently of the converter."""
+    dtype = pixels.dtype.newbyteorder(">" if big_endian else "<")
+    rows = pixels.astype(dtype).reshape(pixels.shape[0], -1).view(np.uint8)
+    padded = np.concatenate([rows, np.full((rows.shape[0], pad), 0xAB, np.uint8)], axis=1)
+    msg = Image(height=pixels.shape[0], width=pixels.shape[1], encoding=encoding,
+                is_bigendian=int(big_endian), step=padded.shape[1])
+    msg.data = array.array("B", padded.tobytes())
+    return msg
+
+
+@pytest.mark.parametrize("encoding", ["mono8", "bgr8", "mono16", "16UC1", "32FC1", "rgba8"])
+@pytest.mark.parametrize("big_endian", [False, True])
+def test_step_padding_and_byte_order(encoding, big_endian):
+    pixels = _random_pixels(encoding, 4, 6)
+    msg = _padded_message(pixels, encoding, pad=10, big_endian=big_endian)
+    back = image_to_array(msg)
+    np.testing.assert_array_equal(back, pixels)
+    assert back.dtype.isnative
+
+
+def test_published_message_is_dense_and_host_order():
+    pixels = _random_pixels("mono16", 3, 4)
+    msg = array_to_image(pixels, "mono16")
+    assert msg.step == 4 * 2 and len(msg.data) == 3 * 4 * 2
+    assert msg.is_bigendian == int(np.little_endian is False)
+    non_contiguous = _random_pixels("rgb8", 6, 8)[:, ::2]
+    np.testing.assert_array_equal(image_to_array(array_to_image(non_contiguous, "rgb8")), non_contiguous)
+
+
+@pytest.mark.parametrize("mutate, field", [
+    (lambda m: setattr(m, "encoding", "yuv422"), "encoding"),
+    (lambda m: setattr(m, "step", 5), "step"),
+    (lambda m: setattr(m, "height", 9), "data"),
+    (lambda m: setattr(m, "width", 0), "empty"),
+])
+def test_bad_messages_name_the_field(mutate, field):
+    msg = array_to_image(_random_pixels("rgb8", 4, 6), "rgb8")
+    mutate(msg)
+    with pytest.raises(ImageConversionError, match=field):
+        image_to_array(msg)
+
+
+def test_bad_arrays_are_rejected():
+    with pytest.raises(ImageConversionError, match="dtype"):
+        array_to_image(np.zeros((2, 2), np.float64), "32FC1")
+    with pytest.raises(ImageConversionError, match="channel"):
+        array_to_image(np.zeros((2, 2, 3), np.uint8), "mono8")
+    with pytest.raises(ImageConversionError, match="not supported"):
+        array_to_image(np.zeros((2, 2), np.uint8), "jpeg")
