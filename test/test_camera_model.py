@@ -1,5 +1,6 @@
 """CameraModel: agreement with OpenCV, inversion, validity, derived figures, validation."""
 import math
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -7,6 +8,7 @@ import pytest
 
 from bifocal_reid_ros.rig.camera_model import CameraModel, focal_px, working_distance_m
 
+OMNI_DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "calib" / "omnidir" / "omni_calib_data.xml"
 MEI = CameraModel("mei", 1280, 960, 700.0, 705.0, 640.5, 480.2, (-0.25, 0.08, 1e-3, -2e-3), 1.3)
 PINHOLE = CameraModel("pinhole", 1936, 1216, 853.0, 851.0, 970.0, 600.0, (-0.05, 0.01, 5e-4, -3e-4))
 
@@ -104,3 +106,27 @@ def test_validation_names_the_field(field, value):
 def test_pinhole_rejects_xi():
     with pytest.raises(ValueError, match="xi.*pinhole"):
         CameraModel("pinhole", 100, 80, 50.0, 50.0, 50.0, 40.0, xi=0.5)
+
+
+def test_real_omnidir_calibration_reprojects_like_opencv():
+    """Real chessboard corners (OpenCV contrib data): our model reproduces cv2.omnidir.calibrate's RMS."""
+    if not OMNI_DATA.exists():
+        pytest.skip(f"real calibration data not present ({OMNI_DATA}); see ../shared/data/README.md")
+    fs = cv2.FileStorage(str(OMNI_DATA), cv2.FILE_STORAGE_READ)
+    obj_node, img_node = fs.getNode("objectPoints"), fs.getNode("imagePoints")
+    obj = [obj_node.at(i).mat().reshape(-1, 1, 3).astype(np.float64) for i in range(obj_node.size())]
+    img = [img_node.at(i).mat().reshape(-1, 1, 2).astype(np.float64) for i in range(img_node.size())]
+    criteria = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 200, 1e-8)
+    rms, K, xi, D, rvecs, tvecs, used = cv2.omnidir.calibrate(
+        obj, img, (1280, 960), None, None, None, cv2.omnidir.CALIB_FIX_SKEW, criteria)
+    cam = CameraModel("mei", 1280, 960, K[0, 0], K[1, 1], K[0, 2], K[1, 2], tuple(D.ravel()), float(xi.ravel()[0]))
+    errors, detected = [], []
+    for view, i in enumerate(used.ravel()):
+        R, _ = cv2.Rodrigues(rvecs[view])
+        errors.append(cam.project(obj[i].reshape(-1, 3) @ R.T + tvecs[view].reshape(1, 3)) - img[i].reshape(-1, 2))
+        detected.append(img[i].reshape(-1, 2))
+    err = np.concatenate(errors)
+    assert np.sqrt((err ** 2).sum(axis=1).mean()) == pytest.approx(rms, abs=1e-6)
+    assert rms < 1.0
+    detected = np.concatenate(detected)
+    assert np.abs(cam.project(cam.unproject(detected)) - detected).max() < 1e-3
