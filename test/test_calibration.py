@@ -214,3 +214,29 @@ def test_bad_options_exit_2(argv, needle, capsys):
     assert cli.main(argv) == 2
     err = capsys.readouterr().err
     assert err.startswith("error:") and needle in err and err.count("\n") == 1
+
+
+def test_cli_calibrates_one_camera_from_rendered_images(tmp_path, capsys):
+    # Board texture at 10 px per cm, warped into an undistorted pinhole view per pose.
+    pinhole = CameraModel("pinhole", 800, 600, 700.0, 700.0, 400.0, 300.0)
+    px_per_m, margin = 1000.0, 40
+    texture = render_board(9, 6, 40, (margin, margin), (10 * 40 + 2 * margin, 7 * 40 + 2 * margin))
+    # texture pixel -> board metres; the first inner corner (board origin) is one square in.
+    to_board = np.array([[1 / px_per_m, 0, -(margin + 39.5) / px_per_m],
+                         [0, 1 / px_per_m, -(margin + 39.5) / px_per_m], [0, 0, 1]])
+    for k, (rot, t) in enumerate(board_poses(8, 20, (1.0, 1.3), seed=6)):
+        homography = pinhole.K @ np.column_stack([rot[:, 0], rot[:, 1], t]) @ to_board
+        view = cv2.warpPerspective(texture, homography, (800, 600), flags=cv2.INTER_AREA, borderValue=255)
+        cv2.imwrite(str(tmp_path / f"rectilinear_{k:02d}.png"), view)
+    out = tmp_path / "rig.yaml"
+    argv = ["--images", str(tmp_path), "--camera", "rectilinear", "--pattern", "9x6", "--square-size", "0.04",
+            "-o", str(out)]
+    assert cli.main(argv) == 0
+    report = capsys.readouterr().out
+    # View 06 runs off the top edge (its corners project to y = -3 ... 156): not detected.
+    assert "rectilinear (pinhole, 800x600): 7/8 views" in report and "| rectilinear_06 | - |" in report
+    rig = load_rig(out)
+    cam = rig.rectilinear
+    assert cam.fx == pytest.approx(700, rel=0.01) and cam.fy == pytest.approx(700, rel=0.01)
+    assert cam.cx == pytest.approx(400, abs=3) and cam.cy == pytest.approx(300, abs=3)
+    assert rig.fisheye == default_rig().fisheye  # the other camera comes from the base rig
