@@ -1,6 +1,4 @@
 """camera_node end to end: real processes over real DDS, video and image-folder sources."""
-import dataclasses
-
 import cv2
 import numpy as np
 import pytest
@@ -8,19 +6,11 @@ from rcl_interfaces.srv import SetParameters
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import CameraInfo, Image
 
-from bifocal_reid_ros.rig.rig import default_rig, save_rig
+from bifocal_reid_ros.rig.rig import save_rig
 from bifocal_reid_ros.ros_io.image import image_to_array
+from rigs import rig_for_size
 
 TOPICS = ["fisheye/image_raw", "rectilinear/image_raw", "fisheye/camera_info", "rectilinear/camera_info"]
-
-
-def rig_for_size(width, height):
-    """The reference rig with both cameras cropped to width x height (principal point centred)."""
-    rig = default_rig()
-    crop = {cam: dataclasses.replace(rig.camera(cam), width=width, height=height,
-                                     cx=(width - 1) / 2, cy=(height - 1) / 2)
-            for cam in ("fisheye", "rectilinear")}
-    return dataclasses.replace(rig, **crop)
 
 
 @pytest.fixture

@@ -1,0 +1,108 @@
+"""dewarp_node: perspective view of the fisheye (near path) and the rectified overlap pair.
+
+Subscribes ``fisheye/image_raw``, ``rectilinear/image_raw`` and their ``camera_info``;
+publishes ``fisheye/image_dewarped`` + ``fisheye/dewarped/camera_info`` and
+``stereo/rectilinear/image_rect``, ``stereo/fisheye/image_rect`` + ``stereo/*/camera_info``
+(P of the right view carries -fx * baseline, as stereo_image_proc expects). Maps are built
+once per calibration; a ``rig.*`` or output parameter change rebuilds them.
+"""
+from collections import Counter
+
+from rclpy.node import Node
+from sensor_msgs.msg import CameraInfo, Image
+
+from bifocal_reid_ros.rectify.dewarp import PerspectiveDewarper
+from bifocal_reid_ros.rectify.stereo_rectify import StereoRectifier
+from bifocal_reid_ros.rig.rig import CAMERAS
+from bifocal_reid_ros.ros_io.camera_info import camera_info_from_model, camera_info_mismatch, camera_info_msg
+from bifocal_reid_ros.ros_io.image import ImageConversionError, array_to_image, image_to_array
+from bifocal_reid_ros.ros_io.parameters import Param, ParameterSchema
+from bifocal_reid_ros.ros_io.qos import PUBLISHER, SENSOR_SUBSCRIBER
+from bifocal_reid_ros.ros_io.rig_parameters import incomplete_rig, rig_error, rig_from_values, rig_params
+from bifocal_reid_ros.ros_io.spin import main_for
+from bifocal_reid_ros.ros_io.sync import ExactTimeSync, stamp_key
+
+PARAMS = [
+    Param("dewarp.width", 1280, "dewarped fisheye view width [px]", min=16, max=8192),
+    Param("dewarp.height", 960, "dewarped fisheye view height [px]", min=16, max=8192),
+    Param("dewarp.hfov_deg", 120.0, "horizontal opening angle of the dewarped view [deg]; "
+          "0 = use dewarp.focal_px", min=0.0, max=179.0),
+    Param("dewarp.focal_px", 0.0, "focal length of the dewarped view [px] when dewarp.hfov_deg is 0; "
+          "0 = the fisheye's focal length at its centre", min=0.0, max=100000.0),
+    Param("rectify.width", 0, "rectified pair width [px]; 0 = the rectilinear width", min=0, max=8192),
+    Param("rectify.height", 0, "rectified pair height [px]; 0 = the rectilinear height", min=0, max=8192),
+    Param("rectify.focal_px", 0.0, "rectified focal length [px]; 0 = the rectilinear focal length",
+          min=0.0, max=100000.0),
+    *rig_params(),
+]
+
+
+class DewarpNode(Node):
+    def __init__(self):
+        super().__init__("dewarp_node")
+        self.schema = ParameterSchema(PARAMS, cross_check=rig_error, overrides_check=incomplete_rig)
+        self._build(self.schema.declare(self))
+        self.rejected = Counter()
+        self.info_error = {cam: None for cam in CAMERAS}
+        self.sync = ExactTimeSync(CAMERAS)
+        self.dewarped_pub = self.create_publisher(Image, "fisheye/image_dewarped", PUBLISHER)
+        self.dewarped_info_pub = self.create_publisher(CameraInfo, "fisheye/dewarped/camera_info", PUBLISHER)
+        self.rect_pubs = {cam: self.create_publisher(Image, f"stereo/{cam}/image_rect", PUBLISHER) for cam in CAMERAS}
+        self.rect_info_pubs = {cam: self.create_publisher(CameraInfo, f"stereo/{cam}/camera_info", PUBLISHER)
+                               for cam in CAMERAS}
+        for cam in CAMERAS:
+            self.create_subscription(Image, f"{cam}/image_raw", lambda m, c=cam: self._on_image(c, m),
+                                     SENSOR_SUBSCRIBER)
+            self.create_subscription(CameraInfo, f"{cam}/camera_info", lambda m, c=cam: self._on_info(c, m),
+                                     SENSOR_SUBSCRIBER)
+        self.add_post_set_parameters_callback(lambda _: self._build(self.schema.values))
+
+    def _build(self, values):
+        self.rig = rig_from_values(values)
+        hfov = values["dewarp.hfov_deg"] or None
+        self.dewarper = PerspectiveDewarper(self.rig.fisheye, values["dewarp.width"], values["dewarp.height"],
+                                            focal_px=None if hfov else (values["dewarp.focal_px"] or None),
+                                            hfov_deg=hfov)
+        self.rectifier = StereoRectifier(self.rig, values["rectify.width"] or None,
+                                         values["rectify.height"] or None, values["rectify.focal_px"] or None)
+        self.rect_fields = {"rectilinear": self.rectifier.camera_info("left"),
+                            "fisheye": self.rectifier.camera_info("right")}
+        self.get_logger().info(
+            f"maps built: dewarped {self.dewarper.camera.width}x{self.dewarper.camera.height} "
+            f"f={self.dewarper.camera.fx:.1f}px, rectified {self.rectifier.left_camera.width}x"
+            f"{self.rectifier.left_camera.height} f={self.rectifier.left_camera.fx:.1f}px "
+            f"baseline={self.rectifier.baseline_m:.3f}m")
+
+    def _reject(self, what: str, reason: str):
+        self.rejected[what] += 1
+        self.get_logger().warning(f"{what} rejected: {reason}", throttle_duration_sec=2.0)
+
+    def _on_info(self, cam: str, msg: CameraInfo):
+        self.info_error[cam] = camera_info_mismatch(msg, self.rig.camera(cam))
+        if self.info_error[cam]:
+            self._reject(f"{cam}/camera_info", self.info_error[cam])
+
+    def _on_image(self, cam: str, msg: Image):
+        if self.info_error[cam]:
+            return self._reject(f"{cam}/image_raw", f"its camera_info contradicts the rig: {self.info_error[cam]}")
+        camera = self.rig.camera(cam)
+        if (msg.width, msg.height) != (camera.width, camera.height):
+            return self._reject(f"{cam}/image_raw", f"size {msg.width}x{msg.height} differs from rig.{cam} "
+                                                    f"{camera.width}x{camera.height}")
+        try:
+            pixels = image_to_array(msg)
+        except ImageConversionError as err:
+            return self._reject(f"{cam}/image_raw", str(err))
+        if cam == "fisheye" and self.dewarped_pub.get_subscription_count():
+            self.dewarped_pub.publish(array_to_image(self.dewarper.apply(pixels), msg.encoding, msg.header))
+            self.dewarped_info_pub.publish(camera_info_from_model(self.dewarper.camera, msg.header))
+        pair = self.sync.add(cam, stamp_key(msg.header), (msg, pixels))
+        if pair is None or not any(p.get_subscription_count() for p in self.rect_pubs.values()):
+            return
+        rectified = {"rectilinear": self.rectifier.apply_left, "fisheye": self.rectifier.apply_right}
+        for side, (raw, image) in pair.items():
+            self.rect_pubs[side].publish(array_to_image(rectified[side](image), raw.encoding, raw.header))
+            self.rect_info_pubs[side].publish(camera_info_msg(self.rect_fields[side], raw.header))
+
+
+main = main_for(DewarpNode, "dewarp_node")

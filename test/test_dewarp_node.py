@@ -1,0 +1,118 @@
+"""dewarp_node end to end over DDS: outputs equal the core's remaps, bad frames are rejected."""
+import numpy as np
+import pytest
+from rcl_interfaces.srv import SetParameters
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import CameraInfo, Image
+from std_msgs.msg import Header
+
+from bifocal_reid_ros.rectify.dewarp import PerspectiveDewarper
+from bifocal_reid_ros.rectify.stereo_rectify import StereoRectifier
+from bifocal_reid_ros.ros_io.camera_info import camera_info_from_model
+from bifocal_reid_ros.ros_io.image import array_to_image, image_to_array
+from bifocal_reid_ros.ros_io.qos import PUBLISHER
+from rigs import rig_for_size, write_rig
+
+W, H = 320, 240
+DEWARP = {"dewarp.width": 200, "dewarp.height": 150, "dewarp.hfov_deg": 100.0}
+
+
+class RawPublisher:
+    """Plays the camera: raw images and CameraInfo with one stamp per pair."""
+
+    def __init__(self, ros, rig):
+        self.rig, self.ros = rig, ros
+        self.pubs = {cam: (ros.node.create_publisher(Image, f"{cam}/image_raw", PUBLISHER),
+                           ros.node.create_publisher(CameraInfo, f"{cam}/camera_info", PUBLISHER))
+                     for cam in ("fisheye", "rectilinear")}
+
+    def publish(self, sec, images, infos=None):
+        for cam, (image_pub, info_pub) in self.pubs.items():
+            header = Header(frame_id=self.rig.camera(cam).frame_id)
+            header.stamp.sec = sec
+            info = (infos or {}).get(cam) or camera_info_from_model(self.rig.camera(cam))
+            info.header = header
+            info_pub.publish(info)
+            image_pub.publish(array_to_image(images[cam], "rgb8", header))
+
+
+def scene(seed=0, size=(H, W)):
+    rng = np.random.default_rng(seed)
+    return {cam: rng.integers(0, 256, (*size, 3), dtype=np.uint8) for cam in ("fisheye", "rectilinear")}
+
+
+@pytest.fixture
+def dewarp(ros, tmp_path):
+    rig_path = write_rig(tmp_path / "rig.yaml", W, H)
+    node = ros.start("dewarp_node", params_file=rig_path, params=DEWARP)
+    return node, RawPublisher(ros, rig_for_size(W, H))
+
+
+def publish_until(ros, node, publisher, images, done, infos=None, timeout=20):
+    """Publish pairs with increasing stamps until ``done()`` (discovery takes a moment)."""
+    for sec in range(1, 10 * timeout):
+        publisher.publish(sec, images, infos)
+        if ros.wait_for(done, 0.1, process=node):
+            return True
+    return False
+
+
+def test_outputs_equal_the_core_remaps_with_copied_headers(ros, dewarp):
+    node, publisher = dewarp
+    out = {topic: ros.collect(Image, topic) for topic in
+           ("fisheye/image_dewarped", "stereo/rectilinear/image_rect", "stereo/fisheye/image_rect")}
+    infos = {topic: ros.collect(CameraInfo, topic) for topic in
+             ("fisheye/dewarped/camera_info", "stereo/rectilinear/camera_info", "stereo/fisheye/camera_info")}
+    images = scene()
+    assert publish_until(ros, node, publisher, images,
+                         lambda: all(len(c) for c in out.values()) and all(len(c) for c in infos.values())), node.output()
+    rig = rig_for_size(W, H)
+    expected_dewarp = PerspectiveDewarper(rig.fisheye, 200, 150, hfov_deg=100.0).apply(images["fisheye"])
+    rectifier = StereoRectifier(rig)
+    expected_left, expected_right = rectifier.apply(images["rectilinear"], images["fisheye"])
+    np.testing.assert_array_equal(image_to_array(out["fisheye/image_dewarped"].messages[-1]), expected_dewarp)
+    np.testing.assert_array_equal(image_to_array(out["stereo/rectilinear/image_rect"].messages[-1]), expected_left)
+    np.testing.assert_array_equal(image_to_array(out["stereo/fisheye/image_rect"].messages[-1]), expected_right)
+    left, right = out["stereo/rectilinear/image_rect"].messages[-1], out["stereo/fisheye/image_rect"].messages[-1]
+    assert left.header.stamp == right.header.stamp and left.header.stamp.sec >= 1
+    assert left.header.frame_id == rig.rectilinear.frame_id
+    right_info = infos["stereo/fisheye/camera_info"].messages[-1]
+    fx = right_info.p[0]
+    assert right_info.p[3] == pytest.approx(-fx * 0.21)
+    assert infos["stereo/rectilinear/camera_info"].messages[-1].p[3] == 0.0
+    dewarp_info = infos["fisheye/dewarped/camera_info"].messages[-1]
+    assert (dewarp_info.width, dewarp_info.height) == (200, 150)
+    assert dewarp_info.k[0] == pytest.approx(100.0 / np.tan(np.radians(50.0)))
+
+
+def test_wrong_size_and_contradicting_camera_info_are_rejected(ros, dewarp):
+    node, publisher = dewarp
+    dewarped = ros.collect(Image, "fisheye/image_dewarped")
+    small = scene(size=(H // 2, W // 2))
+    assert publish_until(ros, node, publisher, small, lambda: "160x120 differs from rig.fisheye 320x240" in node.output())
+    wrong = camera_info_from_model(rig_for_size(W, H).rectilinear)  # pinhole info on the fisheye topic
+    assert publish_until(ros, node, publisher, scene(), lambda: "contradicts the rig" in node.output(),
+                         infos={"fisheye": wrong})
+    assert len(dewarped) == 0
+    # The node keeps running and later good frames are processed.
+    assert publish_until(ros, node, publisher, scene(), lambda: len(dewarped)), node.output()
+    assert node.returncode is None
+
+
+def test_parameter_change_rebuilds_maps_and_bad_values_are_refused(ros, dewarp):
+    node, publisher = dewarp
+    dewarped = ros.collect(Image, "fisheye/image_dewarped")
+    client = ros.node.create_client(SetParameters, "/dewarp_node/set_parameters")
+    assert client.wait_for_service(timeout_sec=15), node.output()
+
+    def set_parameter(name, value):
+        future = client.call_async(SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()]))
+        assert ros.wait_for(future.done, 10)
+        return future.result().results[0]
+
+    assert set_parameter("dewarp.width", 96).successful
+    assert publish_until(ros, node, publisher, scene(), lambda: any(m.width == 96 for m in dewarped.messages))
+    refused = set_parameter("dewarp.hfov_deg", 200.0)
+    assert not refused.successful and "dewarp.hfov_deg" in refused.reason
+    refused = set_parameter("rig.fisheye_in_rectilinear.rotation", [0.0, 0.0, 0.0, 2.0])
+    assert not refused.successful and "quaternion" in refused.reason
