@@ -11,7 +11,7 @@ import pytest
 from bifocal_reid_ros.rig.rig import Mounting, default_rig
 from bifocal_reid_ros.sim.render import NO_PERSON, render_pair, scaled_rig
 from bifocal_reid_ros.sim.scenario import ScenarioError, iter_frames, load_scenario, with_dataset
-from bifocal_reid_ros.sim.textures import (dataset_appearance, gallery_images, orientation_for,
+from bifocal_reid_ros.sim.textures import (Appearance, dataset_appearance, gallery_images, orientation_for,
                                            procedural_appearance)
 from bifocal_reid_ros.sim.world import PERSON_RADIUS_M, Person, WorldState
 
@@ -108,7 +108,7 @@ def test_person_mask_and_depth_match_ray_cylinder(robot, view):
     mask = frame.labels[view] == 0
     hit = np.isfinite(expected)
     # Pixels whose ray grazes the silhouette may differ (float32 rays); nothing else.
-    assert np.count_nonzero(mask != hit) <= 0.002 * hit.sum() + 2
+    assert np.count_nonzero(mask != hit) <= 2
     both = mask & hit
     np.testing.assert_allclose(frame.depth[view][both], expected[both], rtol=1e-5)
     truth = frame.people[view][0]
@@ -147,6 +147,22 @@ def test_fully_visible_flag_and_occlusion(robot):
     # The near person (drawn last) hides the middle of the one behind it.
     assert 0.0 < re["behind"].visible_fraction < 0.7
     assert re["near"].visible_fraction == 1.0
+
+
+def test_texture_is_upright_and_not_mirrored(robot):
+    """Texture left/top must appear on the image left/top (seen from the rig)."""
+    texture = np.zeros((128, 48, 3), np.uint8)
+    texture[:, :24, 0] = 250  # left half red
+    texture[:, 24:, 2] = 250  # right half blue
+    texture[:64, :, 1] = 250  # top half green
+    who = Person("t", 4.0, -0.5, 0.0, 1.8, Appearance((texture,), "test"))
+    frame = render_pair(robot, WorldState((who,)), 500.0, np.random.default_rng(0))
+    x, y, w, h = frame.people["rectilinear"][0].box
+    image = frame.rectilinear.astype(float)
+    left, right = image[y + h // 4, x + w // 4], image[y + h // 4, x + 3 * w // 4]
+    assert left[0] > 200 > left[2] and right[2] > 200 > right[0]
+    top, bottom = image[y + h // 4, x + w // 4], image[y + 3 * h // 4, x + w // 4]
+    assert top[1] > 200 > bottom[1]
 
 
 def test_determinism_with_seed(robot):
