@@ -317,12 +317,19 @@ class SgmMatcher:
     def _compute_grey(self, left: np.ndarray, right: np.ndarray) -> np.ndarray:
         p = self.params
         pad_l, pad_r = self._padding()
-        if pad_l or pad_r:
-            left_p = cv2.copyMakeBorder(left, 0, 0, pad_l, pad_r, cv2.BORDER_REPLICATE)
-            right_p = cv2.copyMakeBorder(right, 0, 0, pad_l, pad_r, cv2.BORDER_REPLICATE)
+        # The right matcher searches to the right of each right-image pixel; past the image
+        # edge OpenCV returns garbage there (not invalid), which would fail good left pixels.
+        extra = max(0, p.min_disparity + p.disparity_range) if self._right is not None else 0
+        if pad_l or pad_r or extra:
+            left_p = cv2.copyMakeBorder(left, 0, 0, pad_l, pad_r + extra, cv2.BORDER_REPLICATE)
+            right_p = cv2.copyMakeBorder(right, 0, 0, pad_l, pad_r + extra, cv2.BORDER_REPLICATE)
         else:
             left_p, right_p = left, right
-        raw_left = self._left.compute(left_p, right_p)
+        width_left = pad_l + left.shape[1] + pad_r
+        if self._wls is not None:  # the WLS filter wants both views at one size
+            width_left = left_p.shape[1]
+        raw_left = self._left.compute(np.ascontiguousarray(left_p[:, :width_left]),
+                                      np.ascontiguousarray(right_p[:, :width_left]))
         crop = np.s_[:, pad_l:pad_l + left.shape[1]]
         if self._wls is not None:
             raw_right = self._right.compute(right_p, left_p)
@@ -333,7 +340,8 @@ class SgmMatcher:
             disp = raw_left.astype(np.float32) / _DISP_SCALE
             invalid = disp < p.min_disparity
             if self._right is not None:
-                invalid |= self._left_right_mismatch(disp, self._right.compute(right_p, left_p))
+                raw_right = self._right.compute(right_p, left_p)[:, :width_left]
+                invalid |= self._left_right_mismatch(disp, raw_right)
             disp, invalid = disp[crop], invalid[crop]
             if p.fill_holes:
                 disp = fill_from_background(disp, invalid)
