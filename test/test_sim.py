@@ -98,9 +98,12 @@ def test_head_row_matches_projection_from_above(security, view):
     assert abs(top_row - v) <= 1.0, (top_row, v)
 
 
-@pytest.mark.parametrize("view", ["fisheye", "rectilinear"])
-def test_person_mask_and_depth_match_ray_cylinder(robot, view):
-    height, x, y = 1.70, 4.0, 0.6
+@pytest.mark.parametrize("view, x, y, whole", [
+    ("fisheye", 4.0, 0.6, True), ("rectilinear", 4.0, 0.6, True),
+    ("fisheye", 1.0, -0.3, True), ("rectilinear", 1.0, -0.3, False),  # near: strong distortion / cut off
+])
+def test_person_mask_and_depth_match_ray_cylinder(robot, view, x, y, whole):
+    height = 1.70
     frame = render_pair(robot, WorldState((person("a", x, y, height),)), 500.0, np.random.default_rng(0))
     cam = robot.camera(view)
     axis = to_camera(np.array([x, y, 0.0]), 1.2, 0.0, view)
@@ -116,7 +119,7 @@ def test_person_mask_and_depth_match_ray_cylinder(robot, view):
     np.testing.assert_allclose(truth.head, [-y, 1.2 - height, x])
     rows, cols = np.nonzero(mask)
     assert truth.box == (cols.min(), rows.min(), np.ptp(cols) + 1, np.ptp(rows) + 1)
-    assert truth.pixel_count == mask.sum() and truth.fully_visible and truth.visible_fraction == 1.0
+    assert truth.pixel_count == mask.sum() and truth.fully_visible == whole and truth.visible_fraction == 1.0
 
 
 @pytest.mark.parametrize("view", ["fisheye", "rectilinear"])

@@ -102,9 +102,9 @@ def _smooth_noise(rng: np.random.Generator, shape, sigma_px: float) -> np.ndarra
 def procedural_appearance(rng: np.random.Generator, shirt_rgb=None, trousers_rgb=None) -> Appearance:
     """Clothing from ``rng``: hair, face, shirt (striped or plain), trousers, shoes.
 
-    ``shirt_rgb`` / ``trousers_rgb`` fix those colours (e.g. for look-alike people); the
-    stripes, skin and hair still come from ``rng``. A fine fabric noise gives the stereo
-    matcher something to lock on to.
+    ``shirt_rgb`` / ``trousers_rgb`` fix those colours (e.g. for look-alike people; a given
+    shirt is plain); skin, hair and fabric grain still come from ``rng``. The fine fabric
+    noise gives the stereo matcher something to lock on to.
     """
     rows, cols = PERSON_TEXTURE_SIZE
     shirt = np.asarray(shirt_rgb if shirt_rgb is not None else rng.uniform(30, 230, 3), dtype=np.float64)
@@ -121,7 +121,7 @@ def procedural_appearance(rng: np.random.Generator, shirt_rgb=None, trousers_rgb
     for bottom, colour in bands:
         image[((y >= top) & (y < bottom))[:, 0]] = colour
         top = bottom
-    if rng.random() < 0.5:
+    if shirt_rgb is None and rng.random() < 0.5:
         period = rng.integers(5, 12)
         stripe = rng.uniform(20, 235, 3)
         in_shirt = ((y >= 0.14) & (y < 0.50))[:, 0]
