@@ -18,6 +18,7 @@ import rclpy
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 
+from bifocal_reid_ros.graph import NodeSpec
 from bifocal_reid_ros.ros_io.qos import SENSOR_SUBSCRIBER
 
 DOMAIN_LOCK_DIR = Path(tempfile.gettempdir()) / "bifocal_reid_ros_domains"
@@ -117,15 +118,9 @@ class RosTest:
         except Exception:  # the context is shut down at teardown
             pass
 
-    def start(self, executable: str, *ros_args: str, params: dict | None = None,
-              params_file=None, name: str | None = None) -> NodeProcess:
-        path = shutil.which(executable, path=self.env["PATH"])
-        assert path, f"executable {executable} not on PATH (run through tools/with_env.sh)"
-        argv = [path, "--ros-args", *ros_args]
-        if params_file:
-            argv += ["--params-file", str(params_file)]
-        for key, value in (params or {}).items():
-            argv += ["-p", f"{key}:={_ros_value(value)}"]
+    def start(self, executable: str, params: dict | None = None, params_file=None,
+              name: str | None = None) -> NodeProcess:
+        argv = NodeSpec(executable, params or {}, [params_file] if params_file else []).argv()
         log = self.tmp_path / f"{name or executable}-{len(self.processes)}.log"
         process = NodeProcess(argv, self.env, log)
         self.processes.append(process)
@@ -154,16 +149,6 @@ class RosTest:
         self.node.destroy_node()
         rclpy.try_shutdown(context=self.context)
         self._spinner.join(timeout=2.0)
-
-
-def _ros_value(value) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, (list, tuple)):
-        return "[" + ",".join(_ros_value(v) for v in value) + "]"
-    if isinstance(value, str):
-        return value if value else "''"
-    return repr(value)
 
 
 def clean_shared_memory(env) -> None:
