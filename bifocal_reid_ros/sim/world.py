@@ -7,8 +7,11 @@ extrinsics ``X_rectilinear = R @ X_fisheye + t``.
 
 A person is a vertical cylinder of radius PERSON_RADIUS_M (0.5 m wide) and the person's
 height, standing on the ground. Its texture is wrapped over the half facing the rig, so
-the rig sees a curved surface (disparity varies across the body); the solid cylinder with
-a top cap keeps the silhouette consistent from both cameras and from above.
+the rig sees a curved surface (disparity varies across the body): a surface point at angle
+a from the facing direction and height z takes texture column (1 + sin a) / 2 (so the image
+looks undistorted from the rig) and row 1 - z / height; the far half repeats it mirrored.
+The solid cylinder with a top cap keeps the silhouette consistent from both cameras and
+from above (the cap takes the texture's top row).
 """
 from __future__ import annotations
 
