@@ -204,7 +204,7 @@ class RigRenderer:
         self.sensor = sensor
         base = ground_texture()
         pyramid = [base]
-        while pyramid[-1].shape[0] > 4:  # exact 2x2 means keep the tile periodic
+        while pyramid[-1].shape[0] > 4:  # exact 2x2 averaging keeps the tile periodic
             pyramid.append(cv2.resize(pyramid[-1], None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA))
         poses = camera_poses(rig)
         self.views = {name: _View(rig.camera(name), poses[name], pyramid) for name in VIEWS}
