@@ -1,0 +1,265 @@
+"""GOG: Gaussian of Gaussian descriptor (Matsukawa et al., CVPR 2016, "Hierarchical
+Gaussian Descriptor for Person Re-Identification").
+
+Per colour space (section 4):
+
+* pixel features f = [y, M_0, M_90, M_180, M_270, colour channels]: y is the row scaled
+  to [0, 1]; M_b is the grey-level gradient magnitude soft-assigned to 4 orientation bins
+  centred at 0, 90, 180, 270 degrees (linear in the angle); colour channels scaled to
+  [0, 1] (RGB / 255; Lab as L / 100, (a + 128) / 255, (b + 128) / 255; HSV as H / 360,
+  S, V; nRnG = (R, G) / (R + G + B), 1/3 for black). d = 8, or 7 for nRnG;
+* patch Gaussians over k x k patches (k = 5) at stride 2: mean mu and covariance S
+  (maximum-likelihood), S regularised by eps I with eps = eps0 * max(tr S, 0.01)
+  (eps0 = 0.001), embedded as the SPD matrix
+      P = |S|^(-1/(d+1)) [[S + mu mu^T, mu], [mu^T, 1]]      (eq. 3; det P = 1),
+  mapped to the tangent space by the matrix logarithm (log-Euclidean, eq. 4) and
+  half-vectorised with off-diagonal entries weighted by sqrt(2): (d+1)(d+2)/2 values;
+* region Gaussians: the image is cut into G = 7 horizontal strips of height 2H/(G+1)
+  overlapping by half (section 4.2); the patch vectors of the patches lying inside a strip
+  are summarised by a Gaussian weighted by exp(-(x - x_c)^2 / (2 sigma^2)) of the patch
+  centre column x, with x_c the image centre and sigma = W/4, then embedded, regularised
+  and flattened as above: (p+1)(p+2)/2 values for a p-d patch vector.
+
+Region vectors are concatenated (strips top to bottom); colour spaces are concatenated in
+the configured order (the paper's fusion uses RGB, Lab, HSV, nRnG). The output is the raw
+concatenation: the paper's per-colour-space mean removal and L2 normalisation need
+training-set statistics and belong to the metric-learning step.
+
+The matrix logarithms use one batched ``np.linalg.eigh`` per level and colour space;
+the log of the normalised embedding is V (log l - mean(log l)) V^T, because
+det [[S + mu mu^T, mu], [mu^T, 1]] = det S.
+"""
+
+import cv2
+import numpy as np
+import scipy.linalg
+
+from bifocal_reid_ros.reid.features import (
+    GALLERY_SIZE,
+    check_batch,
+    check_size,
+    setting_float,
+    setting_int,
+    setting_list,
+)
+
+COLOUR_SPACES = ("rgb", "lab", "hsv", "nrng")
+_COLOUR_CHANNELS = {"rgb": 3, "lab": 3, "hsv": 3, "nrng": 2}
+_SHARED_CHANNELS = 5  # y and 4 gradient orientation bins
+_TRACE_FLOOR = 0.01  # eps = eps0 * max(tr S, 0.01) (section 4.1)
+_BATCHED_EIGH_MAX = 16  # matrix size up to which one batched numpy eigh is fastest
+_CHUNK = 4  # images per pass: keeps the (d+1)(d+2)/2 product planes cache-sized (fastest measured)
+
+
+def colour_channels(images: np.ndarray, space: str) -> np.ndarray:
+    """(N, H, W, 3) uint8 RGB -> (N, H, W, c) float64 colour channels scaled to [0, 1]."""
+    count, height, width, _ = images.shape
+    rgb = images.astype(np.float32) / 255.0
+    if space == "rgb":
+        return rgb.astype(np.float64)
+    if space == "nrng":
+        total = rgb.sum(axis=3, keepdims=True, dtype=np.float64)
+        safe = np.where(total > 0, total, 1.0)
+        return np.where(total > 0, rgb[..., :2] / safe, 1.0 / 3.0)
+    code, scale, offset = {
+        "lab": (cv2.COLOR_RGB2Lab, [100.0, 255.0, 255.0], [0.0, 128.0, 128.0]),
+        "hsv": (cv2.COLOR_RGB2HSV, [360.0, 1.0, 1.0], [0.0, 0.0, 0.0]),
+    }[space]
+    converted = cv2.cvtColor(rgb.reshape(count * height, width, 3), code)
+    converted = converted.reshape(count, height, width, 3).astype(np.float64)
+    return (converted + offset) / scale
+
+
+def shared_channels(images: np.ndarray) -> np.ndarray:
+    """(N, H, W, 3) uint8 RGB -> (N, H, W, 5) float64: y and 4 soft gradient orientation bins."""
+    count, height, width, _ = images.shape
+    grey = cv2.cvtColor(images.reshape(count * height, width, 3), cv2.COLOR_RGB2GRAY)
+    grey = grey.reshape(count, height, width).astype(np.float64) / 255.0
+    padded = np.pad(grey, ((0, 0), (1, 1), (1, 1)), mode="edge")
+    # Central differences (as MATLAB's gradient) with replicated borders.
+    gx = (padded[:, 1:-1, 2:] - padded[:, 1:-1, :-2]) / 2.0
+    gy = (padded[:, 2:, 1:-1] - padded[:, :-2, 1:-1]) / 2.0
+    magnitude = np.hypot(gx, gy)
+    # Orientation in units of the 90-degree bin spacing; linear vote to the two nearest
+    # bin centres (0, 90, 180, 270 degrees), wrapping 270 -> 0.
+    position = np.mod(np.arctan2(gy, gx) / (np.pi / 2), 4.0)
+    lower = np.minimum(np.floor(position), 3.0)
+    upper_share = position - lower
+    votes = np.stack(
+        [
+            magnitude * ((lower == b) * (1.0 - upper_share) + (lower == (b - 1) % 4) * upper_share)
+            for b in range(4)
+        ],
+        axis=3,
+    )
+    rows = np.broadcast_to(
+        (np.arange(height, dtype=np.float64) / max(height - 1, 1))[None, :, None, None],
+        (count, height, width, 1),
+    )
+    return np.concatenate([rows, votes], axis=3)
+
+
+def _eigh(matrices: np.ndarray):
+    """Eigen-decomposition of a stack of symmetric matrices (..., n, n)."""
+    n = matrices.shape[-1]
+    if n <= _BATCHED_EIGH_MAX:  # patch level: many tiny matrices, one batched LAPACK call
+        return np.linalg.eigh(matrices)
+    # Region level: a few hundred 37x37-46x46 matrices. numpy's batched call runs them
+    # through multithreaded OpenBLAS, whose spinning threads cost 5-10x on a loaded
+    # 2-core machine; scipy's per-matrix LAPACK call does not.
+    pairs = [scipy.linalg.eigh(m, driver="evd", check_finite=False) for m in matrices.reshape(-1, n, n)]
+    values = np.stack([v for v, _ in pairs]).reshape(matrices.shape[:-1])
+    vectors = np.stack([v for _, v in pairs]).reshape(matrices.shape)
+    return values, vectors
+
+
+def gaussian_log_vectors(moments: np.ndarray, epsilon0: float) -> np.ndarray:
+    """Flatten Gaussians to (..., (d+1)(d+2)/2) log-Euclidean vectors.
+
+    ``moments`` (..., d+1, d+1) is the second moment E[x x^T] of the augmented vector
+    x = [f, 1], i.e. [[S + mu mu^T, mu], [mu^T, 1]]. S is regularised by eps I
+    (eps = epsilon0 * max(tr S, 0.01)), the det-normalised embedding is mapped by the
+    matrix log and half-vectorised (off-diagonal entries * sqrt 2).
+    """
+    d = moments.shape[-1] - 1
+    diagonal = np.diagonal(moments, axis1=-2, axis2=-1)
+    mean = moments[..., d, :d]
+    trace = diagonal[..., :d].sum(axis=-1) - np.einsum("...i,...i->...", mean, mean)
+    eps = epsilon0 * np.maximum(trace, _TRACE_FLOOR)
+    regularised = moments + eps[..., None, None] * np.diag(np.r_[np.ones(d), 0.0])
+    values, vectors = _eigh(regularised)
+    logs = np.log(values)
+    logs -= logs.mean(axis=-1, keepdims=True)  # det normalisation |S|^(-1/(d+1))
+    log_matrix = (vectors * logs[..., None, :]) @ np.swapaxes(vectors, -1, -2)
+    rows, cols = np.triu_indices(d + 1)
+    weights = np.where(rows == cols, 1.0, np.sqrt(2.0))
+    return log_matrix[..., rows, cols] * weights
+
+
+def _strided_box_mean(values: np.ndarray, size: int, step: int, rows: int, cols: int) -> np.ndarray:
+    """Mean over size x size windows at stride step of (..., H, W) planes: (..., rows, cols)."""
+    span_r, span_c = step * (rows - 1) + 1, step * (cols - 1) + 1
+    row_sums = sum(values[..., t:t + span_r:step, :] for t in range(size))
+    return sum(row_sums[..., t:t + span_c:step] for t in range(size)) / (size * size)
+
+
+class GogExtractor:
+    """GOG descriptor; 27 622-d for 128x48 crops with the defaults (fusion of 4 spaces)."""
+
+    name = "gog"
+    DEFAULTS = {
+        "input_size": list(GALLERY_SIZE),
+        "colour_spaces": list(COLOUR_SPACES),
+        "patch_size": 5,
+        "patch_step": 2,
+        "num_regions": 7,
+        "epsilon0": 0.001,
+        "weight_sigma_ratio": 0.25,  # column weight sigma = W / 4
+    }
+
+    def __init__(self, **settings):
+        s = {**self.DEFAULTS, **settings}
+        self.input_size = check_size(s["input_size"], "input_size")
+        spaces = setting_list(s["colour_spaces"], None, "colour_spaces")
+        bad = [c for c in spaces if c not in COLOUR_SPACES]
+        if bad or len(set(spaces)) != len(spaces):
+            raise ValueError(
+                f"colour_spaces must be distinct entries of {list(COLOUR_SPACES)}, got {spaces!r}"
+            )
+        self.colour_spaces = [str(c) for c in spaces]
+        self.patch_size = setting_int(s["patch_size"], "patch_size")
+        self.patch_step = setting_int(s["patch_step"], "patch_step")
+        self.num_regions = setting_int(s["num_regions"], "num_regions")
+        self.epsilon0 = setting_float(s["epsilon0"], "epsilon0")
+        self.weight_sigma_ratio = setting_float(s["weight_sigma_ratio"], "weight_sigma_ratio")
+        self.settings = {
+            "input_size": list(self.input_size),
+            "colour_spaces": self.colour_spaces,
+            "patch_size": self.patch_size,
+            "patch_step": self.patch_step,
+            "num_regions": self.num_regions,
+            "epsilon0": self.epsilon0,
+            "weight_sigma_ratio": self.weight_sigma_ratio,
+        }
+        height, width = self.input_size
+        if self.patch_size > min(height, width):
+            raise ValueError(f"patch_size {self.patch_size} exceeds input_size {self.input_size}")
+        self._rows = (height - self.patch_size) // self.patch_step + 1
+        self._cols = (width - self.patch_size) // self.patch_step + 1
+        self._strips = self._strip_patch_rows()
+        centres = np.arange(self._cols) * self.patch_step + (self.patch_size - 1) / 2.0
+        sigma = self.weight_sigma_ratio * width
+        self._column_weights = np.exp(-((centres - (width - 1) / 2.0) ** 2) / (2 * sigma**2))
+        self.dim = sum(self.space_dim(c) for c in self.colour_spaces)
+
+    def space_dim(self, space: str) -> int:
+        """Output dimension contributed by one colour space: G * (p+1)(p+2)/2."""
+        d = _SHARED_CHANNELS + _COLOUR_CHANNELS[space]
+        patch = (d + 1) * (d + 2) // 2
+        return self.num_regions * (patch + 1) * (patch + 2) // 2
+
+    def _strip_patch_rows(self) -> list:
+        """Per strip, the slice of patch-grid rows whose patches lie inside it."""
+        height = self.input_size[0]
+        unit = height / (self.num_regions + 1)
+        tops = np.arange(self._rows) * self.patch_step
+        strips = []
+        for g in range(self.num_regions):
+            start, end = round(g * unit), round((g + 2) * unit)
+            inside = np.flatnonzero((tops >= start) & (tops + self.patch_size <= end))
+            if inside.size == 0:
+                raise ValueError(
+                    f"input_size {self.input_size} too small for {self.num_regions} regions "
+                    f"of {self.patch_size}x{self.patch_size} patches"
+                )
+            strips.append(slice(inside[0], inside[-1] + 1))
+        return strips
+
+    def __call__(self, images: np.ndarray) -> np.ndarray:
+        check_batch(images, self.input_size)
+        chunks = [
+            self._describe(images[start:start + _CHUNK])
+            for start in range(0, images.shape[0], _CHUNK)
+        ]
+        return np.concatenate(chunks, axis=0).astype(np.float32)
+
+    def _describe(self, images: np.ndarray) -> np.ndarray:
+        shared = shared_channels(images)
+        return np.concatenate(
+            [
+                self._regions(self._patches(np.concatenate([shared, colour_channels(images, c)], axis=3)))
+                for c in self.colour_spaces
+            ],
+            axis=1,
+        )
+
+    def _patches(self, features: np.ndarray) -> np.ndarray:
+        """(N, H, W, d) pixel features -> (N, rows, cols, p) patch vectors."""
+        count, _, _, d = features.shape
+        # Planes first: products and box sums then run on contiguous (N, H, W) planes.
+        augmented = np.concatenate([np.moveaxis(features, 3, 0), np.ones((1,) + features.shape[:3])])
+        upper_r, upper_c = np.triu_indices(d + 1)
+        products = np.empty((upper_r.size,) + augmented.shape[1:])
+        for i, start in enumerate(np.flatnonzero(upper_c == upper_r)):  # row i of the triangle
+            np.multiply(augmented[i], augmented[i:], out=products[start:start + d + 1 - i])
+        sums = _strided_box_mean(products, self.patch_size, self.patch_step, self._rows, self._cols)
+        # Expand the upper triangle to the symmetric (d+1)x(d+1) second moment.
+        full = np.empty((d + 1, d + 1), dtype=np.intp)
+        full[upper_r, upper_c] = full[upper_c, upper_r] = np.arange(upper_r.size)
+        moments = np.moveaxis(sums[full.ravel()], 0, -1)
+        moments = moments.reshape(count, self._rows, self._cols, d + 1, d + 1)
+        return gaussian_log_vectors(moments, self.epsilon0)
+
+    def _regions(self, patches: np.ndarray) -> np.ndarray:
+        """(N, rows, cols, p) patch vectors -> (N, G * (p+1)(p+2)/2) region vectors."""
+        count = patches.shape[0]
+        augmented = np.concatenate([patches, np.ones(patches.shape[:3] + (1,))], axis=3)
+        moments = np.empty((count, len(self._strips)) + (augmented.shape[3],) * 2)
+        for g, rows in enumerate(self._strips):  # G = 7 strips of hundreds of patches each
+            strip = augmented[:, rows]
+            w = np.broadcast_to(self._column_weights, strip.shape[1:3]).reshape(-1, 1)
+            weighted = strip.reshape(count, -1, strip.shape[3]) * np.sqrt(w / w.sum())
+            # cv2.mulTransposed: several times faster than numpy matmul/einsum here.
+            for n in range(count):
+                moments[n, g] = cv2.mulTransposed(weighted[n], True)
+        return gaussian_log_vectors(moments, self.epsilon0).reshape(count, -1)
