@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
-from bifocal_reid_ros.rig.rig import Mounting, default_rig
+from bifocal_reid_ros.rig.rig import Mounting, default_rig, save_rig
 from bifocal_reid_ros.sim.render import NO_PERSON, render_pair, scaled_rig
 from bifocal_reid_ros.sim.scenario import ScenarioError, iter_frames, load_scenario, with_dataset
 from bifocal_reid_ros.sim.textures import (Appearance, dataset_appearance, gallery_images, orientation_for,
@@ -281,6 +281,18 @@ def test_state_at_hand_computed(tmp_path):
     path.write_text(SCENARIO.replace("back_and_forth", "once"))
     walker = load_scenario(path).state_at(100.0).people[0]
     assert (walker.x, walker.y) == pytest.approx((3.0, 4.0))
+
+
+def test_scenario_rig_file_relative_to_scenario(tmp_path):
+    rig = dataclasses.replace(default_rig(), translation=np.array([0.3, 0.0, 0.0]), mounting=Mounting(2.0, 5.0))
+    save_rig(rig, tmp_path / "my_rig.yaml")
+    path = tmp_path / "s.yaml"
+    path.write_text(SCENARIO.replace("{file: default, height_m: 1.5, pitch_deg: 10.0}", "{file: my_rig.yaml}"))
+    loaded = load_scenario(path).rig
+    assert np.allclose(loaded.translation, [0.3, 0.0, 0.0]) and loaded.mounting == Mounting(2.0, 5.0)
+    path.write_text(SCENARIO.replace("file: default", "file: missing.yaml"))
+    with pytest.raises(ScenarioError, match=r"rig\.file:.*missing\.yaml"):
+        load_scenario(path)
 
 
 def test_shipped_scenarios_and_frames():
