@@ -439,4 +439,4 @@ def test_bench_reports_every_size_and_dim():
     result = bench_match(n=300, dims=(4, 8), repeats=2, samples_per_person=7)
     assert set(result) == {"dim4_n300", "dim8_n300"}
     assert result["dim8_n300"]["persons"] == 43
-    assert all(r["match_ms"] > 0 and r["distance_ms"] > 0 for r in result.values())
+    assert all(r["match_ms"] >= r["match_ms_min"] > 0 and r["distance_ms"] > 0 for r in result.values())

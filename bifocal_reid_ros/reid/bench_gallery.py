@@ -2,7 +2,9 @@
 
 ``python -m bifocal_reid_ros.reid.bench_gallery [n]`` prints, per dimension and gallery size,
 the median time of a whole ``Gallery.match`` call with a warm cache, the part of it spent in
-the distance function alone, and the one-off cost of filling the cache.
+the distance function alone, and the one-off cost of filling the cache. One probe is a
+matrix-vector product, which gains nothing from BLAS threads and loses much when they compete
+for busy cores: ``OPENBLAS_NUM_THREADS=1`` gives steadier numbers on a shared machine.
 """
 from __future__ import annotations
 
@@ -21,21 +23,22 @@ from .xqda import squared_euclidean
 _TOP_K = 10
 
 
-def _median_ms(fn, repeats: int) -> float:
+def _times_ms(fn, repeats: int) -> list[float]:
     times = []
     for _ in range(repeats):
         start = time.perf_counter()
         fn()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times) * 1e3
+        times.append((time.perf_counter() - start) * 1e3)
+    return times
 
 
 def bench_match(n: int = 100_000, dims=(64, 128), repeats: int = 7, samples_per_person: int = 10,
                 distance_fn=squared_euclidean, seed: int = 0) -> dict:
     """Median ms per single-probe match for 10 000 (or fewer) and ``n`` samples per dim.
 
-    Returns ``{"dim128_n10000": {"samples", "persons", "match_ms", "distance_ms",
-    "cache_build_ms"}, ...}``; ``match_ms`` includes ``distance_ms``.
+    Returns ``{"dim128_n10000": {"samples", "persons", "match_ms", "match_ms_min",
+    "distance_ms", "cache_build_ms"}, ...}``; ``match_ms`` includes ``distance_ms``; the
+    minimum beside the median shows how much a busy machine disturbed the run.
     """
     if n < 1 or repeats < 1 or samples_per_person < 1:
         raise ValueError(f"n, repeats and samples_per_person must be >= 1, got {n}, {repeats}, "
@@ -53,11 +56,13 @@ def bench_match(n: int = 100_000, dims=(64, 128), repeats: int = 7, samples_per_
                 start = time.perf_counter()
                 gallery.match(probe, distance_fn, _TOP_K)
                 cache_build_ms = (time.perf_counter() - start) * 1e3
-                match_ms = _median_ms(lambda: gallery.match(probe, distance_fn, _TOP_K), repeats)
-                distance_ms = _median_ms(lambda: distance_fn(probe[None], stored), repeats)
+                match_ms = _times_ms(lambda: gallery.match(probe, distance_fn, _TOP_K), repeats)
+                distance_ms = _times_ms(lambda: distance_fn(probe[None], stored), repeats)
             results[f"dim{dim}_n{size}"] = {
                 "samples": size, "persons": -(-size // samples_per_person),
-                "match_ms": round(match_ms, 3), "distance_ms": round(distance_ms, 3),
+                "match_ms": round(statistics.median(match_ms), 3),
+                "match_ms_min": round(min(match_ms), 3),
+                "distance_ms": round(statistics.median(distance_ms), 3),
                 "cache_build_ms": round(cache_build_ms, 1)}
     return results
 
