@@ -2,17 +2,23 @@
 
 Publishes ``fisheye/image_raw``, ``fisheye/camera_info``, ``rectilinear/image_raw``,
 ``rectilinear/camera_info``; both images of a pair carry one identical stamp. CameraInfo
-comes from the ``rig.*`` parameters (config/rig.yaml).
+comes from the ``rig.*`` parameters (config/rig.yaml). With ``sim.scenario`` set, the rig
+simulator renders the pairs and the ground truth is published too:
+``{fisheye,rectilinear}/groundtruth/detections`` (true boxes, track id = person label) and
+``groundtruth/identities`` (true person ids, heights, foot points in the rectilinear frame).
 """
 import cv2
 from rclpy.node import Node
 from sensor_msgs.msg import CameraInfo, Image
 from std_msgs.msg import Header
 
-from bifocal_reid_ros.capture.sources import (SOURCE_TYPES, EndOfStream, FrameReadError,
-                                              SourceError, open_source)
+from bifocal_reid_msgs.msg import IdentityArray, PersonDetectionArray
+
+from bifocal_reid_ros.capture.pair_source import CameraPair, SimulatedPair
+from bifocal_reid_ros.capture.sources import SOURCE_TYPES, EndOfStream, FrameReadError, SourceError
 from bifocal_reid_ros.rig.rig import CAMERAS
 from bifocal_reid_ros.ros_io.camera_info import camera_info_from_model
+from bifocal_reid_ros.ros_io.detections import detection_array, ground_truth_identities
 from bifocal_reid_ros.ros_io.image import array_to_image
 from bifocal_reid_ros.ros_io.parameters import Param, ParameterSchema
 from bifocal_reid_ros.ros_io.qos import PUBLISHER
@@ -33,6 +39,10 @@ def _source_params(cam: str) -> list[Param]:
 
 PARAMS = [
     *_source_params("fisheye"), *_source_params("rectilinear"),
+    Param("sim.scenario", "", "scenario YAML to render with the rig simulator instead of cameras "
+          "(config/scenarios/); empty = use the camera sources", read_only=True),
+    Param("sim.dataset", "", "re-id data set (PKU layout) whose camera-02 images dress the simulated "
+          "people; empty = the scenario's setting", read_only=True),
     Param("rate_hz", 10.0, "pair rate [Hz]", min=0.1, max=120.0),
     Param("loop", True, "restart video files and image folders at their end", read_only=True),
     Param("encoding", "rgb8", "published image encoding", choices=tuple(ENCODINGS)),
@@ -47,32 +57,39 @@ class CameraNode(Node):
         super().__init__("camera_node")
         self.schema = ParameterSchema(PARAMS, cross_check=rig_error, overrides_check=incomplete_rig)
         values = self.schema.declare(self)
-        self.sources = {}
-        for cam in CAMERAS:
-            try:
-                self.sources[cam] = open_source(values[f"{cam}.source"], values[f"{cam}.source_type"],
-                                                values["loop"])
-            except SourceError as err:
-                raise StartupError(f"{cam}.source: {err}") from None
+        try:
+            if values["sim.scenario"]:
+                self.pair_source = SimulatedPair(values["sim.scenario"], values["sim.dataset"], values["loop"])
+            else:
+                self.pair_source = CameraPair({cam: values[f"{cam}.source"] for cam in CAMERAS},
+                                              {cam: values[f"{cam}.source_type"] for cam in CAMERAS},
+                                              values["loop"])
+        except SourceError as err:
+            raise StartupError(str(err)) from None
         self._apply(values)
         # The first pair is read now so that a size that contradicts the calibration stops
         # the node at start-up instead of at every frame.
         self._pending = self._read_pair()
         if self._pending is None:
             raise StartupError("the first frame pair could not be read")
-        for cam, frame in self._pending.items():
+        for cam, frame in self._pending[0].items():
             camera = self.rig.camera(cam)
             if frame.shape[1::-1] != (camera.width, camera.height):
+                source = values["sim.scenario"] or values[f"{cam}.source"]
                 raise StartupError(
-                    f"{cam}.source '{values[f'{cam}.source']}' delivers {frame.shape[1]}x{frame.shape[0]} "
+                    f"{cam}.source '{source}' delivers {frame.shape[1]}x{frame.shape[0]} "
                     f"frames but rig.{cam}.width x rig.{cam}.height is {camera.width}x{camera.height}")
         self.image_pubs = {cam: self.create_publisher(Image, f"{cam}/image_raw", PUBLISHER) for cam in CAMERAS}
         self.info_pubs = {cam: self.create_publisher(CameraInfo, f"{cam}/camera_info", PUBLISHER)
                           for cam in CAMERAS}
+        self.truth_pubs = {cam: self.create_publisher(PersonDetectionArray, f"{cam}/groundtruth/detections",
+                                                      PUBLISHER) for cam in CAMERAS}
+        self.identity_truth_pub = self.create_publisher(IdentityArray, "groundtruth/identities", PUBLISHER)
         self.add_post_set_parameters_callback(lambda _: self._apply(self.schema.values))
         self.get_logger().info(
-            f"publishing pairs at {values['rate_hz']} Hz from {values['fisheye.source']} | "
-            f"{values['rectilinear.source']}")
+            f"publishing pairs at {values['rate_hz']} Hz from " + (
+                f"scenario {values['sim.scenario']}" if values["sim.scenario"] else
+                f"{values['fisheye.source']} | {values['rectilinear.source']}"))
 
     def _apply(self, values):
         self.values = values
@@ -84,7 +101,7 @@ class CameraNode(Node):
 
     def _read_pair(self):
         try:
-            return {cam: source.read() for cam, source in self.sources.items()}
+            return self.pair_source.read_pair()
         except FrameReadError as err:
             if self.values["on_read_error"] == "stop":
                 self.get_logger().error(f"{err}; stopping (on_read_error=stop)")
@@ -98,9 +115,10 @@ class CameraNode(Node):
         return None
 
     def _tick(self):
-        frames, self._pending = self._pending or self._read_pair(), None
-        if frames is None:
+        pair, self._pending = self._pending or self._read_pair(), None
+        if pair is None:
             return
+        frames, truth = pair
         stamp = self.get_clock().now().to_msg()
         conversion = ENCODINGS[self.values["encoding"]]
         for cam, frame in frames.items():
@@ -112,10 +130,20 @@ class CameraNode(Node):
                 continue  # converting 7 MB frames nobody reads is the main cost
             pixels = frame if conversion is None else cv2.cvtColor(frame, conversion)
             self.image_pubs[cam].publish(array_to_image(pixels, self.values["encoding"], header))
+        if truth is not None:
+            self._publish_truth(truth, stamp)
+
+    def _publish_truth(self, truth, stamp):
+        for cam in CAMERAS:
+            header = Header(stamp=stamp, frame_id=self.rig.camera(cam).frame_id)
+            self.truth_pubs[cam].publish(detection_array(
+                header, ((p.label, p.box, 1.0) for p in truth.people[cam])))
+        people = {p.label: p for cam in CAMERAS for p in truth.people[cam]}.values()
+        header = Header(stamp=stamp, frame_id=self.rig.rectilinear.frame_id)
+        self.identity_truth_pub.publish(ground_truth_identities(header, people))
 
     def destroy_node(self):
-        for source in self.sources.values():
-            source.close()
+        self.pair_source.close()
         super().destroy_node()
 
 
