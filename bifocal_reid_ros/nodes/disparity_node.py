@@ -1,0 +1,255 @@
+"""disparity_node: SGM disparity of the rectified pair, as stereo_image_proc's disparity node.
+
+Subscribes ``stereo/rectilinear/image_rect`` (left), ``stereo/fisheye/image_rect`` (right)
+and their ``stereo/*/camera_info``, paired by identical stamps; publishes
+``stereo/disparity`` (stereo_msgs/DisparityImage: 32FC1, f = fx of the left P, T = baseline
+from the right P, invalid pixels below min_disparity) and, when subscribed, ``stereo/points2``
+(PointCloud2 x y z rgb in the left rectified frame). Nothing is matched while neither output
+has a subscriber.
+
+``roi_mode``: only the image rows covering the latest ``rectilinear/detections`` (not older
+than ``roi_max_age_s`` relative to the image stamp) are matched; no detections, no output.
+The boxes are in the raw rectilinear image, so they are mapped into the rectified left image
+through the raw ``rectilinear/camera_info`` and the rectified left R and P (an identity R with
+the same K and no distortion maps them unchanged).
+"""
+import array
+from collections import Counter
+from dataclasses import dataclass, fields
+
+import cv2
+import numpy as np
+from rclpy.node import Node
+from sensor_msgs.msg import CameraInfo, Image, PointCloud2, PointField
+from stereo_msgs.msg import DisparityImage
+
+from bifocal_reid_msgs.msg import PersonDetectionArray
+from bifocal_reid_ros.rectify.boxes import rectified_boxes
+from bifocal_reid_ros.ros_io.camera_info import CameraInfoError, model_from_camera_info
+from bifocal_reid_ros.ros_io.image import ImageConversionError, array_to_image, image_to_array
+from bifocal_reid_ros.ros_io.parameters import Param, ParameterSchema
+from bifocal_reid_ros.ros_io.qos import PUBLISHER, SENSOR_SUBSCRIBER
+from bifocal_reid_ros.ros_io.spin import main_for
+from bifocal_reid_ros.ros_io.sync import ExactTimeSync, stamp_key
+from bifocal_reid_ros.stereo.points import XYZRGB_DTYPE, baseline_from_projection, disparity_to_points, \
+    points_to_xyzrgb
+from bifocal_reid_ros.stereo.sgm import PARAMETER_RANGES, SgmMatcher, SgmParameters, bands_for_boxes, \
+    validation_error
+
+SIDES = ("left", "right")
+TOPICS = {"left": "stereo/rectilinear", "right": "stereo/fisheye"}
+# OpenCV's fixed-point disparities have 4 fractional bits; without subpixel they are rounded.
+SUBPIXEL_STEP = 1.0 / 16.0
+_TO_GREY = {"rgb8": cv2.COLOR_RGB2GRAY, "bgr8": cv2.COLOR_BGR2GRAY, "8UC3": cv2.COLOR_RGB2GRAY,
+            "rgba8": cv2.COLOR_RGBA2GRAY, "bgra8": cv2.COLOR_BGRA2GRAY}
+_TO_RGB = {"bgr8": cv2.COLOR_BGR2RGB, "rgba8": cv2.COLOR_RGBA2RGB, "bgra8": cv2.COLOR_BGRA2RGB}
+_GREY = ("mono8", "8UC1")
+_POINT_FIELDS = [PointField(name=name, offset=XYZRGB_DTYPE.fields[name][1], datatype=PointField.FLOAT32, count=1)
+                 for name in XYZRGB_DTYPE.names]
+
+
+def _core_param(name: str, default) -> Param:
+    rng = PARAMETER_RANGES[name]
+    return Param(name, default, rng.description, rng.minimum, rng.maximum, rng.step or None)
+
+
+PARAMS = [
+    *(_core_param(f.name, f.default) for f in fields(SgmParameters)),
+    Param("roi_mode", False, "Match only the image rows covering the latest rectilinear/detections",
+          read_only=True),
+    Param("roi_max_age_s", 0.5, "Detections older (or newer) than this relative to the image stamp are ignored [s]",
+          min=0.0, max=3600.0),
+    Param("points_organized", False, "stereo/points2 keeps the image grid with NaN points (otherwise only "
+          "valid points, is_dense)"),
+]
+
+
+def sgm_parameters(values) -> SgmParameters:
+    return SgmParameters(**{f.name: values[f.name] for f in fields(SgmParameters)})
+
+
+def sgm_error(values) -> str | None:
+    """Cross-parameter check for the schema: the core's reason, or None."""
+    return validation_error(sgm_parameters(values))
+
+
+@dataclass(frozen=True)
+class StereoGeometry:
+    """What the rectified CameraInfo pair says about the images: left P intrinsics, baseline."""
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    cx_right: float
+    baseline_m: float
+
+
+def stereo_geometry(left: CameraInfo, right: CameraInfo, width: int, height: int) -> StereoGeometry:
+    """Geometry of a rectified pair of ``width`` x ``height``; ValueError names the bad field."""
+    for side, info in zip(SIDES, (left, right)):
+        if (info.width, info.height) != (width, height):
+            raise ValueError(f"{side} camera_info size {info.width}x{info.height} differs from the image "
+                             f"{width}x{height}")
+        if not np.isfinite(info.p).all():
+            raise ValueError(f"{side} camera_info P {list(info.p)} is not finite")
+    p_left = np.asarray(left.p).reshape(3, 4)
+    if p_left[0, 0] <= 0 or p_left[1, 1] <= 0:
+        raise ValueError(f"left camera_info P: fx {p_left[0, 0]} and fy {p_left[1, 1]} must be > 0")
+    try:
+        baseline = baseline_from_projection(right.p)
+    except ValueError as err:
+        raise ValueError(f"right camera_info {err}") from None
+    return StereoGeometry(p_left[0, 0], p_left[1, 1], p_left[0, 2], p_left[1, 2], right.p[2], baseline)
+
+
+def grey_from_image(msg: Image) -> np.ndarray:
+    """Grey uint8 pixels of an 8-bit mono or colour Image (a view for mono)."""
+    pixels = image_to_array(msg)
+    if msg.encoding in _GREY:
+        return pixels
+    if msg.encoding not in _TO_GREY:
+        raise ImageConversionError(f"Image.encoding '{msg.encoding}' cannot be matched (8-bit mono or colour "
+                                   f"needed: {', '.join(_GREY + tuple(_TO_GREY))})")
+    return cv2.cvtColor(pixels, _TO_GREY[msg.encoding])
+
+
+def rgb_from_image(msg: Image) -> np.ndarray:
+    """RGB (or grey) uint8 pixels of an Image accepted by :func:`grey_from_image`, for point colours."""
+    pixels = image_to_array(msg)
+    return cv2.cvtColor(pixels, _TO_RGB[msg.encoding]) if msg.encoding in _TO_RGB else pixels
+
+
+def disparity_image(disparity: np.ndarray, matcher: SgmMatcher, geometry: StereoGeometry, header) -> DisparityImage:
+    """DisparityImage with stereo_image_proc's fields for a matcher result."""
+    p = matcher.params
+    msg = DisparityImage(header=header, f=float(geometry.fx), t=float(geometry.baseline_m),
+                         min_disparity=float(p.min_disparity),
+                         max_disparity=float(p.min_disparity + p.disparity_range - 1),
+                         delta_d=SUBPIXEL_STEP if p.subpixel else 1.0)
+    msg.image = array_to_image(disparity, "32FC1", header)
+    h, w = disparity.shape
+    x, y, width, height = matcher.valid_window(w, h)
+    msg.valid_window.x_offset, msg.valid_window.y_offset = x, y
+    msg.valid_window.width, msg.valid_window.height = width, height
+    return msg
+
+
+def match_pair(matcher: SgmMatcher, left: Image, right: Image, bands=None) -> np.ndarray:
+    """Disparity of two rectified Image messages (all rows, or only the row ``bands``)."""
+    left_grey, right_grey = grey_from_image(left), grey_from_image(right)
+    if left_grey.shape != right_grey.shape:
+        raise ValueError(f"right image {right.width}x{right.height} differs from left {left.width}x{left.height}")
+    if bands is None:
+        return matcher.compute(left_grey, right_grey)
+    return matcher.compute_bands(left_grey, right_grey, bands)
+
+
+def point_cloud(disparity: np.ndarray, colours: np.ndarray, geometry: StereoGeometry, min_disparity: float,
+                organized: bool, header) -> PointCloud2:
+    """PointCloud2 (x y z rgb float32) of the disparity in the left rectified frame."""
+    g = geometry
+    points = disparity_to_points(disparity, g.fx, g.fy, g.cx, g.cy, g.baseline_m, min_disparity, g.cx_right)
+    cloud = points_to_xyzrgb(points, colours, organized)
+    height, width = cloud.shape if organized else (1, cloud.shape[0])
+    data = array.array("B")
+    data.frombytes(cloud.tobytes())
+    return PointCloud2(header=header, height=height, width=width, fields=_POINT_FIELDS, is_bigendian=False,
+                       point_step=XYZRGB_DTYPE.itemsize, row_step=XYZRGB_DTYPE.itemsize * width, data=data,
+                       is_dense=not organized)
+
+
+def _seconds(stamp) -> float:
+    return stamp.sec + 1e-9 * stamp.nanosec
+
+
+class DisparityNode(Node):
+    def __init__(self):
+        super().__init__("disparity_node")
+        self.schema = ParameterSchema(PARAMS, cross_check=sgm_error)
+        values = self.schema.declare(self)
+        self.matcher = SgmMatcher(sgm_parameters(values))
+        self.rejected = Counter()
+        self.info_seen = {side: False for side in SIDES}
+        self.sync = ExactTimeSync(("left", "right", "left_info", "right_info"))
+        self.disparity_pub = self.create_publisher(DisparityImage, "stereo/disparity", PUBLISHER)
+        self.points_pub = self.create_publisher(PointCloud2, "stereo/points2", PUBLISHER)
+        for side in SIDES:
+            self.create_subscription(Image, f"{TOPICS[side]}/image_rect", lambda m, s=side: self._on_image(s, m),
+                                     SENSOR_SUBSCRIBER)
+            self.create_subscription(CameraInfo, f"{TOPICS[side]}/camera_info", lambda m, s=side: self._on_info(s, m),
+                                     SENSOR_SUBSCRIBER)
+        self.detections = None
+        self.raw_camera = None
+        if values["roi_mode"]:
+            self.create_subscription(PersonDetectionArray, "rectilinear/detections", self._on_detections,
+                                     SENSOR_SUBSCRIBER)
+            self.create_subscription(CameraInfo, "rectilinear/camera_info", self._on_raw_info, SENSOR_SUBSCRIBER)
+        self.add_post_set_parameters_callback(self._rebuild)
+
+    def _rebuild(self, _):
+        params = sgm_parameters(self.schema.values)
+        if params != self.matcher.params:
+            self.matcher = SgmMatcher(params)
+
+    def _reject(self, what: str, reason: str):
+        self.rejected[what] += 1
+        self.get_logger().warning(f"{what} rejected: {reason}", throttle_duration_sec=2.0)
+
+    def _on_info(self, side: str, msg: CameraInfo):
+        self.info_seen[side] = True
+        self._add(f"{side}_info", msg)
+
+    def _on_raw_info(self, msg: CameraInfo):
+        try:
+            self.raw_camera = model_from_camera_info(msg)
+        except CameraInfoError as err:
+            self.raw_camera = None
+            self._reject("rectilinear/camera_info", str(err))
+
+    def _on_detections(self, msg: PersonDetectionArray):
+        self.detections = msg
+
+    def _on_image(self, side: str, msg: Image):
+        if not self.info_seen[side]:
+            return self._reject(f"{TOPICS[side]}/image_rect", f"no {TOPICS[side]}/camera_info received yet")
+        self._add(side, msg)
+
+    def _add(self, key: str, msg):
+        pair = self.sync.add(key, stamp_key(msg.header), msg)
+        if pair is None:
+            return
+        want_points = self.points_pub.get_subscription_count() > 0
+        if not want_points and not self.disparity_pub.get_subscription_count():
+            return
+        left, right = pair["left"], pair["right"]
+        try:
+            geometry = stereo_geometry(pair["left_info"], pair["right_info"], left.width, left.height)
+            bands = self._bands(left, pair["left_info"]) if self.schema.values["roi_mode"] else None
+            if bands == []:
+                return
+            disparity = match_pair(self.matcher, left, right, bands)
+            colours = rgb_from_image(left) if want_points else None
+        except ValueError as err:  # ImageConversionError included
+            return self._reject("stereo pair", str(err))
+        self.disparity_pub.publish(disparity_image(disparity, self.matcher, geometry, left.header))
+        if want_points:
+            self.points_pub.publish(point_cloud(disparity, colours, geometry, self.matcher.params.min_disparity,
+                                                self.schema.values["points_organized"], left.header))
+
+    def _bands(self, left: Image, left_info: CameraInfo):
+        """Row bands of the rectified left image covering the current detections ([] = none)."""
+        det = self.detections
+        if det is None or not det.detections:
+            return []
+        if abs(_seconds(det.header.stamp) - _seconds(left.header.stamp)) > self.schema.values["roi_max_age_s"]:
+            return []
+        if self.raw_camera is None:
+            raise ValueError("roi_mode needs rectilinear/camera_info to map the detections; none received yet")
+        rois = [d.roi for d in det.detections]
+        boxes = rectified_boxes([(r.x_offset, r.y_offset, r.x_offset + r.width, r.y_offset + r.height) for r in rois],
+                                self.raw_camera, left_info.r, left_info.p, left.width, left.height)
+        return bands_for_boxes(boxes, left.height, 0)
+
+
+main = main_for(DisparityNode, "disparity_node")

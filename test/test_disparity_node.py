@@ -1,0 +1,235 @@
+"""disparity_node end to end over DDS: a synthetic pair with a known shift gives that disparity,
+stereo_image_proc's DisparityImage fields, a plane at Z = f*B/d, ROI bands, refused parameters."""
+import time
+
+import numpy as np
+import pytest
+from rcl_interfaces.srv import SetParameters
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import CameraInfo, Image, PointCloud2
+from std_msgs.msg import Header
+from stereo_msgs.msg import DisparityImage
+
+from bifocal_reid_msgs.msg import PersonDetection, PersonDetectionArray
+from bifocal_reid_ros.ros_io.image import array_to_image, image_to_array
+from bifocal_reid_ros.ros_io.qos import PUBLISHER
+from bifocal_reid_ros.stereo.bench import synthetic_pair
+from bifocal_reid_ros.stereo.sgm import SgmMatcher, SgmParameters
+
+W, H = 320, 240
+SHIFT = 8                 # x_right = x_left - SHIFT everywhere: d = 8 px
+FOCAL, BASELINE = 300.0, 0.21
+CX, CY = (W - 1) / 2, (H - 1) / 2
+FRAME = "rectilinear_optical"
+SMALL = {"disparity_range": 32}
+
+
+def rectified_infos():
+    """Rectified left/right CameraInfo as dewarp_node publishes them (right P[0,3] = -f*B)."""
+    k = [FOCAL, 0.0, CX, 0.0, FOCAL, CY, 0.0, 0.0, 1.0]
+    p_left = [FOCAL, 0.0, CX, 0.0, 0.0, FOCAL, CY, 0.0, 0.0, 0.0, 1.0, 0.0]
+    p_right = list(p_left)
+    p_right[3] = -FOCAL * BASELINE
+    common = dict(width=W, height=H, distortion_model="plumb_bob", d=[0.0] * 5, k=k,
+                  r=[1.0, 0, 0, 0, 1.0, 0, 0, 0, 1.0])
+    return {"rectilinear": CameraInfo(p=p_left, **common), "fisheye": CameraInfo(p=p_right, **common)}
+
+
+class PairPublisher:
+    """Plays dewarp_node: rectified images and CameraInfo with one stamp per pair."""
+
+    def __init__(self, ros):
+        self.pubs = {cam: (ros.node.create_publisher(Image, f"stereo/{cam}/image_rect", PUBLISHER),
+                           ros.node.create_publisher(CameraInfo, f"stereo/{cam}/camera_info", PUBLISHER))
+                     for cam in ("rectilinear", "fisheye")}
+        self.infos = rectified_infos()
+        self.sec = 0  # stamps only increase: the node drops pairs older than its last one
+
+    def connected(self):
+        return all(p.get_subscription_count() for pair in self.pubs.values() for p in pair)
+
+    def publish(self, images, encoding="mono8", infos=True):
+        self.sec += 1
+        header = Header(frame_id=FRAME)
+        header.stamp.sec, header.stamp.nanosec = self.sec, 250
+        for cam, (image_pub, info_pub) in self.pubs.items():
+            if infos:
+                info = self.infos[cam]
+                info.header = header
+                info_pub.publish(info)
+            image_pub.publish(array_to_image(images[cam], encoding, header))
+        return header
+
+
+def pair(size=(H, W)):
+    left, right = synthetic_pair(size[1], size[0], SHIFT)
+    return {"rectilinear": left, "fisheye": right}
+
+
+def publish_until(ros, node, publisher, images, done, timeout=20, before=None, **kwargs):
+    """Publish pairs with increasing stamps until ``done()`` (discovery takes a moment)."""
+    for _ in range(10 * timeout):
+        if before:
+            before(publisher.sec + 1)
+        publisher.publish(images, **kwargs)
+        if ros.wait_for(done, 0.1, process=node):
+            return True
+    return False
+
+
+def interior(disparity):
+    """Pixels whose match lies inside both images and away from the correlation border."""
+    return disparity[4:-4, SHIFT + 4:-4]
+
+
+def test_disparity_image_fields_values_and_points(ros):
+    node = ros.start("disparity_node", params={**SMALL, "points_organized": True})
+    disparities = ros.collect(DisparityImage, "stereo/disparity")
+    clouds = ros.collect(PointCloud2, "stereo/points2")
+    publisher = PairPublisher(ros)
+    images = pair()
+    assert publish_until(ros, node, publisher, images, lambda: len(disparities) and len(clouds)), node.output()
+    msg = disparities.messages[-1]
+    assert msg.header.frame_id == FRAME and msg.header.stamp.sec >= 1 and msg.header.stamp.nanosec == 250
+    assert msg.image.header == msg.header
+    assert msg.image.encoding == "32FC1" and (msg.image.width, msg.image.height) == (W, H)
+    assert msg.f == pytest.approx(FOCAL) and msg.t == pytest.approx(BASELINE)
+    assert (msg.min_disparity, msg.max_disparity) == (0.0, 31.0)
+    assert msg.delta_d == pytest.approx(1 / 16)
+    # match_left_border (default) matches the left search border: only the 3x3 window's
+    # border of 1 px is lost (stereo_image_proc's right edge: width - 1 - border).
+    roi = msg.valid_window
+    assert (roi.x_offset, roi.y_offset, roi.width, roi.height) == (1, 1, W - 3, H - 3)
+    disparity = image_to_array(msg.image)
+    inside = interior(disparity)
+    assert np.median(inside) == SHIFT
+    assert np.mean(np.abs(inside - SHIFT) <= 0.25) > 0.99
+    assert disparity.min() >= msg.min_disparity - 1  # invalid pixels: min_disparity - 1
+
+    # Fronto-parallel plane at Z = f * B / d.
+    cloud = [c for c in clouds.messages if c.header.stamp == msg.header.stamp] or clouds.messages[-1:]
+    cloud = cloud[0]
+    assert (cloud.height, cloud.width, cloud.point_step, cloud.is_dense) == (H, W, 16, False)
+    assert [(f.name, f.offset, f.datatype) for f in cloud.fields] == [
+        ("x", 0, 7), ("y", 4, 7), ("z", 8, 7), ("rgb", 12, 7)]
+    assert cloud.header.frame_id == FRAME
+    xyz = np.frombuffer(cloud.data, np.float32).reshape(H, W, 4)[..., :3]
+    depth = FOCAL * BASELINE / SHIFT
+    z = xyz[4:-4, SHIFT + 4:-4, 2]
+    assert np.nanmedian(z) == pytest.approx(depth, rel=1e-5)
+    assert np.mean(np.abs(z - depth) < 0.05 * depth) > 0.99
+    u, v = W - 20, 30
+    assert xyz[v, u, 0] == pytest.approx((u - CX) * depth / FOCAL, rel=1e-3)
+    assert xyz[v, u, 1] == pytest.approx((v - CY) * depth / FOCAL, rel=1e-3)
+
+
+def test_roi_mode_matches_only_the_rows_of_recent_detections(ros):
+    node = ros.start("disparity_node", params={**SMALL, "roi_mode": True, "roi_max_age_s": 1.0})
+    disparities = ros.collect(DisparityImage, "stereo/disparity")
+    publisher = PairPublisher(ros)
+    detections = ros.node.create_publisher(PersonDetectionArray, "rectilinear/detections", PUBLISHER)
+    raw_info = ros.node.create_publisher(CameraInfo, "rectilinear/camera_info", PUBLISHER)
+    images = pair()
+    box = (150, 90, 60, 50)  # x, y, width, height in the raw image = the rectified one here
+
+    def publish_detections(sec, age=0):
+        # The raw camera equals the rectified left one (no distortion, same K, identity R).
+        raw_info.publish(publisher.infos["rectilinear"])
+        array = PersonDetectionArray(detections=[PersonDetection(track_id=3, score=0.9)])
+        array.header.frame_id = FRAME
+        array.header.stamp.sec, array.header.stamp.nanosec = sec - age, 250
+        roi = array.detections[0].roi
+        roi.x_offset, roi.y_offset, roi.width, roi.height = box
+        detections.publish(array)
+
+    assert ros.wait_for(lambda: publisher.connected() and detections.get_subscription_count(), 20)
+    # No detections, then only stale ones: nothing is matched.
+    publish_until(ros, node, publisher, images, lambda: False, timeout=1)
+    publish_until(ros, node, publisher, images, lambda: False, timeout=1,
+                  before=lambda sec: publish_detections(sec, age=5))
+    assert len(disparities) == 0
+    assert publish_until(ros, node, publisher, images, lambda: len(disparities),
+                         before=publish_detections), node.output()
+    disparity = image_to_array(disparities.messages[-1].image)
+    rows = np.zeros(H, bool)
+    rows[box[1]:box[1] + box[3]] = True
+    assert (disparity[~rows] == -1).all()
+    band = disparity[rows, SHIFT + 4:-4]
+    assert np.mean(np.abs(band - SHIFT) <= 0.25) > 0.99
+    full = SgmMatcher(SgmParameters(**SMALL)).compute(images["rectilinear"], images["fisheye"])
+    assert np.mean(band == full[rows, SHIFT + 4:-4]) > 0.99
+
+
+def test_parameters_are_validated_and_bad_input_is_rejected(ros):
+    node = ros.start("disparity_node", params=SMALL)
+    disparities = ros.collect(DisparityImage, "stereo/disparity")
+    publisher = PairPublisher(ros)
+    client = ros.node.create_client(SetParameters, "/disparity_node/set_parameters")
+    assert client.wait_for_service(timeout_sec=15), node.output()
+
+    def set_parameters(**values):
+        request = SetParameters.Request(parameters=[Parameter(k, value=v).to_parameter_msg()
+                                                    for k, v in values.items()])
+        future = client.call_async(request)
+        assert ros.wait_for(future.done, 10)
+        return future.result().results[0]
+
+    refused = set_parameters(disparity_range=40)
+    assert not refused.successful and "disparity_range" in refused.reason and "step: 16" in refused.reason
+    refused = set_parameters(correlation_window_size=4)
+    assert not refused.successful and "correlation_window_size" in refused.reason
+    refused = set_parameters(P2=50.0)
+    assert not refused.successful and refused.reason == "P2 50 must be greater than P1 72"
+    refused = set_parameters(stereo_algorithm=0)  # block matching with the 3 px SGBM window
+    assert not refused.successful and ">= 5 for block matching" in refused.reason
+
+    # Missing camera_info, unsupported encoding and a left/right size mismatch are logged.
+    images = pair()
+    assert publish_until(ros, node, publisher, images, infos=False,
+                         done=lambda: "no stereo/rectilinear/camera_info received yet" in node.output())
+    mono16 = {cam: img.astype(np.uint16) for cam, img in images.items()}
+    assert publish_until(ros, node, publisher, mono16, encoding="mono16",
+                         done=lambda: "'mono16' cannot be matched" in node.output()), node.output()
+    publisher.infos["fisheye"].width = W // 2
+    mixed = {"rectilinear": images["rectilinear"], "fisheye": images["fisheye"][:, :W // 2].copy()}
+    assert publish_until(ros, node, publisher, mixed,
+                         done=lambda: "right camera_info size 160x240 differs" in node.output()), node.output()
+    assert len(disparities) == 0 and node.returncode is None
+
+    # An accepted change rebuilds the matcher; later good pairs are matched with it.
+    publisher.infos = rectified_infos()
+    assert set_parameters(disparity_range=48, subpixel=False).successful
+    assert publish_until(ros, node, publisher, images, lambda: len(disparities)), node.output()
+    msg = disparities.messages[-1]
+    assert (msg.max_disparity, msg.delta_d) == (47.0, 1.0)
+    assert np.median(interior(image_to_array(msg.image))) == SHIFT
+
+
+def _cpu_seconds(pid):
+    with open(f"/proc/{pid}/stat") as stat:
+        utime, stime = stat.read().rsplit(")", 1)[1].split()[11:13]
+    return (int(utime) + int(stime)) / 100.0  # clock ticks (USER_HZ = 100 on Linux)
+
+
+def test_no_matching_without_subscribers(ros):
+    node = ros.start("disparity_node", params=SMALL)
+    publisher = PairPublisher(ros)
+    images = pair()
+    assert ros.wait_for(publisher.connected, 20), node.output()
+    time.sleep(1.0)  # let start-up CPU settle
+
+    def cpu_for_pairs(count):
+        start = _cpu_seconds(node.popen.pid)
+        for _ in range(count):
+            publisher.publish(images)
+            time.sleep(0.1)
+        time.sleep(0.5)
+        return _cpu_seconds(node.popen.pid) - start
+
+    idle = cpu_for_pairs(10)
+    disparities = ros.collect(DisparityImage, "stereo/disparity")
+    assert publish_until(ros, node, publisher, images, lambda: len(disparities)), node.output()
+    busy = cpu_for_pairs(10)
+    # One match of this pair costs ~0.1-0.2 s of CPU; receiving a pair costs milliseconds.
+    assert len(disparities) >= 5
+    assert idle < 0.25 * busy, (idle, busy)
