@@ -15,10 +15,20 @@ CONFIGURATIONS = {
 }
 
 
-def bench_features(batch: int = 64, repeats: int = 5) -> dict:
-    """Median wall-clock milliseconds per crop over ``repeats`` batches, per configuration."""
+_CLOCKS = {"wall": time.perf_counter, "cpu": time.process_time}
+
+
+def bench_features(batch: int = 64, repeats: int = 5, clock: str = "wall") -> dict:
+    """Median milliseconds per crop over ``repeats`` batches, per configuration.
+
+    ``clock`` "wall" times elapsed time; "cpu" the process CPU time, which on a shared
+    machine is closer to what the extractor would take alone.
+    """
     if batch < 1 or repeats < 1:
         raise ValueError(f"batch and repeats must be >= 1, got batch={batch}, repeats={repeats}")
+    if clock not in _CLOCKS:
+        raise ValueError(f"clock must be one of {sorted(_CLOCKS)}, got {clock!r}")
+    now = _CLOCKS[clock]
     rng = np.random.default_rng(0)
     images = rng.integers(0, 256, size=(batch, *GALLERY_SIZE, 3), dtype=np.uint8)
     results = {}
@@ -27,13 +37,14 @@ def bench_features(batch: int = 64, repeats: int = 5) -> dict:
         extractor(images[:1])  # warm-up: imports, allocator
         times = []
         for _ in range(repeats):
-            start = time.perf_counter()
+            start = now()
             extractor(images)
-            times.append((time.perf_counter() - start) * 1e3 / batch)
+            times.append((now() - start) * 1e3 / batch)
         results[label] = float(np.median(times))
     return results
 
 
 if __name__ == "__main__":
-    for label, ms in bench_features().items():
-        print(f"{label:10s} {ms:7.2f} ms per crop")
+    wall, cpu = bench_features(), bench_features(clock="cpu")
+    for label in wall:
+        print(f"{label:10s} {wall[label]:7.2f} ms wall {cpu[label]:7.2f} ms cpu per crop")

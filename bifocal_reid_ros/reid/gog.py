@@ -25,8 +25,9 @@ the configured order (the paper's fusion uses RGB, Lab, HSV, nRnG). The output i
 concatenation: the paper's per-colour-space mean removal and L2 normalisation need
 training-set statistics and belong to the metric-learning step.
 
-The matrix logarithms use one batched ``np.linalg.eigh`` per level and colour space;
-the log of the normalised embedding is V (log l - mean(log l)) V^T, because
+Patch moments come from strided 5x5 box sums of the pixel-feature products (no per-patch
+work); the matrix logarithms from symmetric eigen-decompositions (one batched call for the
+patch level): the log of the normalised embedding is V (log l - mean(log l)) V^T, because
 det [[S + mu mu^T, mu], [mu^T, 1]] = det S.
 """
 
@@ -54,9 +55,9 @@ _CHUNK = 4  # images per pass: keeps the (d+1)(d+2)/2 product planes cache-sized
 def colour_channels(images: np.ndarray, space: str) -> np.ndarray:
     """(N, H, W, 3) uint8 RGB -> (N, H, W, c) float64 colour channels scaled to [0, 1]."""
     count, height, width, _ = images.shape
-    rgb = images.astype(np.float32) / 255.0
+    rgb = images / 255.0
     if space == "rgb":
-        return rgb.astype(np.float64)
+        return rgb
     if space == "nrng":
         total = rgb.sum(axis=3, keepdims=True, dtype=np.float64)
         safe = np.where(total > 0, total, 1.0)
@@ -65,7 +66,7 @@ def colour_channels(images: np.ndarray, space: str) -> np.ndarray:
         "lab": (cv2.COLOR_RGB2Lab, [100.0, 255.0, 255.0], [0.0, 128.0, 128.0]),
         "hsv": (cv2.COLOR_RGB2HSV, [360.0, 1.0, 1.0], [0.0, 0.0, 0.0]),
     }[space]
-    converted = cv2.cvtColor(rgb.reshape(count * height, width, 3), code)
+    converted = cv2.cvtColor(rgb.astype(np.float32).reshape(count * height, width, 3), code)
     converted = converted.reshape(count, height, width, 3).astype(np.float64)
     return (converted + offset) / scale
 
@@ -104,9 +105,9 @@ def _eigh(matrices: np.ndarray):
     n = matrices.shape[-1]
     if n <= _BATCHED_EIGH_MAX:  # patch level: many tiny matrices, one batched LAPACK call
         return np.linalg.eigh(matrices)
-    # Region level: a few hundred 37x37-46x46 matrices. numpy's batched call runs them
-    # through multithreaded OpenBLAS, whose spinning threads cost 5-10x on a loaded
-    # 2-core machine; scipy's per-matrix LAPACK call does not.
+    # Region level: a few 37x37 to 46x46 matrices per crop. numpy's batched call runs them
+    # through multithreaded OpenBLAS, measured 5-20x slower than scipy's per-matrix call
+    # on a loaded 2-core machine (its threads spin).
     pairs = [scipy.linalg.eigh(m, driver="evd", check_finite=False) for m in matrices.reshape(-1, n, n)]
     values = np.stack([v for v, _ in pairs]).reshape(matrices.shape[:-1])
     vectors = np.stack([v for _, v in pairs]).reshape(matrices.shape)
