@@ -109,7 +109,9 @@ def test_lomo_parts_are_unit_norm(lomo_extractor):
 
 @pytest.mark.parametrize("name", ["lomo", "gog"])
 @pytest.mark.parametrize("shift", [2, 4])
-def test_horizontal_shift_stays_closer_than_another_person(name, shift, lomo_extractor, gog_extractor):
+def test_horizontal_shift_stays_closer_than_another_person(
+    name, shift, lomo_extractor, gog_extractor
+):
     extractor = {"lomo": lomo_extractor, "gog": gog_extractor}[name]
     shifted = np.roll(PERSON_A, shift, axis=1)
     a, a_shifted, b = extractor(np.stack([PERSON_A, shifted, PERSON_B]))
@@ -172,7 +174,9 @@ def _reference_gaussian_vector(samples, weights, epsilon0=0.001):
     covariance = np.cov(samples, rowvar=False, aweights=weights, bias=True)
     d = mean.size
     covariance = covariance + epsilon0 * max(np.trace(covariance), 0.01) * np.eye(d)
-    embedded = np.block([[covariance + np.outer(mean, mean), mean[:, None]], [mean[None, :], np.ones((1, 1))]])
+    embedded = np.block(
+        [[covariance + np.outer(mean, mean), mean[:, None]], [mean[None, :], np.ones((1, 1))]]
+    )
     embedded /= np.linalg.det(covariance) ** (1.0 / (d + 1))
     return _half_vector(np.real(scipy.linalg.logm(embedded)))
 
@@ -189,7 +193,9 @@ def test_gog_matches_a_direct_patch_and_region_computation():
     # First strip: image rows 0-31 hold patch rows 0-13 (5x5 patches at stride 2, equal
     # pixel weights); patches weighted by their centre column, sigma = W / 4.
     strip = np.array([
-        _reference_gaussian_vector(features[2 * r:2 * r + 5, 2 * c:2 * c + 5].reshape(25, -1), np.ones(25))
+        _reference_gaussian_vector(
+            features[2 * r:2 * r + 5, 2 * c:2 * c + 5].reshape(25, -1), np.ones(25)
+        )
         for r in range(14) for c in range(cols)
     ])
     centres = np.tile(np.arange(cols) * 2 + 2.0, 14)
@@ -204,7 +210,8 @@ def test_gradient_orientation_bins_of_ramps():
     ramp = np.arange(W, dtype=np.uint8) * 2
     horizontal = np.broadcast_to(ramp[None, :, None], (H, W, 3))
     vertical = np.broadcast_to((np.arange(H, dtype=np.uint8) * 2)[:, None, None], (H, W, 3))
-    diagonal = np.broadcast_to((np.arange(H)[:, None] + np.arange(W)[None, :]).astype(np.uint8)[..., None], (H, W, 3))
+    diagonal_grey = (np.arange(H)[:, None] + np.arange(W)[None, :]).astype(np.uint8)
+    diagonal = np.broadcast_to(diagonal_grey[..., None], (H, W, 3))
     channels = gog.shared_channels(np.stack([horizontal, vertical, diagonal]))
     inner = channels[:, 5:-5, 5:-5]
     step = 2 / 255  # central difference of a ramp rising 2 per pixel
@@ -345,7 +352,9 @@ def test_same_person_is_closer_across_cameras_on_pku(shared_data, name):
     if not root.is_dir():
         pytest.skip(f"needs the PKU re-id data set at {root}")
     gallery, probe = _load_pku(root)
-    extractor = make_extractor(name, colour_spaces=["rgb"]) if name == "gog" else make_extractor(name)
+    # GOG in one colour space keeps the test fast; the fusion is covered by the unit tests.
+    settings = {"colour_spaces": ["rgb"]} if name == "gog" else {}
+    extractor = make_extractor(name, **settings)
     g, p = extract(extractor, gallery), extract(extractor, probe)
     distances = np.linalg.norm(g[:, None, :] - p[None, :, :], axis=2)
     same = np.diag(distances)

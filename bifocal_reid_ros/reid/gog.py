@@ -108,7 +108,10 @@ def _eigh(matrices: np.ndarray):
     # Region level: a few 37x37 to 46x46 matrices per crop. numpy's batched call runs them
     # through multithreaded OpenBLAS, measured 5-20x slower than scipy's per-matrix call
     # on a loaded 2-core machine (its threads spin).
-    pairs = [scipy.linalg.eigh(m, driver="evd", check_finite=False) for m in matrices.reshape(-1, n, n)]
+    pairs = [
+        scipy.linalg.eigh(m, driver="evd", check_finite=False)
+        for m in matrices.reshape(-1, n, n)
+    ]
     values = np.stack([v for v, _ in pairs]).reshape(matrices.shape[:-1])
     vectors = np.stack([v for _, v in pairs]).reshape(matrices.shape)
     return values, vectors
@@ -228,7 +231,9 @@ class GogExtractor:
         shared = shared_channels(images)
         return np.concatenate(
             [
-                self._regions(self._patches(np.concatenate([shared, colour_channels(images, c)], axis=3)))
+                self._regions(
+                    self._patches(np.concatenate([shared, colour_channels(images, c)], axis=3))
+                )
                 for c in self.colour_spaces
             ],
             axis=1,
@@ -238,7 +243,9 @@ class GogExtractor:
         """(N, H, W, d) pixel features -> (N, rows, cols, p) patch vectors."""
         count, _, _, d = features.shape
         # Planes first: products and box sums then run on contiguous (N, H, W) planes.
-        augmented = np.concatenate([np.moveaxis(features, 3, 0), np.ones((1,) + features.shape[:3])])
+        augmented = np.concatenate(
+            [np.moveaxis(features, 3, 0), np.ones((1,) + features.shape[:3])]
+        )
         upper_r, upper_c = np.triu_indices(d + 1)
         products = np.empty((upper_r.size,) + augmented.shape[1:])
         for i, start in enumerate(np.flatnonzero(upper_c == upper_r)):  # row i of the triangle

@@ -169,11 +169,14 @@ class LomoExtractor:
                 f"block_size ({self.block_size}) must be a multiple of block_step "
                 f"({self.block_step})"
             )
-        self.hsv_bins = [setting_int(b, "hsv_bins") for b in setting_list(s["hsv_bins"], 3, "hsv_bins")]
+        self.hsv_bins = [
+            setting_int(b, "hsv_bins") for b in setting_list(s["hsv_bins"], 3, "hsv_bins")
+        ]
         self.tau = setting_float(s["tau"], "tau")
         self.radii = [setting_int(r, "radii") for r in setting_list(s["radii"], None, "radii")]
         self.retinex_sigmas = [
-            setting_float(v, "retinex_sigmas") for v in setting_list(s["retinex_sigmas"], None, "retinex_sigmas")
+            setting_float(v, "retinex_sigmas")
+            for v in setting_list(s["retinex_sigmas"], None, "retinex_sigmas")
         ]
         clip = [float(v) for v in setting_list(s["retinex_clip"], 2, "retinex_clip")]
         if not 0.0 <= clip[0] < clip[1] <= 1.0:
@@ -234,7 +237,9 @@ class LomoExtractor:
             if level:
                 quantised = _pool(quantised) // 4  # floor of the mean, as LOMO.m
             patterns = quantised @ weights
-            parts.append(row_max_histograms(patterns, int(bins.prod()), self.block_size, self.block_step))
+            parts.append(
+                row_max_histograms(patterns, int(bins.prod()), self.block_size, self.block_step)
+            )
         return _log_l2(parts)
 
     def _texture(self, images: np.ndarray) -> list:
@@ -247,7 +252,9 @@ class LomoExtractor:
         out = []
         for radius in self.radii:
             parts = [
-                row_max_histograms(siltp(g, self.tau, radius), 3**_SILTP_POINTS, self.block_size, self.block_step)
+                row_max_histograms(
+                    siltp(g, self.tau, radius), 3**_SILTP_POINTS, self.block_size, self.block_step
+                )
                 for g in pyramid
                 if g.shape[2] >= 2 * radius + 1  # LOMO.m skips levels narrower than 2R+1
             ]
