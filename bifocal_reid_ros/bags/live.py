@@ -1,0 +1,275 @@
+"""Live recording and replay of rosbag2 bags over rclpy, as serialized CDR (no deserialisation).
+
+The recorder subscribes with ``raw=True`` to topics as they appear in the graph and stamps
+each message with its receive time (the node clock, as ``ros2 bag record`` does). The
+player publishes the stored bytes with the original relative timing scaled by a rate and
+can publish ``/clock`` with the bag time for nodes running with ``use_sim_time``.
+"""
+from __future__ import annotations
+
+import importlib
+import signal
+import threading
+import time
+from functools import partial
+
+import rclpy
+from rclpy.context import Context
+from rclpy.duration import Duration
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.signals import SignalHandlerOptions
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile, ReliabilityPolicy
+from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+from rosgraph_msgs.msg import Clock
+
+from bifocal_reid_ros.bags.storage import BagError, BagReader, BagWriter
+from bifocal_reid_ros.ros_io.qos import PUBLISHER
+
+RECORD_DEPTH = 10          # receive queue per topic: absorbs write stalls of a few frames
+DISCOVERY_PERIOD_S = 0.2
+
+
+def message_class(msgtype: str, topic: str):
+    """The generated Python class of ``pkg/msg/Name`` (rclpy needs it even for raw CDR)."""
+    package, _, name = msgtype.partition("/msg/")
+    try:
+        return getattr(importlib.import_module(f"{package}.msg"), name)
+    except (ImportError, AttributeError):
+        raise BagError(f"topic {topic}: message type {msgtype} is not installed "
+                       f"(no Python class {package}.msg.{name})") from None
+
+
+def _bag_time(duration: Duration) -> QosTime:
+    return QosTime(*divmod(duration.nanoseconds, 1_000_000_000))
+
+
+def qos_to_bag(profile: QoSProfile) -> Qos:
+    """rosbags Qos (stored in metadata.yaml and the MCAP channel) of an rclpy profile."""
+    return Qos(QosHistory[profile.history.name], profile.depth, QosReliability[profile.reliability.name],
+               QosDurability[profile.durability.name], _bag_time(profile.deadline),
+               _bag_time(profile.lifespan), QosLiveliness[profile.liveliness.name],
+               _bag_time(profile.liveliness_lease_duration), profile.avoid_ros_namespace_conventions)
+
+
+def qos_for_playback(offered: tuple) -> QoSProfile:
+    """Reliability, durability and depth of the first recorded publisher; else the project default."""
+    if not offered:
+        return PUBLISHER
+    first = offered[0]
+    reliable = first.reliability != QosReliability.BEST_EFFORT
+    latched = first.durability == QosDurability.TRANSIENT_LOCAL
+    return QoSProfile(depth=max(first.depth, 1), history=HistoryPolicy.KEEP_LAST,
+                      reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+
+
+def _subscription_qos(offered: list[QoSProfile]) -> QoSProfile:
+    # Like ros2 bag: reliable/transient-local only if every publisher offers it, so that
+    # no publisher is left unmatched.
+    reliable = all(p.reliability == ReliabilityPolicy.RELIABLE for p in offered)
+    latched = all(p.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in offered)
+    return QoSProfile(depth=RECORD_DEPTH, history=HistoryPolicy.KEEP_LAST,
+                      reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
+                      liveliness=LivelinessPolicy.AUTOMATIC)
+
+
+class Recorder(Node):
+    """Writes the chosen topics (or all) into ``bag``; ``done`` turns true at a duration/count limit."""
+
+    def __init__(self, bag: BagWriter, topics=(), all_topics=False, duration_s=None, max_messages=None,
+                 context=None):
+        super().__init__("bifocal_bag_recorder", context=context)
+        self.bag, self.all_topics = bag, all_topics
+        self.wanted = {self.resolve_topic_name(t) for t in topics}
+        self.duration_ns = None if duration_s is None else int(duration_s * 1e9)
+        self.max_messages = max_messages
+        self.count, self.first_ns, self.done = 0, None, False
+        self.subscriptions_by_topic, self.skipped = {}, set()
+        self._started = time.monotonic()
+        self._warned_waiting = False
+        self.create_timer(DISCOVERY_PERIOD_S, self._discover)
+
+    def _discover(self):
+        for topic, types in self.get_topic_names_and_types():
+            if topic in self.subscriptions_by_topic or topic in self.skipped:
+                continue
+            if not (self.all_topics or topic in self.wanted):
+                continue
+            publishers = [p for p in self.get_publishers_info_by_topic(topic)
+                          if (p.node_name, p.node_namespace) != (self.get_name(), self.get_namespace())]
+            if not publishers:
+                continue  # only subscribers (or only this recorder) so far: nothing to record
+            if len(types) > 1:
+                self.get_logger().warning(f"{topic} has several types {types}; recording {types[0]}")
+            try:
+                self._subscribe(topic, types[0], publishers)
+            except BagError as err:
+                if topic in self.wanted:
+                    raise
+                self.get_logger().warning(f"not recording {topic}: {err}")
+                self.skipped.add(topic)
+        missing = sorted(self.wanted - set(self.subscriptions_by_topic))
+        if missing and not self._warned_waiting and time.monotonic() - self._started > 3.0:
+            self.get_logger().info(f"waiting for publishers on {', '.join(missing)}")
+            self._warned_waiting = True
+        if self.duration_ns is not None and self.first_ns is not None:
+            self.done |= self.get_clock().now().nanoseconds - self.first_ns >= self.duration_ns
+
+    def _subscribe(self, topic, msgtype, publishers):
+        cls = message_class(msgtype, topic)
+        self.bag.add_topic(topic, msgtype, [qos_to_bag(p.qos_profile) for p in publishers])
+        qos = _subscription_qos([p.qos_profile for p in publishers])
+        self.subscriptions_by_topic[topic] = self.create_subscription(
+            cls, topic, partial(self._receive, topic), qos, raw=True)
+        self.get_logger().info(f"recording {topic} ({msgtype}, {qos.reliability.name.lower()})")
+
+    def _receive(self, topic, raw: bytes):
+        if self.done:
+            return
+        now = self.get_clock().now().nanoseconds
+        if self.first_ns is None:
+            self.first_ns = now
+        self.bag.write(topic, now, raw)
+        self.count += 1
+        if self.max_messages is not None and self.count >= self.max_messages:
+            self.done = True
+
+
+class Player:
+    """Publishes the messages of ``bag`` through ``node`` with the recorded timing."""
+
+    def __init__(self, node: Node, bag: BagReader, topics=None, remap=None, rate=1.0, loop=False,
+                 clock_hz=None):
+        if rate <= 0:
+            raise BagError(f"rate must be > 0, got {rate}")
+        self.node, self.bag, self.rate, self.loop = node, bag, rate, loop
+        available = {t.name: t for t in bag.topics()}
+        self.topics = sorted(available) if topics is None else [_absolute(t) for t in topics]
+        unknown = [t for t in self.topics if t not in available]
+        if unknown:
+            raise BagError(f"topic(s) {', '.join(unknown)} not in {bag.path} "
+                           f"(it has {', '.join(sorted(available)) or 'no topics'})")
+        remap = {_absolute(old): new for old, new in (remap or {}).items()}
+        self.publishers = {
+            t: node.create_publisher(message_class(available[t].msgtype, t), remap.get(t, t),
+                                     qos_for_playback(available[t].qos))
+            for t in self.topics}
+        self.clock_period = None if clock_hz is None else 1.0 / clock_hz
+        self.clock = node.create_publisher(Clock, "/clock", 10) if clock_hz else None
+        self.count = 0
+
+    def wait_for_subscribers(self, stop: threading.Event) -> bool:
+        """Block until every played topic has a subscriber; False if ``stop`` was set first."""
+        reported = time.monotonic()
+        while not stop.is_set():
+            waiting = [t for t, p in self.publishers.items() if p.get_subscription_count() == 0]
+            if not waiting:
+                return True
+            if time.monotonic() - reported > 5.0:
+                self.node.get_logger().info(f"waiting for subscribers on {', '.join(waiting)}")
+                reported = time.monotonic()
+            stop.wait(0.05)
+        return False
+
+    def play(self, stop: threading.Event) -> int:
+        """Publish until the end (or forever with ``loop``) or until ``stop``; returns the count."""
+        while not stop.is_set():
+            played = self._pass(stop)
+            if not self.loop or played == 0:
+                break
+        for publisher in self.publishers.values():  # reliable data still in flight must arrive
+            publisher.wait_for_all_acked(Duration(seconds=2))
+        return self.count
+
+    def _pass(self, stop) -> int:
+        played, start_bag, start_wall, next_clock = 0, None, 0.0, 0.0
+        for topic, _, stamp, raw in self.bag.messages(self.topics):
+            if start_bag is None:
+                start_bag, start_wall, next_clock = stamp, time.monotonic(), time.monotonic()
+            target = start_wall + (stamp - start_bag) / 1e9 / self.rate
+            while True:
+                now = time.monotonic()
+                if self.clock is not None and now >= next_clock:
+                    # The tick's scheduled time, not now(): the clock then starts exactly
+                    # at the first message and advances in even steps.
+                    self._publish_clock(start_bag + round((next_clock - start_wall) * self.rate * 1e9))
+                    next_clock += self.clock_period
+                if now >= target or stop.is_set():
+                    break
+                until = target if self.clock is None else min(target, next_clock)
+                stop.wait(min(until - now, 0.05))
+            if stop.is_set():
+                break
+            self.publishers[topic].publish(raw if type(raw) is bytes else bytes(raw))
+            played += 1
+            self.count += 1
+        return played
+
+    def _publish_clock(self, stamp_ns: int):
+        msg = Clock()
+        msg.clock.sec, msg.clock.nanosec = divmod(stamp_ns, 1_000_000_000)
+        self.clock.publish(msg)
+
+
+def _absolute(topic: str) -> str:
+    return topic if topic.startswith("/") else "/" + topic
+
+
+def _stop_on_signals() -> threading.Event:
+    # Own handlers instead of rclpy's: a KeyboardInterrupt raised in the middle of a bag
+    # write would leave a half-written record; a flag is checked between callbacks.
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    return stop
+
+
+def record(out_dir, topics=(), all_topics=False, storage="mcap", duration_s=None, max_messages=None,
+           ros_args=None) -> dict[str, int]:
+    """Record until SIGINT/SIGTERM or a limit; the bag is closed (readable) in every case."""
+    bag = BagWriter(out_dir, storage)
+    stop = _stop_on_signals()
+    context = Context()
+    rclpy.init(args=ros_args, context=context, signal_handler_options=SignalHandlerOptions.NO)
+    node = executor = None
+    try:
+        node = Recorder(bag, topics, all_topics, duration_s, max_messages, context=context)
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        while not (stop.is_set() or node.done):
+            executor.spin_once(timeout_sec=0.1)
+    finally:
+        bag.close()
+        if executor is not None:
+            executor.shutdown()
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown(context=context)
+    return dict(bag.counts)
+
+
+def play(bag_path, topics=None, remap=None, rate=1.0, loop=False, clock_hz=None,
+         wait_for_subscribers=False, ros_args=None, on_open=None) -> int:
+    """Play a bag until its end (or SIGINT/SIGTERM); returns the number of messages published.
+
+    ``on_open(reader)`` is called once the bag is open (the CLI reports damage there).
+    """
+    stop = _stop_on_signals()
+    with BagReader(bag_path) as bag:
+        if on_open is not None:
+            on_open(bag)
+        context = Context()
+        rclpy.init(args=ros_args, context=context, signal_handler_options=SignalHandlerOptions.NO)
+        node = None
+        try:
+            node = Node("bifocal_bag_player", context=context)
+            player = Player(node, bag, topics, remap, rate, loop, clock_hz)
+            if wait_for_subscribers and not player.wait_for_subscribers(stop):
+                return 0
+            return player.play(stop)
+        finally:
+            if node is not None:
+                node.destroy_node()
+            rclpy.try_shutdown(context=context)
