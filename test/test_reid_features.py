@@ -89,8 +89,7 @@ def test_deterministic_finite_and_batch_independent(name, lomo_extractor, gog_ex
     assert np.array_equal(first, again)
     assert np.isfinite(first).all()
     # A crop's features do not depend on the other crops in its batch.
-    alone = extractor(batch[1:2])
-    np.testing.assert_allclose(alone[0], first[1], rtol=1e-6, atol=1e-7)
+    assert np.array_equal(extractor(batch[1:2])[0], first[1])
 
 
 def test_lomo_parts_are_unit_norm(lomo_extractor):
