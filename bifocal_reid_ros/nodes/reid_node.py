@@ -1,0 +1,281 @@
+"""reid_node: 2D re-identification of the detections of one view against the gallery.
+
+Subscribes ``image_topic`` and ``<view>/detections`` (paired by identical stamps) and
+publishes ``<view>/reid`` (ReIdResultArray, header copied from the image; one result per
+accepted detection with the box as cropped, i.e. clipped to the image; an empty array when
+no detection is usable). The fisheye detector runs on the dewarped near view, so fisheye
+boxes are in ``fisheye/image_dewarped``, that view's default image topic; the rectilinear
+default is ``rectilinear/image_raw``.
+
+``model``: a model file from ``bifocal_train`` (its feature and XQDA metric); empty means no
+trained metric: the raw ``feature`` (lomo or gog, default settings) compared by Euclidean
+distance. The gallery file remembers which of these filled it and refuses any other.
+
+Services: ``gallery/enroll`` from the given crops, or from a live track (one crop per
+following frame until ``num_samples`` or ``timeout_s``; the request is handled as a coroutine
+so frames keep being processed while it collects), ``gallery/forget``, ``gallery/list``.
+Samples from given images are confirmed; samples from a live track are not, and with
+``retention_s`` > 0 they are deleted once older than that.
+"""
+from collections import Counter
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from rclpy.node import Node
+from rclpy.task import Future
+from sensor_msgs.msg import Image, RegionOfInterest
+
+from bifocal_reid_msgs.msg import GalleryMatch, PersonDetectionArray, ReIdResult, ReIdResultArray
+from bifocal_reid_msgs.srv import Enroll, Forget, ListGallery
+from bifocal_reid_ros.reid.evaluation import FEATURES
+from bifocal_reid_ros.reid.gallery import Gallery, GalleryError
+from bifocal_reid_ros.reid.matching import (TRACK_NONE, Crop, CropError, Matcher, Rejection, TrackCollection,
+                                            crop_box, crop_detections, enroll_request_error, thumbnail_png,
+                                            to_rgb)
+from bifocal_reid_ros.ros_io.detections import detections_from_array
+from bifocal_reid_ros.ros_io.image import ImageConversionError, image_to_array
+from bifocal_reid_ros.ros_io.parameters import Param, ParameterSchema
+from bifocal_reid_ros.ros_io.qos import PUBLISHER, SENSOR_SUBSCRIBER
+from bifocal_reid_ros.ros_io.spin import StartupError, main_for
+from bifocal_reid_ros.ros_io.sync import ExactTimeSync, stamp_key
+
+IMAGE_TOPICS = {"fisheye": "fisheye/image_dewarped", "rectilinear": "rectilinear/image_raw"}
+
+PARAMS = [
+    Param("view", "fisheye", "camera view whose detections are re-identified", choices=tuple(IMAGE_TOPICS),
+          read_only=True),
+    Param("image_topic", "", "image the detections refer to; empty = fisheye/image_dewarped for the fisheye "
+          "(its detections are in the dewarped view), rectilinear/image_raw for the rectilinear", read_only=True),
+    Param("model", "", "model file from bifocal_train (feature + XQDA metric); empty = no trained metric: "
+          "the raw `feature` with Euclidean distance", read_only=True),
+    Param("feature", "lomo", "feature used when `model` is empty (a model names its own)", choices=FEATURES,
+          read_only=True),
+    Param("gallery", "", "SQLite gallery file, created if absent (required: where biometric data is kept)",
+          read_only=True, check=lambda v: None if v.strip() else "gallery: a file path is required"),
+    Param("top_k", 5, "gallery persons ranked per detection", min=1, max=1000),
+    Param("min_crop_height_px", 32, "detections (and enrolment images) lower than this after clipping "
+          "to the image are rejected [px]", min=1, max=100000),
+    Param("store_thumbnails", False, "keep a PNG crop per gallery sample (off: only feature vectors are "
+          "stored, for privacy)", read_only=True),
+    Param("max_enroll_images", 50, "most images per enrolment request, and most samples from a live track",
+          min=1, max=10000),
+    Param("retention_s", 0.0, "delete samples enrolled from live tracks once older than this [s]; 0 = keep",
+          min=0.0, max=1e9, read_only=True),
+]
+# Expiry runs this often relative to retention_s, within these bounds [s].
+_EXPIRY_FRACTION, _EXPIRY_MIN_S, _EXPIRY_MAX_S = 0.25, 0.5, 60.0
+
+
+@dataclass
+class FrameDescription:
+    crops: list[Crop]
+    rejected: list[Rejection]
+    descriptors: np.ndarray  # (len(crops), dim)
+
+
+def describe_frame(matcher: Matcher, image_msg: Image, detections_msg: PersonDetectionArray,
+                   min_height_px: int, tracks=None) -> FrameDescription:
+    """Crops and descriptors of the detections (only ``tracks`` unless None) in the image.
+
+    Raises ImageConversionError or CropError for an image that cannot be used at all."""
+    image = to_rgb(image_to_array(image_msg), image_msg.encoding)
+    crops, rejected = crop_detections(image, detections_from_array(detections_msg), min_height_px, tracks)
+    descriptors = matcher.describe([c.pixels for c in crops]) if crops else np.empty((0, matcher.dim), np.float32)
+    return FrameDescription(crops, rejected, descriptors)
+
+
+def result_array(header, view: str, crops: list[Crop], rankings) -> ReIdResultArray:
+    msg = ReIdResultArray(header=header, view=view)
+    for crop, ranking in zip(crops, rankings):
+        x, y, w, h = crop.box
+        msg.results.append(ReIdResult(
+            track_id=crop.track_id, roi=RegionOfInterest(x_offset=x, y_offset=y, width=w, height=h),
+            probe_height_px=float(crop.probe_height_px),
+            ranking=[GalleryMatch(person_id=p, distance=d) for p, d in ranking]))
+    return msg
+
+
+class ReidNode(Node):
+    def __init__(self):
+        super().__init__("reid_node")
+        self.schema = ParameterSchema(PARAMS)
+        values = self.schema.declare(self)
+        self.view = values["view"]
+        try:
+            self.matcher = Matcher.load(values["model"], values["feature"])
+            self.gallery = Gallery.open(Path(values["gallery"]).expanduser(), self.matcher.model_id,
+                                        self.matcher.dim, values["store_thumbnails"])
+        except (ValueError, OSError) as err:  # GalleryError is a ValueError
+            raise StartupError(str(err)) from None
+        if values["model"] and values["feature"] != self.matcher.extractor.name:
+            self.get_logger().warning(f"feature {values['feature']!r} ignored: the model uses "
+                                      f"{self.matcher.extractor.name!r}")
+        self.rejected = Counter()
+        self.collections: list[tuple[TrackCollection, Future]] = []
+        self.latest_tracks = None  # track ids of the latest paired detections
+        self.sync = ExactTimeSync(("image", "detections"))
+        self.image_topic = values["image_topic"] or IMAGE_TOPICS[self.view]
+        self.result_pub = self.create_publisher(ReIdResultArray, f"{self.view}/reid", PUBLISHER)
+        self.create_subscription(Image, self.image_topic, lambda m: self._on_message("image", m),
+                                 SENSOR_SUBSCRIBER)
+        self.create_subscription(PersonDetectionArray, f"{self.view}/detections",
+                                 lambda m: self._on_message("detections", m), SENSOR_SUBSCRIBER)
+        self.create_service(Enroll, "gallery/enroll", self._on_enroll)
+        self.create_service(Forget, "gallery/forget", self._on_forget)
+        self.create_service(ListGallery, "gallery/list", self._on_list)
+        if values["retention_s"] > 0:
+            period = min(max(values["retention_s"] * _EXPIRY_FRACTION, _EXPIRY_MIN_S), _EXPIRY_MAX_S)
+            self.create_timer(period, self._expire)
+            self._expire()
+        self.get_logger().info(
+            f"view {self.view}: {self.image_topic} + {self.view}/detections -> {self.view}/reid; "
+            f"matcher {self.matcher.model_id[:60]} ({self.matcher.dim} dims); gallery {self.gallery.path} "
+            f"with {len(self.gallery.list())} persons")
+
+    def _reject(self, what: str, reason: str):
+        self.rejected[what] += 1
+        self.get_logger().warning(f"{what} rejected ({self.rejected[what]} so far): {reason}",
+                                  throttle_duration_sec=2.0)
+
+    # -- frames -------------------------------------------------------------------------
+
+    def _on_message(self, key: str, msg):
+        pair = self.sync.add(key, stamp_key(msg.header), msg)
+        if pair is not None:
+            self._on_frame(pair["image"], pair["detections"])
+
+    def _on_frame(self, image_msg: Image, detections_msg: PersonDetectionArray):
+        self.latest_tracks = {d.track_id for d in detections_msg.detections}
+        publish = self.result_pub.get_subscription_count() > 0
+        # Without subscribers only the tracks being enrolled are described.
+        tracks = None if publish else {c.track_id for c, _ in self.collections} & self.latest_tracks
+        if not publish and not tracks:
+            return
+        values = self.schema.values
+        try:
+            frame = describe_frame(self.matcher, image_msg, detections_msg, values["min_crop_height_px"], tracks)
+        except (ImageConversionError, CropError) as err:
+            return self._reject(self.image_topic, str(err))
+        for rejection in frame.rejected:
+            self._reject("detection", rejection.reason)
+        self._collect(stamp_key(image_msg.header), frame)
+        if not publish:
+            return
+        try:
+            rankings = self.matcher.rank(self.gallery, frame.descriptors, values["top_k"]) if frame.crops else []
+        except GalleryError as err:
+            return self._reject("frame", f"gallery: {err}")
+        self.result_pub.publish(result_array(image_msg.header, self.view, frame.crops, rankings))
+
+    def _collect(self, frame_key, frame: FrameDescription):
+        for collection, future in self.collections:
+            for crop, descriptor in zip(frame.crops, frame.descriptors):
+                if crop.track_id == collection.track_id and not future.done():
+                    if collection.add(frame_key, descriptor, self._thumbnail(crop.pixels)):
+                        future.set_result(True)
+
+    def _thumbnail(self, pixels):
+        return thumbnail_png(pixels, self.matcher.input_size) if self.gallery.store_thumbnails else None
+
+    def _expire(self):
+        try:
+            removed = self.gallery.expire(self.schema.values["retention_s"])
+        except GalleryError as err:
+            return self.get_logger().error(f"expiry failed: {err}")
+        if removed:
+            self.get_logger().info(f"expired {removed} live-track samples older than "
+                                   f"{self.schema.values['retention_s']} s")
+
+    # -- services -----------------------------------------------------------------------
+
+    def _refuse(self, service: str, reason: str):
+        self._reject(service, reason)
+        return False, reason, 0
+
+    async def _on_enroll(self, request, response):
+        response.success, response.message, response.num_samples = await self._enroll(request)
+        if response.success:
+            self.get_logger().info(f"gallery/enroll: {response.message}")
+        return response
+
+    async def _enroll(self, request):
+        values = self.schema.values
+        error = enroll_request_error(request.person_id, request.track_id, request.num_samples,
+                                     request.timeout_s, len(request.images), values["max_enroll_images"])
+        if error:
+            return self._refuse("gallery/enroll", error)
+        if request.track_id == TRACK_NONE:
+            return self._enroll_images(request.person_id, request.images, values["min_crop_height_px"])
+        return await self._enroll_track(request.person_id, request.track_id, request.num_samples,
+                                        request.timeout_s)
+
+    def _enroll_images(self, person_id: str, images, min_height_px: int):
+        crops = []
+        for index, image_msg in enumerate(images):
+            try:
+                crop = to_rgb(image_to_array(image_msg), image_msg.encoding)
+                crop_box(crop, (0, 0, crop.shape[1], crop.shape[0]), min_height_px)
+            except (ImageConversionError, CropError) as err:
+                return self._refuse("gallery/enroll", f"images[{index}]: {err}; nothing stored")
+            crops.append(crop)
+        return self._store(person_id, self.matcher.describe(crops), [self._thumbnail(c) for c in crops],
+                           f"from {len(crops)} images", confirmed=True)
+
+    async def _enroll_track(self, person_id: str, track_id: int, num_samples: int, timeout_s: float):
+        if self.latest_tracks is None:
+            return self._refuse("gallery/enroll", f"track {track_id}: no frames received on {self.image_topic} "
+                                                  f"+ {self.view}/detections yet")
+        if track_id not in self.latest_tracks:
+            return self._refuse("gallery/enroll", f"unknown track id {track_id}: not in the latest detections "
+                                                  f"(tracks {sorted(self.latest_tracks)})")
+        collection, future = TrackCollection(track_id, num_samples), Future(executor=self.executor)
+        timer = self.create_timer(timeout_s, lambda: future.done() or future.set_result(False))
+        self.collections.append((collection, future))
+        try:
+            await future
+        finally:
+            self.destroy_timer(timer)
+            self.collections.remove((collection, future))
+        got = len(collection.descriptors)
+        if not got:
+            return self._refuse("gallery/enroll", f"track {track_id}: no usable crop within {timeout_s:g} s; "
+                                                  "nothing stored")
+        short = "" if collection.done else f", {num_samples} asked: timeout after {timeout_s:g} s"
+        return self._store(person_id, np.stack(collection.descriptors), collection.thumbnails,
+                           f"from track {track_id}{short}", confirmed=False, source_track=track_id)
+
+    def _store(self, person_id, descriptors, thumbnails, source: str, **kwargs):
+        try:
+            stored = self.gallery.enroll(person_id, descriptors, thumbnails, **kwargs)
+        except GalleryError as err:
+            return self._refuse("gallery/enroll", f"{err}; nothing stored")
+        return True, f"stored {stored} samples of {person_id!r} {source}", stored
+
+    def _on_forget(self, request, response):
+        try:
+            response.num_samples = self.gallery.forget(request.person_id)
+        except GalleryError as err:
+            response.success, response.message, _ = self._refuse("gallery/forget", str(err))
+            return response
+        response.success = True
+        response.message = f"forgot {request.person_id!r} and its {response.num_samples} samples"
+        self.get_logger().info(f"gallery/forget: {response.message}")
+        return response
+
+    def _on_list(self, _request, response):
+        try:
+            entries = self.gallery.list()
+        except GalleryError as err:
+            self._reject("gallery/list", str(err))
+            return response
+        response.person_ids = [p for p, _ in entries]
+        response.num_samples = [n for _, n in entries]
+        return response
+
+    def destroy_node(self):
+        self.gallery.close()
+        return super().destroy_node()
+
+
+main = main_for(ReidNode, "reid_node")
