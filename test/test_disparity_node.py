@@ -107,8 +107,7 @@ def test_disparity_image_fields_values_and_points(ros):
     assert disparity.min() >= msg.min_disparity - 1  # invalid pixels: min_disparity - 1
 
     # Fronto-parallel plane at Z = f * B / d.
-    cloud = [c for c in clouds.messages if c.header.stamp == msg.header.stamp] or clouds.messages[-1:]
-    cloud = cloud[0]
+    cloud = clouds.messages[-1]
     assert (cloud.height, cloud.width, cloud.point_step, cloud.is_dense) == (H, W, 16, False)
     assert [(f.name, f.offset, f.datatype) for f in cloud.fields] == [
         ("x", 0, 7), ("y", 4, 7), ("z", 8, 7), ("rgb", 12, 7)]
@@ -190,6 +189,10 @@ def test_parameters_are_validated_and_bad_input_is_rejected(ros):
     mono16 = {cam: img.astype(np.uint16) for cam, img in images.items()}
     assert publish_until(ros, node, publisher, mono16, encoding="mono16",
                          done=lambda: "'mono16' cannot be matched" in node.output()), node.output()
+    publisher.infos["fisheye"].p[0] = float("nan")
+    assert publish_until(ros, node, publisher, images,
+                         done=lambda: "right camera_info P [nan" in node.output()), node.output()
+    publisher.infos = rectified_infos()
     publisher.infos["fisheye"].width = W // 2
     mixed = {"rectilinear": images["rectilinear"], "fisheye": images["fisheye"][:, :W // 2].copy()}
     assert publish_until(ros, node, publisher, mixed,

@@ -92,7 +92,7 @@ def stereo_geometry(left: CameraInfo, right: CameraInfo, width: int, height: int
             raise ValueError(f"{side} camera_info size {info.width}x{info.height} differs from the image "
                              f"{width}x{height}")
         if not np.isfinite(info.p).all():
-            raise ValueError(f"{side} camera_info P {list(info.p)} is not finite")
+            raise ValueError(f"{side} camera_info P {np.asarray(info.p).tolist()} is not finite")
     p_left = np.asarray(left.p).reshape(3, 4)
     if p_left[0, 0] <= 0 or p_left[1, 1] <= 0:
         raise ValueError(f"left camera_info P: fx {p_left[0, 0]} and fy {p_left[1, 1]} must be > 0")
