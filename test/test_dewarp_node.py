@@ -1,4 +1,5 @@
 """dewarp_node end to end over DDS: outputs equal the core's remaps, bad frames are rejected."""
+import cv2
 import numpy as np
 import pytest
 from rcl_interfaces.srv import SetParameters
@@ -69,7 +70,8 @@ def test_outputs_equal_the_core_remaps_with_copied_headers(ros, dewarp):
     rig = rig_for_size(W, H)
     expected_dewarp = PerspectiveDewarper(rig.fisheye, 200, 150, hfov_deg=100.0).apply(images["fisheye"])
     rectifier = StereoRectifier(rig)
-    expected_left, expected_right = rectifier.apply(images["rectilinear"], images["fisheye"])
+    grey = {cam: cv2.cvtColor(image, cv2.COLOR_RGB2GRAY) for cam, image in images.items()}
+    expected_left, expected_right = rectifier.apply(grey["rectilinear"], grey["fisheye"])  # mono8 default
     np.testing.assert_array_equal(image_to_array(out["fisheye/image_dewarped"].messages[-1]), expected_dewarp)
     np.testing.assert_array_equal(image_to_array(out["stereo/rectilinear/image_rect"].messages[-1]), expected_left)
     np.testing.assert_array_equal(image_to_array(out["stereo/fisheye/image_rect"].messages[-1]), expected_right)

@@ -6,7 +6,8 @@ import pytest
 from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import Image
 
-from bifocal_reid_ros.ros_io.image import ENCODINGS, ImageConversionError, array_to_image, image_to_array
+from bifocal_reid_ros.ros_io.image import (ENCODINGS, ImageConversionError, ReusableImage, array_to_image,
+                                         convert_encoding, image_to_array)
 
 RNG = np.random.default_rng(7)
 
@@ -88,3 +89,24 @@ def test_bad_arrays_are_rejected():
         array_to_image(np.zeros((2, 2, 3), np.uint8), "mono8")
     with pytest.raises(ImageConversionError, match="not supported"):
         array_to_image(np.zeros((2, 2), np.uint8), "jpeg")
+
+
+def test_reusable_image_publishes_what_was_written():
+    out = ReusableImage("mono16")
+    for value in (7, 300):
+        view = out.pixels(3, 4)
+        view[:] = value
+        back = image_to_array(deserialize_message(serialize_message(out.message(Image().header)), Image))
+        np.testing.assert_array_equal(back, np.full((3, 4), value, np.uint16))
+    assert out.pixels(5, 2).shape == (5, 2)
+
+
+def test_convert_encoding():
+    rgb = _random_pixels("rgb8")
+    np.testing.assert_array_equal(convert_encoding(rgb, "rgb8", "bgr8"), rgb[..., ::-1])
+    grey = convert_encoding(rgb, "rgb8", "mono8")
+    expected = np.round(rgb @ np.array([0.299, 0.587, 0.114]))
+    assert np.abs(grey.astype(float) - expected).max() <= 1
+    assert convert_encoding(grey, "mono8", "mono8") is grey
+    with pytest.raises(ImageConversionError, match="32FC1"):
+        convert_encoding(_random_pixels("32FC1"), "32FC1", "mono8")

@@ -7,7 +7,6 @@ simulator renders the pairs and the ground truth is published too:
 ``{fisheye,rectilinear}/groundtruth/detections`` (true boxes, track id = person label) and
 ``groundtruth/identities`` (true person ids, heights, foot points in the rectilinear frame).
 """
-import cv2
 from rclpy.node import Node
 from sensor_msgs.msg import CameraInfo, Image
 from std_msgs.msg import Header
@@ -19,13 +18,13 @@ from bifocal_reid_ros.capture.sources import SOURCE_TYPES, EndOfStream, FrameRea
 from bifocal_reid_ros.rig.rig import CAMERAS
 from bifocal_reid_ros.ros_io.camera_info import camera_info_from_model
 from bifocal_reid_ros.ros_io.detections import detection_array, ground_truth_identities
-from bifocal_reid_ros.ros_io.image import array_to_image
+from bifocal_reid_ros.ros_io.image import array_to_image, convert_encoding
 from bifocal_reid_ros.ros_io.parameters import Param, ParameterSchema
 from bifocal_reid_ros.ros_io.qos import PUBLISHER
 from bifocal_reid_ros.ros_io.rig_parameters import incomplete_rig, rig_error, rig_from_values, rig_params
 from bifocal_reid_ros.ros_io.spin import StartupError, main_for, request_exit
 
-ENCODINGS = {"rgb8": None, "bgr8": cv2.COLOR_RGB2BGR, "mono8": cv2.COLOR_RGB2GRAY}
+ENCODINGS = ("rgb8", "bgr8", "mono8")
 
 
 def _source_params(cam: str) -> list[Param]:
@@ -45,7 +44,7 @@ PARAMS = [
           "people; empty = the scenario's setting", read_only=True),
     Param("rate_hz", 10.0, "pair rate [Hz]", min=0.1, max=120.0),
     Param("loop", True, "restart video files and image folders at their end", read_only=True),
-    Param("encoding", "rgb8", "published image encoding", choices=tuple(ENCODINGS)),
+    Param("encoding", "rgb8", "published image encoding", choices=ENCODINGS),
     Param("on_read_error", "retry", "a frame that cannot be read: skip the pair and retry "
           "at the next tick, or stop the node (exit code 2)", choices=("retry", "stop")),
     *rig_params(),
@@ -120,7 +119,6 @@ class CameraNode(Node):
             return
         frames, truth = pair
         stamp = self.get_clock().now().to_msg()
-        conversion = ENCODINGS[self.values["encoding"]]
         for cam, frame in frames.items():
             header = Header(stamp=stamp, frame_id=self.rig.camera(cam).frame_id)
             info = self.infos[cam]
@@ -128,7 +126,7 @@ class CameraNode(Node):
             self.info_pubs[cam].publish(info)
             if self.image_pubs[cam].get_subscription_count() == 0:
                 continue  # converting 7 MB frames nobody reads is the main cost
-            pixels = frame if conversion is None else cv2.cvtColor(frame, conversion)
+            pixels = convert_encoding(frame, "rgb8", self.values["encoding"])
             self.image_pubs[cam].publish(array_to_image(pixels, self.values["encoding"], header))
         if truth is not None:
             self._publish_truth(truth, stamp)

@@ -15,7 +15,7 @@ from bifocal_reid_ros.rectify.dewarp import PerspectiveDewarper
 from bifocal_reid_ros.rectify.stereo_rectify import StereoRectifier
 from bifocal_reid_ros.rig.rig import CAMERAS
 from bifocal_reid_ros.ros_io.camera_info import camera_info_from_model, camera_info_mismatch, camera_info_msg
-from bifocal_reid_ros.ros_io.image import ImageConversionError, array_to_image, image_to_array
+from bifocal_reid_ros.ros_io.image import ImageConversionError, ReusableImage, convert_encoding, image_to_array
 from bifocal_reid_ros.ros_io.parameters import Param, ParameterSchema
 from bifocal_reid_ros.ros_io.qos import PUBLISHER, SENSOR_SUBSCRIBER
 from bifocal_reid_ros.ros_io.rig_parameters import incomplete_rig, rig_error, rig_from_values, rig_params
@@ -33,6 +33,8 @@ PARAMS = [
     Param("rectify.height", 0, "rectified pair height [px]; 0 = the rectilinear height", min=0, max=8192),
     Param("rectify.focal_px", 0.0, "rectified focal length [px]; 0 = the rectilinear focal length",
           min=0.0, max=100000.0),
+    Param("rectify.encoding", "mono8", "encoding of the rectified pair: mono8 (what SGM matches; a "
+          "third of the remap work of rgb8) or same (as the raw images)", choices=("mono8", "same")),
     *rig_params(),
 ]
 
@@ -43,6 +45,7 @@ class DewarpNode(Node):
         self.schema = ParameterSchema(PARAMS, cross_check=rig_error, overrides_check=incomplete_rig)
         self._build(self.schema.declare(self))
         self.rejected = Counter()
+        self._buffers: dict[tuple, ReusableImage] = {}
         self.info_error = {cam: None for cam in CAMERAS}
         self.sync = ExactTimeSync(CAMERAS)
         self.dewarped_pub = self.create_publisher(Image, "fisheye/image_dewarped", PUBLISHER)
@@ -90,19 +93,40 @@ class DewarpNode(Node):
             return self._reject(f"{cam}/image_raw", f"size {msg.width}x{msg.height} differs from rig.{cam} "
                                                     f"{camera.width}x{camera.height}")
         try:
-            pixels = image_to_array(msg)
+            self._process(cam, msg, image_to_array(msg))
         except ImageConversionError as err:
-            return self._reject(f"{cam}/image_raw", str(err))
+            self._reject(f"{cam}/image_raw", str(err))
+
+    def _process(self, cam: str, msg: Image, pixels):
         if cam == "fisheye" and self.dewarped_pub.get_subscription_count():
-            self.dewarped_pub.publish(array_to_image(self.dewarper.apply(pixels), msg.encoding, msg.header))
+            self.dewarped_pub.publish(self.dewarp(pixels, msg.encoding, msg.header))
             self.dewarped_info_pub.publish(camera_info_from_model(self.dewarper.camera, msg.header))
         pair = self.sync.add(cam, stamp_key(msg.header), (msg, pixels))
         if pair is None or not any(p.get_subscription_count() for p in self.rect_pubs.values()):
             return
-        rectified = {"rectilinear": self.rectifier.apply_left, "fisheye": self.rectifier.apply_right}
         for side, (raw, image) in pair.items():
-            self.rect_pubs[side].publish(array_to_image(rectified[side](image), raw.encoding, raw.header))
+            self.rect_pubs[side].publish(self.rectify(side, image, raw.encoding, raw.header))
             self.rect_info_pubs[side].publish(camera_info_msg(self.rect_fields[side], raw.header))
 
+    def _buffer(self, output: str, encoding: str) -> ReusableImage:
+        key = (output, encoding)
+        if key not in self._buffers:
+            self._buffers[key] = ReusableImage(encoding)
+        return self._buffers[key]
+
+    def dewarp(self, pixels, encoding: str, header) -> Image:
+        """The dewarped view as a message, remapped straight into the outgoing buffer."""
+        out = self._buffer("dewarped", encoding)
+        camera = self.dewarper.camera
+        self.dewarper.apply(pixels, out.pixels(camera.height, camera.width))
+        return out.message(header)
+
+    def rectify(self, side: str, pixels, encoding: str, header) -> Image:
+        target = encoding if self.schema.values["rectify.encoding"] == "same" else "mono8"
+        out = self._buffer(side, target)
+        camera = self.rectifier.left_camera
+        remap = self.rectifier.apply_left if side == "rectilinear" else self.rectifier.apply_right
+        remap(convert_encoding(pixels, encoding, target), out.pixels(camera.height, camera.width))
+        return out.message(header)
 
 main = main_for(DewarpNode, "dewarp_node")

@@ -42,6 +42,6 @@ class PerspectiveDewarper:
         """The calibrated camera whose images are dewarped."""
         return self._remap.source
 
-    def apply(self, image: np.ndarray) -> np.ndarray:
-        """Dewarped image; ValueError if ``image`` does not have the calibrated size."""
-        return self._remap.apply(image)
+    def apply(self, image: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """Dewarped image (into ``out`` if given); ValueError if ``image`` does not have the calibrated size."""
+        return self._remap.apply(image, out)

@@ -31,10 +31,10 @@ class Remap:
         mapy = pixels[..., 1].astype(np.float32)
         self.map1, self.map2 = cv2.convertMaps(mapx, mapy, cv2.CV_16SC2)
 
-    def apply(self, image: np.ndarray) -> np.ndarray:
-        """Resample one source image (any channel count) to the target camera."""
+    def apply(self, image: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """Resample one source image (any channel count) to the target camera, into ``out`` if given."""
         h, w = image.shape[:2]
         if (w, h) != (self.source.width, self.source.height):
             raise ValueError(f"image: size {w}x{h} differs from the calibration "
                              f"{self.source.width}x{self.source.height} ({self.source.frame_id or self.source.model})")
-        return cv2.remap(image, self.map1, self.map2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+        return cv2.remap(image, self.map1, self.map2, cv2.INTER_LINEAR, dst=out, borderMode=cv2.BORDER_CONSTANT)

@@ -61,13 +61,13 @@ class StereoRectifier:
         fields["p"] = getattr(self, f"projection_{side}").ravel().tolist()
         return fields
 
-    def apply_left(self, rectilinear_image: np.ndarray) -> np.ndarray:
-        """Rectified left image from the raw rectilinear image."""
-        return self._left.apply(rectilinear_image)
+    def apply_left(self, rectilinear_image: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """Rectified left image from the raw rectilinear image (into ``out`` if given)."""
+        return self._left.apply(rectilinear_image, out)
 
-    def apply_right(self, fisheye_image: np.ndarray) -> np.ndarray:
-        """Rectified right image from the raw fisheye image."""
-        return self._right.apply(fisheye_image)
+    def apply_right(self, fisheye_image: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """Rectified right image from the raw fisheye image (into ``out`` if given)."""
+        return self._right.apply(fisheye_image, out)
 
     def apply(self, rectilinear_image: np.ndarray, fisheye_image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(left_rect, right_rect) from the raw rectilinear and fisheye images."""

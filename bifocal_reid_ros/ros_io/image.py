@@ -7,6 +7,7 @@ an ndarray to ``msg.data`` makes rclpy iterate element by element (~100x slower)
 import array
 import sys
 
+import cv2
 import numpy as np
 from sensor_msgs.msg import Image
 
@@ -91,3 +92,55 @@ def array_to_image(pixels: np.ndarray, encoding: str, header=None) -> Image:
     buffer.frombytes(np.ascontiguousarray(pixels).data.cast("B"))
     msg.data = buffer
     return msg
+
+
+class ReusableImage:
+    """An outgoing Image whose pixel buffer is reused frame after frame.
+
+    rclpy copies ``msg.data`` while ``publish()`` runs, so the next frame may be written
+    into the same buffer: callers render straight into ``pixels()`` (e.g. ``cv2.remap(...,
+    dst=...)``) and publish ``message()``, with no per-frame allocation and no extra copy.
+    """
+
+    def __init__(self, encoding: str):
+        self.dtype, self.channels = _layout(encoding)
+        self.encoding = encoding
+        self._msg = Image(encoding=encoding, is_bigendian=int(_HOST_BIG_ENDIAN))
+        self._view = None
+
+    def pixels(self, height: int, width: int) -> np.ndarray:
+        """Writable (H, W[, C]) view of the buffer, reallocated only when the size changes."""
+        if self._view is None or self._view.shape[:2] != (height, width):
+            itemsize = np.dtype(self.dtype).itemsize
+            self._msg.height, self._msg.width = height, width
+            self._msg.step = width * self.channels * itemsize
+            self._msg.data = array.array("B", bytes(self._msg.step * height))
+            shape = (height, width) if self.channels == 1 else (height, width, self.channels)
+            # The view must be taken on the message's own buffer: the setter may copy.
+            self._view = np.frombuffer(self._msg.data, dtype=self.dtype).reshape(shape)
+        return self._view
+
+    def message(self, header) -> Image:
+        self._msg.header = header
+        return self._msg
+
+
+# Colour conversions between the 8-bit encodings (source, destination) -> cv2 code.
+_CONVERSIONS = {
+    ("rgb8", "mono8"): cv2.COLOR_RGB2GRAY, ("bgr8", "mono8"): cv2.COLOR_BGR2GRAY,
+    ("rgba8", "mono8"): cv2.COLOR_RGBA2GRAY, ("bgra8", "mono8"): cv2.COLOR_BGRA2GRAY,
+    ("rgb8", "bgr8"): cv2.COLOR_RGB2BGR, ("bgr8", "rgb8"): cv2.COLOR_BGR2RGB,
+    ("mono8", "rgb8"): cv2.COLOR_GRAY2RGB, ("mono8", "bgr8"): cv2.COLOR_GRAY2BGR,
+    ("rgba8", "rgb8"): cv2.COLOR_RGBA2RGB, ("bgra8", "rgb8"): cv2.COLOR_BGRA2RGB,
+    ("bgra8", "bgr8"): cv2.COLOR_BGRA2BGR, ("rgba8", "bgr8"): cv2.COLOR_RGBA2BGR,
+}
+
+
+def convert_encoding(pixels: np.ndarray, source: str, target: str) -> np.ndarray:
+    """``pixels`` of encoding ``source`` as ``target`` (the same array when they agree)."""
+    if source == target or {source, target} <= {"mono8", "8UC1"}:
+        return pixels
+    try:
+        return cv2.cvtColor(pixels, _CONVERSIONS[(source, target)])
+    except KeyError:
+        raise ImageConversionError(f"Image.encoding '{source}' cannot be converted to '{target}'") from None
