@@ -1,0 +1,1 @@
+"""ROS-free person detection, per-view tracking and cross-view association."""

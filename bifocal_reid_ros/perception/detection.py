@@ -1,0 +1,129 @@
+"""Person detectors: OpenCV's HOG + linear SVM people detector, and a ground-truth backend.
+
+A detection is ``Detection(box, score)`` with ``box = (x, y, w, h)`` in pixels of the image
+that was given (float, top-left corner and size) and ``score`` in 0..1.
+
+HOG runs on a resized copy of the image (``resize``): its 64x128 window finds people of
+roughly 100 px and more at the scale of the resized image, so a factor below 1 trades the
+smallest detectable person for speed (DESIGN section 3: gallery height is 128 px anyway).
+Raw window hits are not grouped by OpenCV; greedy non-maximum suppression on their SVM
+margins keeps one box per person and gives each box a score.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Iterable, Sequence
+
+import cv2
+import numpy as np
+
+BACKENDS = ("hog", "groundtruth")
+
+
+@dataclass(frozen=True)
+class Detection:
+    box: tuple          # (x, y, w, h) [px]
+    score: float        # 0..1
+
+
+def boxes_xyxy(boxes: Sequence[Sequence[float]]) -> np.ndarray:
+    """(x, y, w, h) rows -> (x0, y0, x1, y1) rows, float64 (N, 4)."""
+    b = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
+    return np.concatenate([b[:, :2], b[:, :2] + b[:, 2:]], axis=1)
+
+
+def iou_matrix(a: Sequence[Sequence[float]], b: Sequence[Sequence[float]]) -> np.ndarray:
+    """Intersection over union of every (x, y, w, h) box of ``a`` with every box of ``b``."""
+    xa, xb = boxes_xyxy(a)[:, None, :], boxes_xyxy(b)[None, :, :]
+    w = np.clip(np.minimum(xa[..., 2], xb[..., 2]) - np.maximum(xa[..., 0], xb[..., 0]), 0, None)
+    h = np.clip(np.minimum(xa[..., 3], xb[..., 3]) - np.maximum(xa[..., 1], xb[..., 1]), 0, None)
+    inter = w * h
+    area_a = (xa[..., 2] - xa[..., 0]) * (xa[..., 3] - xa[..., 1])
+    area_b = (xb[..., 2] - xb[..., 0]) * (xb[..., 3] - xb[..., 1])
+    union = area_a + area_b - inter
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(union > 0, inter / union, 0.0)
+
+
+def non_max_suppression(boxes: Sequence[Sequence[float]], scores: Sequence[float],
+                        iou_threshold: float, inside_fraction: float = 0.8) -> list[int]:
+    """Indices of the kept boxes, best score first. A box is dropped when a kept,
+    higher-scoring box overlaps it by more than ``iou_threshold`` IoU or covers more than
+    ``inside_fraction`` of its area: HOG also fires on the upper body of a person it found
+    whole, and such a nested box has a low IoU with the whole one."""
+    order = list(np.argsort(-np.asarray(scores, dtype=np.float64), kind="stable"))
+    if not order:
+        return []
+    b = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
+    iou = iou_matrix(b, b)
+    area = b[:, 2] * b[:, 3]
+    union = area[:, None] + area[None, :]
+    inter = iou * union / (1.0 + iou)  # from IoU = I / (A + B - I)
+    kept: list[int] = []
+    for i in order:
+        if all(iou[i, k] <= iou_threshold and inter[i, k] <= inside_fraction * area[i] for k in kept):
+            kept.append(int(i))
+    return kept
+
+
+def margin_score(margin: float) -> float:
+    """SVM margin -> 0..1 (logistic): 0.5 at the decision boundary."""
+    return 1.0 / (1.0 + math.exp(-margin))
+
+
+@dataclass(frozen=True)
+class HogSettings:
+    resize: float = 0.5          # image scale factor before detection
+    win_stride: int = 8          # window step [px of the resized image], multiple of the 8 px cell
+    scale: float = 1.05          # pyramid step between detection scales
+    hit_threshold: float = 0.0   # minimum SVM margin of a window hit
+    nms_iou: float = 0.4         # overlap above which the weaker of two boxes is dropped
+
+    def __post_init__(self):
+        if not 0.05 <= self.resize <= 4.0:
+            raise ValueError(f"resize: must be within [0.05, 4], got {self.resize!r}")
+        if self.win_stride < 8 or self.win_stride % 8:
+            raise ValueError(f"win_stride: must be a positive multiple of 8, got {self.win_stride!r}")
+        if not 1.0 < self.scale <= 2.0:
+            raise ValueError(f"scale: must be within (1, 2], got {self.scale!r}")
+        if not 0.0 <= self.nms_iou <= 1.0:
+            raise ValueError(f"nms_iou: must be within [0, 1], got {self.nms_iou!r}")
+
+
+class HogDetector:
+    """OpenCV's default HOG people detector (Dalal-Triggs, 64x128 window)."""
+
+    def __init__(self, settings: HogSettings = HogSettings()):
+        self.settings = settings
+        self._hog = cv2.HOGDescriptor()
+        self._hog.setSVMDetector(cv2.HOGDescriptor.getDefaultPeopleDetector())
+
+    def detect(self, image: np.ndarray) -> list[Detection]:
+        """People in an 8-bit grey or RGB/BGR image (HOG uses gradient magnitudes only)."""
+        if image.dtype != np.uint8 or image.ndim not in (2, 3) or (image.ndim == 3 and image.shape[2] not in (1, 3)):
+            raise ValueError(f"image: expected uint8 (H, W) or (H, W, 3), got {image.dtype} {image.shape}")
+        s = self.settings
+        small = image if s.resize == 1.0 else cv2.resize(image, None, fx=s.resize, fy=s.resize,
+                                                         interpolation=cv2.INTER_AREA)
+        if small.shape[0] < 128 or small.shape[1] < 64:
+            return []  # smaller than one detection window
+        stride = (s.win_stride, s.win_stride)
+        rects, weights = self._hog.detectMultiScale(small, hitThreshold=s.hit_threshold, winStride=stride,
+                                                    padding=(8, 8), scale=s.scale, groupThreshold=0)
+        if not len(rects):
+            return []
+        weights = np.ravel(weights)
+        kept = non_max_suppression(rects, weights, s.nms_iou)
+        return [Detection(tuple(float(v) / s.resize for v in rects[i]), margin_score(float(weights[i])))
+                for i in kept]
+
+
+def groundtruth_detections(boxes: Iterable[Sequence[float]], scores: Iterable[float] | None = None) -> list[Detection]:
+    """Ground-truth boxes (e.g. from the simulator) as detections; score 1 unless given.
+
+    The true labels are deliberately not passed on: tracks are formed by the tracker as for
+    a real detector, so ground truth isolates the tracker from detection errors."""
+    boxes = [tuple(float(v) for v in box) for box in boxes]
+    scores = [1.0] * len(boxes) if scores is None else [float(s) for s in scores]
+    return [Detection(box, score) for box, score in zip(boxes, scores, strict=True)]
