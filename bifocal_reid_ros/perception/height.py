@@ -1,0 +1,331 @@
+"""Stereo height of a detected person: head top and foot point from its box and disparity.
+
+Frames: the disparity lies in the rectified left image, a distortion-free pinhole whose
+frame is the rectilinear optical frame rotated by ``rotation`` (the rectified CameraInfo R,
+rectified-from-rectilinear); both rectified images share the principal point, so
+``Z = f B / d``. Boxes arrive in the raw rectilinear image and are mapped into the rectified
+image through the raw camera model. Pixel centres sit at integer coordinates, so a box of
+rows y .. y + h - 1 has its top edge at y - 0.5 and its bottom edge at y + h - 0.5; the head
+top and the foot are those edges at the box's centre column.
+
+The person's depth is the median disparity of the valid pixels in a central torso band
+(never one pixel; the band avoids background in the box corners and the thin head and
+legs), after dropping values more than 3 scaled MADs from a first median. Head and foot are
+back-projected at that depth. Height is the head's signed distance from the ground plane,
+which comes from the mounting (height, pitch) or from a plane fitted to ground disparities
+below the box (RANSAC, then least squares, in (u, v, d) space where a 3D plane is linear
+and the noise is the disparity's own).
+
+sigma per measurement: eq. (1) sigma_Z at the person's depth, eq. (3) sigma_Y at the head
+row, eq. (4) with the pitch of the rectified axis toward the ground; a fitted plane adds
+its own least-squares uncertainty propagated to the head. Eq. (4) treats the sigma_Z part
+of sigma_Y as independent of the sin(beta) sigma_Z term: exact for a level camera,
+approximate (by the cross term 2 sin(beta) cos(beta) (y - ppy)/f sigma_Z^2) when pitched.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..rectify.boxes import rectified_boxes
+from ..rig.camera_model import CameraModel
+from ..rig.precision import depth_sigma, height_sigma, lateral_sigma
+from ..rig.rig import Mounting
+
+# Torso band as fractions of the box: rows 20-60 % from the top, the central half of the columns.
+TORSO_ROWS = (0.2, 0.6)
+TORSO_COLS = (0.25, 0.75)
+OUTLIER_MADS = 3.0
+MAD_TO_SIGMA = 1.4826
+# Ground sampled for the plane fit: below the box, half a box height deep, the box width
+# widened by one box width on each side.
+GROUND_DEPTH = 0.5
+GROUND_WIDEN = 1.0
+RANSAC_ITERATIONS = 64
+RANSAC_INLIER_SIGMAS = 3.0
+
+
+class HeightError(ValueError):
+    """A box that gives no height measurement; the message says why."""
+
+
+@dataclass(frozen=True)
+class StereoGeometry:
+    """The rectified left camera (from its CameraInfo P and R) and the baseline."""
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    baseline_m: float
+    rotation: np.ndarray  # rectified-from-rectilinear
+
+    def __post_init__(self):
+        for name in ("fx", "fy", "baseline_m"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name}: must be finite and > 0, got {value!r}")
+        rot = np.asarray(self.rotation, dtype=np.float64).reshape(3, 3)
+        if not np.allclose(rot @ rot.T, np.eye(3), atol=1e-6):
+            raise ValueError(f"rotation: not a rotation matrix: {rot.tolist()}")
+        object.__setattr__(self, "rotation", rot)
+
+    @property
+    def projection(self) -> np.ndarray:
+        return np.array([[self.fx, 0.0, self.cx, 0.0], [0.0, self.fy, self.cy, 0.0], [0.0, 0.0, 1.0, 0.0]])
+
+    def point(self, u: float, v: float, depth: float) -> np.ndarray:
+        """Rectified-frame 3D point of pixel (u, v) at depth Z."""
+        return np.array([(u - self.cx) * depth / self.fx, (v - self.cy) * depth / self.fy, depth])
+
+
+@dataclass(frozen=True)
+class GroundPlane:
+    """Points X (rectified frame) at height ``normal . X + offset`` above the ground.
+
+    ``covariance``: of the (u, v, d) plane coefficients when fitted, else None (exact)."""
+
+    normal: np.ndarray
+    offset: float
+    coefficients: np.ndarray | None = None
+    covariance: np.ndarray | None = None
+
+    def height(self, point: np.ndarray) -> float:
+        return float(self.normal @ point + self.offset)
+
+    @property
+    def pitch_deg(self) -> float:
+        """Pitch of the optical axis toward the ground (eq. 4's beta)."""
+        return math.degrees(math.asin(float(np.clip(-self.normal[2], -1.0, 1.0))))
+
+
+def mounting_ground(mounting: Mounting, rotation) -> GroundPlane:
+    """Ground plane of a rig at ``mounting`` in the rectified frame rotated by ``rotation``.
+
+    The rectilinear camera pitched down by beta sees world up as (0, -cos beta, -sin beta).
+    """
+    b = math.radians(mounting.pitch_deg)
+    up = np.asarray(rotation, dtype=np.float64).reshape(3, 3) @ np.array([0.0, -math.cos(b), -math.sin(b)])
+    return GroundPlane(up, mounting.height_m)
+
+
+def _plane_from_coefficients(coefficients: np.ndarray, geometry: StereoGeometry) -> tuple[np.ndarray, float]:
+    """(N, fB) with N . X = fB the 3D plane of d = a u + b v + c (un-normalised)."""
+    a, b, c = coefficients
+    g = geometry
+    return np.array([a * g.fx, b * g.fy, a * g.cx + b * g.cy + c]), g.fx * g.baseline_m
+
+
+def fit_ground(window: np.ndarray, origin: tuple[int, int], geometry: StereoGeometry, min_disparity: float,
+               sigma_m: float, min_pixels: int, rng: np.random.Generator) -> GroundPlane:
+    """Ground plane from the valid pixels of a disparity ``window`` whose top-left pixel is
+    ``origin`` (u, v) in the image: RANSAC for d = a u + b v + c with inliers within 3 sigma_m,
+    then least squares. The covariance assumes independent pixel errors of sigma_m."""
+    v, u = np.nonzero(np.isfinite(window) & (window >= min_disparity))
+    if len(u) < min_pixels:
+        raise HeightError(f"{len(u)} valid ground pixels below the box, need {min_pixels}")
+    d = window[v, u].astype(np.float64)
+    design = np.stack([u + origin[0], v + origin[1], np.ones_like(u)], axis=1).astype(np.float64)
+    threshold = RANSAC_INLIER_SIGMAS * max(sigma_m, 1e-3)
+    best = None
+    for _ in range(RANSAC_ITERATIONS):
+        sample = rng.choice(len(u), 3, replace=False)
+        try:
+            coef = np.linalg.solve(design[sample], d[sample])
+        except np.linalg.LinAlgError:
+            continue
+        inliers = np.abs(design @ coef - d) < threshold
+        if best is None or inliers.sum() > best.sum():
+            best = inliers
+    if best is None or best.sum() < min_pixels:
+        raise HeightError(f"ground fit: {0 if best is None else int(best.sum())} inlier pixels, need {min_pixels}")
+    a_in, d_in = design[best], d[best]
+    coef, *_ = np.linalg.lstsq(a_in, d_in, rcond=None)
+    covariance = sigma_m ** 2 * np.linalg.inv(a_in.T @ a_in)
+    normal, f_b = _plane_from_coefficients(coef, geometry)
+    if normal[1] <= 0:  # the ground's normal must point up, i.e. against image y (down)
+        raise HeightError("ground fit: the fitted plane is not below the camera")
+    norm = np.linalg.norm(normal)
+    # N . X = fB holds on the ground and the camera (X = 0) is above it: height = (fB - N . X) / |N|.
+    return GroundPlane(-normal / norm, f_b / norm, coef, covariance)
+
+
+def _plane_height_variance(plane: GroundPlane, geometry: StereoGeometry, point: np.ndarray) -> float:
+    """Variance of the point's height from the fitted plane's coefficient covariance."""
+    if plane.covariance is None:
+        return 0.0
+    normal, f_b = _plane_from_coefficients(plane.coefficients, geometry)
+    norm = np.linalg.norm(normal)
+    h = (f_b - normal @ point) / norm
+    dh_dn = -(point + h * normal / norm) / norm
+    g = geometry
+    dn_dcoef = np.array([[g.fx, 0.0, 0.0], [0.0, g.fy, 0.0], [g.cx, g.cy, 1.0]])
+    jac = dn_dcoef.T @ dh_dn
+    return float(jac @ plane.covariance @ jac)
+
+
+@dataclass(frozen=True)
+class HeightMeasurement:
+    """One frame's height [m] and sigma [m]; head, foot and torso points in the rectilinear frame."""
+
+    height: float
+    sigma: float
+    head: np.ndarray
+    foot: np.ndarray
+    distance: float
+    valid_pixels: int
+
+
+def robust_disparity(disparity: np.ndarray, box, min_disparity: float, min_pixels: int) -> tuple[float, int]:
+    """(median disparity of the torso band after MAD outlier rejection, pixels used).
+
+    ``box``: (x0, y0, x1, y1) edges in the disparity image."""
+    x0, y0, x1, y1 = box
+    w, h = x1 - x0, y1 - y0
+    rows = slice(max(0, round(y0 + TORSO_ROWS[0] * h)), round(y0 + TORSO_ROWS[1] * h))
+    cols = slice(max(0, round(x0 + TORSO_COLS[0] * w)), round(x0 + TORSO_COLS[1] * w))
+    band = disparity[rows, cols]
+    values = band[np.isfinite(band) & (band >= min_disparity)]
+    if values.size < min_pixels:
+        raise HeightError(f"{values.size} valid disparity pixels in the torso band, need {min_pixels}")
+    median = np.median(values)
+    mad = np.median(np.abs(values - median))
+    kept = values[np.abs(values - median) <= OUTLIER_MADS * MAD_TO_SIGMA * mad]
+    return float(np.median(kept)), int(kept.size)
+
+
+@dataclass(frozen=True)
+class HeightSettings:
+    sigma_m_px: float = 0.5      # matching sigma of the box's disparity [px]
+    sigma_row_px: float = 1.0    # localisation sigma of the head row [px] (eq. 3's sigma_y)
+    ground: str = "mounting"     # "mounting" or "plane"
+    min_valid_pixels: int = 30
+
+
+class HeightEstimator:
+    """Height measurements of person boxes given in the raw ``camera`` (rectilinear) image."""
+
+    GROUND_MODELS = ("mounting", "plane")
+
+    def __init__(self, camera: CameraModel, mounting: Mounting, settings: HeightSettings = HeightSettings(),
+                 seed: int = 0):
+        if settings.ground not in self.GROUND_MODELS:
+            raise ValueError(f"ground: must be one of {', '.join(self.GROUND_MODELS)}, got {settings.ground!r}")
+        self.camera, self.mounting, self.settings = camera, mounting, settings
+        self.rng = np.random.default_rng(seed)
+
+    def rectified_box(self, box_xywh, geometry: StereoGeometry, width: int, height: int):
+        """Edges (x0, y0, x1, y1) of a raw ``(x, y, w, h)`` box in the rectified image."""
+        x, y, w, h = box_xywh
+        if w <= 0 or h <= 0:
+            raise HeightError(f"box {tuple(box_xywh)} is empty")
+        if x < 0 or y < 0 or x + w > self.camera.width or y + h > self.camera.height:
+            raise HeightError(f"box {tuple(box_xywh)} leaves the {self.camera.width}x{self.camera.height} image")
+        edges = (x - 0.5, y - 0.5, x + w - 0.5, y + h - 0.5)
+        mapped = rectified_boxes([edges], self.camera, geometry.rotation, geometry.projection, width, height)
+        if not mapped:
+            raise HeightError(f"box {tuple(box_xywh)} lies outside the rectified image")
+        x0, y0, x1, y1 = mapped[0]
+        # A box cut by the rectified image border has lost the head or the feet.
+        if x0 <= 0 or y0 <= 0 or x1 >= width or y1 >= height:
+            raise HeightError(f"box {tuple(box_xywh)} touches the rectified image border: person not whole")
+        return mapped[0]
+
+    def ground(self, disparity: np.ndarray, geometry: StereoGeometry, box, min_disparity: float) -> GroundPlane:
+        if self.settings.ground == "mounting":
+            return mounting_ground(self.mounting, geometry.rotation)
+        x0, y0, x1, y1 = box
+        w, h = x1 - x0, y1 - y0
+        rows = slice(round(y1), round(y1 + GROUND_DEPTH * h))
+        cols = slice(max(0, round(x0 - GROUND_WIDEN * w)), round(x1 + GROUND_WIDEN * w))
+        return fit_ground(disparity[rows, cols], (cols.start, rows.start), geometry, min_disparity,
+                          self.settings.sigma_m_px, self.settings.min_valid_pixels, self.rng)
+
+    def measure(self, disparity: np.ndarray, geometry: StereoGeometry, box_xywh,
+                min_disparity: float = 0.0) -> HeightMeasurement:
+        """Height of the person in raw box ``box_xywh``; HeightError says why there is none."""
+        rows, cols = disparity.shape
+        box = self.rectified_box(box_xywh, geometry, cols, rows)
+        d, used = robust_disparity(disparity, box, min_disparity, self.settings.min_valid_pixels)
+        if d <= 0:
+            raise HeightError(f"torso disparity {d:.3f} px is not positive (person at infinity)")
+        plane = self.ground(disparity, geometry, box, min_disparity)
+        x0, y0, x1, y1 = box
+        depth = geometry.fx * geometry.baseline_m / d
+        u = 0.5 * (x0 + x1)
+        head, foot = geometry.point(u, y0, depth), geometry.point(u, y1, depth)
+        torso = geometry.point(u, 0.5 * (y0 + y1), depth)
+        s = self.settings
+        sigma_z = depth_sigma(depth, geometry.fx, geometry.baseline_m, s.sigma_m_px)
+        sigma_y = lateral_sigma(y0 - geometry.cy, depth, geometry.fy, sigma_z, s.sigma_row_px)
+        variance = float(height_sigma(plane.pitch_deg, sigma_z, sigma_y)) ** 2
+        variance += _plane_height_variance(plane, geometry, head)
+        back = geometry.rotation.T  # rectified -> rectilinear frame
+        return HeightMeasurement(plane.height(head), math.sqrt(variance), back @ head, back @ foot,
+                                 float((back @ torso)[2]), used)
+
+
+@dataclass(frozen=True)
+class TrackHeight:
+    """Filtered height of one track; head, foot and distance are the latest measurement's."""
+
+    track_id: int
+    height: float
+    sigma: float
+    count: int
+    head: np.ndarray
+    foot: np.ndarray
+    distance: float
+    stamp: float
+
+
+class HeightFilter:
+    """Per track, the inverse-variance weighted mean of its measurements.
+
+    sigma = 1 / sqrt(sum 1 / sigma_i^2), which shrinks as 1/sqrt(n) only if the measurements'
+    errors are independent: SGM errors of a person standing still repeat from frame to
+    frame, so then sigma is optimistic. Tracks not measured for ``max_age_s`` are forgotten
+    (a reused track id must not inherit another person's height).
+    """
+
+    def __init__(self, max_age_s: float):
+        if not max_age_s > 0:
+            raise ValueError(f"max_age_s: must be > 0, got {max_age_s!r}")
+        self.max_age_s = max_age_s
+        self._sums: dict[int, tuple[float, float]] = {}
+        self._tracks: dict[int, TrackHeight] = {}
+
+    def update(self, track_id: int, stamp: float, m: HeightMeasurement) -> TrackHeight:
+        """Add measurement ``m`` of ``track_id`` taken at ``stamp`` [s]."""
+        previous = self._tracks.get(track_id)
+        if previous is not None and stamp <= previous.stamp:
+            raise HeightError(f"track {track_id}: stamp {stamp:.9f} s is not after its last {previous.stamp:.9f} s")
+        if not (math.isfinite(m.height) and math.isfinite(m.sigma) and m.sigma > 0):
+            raise HeightError(f"track {track_id}: measurement height {m.height} sigma {m.sigma} is not usable")
+        if previous is not None and stamp - previous.stamp > self.max_age_s:
+            self.forget(track_id)
+        weight_sum, weighted = self._sums.get(track_id, (0.0, 0.0))
+        weight = 1.0 / m.sigma ** 2
+        weight_sum, weighted = weight_sum + weight, weighted + weight * m.height
+        self._sums[track_id] = (weight_sum, weighted)
+        count = 1 if track_id not in self._tracks else self._tracks[track_id].count + 1
+        track = TrackHeight(track_id, weighted / weight_sum, 1.0 / math.sqrt(weight_sum), count, m.head, m.foot,
+                            m.distance, stamp)
+        self._tracks[track_id] = track
+        return track
+
+    def forget(self, track_id: int) -> None:
+        self._sums.pop(track_id, None)
+        self._tracks.pop(track_id, None)
+
+    def expire(self, stamp: float) -> list[int]:
+        """Forget the tracks last measured more than ``max_age_s`` before ``stamp``; their ids."""
+        old = [t for t, track in self._tracks.items() if stamp - track.stamp > self.max_age_s]
+        for track_id in old:
+            self.forget(track_id)
+        return old
+
+    def tracks(self) -> list[TrackHeight]:
+        return list(self._tracks.values())

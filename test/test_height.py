@@ -1,0 +1,175 @@
+"""Height core on simulator renders: disparity d = f B / Z from the true depth plus noise of
+known sigma; errors checked against eq. (1)-(4) computed here by hand."""
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from bifocal_reid_ros.perception.height import HeightError, HeightEstimator, HeightFilter, HeightSettings, \
+    StereoGeometry
+from bifocal_reid_ros.rectify.stereo_rectify import StereoRectifier
+from bifocal_reid_ros.rig.rig import Mounting, default_rig
+from bifocal_reid_ros.sim.render import render_pair, scaled_rig
+from bifocal_reid_ros.sim.textures import procedural_appearance
+from bifocal_reid_ros.sim.world import Person, WorldState
+
+SIGMA_M = 0.5       # per-frame disparity error of the whole person [px]
+PIXEL_NOISE = 0.2   # independent per-pixel disparity noise on top [px]
+MIN_DISPARITY = 0.5
+LEVEL = scaled_rig(default_rig(), 0.25)  # 484 x 304, f = 213 px, robot mounting 1.2 m, pitch 0
+PITCHED = dataclasses.replace(LEVEL, mounting=Mounting(1.2, 10.0))
+
+
+def geometry_of(rig):
+    info = StereoRectifier(rig).camera_info("left")
+    p = np.reshape(info["p"], (3, 4))
+    return StereoGeometry(p[0, 0], p[1, 1], p[0, 2], p[1, 2], rig.baseline_m, np.reshape(info["r"], (3, 3)))
+
+
+def scene(rig, distance, height=1.75, lateral=0.3):
+    person = Person("a", distance, lateral, 0.0, height, procedural_appearance(np.random.default_rng(1)))
+    frame = render_pair(rig, WorldState((person,)), 500.0, np.random.default_rng(0))
+    truth = frame.people["rectilinear"][0]
+    geometry = geometry_of(rig)
+    # The default rig's rectified left view is its rectilinear view: depth maps carry over.
+    assert np.allclose(geometry.rotation, np.eye(3))
+    depth = frame.depth["rectilinear"]
+    ideal = np.where(np.isfinite(depth), geometry.fx * geometry.baseline_m / depth, -1.0).astype(np.float32)
+    return ideal, frame.labels["rectilinear"] == truth.label, truth, geometry
+
+
+def noisy(ideal, person_mask, rng):
+    """The person's disparity shifted by one N(0, SIGMA_M) draw, every pixel with its own noise."""
+    d = ideal + rng.normal(0.0, PIXEL_NOISE, ideal.shape).astype(np.float32)
+    d[person_mask] += np.float32(rng.normal(0.0, SIGMA_M))
+    d[ideal < 0] = -1.0
+    return d
+
+
+def eq4_sigma(depth, head_row, geometry, pitch_deg, sigma_m=SIGMA_M, sigma_row=1.0):
+    sigma_z = depth ** 2 / (geometry.fx * geometry.baseline_m) * sigma_m                           # (1)
+    sigma_y = math.hypot((head_row - geometry.cy) / geometry.fy * sigma_z, depth / geometry.fy * sigma_row)  # (3)
+    b = math.radians(pitch_deg)
+    return math.hypot(math.sin(b) * sigma_z, math.cos(b) * sigma_y)                                # (4)
+
+
+def estimator(rig, **settings):
+    return HeightEstimator(rig.rectilinear, rig.mounting, HeightSettings(sigma_m_px=SIGMA_M, **settings))
+
+
+@pytest.mark.parametrize("distance", [3.0, 5.0, 8.0])
+def test_height_error_within_three_sigma_of_eq4(distance):
+    ideal, mask, truth, geometry = scene(LEVEL, distance)
+    m = estimator(LEVEL).measure(noisy(ideal, mask, np.random.default_rng(2)), geometry, truth.box, MIN_DISPARITY)
+    sigma = eq4_sigma(m.distance, truth.box[1] - 0.5, geometry, 0.0)
+    assert m.sigma == pytest.approx(sigma, rel=1e-6)
+    assert abs(m.height - truth.height_m) < 3 * sigma
+    # The torso point is on the cylinder's visible front, between its nearest point and its axis.
+    sigma_z = m.distance ** 2 / (geometry.fx * geometry.baseline_m) * SIGMA_M
+    assert truth.head[2] - 0.25 - 3 * sigma_z < m.distance < truth.head[2] + 3 * sigma_z
+    assert m.foot[1] > m.head[1]  # y down: feet below the head in the optical frame
+
+
+def test_error_spread_matches_the_disparity_part_of_eq3():
+    """Over repeated noise draws the height varies by (y - ppy)/f sigma_Z (the random part of (3)
+    for a level camera; the row term is fixed by the render)."""
+    ideal, mask, truth, geometry = scene(LEVEL, 5.0)
+    est, rng = estimator(LEVEL), np.random.default_rng(3)
+    heights = np.array([est.measure(noisy(ideal, mask, rng), geometry, truth.box, MIN_DISPARITY).height
+                        for _ in range(300)])
+    z = truth.head[2]
+    random_part = abs(truth.box[1] - 0.5 - geometry.cy) / geometry.fy * z ** 2 / (geometry.fx * 0.21) * SIGMA_M
+    # The sample std of 300 Gaussian draws is within 4 x 1/sqrt(2 * 300) = 16 % of the truth.
+    assert heights.std() == pytest.approx(random_part, rel=0.2)
+    row_part = z / geometry.fy  # one pixel of the head row at the person's depth
+    assert abs(heights.mean() - truth.height_m) < row_part + 3 * heights.std() / math.sqrt(len(heights))
+
+
+def test_filter_sigma_shrinks_as_one_over_sqrt_n():
+    ideal, mask, truth, geometry = scene(LEVEL, 5.0)
+    est, rng = estimator(LEVEL), np.random.default_rng(4)
+    n, trials = 16, 80
+    single, filtered = [], []
+    for trial in range(trials):
+        f, sigmas = HeightFilter(max_age_s=10.0), []
+        for k in range(n):
+            m = est.measure(noisy(ideal, mask, rng), geometry, truth.box, MIN_DISPARITY)
+            single.append(m.height)
+            sigmas.append(m.sigma)
+            track = f.update(7, trial * 100.0 + k * 0.1, m)
+        assert track.count == n
+        assert track.sigma == pytest.approx(1.0 / math.sqrt(np.sum(1.0 / np.square(sigmas))), rel=1e-9)
+        assert min(sigmas) / math.sqrt(n) <= track.sigma <= max(sigmas) / math.sqrt(n)
+        filtered.append(track.height)
+    ratio = np.std(filtered) / np.std(single)
+    # Independent frames: std ratio 1/4; the std of 80 draws is within about 4 x 8 % of the truth.
+    assert ratio == pytest.approx(1.0 / math.sqrt(n), rel=0.35)
+
+
+def test_filter_forgets_old_tracks_and_refuses_out_of_order_stamps():
+    ideal, mask, truth, geometry = scene(LEVEL, 5.0)
+    m = estimator(LEVEL).measure(ideal, geometry, truth.box, MIN_DISPARITY)
+    f = HeightFilter(max_age_s=1.0)
+    f.update(1, 10.0, m)
+    assert f.update(1, 10.5, m).count == 2
+    with pytest.raises(HeightError, match="not after"):
+        f.update(1, 10.5, m)
+    assert f.update(1, 12.0, m).count == 1  # 1.5 s gap > max age: a new track
+    f.update(2, 12.0, m)
+    assert f.expire(13.5) == [1, 2] and f.tracks() == []
+
+
+def test_nan_inf_and_background_pixels_do_not_spoil_the_median():
+    ideal, mask, truth, geometry = scene(LEVEL, 5.0)
+    d = noisy(ideal, mask, np.random.default_rng(5))
+    clean = estimator(LEVEL).measure(d, geometry, truth.box, MIN_DISPARITY)
+    rng = np.random.default_rng(6)
+    spoiled = d.copy()
+    x, y, w, h = truth.box
+    window = spoiled[y:y + h, x:x + w]
+    pick = rng.random(window.shape)
+    window[pick < 0.15] = np.nan
+    window[(pick >= 0.15) & (pick < 0.25)] = np.inf
+    window[(pick >= 0.25) & (pick < 0.35)] = ideal[y:y + h, x:x + w][(pick >= 0.25) & (pick < 0.35)] * 0.3
+    m = estimator(LEVEL).measure(spoiled, geometry, truth.box, MIN_DISPARITY)
+    assert abs(m.height - truth.height_m) < 3 * m.sigma
+    assert abs(m.height - clean.height) < m.sigma
+    window[:] = np.nan
+    with pytest.raises(HeightError, match="valid disparity pixels"):
+        estimator(LEVEL).measure(spoiled, geometry, truth.box, MIN_DISPARITY)
+
+
+def test_boxes_outside_or_cut_by_the_image_are_refused():
+    ideal, mask, truth, geometry = scene(LEVEL, 5.0)
+    est = estimator(LEVEL)
+    for box, reason in [((400, 100, 100, 50), "leaves the"), ((0, 100, 20, 50), "border"),
+                        ((10, 10, 0, 30), "empty")]:
+        with pytest.raises(HeightError, match=reason):
+            est.measure(ideal, geometry, box, MIN_DISPARITY)
+
+
+def test_pitched_rig_with_mounting_and_with_fitted_ground_plane():
+    ideal, mask, truth, geometry = scene(PITCHED, 5.0)
+    d = noisy(ideal, mask, np.random.default_rng(7))
+    by_mounting = estimator(PITCHED).measure(d, geometry, truth.box, MIN_DISPARITY)
+    sigma = eq4_sigma(by_mounting.distance, truth.box[1] - 0.5, geometry, 10.0)
+    assert by_mounting.sigma == pytest.approx(sigma, rel=1e-6)
+    assert abs(by_mounting.height - truth.height_m) < 3 * sigma
+    by_plane = estimator(PITCHED, ground="plane").measure(d, geometry, truth.box, MIN_DISPARITY)
+    assert abs(by_plane.height - truth.height_m) < 3 * by_plane.sigma
+    # Only the plane model notices a wrong mounting: the rig 0.3 m lower than configured.
+    wrong = dataclasses.replace(PITCHED, mounting=Mounting(1.5, 10.0))
+    assert estimator(wrong).measure(d, geometry, truth.box, MIN_DISPARITY).height == \
+        pytest.approx(by_mounting.height + 0.3, abs=1e-6)
+    assert estimator(wrong, ground="plane").measure(d, geometry, truth.box, MIN_DISPARITY).height == \
+        pytest.approx(by_plane.height, abs=1e-9)
+
+
+def test_ground_fit_needs_ground_pixels():
+    ideal, mask, truth, geometry = scene(PITCHED, 5.0)
+    d = ideal.copy()
+    x, y, w, h = truth.box
+    d[y + h:, :] = np.nan
+    with pytest.raises(HeightError, match="ground"):
+        estimator(PITCHED, ground="plane").measure(d, geometry, truth.box, MIN_DISPARITY)
