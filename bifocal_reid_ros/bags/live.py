@@ -28,6 +28,7 @@ from bifocal_reid_ros.ros_io.qos import PUBLISHER
 
 RECORD_DEPTH = 10          # receive queue per topic: absorbs write stalls of a few frames
 DISCOVERY_PERIOD_S = 0.2
+SUBSCRIBER_SETTLE_S = 0.5
 
 
 def message_class(msgtype: str, topic: str):
@@ -166,7 +167,10 @@ class Player:
         while not stop.is_set():
             waiting = [t for t, p in self.publishers.items() if p.get_subscription_count() == 0]
             if not waiting:
-                return True
+                # Matching is seen by the publisher first; a subscriber that has not yet
+                # matched it back drops the first messages until a retransmission (~200 ms
+                # late here), which would distort the timing.
+                return not stop.wait(SUBSCRIBER_SETTLE_S)
             if time.monotonic() - reported > 5.0:
                 self.node.get_logger().info(f"waiting for subscribers on {', '.join(waiting)}")
                 reported = time.monotonic()
@@ -187,7 +191,8 @@ class Player:
         played, start_bag, start_wall, next_clock = 0, None, 0.0, 0.0
         for topic, _, stamp, raw in self.bag.messages(self.topics):
             if start_bag is None:
-                start_bag, start_wall, next_clock = stamp, time.monotonic(), time.monotonic()
+                start_bag, start_wall = stamp, time.monotonic()
+                next_clock = start_wall
             target = start_wall + (stamp - start_bag) / 1e9 / self.rate
             while True:
                 now = time.monotonic()
