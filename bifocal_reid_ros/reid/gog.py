@@ -1,7 +1,7 @@
 """GOG: Gaussian of Gaussian descriptor (Matsukawa et al., CVPR 2016, "Hierarchical
 Gaussian Descriptor for Person Re-Identification").
 
-Per colour space (section 4):
+Per colour space, as the paper describes it:
 
 * pixel features f = [y, M_0, M_90, M_180, M_270, colour channels]: y is the row scaled
   to [0, 1]; M_b is the grey-level gradient magnitude soft-assigned to 4 orientation bins
@@ -11,14 +11,18 @@ Per colour space (section 4):
 * patch Gaussians over k x k patches (k = 5) at stride 2: mean mu and covariance S
   (maximum-likelihood), S regularised by eps I with eps = eps0 * max(tr S, 0.01)
   (eps0 = 0.001), embedded as the SPD matrix
-      P = |S|^(-1/(d+1)) [[S + mu mu^T, mu], [mu^T, 1]]      (eq. 3; det P = 1),
-  mapped to the tangent space by the matrix logarithm (log-Euclidean, eq. 4) and
+      P = |S|^(-1/(d+1)) [[S + mu mu^T, mu], [mu^T, 1]]      (det P = 1),
+  mapped to the tangent space by the matrix logarithm (log-Euclidean) and
   half-vectorised with off-diagonal entries weighted by sqrt(2): (d+1)(d+2)/2 values;
 * region Gaussians: the image is cut into G = 7 horizontal strips of height 2H/(G+1)
-  overlapping by half (section 4.2); the patch vectors of the patches lying inside a strip
+  overlapping by half; the patch vectors of the patches lying inside a strip
   are summarised by a Gaussian weighted by exp(-(x - x_c)^2 / (2 sigma^2)) of the patch
   centre column x, with x_c the image centre and sigma = W/4, then embedded, regularised
   and flattened as above: (p+1)(p+2)/2 values for a p-d patch vector.
+
+Details not fixed by the paper are choices of this implementation: the [0, 1] scalings
+above, central-difference gradients of the grey image with replicated borders, and a
+patch counting for a strip only when it lies wholly inside it.
 
 Region vectors are concatenated (strips top to bottom); colour spaces are concatenated in
 the configured order (the paper's fusion uses RGB, Lab, HSV, nRnG). The output is the raw
@@ -47,7 +51,7 @@ from bifocal_reid_ros.reid.features import (
 COLOUR_SPACES = ("rgb", "lab", "hsv", "nrng")
 _COLOUR_CHANNELS = {"rgb": 3, "lab": 3, "hsv": 3, "nrng": 2}
 _SHARED_CHANNELS = 5  # y and 4 gradient orientation bins
-_TRACE_FLOOR = 0.01  # eps = eps0 * max(tr S, 0.01) (section 4.1)
+_TRACE_FLOOR = 0.01  # eps = eps0 * max(tr S, 0.01), the paper's regulariser
 _BATCHED_EIGH_MAX = 16  # matrix size up to which one batched numpy eigh is fastest
 _CHUNK = 4  # images per pass: keeps the (d+1)(d+2)/2 product planes cache-sized (fastest measured)
 
