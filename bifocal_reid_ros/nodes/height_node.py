@@ -1,0 +1,135 @@
+"""height_node: stereo height of every tracked person, filtered per track.
+
+Subscribes ``stereo/disparity`` and ``rectilinear/detections`` (paired by identical stamps;
+boxes in the raw rectilinear image) and ``stereo/rectilinear/camera_info`` (the rectified
+left R and P, to map the boxes into the disparity image); publishes ``persons/heights``
+(PersonHeightArray, header of the detections: rectilinear optical frame) with the tracks
+measured in that frame. The raw rectilinear camera and the mounting come from ``rig.*``.
+"""
+import math
+import time
+from collections import Counter
+
+import numpy as np
+from rclpy.node import Node
+from sensor_msgs.msg import CameraInfo
+from stereo_msgs.msg import DisparityImage
+
+from bifocal_reid_msgs.msg import PersonDetection, PersonDetectionArray, PersonHeight, PersonHeightArray
+from bifocal_reid_ros.perception.height import HeightError, HeightEstimator, HeightFilter, HeightSettings, \
+    StereoGeometry
+from bifocal_reid_ros.ros_io.detections import detections_from_array, point
+from bifocal_reid_ros.ros_io.image import ImageConversionError, image_to_array
+from bifocal_reid_ros.ros_io.parameters import Param, ParameterSchema
+from bifocal_reid_ros.ros_io.qos import PUBLISHER, SENSOR_SUBSCRIBER
+from bifocal_reid_ros.ros_io.rig_parameters import incomplete_rig, rig_error, rig_from_values, rig_params
+from bifocal_reid_ros.ros_io.spin import main_for
+from bifocal_reid_ros.ros_io.sync import ExactTimeSync, stamp_key
+
+PARAMS = [
+    Param("sigma_m_px", 0.5, "matching standard deviation of a person's disparity [px] (eq. 1 sigma_m)",
+          min=0.01, max=10.0),
+    Param("sigma_row_px", 1.0, "localisation standard deviation of the head row [px] (eq. 3 sigma_y)",
+          min=0.0, max=20.0),
+    Param("ground_model", "mounting", "ground plane from rig.mounting (height, pitch) or fitted to the "
+          "disparity below each person", choices=HeightEstimator.GROUND_MODELS),
+    Param("filter_max_age_s", 2.0, "a track not measured for this long starts a new height estimate [s]",
+          min=0.01, max=3600.0),
+    Param("min_valid_pixels", 30, "valid disparity pixels needed in the torso band (and on the ground "
+          "for the plane fit)", min=1, max=1000000),
+    *rig_params(),
+]
+LOG_PERIOD_S = 2.0
+
+
+def _seconds(header) -> float:
+    return header.stamp.sec + 1e-9 * header.stamp.nanosec
+
+
+def geometry_from_info(info: CameraInfo, baseline_m: float) -> StereoGeometry:
+    p = np.asarray(info.p, dtype=np.float64).reshape(3, 4)
+    return StereoGeometry(p[0, 0], p[1, 1], p[0, 2], p[1, 2], baseline_m, np.asarray(info.r).reshape(3, 3))
+
+
+class HeightNode(Node):
+    def __init__(self):
+        super().__init__("height_node")
+        self.schema = ParameterSchema(PARAMS, cross_check=rig_error, overrides_check=incomplete_rig)
+        self._build(self.schema.declare(self))
+        self.rejected = Counter()
+        self._logged = {}
+        self.info = None
+        self.sync = ExactTimeSync(("disparity", "detections"))
+        self.publisher = self.create_publisher(PersonHeightArray, "persons/heights", PUBLISHER)
+        self.create_subscription(DisparityImage, "stereo/disparity", lambda m: self._add("disparity", m),
+                                 SENSOR_SUBSCRIBER)
+        self.create_subscription(PersonDetectionArray, "rectilinear/detections",
+                                 lambda m: self._add("detections", m), SENSOR_SUBSCRIBER)
+        self.create_subscription(CameraInfo, "stereo/rectilinear/camera_info", self._on_info, SENSOR_SUBSCRIBER)
+        self.add_post_set_parameters_callback(lambda _: self._build(self.schema.values))
+
+    def _build(self, values):
+        rig = rig_from_values(values)
+        settings = HeightSettings(values["sigma_m_px"], values["sigma_row_px"], values["ground_model"],
+                                  values["min_valid_pixels"])
+        self.estimator = HeightEstimator(rig.rectilinear, rig.mounting, settings)
+        # New settings change every sigma: earlier measurements are not comparable.
+        self.filter = HeightFilter(values["filter_max_age_s"])
+
+    def _reject(self, what: str, reason: str):
+        self.rejected[what] += 1
+        # Throttled per message text: one repeated problem must not hide a different one.
+        now = time.monotonic()
+        text = f"{what} rejected: {reason}"
+        if now - self._logged.get(text, -math.inf) >= LOG_PERIOD_S:
+            if len(self._logged) > 256:  # texts name boxes and stamps: keep the memory bounded
+                self._logged.clear()
+            self._logged[text] = now
+            self.get_logger().warning(f"{text} ({self.rejected[what]} so far)")
+
+    def _on_info(self, msg: CameraInfo):
+        self.info = msg
+
+    def _add(self, key: str, msg):
+        late = self.sync.late
+        pair = self.sync.add(key, stamp_key(msg.header), msg)
+        if self.sync.late > late:
+            return self._reject(key, f"stamp {_seconds(msg.header):.9f} s is not after the last paired frame")
+        if pair is not None:
+            self._process(pair["disparity"], pair["detections"])
+
+    def _process(self, disparity_msg: DisparityImage, detections: PersonDetectionArray):
+        if self.info is None:
+            return self._reject("stereo/disparity", "no stereo/rectilinear/camera_info received yet")
+        try:
+            disparity = image_to_array(disparity_msg.image)
+            if disparity.dtype != np.float32 or disparity.ndim != 2:
+                raise ImageConversionError(f"disparity encoding '{disparity_msg.image.encoding}' is not 32FC1")
+            if (self.info.width, self.info.height) != (disparity_msg.image.width, disparity_msg.image.height):
+                raise ValueError(f"size {disparity_msg.image.width}x{disparity_msg.image.height} differs from "
+                                 f"stereo/rectilinear/camera_info {self.info.width}x{self.info.height}")
+            geometry = geometry_from_info(self.info, disparity_msg.t)
+            if abs(disparity_msg.f - geometry.fx) > 1e-3 * geometry.fx:
+                raise ValueError(f"f = {disparity_msg.f} differs from the camera_info P fx = {geometry.fx}")
+        except ValueError as err:  # ImageConversionError included
+            return self._reject("stereo/disparity", str(err))
+        stamp = _seconds(detections.header)
+        self.filter.expire(stamp)
+        out = PersonHeightArray(header=detections.header)
+        for track_id, box, _ in detections_from_array(detections):
+            if track_id == PersonDetection.TRACK_NONE:
+                self._reject("detection", f"box {box} has no track id")
+                continue
+            try:
+                m = self.estimator.measure(disparity, geometry, box, disparity_msg.min_disparity)
+                track = self.filter.update(track_id, stamp, m)
+            except HeightError as err:
+                self._reject(f"track {track_id}", str(err))
+                continue
+            out.heights.append(PersonHeight(track_id=track_id, height=track.height, sigma=track.sigma,
+                                            num_measurements=track.count, head=point(track.head),
+                                            foot=point(track.foot), distance=track.distance))
+        self.publisher.publish(out)
+
+
+main = main_for(HeightNode, "height_node")
