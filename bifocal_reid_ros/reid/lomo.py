@@ -36,6 +36,7 @@ from bifocal_reid_ros.reid.features import (
 _CR_ALPHA = 125.0
 _CR_BETA = 46.0
 _SILTP_POINTS = 4  # 4-neighbour SILTP: 3^4 codes
+_CHUNK = 4  # images per pass: cache-sized histogram arrays (fastest measured), bounded memory
 _MAX_CV_CHANNELS = 128  # cv2 filters take at most this many channels per call
 
 
@@ -220,6 +221,10 @@ class LomoExtractor:
 
     def __call__(self, images: np.ndarray) -> np.ndarray:
         check_batch(images, self.input_size)
+        chunks = range(0, len(images), _CHUNK)
+        return np.concatenate([self._describe(images[start:start + _CHUNK]) for start in chunks])
+
+    def _describe(self, images: np.ndarray) -> np.ndarray:
         return np.concatenate(
             [self._colour(images)] + self._texture(images), axis=1
         ).astype(np.float32)
