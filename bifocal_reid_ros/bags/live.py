@@ -7,6 +7,7 @@ can publish ``/clock`` with the bag time for nodes running with ``use_sim_time``
 """
 from __future__ import annotations
 
+import contextlib
 import importlib
 import signal
 import threading
@@ -16,8 +17,10 @@ from functools import partial
 import rclpy
 from rclpy.context import Context
 from rclpy.duration import Duration
+from rclpy.exceptions import InvalidTopicNameException
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.signals import SignalHandlerOptions
+from rclpy.validate_topic_name import validate_topic_name
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
@@ -83,6 +86,11 @@ class Recorder(Node):
                  context=None):
         super().__init__("bifocal_bag_recorder", context=context)
         self.bag, self.all_topics = bag, all_topics
+        for topic in topics:
+            try:
+                validate_topic_name(topic)
+            except InvalidTopicNameException as err:
+                raise BagError(f"cannot record '{topic}': {_first_line(err)}") from None
         self.wanted = {self.resolve_topic_name(t) for t in topics}
         self.duration_ns = None if duration_s is None else int(duration_s * 1e9)
         self.max_messages = max_messages
@@ -153,13 +161,22 @@ class Player:
             raise BagError(f"topic(s) {', '.join(unknown)} not in {bag.path} "
                            f"(it has {', '.join(sorted(available)) or 'no topics'})")
         remap = {_absolute(old): new for old, new in (remap or {}).items()}
-        self.publishers = {
-            t: node.create_publisher(message_class(available[t].msgtype, t), remap.get(t, t),
-                                     qos_for_playback(available[t].qos))
-            for t in self.topics}
+        self.publishers = {}
+        for t in self.topics:
+            try:
+                self.publishers[t] = node.create_publisher(
+                    message_class(available[t].msgtype, t), remap.get(t, t), qos_for_playback(available[t].qos))
+            except InvalidTopicNameException as err:
+                raise BagError(f"topic {t}: cannot publish as '{remap.get(t, t)}': {_first_line(err)}") from None
         self.clock_period = None if clock_hz is None else 1.0 / clock_hz
         self.clock = node.create_publisher(Clock, "/clock", 10) if clock_hz else None
         self.count = 0
+        self._first_wall = self._last_wall = None
+
+    @property
+    def elapsed_s(self) -> float:
+        """Wall time from the first to the last published message."""
+        return 0.0 if self._first_wall is None else self._last_wall - self._first_wall
 
     def wait_for_subscribers(self, stop: threading.Event) -> bool:
         """Block until every played topic has a subscriber; False if ``stop`` was set first."""
@@ -208,6 +225,9 @@ class Player:
             if stop.is_set():
                 break
             self.publishers[topic].publish(raw if type(raw) is bytes else bytes(raw))
+            self._last_wall = time.monotonic()
+            if self._first_wall is None:
+                self._first_wall = self._last_wall
             played += 1
             self.count += 1
         return played
@@ -218,33 +238,42 @@ class Player:
         self.clock.publish(msg)
 
 
+def _first_line(err: Exception) -> str:
+    return str(err).splitlines()[0].rstrip(":")  # rclpy appends the name with a caret marker
+
+
 def _absolute(topic: str) -> str:
     return topic if topic.startswith("/") else "/" + topic
 
 
-def _stop_on_signals() -> threading.Event:
+@contextlib.contextmanager
+def _stop_on_signals():
+    """An Event set by SIGINT/SIGTERM; the previous handlers come back afterwards."""
     # Own handlers instead of rclpy's: a KeyboardInterrupt raised in the middle of a bag
     # write would leave a half-written record; a flag is checked between callbacks.
     stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
-    return stop
+    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield stop
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
 
 
 def record(out_dir, topics=(), all_topics=False, storage="mcap", duration_s=None, max_messages=None,
            ros_args=None) -> dict[str, int]:
     """Record until SIGINT/SIGTERM or a limit; the bag is closed (readable) in every case."""
     bag = BagWriter(out_dir, storage)
-    stop = _stop_on_signals()
     context = Context()
     rclpy.init(args=ros_args, context=context, signal_handler_options=SignalHandlerOptions.NO)
     node = executor = None
     try:
-        node = Recorder(bag, topics, all_topics, duration_s, max_messages, context=context)
-        executor = SingleThreadedExecutor(context=context)
-        executor.add_node(node)
-        while not (stop.is_set() or node.done):
-            executor.spin_once(timeout_sec=0.1)
+        with _stop_on_signals() as stop:
+            node = Recorder(bag, topics, all_topics, duration_s, max_messages, context=context)
+            executor = SingleThreadedExecutor(context=context)
+            executor.add_node(node)
+            while not (stop.is_set() or node.done):
+                executor.spin_once(timeout_sec=0.1)
     finally:
         bag.close()
         if executor is not None:
@@ -256,12 +285,12 @@ def record(out_dir, topics=(), all_topics=False, storage="mcap", duration_s=None
 
 
 def play(bag_path, topics=None, remap=None, rate=1.0, loop=False, clock_hz=None,
-         wait_for_subscribers=False, ros_args=None, on_open=None) -> int:
-    """Play a bag until its end (or SIGINT/SIGTERM); returns the number of messages published.
+         wait_for_subscribers=False, ros_args=None, on_open=None) -> tuple[int, float]:
+    """Play a bag until its end (or SIGINT/SIGTERM).
 
+    Returns the number of messages published and the seconds from the first to the last.
     ``on_open(reader)`` is called once the bag is open (the CLI reports damage there).
     """
-    stop = _stop_on_signals()
     with BagReader(bag_path) as bag:
         if on_open is not None:
             on_open(bag)
@@ -269,11 +298,12 @@ def play(bag_path, topics=None, remap=None, rate=1.0, loop=False, clock_hz=None,
         rclpy.init(args=ros_args, context=context, signal_handler_options=SignalHandlerOptions.NO)
         node = None
         try:
-            node = Node("bifocal_bag_player", context=context)
-            player = Player(node, bag, topics, remap, rate, loop, clock_hz)
-            if wait_for_subscribers and not player.wait_for_subscribers(stop):
-                return 0
-            return player.play(stop)
+            with _stop_on_signals() as stop:
+                node = Node("bifocal_bag_player", context=context)
+                player = Player(node, bag, topics, remap, rate, loop, clock_hz)
+                if wait_for_subscribers and not player.wait_for_subscribers(stop):
+                    return 0, 0.0
+                return player.play(stop), player.elapsed_s
         finally:
             if node is not None:
                 node.destroy_node()

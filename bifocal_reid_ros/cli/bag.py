@@ -111,9 +111,9 @@ def main(argv=None) -> int:
                                  args.max_messages, ros_args)
             print(f"recorded {sum(counts.values())} messages on {len(counts)} topics into {args.out_dir}")
             return 0
-        count = live.play(args.bag, args.topics, dict(args.remap), args.rate, args.loop, args.clock,
+        count, seconds = live.play(args.bag, args.topics, dict(args.remap), args.rate, args.loop, args.clock,
                           args.wait_for_subscribers, ros_args, on_open=_warn_damage)
-        print(f"played {count} messages from {args.bag}")
+        print(f"played {count} messages from {args.bag} in {seconds:.3f} s")
         return 0
     except BagError as err:
         print(f"error: {err}", file=sys.stderr)
