@@ -188,7 +188,7 @@ def test_parameters_are_validated_and_bad_input_is_rejected(ros):
                          done=lambda: "no stereo/rectilinear/camera_info received yet" in node.output())
     mono16 = {cam: img.astype(np.uint16) for cam, img in images.items()}
     assert publish_until(ros, node, publisher, mono16, encoding="mono16",
-                         done=lambda: "'mono16' cannot be matched" in node.output()), node.output()
+                         done=lambda: "'mono16' cannot be converted" in node.output()), node.output()
     publisher.infos["fisheye"].p[0] = float("nan")
     assert publish_until(ros, node, publisher, images,
                          done=lambda: "right camera_info P [nan" in node.output()), node.output()

@@ -17,7 +17,6 @@ import array
 from collections import Counter
 from dataclasses import dataclass, fields
 
-import cv2
 import numpy as np
 from rclpy.node import Node
 from sensor_msgs.msg import CameraInfo, Image, PointCloud2, PointField
@@ -26,7 +25,7 @@ from stereo_msgs.msg import DisparityImage
 from bifocal_reid_msgs.msg import PersonDetectionArray
 from bifocal_reid_ros.rectify.boxes import rectified_boxes
 from bifocal_reid_ros.ros_io.camera_info import CameraInfoError, model_from_camera_info
-from bifocal_reid_ros.ros_io.image import ImageConversionError, array_to_image, image_to_array
+from bifocal_reid_ros.ros_io.image import ImageConversionError, array_to_image, convert_encoding, image_to_array
 from bifocal_reid_ros.ros_io.parameters import Param, ParameterSchema
 from bifocal_reid_ros.ros_io.qos import PUBLISHER, SENSOR_SUBSCRIBER
 from bifocal_reid_ros.ros_io.spin import main_for
@@ -40,10 +39,6 @@ SIDES = ("left", "right")
 TOPICS = {"left": "stereo/rectilinear", "right": "stereo/fisheye"}
 # OpenCV's fixed-point disparities have 4 fractional bits; without subpixel they are rounded.
 SUBPIXEL_STEP = 1.0 / 16.0
-_TO_GREY = {"rgb8": cv2.COLOR_RGB2GRAY, "bgr8": cv2.COLOR_BGR2GRAY, "8UC3": cv2.COLOR_RGB2GRAY,
-            "rgba8": cv2.COLOR_RGBA2GRAY, "bgra8": cv2.COLOR_BGRA2GRAY}
-_TO_RGB = {"bgr8": cv2.COLOR_BGR2RGB, "rgba8": cv2.COLOR_RGBA2RGB, "bgra8": cv2.COLOR_BGRA2RGB}
-_GREY = ("mono8", "8UC1")
 _POINT_FIELDS = [PointField(name=name, offset=XYZRGB_DTYPE.fields[name][1], datatype=PointField.FLOAT32, count=1)
                  for name in XYZRGB_DTYPE.names]
 
@@ -105,19 +100,13 @@ def stereo_geometry(left: CameraInfo, right: CameraInfo, width: int, height: int
 
 def grey_from_image(msg: Image) -> np.ndarray:
     """Grey uint8 pixels of an 8-bit mono or colour Image (a view for mono)."""
-    pixels = image_to_array(msg)
-    if msg.encoding in _GREY:
-        return pixels
-    if msg.encoding not in _TO_GREY:
-        raise ImageConversionError(f"Image.encoding '{msg.encoding}' cannot be matched (8-bit mono or colour "
-                                   f"needed: {', '.join(_GREY + tuple(_TO_GREY))})")
-    return cv2.cvtColor(pixels, _TO_GREY[msg.encoding])
+    return convert_encoding(image_to_array(msg), msg.encoding, "mono8")
 
 
 def rgb_from_image(msg: Image) -> np.ndarray:
     """RGB (or grey) uint8 pixels of an Image accepted by :func:`grey_from_image`, for point colours."""
     pixels = image_to_array(msg)
-    return cv2.cvtColor(pixels, _TO_RGB[msg.encoding]) if msg.encoding in _TO_RGB else pixels
+    return pixels if msg.encoding in ("mono8", "8UC1") else convert_encoding(pixels, msg.encoding, "rgb8")
 
 
 def disparity_image(disparity: np.ndarray, matcher: SgmMatcher, geometry: StereoGeometry, header) -> DisparityImage:
