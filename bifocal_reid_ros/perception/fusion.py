@@ -1,0 +1,158 @@
+"""Multipath fusion: per track, the path from visibility, score fusion, height rejection, identity.
+
+Path rule (geometry, no distance thresholds): a view is usable for a track when its box lies
+wholly inside the view (at least ``border_px`` from every edge) and the probe is at least
+``min_height_fraction`` of the gallery height tall (smaller probes must be up-sampled too far).
+Both usable: ``overlap``; only the dewarped fisheye: ``near``; only the rectilinear: ``long``.
+When neither is usable the view with the taller probe decides (near for the fisheye, long for
+the rectilinear), so a track seen at all always gets a path.
+
+Fusion: each view's distances are divided by the median of that probe's listed distances
+(the views' metrics have different scales; the median of a ranking is a robust scale of
+"a typical wrong person"), then averaged over the views. A person missing from one view's
+top-k is at least as far as that view's last listed entry: it takes that view's largest
+normalised distance.
+
+Rejection (eq. 5): with the track's filtered height h and sigma e, gallery people whose known
+height lies outside [h - 2e, h + 2e] are dropped; people of unknown height are never dropped.
+It is applied whenever the track has a height: measured in the overlap, it still holds when
+the person walks on into the near or long range under the same track id.
+
+Decision: the best remaining candidate, with confidence = (s2 - s1) / s2 from the best two
+fused scores (1 when only one candidate is left). The track is unknown (empty person id)
+when s1 > ``unknown_distance`` (the best is not clearly closer than a typical gallery
+person) or the confidence is below ``min_confidence``.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import numpy as np
+import yaml
+
+from ..rig.precision import keep_candidates
+from .height import TrackHeight
+
+PATH_NEAR, PATH_OVERLAP, PATH_LONG = "near", "overlap", "long"
+
+
+@dataclass(frozen=True)
+class ViewObservation:
+    """One view's re-id of a track: box (x, y, w, h) in that view, probe height [px], ranking
+    [(person_id, distance)] best first."""
+
+    box: tuple
+    probe_height_px: float
+    ranking: tuple
+
+
+@dataclass(frozen=True)
+class FusionSettings:
+    fisheye_size: tuple = (1280, 960)       # dewarped fisheye view (width, height) [px]
+    rectilinear_size: tuple = (1936, 1216)  # raw rectilinear image (width, height) [px]
+    gallery_height_px: float = 128.0
+    min_height_fraction: float = 0.5
+    border_px: int = 1
+    unknown_distance: float = 0.8
+    min_confidence: float = 0.05
+
+
+@dataclass(frozen=True)
+class Decision:
+    track_id: int
+    path: str
+    person_id: str                  # "" when unknown
+    confidence: float
+    ranking: list                   # fused [(person_id, score)], best first, rejected removed
+    rejected: list = field(default_factory=list)  # person ids rejected by height
+    height: TrackHeight | None = None
+
+
+def usable(obs: ViewObservation | None, size: tuple, settings: FusionSettings) -> bool:
+    """The view shows the whole person, large enough to compare with the gallery."""
+    if obs is None:
+        return False
+    x, y, w, h = obs.box
+    width, height = size
+    b = settings.border_px
+    whole = x >= b and y >= b and x + w <= width - b and y + h <= height - b
+    return whole and obs.probe_height_px >= settings.min_height_fraction * settings.gallery_height_px
+
+
+def choose_path(fisheye: ViewObservation | None, rectilinear: ViewObservation | None,
+                settings: FusionSettings) -> str:
+    """near / overlap / long by the rule in the module docstring."""
+    if fisheye is None and rectilinear is None:
+        raise ValueError("choose_path: the track is in neither view")
+    near_ok = usable(fisheye, settings.fisheye_size, settings)
+    long_ok = usable(rectilinear, settings.rectilinear_size, settings)
+    if near_ok and long_ok:
+        return PATH_OVERLAP
+    if near_ok != long_ok:
+        return PATH_NEAR if near_ok else PATH_LONG
+    if rectilinear is None or (fisheye is not None and fisheye.probe_height_px >= rectilinear.probe_height_px):
+        return PATH_NEAR
+    return PATH_LONG
+
+
+def normalised(ranking: Sequence) -> dict:
+    """person_id -> distance / median distance of the ranking."""
+    distances = np.array([d for _, d in ranking], dtype=np.float64)
+    if not np.all(np.isfinite(distances)) or np.any(distances < 0):
+        raise ValueError(f"ranking: distances must be finite and >= 0, got {distances.tolist()}")
+    scale = float(np.median(distances))
+    scale = scale if scale > 0 else 1.0  # all zero: nothing to scale
+    return {pid: d / scale for pid, d in ranking}
+
+
+def fuse_rankings(rankings: Sequence[Sequence]) -> list:
+    """Average of the normalised distances over the views; [(person_id, score)] best first."""
+    views = [normalised(r) for r in rankings if len(r)]
+    people = sorted({pid for v in views for pid in v})
+    fused = [(pid, float(np.mean([v.get(pid, max(v.values())) for v in views]))) for pid in people]
+    return sorted(fused, key=lambda item: (item[1], item[0]))
+
+
+def reject_by_height(ranking: Sequence, gallery_heights: Mapping[str, float], height: float, sigma: float):
+    """(kept ranking, rejected person ids) by eq. (5); unknown heights are always kept."""
+    known = [pid for pid, _ in ranking if pid in gallery_heights]
+    keep = dict(zip(known, keep_candidates([gallery_heights[p] for p in known], height, sigma)))
+    kept = [(pid, s) for pid, s in ranking if keep.get(pid, True)]
+    return kept, [pid for pid, _ in ranking if not keep.get(pid, True)]
+
+
+def decide(track_id: int, fisheye: ViewObservation | None, rectilinear: ViewObservation | None,
+           height: TrackHeight | None, gallery_heights: Mapping[str, float], settings: FusionSettings) -> Decision:
+    """The identity of one track from its views' re-id and its height (see the module docstring)."""
+    path = choose_path(fisheye, rectilinear, settings)
+    views = {PATH_NEAR: [fisheye], PATH_LONG: [rectilinear], PATH_OVERLAP: [fisheye, rectilinear]}[path]
+    ranking = fuse_rankings([v.ranking for v in views])
+    rejected = []
+    if height is not None and math.isfinite(height.height) and math.isfinite(height.sigma):
+        ranking, rejected = reject_by_height(ranking, gallery_heights, height.height, height.sigma)
+    if not ranking:
+        return Decision(track_id, path, "", 0.0, ranking, rejected, height)
+    best = ranking[0][1]
+    second = ranking[1][1] if len(ranking) > 1 else None
+    confidence = 1.0 if second is None else ((second - best) / second if second > 0 else 0.0)
+    known = best <= settings.unknown_distance and confidence >= settings.min_confidence
+    return Decision(track_id, path, ranking[0][0] if known else "", confidence, ranking, rejected, height)
+
+
+def load_gallery_heights(path) -> dict:
+    """YAML mapping person_id -> height [m]; ValueError names the bad entry."""
+    try:
+        doc = yaml.safe_load(Path(path).read_text())
+    except (OSError, yaml.YAMLError) as err:
+        raise ValueError(f"gallery heights file {path}: {err}") from None
+    if not isinstance(doc, dict):
+        raise ValueError(f"gallery heights file {path}: expected a mapping person_id: height_m")
+    heights = {}
+    for pid, value in doc.items():
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 < value < 3:
+            raise ValueError(f"gallery heights file {path}: {pid}: height {value!r} is not in (0, 3) m")
+        heights[str(pid)] = float(value)
+    return heights

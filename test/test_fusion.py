@@ -1,0 +1,107 @@
+"""Fusion core: path rule at the view boundaries, eq. (5) rejection, score fusion, decision."""
+import numpy as np
+import pytest
+
+from bifocal_reid_ros.perception.fusion import (PATH_LONG, PATH_NEAR, PATH_OVERLAP, FusionSettings, ViewObservation,
+                                                choose_path, decide, fuse_rankings, load_gallery_heights,
+                                                reject_by_height)
+from bifocal_reid_ros.perception.height import TrackHeight
+
+# Fisheye view 200 x 150, rectilinear 320 x 240; usable probes are >= 0.5 * 128 = 64 px tall.
+SETTINGS = FusionSettings(fisheye_size=(200, 150), rectilinear_size=(320, 240), gallery_height_px=128,
+                          min_height_fraction=0.5, border_px=1)
+RANKING = (("a", 1.0),)
+
+
+def obs(box, probe=None, ranking=RANKING):
+    return ViewObservation(box, box[3] if probe is None else probe, ranking)
+
+
+def track_height(h, sigma):
+    return TrackHeight(1, h, sigma, 5, np.array([0.0, -0.5, 4.0]), np.array([0.0, 1.2, 4.0]), 4.0, 0.0)
+
+
+@pytest.mark.parametrize("true_height", [1.55, 1.75, 1.95])
+@pytest.mark.parametrize("sigma", [0.01, 0.05, 0.2])
+def test_rejection_keeps_the_true_person_for_errors_within_two_sigma(true_height, sigma):
+    gallery = {"true": true_height, "short": true_height - 0.5, "tall": true_height + 0.5}
+    ranking = [("true", 1.0), ("short", 1.1), ("tall", 1.2), ("nobody_knows", 1.3)]
+    for error in np.linspace(-2.0, 2.0, 41) * sigma * (1 - 1e-9):
+        kept, rejected = reject_by_height(ranking, gallery, true_height + error, sigma)
+        assert "true" in dict(kept) and "nobody_knows" in dict(kept)
+        # 0.5 m away is outside [h - 2e, h + 2e] whenever 2e + |error| < 0.5.
+        if 4 * sigma < 0.5:
+            assert set(rejected) == {"short", "tall"}
+    kept, rejected = reject_by_height(ranking, gallery, true_height + 2.2 * sigma, sigma)
+    assert "true" in rejected  # just outside the gate: eq. (5) drops it
+
+
+@pytest.mark.parametrize("fisheye_box, rect_box, path", [
+    ((50, 20, 40, 100), (100, 50, 30, 64), PATH_OVERLAP),     # both whole, both >= 64 px
+    ((50, 20, 40, 100), (100, 50, 30, 63), PATH_NEAR),        # rectilinear probe one pixel short
+    ((50, 20, 40, 100), (100, 0, 30, 200), PATH_NEAR),        # rectilinear box at the top edge: head cut
+    ((50, 20, 40, 100), (100, 1, 30, 200), PATH_OVERLAP),     # one pixel inside: whole
+    ((50, 20, 40, 63), (100, 50, 30, 64), PATH_LONG),         # fisheye too small
+    ((50, 20, 40, 130), (100, 50, 30, 64), PATH_LONG),        # fisheye box reaches the last row 149: feet cut
+    ((50, 20, 40, 129), (100, 50, 30, 64), PATH_OVERLAP),     # one row less fits
+    ((160, 20, 40, 100), (100, 50, 30, 64), PATH_LONG),       # fisheye box at the right edge (x + w = 200)
+    (None, (100, 50, 30, 64), PATH_LONG),
+    ((50, 20, 40, 100), None, PATH_NEAR),
+    ((50, 20, 40, 40), (100, 50, 30, 50), PATH_LONG),         # neither usable: the taller probe's view
+    ((50, 20, 40, 60), (100, 50, 30, 50), PATH_NEAR),
+])
+def test_path_at_the_view_boundaries(fisheye_box, rect_box, path):
+    fisheye = obs(fisheye_box) if fisheye_box else None
+    rect = obs(rect_box) if rect_box else None
+    assert choose_path(fisheye, rect, SETTINGS) == path
+
+
+def test_fusion_ranks_the_right_person_first_when_one_view_is_ambiguous():
+    # Fisheye cannot tell a from b; the rectilinear view (other metric scale) prefers b clearly.
+    fisheye = obs((50, 20, 40, 100), ranking=(("a", 1.0), ("b", 1.02), ("c", 3.0), ("d", 3.5)))
+    rect = obs((100, 50, 30, 100), ranking=(("b", 10.0), ("a", 30.0), ("c", 32.0), ("d", 35.0)))
+    alone = decide(1, fisheye, None, None, {}, SETTINGS)
+    assert alone.path == PATH_NEAR and alone.person_id == ""  # margin 2 % < min_confidence
+    fused = decide(1, fisheye, rect, None, {}, SETTINGS)
+    assert fused.path == PATH_OVERLAP and fused.person_id == "b"
+    # By hand: medians 2.01 and 31; b = (1.02/2.01 + 10/31)/2, a = (1/2.01 + 30/31)/2.
+    b, a = (1.02 / 2.01 + 10 / 31) / 2, (1 / 2.01 + 30 / 31) / 2
+    assert fused.ranking[0] == ("b", pytest.approx(b)) and fused.ranking[1] == ("a", pytest.approx(a))
+    assert fused.confidence == pytest.approx((a - b) / a)
+    # Raw distances averaged would let the rectilinear scale decide everything: c would beat a.
+    assert [p for p, _ in fused.ranking] == ["b", "a", "c", "d"]
+
+
+def test_person_missing_from_one_views_top_k_takes_that_views_worst_score():
+    fused = dict(fuse_rankings([(("a", 1.0), ("b", 2.0), ("c", 3.0)), (("a", 4.0), ("b", 2.0))]))
+    assert fused["c"] == pytest.approx((3.0 / 2.0 + 4.0 / 3.0) / 2)
+
+
+def test_height_rejection_resolves_an_ambiguous_view():
+    fisheye = obs((50, 20, 40, 100), ranking=(("a", 1.0), ("b", 1.02), ("c", 3.0), ("d", 3.5)))
+    gallery = {"a": 1.60, "b": 1.84, "c": 1.83}  # d: height unknown, never rejected
+    d = decide(1, fisheye, None, track_height(1.85, 0.02), gallery, SETTINGS)
+    assert d.rejected == ["a"] and d.person_id == "b"
+    assert [p for p, _ in d.ranking] == ["b", "c", "d"]
+    assert d.confidence == pytest.approx((3.0 - 1.02) / 3.0)
+
+
+def test_unknown_when_nobody_is_clearly_closer_than_the_crowd():
+    flat = obs((50, 20, 40, 100), ranking=(("a", 1.0), ("b", 1.1), ("c", 1.1), ("d", 1.2)))
+    d = decide(1, flat, None, None, {}, SETTINGS)
+    assert d.person_id == "" and d.ranking[0][0] == "a"  # 1.0 / 1.1 = 0.91 > unknown_distance 0.8
+    everyone_rejected = decide(1, flat, None, track_height(1.2, 0.01), dict.fromkeys("abcd", 1.8), SETTINGS)
+    assert everyone_rejected.person_id == "" and everyone_rejected.ranking == []
+    assert len(everyone_rejected.rejected) == 4
+
+
+def test_gallery_heights_file(tmp_path):
+    good = tmp_path / "h.yaml"
+    good.write_text("alice: 1.68\nbob: 1.9\n")
+    assert load_gallery_heights(good) == {"alice": 1.68, "bob": 1.9}
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("alice: 168\n")
+    with pytest.raises(ValueError, match="alice"):
+        load_gallery_heights(bad)
+    with pytest.raises(ValueError, match="missing"):
+        load_gallery_heights(tmp_path / "missing.yaml")
