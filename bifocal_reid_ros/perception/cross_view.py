@@ -128,15 +128,21 @@ class BifocalTracker:
         unknown = [v for v in views if v not in VIEWS]
         if unknown or not views:
             raise ValueError(f"views: expected some of {', '.join(VIEWS)}, got {list(views)!r}")
-        if link_frames < 1:
-            raise ValueError(f"link_frames: must be >= 1, got {link_frames!r}")
         self.views = tuple(dict.fromkeys(views))
         self.trackers = {v: Tracker(settings) for v in self.views}
-        self.matcher = matcher if {RECTILINEAR, FISHEYE} <= set(self.views) else None
-        self.link_frames = link_frames
+        self.reconfigure(settings, matcher, link_frames)
         self._ids: dict[str, dict[int, int]] = {v: {} for v in self.views}
         self._streaks: dict[tuple[int, int], int] = {}
         self._next_id = 1
+
+    def reconfigure(self, settings: TrackerSettings, matcher: CrossViewMatcher | None, link_frames: int) -> None:
+        """New settings for the running tracks (ids and tracks are kept)."""
+        if link_frames < 1:
+            raise ValueError(f"link_frames: must be >= 1, got {link_frames!r}")
+        for tracker in self.trackers.values():
+            tracker.settings = settings
+        self.matcher = matcher if {RECTILINEAR, FISHEYE} <= set(self.views) else None
+        self.link_frames = link_frames
 
     def _new_id(self) -> int:
         self._next_id += 1

@@ -18,6 +18,9 @@ from typing import Iterable, Sequence
 import cv2
 import numpy as np
 
+from ..rectify.boxes import rectified_boxes
+from ..rig.camera_model import CameraModel
+
 BACKENDS = ("hog", "groundtruth")
 
 
@@ -127,3 +130,16 @@ def groundtruth_detections(boxes: Iterable[Sequence[float]], scores: Iterable[fl
     boxes = [tuple(float(v) for v in box) for box in boxes]
     scores = [1.0] * len(boxes) if scores is None else [float(s) for s in scores]
     return [Detection(box, score) for box, score in zip(boxes, scores, strict=True)]
+
+
+def detections_in_view(detections: Iterable[Detection], source: CameraModel, target: CameraModel) -> list[Detection]:
+    """Detections of ``source`` images as boxes of ``target`` images, a camera with the same
+    optical frame (e.g. raw fisheye -> its dewarped pinhole view); boxes that leave nothing
+    inside ``target`` are dropped."""
+    projection = np.hstack([target.K, np.zeros((3, 1))])
+    out = []
+    for d in detections:
+        x, y, w, h = d.box
+        mapped = rectified_boxes([(x, y, x + w, y + h)], source, np.eye(3), projection, target.width, target.height)
+        out += [Detection((x0, y0, x1 - x0, y1 - y0), d.score) for x0, y0, x1, y1 in mapped]
+    return out

@@ -1,0 +1,138 @@
+"""detector_node over DDS: tracked ids from simulator ground truth, dewarped boxes, HOG on video."""
+import dataclasses
+import math
+
+import cv2
+import numpy as np
+import pytest
+from std_msgs.msg import Header
+from sensor_msgs.msg import Image
+
+from bifocal_reid_msgs.msg import PersonDetectionArray
+
+from bifocal_reid_ros.rectify.dewarp import PerspectiveDewarper
+from bifocal_reid_ros.rig.rig import Mounting, default_rig, save_rig
+from bifocal_reid_ros.ros_io.detections import detection_array, detections_from_array
+from bifocal_reid_ros.ros_io.image import array_to_image
+from bifocal_reid_ros.ros_io.qos import PUBLISHER
+from bifocal_reid_ros.sim.render import renderer_for, scaled_rig
+from bifocal_reid_ros.sim.textures import procedural_appearance
+from bifocal_reid_ros.sim.world import Person, WorldState
+from rigs import rig_for_size
+
+SECURITY = Mounting(4.0, 30.0)
+# Two people crossing in front of a security rig at different distances (the nearer one's
+# head stays below the farther one's feet: no occlusion, so every truth box is a whole person).
+SCENARIO = """
+rig: {file: rig.yaml}
+duration_s: 20.0
+rate_hz: 10.0
+lux: 500.0
+seed: 4
+people:
+  - {id: near, texture: procedural, height_m: 1.70, waypoints: [[5.0, 2.5], [5.0, -2.5]], speed_mps: 1.4, mode: back_and_forth}
+  - {id: far, texture: procedural, height_m: 1.85, waypoints: [[9.0, -3.0], [9.0, 3.0]], speed_mps: 1.4, mode: back_and_forth}
+"""
+
+
+def small_rig():
+    return scaled_rig(dataclasses.replace(default_rig(), mounting=SECURITY), 0.25)
+
+
+def by_stamp(collector):
+    return {(m.header.stamp.sec, m.header.stamp.nanosec): m for m in collector.messages}
+
+
+def test_groundtruth_tracks_keep_one_id_per_person_over_frames_and_across_views(ros, tmp_path):
+    save_rig(small_rig(), tmp_path / "rig.yaml")
+    (tmp_path / "scenario.yaml").write_text(SCENARIO)
+    camera = ros.start("camera_node", params_file=tmp_path / "rig.yaml",
+                       params={"sim.scenario": str(tmp_path / "scenario.yaml"), "rate_hz": 10.0})
+    detector = ros.start("detector_node", params_file=tmp_path / "rig.yaml",
+                         params={"backend": "groundtruth", "fisheye.view": "raw", "tracker.min_hits": 2})
+    views = ("fisheye", "rectilinear")
+    truth = {v: ros.collect(PersonDetectionArray, f"{v}/groundtruth/detections") for v in views}
+    out = {v: ros.collect(PersonDetectionArray, f"{v}/detections") for v in views}
+
+    def common_stamps():  # stamps the observer got truth and tracks of, in both views
+        stamps = [set(by_stamp(c)) for c in (*truth.values(), *out.values())]
+        return set.intersection(*stamps)
+
+    assert ros.wait_for(lambda: len(common_stamps()) >= 20, 40, process=detector), \
+        detector.output() + camera.output()
+    truth_at, out_at = {v: by_stamp(truth[v]) for v in views}, {v: by_stamp(out[v]) for v in views}
+    id_of_label = {}
+    for stamp in sorted(common_stamps())[1:]:  # from the second frame on, tracks are confirmed
+        for v in views:
+            label_of_box = {box: label for label, box, _ in detections_from_array(truth_at[v][stamp])}
+            tracks = detections_from_array(out_at[v][stamp])
+            assert len(tracks) == len(label_of_box) == 2, (v, stamp)
+            for track_id, box, score in tracks:
+                assert box in label_of_box and score == 1.0  # boxes pass through unchanged
+                assert id_of_label.setdefault(label_of_box[box], track_id) == track_id, (v, stamp)
+    assert len(id_of_label) == 2 and len(set(id_of_label.values())) == 2
+    assert all(m.header.frame_id == small_rig().camera(v).frame_id for v in views for m in out[v].messages)
+
+
+def test_raw_groundtruth_boxes_are_mapped_into_the_dewarped_view(ros, tmp_path):
+    rig = small_rig()
+    save_rig(rig, tmp_path / "rig.yaml")
+    dewarp = {"dewarp.width": 320, "dewarp.height": 240, "dewarp.hfov_deg": 110.0}
+    detector = ros.start("detector_node", params_file=tmp_path / "rig.yaml",
+                         params={"backend": "groundtruth", "tracker.min_hits": 1, **dewarp})
+    person = Person("p", 5.0, -1.0, math.pi, 1.75, procedural_appearance(np.random.default_rng(0)))
+    frame = renderer_for(rig).render(WorldState((person,)), 500.0, np.random.default_rng(0))
+    views = ("fisheye", "rectilinear")
+    pubs = {v: ros.node.create_publisher(PersonDetectionArray, f"{v}/groundtruth/detections", PUBLISHER) for v in views}
+    out = {v: ros.collect(PersonDetectionArray, f"{v}/detections") for v in views}
+    for sec in range(1, 200):
+        for v in views:
+            header = Header(frame_id=rig.camera(v).frame_id)
+            header.stamp.sec = sec
+            pubs[v].publish(detection_array(header, ((7, p.box, 1.0) for p in frame.people[v])))
+        if ros.wait_for(lambda: all(len(c) and c.messages[-1].detections for c in out.values()), 0.1,
+                        process=detector):
+            break
+    (fish_id, (x, y, w, h), _), = detections_from_array(out["fisheye"].messages[-1])
+    (rect_id, rect_box, _), = detections_from_array(out["rectilinear"].messages[-1])
+    assert fish_id == rect_id != 7  # ids are the tracker's, shared by the two views
+    assert rect_box == frame.people["rectilinear"][0].box
+    # The true head and foot points imaged by dewarp_node's pinhole lie inside the box.
+    camera = PerspectiveDewarper(rig.fisheye, 320, 240, hfov_deg=110.0).camera
+    (hu, hv), (fu, fv) = (camera.project(rig.rotation.T @ (point - rig.translation))
+                          for point in (frame.people["fisheye"][0].head, frame.people["fisheye"][0].foot))
+    assert x - 1 <= min(hu, fu) and max(hu, fu) <= x + w + 1 and y - 2 <= hv and fv <= y + h + 2
+    assert h <= 1.3 * (fv - hv) + 4  # tight around the person, as in the dewarped image
+    assert out["fisheye"].messages[-1].header.stamp == out["rectilinear"].messages[-1].header.stamp
+
+
+def test_hog_finds_people_in_video_frames_and_rejects_a_wrong_size(ros, tmp_path, shared_data):
+    capture = cv2.VideoCapture(str(shared_data / "video" / "vtest.avi"))
+    ok, frame = capture.read()
+    capture.release()
+    assert ok
+    save_rig(rig_for_size(frame.shape[1], frame.shape[0]), tmp_path / "rig.yaml")
+    detector = ros.start("detector_node", params_file=tmp_path / "rig.yaml",
+                         params={"views": ["rectilinear"], "hog.resize": 1.0, "tracker.min_hits": 1})
+    pub = ros.node.create_publisher(Image, "rectilinear/image_raw", PUBLISHER)
+    out = ros.collect(PersonDetectionArray, "rectilinear/detections")
+
+    def publish_until(image, done):
+        for sec in range(1, 60):
+            header = Header(frame_id="rectilinear_optical")
+            header.stamp.sec = sec
+            pub.publish(array_to_image(image, "bgr8", header))
+            if ros.wait_for(done, 0.5, process=detector):
+                return True
+        return False
+
+    assert publish_until(frame[:100, :100].copy(), lambda: "differs from the rectilinear camera" in detector.output()), \
+        detector.output()
+    assert len(out) == 0
+    assert publish_until(frame, lambda: len(out) and out.messages[-1].detections), detector.output()
+    msg = out.messages[-1]
+    assert msg.header.frame_id == "rectilinear_optical" and msg.header.stamp.sec >= 1
+    # vtest.avi shows several walking people; HOG finds some, and not dozens.
+    assert 1 <= len(msg.detections) <= 15
+    assert all(d.track_id >= 1 and 0.5 <= d.score <= 1.0 for d in msg.detections)
+    assert detector.returncode is None
