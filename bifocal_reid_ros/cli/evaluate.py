@@ -82,7 +82,7 @@ def plot(report: dict, directory: Path) -> None:
     plt.close(fig)
     if "sweep" not in report:
         return
-    fig, ax = plt.subplots(figsize=(6, 4.5))
+    fig, ax = plt.subplots(figsize=(8, 4.5))
     for name, per_level in report["sweep"].items():
         levels = [float(level) for level in per_level]
         means = [s["rank1"]["mean"] for s in per_level.values()]
@@ -92,7 +92,7 @@ def plot(report: dict, directory: Path) -> None:
            title=f"Resolution sweep: {report['dataset']['name']}")
     ax.invert_xaxis()
     ax.grid(alpha=0.3)
-    ax.legend(loc="lower left")
+    ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0))  # outside: curves fill the axes
     fig.tight_layout()
     fig.savefig(directory / "sweep.png", dpi=120)
     plt.close(fig)
