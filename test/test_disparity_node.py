@@ -13,7 +13,7 @@ from stereo_msgs.msg import DisparityImage
 from bifocal_reid_msgs.msg import PersonDetection, PersonDetectionArray
 from bifocal_reid_ros.ros_io.image import array_to_image, image_to_array
 from bifocal_reid_ros.ros_io.qos import PUBLISHER
-from bifocal_reid_ros.stereo.bench import synthetic_pair
+from bifocal_reid_ros.stereo.synthetic import synthetic_pair
 from bifocal_reid_ros.stereo.sgm import SgmMatcher, SgmParameters
 
 W, H = 320, 240

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bifocal_reid_ros.reid.bench_gallery import bench_match
+from bifocal_reid_ros.bench.gallery import bench_match
 from bifocal_reid_ros.reid.gallery import SCHEMA_VERSION, Gallery, GalleryError
 
 REPO = Path(__file__).resolve().parents[1]
@@ -364,7 +364,7 @@ def test_forget_leaves_no_bytes_in_database_or_wal(tmp_path):
 CRASH_CHILD = """
 import sys
 import numpy as np
-from bifocal_reid_ros.reid.bench_gallery import bench_match
+from bifocal_reid_ros.bench.gallery import bench_match
 from bifocal_reid_ros.reid.gallery import Gallery
 path, first = sys.argv[1], int(sys.argv[2])
 g = Gallery.open(path, "crash-model", 16, store_thumbnails=True)

@@ -364,7 +364,7 @@ def test_same_person_is_closer_across_cameras_on_pku(shared_data, name):
 # --- benchmark -----------------------------------------------------------------------------
 
 def test_bench_features_reports_every_configuration():
-    from bifocal_reid_ros.reid.bench_features import bench_features
+    from bifocal_reid_ros.bench.features import bench_features
 
     times = bench_features(batch=1, repeats=1, clock="cpu")
     assert set(times) == {"lomo", "gog", "gog_rgb", "gog_lab", "gog_hsv", "gog_nrng"}

@@ -4,7 +4,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from bifocal_reid_ros.stereo.bench import synthetic_pair
+from bifocal_reid_ros.stereo.synthetic import synthetic_pair
 from bifocal_reid_ros.stereo.sgm import (PARAMETER_RANGES, SgmMatcher, SgmParameters, bands_for_boxes,
                                          fill_from_background, validation_error)
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from bifocal_reid_ros.cli import stereo_eval
-from bifocal_reid_ros.stereo.bench import synthetic_pair
+from bifocal_reid_ros.stereo.synthetic import synthetic_pair
 from bifocal_reid_ros.stereo.evaluation import bad_n, density, evaluate, mae
 
 

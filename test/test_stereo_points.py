@@ -3,7 +3,7 @@ import cv2
 import numpy as np
 import pytest
 
-from bifocal_reid_ros.stereo.bench import depth_noise_check
+from bifocal_reid_ros.stereo.synthetic import depth_noise_check
 from bifocal_reid_ros.stereo.points import (XYZRGB_DTYPE, baseline_from_projection, disparity_to_points,
                                             points_to_xyzrgb, reprojection_matrix)
 

@@ -5,7 +5,6 @@ Baseline: the same cv2.cvtColor and cv2.remap calls on numpy arrays, same maps. 
 Image messages (publishing itself is the transport benchmark's subject).
 """
 import statistics
-import time
 
 import cv2
 import numpy as np
@@ -14,17 +13,9 @@ from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import Image
 from std_msgs.msg import Header
 
+from bifocal_reid_ros.bench.timing import median_ms
 from bifocal_reid_ros.nodes.dewarp_node import DewarpNode
 from bifocal_reid_ros.ros_io.image import array_to_image, image_to_array
-
-
-def _median_ms(fn, repeats: int) -> float:
-    samples = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        samples.append(time.perf_counter() - start)
-    return 1000.0 * statistics.median(samples)
 
 
 def bench_dewarp_node(repeats: int = 15) -> dict:
@@ -39,11 +30,17 @@ def bench_dewarp_node(repeats: int = 15) -> dict:
         dewarp_remap = node.dewarper._remap
         left, right = node.rectifier._left, node.rectifier._right
 
+        outputs = {
+            "dewarped_rgb8": lambda: cv2.remap(raw["fisheye"], dewarp_remap.map1, dewarp_remap.map2,
+                                               cv2.INTER_LINEAR),
+            **{f"rectified_{cam}_mono8": (lambda r=remap, c=cam: cv2.remap(
+                cv2.cvtColor(raw[c], cv2.COLOR_RGB2GRAY), r.map1, r.map2, cv2.INTER_LINEAR))
+               for remap, cam in ((left, "rectilinear"), (right, "fisheye"))},
+        }
+
         def bare():
-            cv2.remap(raw["fisheye"], dewarp_remap.map1, dewarp_remap.map2, cv2.INTER_LINEAR)
-            for remap, cam in ((left, "rectilinear"), (right, "fisheye")):
-                grey = cv2.cvtColor(raw[cam], cv2.COLOR_RGB2GRAY)
-                cv2.remap(grey, remap.map1, remap.map2, cv2.INTER_LINEAR)
+            for output in outputs.values():
+                output()
 
         def node_path():
             fisheye = image_to_array(received["fisheye"])
@@ -51,14 +48,14 @@ def bench_dewarp_node(repeats: int = 15) -> dict:
             node.rectify("rectilinear", image_to_array(received["rectilinear"]), "rgb8", header)
             node.rectify("fisheye", fisheye, "rgb8", header)
 
-        node_path()  # allocate the reusable buffers once, as the running node does
         bare_ms, node_ms = [], []
         for _ in range(3):  # interleave so that load changes hit both alike
-            bare_ms.append(_median_ms(bare, repeats))
-            node_ms.append(_median_ms(node_path, repeats))
+            bare_ms.append(median_ms(bare, repeats))
+            node_ms.append(median_ms(node_path, repeats))
         bare_ms, node_ms = statistics.median(bare_ms), statistics.median(node_ms)
         dewarped = node.dewarper.camera
         return {"bare_opencv_ms": bare_ms, "node_ms": node_ms, "overhead": node_ms / bare_ms - 1.0,
+                "bare_per_output_ms": {name: median_ms(fn, repeats) for name, fn in outputs.items()},
                 "dewarped_size": [dewarped.width, dewarped.height], "rectified_encoding": "mono8",
                 "repeats": repeats}
     finally:

@@ -1,6 +1,6 @@
 """Overhead of disparity_node's per-pair path over the bare OpenCV matcher on the reference size.
 
-Run: ``python -m bifocal_reid_ros.stereo.node_bench`` (prints JSON; needs the ROS environment,
+Run: ``python -m bifocal_reid_ros.bench.disparity_node`` (prints JSON; needs the ROS environment,
 because it times the node's own message conversions).
 """
 from __future__ import annotations
@@ -10,7 +10,7 @@ import time
 
 import numpy as np
 
-from bifocal_reid_ros.stereo.bench import HEIGHT, WIDTH, synthetic_pair
+from bifocal_reid_ros.stereo.synthetic import HEIGHT, WIDTH, synthetic_pair
 from bifocal_reid_ros.stereo.sgm import SgmMatcher, SgmParameters, create_opencv_matcher
 
 

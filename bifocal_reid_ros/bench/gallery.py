@@ -1,6 +1,6 @@
 """Benchmark of gallery matching: one probe against 10 000 and ``n`` stored samples.
 
-``python -m bifocal_reid_ros.reid.bench_gallery [n]`` prints, per dimension and gallery size,
+``python -m bifocal_reid_ros.bench.gallery [n]`` prints, per dimension and gallery size,
 the median time of a whole ``Gallery.match`` call with a warm cache, the part of it spent in
 the distance function alone, and the one-off cost of filling the cache. One probe is a
 matrix-vector product, which gains nothing from BLAS threads and loses much when they compete
@@ -17,8 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .gallery import Gallery
-from .xqda import squared_euclidean
+from bifocal_reid_ros.reid.gallery import Gallery
+from bifocal_reid_ros.reid.xqda import squared_euclidean
 
 _TOP_K = 10
 

@@ -1,6 +1,6 @@
 """Render-time benchmark: full-resolution default rig, three people, 500 lux.
 
-``python -m bifocal_reid_ros.sim.bench`` prints the result.
+``python -m bifocal_reid_ros.bench.render`` prints the result.
 """
 from __future__ import annotations
 
@@ -10,10 +10,10 @@ import time
 
 import numpy as np
 
-from ..rig.rig import default_rig
-from .render import renderer_for
-from .textures import procedural_appearance
-from .world import Person, WorldState
+from bifocal_reid_ros.rig.rig import default_rig
+from bifocal_reid_ros.sim.render import renderer_for
+from bifocal_reid_ros.sim.textures import procedural_appearance
+from bifocal_reid_ros.sim.world import Person, WorldState
 
 # Near (both views), mid and far people, one partly hidden behind another.
 _PEOPLE = ((3.0, 0.5, 1.75), (6.0, -1.5, 1.60), (12.0, 1.0, 1.90))
