@@ -80,3 +80,31 @@ def test_user_errors_are_one_line(fake_pku, tmp_path, capsys, argv, message):
 def test_train_rejects_a_missing_data_set(tmp_path, capsys):
     assert train.main([str(tmp_path / "nope"), "--feature", "lomo", "-o", str(tmp_path / "m.npz")]) == 1
     assert capsys.readouterr().err.startswith("error: path:")
+
+
+def test_market_fixed_split_drops_same_camera_copies_of_the_query(tmp_path, capsys):
+    rng = np.random.default_rng(1)
+
+    def person():
+        return rng.integers(0, 256, size=(128, 64, 3)).astype(np.uint8)
+
+    folders = {name: tmp_path / name for name in ("bounding_box_train", "query", "bounding_box_test")}
+    for folder in folders.values():
+        folder.mkdir()
+    for pid in range(1, 5):
+        for cam in (1, 2):
+            for k in range(2):
+                cv2.imwrite(str(folders["bounding_box_train"] / f"{pid:04d}_c{cam}s1_{k:06d}_00.jpg"), person())
+    for pid in range(5, 9):
+        query = person()
+        cv2.imwrite(str(folders["query"] / f"{pid:04d}_c1s1_000001_00.jpg"), query)
+        # Same id, same camera, identical pixels: junk, or rank-1 would be 100 %.
+        cv2.imwrite(str(folders["bounding_box_test"] / f"{pid:04d}_c1s1_000002_00.jpg"), query)
+        cv2.imwrite(str(folders["bounding_box_test"] / f"{pid:04d}_c2s1_000003_00.jpg"), person())
+    cv2.imwrite(str(folders["bounding_box_test"] / "0000_c2s1_000004_00.jpg"), person())
+    cv2.imwrite(str(folders["bounding_box_test"] / "-1_c2s1_000005_00.jpg"), person())
+    assert evaluate.main([str(tmp_path), "--methods", "lomo+euclidean", "--format", "json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["dataset"]["layout"] == "market" and report["protocol"]["trials"] == 1
+    assert "4 queries, 10 gallery" in report["protocol"]["description"]
+    assert report["methods"]["lomo+euclidean"]["rank1"]["mean"] < 100.0
