@@ -6,9 +6,6 @@ left R and P, to map the boxes into the disparity image); publishes ``persons/he
 (PersonHeightArray, header of the detections: rectilinear optical frame) with the tracks
 measured in that frame. The raw rectilinear camera and the mounting come from ``rig.*``.
 """
-import math
-import time
-from collections import Counter
 
 import numpy as np
 from rclpy.node import Node
@@ -23,6 +20,7 @@ from bifocal_reid_ros.ros_io.image import ImageConversionError, image_to_array
 from bifocal_reid_ros.ros_io.parameters import Param, ParameterSchema
 from bifocal_reid_ros.ros_io.qos import PUBLISHER, SENSOR_SUBSCRIBER
 from bifocal_reid_ros.ros_io.rig_parameters import incomplete_rig, rig_error, rig_from_values, rig_params
+from bifocal_reid_ros.nodes.rejection_log import RejectionLog
 from bifocal_reid_ros.ros_io.spin import main_for
 from bifocal_reid_ros.ros_io.sync import ExactTimeSync, stamp_key
 
@@ -39,9 +37,6 @@ PARAMS = [
           "for the plane fit)", min=1, max=1000000),
     *rig_params(),
 ]
-LOG_PERIOD_S = 2.0
-
-
 def _seconds(header) -> float:
     return header.stamp.sec + 1e-9 * header.stamp.nanosec
 
@@ -56,8 +51,7 @@ class HeightNode(Node):
         super().__init__("height_node")
         self.schema = ParameterSchema(PARAMS, cross_check=rig_error, overrides_check=incomplete_rig)
         self._build(self.schema.declare(self))
-        self.rejected = Counter()
-        self._logged = {}
+        self._reject = RejectionLog(self.get_logger())
         self.info = None
         self.sync = ExactTimeSync(("disparity", "detections"))
         self.publisher = self.create_publisher(PersonHeightArray, "persons/heights", PUBLISHER)
@@ -75,17 +69,6 @@ class HeightNode(Node):
         self.estimator = HeightEstimator(rig.rectilinear, rig.mounting, settings)
         # New settings change every sigma: earlier measurements are not comparable.
         self.filter = HeightFilter(values["filter_max_age_s"])
-
-    def _reject(self, what: str, reason: str):
-        self.rejected[what] += 1
-        # Throttled per message text: one repeated problem must not hide a different one.
-        now = time.monotonic()
-        text = f"{what} rejected: {reason}"
-        if now - self._logged.get(text, -math.inf) >= LOG_PERIOD_S:
-            if len(self._logged) > 256:  # texts name boxes and stamps: keep the memory bounded
-                self._logged.clear()
-            self._logged[text] = now
-            self.get_logger().warning(f"{text} ({self.rejected[what]} so far)")
 
     def _on_info(self, msg: CameraInfo):
         self.info = msg
