@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from bifocal_reid_ros.reid.datasets import JUNK_ID, ReidDataset
-from bifocal_reid_ros.reid.evaluation import (cmc_and_ap, degrade, evaluate,
+from bifocal_reid_ros.reid.evaluation import (FeatureCache, cmc_and_ap, degrade, evaluate,
                                               fixed_trial, parse_methods, random_trials)
 
 
@@ -158,3 +158,23 @@ def test_parse_methods():
     assert parse_methods(["gog+xqda"]) == [("gog+xqda", "gog", "xqda")]
     with pytest.raises(ValueError, match="hog"):
         parse_methods(["hog+xqda"])
+
+
+def test_feature_cache_extracts_each_image_once_per_level():
+    calls = []
+
+    class CountingExtractor(ColourExtractor):
+        def __call__(self, images):
+            calls.append(len(images))
+            return super().__call__(images)
+
+    images = tuple(np.full((16, 8, 3), 10 * i, np.uint8) for i in range(5))
+    ds = MemoryDataset("mem", "generic", images, np.arange(5), np.ones(5, int))
+    cache = FeatureCache(ds, CountingExtractor())
+    first = cache.get([3, 1])
+    again = cache.get([1, 3, 4, 1])
+    assert sum(calls) == 3
+    np.testing.assert_array_equal(first[:, 0], [30, 10])  # mean colour = 10 * index
+    np.testing.assert_array_equal(again[:, 0], [10, 30, 40, 10])
+    cache.get([1], level=50)
+    assert sum(calls) == 4

@@ -143,33 +143,42 @@ def degrade(image: np.ndarray, level: float, size) -> np.ndarray:
 
 
 class FeatureCache:
-    """Features of data set images per resolution level, each extracted at most once."""
+    """Features of data set images per resolution level, each extracted at most once.
+
+    Only requested rows are stored (sorted by data set index), so sweep levels that touch
+    just the test images do not hold a full (N, dim) matrix each.
+    """
 
     def __init__(self, dataset: ReidDataset, extractor, progress=None):
         self.dataset, self.extractor, self.progress = dataset, extractor, progress
-        self._features: dict = {}
-        self._done: dict = {}
+        self._store: dict = {}  # level -> (sorted indices, their feature rows)
         self.seconds = 0.0
+
+    def _extract(self, indices: np.ndarray, level: float) -> np.ndarray:
+        rows = np.empty((indices.size, self.extractor.dim), np.float32)
+        start = time.perf_counter()
+        for begin in range(0, indices.size, _BATCH):
+            batch = indices[begin:begin + _BATCH]
+            crops = [degrade(image, level, self.extractor.input_size)
+                     for image in self.dataset.load_images(batch)]
+            rows[begin:begin + batch.size] = self.extractor(np.stack(crops))
+            if self.progress is not None:
+                self.progress(begin + batch.size, indices.size, f"{self.extractor.name} {level:g}%")
+        self.seconds += time.perf_counter() - start
+        return rows
 
     def get(self, indices, level: float = 100) -> np.ndarray:
         indices = np.asarray(indices, dtype=np.int64)
-        if level not in self._features:
-            self._features[level] = np.zeros((len(self.dataset), self.extractor.dim), np.float32)
-            self._done[level] = np.zeros(len(self.dataset), bool)
-        features, done = self._features[level], self._done[level]
-        todo = np.unique(indices[~done[indices]])
-        start = time.perf_counter()
-        for begin in range(0, todo.size, _BATCH):
-            batch = todo[begin:begin + _BATCH]
-            crops = [degrade(image, level, self.extractor.input_size)
-                     for image in self.dataset.load_images(batch)]
-            features[batch] = self.extractor(np.stack(crops))
-            done[batch] = True
-            if self.progress is not None:
-                self.progress(min(begin + _BATCH, todo.size), todo.size,
-                              f"{self.extractor.name} {level:g}%")
-        self.seconds += time.perf_counter() - start
-        return features[indices]
+        known, rows = self._store.get(level, (np.empty(0, np.int64),
+                                              np.empty((0, self.extractor.dim), np.float32)))
+        todo = np.setdiff1d(indices, known)
+        if todo.size:
+            known = np.concatenate([known, todo])
+            rows = np.concatenate([rows, self._extract(todo, level)])
+            order = np.argsort(known)
+            known, rows = known[order], rows[order]
+            self._store[level] = (known, rows)
+        return rows[np.searchsorted(known, indices)]
 
 
 def parse_methods(methods) -> list:
