@@ -1,0 +1,113 @@
+"""`make bench`: every benchmark, each against its baseline measured in the same run.
+
+Writes docs/results/benchmarks.json and docs/results/benchmarks.md (machine, date, numbers,
+targets). ``--only NAME ...`` runs a subset; sections that need ../shared/data are skipped
+with a note when it is absent.
+"""
+import argparse
+import datetime
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+import traceback
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[2]
+RESULTS = REPO / "docs" / "results"
+SHARED_DATA = REPO.parent / "shared" / "data"
+
+
+def _transport():
+    from bifocal_reid_ros.bench.transport import run
+    return run(runs=3, seconds=8.0)
+
+
+def _dewarp():
+    from bifocal_reid_ros.bench.dewarp import bench_dewarp_node
+    return bench_dewarp_node(repeats=15)
+
+
+def _sgm():
+    from bifocal_reid_ros.bench.sgm import bench_sgm
+    from bifocal_reid_ros.stereo.synthetic import depth_noise_check
+    return {"matcher": bench_sgm(repeats=3),
+            "depth_noise": [depth_noise_check(z) for z in (2.0, 5.0, 10.0, 20.0)]}
+
+
+def _disparity_node():
+    from bifocal_reid_ros.bench.disparity_node import bench_node_overhead
+    return bench_node_overhead(repeats=5)
+
+
+def _stereo_accuracy():
+    out = {}
+    datasets = ["motorcycle"] + (["tsukuba"] if (SHARED_DATA / "stereo").is_dir() else [])
+    for name in datasets:
+        result = subprocess.run([sys.executable, "-m", "bifocal_reid_ros.cli.stereo_eval", "--dataset", name,
+                                 "--data-dir", str(SHARED_DATA), "--baseline-opencv", "--format", "json"],
+                                capture_output=True, text=True, check=True)
+        out[name] = json.loads(result.stdout)
+    return out
+
+
+def _features():
+    from bifocal_reid_ros.bench.features import bench_features
+    return {"wall_ms_per_crop": bench_features(batch=64, repeats=5),
+            "cpu_ms_per_crop": bench_features(batch=64, repeats=5, clock="cpu")}
+
+
+def _gallery():
+    from bifocal_reid_ros.bench.gallery import bench_match
+    return bench_match(n=100_000, dims=(64, 128), repeats=7)
+
+
+def _render():
+    from bifocal_reid_ros.bench.render import bench_render
+    return bench_render(repeats=5)
+
+
+SECTIONS = {
+    "transport": _transport, "dewarp": _dewarp, "sgm": _sgm, "disparity_node": _disparity_node,
+    "stereo_accuracy": _stereo_accuracy, "features": _features, "gallery": _gallery, "render": _render,
+}
+
+
+def machine() -> dict:
+    cpu = next((line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo") if line.startswith("model name")),
+               platform.processor())
+    return {"cpu": cpu, "cores": os.cpu_count(), "python": platform.python_version(),
+            "date": datetime.date.today().isoformat(), "load_avg_at_start": os.getloadavg()[0]}
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--only", nargs="+", choices=sorted(SECTIONS), help="run these sections only")
+    args = parser.parse_args(argv)
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    path = RESULTS / "benchmarks.json"
+    results = json.loads(path.read_text()) if path.exists() and args.only else {}
+    results["machine"] = machine()
+    failed = []
+    for name in args.only or SECTIONS:
+        start = time.monotonic()
+        print(f"bench: {name} ...", flush=True)
+        try:
+            results[name] = SECTIONS[name]()
+        except Exception:  # one broken section must not hide the others' numbers
+            failed.append(name)
+            results[name] = {"error": traceback.format_exc(limit=3)}
+        print(f"bench: {name} done in {time.monotonic() - start:.0f} s", flush=True)
+    path.write_text(json.dumps(results, indent=2, default=float) + "\n")
+    from bifocal_reid_ros.bench.report import write_markdown
+    write_markdown(results, RESULTS / "benchmarks.md")
+    print(f"bench: wrote {path.relative_to(REPO)} and benchmarks.md")
+    if failed:
+        print(f"bench: failed sections: {', '.join(failed)}", file=sys.stderr)
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
