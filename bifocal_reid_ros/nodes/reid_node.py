@@ -12,8 +12,8 @@ trained metric: the raw ``feature`` (lomo or gog, default settings) compared by 
 distance. The gallery file remembers which of these filled it and refuses any other.
 
 Services: ``gallery/enroll`` from the given crops, or from a live track (one crop per
-following frame until ``num_samples`` or ``timeout_s``; the request is handled as a coroutine
-so frames keep being processed while it collects), ``gallery/forget``, ``gallery/list``.
+following frame until ``num_samples`` or ``timeout_s``; the request is a coroutine in its own
+callback group, so frames keep being processed while it collects), ``gallery/forget``, ``gallery/list``.
 Samples from given images are confirmed; samples from a live track are not, and with
 ``retention_s`` > 0 they are deleted once older than that.
 """
@@ -22,6 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.node import Node
 from rclpy.task import Future
 from sensor_msgs.msg import Image, RegionOfInterest
@@ -121,7 +122,9 @@ class ReidNode(Node):
                                  SENSOR_SUBSCRIBER)
         self.create_subscription(PersonDetectionArray, f"{self.view}/detections",
                                  lambda m: self._on_message("detections", m), SENSOR_SUBSCRIBER)
-        self.create_service(Enroll, "gallery/enroll", self._on_enroll)
+        # An awaiting callback holds its group busy: in the node's default group it would stop
+        # the frames it waits for. Reentrant: enrolments may also wait side by side.
+        self.create_service(Enroll, "gallery/enroll", self._on_enroll, callback_group=ReentrantCallbackGroup())
         self.create_service(Forget, "gallery/forget", self._on_forget)
         self.create_service(ListGallery, "gallery/list", self._on_list)
         if values["retention_s"] > 0:

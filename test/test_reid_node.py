@@ -1,0 +1,274 @@
+"""reid_node end to end over DDS: gallery services, rankings, bad crops, live-track enrolment, durability."""
+import signal
+import threading
+import time
+
+import numpy as np
+import pytest
+from sensor_msgs.msg import Image
+from std_msgs.msg import Header
+
+from bifocal_reid_msgs.msg import PersonDetectionArray, ReIdResultArray
+from bifocal_reid_msgs.srv import Enroll, Forget, ListGallery
+from bifocal_reid_ros.reid.gallery import Gallery
+from bifocal_reid_ros.reid.matching import Matcher
+from bifocal_reid_ros.reid.xqda import euclidean_distance
+from bifocal_reid_ros.ros_io.detections import detection_array
+from bifocal_reid_ros.ros_io.image import array_to_image
+from bifocal_reid_ros.ros_io.qos import PUBLISHER
+
+W, H = 320, 240
+# Two synthetic people: shirt and trouser colours differ in hue, so any colour feature separates them.
+PEOPLE = {"alice": ((200, 40, 40), (40, 40, 160)), "bob": ((40, 170, 40), (220, 200, 40))}
+PARAMS = {"view": "rectilinear", "feature": "lomo", "min_crop_height_px": 32, "max_enroll_images": 8}
+
+
+def person(name, height, width, seed):
+    """An RGB crop of ``name``: shirt over trousers with darker horizontal stripes and noise."""
+    shirt, trousers = PEOPLE[name]
+    image = np.empty((height, width, 3), np.int64)
+    image[: height * 2 // 5], image[height * 2 // 5:] = shirt, trousers
+    image[(np.arange(height) // 6) % 3 == 0] //= 2
+    noise = np.random.default_rng(seed).integers(-25, 26, image.shape)
+    return np.clip(image + noise, 0, 255).astype(np.uint8)
+
+
+def scene(people, seed=0):
+    """A grey noisy frame with people pasted at their boxes: [(name, (x, y, w, h))]."""
+    image = np.random.default_rng(seed).integers(90, 140, (H, W, 3), dtype=np.uint8)
+    for index, (name, (x, y, w, h)) in enumerate(people):
+        image[y:y + h, x:x + w] = person(name, h, w, seed * 10 + index)
+    return image
+
+
+class Camera:
+    """Plays camera + detector: an image and its detections with one stamp per frame."""
+
+    def __init__(self, ros):
+        self.ros = ros
+        self.image_pub = ros.node.create_publisher(Image, "rectilinear/image_raw", PUBLISHER)
+        self.detections_pub = ros.node.create_publisher(PersonDetectionArray, "rectilinear/detections", PUBLISHER)
+        self.sec = 0
+        self._lock = threading.Lock()
+
+    def publish(self, image, detections, encoding="rgb8") -> int:
+        with self._lock:
+            self.sec += 1
+            header = Header(frame_id="rectilinear_optical")
+            header.stamp.sec = self.sec
+            self.image_pub.publish(array_to_image(image, encoding, header))
+            self.detections_pub.publish(detection_array(header, detections))
+            return self.sec
+
+    def publish_until(self, node, image, detections, done, timeout=20.0) -> bool:
+        """Publish frames until ``done()`` (discovery takes a moment, best effort may drop)."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            self.publish(image, detections)
+            if self.ros.wait_for(done, 0.15, process=node):
+                return True
+        return False
+
+
+class Streaming:
+    """Publishes one frame every ``period`` s in a thread (a live camera for track enrolment)."""
+
+    def __init__(self, camera, image, detections, period=0.1):
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, args=(camera, image, detections, period), daemon=True)
+
+    def _run(self, camera, image, detections, period):
+        while not self._stop.wait(period):
+            camera.publish(image, detections)
+
+    def __enter__(self):
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self._stop.set()
+        self._thread.join()
+
+
+class GalleryClient:
+    def __init__(self, ros, node):
+        self.ros, self.node = ros, node
+        self.clients = {srv: ros.node.create_client(srv, f"gallery/{name}")
+                        for srv, name in ((Enroll, "enroll"), (Forget, "forget"), (ListGallery, "list"))}
+
+    def call(self, srv, timeout=30.0, attempts=1, **fields):
+        """Call and wait; ``attempts`` > 1 re-sends an idempotent request that got no reply (a
+        request sent before the server's reader is matched is lost)."""
+        client = self.clients[srv]
+        assert client.wait_for_service(timeout_sec=20), self.node.output()
+        for _ in range(attempts):
+            future = client.call_async(srv.Request(**fields))
+            if self.ros.wait_for(future.done, timeout / attempts, process=self.node):
+                return future.result()
+            client.remove_pending_request(future)
+        raise AssertionError(f"no reply from gallery service {srv.__name__}:\n{self.node.output()}")
+
+    def enroll_images(self, person_id, crops, encoding="rgb8"):
+        return self.call(Enroll, person_id=person_id, images=[array_to_image(c, encoding) for c in crops])
+
+    def listing(self):
+        response = self.call(ListGallery, attempts=10)
+        return dict(zip(response.person_ids, response.num_samples))
+
+
+def start(ros, gallery_path, **params):
+    node = ros.start("reid_node", params={**PARAMS, "gallery": str(gallery_path), **params})
+    return node, GalleryClient(ros, node), Camera(ros)
+
+
+def enrolment_crops(name, seeds):
+    return [person(name, 128, 48, seed) for seed in seeds]
+
+
+def test_enrolled_person_ranks_first_and_gallery_services(ros, tmp_path):
+    node, gallery, camera = start(ros, tmp_path / "gallery.sqlite")
+    crops = {name: enrolment_crops(name, (1, 2)) for name in PEOPLE}
+    for name in PEOPLE:
+        response = gallery.enroll_images(name, crops[name])
+        assert response.success and response.num_samples == 2, response.message
+    assert gallery.listing() == {"alice": 2, "bob": 2}
+
+    # Probe: alice at another size and position, with other noise, than any enrolled crop.
+    results = ros.collect(ReIdResultArray, "rectilinear/reid")
+    box = (150, 40, 56, 170)
+    image = scene([("alice", box)], seed=5)
+    assert camera.publish_until(node, image, [(4, box, 0.9)], lambda: len(results)), node.output()
+    msg = results.messages[-1]
+    assert msg.view == "rectilinear" and msg.header.frame_id == "rectilinear_optical"
+    assert 1 <= msg.header.stamp.sec <= camera.sec and msg.header.stamp.nanosec == 0
+    (result,) = msg.results
+    assert result.track_id == 4 and result.probe_height_px == 170.0
+    assert (result.roi.x_offset, result.roi.y_offset, result.roi.width, result.roi.height) == box
+    assert [m.person_id for m in result.ranking] == ["alice", "bob"]
+    # Distances: Euclidean between LOMO of the probe crop and the nearest enrolled crop, computed here.
+    matcher = Matcher.load("", "lomo")
+    x, y, w, h = box
+    probe = matcher.describe([image[y:y + h, x:x + w]])
+    expected = {name: euclidean_distance(probe, matcher.describe(crops[name])).min() for name in PEOPLE}
+    for match in result.ranking:
+        assert match.distance == pytest.approx(expected[match.person_id], rel=1e-4)
+
+    response = gallery.call(Forget, person_id="bob")
+    assert response.success and response.num_samples == 2, response.message
+    assert gallery.listing() == {"alice": 2}
+    response = gallery.call(Forget, person_id="carol")
+    assert not response.success and "carol" in response.message
+    response = gallery.enroll_images("", crops["bob"])
+    assert not response.success and "person_id" in response.message and response.num_samples == 0
+    response = gallery.enroll_images("bob", enrolment_crops("bob", range(9)))
+    assert not response.success and "max_enroll_images 8" in response.message
+    grey = [c[:, :, 0].copy() for c in crops["bob"]]
+    response = gallery.enroll_images("bob", grey, encoding="mono8")
+    assert not response.success and "images[0]" in response.message and "mono8" in response.message
+    response = gallery.enroll_images("bob", [person("bob", 20, 10, 0)])
+    assert not response.success and "below min_crop_height_px 32" in response.message
+    assert gallery.listing() == {"alice": 2}
+    assert node.returncode is None
+
+
+def test_bad_crops_are_skipped_and_logged(ros, tmp_path):
+    node, gallery, camera = start(ros, tmp_path / "gallery.sqlite")
+    assert gallery.enroll_images("alice", enrolment_crops("alice", (1,))).success
+    results = ros.collect(ReIdResultArray, "rectilinear/reid")
+    good = (20, 30, 50, 160)
+    image = scene([("alice", good)], seed=3)
+    bad = {"is empty": (7, (100, 50, 0, 80), 0.9),
+           "is outside the 320x240 image": (8, (400, 10, 40, 100), 0.9),
+           "below min_crop_height_px": (9, (200, 220, 40, 100), 0.9)}  # clipped to 20 px
+    for text, detection in bad.items():
+        assert camera.publish_until(node, image, [detection], lambda: text in node.output()), node.output()
+    # A frame whose only detection is bad gives an empty result array, not a crash.
+    assert ros.wait_for(lambda: any(m.results == [] for m in results.messages), 10), node.output()
+    # Bad boxes next to a good one: only the good one is re-identified.
+    n = len(results)
+    detections = [bad["is empty"], (3, good, 0.8), bad["is outside the 320x240 image"]]
+    assert camera.publish_until(node, image, detections, lambda: any(m.results for m in results.messages[n:]))
+    (result,) = next(m for m in results.messages[n:] if m.results).results
+    assert result.track_id == 3 and result.ranking[0].person_id == "alice"
+    # A clipped box is re-identified with its visible part.
+    n = len(results)
+    overhanging = (290, 100, 60, 200)
+    assert camera.publish_until(node, scene([("alice", (290, 100, 30, 140))]), [(5, overhanging, 0.5)],
+                                lambda: any(m.results for m in results.messages[n:]))
+    (result,) = next(m for m in results.messages[n:] if m.results).results
+    assert (result.roi.x_offset, result.roi.y_offset, result.roi.width, result.roi.height) == (290, 100, 30, 140)
+    assert result.probe_height_px == 140.0
+    assert node.returncode is None
+
+
+def test_live_track_enrolment_collects_samples_while_frames_are_processed(ros, tmp_path):
+    node, gallery, camera = start(ros, tmp_path / "gallery.sqlite")
+    boxes = {7: ("alice", (30, 40, 50, 170)), 8: ("bob", (200, 30, 60, 180))}
+    image = scene(list(boxes.values()), seed=2)
+    detections = [(track, box, 0.9) for track, (_, box) in boxes.items()]
+    with Streaming(camera, image, detections):
+        # Nobody subscribes to the results yet: the node must still collect for the enrolment.
+        deadline = time.monotonic() + 20
+        while True:
+            response = gallery.call(Enroll, person_id="alice", track_id=7, num_samples=3, timeout_s=10.0)
+            if "no frames received" not in response.message or time.monotonic() > deadline:
+                break
+            time.sleep(0.2)
+        assert response.success and response.num_samples == 3, response.message
+        response = gallery.call(Enroll, person_id="carol", track_id=99, num_samples=3, timeout_s=5.0)
+        assert not response.success and "unknown track id 99" in response.message
+        response = gallery.call(Enroll, person_id="bob", track_id=8, num_samples=9, timeout_s=5.0)
+        assert not response.success and "num_samples" in response.message
+
+        results = ros.collect(ReIdResultArray, "rectilinear/reid")
+        assert ros.wait_for(lambda: len(results), 20, process=node), node.output()
+        client = gallery.clients[Enroll]
+        future = client.call_async(Enroll.Request(person_id="bob", track_id=8, num_samples=8, timeout_s=0.5))
+        sent = time.monotonic()
+        assert ros.wait_for(future.done, 20, process=node), node.output()
+        answered = time.monotonic()
+        response = future.result()
+        # 0.5 s at 10 frames/s cannot give 8 samples: what was collected is stored, and the reply says so.
+        assert response.success and 1 <= response.num_samples < 8 and "timeout" in response.message, response.message
+        assert answered - sent >= 0.45
+        during = [t for t in results.times if sent < t < answered]
+        assert len(during) >= 3, "frames were not processed while the enrolment waited"
+
+    assert gallery.listing() == {"alice": 3, "bob": response.num_samples}
+    # A frame sent after the reply is matched against both live-enrolled people.
+    after = camera.sec
+    assert camera.publish_until(node, image, detections, lambda: results.messages[-1].header.stamp.sec > after)
+    by_track = {r.track_id: r for r in results.messages[-1].results}
+    assert by_track[7].ranking[0].person_id == "alice" and by_track[8].ranking[0].person_id == "bob"
+
+
+def test_acknowledged_samples_survive_sigkill(ros, tmp_path):
+    path = tmp_path / "gallery.sqlite"
+    node, gallery, _ = start(ros, path)
+    crops = {"alice": enrolment_crops("alice", (1, 2, 3)), "bob": enrolment_crops("bob", (4,))}
+    for name, images in crops.items():
+        assert gallery.enroll_images(name, images).success
+    node.signal(signal.SIGKILL)
+    assert node.wait(10) == -signal.SIGKILL
+
+    # The file holds exactly the acknowledged samples: LOMO of each enrolled crop, computed here.
+    matcher = Matcher.load("", "lomo")
+    with Gallery.open(path, matcher.model_id, matcher.dim, read_only=True) as stored:
+        assert stored.list() == [("alice", 3), ("bob", 1)]
+        for name, images in crops.items():
+            vectors = np.stack([s.vector for s in stored.samples(name)])
+            np.testing.assert_allclose(vectors, matcher.describe(images), rtol=1e-6, atol=1e-7)
+            assert all(s.thumbnail is None for s in stored.samples(name))  # store_thumbnails is off
+
+    node, gallery, _ = start(ros, path)
+    assert gallery.listing() == {"alice": 3, "bob": 1}
+    assert node.returncode is None
+
+
+def test_gallery_of_another_model_is_refused_at_start(ros, tmp_path):
+    path = tmp_path / "gallery.sqlite"
+    matcher = Matcher.load("", "lomo")
+    Gallery.open(path, matcher.model_id, matcher.dim).close()
+    node = ros.start("reid_node", params={**PARAMS, "gallery": str(path), "feature": "gog"})
+    assert node.wait(30) == 1
+    assert "was made for model_id" in node.output()
