@@ -4,7 +4,6 @@ import math
 
 import cv2
 import numpy as np
-import pytest
 from std_msgs.msg import Header
 from sensor_msgs.msg import Image
 
