@@ -180,6 +180,8 @@ def test_duration_limit_and_sigterm_close_the_bag(ros, tmp_path):
     limited = bag_cli(ros, "record", tmp_path / "d", "--topics", "/test/detections", "--duration", 1.0)
     terminated = bag_cli(ros, "record", tmp_path / "t", "--all")
     assert limited.wait(30) == 0, limited.output()
+    assert ros.wait_for(lambda: "recording /test/detections" in terminated.output(), 10), terminated.output()
+    ros.wait_for(lambda: False, 0.3)
     terminated.signal(signal.SIGTERM)
     assert terminated.wait(10) == 0, terminated.output()
     info = json.loads(run_cli(ros, "info", tmp_path / "d", "--format", "json").stdout)
@@ -209,10 +211,10 @@ def test_rate_two_halves_the_gaps_and_clock_follows_the_bag(ros, tmp_path):
     # Bag time advances twice as fast as wall time.
     slope = np.polyfit(np.asarray(clock.times) - clock.times[0], (clock_ns - clock_ns[0]) / 1e9, 1)[0]
     assert slope == pytest.approx(2.0, rel=0.05)
-    # When a message arrives, the last /clock is its bag time to within a clock period (x rate).
-    for arrival, stamp in zip(got.times, stamps):
-        latest = clock_ns[np.searchsorted(clock.times, arrival, side="right") - 1]
-        assert abs(latest - stamp) <= (2 * 0.02 + 0.06) * 1e9
+    # When a message arrives, /clock (interpolated between ticks) shows its bag time; the
+    # two topics arrive independently, so allow delivery jitter (x rate).
+    at_arrival = np.interp(got.times, clock.times, clock_ns.astype(float))
+    assert np.all(np.abs(at_arrival - stamps) <= 2 * 0.05 * 1e9), (at_arrival - stamps) / 1e6
 
 
 def test_cut_off_mcap_plays_what_is_readable(ros, tmp_path):
