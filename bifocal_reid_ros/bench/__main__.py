@@ -69,9 +69,20 @@ def _render():
     return bench_render(repeats=5)
 
 
+def _detector():
+    from bifocal_reid_ros.bench.detector import bench_detector
+    return bench_detector(repeats=5)
+
+
+def _bags():
+    from bifocal_reid_ros.bench.bags import bench_bag
+    return bench_bag(pairs=60)
+
+
 SECTIONS = {
     "transport": _transport, "dewarp": _dewarp, "sgm": _sgm, "disparity_node": _disparity_node,
     "stereo_accuracy": _stereo_accuracy, "features": _features, "gallery": _gallery, "render": _render,
+    "detector": _detector, "bags": _bags,
 }
 
 

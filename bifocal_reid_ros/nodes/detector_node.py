@@ -14,23 +14,21 @@ as dewarp_node's, so one params file configures both). With both views, the two 
 one stamp are tracked together (exact stamp match); a stamp whose partner never arrives is
 dropped.
 """
-import math
-from collections import Counter
 
 from rclpy.node import Node
 from sensor_msgs.msg import Image
 
 from bifocal_reid_msgs.msg import PersonDetectionArray
 
-from bifocal_reid_ros.nodes.dewarp_node import PARAMS as DEWARP_NODE_PARAMS
 from bifocal_reid_ros.perception.cross_view import VIEWS, BifocalTracker, CrossViewMatcher
 from bifocal_reid_ros.perception.detection import (BACKENDS, HogDetector, HogSettings, detections_in_view,
                                                    groundtruth_detections)
 from bifocal_reid_ros.perception.tracking import TrackerSettings
-from bifocal_reid_ros.rectify.dewarp import virtual_pinhole
 from bifocal_reid_ros.ros_io.detections import detection_array, detections_from_array
 from bifocal_reid_ros.ros_io.image import ImageConversionError, image_to_array
+from bifocal_reid_ros.ros_io.dewarp_parameters import DEWARP_PARAMS, dewarped_view
 from bifocal_reid_ros.ros_io.parameters import Param, ParameterSchema
+from bifocal_reid_ros.ros_io.rejections import RejectionLog
 from bifocal_reid_ros.ros_io.qos import PUBLISHER, SENSOR_SUBSCRIBER
 from bifocal_reid_ros.ros_io.rig_parameters import incomplete_rig, rig_error, rig_from_values, rig_params
 from bifocal_reid_ros.ros_io.spin import main_for
@@ -53,7 +51,7 @@ PARAMS = [
     Param("views", ["fisheye", "rectilinear"], "views to detect in", read_only=True, check=_views_reason),
     Param("fisheye.view", "dewarped", "fisheye image the boxes refer to: dewarped (fisheye/image_dewarped, "
           "the near path) or raw (fisheye/image_raw)", choices=("dewarped", "raw"), read_only=True),
-    *[p for p in DEWARP_NODE_PARAMS if p.name.startswith("dewarp.")],
+    *DEWARP_PARAMS,
     Param("hog.resize", 0.5, "image scale factor before HOG (people below ~100 px at this scale are missed)",
           min=0.05, max=4.0),
     Param("hog.win_stride", 8, "HOG window step [px of the resized image]", min=8, max=64, check=_stride_reason),
@@ -72,21 +70,13 @@ PARAMS = [
 ]
 
 
-def _dewarped_camera(fisheye, values):
-    """The camera of fisheye/image_dewarped as dewarp_node builds it (PerspectiveDewarper)."""
-    width, height, hfov = values["dewarp.width"], values["dewarp.height"], values["dewarp.hfov_deg"]
-    focal = (width / 2.0) / math.tan(math.radians(hfov) / 2.0) if hfov else (values["dewarp.focal_px"]
-                                                                              or fisheye.central_fx)
-    return virtual_pinhole(width, height, focal, fisheye.frame_id)
-
-
 class DetectorNode(Node):
     def __init__(self):
         super().__init__("detector_node")
         self.schema = ParameterSchema(PARAMS, cross_check=rig_error, overrides_check=incomplete_rig)
         values = self.schema.declare(self)
         self.backend, self.views = values["backend"], tuple(values["views"])
-        self.rejected = Counter()
+        self._reject = RejectionLog(self.get_logger())
         self.tracker = BifocalTracker(self.views)
         self._build(values)
         self.sync = ExactTimeSync(self.views)
@@ -107,7 +97,7 @@ class DetectorNode(Node):
         self.rig = rig_from_values(values)
         self.dewarped = values["fisheye.view"] == "dewarped"
         self.cameras = {"rectilinear": self.rig.rectilinear,
-                        "fisheye": _dewarped_camera(self.rig.fisheye, values)
+                        "fisheye": dewarped_view(self.rig.fisheye, values)
                         if self.dewarped else self.rig.fisheye}
         self.hog = HogDetector(HogSettings(values["hog.resize"], values["hog.win_stride"], values["hog.scale"],
                                            values["hog.hit_threshold"], values["hog.nms_iou"])) \
@@ -116,10 +106,6 @@ class DetectorNode(Node):
                                    values["tracker.max_distance"], values["tracker.max_size_ratio"])
         matcher = CrossViewMatcher.from_rig(self.rig, self.cameras["fisheye"], values["cross_view.min_iou"])
         self.tracker.reconfigure(settings, matcher, values["cross_view.link_frames"])
-
-    def _reject(self, what: str, reason: str):
-        self.rejected[what] += 1
-        self.get_logger().warning(f"{what} rejected: {reason}", throttle_duration_sec=2.0)
 
     def _wanted(self) -> bool:
         return any(self.pubs[v].get_subscription_count() for v in self.views)

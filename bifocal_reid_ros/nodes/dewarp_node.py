@@ -6,7 +6,6 @@ publishes ``fisheye/image_dewarped`` + ``fisheye/dewarped/camera_info`` and
 (P of the right view carries -fx * baseline, as stereo_image_proc expects). Maps are built
 once per calibration; a ``rig.*`` or output parameter change rebuilds them.
 """
-from collections import Counter
 
 from rclpy.node import Node
 from sensor_msgs.msg import CameraInfo, Image
@@ -15,20 +14,17 @@ from bifocal_reid_ros.rectify.dewarp import PerspectiveDewarper
 from bifocal_reid_ros.rectify.stereo_rectify import StereoRectifier
 from bifocal_reid_ros.rig.rig import CAMERAS
 from bifocal_reid_ros.ros_io.camera_info import camera_info_from_model, camera_info_mismatch, camera_info_msg
+from bifocal_reid_ros.ros_io.dewarp_parameters import DEWARP_PARAMS, dewarp_settings
 from bifocal_reid_ros.ros_io.image import ImageConversionError, ReusableImage, convert_encoding, image_to_array
 from bifocal_reid_ros.ros_io.parameters import Param, ParameterSchema
+from bifocal_reid_ros.ros_io.rejections import RejectionLog
 from bifocal_reid_ros.ros_io.qos import PUBLISHER, SENSOR_SUBSCRIBER
 from bifocal_reid_ros.ros_io.rig_parameters import incomplete_rig, rig_error, rig_from_values, rig_params
 from bifocal_reid_ros.ros_io.spin import main_for
 from bifocal_reid_ros.ros_io.sync import ExactTimeSync, stamp_key
 
 PARAMS = [
-    Param("dewarp.width", 1280, "dewarped fisheye view width [px]", min=16, max=8192),
-    Param("dewarp.height", 960, "dewarped fisheye view height [px]", min=16, max=8192),
-    Param("dewarp.hfov_deg", 120.0, "horizontal opening angle of the dewarped view [deg]; "
-          "0 = use dewarp.focal_px", min=0.0, max=179.0),
-    Param("dewarp.focal_px", 0.0, "focal length of the dewarped view [px] when dewarp.hfov_deg is 0; "
-          "0 = the fisheye's focal length at its centre", min=0.0, max=100000.0),
+    *DEWARP_PARAMS,
     Param("rectify.width", 0, "rectified pair width [px]; 0 = the rectilinear width", min=0, max=8192),
     Param("rectify.height", 0, "rectified pair height [px]; 0 = the rectilinear height", min=0, max=8192),
     Param("rectify.focal_px", 0.0, "rectified focal length [px]; 0 = the rectilinear focal length",
@@ -44,7 +40,7 @@ class DewarpNode(Node):
         super().__init__("dewarp_node")
         self.schema = ParameterSchema(PARAMS, cross_check=rig_error, overrides_check=incomplete_rig)
         self._build(self.schema.declare(self))
-        self.rejected = Counter()
+        self._reject = RejectionLog(self.get_logger())
         self._buffers: dict[tuple, ReusableImage] = {}
         self.info_error = {cam: None for cam in CAMERAS}
         self.sync = ExactTimeSync(CAMERAS)
@@ -62,10 +58,7 @@ class DewarpNode(Node):
 
     def _build(self, values):
         self.rig = rig_from_values(values)
-        hfov = values["dewarp.hfov_deg"] or None
-        self.dewarper = PerspectiveDewarper(self.rig.fisheye, values["dewarp.width"], values["dewarp.height"],
-                                            focal_px=None if hfov else (values["dewarp.focal_px"] or None),
-                                            hfov_deg=hfov)
+        self.dewarper = PerspectiveDewarper(self.rig.fisheye, **dewarp_settings(values))
         self.rectifier = StereoRectifier(self.rig, values["rectify.width"] or None,
                                          values["rectify.height"] or None, values["rectify.focal_px"] or None)
         self.rect_fields = {"rectilinear": self.rectifier.camera_info("left"),
@@ -75,10 +68,6 @@ class DewarpNode(Node):
             f"f={self.dewarper.camera.fx:.1f}px, rectified {self.rectifier.left_camera.width}x"
             f"{self.rectifier.left_camera.height} f={self.rectifier.left_camera.fx:.1f}px "
             f"baseline={self.rectifier.baseline_m:.3f}m")
-
-    def _reject(self, what: str, reason: str):
-        self.rejected[what] += 1
-        self.get_logger().warning(f"{what} rejected: {reason}", throttle_duration_sec=2.0)
 
     def _on_info(self, cam: str, msg: CameraInfo):
         self.info_error[cam] = camera_info_mismatch(msg, self.rig.camera(cam))

@@ -14,7 +14,6 @@ through the raw ``rectilinear/camera_info`` and the rectified left R and P (an i
 the same K and no distortion maps them unchanged).
 """
 import array
-from collections import Counter
 from dataclasses import dataclass, fields
 
 import numpy as np
@@ -27,6 +26,7 @@ from bifocal_reid_ros.rectify.boxes import rectified_boxes
 from bifocal_reid_ros.ros_io.camera_info import CameraInfoError, model_from_camera_info
 from bifocal_reid_ros.ros_io.image import ImageConversionError, array_to_image, convert_encoding, image_to_array
 from bifocal_reid_ros.ros_io.parameters import Param, ParameterSchema
+from bifocal_reid_ros.ros_io.rejections import RejectionLog
 from bifocal_reid_ros.ros_io.qos import PUBLISHER, SENSOR_SUBSCRIBER
 from bifocal_reid_ros.ros_io.spin import main_for
 from bifocal_reid_ros.ros_io.sync import ExactTimeSync, stamp_key
@@ -158,7 +158,7 @@ class DisparityNode(Node):
         self.schema = ParameterSchema(PARAMS, cross_check=sgm_error)
         values = self.schema.declare(self)
         self.matcher = SgmMatcher(sgm_parameters(values))
-        self.rejected = Counter()
+        self._reject = RejectionLog(self.get_logger())
         self.info_seen = {side: False for side in SIDES}
         self.sync = ExactTimeSync(("left", "right", "left_info", "right_info"))
         self.disparity_pub = self.create_publisher(DisparityImage, "stereo/disparity", PUBLISHER)
@@ -180,10 +180,6 @@ class DisparityNode(Node):
         params = sgm_parameters(self.schema.values)
         if params != self.matcher.params:
             self.matcher = SgmMatcher(params)
-
-    def _reject(self, what: str, reason: str):
-        self.rejected[what] += 1
-        self.get_logger().warning(f"{what} rejected: {reason}", throttle_duration_sec=2.0)
 
     def _on_info(self, side: str, msg: CameraInfo):
         self.info_seen[side] = True

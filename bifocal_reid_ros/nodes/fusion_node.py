@@ -23,10 +23,11 @@ from bifocal_reid_ros.perception.fusion import FusionSettings, ViewObservation, 
     load_gallery_heights
 from bifocal_reid_ros.perception.height import TrackHeight
 from bifocal_reid_ros.ros_io.detections import point
+from bifocal_reid_ros.ros_io.dewarp_parameters import DEWARP_PARAMS
 from bifocal_reid_ros.ros_io.parameters import Param, ParameterSchema
 from bifocal_reid_ros.ros_io.qos import PUBLISHER, SENSOR_SUBSCRIBER
 from bifocal_reid_ros.ros_io.rig_parameters import incomplete_rig, rig_error, rig_from_values, rig_params
-from bifocal_reid_ros.nodes.rejection_log import RejectionLog
+from bifocal_reid_ros.ros_io.rejections import RejectionLog
 from bifocal_reid_ros.ros_io.spin import main_for
 
 VIEWS = ("fisheye", "rectilinear")
@@ -47,8 +48,7 @@ PARAMS = [
     Param("view_max_age_s", 0.2, "the other view's result for a track is used if not older than this [s]",
           min=0.0, max=60.0),
     Param("height_max_age_s", 2.0, "a track's height is used if not older than this [s]", min=0.0, max=3600.0),
-    Param("dewarp.width", 1280, "dewarped fisheye view width [px] (as dewarp_node)", min=16, max=8192),
-    Param("dewarp.height", 960, "dewarped fisheye view height [px] (as dewarp_node)", min=16, max=8192),
+    *DEWARP_PARAMS,
     Param("gallery_height_px", 128.0, "person height of the gallery images [px]", min=1.0, max=4096.0),
     Param("min_height_fraction", 0.5, "a view is usable when the probe is at least this fraction of the "
           "gallery height tall", min=0.0, max=10.0),

@@ -17,24 +17,31 @@ def virtual_pinhole(width: int, height: int, focal_px: float, frame_id: str = ""
                        frame_id=frame_id)
 
 
+def dewarped_camera(camera: CameraModel, width: int, height: int, focal_px: float | None = None,
+                    hfov_deg: float | None = None) -> CameraModel:
+    """The virtual pinhole of the dewarped view: focal length ``focal_px``, or from the horizontal
+    opening angle ``hfov_deg``, or by default the source's focal length at the image centre."""
+    if focal_px is not None and hfov_deg is not None:
+        raise ValueError(f"focal_px and hfov_deg are exclusive, got {focal_px!r} and {hfov_deg!r}")
+    if hfov_deg is not None:
+        if not 0.0 < hfov_deg < 180.0:
+            raise ValueError(f"hfov_deg: must be within (0, 180), got {hfov_deg!r}")
+        focal_px = (width / 2.0) / math.tan(math.radians(hfov_deg) / 2.0)
+    elif focal_px is None:
+        focal_px = camera.central_fx
+    return virtual_pinhole(width, height, focal_px, camera.frame_id)
+
+
 class PerspectiveDewarper:
     """Resample ``camera`` images to a ``width`` x ``height`` pinhole looking along the same axis.
 
-    Focal length: ``focal_px``, or from the horizontal opening angle ``hfov_deg``, or by
-    default the source's focal length at the image centre (keeps the central resolution).
+    The target camera is :func:`dewarped_camera` (the default focal length keeps the
+    central resolution).
     """
 
     def __init__(self, camera: CameraModel, width: int, height: int, focal_px: float | None = None,
                  hfov_deg: float | None = None):
-        if focal_px is not None and hfov_deg is not None:
-            raise ValueError(f"focal_px and hfov_deg are exclusive, got {focal_px!r} and {hfov_deg!r}")
-        if hfov_deg is not None:
-            if not 0.0 < hfov_deg < 180.0:
-                raise ValueError(f"hfov_deg: must be within (0, 180), got {hfov_deg!r}")
-            focal_px = (width / 2.0) / math.tan(math.radians(hfov_deg) / 2.0)
-        elif focal_px is None:
-            focal_px = camera.central_fx
-        self.camera = virtual_pinhole(width, height, focal_px, camera.frame_id)
+        self.camera = dewarped_camera(camera, width, height, focal_px, hfov_deg)
         self._remap = Remap(camera, self.camera, np.eye(3))
 
     @property

@@ -1,4 +1,4 @@
-"""Counted, throttled warnings for rejected input, shared by the height and fusion nodes.
+"""Counted, throttled warnings for rejected input, shared by every node.
 
 Throttled per message text rather than per call site (rclpy's throttle): one repeated
 problem must not hide a different one arriving in the same second.

@@ -1,6 +1,6 @@
 """HOG detection time per frame at the reference resolution (1936x1216).
 
-``python -m bifocal_reid_ros.perception.bench`` prints the result for the default settings
+``python -m bifocal_reid_ros.bench.detector`` prints the result for the default settings
 and for a coarser pyramid. The frame is rendered by the simulator (three people, default
 rig) so the benchmark needs no data; HOG's cost depends on the image size and settings, not
 on the content (its SVM does not take the simulated people, textured cylinders, for people).
@@ -13,11 +13,11 @@ import time
 
 import numpy as np
 
-from ..rig.rig import default_rig
-from ..sim.render import renderer_for
-from ..sim.textures import procedural_appearance
-from ..sim.world import Person, WorldState
-from .detection import HogDetector, HogSettings
+from bifocal_reid_ros.rig.rig import default_rig
+from bifocal_reid_ros.sim.render import renderer_for
+from bifocal_reid_ros.sim.textures import procedural_appearance
+from bifocal_reid_ros.sim.world import Person, WorldState
+from bifocal_reid_ros.perception.detection import HogDetector, HogSettings
 
 _PEOPLE = ((3.0, 0.5, 1.75), (6.0, -1.5, 1.60), (12.0, 1.0, 1.90))
 

@@ -3,7 +3,7 @@
 Writing and reading are measured on files; recording and playback through DDS with the
 player in this process and ``bifocal_bag record`` in a second one, once unthrottled (the
 player's top speed and how much the recorder keeps of it) and once in real time at 30 Hz.
-``python -m bifocal_reid_ros.bags.bench`` prints the result (run inside the ROS environment).
+``python -m bifocal_reid_ros.bench.bags`` prints the result (run inside the ROS environment).
 """
 from __future__ import annotations
 
