@@ -10,9 +10,12 @@ from std_msgs.msg import Header
 
 from bifocal_reid_msgs.msg import PersonDetectionArray, ReIdResultArray
 from bifocal_reid_msgs.srv import Enroll, Forget, ListGallery
+from bifocal_reid_ros.reid.datasets import load_dataset
+from bifocal_reid_ros.reid.features import extract, make_extractor
 from bifocal_reid_ros.reid.gallery import Gallery
 from bifocal_reid_ros.reid.matching import Matcher
-from bifocal_reid_ros.reid.xqda import euclidean_distance
+from bifocal_reid_ros.reid.model_file import ReidModel, load_model, save_model
+from bifocal_reid_ros.reid.xqda import XqdaModel, euclidean_distance
 from bifocal_reid_ros.ros_io.detections import detection_array
 from bifocal_reid_ros.ros_io.image import array_to_image
 from bifocal_reid_ros.ros_io.qos import PUBLISHER
@@ -272,3 +275,61 @@ def test_gallery_of_another_model_is_refused_at_start(ros, tmp_path):
     node = ros.start("reid_node", params={**PARAMS, "gallery": str(path), "feature": "gog"})
     assert node.wait(30) == 1
     assert "was made for model_id" in node.output()
+
+
+def test_live_track_samples_expire_after_retention(ros, tmp_path):
+    node, gallery, camera = start(ros, tmp_path / "gallery.sqlite", retention_s=1.0)
+    assert gallery.enroll_images("alice", enrolment_crops("alice", (1,))).success
+    box = (200, 30, 60, 180)
+    with Streaming(camera, scene([("bob", box)]), [(8, box, 0.9)]):
+        deadline = time.monotonic() + 20
+        while True:
+            response = gallery.call(Enroll, person_id="bob", track_id=8, num_samples=2, timeout_s=5.0)
+            if "no frames received" not in response.message or time.monotonic() > deadline:
+                break
+            time.sleep(0.2)
+    assert response.success and response.num_samples == 2, response.message
+    # Samples from given images are kept; the live-track ones go once older than 1 s.
+    assert ros.wait_for(lambda: gallery.listing() == {"alice": 1}, 10, poll=0.3), node.output()
+    assert "expired 2 live-track samples" in node.output()
+
+
+def test_trained_model_ranks_pku_people_from_another_camera(ros, tmp_path, shared_data):
+    """PKU: XQDA trained on 20 other identities; gallery from camera 1, probes from camera 2."""
+    dataset = load_dataset(shared_data / "reid" / "pku_reid_62", "pku")
+    ids = np.unique(dataset.person_ids)
+    extractor = make_extractor("lomo")
+    train = np.flatnonzero(np.isin(dataset.person_ids, ids[10:30]))[::2]
+    metric = XqdaModel().fit(extract(extractor, dataset.load_images(train)), dataset.person_ids[train])
+    model_path = tmp_path / "lomo_xqda.npz"
+    save_model(model_path, ReidModel(extractor.name, extractor.settings, extractor.input_size, metric))
+
+    node, gallery, camera = start(ros, tmp_path / "gallery.sqlite", model=str(model_path))
+    people = {f"pku{i:03d}": i for i in ids[:3]}
+
+    def images(person, camera_id, count):
+        rows = np.flatnonzero((dataset.person_ids == person) & (dataset.camera_ids == camera_id))[:count]
+        return dataset.load_images(rows)
+
+    enrolled = {name: images(i, 1, 2) for name, i in people.items()}
+    for name, crops in enrolled.items():
+        assert gallery.enroll_images(name, crops).success
+    probes = {f"pku{ids[k]:03d}": images(ids[k], 2, 1)[0] for k in (0, 2)}
+    image = np.full((H, W, 3), 120, np.uint8)
+    boxes = {1: (40, 60, 48, 128), 2: (200, 50, 48, 128)}
+    for (track, (x, y, w, h)), probe in zip(boxes.items(), probes.values()):
+        image[y:y + h, x:x + w] = probe
+    results = ros.collect(ReIdResultArray, "rectilinear/reid")
+    assert camera.publish_until(node, image, [(t, b, 0.9) for t, b in boxes.items()], lambda: len(results)), \
+        node.output()
+    by_track = {r.track_id: r for r in results.messages[-1].results}
+    model = load_model(model_path)
+    for track, (name, probe) in zip(boxes, probes.items()):
+        ranking = by_track[track].ranking
+        assert ranking[0].person_id == name, [(m.person_id, m.distance) for m in ranking]
+        # XQDA distance to the nearest enrolled image, computed here from the model file.
+        probe_embedding = model.embed(extract(extractor, [probe]))
+        for match in ranking:
+            gallery_embeddings = model.embed(extract(extractor, enrolled[match.person_id]))
+            expected = model.distance(probe_embedding, gallery_embeddings).min()
+            assert match.distance == pytest.approx(expected, rel=1e-4)
