@@ -2,6 +2,7 @@
 import cv2
 import numpy as np
 import pytest
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rcl_interfaces.srv import SetParameters
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import CameraInfo, Image
@@ -90,12 +91,20 @@ def test_outputs_equal_the_core_remaps_with_copied_headers(ros, dewarp):
 def test_wrong_size_and_contradicting_camera_info_are_rejected(ros, dewarp):
     node, publisher = dewarp
     dewarped = ros.collect(Image, "fisheye/image_dewarped")
+    diagnostics = ros.collect(DiagnosticArray, "/diagnostics")
     small = scene(size=(H // 2, W // 2))
     assert publish_until(ros, node, publisher, small, lambda: "160x120 differs from rig.fisheye 320x240" in node.output())
     wrong = camera_info_from_model(rig_for_size(W, H).rectilinear)  # pinhole info on the fisheye topic
     assert publish_until(ros, node, publisher, scene(), lambda: "contradicts the rig" in node.output(),
                          infos={"fisheye": wrong})
     assert len(dewarped) == 0
+
+    def warned():
+        return [s for m in diagnostics.messages for s in m.status
+                if s.hardware_id == "/dewarp_node" and s.level == DiagnosticStatus.WARN]
+    assert ros.wait_for(lambda: any("fisheye/image_raw" in s.message for s in warned()), 5)
+    counts = {v.key: int(v.value) for v in warned()[-1].values}
+    assert counts["rejected fisheye/image_raw"] >= 1 and counts["rejected fisheye/camera_info"] >= 1
     # The node keeps running and later good frames are processed.
     assert publish_until(ros, node, publisher, scene(), lambda: len(dewarped)), node.output()
     assert node.returncode is None

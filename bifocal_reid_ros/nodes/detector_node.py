@@ -76,7 +76,7 @@ class DetectorNode(Node):
         self.schema = ParameterSchema(PARAMS, cross_check=rig_error, overrides_check=incomplete_rig)
         values = self.schema.declare(self)
         self.backend, self.views = values["backend"], tuple(values["views"])
-        self._reject = RejectionLog(self.get_logger())
+        self._reject = RejectionLog(self)
         self.tracker = BifocalTracker(self.views)
         self._build(values)
         self.sync = ExactTimeSync(self.views)

@@ -40,7 +40,7 @@ class DewarpNode(Node):
         super().__init__("dewarp_node")
         self.schema = ParameterSchema(PARAMS, cross_check=rig_error, overrides_check=incomplete_rig)
         self._build(self.schema.declare(self))
-        self._reject = RejectionLog(self.get_logger())
+        self._reject = RejectionLog(self)
         self._buffers: dict[tuple, ReusableImage] = {}
         self.info_error = {cam: None for cam in CAMERAS}
         self.sync = ExactTimeSync(CAMERAS)

@@ -158,7 +158,7 @@ class DisparityNode(Node):
         self.schema = ParameterSchema(PARAMS, cross_check=sgm_error)
         values = self.schema.declare(self)
         self.matcher = SgmMatcher(sgm_parameters(values))
-        self._reject = RejectionLog(self.get_logger())
+        self._reject = RejectionLog(self)
         self.info_seen = {side: False for side in SIDES}
         self.sync = ExactTimeSync(("left", "right", "left_info", "right_info"))
         self.disparity_pub = self.create_publisher(DisparityImage, "stereo/disparity", PUBLISHER)

@@ -71,7 +71,7 @@ class FusionNode(Node):
         super().__init__("fusion_node")
         self.schema = ParameterSchema(PARAMS, cross_check=rig_error, overrides_check=incomplete_rig)
         self._build(self.schema.declare(self))
-        self._reject = RejectionLog(self.get_logger())
+        self._reject = RejectionLog(self)
         self.latest = {view: {} for view in VIEWS}   # track id -> (stamp, ViewObservation)
         self.last_stamp = {view: -math.inf for view in VIEWS}
         self.heights = {}                             # track id -> TrackHeight

@@ -51,7 +51,7 @@ class HeightNode(Node):
         super().__init__("height_node")
         self.schema = ParameterSchema(PARAMS, cross_check=rig_error, overrides_check=incomplete_rig)
         self._build(self.schema.declare(self))
-        self._reject = RejectionLog(self.get_logger())
+        self._reject = RejectionLog(self)
         self.info = None
         self.sync = ExactTimeSync(("disparity", "detections"))
         self.publisher = self.create_publisher(PersonHeightArray, "persons/heights", PUBLISHER)

@@ -1,24 +1,38 @@
-"""Counted, throttled warnings for rejected input, shared by every node.
+"""Counted, throttled warnings for rejected input, and their ``/diagnostics`` status.
 
 Throttled per message text rather than per call site (rclpy's throttle): one repeated
-problem must not hide a different one arriving in the same second.
+problem must not hide a different one arriving in the same second. Every node publishes
+its counts once per period as diagnostic_msgs/DiagnosticArray on ``/diagnostics`` (the
+standard ROS topic, absolute so that a pushed namespace does not hide it): level WARN
+while input is being rejected, OK otherwise, one key per kind of rejected input.
 """
 import math
 import time
 from collections import Counter
 
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from std_msgs.msg import Header
+
+from bifocal_reid_ros.ros_io.qos import PUBLISHER
+
 LOG_PERIOD_S = 2.0
+DIAGNOSTICS_PERIOD_S = 1.0
 _MAX_TEXTS = 256  # texts name boxes, tracks and stamps: keep the memory bounded
 
 
 class RejectionLog:
-    def __init__(self, logger, period_s: float = LOG_PERIOD_S):
-        self.logger, self.period_s = logger, period_s
+    def __init__(self, node, period_s: float = LOG_PERIOD_S):
+        self.node, self.logger, self.period_s = node, node.get_logger(), period_s
         self.counts = Counter()
         self._logged = {}
+        self._reported = Counter()
+        self._last_reason = {}
+        self._publisher = node.create_publisher(DiagnosticArray, "/diagnostics", PUBLISHER)
+        node.create_timer(DIAGNOSTICS_PERIOD_S, self.publish_status)
 
     def __call__(self, what: str, reason: str) -> None:
         self.counts[what] += 1
+        self._last_reason[what] = reason
         now = time.monotonic()
         text = f"{what} rejected: {reason}"
         if now - self._logged.get(text, -math.inf) >= self.period_s:
@@ -26,3 +40,21 @@ class RejectionLog:
                 self._logged.clear()
             self._logged[text] = now
             self.logger.warning(f"{text} ({self.counts[what]} so far)")
+
+    def status(self) -> DiagnosticStatus:
+        recent = {what: n - self._reported[what] for what, n in self.counts.items() if n > self._reported[what]}
+        self._reported = Counter(self.counts)
+        if recent:
+            level, message = DiagnosticStatus.WARN, "rejecting input: " + "; ".join(
+                f"{what} x{n} ({self._last_reason[what]})" for what, n in recent.items())
+        else:
+            level, message = DiagnosticStatus.OK, "input ok"
+        values = [KeyValue(key=f"rejected {what}", value=str(n)) for what, n in sorted(self.counts.items())]
+        return DiagnosticStatus(level=level, name=f"{self.node.get_fully_qualified_name()}: input",
+                                message=message[:1000], hardware_id=self.node.get_fully_qualified_name(),
+                                values=values)
+
+    def publish_status(self) -> None:
+        # Diagnostics report the node's own time (the one place now() is right).
+        header = Header(stamp=self.node.get_clock().now().to_msg())
+        self._publisher.publish(DiagnosticArray(header=header, status=[self.status()]))
