@@ -3,6 +3,7 @@ import signal
 import threading
 import time
 
+import cv2
 import numpy as np
 import pytest
 from sensor_msgs.msg import Image
@@ -277,9 +278,11 @@ def test_gallery_of_another_model_is_refused_at_start(ros, tmp_path):
     assert "was made for model_id" in node.output()
 
 
-def test_live_track_samples_expire_after_retention(ros, tmp_path):
-    node, gallery, camera = start(ros, tmp_path / "gallery.sqlite", retention_s=1.0)
-    assert gallery.enroll_images("alice", enrolment_crops("alice", (1,))).success
+def test_live_track_samples_expire_after_retention_and_thumbnails_are_kept_on_request(ros, tmp_path):
+    path = tmp_path / "gallery.sqlite"
+    node, gallery, camera = start(ros, path, retention_s=1.0, store_thumbnails=True)
+    crop = person("alice", 150, 60, 1)
+    assert gallery.enroll_images("alice", [crop]).success
     box = (200, 30, 60, 180)
     with Streaming(camera, scene([("bob", box)]), [(8, box, 0.9)]):
         deadline = time.monotonic() + 20
@@ -292,6 +295,13 @@ def test_live_track_samples_expire_after_retention(ros, tmp_path):
     # Samples from given images are kept; the live-track ones go once older than 1 s.
     assert ros.wait_for(lambda: gallery.listing() == {"alice": 1}, 10, poll=0.3), node.output()
     assert "expired 2 live-track samples" in node.output()
+    # The thumbnail is the enrolled crop at gallery resolution, as lossless PNG.
+    matcher = Matcher.load("", "lomo")
+    with Gallery.open(path, matcher.model_id, matcher.dim, read_only=True) as stored:
+        (sample,) = stored.samples("alice")
+    thumbnail = cv2.cvtColor(cv2.imdecode(np.frombuffer(sample.thumbnail, np.uint8), cv2.IMREAD_COLOR),
+                             cv2.COLOR_BGR2RGB)
+    np.testing.assert_array_equal(thumbnail, cv2.resize(crop, (48, 128), interpolation=cv2.INTER_AREA))
 
 
 def test_trained_model_ranks_pku_people_from_another_camera(ros, tmp_path, shared_data):
