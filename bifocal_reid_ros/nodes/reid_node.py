@@ -17,7 +17,6 @@ callback group, so frames keep being processed while it collects), ``gallery/for
 Samples from given images are confirmed; samples from a live track are not, and with
 ``retention_s`` > 0 they are deleted once older than that.
 """
-from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -38,6 +37,7 @@ from bifocal_reid_ros.ros_io.detections import detections_from_array
 from bifocal_reid_ros.ros_io.image import ImageConversionError, image_to_array
 from bifocal_reid_ros.ros_io.parameters import Param, ParameterSchema
 from bifocal_reid_ros.ros_io.qos import PUBLISHER, SENSOR_SUBSCRIBER
+from bifocal_reid_ros.ros_io.rejections import RejectionLog
 from bifocal_reid_ros.ros_io.spin import StartupError, main_for
 from bifocal_reid_ros.ros_io.sync import ExactTimeSync, stamp_key
 
@@ -112,7 +112,7 @@ class ReidNode(Node):
         if values["model"] and values["feature"] != self.matcher.extractor.name:
             self.get_logger().warning(f"feature {values['feature']!r} ignored: the model uses "
                                       f"{self.matcher.extractor.name!r}")
-        self.rejected = Counter()
+        self._reject = RejectionLog(self)
         self.collections: list[tuple[TrackCollection, Future]] = []
         self.latest_tracks = None  # track ids of the latest paired detections
         self.sync = ExactTimeSync(("image", "detections"))
@@ -135,11 +135,6 @@ class ReidNode(Node):
             f"view {self.view}: {self.image_topic} + {self.view}/detections -> {self.view}/reid; "
             f"matcher {self.matcher.model_id[:60]} ({self.matcher.dim} dims); gallery {self.gallery.path} "
             f"with {len(self.gallery.list())} persons")
-
-    def _reject(self, what: str, reason: str):
-        self.rejected[what] += 1
-        self.get_logger().warning(f"{what} rejected ({self.rejected[what]} so far): {reason}",
-                                  throttle_duration_sec=2.0)
 
     # -- frames -------------------------------------------------------------------------
 
