@@ -26,7 +26,11 @@ DEFAULT_LAMBDA = 1e-3
 
 
 def _as_features(name: str, X) -> np.ndarray:
-    X = np.asarray(X, dtype=np.float64)
+    # float32 stays float32: gallery matrices are stored that way, and converting 10^5 rows
+    # per query would cost more than the distance itself.
+    X = np.asarray(X)
+    if X.dtype not in (np.float32, np.float64):
+        X = X.astype(np.float64)
     if X.ndim != 2 or X.shape[0] == 0 or X.shape[1] == 0:
         raise ValueError(f"{name}: expected a non-empty (N, dim) array, got shape {X.shape}")
     if not np.all(np.isfinite(X)):
