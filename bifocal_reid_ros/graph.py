@@ -1,15 +1,37 @@
 """Start, watch and stop a graph of node executables (what a launch file does, for this venv).
 
-Every node runs in its own process group with its output in a log file; ``poll`` reports
-a node that died, and ``stop`` ends all of them (SIGINT, then SIGKILL after a grace time).
+Every node runs in its own process group; its output goes to a log file and, when asked,
+to this process's stdout with a ``[name]`` prefix. ``poll`` reports nodes that died, and
+``stop`` ends all of them (SIGINT, then SIGKILL after a grace time).
+
+A graph file (YAML) lists the nodes::
+
+    namespace: robot1            # optional, pushed onto every node
+    params_files: [rig.yaml]     # optional, given to every node (relative to this file)
+    nodes:
+      - executable: reid_node
+        name: reid_rectilinear   # optional node name (also the log prefix)
+        params: {view: rectilinear, gallery: $CONFIG/../gallery.db}
+        params_files: []
+        remaps: {rectilinear/reid: reid/long}
+
+``$CONFIG`` in a string parameter is the graph file's folder.
 """
 import os
 import shutil
 import signal
 import subprocess
+import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+
+import yaml
+
+
+class GraphError(ValueError):
+    """A graph file that cannot be used; names the file and the entry."""
 
 
 @dataclass
@@ -18,12 +40,24 @@ class NodeSpec:
     params: dict = field(default_factory=dict)
     params_files: list = field(default_factory=list)
     name: str = ""
+    remaps: dict = field(default_factory=dict)
+    namespace: str = ""
+
+    @property
+    def label(self) -> str:
+        return self.name or self.executable
 
     def argv(self) -> list[str]:
         path = shutil.which(self.executable)
         if path is None:
             raise FileNotFoundError(f"executable '{self.executable}' is not on PATH (source env.sh)")
         argv = [path, "--ros-args"]
+        if self.name:
+            argv += ["-r", f"__node:={self.name}"]
+        if self.namespace:
+            argv += ["-r", f"__ns:=/{self.namespace.strip('/')}"]
+        for source, target in self.remaps.items():
+            argv += ["-r", f"{source}:={target}"]
         for params_file in self.params_files:
             argv += ["--params-file", str(params_file)]
         for key, value in self.params.items():
@@ -42,29 +76,85 @@ def ros_value(value) -> str:
     return repr(value)
 
 
+def load_graph(path) -> list[NodeSpec]:
+    path = Path(path)
+    try:
+        doc = yaml.safe_load(path.read_text())
+    except (OSError, yaml.YAMLError) as err:
+        raise GraphError(f"{path}: cannot read graph file: {err}") from None
+    if not isinstance(doc, dict) or not isinstance(doc.get("nodes"), list) or not doc["nodes"]:
+        raise GraphError(f"{path}: expected a mapping with a non-empty 'nodes' list")
+    unknown = set(doc) - {"namespace", "params_files", "nodes"}
+    if unknown:
+        raise GraphError(f"{path}: unknown key(s) {sorted(unknown)}")
+    config = str(path.resolve().parent)
+
+    def files(entry, where):
+        value = entry.get("params_files", [])
+        if not isinstance(value, list) or not all(isinstance(f, str) for f in value):
+            raise GraphError(f"{path}: {where}.params_files must be a list of paths, got {value!r}")
+        resolved = [Path(config) / f for f in value]
+        for f in resolved:
+            if not f.is_file():
+                raise GraphError(f"{path}: {where}.params_files: {f} does not exist")
+        return resolved
+
+    shared = files(doc, "graph")
+    specs = []
+    for i, entry in enumerate(doc["nodes"]):
+        where = f"nodes[{i}]"
+        if not isinstance(entry, dict) or not isinstance(entry.get("executable"), str):
+            raise GraphError(f"{path}: {where} needs an 'executable', got {entry!r}")
+        bad = set(entry) - {"executable", "name", "params", "params_files", "remaps"}
+        if bad:
+            raise GraphError(f"{path}: {where}: unknown key(s) {sorted(bad)}")
+        params = entry.get("params", {}) or {}
+        remaps = entry.get("remaps", {}) or {}
+        if not isinstance(params, dict) or not isinstance(remaps, dict):
+            raise GraphError(f"{path}: {where}: params and remaps must be mappings")
+        params = {k: v.replace("$CONFIG", config) if isinstance(v, str) else v for k, v in params.items()}
+        specs.append(NodeSpec(entry["executable"], params, shared + files(entry, where), entry.get("name", ""),
+                              {str(k): str(v) for k, v in remaps.items()}, doc.get("namespace") or ""))
+    names = [s.label for s in specs]
+    if len(set(names)) != len(names):
+        raise GraphError(f"{path}: node names must be unique (give 'name'), got {names}")
+    return specs
+
+
 class GraphRunner:
-    def __init__(self, nodes: list[NodeSpec], log_dir: Path, env: dict | None = None):
-        self.nodes, self.log_dir = nodes, Path(log_dir)
-        self.env = dict(os.environ if env is None else env)
+    def __init__(self, nodes: list[NodeSpec], log_dir: Path, env: dict | None = None, echo: bool = False):
+        self.nodes, self.log_dir, self.echo = nodes, Path(log_dir), echo
+        self.env = dict(os.environ if env is None else env, PYTHONUNBUFFERED="1")
         self.processes: dict[str, subprocess.Popen] = {}
-        self._logs = {}
+        self._threads = []
+        self._print_lock = threading.Lock()
 
     def start(self) -> None:
         self.log_dir.mkdir(parents=True, exist_ok=True)
         for spec in self.nodes:
-            name = spec.name or spec.executable
-            log = open(self.log_dir / f"{name}.log", "wb")
-            self._logs[name] = log
-            self.processes[name] = subprocess.Popen(spec.argv(), env=self.env, stdout=log,
-                                                    stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                                    start_new_session=True)
+            process = subprocess.Popen(spec.argv(), env=self.env, stdout=subprocess.PIPE,
+                                       stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                       start_new_session=True)
+            self.processes[spec.label] = process
+            thread = threading.Thread(target=self._forward, args=(spec.label, process), daemon=True)
+            thread.start()
+            self._threads.append(thread)
+
+    def _forward(self, name: str, process: subprocess.Popen) -> None:
+        with open(self.log_dir / f"{name}.log", "wb") as log:
+            for line in process.stdout:
+                log.write(line)
+                log.flush()
+                if self.echo:
+                    with self._print_lock:
+                        sys.stdout.write(f"[{name}] {line.decode(errors='replace')}")
+                        sys.stdout.flush()
 
     def poll(self) -> dict[str, int]:
-        """Nodes that have exited, with their exit codes."""
+        """Nodes that have exited, with their exit codes (negative: killed by that signal)."""
         return {name: p.returncode for name, p in self.processes.items() if p.poll() is not None}
 
     def log_tail(self, name: str, lines: int = 15) -> str:
-        self._logs[name].flush()
         text = (self.log_dir / f"{name}.log").read_text(errors="replace")
         return "\n".join(text.splitlines()[-lines:])
 
@@ -79,8 +169,8 @@ class GraphRunner:
             except subprocess.TimeoutExpired:
                 os.killpg(process.pid, signal.SIGKILL)
                 process.wait()
-        for log in self._logs.values():
-            log.close()
+        for thread in self._threads:
+            thread.join(timeout=2.0)
         return {name: p.returncode for name, p in self.processes.items()}
 
     def __enter__(self):
@@ -89,3 +179,9 @@ class GraphRunner:
 
     def __exit__(self, *exc):
         self.stop()
+
+
+def exit_reason(code: int) -> str:
+    if code < 0:
+        return f"killed by {signal.Signals(-code).name}"
+    return {0: "ended normally", 1: "start-up error", 2: "stopped on a runtime error"}.get(code, f"exit code {code}")

@@ -97,7 +97,7 @@ class Streaming:
 class GalleryClient:
     def __init__(self, ros, node):
         self.ros, self.node = ros, node
-        self.clients = {srv: ros.node.create_client(srv, f"gallery/{name}")
+        self.clients = {srv: ros.node.create_client(srv, f"reid_node/gallery/{name}")
                         for srv, name in ((Enroll, "enroll"), (Forget, "forget"), (ListGallery, "list"))}
 
     def call(self, srv, timeout=30.0, attempts=1, **fields):

@@ -69,6 +69,22 @@ def _render():
     return bench_render(repeats=5)
 
 
+def _reid_node():
+    """Per-frame path of reid_node: plain LOMO, and LOMO+XQDA trained on PKU when it is there."""
+    import tempfile
+
+    from bifocal_reid_ros.bench.reid_node import bench_reid_node
+    out = {"lomo_euclidean": bench_reid_node()}
+    pku = SHARED_DATA / "reid" / "pku_reid_62"
+    if pku.is_dir():
+        with tempfile.TemporaryDirectory() as tmp:
+            model = Path(tmp) / "lomo_xqda.npz"
+            subprocess.run([sys.executable, "-m", "bifocal_reid_ros.cli.train", str(pku), "--feature", "lomo",
+                            "-o", str(model)], check=True, capture_output=True)
+            out["lomo_xqda"] = bench_reid_node(model=str(model))
+    return out
+
+
 def _detector():
     from bifocal_reid_ros.bench.detector import bench_detector
     return bench_detector(repeats=5)
@@ -82,7 +98,7 @@ def _bags():
 SECTIONS = {
     "transport": _transport, "dewarp": _dewarp, "sgm": _sgm, "disparity_node": _disparity_node,
     "stereo_accuracy": _stereo_accuracy, "features": _features, "gallery": _gallery, "render": _render,
-    "detector": _detector, "bags": _bags,
+    "reid_node": _reid_node, "detector": _detector, "bags": _bags,
 }
 
 

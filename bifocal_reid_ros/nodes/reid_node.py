@@ -11,7 +11,9 @@ default is ``rectilinear/image_raw``.
 trained metric: the raw ``feature`` (lomo or gog, default settings) compared by Euclidean
 distance. The gallery file remembers which of these filled it and refuses any other.
 
-Services: ``gallery/enroll`` from the given crops, or from a live track (one crop per
+Services, in the node's private namespace (``/<node>/gallery/...``: a graph runs one reid_node
+per view, and two servers of one name would answer at random; both may share one gallery
+file): ``gallery/enroll`` from the given crops, or from a live track (one crop per
 following frame until ``num_samples`` or ``timeout_s``; the request is a coroutine in its own
 callback group, so frames keep being processed while it collects), ``gallery/forget``, ``gallery/list``.
 Samples from given images are confirmed; samples from a live track are not, and with
@@ -124,9 +126,9 @@ class ReidNode(Node):
                                  lambda m: self._on_message("detections", m), SENSOR_SUBSCRIBER)
         # An awaiting callback holds its group busy: in the node's default group it would stop
         # the frames it waits for. Reentrant: enrolments may also wait side by side.
-        self.create_service(Enroll, "gallery/enroll", self._on_enroll, callback_group=ReentrantCallbackGroup())
-        self.create_service(Forget, "gallery/forget", self._on_forget)
-        self.create_service(ListGallery, "gallery/list", self._on_list)
+        self.create_service(Enroll, "~/gallery/enroll", self._on_enroll, callback_group=ReentrantCallbackGroup())
+        self.create_service(Forget, "~/gallery/forget", self._on_forget)
+        self.create_service(ListGallery, "~/gallery/list", self._on_list)
         if values["retention_s"] > 0:
             period = min(max(values["retention_s"] * _EXPIRY_FRACTION, _EXPIRY_MIN_S), _EXPIRY_MAX_S)
             self.create_timer(period, self._expire)
