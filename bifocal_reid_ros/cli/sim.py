@@ -1,0 +1,205 @@
+"""bifocal_sim: render a simulator scenario into a rosbag2 bag, publish it live, or preview one frame.
+
+``bag`` writes what camera_node publishes in simulator mode (both images, CameraInfo, the
+ground truth) without DDS, stamped with scenario time: message stamps and bag timestamps
+are ``--start-time`` + t. ``live`` runs the installed camera_node on the scenario; ROS
+arguments follow ``--ros-args`` as for any node, e.g. ``--ros-args -r __ns:=/robot``.
+"""
+from __future__ import annotations
+
+import math
+import os
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from bifocal_reid_ros.bags.storage import STORAGES, BagError, BagWriter
+from bifocal_reid_ros.cli.parser import ArgumentParser
+from bifocal_reid_ros.cli.progress import progress_bar
+from bifocal_reid_ros.graph import NodeSpec
+from bifocal_reid_ros.rig.rig import CAMERAS, rig_to_parameters
+from bifocal_reid_ros.sim.render import renderer_for, scaled_rig
+from bifocal_reid_ros.sim.scenario import ScenarioError, iter_frames, load_scenario
+
+ENCODINGS = ("rgb8", "mono8")
+
+
+def _positive(text: str) -> float:
+    value = float(text)
+    if not (value > 0 and math.isfinite(value)):
+        raise ValueError(text)
+    return value
+
+
+def _count(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise ValueError(text)
+    return value
+
+
+def _time(text: str) -> float:
+    value = float(text)
+    if not (value >= 0 and math.isfinite(value)):
+        raise ValueError(text)
+    return value
+
+
+def build_parser() -> ArgumentParser:
+    p = ArgumentParser(prog="bifocal_sim", description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="command", required=True, parser_class=ArgumentParser)
+
+    def scenario_args(cmd):
+        cmd.add_argument("scenario", help="scenario YAML (config/scenarios/)")
+        cmd.add_argument("--dataset", metavar="DIR",
+                         help="re-id data set (PKU layout) for the people's textures; default: the scenario's")
+
+    bag = sub.add_parser("bag", help="render the scenario into a new bag (no DDS)")
+    scenario_args(bag)
+    bag.add_argument("-o", "--out", required=True, help="bag directory to create (must not exist)")
+    bag.add_argument("--storage", choices=sorted(STORAGES), default="mcap", help="storage format")
+    bag.add_argument("--scale", type=_positive, default=1.0, metavar="F",
+                     help="render a rig with both images resampled by F (e.g. 0.25 for small bags)")
+    bag.add_argument("--frames", type=_count, metavar="N", help="only the first N frames")
+    bag.add_argument("--encoding", choices=ENCODINGS, default="rgb8", help="image encoding")
+    bag.add_argument("--start-time", type=_time, metavar="SEC",
+                     help="stamp of scenario time 0 [s since the epoch]; default: now")
+    bag.add_argument("--progress", action="store_true", help="progress bar even when stderr is no terminal")
+
+    live = sub.add_parser("live", help="run camera_node on the scenario (exec)")
+    scenario_args(live)
+    live.add_argument("--rate", type=_positive, metavar="HZ", help="pair rate; default: the scenario's rate_hz")
+
+    preview = sub.add_parser("preview", help="one frame, both views side by side with the true boxes")
+    scenario_args(preview)
+    preview.add_argument("--time", type=_time, required=True, metavar="T", help="scenario time [s]")
+    preview.add_argument("-o", "--out", required=True, help="PNG file to write")
+    preview.add_argument("--scale", type=_positive, default=1.0, metavar="F", help="render a rig scaled by F")
+    return p
+
+
+def _msgtype(msg) -> str:
+    """``pkg/msg/Name`` of a generated rclpy message (module ``pkg.msg._name``)."""
+    return f"{type(msg).__module__.split('.')[0]}/msg/{type(msg).__name__}"
+
+
+def _folder_size(path: Path) -> int:
+    return sum(f.stat().st_size for f in path.rglob("*") if f.is_file())
+
+
+def write_scenario_bag(scenario, out, rig, storage="mcap", frames=None, encoding="rgb8", start_ns=0,
+                       progress=None) -> dict[str, int]:
+    """Render ``scenario`` with ``rig`` into the bag ``out``; returns the message count per topic."""
+    # rclpy's serialiser needs no DDS, only the generated types.
+    from builtin_interfaces.msg import Time
+    from rclpy.serialization import serialize_message
+    from bifocal_reid_ros.ros_io.sim_messages import frame_messages
+
+    total = min(frames or len(scenario.times()), len(scenario.times()))
+    with BagWriter(out, storage) as bag:
+        for i, (t, frame) in enumerate(iter_frames(scenario, rig)):
+            if i == total:
+                break
+            ns = start_ns + round(t * 1e9)
+            stamp = Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+            for topic, msg in frame_messages(frame, rig, stamp, encoding):
+                bag.add_topic(f"/{topic}", _msgtype(msg))
+                bag.write(f"/{topic}", ns, serialize_message(msg))
+            if progress:
+                progress(i + 1, total, "rendering")
+        return dict(bag.counts)
+
+
+def _bag(args, scenario) -> int:
+    rig = scaled_rig(scenario.rig, args.scale) if args.scale != 1.0 else scenario.rig
+    start = time.time() if args.start_time is None else args.start_time
+    began = time.perf_counter()
+    counts = write_scenario_bag(scenario, args.out, rig, args.storage, args.frames, args.encoding,
+                                round(start * 1e9), progress_bar(args.progress))
+    seconds = time.perf_counter() - began
+    frames = counts.get("/rectilinear/image_raw", 0)
+    size = _folder_size(Path(args.out))
+    print(f"{args.out}: {frames} frames ({rig.rectilinear.width}x{rig.rectilinear.height} {args.encoding}), "
+          f"{sum(counts.values())} messages on {len(counts)} topics, {size / 1e6:.1f} MB, "
+          f"{seconds:.2f} s ({frames / seconds:.2f} frames/s)")
+    return 0
+
+
+def live_argv(args, scenario, ros_args) -> list[str]:
+    """camera_node's command line: the scenario, its rate and its rig, then the caller's ROS args."""
+    params = {"sim.scenario": args.scenario, "sim.dataset": args.dataset or "",
+              "rate_hz": args.rate or scenario.rate_hz, **rig_to_parameters(scenario.rig)}
+    return NodeSpec("camera_node", params).argv() + ros_args
+
+
+def _colour(label: int) -> tuple:
+    hue = (label * 47) % 180  # distinct neighbouring labels
+    return tuple(int(c) for c in cv2.cvtColor(np.uint8([[[hue, 255, 255]]]), cv2.COLOR_HSV2RGB)[0, 0])
+
+
+def preview_image(frame) -> np.ndarray:
+    """Both views side by side (RGB), each true box drawn with its person id and label."""
+    views = []
+    for cam in CAMERAS:
+        image = np.ascontiguousarray(getattr(frame, cam))
+        thickness = max(1, round(image.shape[0] / 400))
+        font = image.shape[0] / 1200
+        for p in frame.people[cam]:
+            x, y, w, h = (int(v) for v in p.box)
+            colour = _colour(p.label)
+            cv2.rectangle(image, (x, y), (x + w - 1, y + h - 1), colour, thickness)
+            cv2.putText(image, f"{p.id} #{p.label}", (x, max(y - 4 * thickness, 12)),
+                        cv2.FONT_HERSHEY_SIMPLEX, font, colour, thickness, cv2.LINE_AA)
+        cv2.putText(image, cam, (8, round(40 * font) + 8), cv2.FONT_HERSHEY_SIMPLEX, font, (255, 255, 255),
+                    thickness, cv2.LINE_AA)
+        views.append(image)
+    height = max(v.shape[0] for v in views)
+    return np.hstack([np.pad(v, ((0, height - v.shape[0]), (0, 0), (0, 0))) for v in views])
+
+
+def _preview(args, scenario) -> int:
+    if args.time > scenario.duration_s:
+        print(f"error: --time {args.time:g} s is after the scenario's end ({scenario.duration_s:g} s)",
+              file=sys.stderr)
+        return 2
+    rig = scaled_rig(scenario.rig, args.scale) if args.scale != 1.0 else scenario.rig
+    frame = renderer_for(rig).render(scenario.state_at(args.time), scenario.lux,
+                                     np.random.default_rng(scenario.seed))
+    image = preview_image(frame)
+    if not cv2.imwrite(args.out, cv2.cvtColor(image, cv2.COLOR_RGB2BGR)):
+        print(f"error: cannot write {args.out} (a .png path in an existing folder?)", file=sys.stderr)
+        return 1
+    print(f"{args.out}: {image.shape[1]}x{image.shape[0]}, t = {args.time:g} s, "
+          + ", ".join(f"{cam}: {len(frame.people[cam])} people" for cam in CAMERAS))
+    return 0
+
+
+def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    ros_args = []
+    if "--ros-args" in argv:
+        split = argv.index("--ros-args")
+        argv, ros_args = argv[:split], argv[split:]
+    args = build_parser().parse_args(argv)
+    if ros_args and args.command != "live":
+        print("error: --ros-args only with 'live'", file=sys.stderr)
+        return 2
+    try:
+        scenario = load_scenario(args.scenario, args.dataset)
+        if args.command == "bag":
+            return _bag(args, scenario)
+        if args.command == "preview":
+            return _preview(args, scenario)
+        command = live_argv(args, scenario, ros_args)
+    except (ScenarioError, BagError, FileNotFoundError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 1
+    sys.stdout.flush()
+    os.execv(command[0], command)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
