@@ -1,0 +1,169 @@
+"""bifocal_experiment: end-to-end experiments of the multipath system on the simulator (ROS-free).
+
+distance: rank-1 versus distance for the dewarped fisheye, the rectilinear and the multipath
+system; height: stereo height error versus distance against eq. (4); rejection: candidates
+rejected by eq. (5) and the effect on rank-1 (runs the distance experiment for its re-id
+distances); all: the three. Each writes <name>.md, <name>.json and <name>.png into --out.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import sys
+import time
+from pathlib import Path
+
+from bifocal_reid_ros.cli.parser import ArgumentParser
+from bifocal_reid_ros.cli.progress import progress_bar
+from bifocal_reid_ros.experiments import report
+from bifocal_reid_ros.experiments.distance import SYSTEMS, overlap_gain, rank1_table, run_distance, working_range
+from bifocal_reid_ros.experiments.height import SIGMA_M_PX, SIGMA_ROW_PX, run_height
+from bifocal_reid_ros.experiments.identities import ReidSetup, load_identities
+from bifocal_reid_ros.experiments.rejection import gates_from_trials, rejection_counts, rerank
+from bifocal_reid_ros.experiments.scene import Scene
+
+EXPERIMENTS = ("distance", "height", "rejection", "all")
+DEFAULT_DATASET = Path("../shared/data/reid/pku_reid_62")
+
+
+def _floats(text: str) -> list[float]:
+    try:
+        values = [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from None
+    if not values or min(values) <= 0:
+        raise argparse.ArgumentTypeError(f"expected positive numbers, got {text!r}")
+    return values
+
+
+def build_parser() -> ArgumentParser:
+    p = ArgumentParser(prog="bifocal_experiment", description=__doc__)
+    a = p.add_argument
+    a("experiment", choices=EXPERIMENTS)
+    a("--dataset", default=None, help=f"PKU-layout data set (default: {DEFAULT_DATASET} if present, "
+      "else procedural people)")
+    a("--seed", type=int, default=0, help="seed of the split, trials, noise and heights")
+    a("--trials", type=int, default=31, help="probes (test identity x orientation) per distance")
+    a("--scale", type=float, default=1.0, help="render a rig scaled by this factor (pixel counts scale "
+      "with it: distance Z then looks like Z / scale on the full rig)")
+    a("--out", default="docs/results/experiments", help="directory for the .md, .json and .png files")
+    a("--format", choices=("markdown", "json"), default="markdown", help="what is printed on stdout")
+    a("--feature", choices=("lomo", "gog"), default="lomo", help="re-id feature (XQDA metric)")
+    a("--test-ids", type=int, default=None, help="test identities (default: half)")
+    a("--distances", type=_floats, default=[1.5, 2, 3, 4, 5, 6, 8, 10, 12, 15, 20, 25],
+      help="probe distances for distance/rejection [m]")
+    a("--height-distances", type=_floats, default=[2, 3, 4, 5, 6, 8, 10, 12, 15, 20],
+      help="distances for the height experiment [m]")
+    a("--tracks", type=int, default=8, help="height: tracks per distance")
+    a("--frames", type=int, default=5, help="height: frames per track")
+    a("--rejection-distances", type=_floats, default=[3, 5, 8],
+      help="rejection: distances of the distance experiment whose heights gate (the middle one also "
+      "for the assumed errors)")
+    a("--threshold", type=float, default=0.5, help="working range: fraction of a system's best rank-1")
+    a("--progress", action="store_true", help="progress bar even when stderr is no terminal")
+    return p
+
+
+def _header(title: str, command: str, seconds: float, notes: list[str]) -> str:
+    return "\n".join([f"# {title}", "", f"Command (from the repository root; {seconds:.0f} s on this run):", "",
+                      "```", command, "```", ""] + [f"* {n}" for n in notes] + [""])
+
+
+def _write(out: Path, name: str, title: str, command: str, seconds: float, notes, body: str, data: dict) -> str:
+    text = _header(title, command, seconds, notes) + body + f"\n\n![{name}]({name}.png)\n"
+    (out / f"{name}.md").write_text(text)
+    (out / f"{name}.json").write_text(json.dumps(data, indent=1, default=float) + "\n")
+    return text
+
+
+def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    args = build_parser().parse_args(argv)
+    command = "python -m bifocal_reid_ros.cli.experiment " + shlex.join(argv)
+    dataset = Path(args.dataset) if args.dataset else (DEFAULT_DATASET if DEFAULT_DATASET.is_dir() else None)
+    if dataset is not None and not dataset.is_dir():
+        print(f"error: --dataset {dataset}: not a directory", file=sys.stderr)
+        return 1
+    if args.trials < 1 or args.tracks < 1 or args.frames < 1 or not 0 < args.threshold < 1:
+        print("error: --trials, --tracks and --frames must be >= 1 and --threshold within (0, 1)", file=sys.stderr)
+        return 1
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    progress = progress_bar(args.progress)
+    try:
+        scene = Scene(args.scale)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    notes = [f"Data: {dataset.name} (cam-02 textures rendered, cam-01 images enrolled)" if dataset else
+             "Data: procedural people (no data set found): a pipeline check, not re-id figures",
+             f"Rig: default bifocal rig at {scene.rig.mounting.height_m:g} m, pitch "
+             f"{scene.rig.mounting.pitch_deg:g} deg, rendered at scale {args.scale:g}" +
+             ("" if args.scale == 1 else f" (pixel counts of the full rig at distance / {args.scale:g})"),
+             f"Seed {args.seed}"]
+    meta = {"command": command, "dataset": dataset.name if dataset else "procedural", "scale": args.scale,
+            "seed": args.seed, "feature": args.feature}
+    printed, payload = [], {}
+    run = args.experiment
+    trials = None
+    if run in ("distance", "rejection", "all"):
+        start = time.perf_counter()
+        try:
+            reid = ReidSetup(load_identities(dataset, args.seed), args.seed, args.feature, args.test_ids)
+        except (ValueError, OSError) as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 1
+        trials = run_distance(scene, reid, args.distances, args.trials, args.seed, progress)
+        rows = rank1_table(trials)
+        ranges = {s: working_range([r["distance"] for r in rows], [r[f"rank1_{s}"] for r in rows], args.threshold)
+                  for s in SYSTEMS}
+        gains = overlap_gain(rows)
+        seconds = time.perf_counter() - start
+        distance_notes = notes + [
+            f"{args.feature}+XQDA trained on {len(reid.train)} identities; gallery: all enrolled images of "
+            f"the {len(reid.test)} other (test) identities, person distance = smallest over its images",
+            f"{args.trials} probes per distance (each test identity in turn, random orientation); one "
+            f"rank-1 miss is {100 / args.trials:.1f} points",
+            "Gallery heights drawn from N(1.75, 0.07) m (PKU has no heights); the probe is rendered "
+            "with its identity's height"]
+        data = dict(meta, run_time_s=seconds, rows=rows, working_range=ranges, overlap_gain=gains,
+                    threshold=args.threshold, trials=[t.as_dict() for t in trials])
+        if run != "rejection":
+            report.distance_plot(rows, out / "distance.png")
+            printed.append(_write(out, "distance", "Rank-1 versus distance", command, seconds, distance_notes,
+                                  report.distance_markdown(rows, ranges, gains), data))
+            payload["distance"] = data
+    if run in ("height", "all"):
+        start = time.perf_counter()
+        people = load_identities(dataset, args.seed)
+        rows = [r.as_dict() for r in run_height(scene, people, args.height_distances, args.tracks, args.frames,
+                                                args.seed, progress=progress)]
+        seconds = time.perf_counter() - start
+        report.height_plot(rows, scene, SIGMA_M_PX, SIGMA_ROW_PX, out / "height.png")
+        data = dict(meta, run_time_s=seconds, sigma_m_px=SIGMA_M_PX, sigma_row_px=SIGMA_ROW_PX, rows=rows)
+        printed.append(_write(out, "height", "Height error versus distance", command, seconds, notes + [
+            f"{args.tracks} tracks of {args.frames} frames per distance (walking sideways at 1 m/s, 10 Hz)",
+            f"Estimator sigma (eq. 4): sigma_m = {SIGMA_M_PX} px, head row sigma = 1/sqrt(12) px; "
+            "'true_depth': rendered depth with one N(0, sigma_m) disparity offset per frame"],
+            report.height_markdown(rows), data))
+        payload["height"] = data
+    if run in ("rejection", "all"):
+        start = time.perf_counter()
+        distances = args.rejection_distances
+        gates = gates_from_trials(trials, distances, distances[len(distances) // 2])
+        counts = rejection_counts(gates, seed=args.seed)
+        reranked = rerank(trials, gates, seed=args.seed)
+        seconds = time.perf_counter() - start
+        report.rejection_plot(counts, reranked, out / "rejection.png")
+        data = dict(meta, run_time_s=seconds, gates=[g.__dict__ for g in gates], counts=counts, rerank=reranked)
+        printed.append(_write(out, "rejection", "Candidate rejection by height", command, seconds, notes + [
+            "Re-id distances and measured heights from the distance experiment's overlap trials (same "
+            "arguments); its run time is not included above"], report.rejection_markdown(counts, reranked), data))
+        payload["rejection"] = data
+    print(json.dumps(payload, indent=1, default=float) if args.format == "json" else "\n\n".join(printed))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
