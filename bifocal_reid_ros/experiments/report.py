@@ -136,7 +136,8 @@ def rejection_plot(counts, reranked, path) -> None:
     b.set_ylabel("rank-1 [%] (dotted: before rejection)")
     b.set_ylim(0, 100)
     b.grid(alpha=0.3, which="both")
-    b.legend(fontsize=6)
+    if reranked:
+        b.legend(fontsize=6)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
