@@ -16,6 +16,8 @@ TOOLS = {
     "bifocal_eval": "evaluate",
     "bifocal_sim": "sim",
     "bifocal_bag": "bag",
+    "bifocal_graph": "graph",
+    "bifocal_experiment": "experiment",
 }
 
 setup(

@@ -1,125 +1,277 @@
 """`make demo`: the whole graph on its embedded defaults, fed by the rig simulator.
 
-camera_node renders a scenario (default: a person walking 2 m -> 25 m -> 2 m in front of a
-robot-height rig) -> dewarp_node -> disparity_node (ROI mode) -> detector_node (ground-truth
-boxes) -> reid_node per view -> height_node -> fusion_node. The owner is enrolled from its
-live track, then every second one line shows what the graph decides. Exits non-zero if a
-node dies.
+Runs config/graph.yaml (camera_node rendering a person walking 2 m -> 25 m -> 2 m in front
+of a robot-height rig -> dewarp -> disparity (ROI) -> detector (ground-truth boxes) -> reid
+per view -> height -> fusion). With ../shared/data present the people wear PKU-Reid
+identities and the gallery holds 20 of them (camera-01 images) besides the owner;
+otherwise people are procedural and the owner is enrolled from its live track. Prints one
+line per second, then a per-track table (true id, decided id, paths, height vs truth) and
+writes plots plus a bag of the run's low-rate topics into --out.
 """
 import argparse
+import shutil
+import signal
+import subprocess
 import sys
 import tempfile
 import threading
 import time
+from collections import Counter, defaultdict
 from pathlib import Path
 
+import numpy as np
 import rclpy
 from ament_index_python.packages import get_package_share_directory
-from bifocal_reid_msgs.msg import IdentityArray, PersonHeightArray
+from bifocal_reid_msgs.msg import IdentityArray, PersonDetectionArray
 from bifocal_reid_msgs.srv import Enroll
 from rclpy.executors import SingleThreadedExecutor
-from sensor_msgs.msg import Image
-from stereo_msgs.msg import DisparityImage
 
-from bifocal_reid_ros.graph import GraphRunner, NodeSpec
+from bifocal_reid_ros.capture.pair_source import simulated_scenario
+from bifocal_reid_ros.graph import GraphRunner, exit_reason, load_graph
+from bifocal_reid_ros.perception.detection import iou_matrix
+from bifocal_reid_ros.ros_io.detections import detections_from_array
+from bifocal_reid_ros.ros_io.image import array_to_image
 from bifocal_reid_ros.ros_io.qos import SENSOR_SUBSCRIBER
+from bifocal_reid_ros.ros_io.sync import stamp_key
+from bifocal_reid_ros.sim.textures import dataset_identities, gallery_images, procedural_appearance
 
-OWNER_LABEL = 0  # the scenario's first person; its ground-truth track id is its label
-WATCHED = {"rectilinear/image_raw": Image, "stereo/disparity": DisparityImage,
-           "persons/heights": PersonHeightArray, "persons/identities": IdentityArray}
-
-
-def graph(scenario: Path, gallery: Path, rate_hz: float) -> list[NodeSpec]:
-    views = ("fisheye", "rectilinear")
-    return [
-        NodeSpec("camera_node", {"sim.scenario": str(scenario), "rate_hz": rate_hz}),
-        NodeSpec("dewarp_node"),
-        NodeSpec("disparity_node", {"roi_mode": True}),
-        NodeSpec("detector_node", {"backend": "groundtruth"}),
-        *[NodeSpec("reid_node", {"view": v, "gallery": str(gallery)}, name=f"reid_{v}") for v in views],
-        NodeSpec("height_node"),
-        NodeSpec("fusion_node", {"owner_id": "owner"}),
-    ]
+REPO = Path(__file__).resolve().parents[1]
+PKU = REPO.parent / "shared" / "data" / "reid" / "pku_reid_62"
+OWNER = "owner"
+DISTRACTORS = 20  # gallery people besides the owner
+RECORDED = ["persons/identities", "persons/heights", "groundtruth/identities", "rectilinear/detections",
+            "fisheye/detections", "rectilinear/groundtruth/detections"]
 
 
 class Observer:
+    """Follows identities and ground truth; maps track ids to true people by box overlap."""
+
     def __init__(self):
         rclpy.init()
         self.node = rclpy.create_node("demo_observer")
-        self.counts = {topic: 0 for topic in WATCHED}
-        self.identities = None
-        for topic, msg_type in WATCHED.items():
-            self.node.create_subscription(msg_type, topic, lambda m, t=topic: self._on(t, m), SENSOR_SUBSCRIBER)
+        self.lock = threading.Lock()
+        self.frames = 0
+        self.tracks = defaultdict(lambda: {"truth": Counter(), "decided": Counter(), "paths": [], "heights": []})
+        self.truth_heights = {}
+        self._truth_boxes, self._detections, self.latest = {}, {}, None
+        self.seen_tracks, self.names = set(), {}
+        sub = self.node.create_subscription
+        sub(IdentityArray, "persons/identities", self._on_identities, SENSOR_SUBSCRIBER)
+        sub(IdentityArray, "groundtruth/identities", self._on_truth, SENSOR_SUBSCRIBER)
+        sub(PersonDetectionArray, "rectilinear/groundtruth/detections",
+            lambda m: self._on_boxes(m, self._truth_boxes), SENSOR_SUBSCRIBER)
+        sub(PersonDetectionArray, "rectilinear/detections", lambda m: self._on_boxes(m, self._detections),
+            SENSOR_SUBSCRIBER)
         self.executor = SingleThreadedExecutor()
         self.executor.add_node(self.node)
-        threading.Thread(target=self.executor.spin, daemon=True).start()
+        self._spinner = threading.Thread(target=self.executor.spin, daemon=True)
+        self._spinner.start()
 
-    def _on(self, topic, msg):
-        self.counts[topic] += 1
-        if topic == "persons/identities":
-            self.identities = msg
+    def _on_truth(self, msg):
+        with self.lock:
+            for i in msg.identities:
+                self.names[i.track_id] = i.person_id
+                self.truth_heights[i.person_id] = i.height
 
-    def enroll_owner(self, num_samples: int, timeout_s: float) -> str:
-        client = self.node.create_client(Enroll, "gallery/enroll")
+    def _on_boxes(self, msg, store):
+        with self.lock:
+            if store is self._detections:
+                self.seen_tracks.update(d.track_id for d in msg.detections)
+            store[stamp_key(msg.header)] = detections_from_array(msg)
+            for old in sorted(store)[:-20]:
+                del store[old]
+            key = stamp_key(msg.header)
+            if key in self._truth_boxes and key in self._detections:
+                self._match(self._truth_boxes.pop(key), self._detections.pop(key))
+
+    def _match(self, truth, detections):
+        if not truth or not detections:
+            return
+        iou = iou_matrix([d[1] for d in detections], [t[1] for t in truth])
+        for row, (track_id, _, _) in enumerate(detections):
+            best = int(np.argmax(iou[row]))
+            if iou[row, best] > 0.5:
+                self.tracks[track_id]["truth"][self.names.get(truth[best][0], "?")] += 1
+
+    def first_track(self, timeout_s: float) -> int:
+        """The first track id the detector publishes (the scenario starts with the owner alone)."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            with self.lock:
+                if self.seen_tracks:
+                    return min(self.seen_tracks)
+            time.sleep(0.2)
+        return -1
+
+    def _on_identities(self, msg):
+        with self.lock:
+            self.frames += 1
+            self.latest = msg
+            for i in msg.identities:
+                track = self.tracks[i.track_id]
+                track["decided"][i.person_id or "unknown"] += 1
+                if not track["paths"] or track["paths"][-1] != i.path:
+                    track["paths"].append(i.path)
+                if np.isfinite(i.height):
+                    track["heights"].append((time.monotonic(), i.position.z, i.height, i.height_sigma))
+
+    def enroll(self, service: str, person_id: str, images=None, track_id: int = -1, timeout_s: float = 60.0):
+        client = self.node.create_client(Enroll, service)
         if not client.wait_for_service(timeout_sec=timeout_s):
-            return "gallery/enroll not available"
-        request = Enroll.Request(person_id="owner", track_id=OWNER_LABEL, num_samples=num_samples,
-                                 timeout_s=timeout_s)
+            return f"{service} not available"
+        request = Enroll.Request(person_id=person_id, track_id=track_id, num_samples=5, timeout_s=timeout_s,
+                                 images=[array_to_image(np.ascontiguousarray(img), "rgb8") for img in images or []])
         future = client.call_async(request)
-        deadline = time.monotonic() + timeout_s + 10
+        deadline = time.monotonic() + timeout_s + 15
         while not future.done() and time.monotonic() < deadline:
             time.sleep(0.1)
         if not future.done():
-            return "enrolment timed out"
+            return "timed out"
         result = future.result()
-        return f"{'ok' if result.success else 'failed'}: {result.message} ({result.num_samples} samples)"
+        return f"{'ok' if result.success else 'failed'}: {result.message}"
 
     def line(self) -> str:
-        rates = " ".join(f"{t.split('/')[-1]}={n}" for t, n in self.counts.items())
-        people = "-"
-        if self.identities is not None:
+        with self.lock:
+            if self.latest is None:
+                return "waiting for persons/identities ..."
             people = ", ".join(
-                f"track {i.track_id}: {i.person_id or 'unknown'} ({i.path}, conf {i.confidence:.2f}, "
-                f"h {i.height:.2f}+-{i.height_sigma:.2f} m, z {i.position.z:.1f} m)"
-                for i in self.identities.identities) or "nobody"
-        return f"[{rates}] {people}"
+                f"track {i.track_id}: {i.person_id or 'unknown'} ({i.path}, conf {i.confidence:.2f}"
+                + (f", h {i.height:.2f}±{i.height_sigma:.2f} m at z {i.position.z:.1f} m" if np.isfinite(i.height)
+                   else "") + ")" for i in self.latest.identities) or "nobody"
+            return f"identities #{self.frames}: {people}"
+
+    def table(self) -> str:
+        rows = ["| track | true id | decided (share of frames) | paths over time | last height ± sigma | true height |",
+                "|---|---|---|---|---|---|"]
+        with self.lock:
+            for track_id, t in sorted(self.tracks.items()):
+                truth = t["truth"].most_common(1)[0][0] if t["truth"] else "?"
+                total = sum(t["decided"].values()) or 1
+                decided = ", ".join(f"{p} {100 * n / total:.0f} %" for p, n in t["decided"].most_common(3))
+                height = f"{t['heights'][-1][2]:.3f} ± {t['heights'][-1][3]:.3f} m" if t["heights"] else "-"
+                true_h = self.truth_heights.get(truth)
+                rows.append(f"| {track_id} | {truth} | {decided} | {' -> '.join(t['paths'])} | {height} | "
+                            f"{'-' if true_h is None else f'{true_h:.2f} m'} |")
+        return "\n".join(rows)
+
+    def plot(self, path: Path):
+        import matplotlib
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+        fig, ax = plt.subplots(figsize=(7, 4))
+        with self.lock:
+            for track_id, t in sorted(self.tracks.items()):
+                if not t["heights"]:
+                    continue
+                z, h, s = (np.array([row[k] for row in t["heights"]]) for k in (1, 2, 3))
+                ax.errorbar(z, h, yerr=s, fmt=".", alpha=0.6, label=f"track {track_id} (filtered, ±1σ)")
+            for name, true_h in self.truth_heights.items():
+                ax.axhline(true_h, linestyle="--", color="k", linewidth=0.8)
+        ax.set_xlabel("distance Z [m]")
+        ax.set_ylabel("height [m]")
+        ax.set_title("demo: stereo height of each track vs truth (dashed)")
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
 
     def close(self):
         self.executor.shutdown(timeout_sec=1.0)
+        self._spinner.join(timeout=2.0)
         self.node.destroy_node()
         rclpy.try_shutdown()
+
+
+def train_model(dataset: Path, exclude: set, work: Path) -> Path:
+    """LOMO+XQDA trained on the PKU identities that are neither rendered nor in the gallery."""
+    subset = work / "train_ids"
+    subset.mkdir()
+    for person in dataset_identities(dataset):
+        if person not in exclude:
+            (subset / person).symlink_to(dataset / person, target_is_directory=True)
+    model = work / "lomo_xqda.npz"
+    subprocess.run([shutil.which("bifocal_train"), str(subset), "--feature", "lomo", "-o", str(model)],
+                   check=True, capture_output=True)
+    return model
 
 
 def main(argv=None) -> int:
     share = Path(get_package_share_directory("bifocal_reid_ros"))
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--scenario", type=Path, default=share / "config" / "scenarios" / "robot_walk.yaml")
-    parser.add_argument("--seconds", type=float, default=60.0, help="how long to run after enrolment")
-    parser.add_argument("--rate", type=float, default=2.0, help="camera pair rate [Hz]")
+    parser.add_argument("--graph", type=Path, default=share / "config" / "graph.yaml")
+    parser.add_argument("--seconds", type=float, default=150.0, help="how long to run after enrolment")
+    parser.add_argument("--out", type=Path, default=Path("demo_output"))
+    parser.add_argument("--procedural", action="store_true", help="procedural people even if PKU data exists")
     args = parser.parse_args(argv)
-    workdir = Path(tempfile.mkdtemp(prefix="bifocal_demo_"))
-    runner = GraphRunner(graph(args.scenario, workdir / "gallery.db", args.rate), workdir / "logs")
-    print(f"demo: scenario {args.scenario}, logs in {workdir / 'logs'}")
+    args.out.mkdir(parents=True, exist_ok=True)
+    work = Path(tempfile.mkdtemp(prefix="bifocal_demo_"))
+    dataset = PKU if PKU.is_dir() and not args.procedural else None
+    nodes = load_graph(args.graph)
+    camera = next(s for s in nodes if s.executable == "camera_node")
+    gallery_people = {}
+    if dataset:
+        camera.params["sim.dataset"] = str(dataset)
+        scenario = simulated_scenario(camera.params["sim.scenario"], dataset)
+        rendered = {p.texture for p in scenario.people}
+        owner_identity = next(p.texture for p in scenario.people if p.id == OWNER)
+        others = [i for i in dataset_identities(dataset) if i not in rendered][:DISTRACTORS]
+        gallery_people = {OWNER: gallery_images(dataset, owner_identity),
+                          **{person: gallery_images(dataset, person) for person in others}}
+        model = train_model(dataset, rendered | set(others), work)
+        print(f"demo: owner wears PKU identity {owner_identity}; LOMO+XQDA trained on the identities "
+              "neither rendered nor enrolled", flush=True)
+    else:
+        # Procedural look-alikes of other people make the gallery more than one person.
+        gallery_people = {f"visitor{k}": list(procedural_appearance(np.random.default_rng(1000 + k)).images)
+                          for k in range(DISTRACTORS)}
+        model = None
+    for spec in nodes:
+        if spec.executable == "reid_node":
+            spec.params["gallery"] = str(work / "gallery.db")
+            if model:
+                spec.params["model"] = str(model)
+    runner = GraphRunner(nodes, work / "logs")
+    print(f"demo: {args.graph.name} with {'PKU textures' if dataset else 'procedural people'}; logs in "
+          f"{work / 'logs'}", flush=True)
     runner.start()
+    shutil.rmtree(args.out / "demo_bag", ignore_errors=True)
+    recorder = subprocess.Popen([shutil.which("bifocal_bag"), "record", str(args.out / "demo_bag"), "--topics",
+                                 *RECORDED], stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT,
+                                start_new_session=True)
     observer = Observer()
     code = 0
     try:
-        print("demo: enrolling the owner from its live track:", observer.enroll_owner(5, 60.0))
+        service = "reid_rectilinear/gallery/enroll"
+        for person, images in gallery_people.items():
+            result = observer.enroll(service, person, images)
+            if person == OWNER or not result.startswith("ok"):
+                print(f"demo: enrol {person}: {result}", flush=True)
+        print(f"demo: gallery of {len(gallery_people)} people enrolled from images", flush=True)
+        if not dataset:
+            track_id = observer.first_track(timeout_s=120.0)
+            print(f"demo: enrolling the owner from its live track {track_id}:",
+                  observer.enroll(service, OWNER, track_id=track_id, timeout_s=90.0), flush=True)
         end = time.monotonic() + args.seconds
         while time.monotonic() < end:
             time.sleep(1.0)
             dead = runner.poll()
             if dead:
                 for name, rc in dead.items():
-                    print(f"demo: node {name} exited with code {rc}:\n{runner.log_tail(name)}", file=sys.stderr)
+                    print(f"demo: node {name} {exit_reason(rc)}:\n{runner.log_tail(name)}", file=sys.stderr)
                 code = 1
                 break
             print(observer.line(), flush=True)
     except KeyboardInterrupt:
         pass
     finally:
-        observer.close()
+        recorder.send_signal(signal.SIGINT)
+        recorder.wait(timeout=20)
         runner.stop()
+        print("\n" + observer.table())
+        (args.out / "tracks.md").write_text(observer.table() + "\n")
+        observer.plot(args.out / "heights.png")
+        observer.close()
+        print(f"\ndemo: wrote {args.out / 'tracks.md'}, {args.out / 'heights.png'}, {args.out / 'demo_bag'}")
     return code
 
 

@@ -7,7 +7,7 @@ import numpy as np
 
 from bifocal_reid_ros.capture.sources import EndOfStream, SourceError, open_source
 from bifocal_reid_ros.sim.render import renderer_for
-from bifocal_reid_ros.sim.scenario import ScenarioError, load_scenario
+from bifocal_reid_ros.sim.scenario import ScenarioError, load_scenario, with_dataset
 
 
 class CameraPair:
@@ -28,12 +28,19 @@ class CameraPair:
             source.close()
 
 
+def simulated_scenario(scenario_path, dataset=None):
+    """The scenario as camera_node renders it: with ``dataset``, its procedural people wear
+    distinct data-set identities (camera-02 images), chosen by the scenario seed."""
+    scenario = load_scenario(scenario_path, dataset or None)
+    return with_dataset(scenario, dataset) if dataset else scenario
+
+
 class SimulatedPair:
     """Renders a scenario frame by frame (scenario time advances 1/scenario.rate_hz per pair)."""
 
     def __init__(self, scenario_path: str, dataset: str | None, loop: bool):
         try:
-            self.scenario = load_scenario(scenario_path, dataset or None)
+            self.scenario = simulated_scenario(scenario_path, dataset)
         except (ScenarioError, OSError) as err:
             raise SourceError(f"sim.scenario: {err}") from None
         self.renderer = renderer_for(self.scenario.rig)

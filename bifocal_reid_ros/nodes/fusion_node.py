@@ -1,9 +1,9 @@
 """fusion_node: identity per track from both views' re-id and the stereo height.
 
 Subscribes ``fisheye/reid``, ``rectilinear/reid`` (ReIdResultArray) and ``persons/heights``;
-each re-id array decides the tracks it contains, with the other view's latest result for
-the same track (if not older than ``view_max_age_s``) and the track's latest height (if not
-older than ``height_max_age_s``), so a track in the overlap is decided once per view's array.
+the two views' arrays of one stamp (paired by identical stamps; a view silent for
+``view_max_age_s`` is not waited for) decide every track they contain, with the track's
+latest height (if not older than ``height_max_age_s``): one decision per track and frame.
 Publishes ``persons/identities`` (IdentityArray, header of the triggering re-id array),
 ``persons/markers`` (a cylinder foot -> head and a text per identified person with a
 height, rectilinear optical frame) and ``owner/pose`` (foot point of ``owner_id`` when it is
@@ -29,8 +29,11 @@ from bifocal_reid_ros.ros_io.qos import PUBLISHER, SENSOR_SUBSCRIBER
 from bifocal_reid_ros.ros_io.rig_parameters import incomplete_rig, rig_error, rig_from_values, rig_params
 from bifocal_reid_ros.ros_io.rejections import RejectionLog
 from bifocal_reid_ros.ros_io.spin import main_for
+from bifocal_reid_ros.ros_io.sync import ExactTimeSync, stamp_key
 
 VIEWS = ("fisheye", "rectilinear")
+
+
 def _gallery_file_error(path: str):
     if not path:
         return None
@@ -45,7 +48,8 @@ PARAMS = [
     Param("owner_id", "", "gallery person id whose pose is published on owner/pose ('' = none)"),
     Param("gallery_heights_file", "", "YAML mapping person_id: height [m] for the height rejection "
           "('' = no known heights: nobody is rejected)", check=_gallery_file_error),
-    Param("view_max_age_s", 0.2, "the other view's result for a track is used if not older than this [s]",
+    Param("view_max_age_s", 1.0, "a view whose last re-id array is older than this (in stamps) is silent: "
+          "the other view's arrays are then decided alone instead of waiting for the pair [s]",
           min=0.0, max=60.0),
     Param("height_max_age_s", 2.0, "a track's height is used if not older than this [s]", min=0.0, max=3600.0),
     *DEWARP_PARAMS,
@@ -72,7 +76,7 @@ class FusionNode(Node):
         self.schema = ParameterSchema(PARAMS, cross_check=rig_error, overrides_check=incomplete_rig)
         self._build(self.schema.declare(self))
         self._reject = RejectionLog(self)
-        self.latest = {view: {} for view in VIEWS}   # track id -> (stamp, ViewObservation)
+        self.sync = ExactTimeSync(VIEWS)
         self.last_stamp = {view: -math.inf for view in VIEWS}
         self.heights = {}                             # track id -> TrackHeight
         self.identities_pub = self.create_publisher(IdentityArray, "persons/identities", PUBLISHER)
@@ -110,40 +114,44 @@ class FusionNode(Node):
         if stamp < self.last_stamp[view]:
             return self._reject(f"{view}/reid", f"stamp {stamp:.9f} s is older than the last {self.last_stamp[view]:.9f} s")
         self.last_stamp[view] = stamp
-        v = self.schema.values
-        self._expire(stamp, v["view_max_age_s"], v["height_max_age_s"])
         other = VIEWS[1 - VIEWS.index(view)]
-        out = IdentityArray(header=msg.header)
+        pair = self.sync.add(view, stamp_key(msg.header), msg)
+        if pair is not None:
+            self._decide(pair, msg.header)
+        elif self.last_stamp[other] < stamp - self.schema.values["view_max_age_s"]:
+            self._decide({view: msg}, msg.header)  # the other view is silent: this one alone
+
+    def _decide(self, arrays: dict, header):
+        """Identities of every track in the re-id arrays of one stamp (one or both views)."""
+        v = self.schema.values
+        self.heights = {t: h for t, h in self.heights.items() if _seconds(header) - h.stamp <= v["height_max_age_s"]}
+        seen = {view: {} for view in VIEWS}
+        for view, msg in arrays.items():
+            for result in msg.results:
+                if result.track_id == PersonDetection.TRACK_NONE:
+                    self._reject(f"{view}/reid", "result without track id")
+                    continue
+                r = result.roi
+                seen[view][result.track_id] = ViewObservation(
+                    (r.x_offset, r.y_offset, r.width, r.height), result.probe_height_px,
+                    tuple((m.person_id, m.distance) for m in result.ranking))
+        out = IdentityArray(header=header)
         markers = MarkerArray()
-        for result in msg.results:
-            if result.track_id == PersonDetection.TRACK_NONE:
-                self._reject(f"{view}/reid", "result without track id")
-                continue
-            r = result.roi
-            observation = ViewObservation((r.x_offset, r.y_offset, r.width, r.height), result.probe_height_px,
-                                          tuple((m.person_id, m.distance) for m in result.ranking))
-            self.latest[view][result.track_id] = (stamp, observation)
-            seen = {view: observation, other: self.latest[other].get(result.track_id, (None, None))[1]}
+        for track_id in sorted(set(seen["fisheye"]) | set(seen["rectilinear"])):
             try:
-                d = decide(result.track_id, seen["fisheye"], seen["rectilinear"],
-                           self.heights.get(result.track_id), self.gallery_heights, self.settings)
+                d = decide(track_id, seen["fisheye"].get(track_id), seen["rectilinear"].get(track_id),
+                           self.heights.get(track_id), self.gallery_heights, self.settings)
             except ValueError as err:
-                self._reject(f"{view}/reid track {result.track_id}", str(err))
+                self._reject(f"track {track_id}", str(err))
                 continue
-            identity = self._identity(d)
-            out.identities.append(identity)
+            out.identities.append(self._identity(d))
             if d.person_id and d.height is not None:
-                markers.markers.extend(self._markers(msg.header, d))
+                markers.markers.extend(self._markers(header, d))
             if d.person_id and d.person_id == v["owner_id"] and d.height is not None:
-                self.owner_pub.publish(PoseStamped(header=msg.header, pose=_pose_at(d.height.foot)))
+                self.owner_pub.publish(PoseStamped(header=header, pose=_pose_at(d.height.foot)))
         self.identities_pub.publish(out)
         if markers.markers:
             self.markers_pub.publish(markers)
-
-    def _expire(self, stamp: float, view_age: float, height_age: float):
-        for view in VIEWS:
-            self.latest[view] = {t: e for t, e in self.latest[view].items() if stamp - e[0] <= view_age}
-        self.heights = {t: h for t, h in self.heights.items() if stamp - h.stamp <= height_age}
 
     @staticmethod
     def _identity(d) -> Identity:

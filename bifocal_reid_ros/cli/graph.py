@@ -1,0 +1,54 @@
+"""bifocal_graph: run every node of a graph file as its own process (what `ros2 launch` does).
+
+Logs are forwarded with a ``[node]`` prefix and kept in --log-dir; Ctrl-C stops all nodes
+cleanly, and so does the death of any node (reported with its exit reason; exit code 1).
+"""
+import argparse
+import signal
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from bifocal_reid_ros.graph import GraphError, GraphRunner, exit_reason, load_graph
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="bifocal_graph", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("graph", type=Path, help="graph YAML (e.g. config/graph.yaml)")
+    parser.add_argument("--log-dir", type=Path, help="where node logs go (default: a new temp dir)")
+    parser.add_argument("--quiet", action="store_true", help="do not forward node output")
+    args = parser.parse_args(argv)
+    try:
+        nodes = load_graph(args.graph)
+    except GraphError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    log_dir = args.log_dir or Path(tempfile.mkdtemp(prefix="bifocal_graph_"))
+    runner = GraphRunner(nodes, log_dir, echo=not args.quiet)
+    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt))
+    print(f"bifocal_graph: {len(nodes)} nodes, logs in {log_dir}", flush=True)
+    code = 0
+    try:
+        runner.start()
+        while True:
+            dead = runner.poll()
+            if dead:
+                for name, rc in dead.items():
+                    print(f"bifocal_graph: node {name} {exit_reason(rc)}; stopping the graph", file=sys.stderr)
+                code = 1
+                break
+            time.sleep(0.2)
+    except FileNotFoundError as err:
+        print(f"error: {err}", file=sys.stderr)
+        code = 2
+    except KeyboardInterrupt:
+        pass
+    finally:
+        runner.stop()
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

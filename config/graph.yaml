@@ -1,0 +1,23 @@
+# The whole bifocal re-id graph, fed by the rig simulator (bifocal_graph config/graph.yaml).
+# For real cameras: drop sim.scenario and set fisheye.source / rectilinear.source.
+params_files: [rig.yaml]
+nodes:
+  - executable: camera_node
+    params: {sim.scenario: $CONFIG/scenarios/robot_walk.yaml, rate_hz: 2.0}
+  # The overlap pair is rectified at half resolution (f = 426.6 px): SGM on 2 cores then
+  # keeps up with the pair rate; disparity_range 64 reaches down to 1.4 m.
+  - executable: dewarp_node
+    params: {rectify.width: 968, rectify.height: 608, rectify.focal_px: 426.6}
+  - executable: disparity_node
+    params: {roi_mode: true, disparity_range: 64}
+  - executable: detector_node
+    params: {backend: groundtruth}
+  - executable: reid_node
+    name: reid_fisheye
+    params: {view: fisheye, gallery: gallery.db}
+  - executable: reid_node
+    name: reid_rectilinear
+    params: {view: rectilinear, gallery: gallery.db}
+  - executable: height_node
+  - executable: fusion_node
+    params: {owner_id: owner}
