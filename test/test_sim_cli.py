@@ -15,7 +15,7 @@ from bifocal_reid_msgs.msg import IdentityArray, PersonDetectionArray
 from bifocal_reid_ros.bags.storage import deserialize, read_bag
 from bifocal_reid_ros.rig.rig import CAMERAS, save_rig
 from bifocal_reid_ros.sim.render import renderer_for, scaled_rig
-from bifocal_reid_ros.sim.scenario import iter_frames, load_scenario
+from bifocal_reid_ros.sim.scenario import iter_frames, load_scenario, with_dataset
 from ros_harness import NodeProcess
 
 SCALE = 0.2
@@ -138,6 +138,19 @@ def test_mono8_sqlite3_bag_with_frame_limit(tmp_path):
         assert np.array_equal(image.data.reshape(image.height, image.width), cv2.cvtColor(frame, cv2.COLOR_RGB2GRAY))
 
 
+def test_dataset_dresses_the_procedural_people_as_with_dataset(tmp_path, shared_data):
+    dataset = shared_data / "reid" / "pku_reid_62"
+    path = scenario_file(tmp_path)
+    result = sim("bag", path, "-o", tmp_path / "bag", "--scale", SCALE, "--frames", 1, "--dataset", dataset)
+    assert result.returncode == 0, result.stderr
+    scenario = with_dataset(load_scenario(path), dataset)
+    _, frame = next(iter_frames(scenario, scaled_rig(scenario.rig, SCALE)))
+    _, procedural = next(iter_frames(load_scenario(path), scaled_rig(scenario.rig, SCALE)))
+    (_, image), = bag_messages(tmp_path / "bag")["/rectilinear/image_raw"]
+    pixels = image.data.reshape(image.height, image.width, 3)
+    assert np.array_equal(pixels, frame.rectilinear) and not np.array_equal(pixels, procedural.rectilinear)
+
+
 def test_replayed_bag_reaches_a_subscriber(ros, scenario_bag):
     _, bag, _ = scenario_bag
     topic = "/rectilinear/groundtruth/detections"
@@ -194,9 +207,11 @@ def test_preview_draws_the_true_boxes_on_both_views(tmp_path):
     (["preview", "{dir}/scenario.yaml", "--time", "5", "-o", "{dir}/p.png"], ["after the scenario's end"]),
     (["bag", "{dir}/scenario.yaml", "-o", "{dir}/out", "--ros-args"], ["only with 'live'"]),
     (["bag", "{dir}/scenario.yaml", "-o", "{dir}/out", "--scale", "0"], ["--scale"]),
+    (["bag", "{dir}/scenario.yaml", "-o", "{dir}/out", "--dataset", "{dir}/empty"], ["0 identities for 2 people"]),
 ])
 def test_bad_input_is_one_error_line(tmp_path, args, words):
     scenario_file(tmp_path)
+    (tmp_path / "empty").mkdir()
     (tmp_path / "bad.yaml").write_text(SCENARIO.replace("RIG", "default").replace("lux: 400.0", "lux: dark"))
     result = sim(*(a.format(dir=tmp_path) for a in args))
     assert result.returncode != 0

@@ -15,14 +15,18 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from builtin_interfaces.msg import Time
+from rclpy.serialization import serialize_message  # CDR from the generated types, no DDS involved
 
 from bifocal_reid_ros.bags.storage import STORAGES, BagError, BagWriter
+from bifocal_reid_ros.capture.pair_source import simulated_scenario
 from bifocal_reid_ros.cli.parser import ArgumentParser
 from bifocal_reid_ros.cli.progress import progress_bar
 from bifocal_reid_ros.graph import NodeSpec
 from bifocal_reid_ros.rig.rig import CAMERAS, rig_to_parameters
+from bifocal_reid_ros.ros_io.sim_messages import frame_messages
 from bifocal_reid_ros.sim.render import renderer_for, scaled_rig
-from bifocal_reid_ros.sim.scenario import ScenarioError, iter_frames, load_scenario
+from bifocal_reid_ros.sim.scenario import iter_frames
 
 ENCODINGS = ("rgb8", "mono8")
 
@@ -55,7 +59,8 @@ def build_parser() -> ArgumentParser:
     def scenario_args(cmd):
         cmd.add_argument("scenario", help="scenario YAML (config/scenarios/)")
         cmd.add_argument("--dataset", metavar="DIR",
-                         help="re-id data set (PKU layout) for the people's textures; default: the scenario's")
+                         help="re-id data set (PKU layout) whose camera-02 images dress the procedural people, "
+                         "as camera_node's sim.dataset does")
 
     bag = sub.add_parser("bag", help="render the scenario into a new bag (no DDS)")
     scenario_args(bag)
@@ -69,7 +74,9 @@ def build_parser() -> ArgumentParser:
                      help="stamp of scenario time 0 [s since the epoch]; default: now")
     bag.add_argument("--progress", action="store_true", help="progress bar even when stderr is no terminal")
 
-    live = sub.add_parser("live", help="run camera_node on the scenario (exec)")
+    live = sub.add_parser("live", help="run camera_node on the scenario (exec)",
+                          description="Replaces itself with the installed camera_node rendering the scenario "
+                          "with its rig; arguments after --ros-args go to the node.")
     scenario_args(live)
     live.add_argument("--rate", type=_positive, metavar="HZ", help="pair rate; default: the scenario's rate_hz")
 
@@ -93,11 +100,6 @@ def _folder_size(path: Path) -> int:
 def write_scenario_bag(scenario, out, rig, storage="mcap", frames=None, encoding="rgb8", start_ns=0,
                        progress=None) -> dict[str, int]:
     """Render ``scenario`` with ``rig`` into the bag ``out``; returns the message count per topic."""
-    # rclpy's serialiser needs no DDS, only the generated types.
-    from builtin_interfaces.msg import Time
-    from rclpy.serialization import serialize_message
-    from bifocal_reid_ros.ros_io.sim_messages import frame_messages
-
     total = min(frames or len(scenario.times()), len(scenario.times()))
     with BagWriter(out, storage) as bag:
         for i, (t, frame) in enumerate(iter_frames(scenario, rig)):
@@ -113,8 +115,12 @@ def write_scenario_bag(scenario, out, rig, storage="mcap", frames=None, encoding
         return dict(bag.counts)
 
 
+def _rig(scenario, scale: float):
+    return scaled_rig(scenario.rig, scale) if scale != 1.0 else scenario.rig
+
+
 def _bag(args, scenario) -> int:
-    rig = scaled_rig(scenario.rig, args.scale) if args.scale != 1.0 else scenario.rig
+    rig = _rig(scenario, args.scale)
     start = time.time() if args.start_time is None else args.start_time
     began = time.perf_counter()
     counts = write_scenario_bag(scenario, args.out, rig, args.storage, args.frames, args.encoding,
@@ -165,7 +171,7 @@ def _preview(args, scenario) -> int:
         print(f"error: --time {args.time:g} s is after the scenario's end ({scenario.duration_s:g} s)",
               file=sys.stderr)
         return 2
-    rig = scaled_rig(scenario.rig, args.scale) if args.scale != 1.0 else scenario.rig
+    rig = _rig(scenario, args.scale)
     frame = renderer_for(rig).render(scenario.state_at(args.time), scenario.lux,
                                      np.random.default_rng(scenario.seed))
     image = preview_image(frame)
@@ -188,13 +194,18 @@ def main(argv=None) -> int:
         print("error: --ros-args only with 'live'", file=sys.stderr)
         return 2
     try:
-        scenario = load_scenario(args.scenario, args.dataset)
+        # ScenarioError names the file and key; a data set with too few identities is a ValueError.
+        scenario = simulated_scenario(args.scenario, args.dataset)
+    except ValueError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 1
+    try:
         if args.command == "bag":
             return _bag(args, scenario)
         if args.command == "preview":
             return _preview(args, scenario)
         command = live_argv(args, scenario, ros_args)
-    except (ScenarioError, BagError, FileNotFoundError) as err:
+    except (BagError, FileNotFoundError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 1
     sys.stdout.flush()
