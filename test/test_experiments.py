@@ -88,11 +88,11 @@ def test_rejection_drops_the_true_person_outside_2_sigma():
 
 
 def test_working_range_interpolates_and_flags_open_ends():
-    w = working_range([1, 2, 3, 4], [20, 80, 60, 20], 0.5)
+    w = working_range([1, 2, 3, 4], [20, 80, 60, 20], 40)
     assert (w["best"], w["threshold"]) == (80, 40)
     assert w["low"] == pytest.approx(2 - 40 / 60) and w["high"] == pytest.approx(3.5)
     assert not (w["open_low"] or w["open_high"])
-    w = working_range([1, 2, 3], [50, 60, 40], 0.5)
+    w = working_range([1, 2, 3], [50, 60, 40], 30)
     assert (w["low"], w["high"], w["open_low"], w["open_high"]) == (1, 3, True, True)
 
 

@@ -17,7 +17,7 @@ from pathlib import Path
 from bifocal_reid_ros.cli.parser import ArgumentParser
 from bifocal_reid_ros.cli.progress import progress_bar
 from bifocal_reid_ros.experiments import report
-from bifocal_reid_ros.experiments.distance import SYSTEMS, overlap_gain, rank1_table, run_distance, working_range
+from bifocal_reid_ros.experiments.distance import overlap_gain, rank1_table, run_distance, working_ranges
 from bifocal_reid_ros.experiments.height import SIGMA_M_PX, SIGMA_ROW_PX, run_height
 from bifocal_reid_ros.experiments.identities import ReidSetup, load_identities
 from bifocal_reid_ros.experiments.rejection import gates_from_trials, rejection_counts, rerank
@@ -60,7 +60,7 @@ def build_parser() -> ArgumentParser:
     a("--rejection-distances", type=_floats, default=[3, 5, 8],
       help="rejection: distances of the distance experiment whose heights gate (the middle one also "
       "for the assumed errors)")
-    a("--threshold", type=float, default=0.5, help="working range: fraction of a system's best rank-1")
+    a("--threshold", type=float, default=0.5, help="working range: rank-1 level as a fraction of the better single view's best")
     a("--progress", action="store_true", help="progress bar even when stderr is no terminal")
     return p
 
@@ -116,8 +116,7 @@ def main(argv=None) -> int:
             return 1
         trials = run_distance(scene, reid, args.distances, args.trials, args.seed, progress)
         rows = rank1_table(trials)
-        ranges = {s: working_range([r["distance"] for r in rows], [r[f"rank1_{s}"] for r in rows], args.threshold)
-                  for s in SYSTEMS}
+        ranges = working_ranges(rows, args.threshold)
         gains = overlap_gain(rows)
         seconds = time.perf_counter() - start
         distance_notes = notes + [

@@ -126,12 +126,11 @@ def rank1_table(results: list[TrialResult]) -> list[dict]:
     return rows
 
 
-def working_range(distances, rank1, fraction: float) -> dict:
-    """Distances around the best rank-1 where rank-1 >= ``fraction`` of it (linear interpolation
-    at the crossings); ``open_low`` / ``open_high``: still above at the first / last distance."""
+def working_range(distances, rank1, level: float) -> dict:
+    """Distances around the best rank-1 where rank-1 >= ``level`` [%] (linear interpolation at
+    the crossings); ``open_low`` / ``open_high``: still above at the first / last distance."""
     d, r = np.asarray(distances, float), np.asarray(rank1, float)
     best = int(np.argmax(r))
-    level = fraction * r[best]
 
     def edge(step):
         i = best
@@ -145,6 +144,15 @@ def working_range(distances, rank1, fraction: float) -> dict:
     high, open_high = edge(1)
     return {"best": float(r[best]), "best_distance": float(d[best]), "threshold": float(level),
             "low": low, "high": high, "open_low": open_low, "open_high": open_high}
+
+
+def working_ranges(rows: list[dict], fraction: float) -> dict:
+    """Per system, the working range at one level for all: ``fraction`` of the better single
+    view's best rank-1 (a level per system's own best would favour the system whose best
+    is inflated, e.g. by the idealised height rejection)."""
+    level = fraction * max(r[f"rank1_{v}"] for r in rows for v in (FISHEYE, RECTILINEAR))
+    return {s: working_range([r["distance"] for r in rows], [r[f"rank1_{s}"] for r in rows], level)
+            for s in SYSTEMS}
 
 
 def overlap_gain(rows: list[dict]) -> list[dict]:

@@ -28,7 +28,8 @@ def distance_markdown(rows, ranges, gains) -> str:
                     " ".join(f"{k} {v}" for k, v in r["paths"].items())] +
                    [_f(r[f"rank1_{s}"]) for s in SYSTEMS] for r in rows])]
     out += ["", "Working range: distances around the best rank-1 where rank-1 stays at or above the "
-            "threshold (a fraction of that system's best; linear interpolation between distances, "
+            "threshold (one level for all: a fraction of the better single view's best rank-1; linear "
+            "interpolation between distances, "
             "'≥' / '≤': still above at the last / first distance tried).", "",
             _table(["system", "best rank-1 [%]", "at [m]", "threshold [%]", "from [m]", "to [m]"],
                    [[_LABELS[s], _f(w["best"]), _f(w["best_distance"]), _f(w["threshold"]),
