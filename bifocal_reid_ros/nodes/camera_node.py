@@ -21,6 +21,7 @@ from bifocal_reid_ros.ros_io.detections import detection_array, ground_truth_ide
 from bifocal_reid_ros.ros_io.image import array_to_image, convert_encoding
 from bifocal_reid_ros.ros_io.parameters import Param, ParameterSchema
 from bifocal_reid_ros.ros_io.qos import PUBLISHER
+from bifocal_reid_ros.ros_io.rejections import RejectionLog
 from bifocal_reid_ros.ros_io.rig_parameters import incomplete_rig, rig_error, rig_from_values, rig_params
 from bifocal_reid_ros.ros_io.spin import StartupError, main_for, request_exit
 
@@ -65,6 +66,7 @@ class CameraNode(Node):
                                               values["loop"])
         except SourceError as err:
             raise StartupError(str(err)) from None
+        self._reject = RejectionLog(self)
         self._apply(values)
         # The first pair is read now so that a size that contradicts the calibration stops
         # the node at start-up instead of at every frame.
@@ -106,8 +108,7 @@ class CameraNode(Node):
                 self.get_logger().error(f"{err}; stopping (on_read_error=stop)")
                 request_exit(self, 2)
             else:
-                self.get_logger().warning(f"{err}; pair skipped (on_read_error=retry)",
-                                          throttle_duration_sec=1.0)
+                self._reject("frame pair", f"{err}; pair skipped (on_read_error=retry)")
         except EndOfStream as end:
             self.get_logger().info(f"end of stream '{end}'; stopping")
             request_exit(self, 0)

@@ -141,7 +141,14 @@ class ReidNode(Node):
     # -- frames -------------------------------------------------------------------------
 
     def _on_message(self, key: str, msg):
+        late, duplicates = self.sync.late, self.sync.duplicates
         pair = self.sync.add(key, stamp_key(msg.header), msg)
+        topic = self.image_topic if key == "image" else f"{self.view}/detections"
+        stamp = f"{msg.header.stamp.sec}.{msg.header.stamp.nanosec:09d} s"
+        if self.sync.late > late:
+            return self._reject(topic, f"stamp {stamp} is not after the last paired frame")
+        if self.sync.duplicates > duplicates:
+            self._reject(topic, f"duplicate stamp {stamp} (the later message replaces the earlier)")
         if pair is not None:
             self._on_frame(pair["image"], pair["detections"])
 
