@@ -125,7 +125,11 @@ def main(argv=None) -> int:
             f"{args.trials} probes per distance (each test identity in turn, random orientation); one "
             f"rank-1 miss is {100 / args.trials:.1f} points",
             "Gallery heights drawn from N(1.75, 0.07) m (PKU has no heights); the probe is rendered "
-            "with its identity's height"]
+            "with its identity's height",
+            "The simulated height is measured on the true box of a rigid cylinder with exact "
+            "calibration: its error is millimetres (height.md), far below a real system's, so "
+            "'multipath' (with height rejection) is an upper bound; 'multipath, no height "
+            "rejection' isolates the path choice and the score fusion"]
         data = dict(meta, run_time_s=seconds, rows=rows, working_range=ranges, overlap_gain=gains,
                     threshold=args.threshold, trials=[t.as_dict() for t in trials])
         if run != "rejection":
