@@ -143,7 +143,7 @@ def main(argv=None) -> int:
         rows = [r.as_dict() for r in run_height(scene, people, args.height_distances, args.tracks, args.frames,
                                                 args.seed, progress=progress)]
         seconds = time.perf_counter() - start
-        report.height_plot(rows, scene, SIGMA_M_PX, SIGMA_ROW_PX, out / "height.png")
+        report.height_plot(rows, out / "height.png")
         data = dict(meta, run_time_s=seconds, sigma_m_px=SIGMA_M_PX, sigma_row_px=SIGMA_ROW_PX, rows=rows)
         printed.append(_write(out, "height", "Height error versus distance", command, seconds, notes + [
             f"{args.tracks} tracks of {args.frames} frames per distance (walking sideways at 1 m/s, 10 Hz)",

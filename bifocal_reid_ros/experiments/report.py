@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..rig.precision import height_sigma_cases
 from .distance import SYSTEMS
 
 _LABELS = {"fisheye": "fisheye alone (dewarped)", "rectilinear": "rectilinear alone",
@@ -88,17 +87,17 @@ def distance_plot(rows, path) -> None:
     plt.close(fig)
 
 
-def height_plot(rows, scene, sigma_m_px, sigma_row_px, path) -> None:
-    """Error mean +- std per method against eq. (4)'s best/worst case band (level rig)."""
+def height_plot(rows, path) -> None:
+    """Error mean +- std per method against eq. (4)'s sigma at the measured head rows."""
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(8, 4.5))
-    g = scene.geometry
-    z = np.linspace(min(r["distance"] for r in rows), max(r["distance"] for r in rows), 100)
-    best, worst = height_sigma_cases(z, g.fx, g.baseline_m, sigma_m_px, scene.rig.mounting.pitch_deg,
-                                     scene.rectifier.left_camera.height, g.cy, sigma_row_px)
-    ax.fill_between(z, -1e3 * worst, 1e3 * worst, color="0.85", label=f"eq. (4) ±σ, σ_m = {sigma_m_px} px (best-worst case)")
-    ax.plot(z, 1e3 * best, "k--", lw=0.8)
-    ax.plot(z, -1e3 * best, "k--", lw=0.8)
+    first = sorted({r["method"] for r in rows})[0]
+    band = sorted((r["distance"], r["sigma_model"], r["filtered_sigma_model"]) for r in rows if r["method"] == first)
+    z = np.array([b[0] for b in band])
+    single, filtered = (1e3 * np.array([b[k] for b in band]) for k in (1, 2))
+    ax.fill_between(z, -single, single, color="0.85", label="eq. (4) ±σ, single frame")
+    ax.plot(z, filtered, "k--", lw=0.8, label="eq. (4) ±σ/√n, filtered track")
+    ax.plot(z, -filtered, "k--", lw=0.8)
     for k, method in enumerate(sorted({r["method"] for r in rows})):
         at = [r for r in rows if r["method"] == method]
         dd = np.array([r["distance"] for r in at]) + 0.08 * (k - 0.5)
