@@ -1,0 +1,400 @@
+"""End-to-end replays of the whole graph: scenario bags played through every node.
+
+Two scenario bags are rendered with ``bifocal_sim bag`` on the default rig scaled by 0.5
+(968x608 per camera, robot mounting 1.2 m, level): a walk (the enrolled owner walks in from
+11 m to 1.4 m and then sideways, so it passes the long, overlap and near ranges, while an
+unenrolled stranger walks at 4-8 m) and a crossing (two people in near-identical clothing
+cross in front of the rig, like config/scenarios/similar_clothing_cross.yaml). The graph of
+config/graph.yaml (without camera_node: the bags replace it) runs on the same rig file and
+on graph.yaml's dewarp / rectification sizes scaled by 0.5 (rectified pair 484x304,
+f = 213.3 px), started from a graph file with GraphRunner on the test's own domain.
+
+Timing: the bags are played with their original timing, without /clock and with the nodes
+on their wall clocks. Every node works on header stamps only (stamp pairing, tracker time
+steps, height-filter and view ages are differences of stamps; none compares a stamp with
+its clock), so simulated time would change nothing the graph computes; the stamps are
+scenario time from a fixed start, which also shows that nothing needs stamps near now().
+
+Expected values come from the ground truth in the bag: the true boxes (track id = person
+label) map the detector's track ids to people by IoU, the path expected for a person follows
+from its true boxes with fusion's own rule (perception/fusion.py ``choose_path``), heights
+are the scenario's.
+"""
+import math
+import shutil
+import signal
+import subprocess
+import time
+from collections import Counter, defaultdict
+
+import numpy as np
+import pytest
+from sensor_msgs.msg import CameraInfo
+
+from bifocal_reid_msgs.msg import IdentityArray, PersonDetectionArray, PersonHeightArray
+from bifocal_reid_msgs.srv import Enroll, ListGallery
+
+from bifocal_reid_ros.bags.storage import deserialize, read_bag
+from bifocal_reid_ros.bench.graph import graph_nodes, write_graph_file, write_rig_files
+from bifocal_reid_ros.graph import GraphRunner, exit_reason, load_graph
+from bifocal_reid_ros.perception.detection import detections_in_view, groundtruth_detections, iou_matrix
+from bifocal_reid_ros.perception.fusion import FusionSettings, ViewObservation, choose_path
+from bifocal_reid_ros.rectify.dewarp import dewarped_camera
+from bifocal_reid_ros.rig.precision import depth_sigma, height_sigma, lateral_sigma
+from bifocal_reid_ros.rig.rig import load_rig
+from bifocal_reid_ros.ros_io.image import array_to_image
+from bifocal_reid_ros.sim.scenario import load_scenario
+from bifocal_reid_ros.sim.textures import procedural_appearance
+from ros_harness import NodeProcess, RosTest, acquire_domain_id
+
+SCALE = 0.5
+WALK_START_S = 1000.0
+CROSS_START_S = 1100.0       # after the walk: stamps must keep increasing through the graph
+OWNER, STRANGER = "owner", "stranger"
+VISITORS = 10                # procedural gallery people besides the owner
+MIN_IOU = 0.5                # a track is a person when their boxes overlap this much
+# height_node defaults: the values the published sigma is computed with
+SIGMA_M_PX, SIGMA_ROW_PX = 0.5, 1.0
+PLAYED = [f"/{cam}/{topic}" for cam in ("fisheye", "rectilinear")
+          for topic in ("image_raw", "camera_info", "groundtruth/detections")]
+MIN_CROP_PX = 32             # reid_node's min_crop_height_px default: smaller boxes get no re-id
+
+WALK = """
+rig: {file: rig.yaml}
+duration_s: 11.0
+rate_hz: 4.0
+lux: 500.0
+seed: 5
+people:
+  - {id: owner, texture: procedural, height_m: 1.75, waypoints: [[11.0, 0.3], [1.4, 0.3], [1.4, -1.0]],
+     speed_mps: 1.0, mode: once}
+  - {id: stranger, texture: procedural, height_m: 1.62, waypoints: [[8.0, -2.6], [4.0, -2.6]],
+     speed_mps: 0.4, mode: once}
+"""
+# similar_clothing_cross.yaml's people and paths (1.60 m / 1.90 m, look-alike clothes, crossing
+# at ~7 m, 1.2 m/s), for 6 s: they meet in the middle at ~3.6 s.
+CROSS = """
+rig: {file: rig.yaml}
+duration_s: 6.0
+rate_hz: 4.0
+lux: 500.0
+seed: 3
+people:
+  - {id: short, texture: procedural, clothing: {shirt: [40, 60, 140], trousers: [90, 90, 95]}, height_m: 1.60,
+     waypoints: [[5.0, 3.0], [9.0, -3.0]], speed_mps: 1.2, mode: once}
+  - {id: tall, texture: procedural, clothing: {shirt: [44, 62, 134], trousers: [86, 92, 96]}, height_m: 1.90,
+     waypoints: [[9.0, 3.0], [5.0, -3.0]], speed_mps: 1.2, mode: once}
+"""
+
+
+def stamp_ns(header) -> int:
+    return header.stamp.sec * 1_000_000_000 + header.stamp.nanosec
+
+
+def boxes_of(msg) -> dict:
+    return {d.track_id: (d.roi.x_offset, d.roi.y_offset, d.roi.width, d.roi.height) for d in msg.detections}
+
+
+class Truth:
+    """Ground truth of a scenario bag per stamp: true boxes per view (the fisheye's mapped into
+    the dewarped view as detector_node maps them), person ids and heights."""
+
+    def __init__(self, bag, rig, dewarped):
+        self.rect, self.fish, self.names, self.heights = {}, {}, {}, {}
+        for topic, msgtype, _, raw in read_bag(bag, ["/rectilinear/groundtruth/detections",
+                                                     "/fisheye/groundtruth/detections", "/groundtruth/identities"]):
+            msg = deserialize(raw, msgtype)
+            key = stamp_ns(msg.header)
+            if topic.startswith("/rectilinear"):
+                self.rect[key] = boxes_of(msg)
+            elif topic.startswith("/fisheye"):
+                raw_boxes = boxes_of(msg)
+                labels = list(raw_boxes)
+                mapped = {}
+                for label in labels:
+                    out = detections_in_view(groundtruth_detections([raw_boxes[label]]), rig.fisheye, dewarped)
+                    if out:  # detection_array truncates to int as here
+                        mapped[label] = tuple(int(v) for v in out[0].box)
+                self.fish[key] = mapped
+            else:
+                for i in msg.identities:
+                    self.names[i.track_id] = i.person_id
+                    self.heights[i.person_id] = i.height
+        self.stamps = sorted(self.rect)
+
+    def person(self, view_boxes: dict, box) -> str | None:
+        """The true person whose box in that view overlaps ``box`` by at least MIN_IOU."""
+        if not view_boxes:
+            return None
+        labels = list(view_boxes)
+        iou = iou_matrix([box], [view_boxes[k] for k in labels])[0]
+        best = int(np.argmax(iou))
+        return self.names[labels[best]] if iou[best] >= MIN_IOU else None
+
+
+def clipped(box, size):
+    x, y, w, h = box
+    x0, y0, x1, y1 = max(x, 0), max(y, 0), min(x + w, size[0]), min(y + h, size[1])
+    return (x0, y0, x1 - x0, y1 - y0) if x1 > x0 and y1 > y0 else None
+
+
+def observation(box, size):
+    """What reid_node would report for a true box: clipped box, its height; None below MIN_CROP_PX."""
+    if box is None:
+        return None
+    c = clipped(box, size)
+    return None if c is None or c[3] < MIN_CROP_PX else ViewObservation(c, float(c[3]), ())
+
+
+def rule_margin(box, size, settings) -> float:
+    """Distance [px] of a box from flipping usable/unusable (edge or height threshold)."""
+    if box is None:
+        return math.inf
+    x, y, w, h = box
+    b = settings.border_px
+    edges = [x - b, y - b, size[0] - b - (x + w), size[1] - b - (y + h)]
+    inside = min(edges)
+    height = h - settings.min_height_fraction * settings.gallery_height_px
+    return min(abs(inside), abs(height))
+
+
+class Replay:
+    """The running graph, the observer's collections and the bags' ground truth."""
+
+    def __init__(self, ros: RosTest, folder):
+        self.ros, self.folder = ros, folder
+        rig_file, view_file = write_rig_files(folder, SCALE)
+        self.rig = load_rig(rig_file)
+        self.dewarped = dewarped_camera(self.rig.fisheye, width=round(1280 * SCALE), height=round(960 * SCALE),
+                                        hfov_deg=120.0)
+        self.settings = FusionSettings((self.dewarped.width, self.dewarped.height),
+                                       (self.rig.rectilinear.width, self.rig.rectilinear.height))
+        graph = write_graph_file(folder / "graph.yaml", graph_nodes(rig_file, view_file, folder / "gallery.db"))
+        self.runner = GraphRunner(load_graph(graph), folder / "logs", env=ros.env)
+        self.bags = {}
+        for name, text, start in (("walk", WALK, WALK_START_S), ("cross", CROSS, CROSS_START_S)):
+            (folder / f"{name}.yaml").write_text(text)
+            result = subprocess.run([shutil.which("bifocal_sim"), "bag", str(folder / f"{name}.yaml"), "-o",
+                                     str(folder / name), "--start-time", str(start)],
+                                    capture_output=True, text=True, timeout=120, env=ros.env)
+            assert result.returncode == 0, result.stderr
+            self.bags[name] = folder / name
+        self.walk = load_scenario(folder / "walk.yaml")
+        self.truth = {name: Truth(bag, self.rig, self.dewarped) for name, bag in self.bags.items()}
+        self.identities = ros.collect(IdentityArray, "persons/identities")
+        self.heights = ros.collect(PersonHeightArray, "persons/heights")
+        self.detections = {v: ros.collect(PersonDetectionArray, f"{v}/detections") for v in ("fisheye", "rectilinear")}
+        self.rect_info = ros.collect(CameraInfo, "stereo/rectilinear/camera_info")
+
+    def start(self):
+        self.runner.start()
+        names = {s.label for s in self.runner.nodes}
+        assert self.ros.wait_for(lambda: names <= set(self.ros.node.get_node_names()) or self.runner.poll(), 60), \
+            self._logs()
+        assert not self.runner.poll(), self._logs()
+
+    def _logs(self) -> str:
+        return "\n".join(f"--- {n} ({exit_reason(c) if c is not None else 'running'})\n{self.runner.log_tail(n)}"
+                         for n, c in ((n, p.poll()) for n, p in self.runner.processes.items()))
+
+    def call(self, srv_type, service, request, timeout=60.0):
+        client = self.ros.node.create_client(srv_type, service)
+        assert client.wait_for_service(timeout_sec=timeout), f"{service} not available\n{self._logs()}"
+        future = client.call_async(request)
+        assert self.ros.wait_for(future.done, timeout), f"{service}: no answer"
+        return future.result()
+
+    def enroll(self):
+        """The owner from its appearance texture (the image the renderer wraps on it), plus
+        procedural visitors; the stranger is not enrolled."""
+        owner = self.walk.appearances[[p.id for p in self.walk.people].index(OWNER)]
+        gallery = {OWNER: owner.images}
+        gallery.update({f"visitor{k}": procedural_appearance(np.random.default_rng(1000 + k)).images
+                        for k in range(VISITORS)})
+        for person, images in gallery.items():
+            request = Enroll.Request(person_id=person, track_id=-1, images=[
+                array_to_image(np.ascontiguousarray(img), "rgb8") for img in images])
+            result = self.call(Enroll, "reid_rectilinear/gallery/enroll", request)
+            assert result.success, result.message
+        for node in ("reid_fisheye", "reid_rectilinear"):  # both views share the gallery file
+            listed = self.call(ListGallery, f"{node}/gallery/list", ListGallery.Request())
+            assert set(listed.person_ids) == set(gallery), (node, listed.person_ids)
+
+    def play(self, name, settle_s=3.0):
+        # groundtruth/identities has no subscriber in the graph: the test reads it from the bag
+        player = NodeProcess([shutil.which("bifocal_bag"), "play", str(self.bags[name]), "--wait-for-subscribers",
+                              "--topics", *PLAYED], self.ros.env, self.folder / f"play_{name}.log")
+        self.ros.processes.append(player)
+        try:
+            code = player.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            code = None
+        assert code == 0, f"bag play: {code}\n{player.output()}"
+        last = self.truth[name].stamps[-1]
+        self.ros.wait_for(lambda: any(stamp_ns(m.header) == last for m in self.identities.messages), settle_s)
+        time.sleep(0.5)
+        assert not self.runner.poll(), self._logs()
+
+    # --- per-stamp views of what arrived -------------------------------------------------
+    def in_bag(self, name, msgs):
+        stamps = set(self.truth[name].stamps)
+        return {stamp_ns(m.header): m for m in msgs if stamp_ns(m.header) in stamps}
+
+    def track_people(self, name):
+        """(stamp, view) -> {track id: true person} from the received detections."""
+        truth = self.truth[name]
+        out = {}
+        for view, store in (("rectilinear", truth.rect), ("fisheye", truth.fish)):
+            for key, msg in self.in_bag(name, self.detections[view].messages).items():
+                out[key, view] = {t: truth.person(store.get(key, {}), box) for t, box in boxes_of(msg).items()}
+        return out
+
+    def who(self, people, key, track_id):
+        """True person of a track at a stamp: by its rectilinear box, else by its fisheye box."""
+        for view in ("rectilinear", "fisheye"):
+            person = people.get((key, view), {}).get(track_id)
+            if person:
+                return person
+        return None
+
+    def expected_path(self, name, key, person):
+        truth = self.truth[name]
+        label = next(k for k, v in truth.names.items() if v == person)
+        fish = truth.fish.get(key, {}).get(label)
+        rect = truth.rect.get(key, {}).get(label)
+        obs_f = observation(fish, self.settings.fisheye_size)
+        obs_r = observation(rect, self.settings.rectilinear_size)
+        margin = min(rule_margin(fish, self.settings.fisheye_size, self.settings),
+                     rule_margin(rect, self.settings.rectilinear_size, self.settings))
+        if obs_f is None and obs_r is None:
+            return None, margin
+        return choose_path(obs_f, obs_r, self.settings), margin
+
+
+@pytest.fixture(scope="module")
+def replay(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("graph_replay")
+    domain_id, lock = acquire_domain_id()
+    ros = RosTest(domain_id, folder)
+    r = Replay(ros, folder)
+    try:
+        r.start()
+        r.enroll()
+        r.play("walk")
+        r.play("cross")
+        yield r
+    finally:
+        r.runner.stop()
+        ros.close()
+        lock.close()
+
+
+def walk_rows(replay):
+    """(stamp, track id, true person, identity) of every identity of the walk."""
+    people = replay.track_people("walk")
+    rows = []
+    for key, msg in sorted(replay.in_bag("walk", replay.identities.messages).items()):
+        for identity in msg.identities:
+            rows.append((key, identity.track_id, replay.who(people, key, identity.track_id), identity))
+    return rows
+
+
+def test_every_stage_delivers_most_frames(replay):
+    # Sanity for the assertions below: the graph keeps up with the 4 Hz replay.
+    frames = len(replay.truth["walk"].stamps)
+    got = len(replay.in_bag("walk", replay.identities.messages))
+    assert got >= 0.8 * frames, f"{got} of {frames} walk frames reached persons/identities"
+
+
+def test_owner_is_identified_and_the_stranger_is_not(replay):
+    owner, stranger = Counter(), Counter()
+    for key, _, person, identity in walk_rows(replay):
+        path, _ = replay.expected_path("walk", key, person) if person else (None, 0)
+        if person == OWNER and path is not None:  # fully visible in a usable view
+            owner[identity.person_id or "unknown"] += 1
+        elif person == STRANGER:
+            stranger[identity.person_id or "unknown"] += 1
+    total = sum(owner.values())
+    assert total >= 20, owner
+    assert owner[OWNER] >= 0.75 * total, f"owner decided as {dict(owner)}"
+    assert sum(stranger.values()) >= 10, stranger
+    assert stranger[OWNER] == 0, f"stranger decided as {dict(stranger)}"
+
+
+def test_paths_follow_the_true_boxes(replay):
+    seen, wrong = Counter(), []
+    for key, track_id, person, identity in walk_rows(replay):
+        if person is None:
+            continue
+        expected, margin = replay.expected_path("walk", key, person)
+        if expected is None or margin < 1.0:  # within a pixel of the rule: rounding decides
+            continue
+        seen[person, expected] += 1
+        if identity.path != expected:
+            wrong.append((key, person, identity.path, expected, margin))
+    # the owner's walk passes all three ranges
+    assert {p for (who, p) in seen if who == OWNER} == {"near", "overlap", "long"}, seen
+    assert not wrong, wrong
+
+
+def test_heights_within_three_sigma_and_sigma_from_eq4(replay):
+    info = replay.rect_info.messages[-1]
+    p = np.asarray(info.p).reshape(3, 4)
+    fx, fy, cy = p[0, 0], p[1, 1], p[1, 2]
+    rotation = np.asarray(info.r).reshape(3, 3)
+    baseline = replay.rig.baseline_m
+    people = replay.track_people("walk")
+    truth = replay.truth["walk"].heights
+    history = defaultdict(list)  # track -> [(n, sigma, single-measurement sigma by eq. 4)]
+    checked = Counter()
+    for key, msg in sorted(replay.in_bag("walk", replay.heights.messages).items()):
+        for h in msg.heights:
+            person = replay.who(people, key, h.track_id)
+            if person is None:
+                continue
+            # eq. (1), (3), (4) for this measurement (level rig: beta = 0, rectified frame)
+            head = rotation @ np.array([h.head.x, h.head.y, h.head.z])
+            z = head[2]
+            sigma_z = depth_sigma(z, fx, baseline, SIGMA_M_PX)
+            sigma_y = lateral_sigma(head[1] / z * fy, z, fy, sigma_z, SIGMA_ROW_PX)
+            single = float(height_sigma(0.0, sigma_z, sigma_y))
+            history[h.track_id].append((h.num_measurements, h.sigma, single))
+            assert abs(h.height - truth[person]) <= 3 * h.sigma, \
+                (person, h.track_id, h.num_measurements, h.height, h.sigma, truth[person])
+            checked[person] += 1
+    assert checked[OWNER] >= 10 and checked[STRANGER] >= 10, checked
+    # Inverse-variance filter: 1/sigma_n^2 - 1/sigma_(n-1)^2 is the new measurement's 1/sigma^2,
+    # which must be eq. (4) at that measurement's depth and head row.
+    pairs = 0
+    for rows in history.values():
+        for (n0, s0, _), (n1, s1, single) in zip(rows, rows[1:]):
+            if n1 == n0 + 1:
+                increment = 1 / s1 ** 2 - 1 / s0 ** 2
+                assert increment > 0
+                assert 1 / math.sqrt(increment) == pytest.approx(single, rel=0.05), (n1, s0, s1, single)
+                pairs += 1
+    assert pairs >= 10
+
+
+def test_crossing_keeps_each_persons_track_id(replay):
+    people = replay.track_people("cross")
+    persons_of_track = defaultdict(set)
+    tracks_of_person = defaultdict(set)
+    for (key, view), tracks in people.items():
+        for track_id, person in tracks.items():
+            if person is not None:
+                persons_of_track[track_id].add(person)
+                tracks_of_person[person].add(track_id)
+    assert set(tracks_of_person) == {"short", "tall"}, tracks_of_person
+    assert all(len(p) == 1 for p in persons_of_track.values()), f"a track id changed person: {dict(persons_of_track)}"
+    assert all(len(t) == 1 for t in tracks_of_person.values()), f"a person changed track id: {dict(tracks_of_person)}"
+
+
+def test_runner_reports_a_killed_node(replay):
+    # Last in this module: the graph is not used after it.
+    process = replay.runner.processes["height_node"]
+    process.send_signal(signal.SIGKILL)
+    assert replay.ros.wait_for(lambda: "height_node" in replay.runner.poll(), 10)
+    dead = replay.runner.poll()
+    assert set(dead) == {"height_node"}, dead
+    assert exit_reason(dead["height_node"]) == "killed by SIGKILL"
