@@ -1,0 +1,1 @@
+"""Reliability tooling: process statistics, soak, fault and network-namespace runs."""

@@ -1,0 +1,134 @@
+"""Faults over real DDS: kill -9 a node of a running graph and restart it (outputs resume
+within a few seconds), a publisher vanishing or a stream ending leaves subscribers running,
+and a read-only or full gallery gives a clear service error instead of a crash."""
+import os
+import signal
+import subprocess
+import time
+from contextlib import contextmanager
+
+import cv2
+import numpy as np
+import pytest
+from sensor_msgs.msg import Image
+
+from bifocal_reid_msgs.srv import Enroll
+from bifocal_reid_ros.rig.rig import save_rig
+from rigs import rig_for_size
+
+import test_dewarp_node as dewarp_t
+import test_reid_node as reid_t
+
+W, H = 160, 120
+RESUME_S = 5.0  # "the graph resumes within a few seconds"
+
+
+def frames_folder(path, count=12):
+    path.mkdir()
+    rng = np.random.default_rng(5)
+    for i in range(count):
+        cv2.imwrite(str(path / f"f{i:03d}.png"), rng.integers(0, 256, (H, W, 3), dtype=np.uint8))
+    return path
+
+
+@pytest.fixture
+def small_graph(ros, tmp_path):
+    rig_path = tmp_path / "rig.yaml"
+    save_rig(rig_for_size(W, H), rig_path)
+    folder = frames_folder(tmp_path / "frames")
+    camera_params = {"fisheye.source": str(folder), "rectilinear.source": str(folder), "rate_hz": 10.0}
+
+    def camera(**extra):
+        return ros.start("camera_node", params_file=rig_path, params={**camera_params, **extra})
+
+    def dewarp():
+        return ros.start("dewarp_node", params_file=rig_path, params=dewarp_t.DEWARP)
+    return camera, dewarp
+
+
+def resume_time(ros, collector, process, timeout=20.0):
+    """Seconds from now until ``collector`` gets a message newer than now, or None."""
+    start = time.monotonic()
+    n = len(collector)
+    if not ros.wait_for(lambda: any(t > start for t in collector.times[n:]), timeout, process=process):
+        return None
+    return next(t for t in collector.times[n:] if t > start) - start
+
+
+def test_kill_9_and_restart_of_each_node_resumes_the_outputs(ros, small_graph):
+    make_camera, make_dewarp = small_graph
+    out = ros.collect(Image, "stereo/rectilinear/image_rect")
+    camera, dewarp = make_camera(), make_dewarp()
+    assert ros.wait_for(lambda: len(out) >= 3, 30, process=dewarp), dewarp.output() + camera.output()
+
+    # The subscriber dies: nothing arrives; its restart resumes the outputs.
+    dewarp.signal(signal.SIGKILL)
+    assert dewarp.wait(5) == -signal.SIGKILL
+    dewarp = make_dewarp()
+    took = resume_time(ros, out, dewarp)
+    assert took is not None and took < RESUME_S, (took, dewarp.output())
+
+    # The publisher dies: the subscriber keeps running and resumes when the publisher is back.
+    camera.signal(signal.SIGKILL)
+    assert camera.wait(5) == -signal.SIGKILL
+    time.sleep(2.0)
+    assert dewarp.returncode is None
+    camera = make_camera()
+    took = resume_time(ros, out, camera)
+    assert took is not None and took < RESUME_S, (took, camera.output())
+    assert dewarp.returncode is None and camera.returncode is None
+
+
+def test_stream_ending_mid_graph_leaves_subscribers_running(ros, small_graph):
+    make_camera, make_dewarp = small_graph
+    out = ros.collect(Image, "stereo/rectilinear/image_rect")
+    dewarp = make_dewarp()
+    camera = make_camera(loop=False)  # 12 frames, then the end of the stream
+    assert camera.wait(30) == 0, camera.output()
+    assert "end of stream" in camera.output()
+    time.sleep(1.0)
+    assert dewarp.returncode is None, dewarp.output()
+    n = len(out)
+    camera = make_camera()
+    assert ros.wait_for(lambda: len(out) > n, 20, process=dewarp), dewarp.output()
+
+
+@contextmanager
+def small_filesystem(path, size):
+    """A tmpfs of ``size`` at ``path`` (needs root: CAP_SYS_ADMIN), unmounted afterwards."""
+    path.mkdir()
+    if os.geteuid() != 0:
+        pytest.skip("needs root to mount a small tmpfs (read-only and full file systems)")
+    done = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(path)], capture_output=True)
+    if done.returncode:
+        pytest.skip(f"cannot mount a tmpfs here: {done.stderr.decode().strip()}")
+    try:
+        yield path
+    finally:
+        subprocess.run(["umount", "-l", str(path)], capture_output=True)
+
+
+def test_read_only_and_full_gallery_give_clear_errors(ros, tmp_path):
+    with small_filesystem(tmp_path / "fs", "1m") as fs:
+        path = fs / "gallery.sqlite"
+        node, gallery, _ = reid_t.start(ros, path)
+        assert gallery.enroll_images("alice", reid_t.enrolment_crops("alice", (1,))).success
+        assert gallery.enroll_images("bob", reid_t.enrolment_crops("bob", (2,))).success
+        # 1 MB holds a few LOMO samples (~107 kB each): a batch of 8 does not fit.
+        response = gallery.call(Enroll, person_id="carol", images=[
+            reid_t.array_to_image(c, "rgb8") for c in reid_t.enrolment_crops("alice", range(8))])
+        assert not response.success and "database or disk is full; nothing was written" in response.message, \
+            response.message
+        assert gallery.listing() == {"alice": 1, "bob": 1} and node.returncode is None
+        assert node.stop() == 0
+
+        # The file system turns read-only (a file that is open for writing keeps it busy, so
+        # the node is restarted on it): a clear refusal, not a crash.
+        subprocess.run(["mount", "-o", "remount,ro", str(fs)], check=True)
+        node, gallery, _ = reid_t.start(ros, path)
+        assert gallery.listing() == {"alice": 1, "bob": 1}, node.output()  # reads still work
+        response = gallery.enroll_images("dave", reid_t.enrolment_crops("bob", (3,)))
+        assert not response.success and "file is read-only; nothing was written" in response.message, \
+            response.message
+        assert gallery.listing() == {"alice": 1, "bob": 1} and node.returncode is None
+        node.stop()
