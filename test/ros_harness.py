@@ -15,8 +15,10 @@ import time
 from pathlib import Path
 
 import rclpy
+from rcl_interfaces.srv import SetParametersAtomically
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
 
 from bifocal_reid_ros.graph import NodeSpec
 from bifocal_reid_ros.ros_io.qos import SENSOR_SUBSCRIBER
@@ -104,6 +106,7 @@ class RosTest:
                         ROS_LOG_DIR=str(tmp_path / "ros_log"), PYTHONUNBUFFERED="1",
                         RCUTILS_LOGGING_BUFFERED_STREAM="0")
         self.processes: list[NodeProcess] = []
+        self._parameter_clients = {}
         self.context = Context()
         rclpy.init(context=self.context, domain_id=domain_id)
         self.node = rclpy.create_node("test_observer", context=self.context)
@@ -130,6 +133,19 @@ class RosTest:
         collector = Collector()
         self.node.create_subscription(msg_type, topic, collector, qos, raw=raw)
         return collector
+
+    def set_parameters(self, node_name: str, values: dict):
+        """Set parameters of a running node atomically; the SetParametersResult (successful, reason)."""
+        client = self._parameter_clients.get(node_name)
+        if client is None:
+            client = self._parameter_clients[node_name] = self.node.create_client(
+                SetParametersAtomically, f"/{node_name}/set_parameters_atomically")
+        assert client.wait_for_service(timeout_sec=15), f"/{node_name} parameter service not available"
+        request = SetParametersAtomically.Request(
+            parameters=[Parameter(name, value=value).to_parameter_msg() for name, value in values.items()])
+        future = client.call_async(request)
+        assert self.wait_for(future.done, 10), f"/{node_name} did not answer set_parameters"
+        return future.result().result
 
     def wait_for(self, predicate, timeout: float, poll: float = 0.02, process: NodeProcess | None = None) -> bool:
         """Wait until predicate() is true; fail early if ``process`` died."""

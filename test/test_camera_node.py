@@ -2,8 +2,6 @@
 import cv2
 import numpy as np
 import pytest
-from rcl_interfaces.srv import SetParameters
-from rclpy.parameter import Parameter
 from sensor_msgs.msg import CameraInfo, Image
 
 from bifocal_reid_ros.rig.rig import save_rig
@@ -165,18 +163,10 @@ def test_live_parameter_change_is_validated(ros, tmp_path):
     infos = ros.collect(CameraInfo, "fisheye/camera_info")
     node = ros.start("camera_node", params_file=rig_path,
                      params={"fisheye.source": str(folder), "rectilinear.source": str(folder)})
-    client = ros.node.create_client(SetParameters, "/camera_node/set_parameters")
-    assert client.wait_for_service(timeout_sec=15), node.output()
-
-    def set_parameter(name, value):
-        future = client.call_async(SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()]))
-        assert ros.wait_for(future.done, 10)
-        return future.result().results[0]
-
-    rejected = set_parameter("rate_hz", 500.0)
+    rejected = ros.set_parameters("camera_node", {"rate_hz": 500.0})
     assert not rejected.successful and "rate_hz" in rejected.reason
-    rejected = set_parameter("rig.fisheye.fx", -1.0)
+    rejected = ros.set_parameters("camera_node", {"rig.fisheye.fx": -1.0})
     assert not rejected.successful and "fx" in rejected.reason
-    assert set_parameter("rig.fisheye.fx", 300.0).successful
+    assert ros.set_parameters("camera_node", {"rig.fisheye.fx": 300.0}).successful
     assert ros.wait_for(lambda: infos.messages and infos.messages[-1].k[0] == 300.0, 10)
     assert node.returncode is None

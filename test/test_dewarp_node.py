@@ -3,8 +3,6 @@ import cv2
 import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from rcl_interfaces.srv import SetParameters
-from rclpy.parameter import Parameter
 from sensor_msgs.msg import CameraInfo, Image
 from std_msgs.msg import Header
 
@@ -113,17 +111,9 @@ def test_wrong_size_and_contradicting_camera_info_are_rejected(ros, dewarp):
 def test_parameter_change_rebuilds_maps_and_bad_values_are_refused(ros, dewarp):
     node, publisher = dewarp
     dewarped = ros.collect(Image, "fisheye/image_dewarped")
-    client = ros.node.create_client(SetParameters, "/dewarp_node/set_parameters")
-    assert client.wait_for_service(timeout_sec=15), node.output()
-
-    def set_parameter(name, value):
-        future = client.call_async(SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()]))
-        assert ros.wait_for(future.done, 10)
-        return future.result().results[0]
-
-    assert set_parameter("dewarp.width", 96).successful
+    assert ros.set_parameters("dewarp_node", {"dewarp.width": 96}).successful
     assert publish_until(ros, node, publisher, scene(), lambda: any(m.width == 96 for m in dewarped.messages))
-    refused = set_parameter("dewarp.hfov_deg", 200.0)
+    refused = ros.set_parameters("dewarp_node", {"dewarp.hfov_deg": 200.0})
     assert not refused.successful and "dewarp.hfov_deg" in refused.reason
-    refused = set_parameter("rig.fisheye_in_rectilinear.rotation", [0.0, 0.0, 0.0, 2.0])
+    refused = ros.set_parameters("dewarp_node", {"rig.fisheye_in_rectilinear.rotation": [0.0, 0.0, 0.0, 2.0]})
     assert not refused.successful and "quaternion" in refused.reason

@@ -4,8 +4,6 @@ import time
 
 import numpy as np
 import pytest
-from rcl_interfaces.srv import SetParameters
-from rclpy.parameter import Parameter
 from sensor_msgs.msg import CameraInfo, Image, PointCloud2
 from std_msgs.msg import Header
 from stereo_msgs.msg import DisparityImage
@@ -163,23 +161,13 @@ def test_parameters_are_validated_and_bad_input_is_rejected(ros):
     node = ros.start("disparity_node", params=SMALL)
     disparities = ros.collect(DisparityImage, "stereo/disparity")
     publisher = PairPublisher(ros)
-    client = ros.node.create_client(SetParameters, "/disparity_node/set_parameters")
-    assert client.wait_for_service(timeout_sec=15), node.output()
-
-    def set_parameters(**values):
-        request = SetParameters.Request(parameters=[Parameter(k, value=v).to_parameter_msg()
-                                                    for k, v in values.items()])
-        future = client.call_async(request)
-        assert ros.wait_for(future.done, 10)
-        return future.result().results[0]
-
-    refused = set_parameters(disparity_range=40)
+    refused = ros.set_parameters("disparity_node", {"disparity_range": 40})
     assert not refused.successful and "disparity_range" in refused.reason and "step: 16" in refused.reason
-    refused = set_parameters(correlation_window_size=4)
+    refused = ros.set_parameters("disparity_node", {"correlation_window_size": 4})
     assert not refused.successful and "correlation_window_size" in refused.reason
-    refused = set_parameters(P2=50.0)
+    refused = ros.set_parameters("disparity_node", {"P2": 50.0})
     assert not refused.successful and refused.reason == "P2 50 must be greater than P1 72"
-    refused = set_parameters(stereo_algorithm=0)  # block matching with the 3 px SGBM window
+    refused = ros.set_parameters("disparity_node", {"stereo_algorithm": 0})  # block matching with the 3 px SGBM window
     assert not refused.successful and ">= 5 for block matching" in refused.reason
 
     # Missing camera_info, unsupported encoding and a left/right size mismatch are logged.
@@ -201,7 +189,7 @@ def test_parameters_are_validated_and_bad_input_is_rejected(ros):
 
     # An accepted change rebuilds the matcher; later good pairs are matched with it.
     publisher.infos = rectified_infos()
-    assert set_parameters(disparity_range=48, subpixel=False).successful
+    assert ros.set_parameters("disparity_node", {"disparity_range": 48, "subpixel": False}).successful
     assert publish_until(ros, node, publisher, images, lambda: len(disparities)), node.output()
     msg = disparities.messages[-1]
     assert (msg.max_disparity, msg.delta_d) == (47.0, 1.0)

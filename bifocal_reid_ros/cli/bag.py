@@ -9,7 +9,7 @@ import sys
 from datetime import datetime, timezone
 
 from bifocal_reid_ros.bags.storage import STORAGES, BagError, bag_info
-from bifocal_reid_ros.cli.parser import ArgumentParser
+from bifocal_reid_ros.cli.parser import ArgumentParser, positive_float, positive_int
 
 
 def _remap(text: str) -> tuple[str, str]:
@@ -19,18 +19,6 @@ def _remap(text: str) -> tuple[str, str]:
     return old, new
 
 
-def _positive(text: str) -> float:
-    value = float(text)
-    if not value > 0:
-        raise ValueError(text)
-    return value
-
-
-def _count(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise ValueError(text)
-    return value
 
 
 def build_parser() -> ArgumentParser:
@@ -42,15 +30,15 @@ def build_parser() -> ArgumentParser:
     rec.add_argument("--topics", nargs="+", default=[], metavar="TOPIC", help="topics to record")
     rec.add_argument("--all", action="store_true", help="record every topic that has a publisher")
     rec.add_argument("--storage", choices=sorted(STORAGES), default="mcap", help="storage format")
-    rec.add_argument("--duration", type=_positive, metavar="S",
+    rec.add_argument("--duration", type=positive_float, metavar="S",
                      help="stop when the bag spans S seconds (from the first message)")
-    rec.add_argument("--max-messages", type=_count, metavar="N", help="stop after N messages")
+    rec.add_argument("--max-messages", type=positive_int, metavar="N", help="stop after N messages")
 
     play = sub.add_parser("play", help="publish a bag with its original timing")
     play.add_argument("bag", help="bag directory, or a single .mcap/.db3 file")
-    play.add_argument("--rate", type=_positive, default=1.0, help="speed factor (2 = twice as fast)")
+    play.add_argument("--rate", type=positive_float, default=1.0, help="speed factor (2 = twice as fast)")
     play.add_argument("--loop", action="store_true", help="start again at the end")
-    play.add_argument("--clock", type=_positive, nargs="?", const=40.0, metavar="HZ",
+    play.add_argument("--clock", type=positive_float, nargs="?", const=40.0, metavar="HZ",
                       help="publish /clock with the bag time at HZ (default 40)")
     play.add_argument("--topics", nargs="+", metavar="TOPIC", help="play only these topics")
     play.add_argument("--remap", nargs="+", type=_remap, default=[], metavar="OLD:=NEW",

@@ -20,7 +20,7 @@ from rclpy.serialization import serialize_message  # CDR from the generated type
 
 from bifocal_reid_ros.bags.storage import STORAGES, BagError, BagWriter
 from bifocal_reid_ros.capture.pair_source import simulated_scenario
-from bifocal_reid_ros.cli.parser import ArgumentParser
+from bifocal_reid_ros.cli.parser import ArgumentParser, positive_float, positive_int
 from bifocal_reid_ros.cli.progress import progress_bar
 from bifocal_reid_ros.graph import NodeSpec
 from bifocal_reid_ros.rig.rig import CAMERAS, rig_to_parameters
@@ -31,18 +31,6 @@ from bifocal_reid_ros.sim.scenario import iter_frames
 ENCODINGS = ("rgb8", "mono8")
 
 
-def _positive(text: str) -> float:
-    value = float(text)
-    if not (value > 0 and math.isfinite(value)):
-        raise ValueError(text)
-    return value
-
-
-def _count(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise ValueError(text)
-    return value
 
 
 def _time(text: str) -> float:
@@ -66,9 +54,9 @@ def build_parser() -> ArgumentParser:
     scenario_args(bag)
     bag.add_argument("-o", "--out", required=True, help="bag directory to create (must not exist)")
     bag.add_argument("--storage", choices=sorted(STORAGES), default="mcap", help="storage format")
-    bag.add_argument("--scale", type=_positive, default=1.0, metavar="F",
+    bag.add_argument("--scale", type=positive_float, default=1.0, metavar="F",
                      help="render a rig with both images resampled by F (e.g. 0.25 for small bags)")
-    bag.add_argument("--frames", type=_count, metavar="N", help="only the first N frames")
+    bag.add_argument("--frames", type=positive_int, metavar="N", help="only the first N frames")
     bag.add_argument("--encoding", choices=ENCODINGS, default="rgb8", help="image encoding")
     bag.add_argument("--start-time", type=_time, metavar="SEC",
                      help="stamp of scenario time 0 [s since the epoch]; default: now")
@@ -78,13 +66,13 @@ def build_parser() -> ArgumentParser:
                           description="Replaces itself with the installed camera_node rendering the scenario "
                           "with its rig; arguments after --ros-args go to the node.")
     scenario_args(live)
-    live.add_argument("--rate", type=_positive, metavar="HZ", help="pair rate; default: the scenario's rate_hz")
+    live.add_argument("--rate", type=positive_float, metavar="HZ", help="pair rate; default: the scenario's rate_hz")
 
     preview = sub.add_parser("preview", help="one frame, both views side by side with the true boxes")
     scenario_args(preview)
     preview.add_argument("--time", type=_time, required=True, metavar="T", help="scenario time [s]")
     preview.add_argument("-o", "--out", required=True, help="PNG file to write")
-    preview.add_argument("--scale", type=_positive, default=1.0, metavar="F", help="render a rig scaled by F")
+    preview.add_argument("--scale", type=positive_float, default=1.0, metavar="F", help="render a rig scaled by F")
     return p
 
 
