@@ -18,14 +18,12 @@ import numpy as np
 
 from ..perception.detection import detections_in_view, groundtruth_detections
 from ..perception.height import StereoGeometry
-from ..rectify.dewarp import PerspectiveDewarper
+from ..rectify.dewarp import DEFAULT_HFOV_DEG, DEFAULT_SIZE, PerspectiveDewarper
 from ..rectify.stereo_rectify import StereoRectifier
 from ..rig.rig import Rig, default_rig
 from ..sim.render import SimFrame, renderer_for, scaled_rig
 from ..sim.world import Person, WorldState, rig_centre
 
-DEWARPED_SIZE = (1280, 960)  # dewarp_node defaults (dewarp.width, dewarp.height, dewarp.hfov_deg)
-DEWARPED_HFOV_DEG = 120.0
 LUX = 500.0  # nominal light: the sensor noise is at its floor
 FISHEYE, RECTILINEAR = "fisheye", "rectilinear"
 
@@ -62,8 +60,8 @@ class Scene:
         self.scale = scale
         self.rig = base if scale == 1.0 else scaled_rig(base, scale)
         self.renderer = renderer_for(self.rig)
-        self.dewarper = PerspectiveDewarper(self.rig.fisheye, round(DEWARPED_SIZE[0] * scale),
-                                            round(DEWARPED_SIZE[1] * scale), hfov_deg=DEWARPED_HFOV_DEG)
+        self.dewarper = PerspectiveDewarper(self.rig.fisheye, round(DEFAULT_SIZE[0] * scale),
+                                            round(DEFAULT_SIZE[1] * scale), hfov_deg=DEFAULT_HFOV_DEG)
         self.rectifier = StereoRectifier(self.rig)
         left = self.rectifier.left_camera
         self.geometry = StereoGeometry(left.fx, left.fy, left.cx, left.cy, self.rectifier.baseline_m,

@@ -9,6 +9,11 @@ from ..rig.camera_model import CameraModel
 from .remap import Remap
 
 
+# The near-path view dewarp_node renders by default (dewarp.width, dewarp.height, dewarp.hfov_deg).
+DEFAULT_SIZE = (1280, 960)
+DEFAULT_HFOV_DEG = 120.0
+
+
 def virtual_pinhole(width: int, height: int, focal_px: float, frame_id: str = "") -> CameraModel:
     """Distortion-free pinhole with the principal point at the image centre."""
     if not focal_px > 0:
