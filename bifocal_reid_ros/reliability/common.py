@@ -1,0 +1,42 @@
+"""Shared pieces of the reliability commands (no ROS import): an isolated environment for a
+graph, the graph's processes, Fast DDS shared-memory clean-up, result files."""
+import json
+import os
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[2]
+RESULTS = REPO / "docs" / "results" / "reliability"
+DEFAULT_GRAPH = REPO / "config" / "graph.yaml"
+
+
+def graph_env(domain_id: int, log_dir: Path, discovery: str = "LOCALHOST") -> dict:
+    """The caller's environment on its own ROS domain, logs in ``log_dir``."""
+    return dict(os.environ, ROS_DOMAIN_ID=str(domain_id), ROS_AUTOMATIC_DISCOVERY_RANGE=discovery,
+                ROS_LOG_DIR=str(log_dir), PYTHONUNBUFFERED="1", RCUTILS_LOGGING_BUFFERED_STREAM="0")
+
+
+def work_dir(prefix: str) -> Path:
+    return Path(tempfile.mkdtemp(prefix=prefix))
+
+
+def use_gallery(nodes, path: Path) -> None:
+    for spec in nodes:
+        if spec.executable == "reid_node":
+            spec.params["gallery"] = str(path)
+
+
+def clean_shared_memory(env=None) -> None:
+    """``fastdds shm clean``: removes segments whose owners are gone (SIGKILLed nodes)."""
+    fastdds = shutil.which("fastdds", path=(env or os.environ).get("PATH"))
+    if fastdds:
+        subprocess.run([fastdds, "shm", "clean"], env=env, capture_output=True, timeout=60)
+
+
+def write_results(name: str, data: dict, markdown: str, out_dir: Path = RESULTS) -> None:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / f"{name}.json").write_text(json.dumps(data, indent=2) + "\n")
+    (out_dir / f"{name}.md").write_text(markdown)
+    print(f"wrote {out_dir / name}.md and .json")

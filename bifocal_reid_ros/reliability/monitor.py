@@ -1,0 +1,103 @@
+"""An rclpy observer for reliability runs: per-topic arrivals, header stamps and sizes.
+
+Subscriptions are raw (nothing is deserialised, so observing images costs nothing); the
+stamp is read from the CDR of the leading std_msgs/Header, which every observed type starts
+with. Stamps of the sim graph are wall time (camera_node stamps with its clock), so
+latency = arrival - stamp.
+"""
+import importlib
+import struct
+import threading
+import time
+
+import numpy as np
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+
+from bifocal_reid_ros.ros_io.qos import SENSOR_SUBSCRIBER
+
+# Topic -> message type ("package/Type") of the graph's outputs the runs watch.
+GRAPH_TOPICS = {
+    "rectilinear/camera_info": "sensor_msgs/CameraInfo",
+    "stereo/rectilinear/camera_info": "sensor_msgs/CameraInfo",
+    "stereo/rectilinear/image_rect": "sensor_msgs/Image",
+    "fisheye/image_dewarped": "sensor_msgs/Image",
+    "rectilinear/image_raw": "sensor_msgs/Image",
+    "stereo/disparity": "stereo_msgs/DisparityImage",
+    "rectilinear/detections": "bifocal_reid_msgs/PersonDetectionArray",
+    "fisheye/reid": "bifocal_reid_msgs/ReIdResultArray",
+    "rectilinear/reid": "bifocal_reid_msgs/ReIdResultArray",
+    "persons/heights": "bifocal_reid_msgs/PersonHeightArray",
+    "persons/identities": "bifocal_reid_msgs/IdentityArray",
+}
+# The output each node of config/graph.yaml is judged by after a restart.
+NODE_OUTPUT = {
+    "camera_node": "rectilinear/camera_info", "dewarp_node": "stereo/rectilinear/camera_info",
+    "disparity_node": "stereo/disparity", "detector_node": "rectilinear/detections",
+    "reid_fisheye": "fisheye/reid", "reid_rectilinear": "rectilinear/reid",
+    "height_node": "persons/heights", "fusion_node": "persons/identities",
+}
+
+
+def message_type(name: str):
+    package, kind = name.split("/")
+    return getattr(importlib.import_module(f"{package}.msg"), kind)
+
+
+class Monitor:
+    def __init__(self, topics, domain_id: int | None = None, name: str = "reliability_monitor"):
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=domain_id)
+        self.node = rclpy.create_node(name, context=self.context)
+        self._lock = threading.Lock()
+        self.records = {topic: [] for topic in topics}  # (arrival, stamp, bytes)
+        for topic in topics:
+            self.node.create_subscription(message_type(GRAPH_TOPICS[topic]), topic,
+                                          lambda raw, t=topic: self._on(t, raw), SENSOR_SUBSCRIBER, raw=True)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+
+    def _spin(self):
+        try:
+            self.executor.spin()
+        except Exception:  # the context is shut down by close()
+            pass
+
+    def _on(self, topic, raw: bytes):
+        sec, nanosec = struct.unpack_from("<iI", raw, 4)  # after the 4-byte CDR encapsulation header
+        with self._lock:
+            self.records[topic].append((time.time(), sec + 1e-9 * nanosec, len(raw)))
+
+    def since(self, topic: str, t: float) -> list[tuple]:
+        with self._lock:
+            return [r for r in self.records[topic] if r[0] >= t]
+
+    def first_after(self, topic: str, t: float, timeout: float) -> float | None:
+        """Arrival time of the first message stamped after ``t`` (waits up to ``timeout``)."""
+        deadline = time.time() + timeout
+        while time.time() < deadline:
+            with self._lock:
+                hit = next((r[0] for r in self.records[topic] if r[1] > t), None)
+            if hit is not None:
+                return hit
+            time.sleep(0.05)
+        return None
+
+    def stats(self, topic: str, t0: float, t1: float) -> dict:
+        """Rate, throughput and latency of ``topic`` between wall times t0 and t1."""
+        with self._lock:
+            rows = [r for r in self.records[topic] if t0 <= r[0] < t1]
+        span = max(t1 - t0, 1e-9)
+        latency = [a - s for a, s, _ in rows]
+        return {"messages": len(rows), "rate_hz": len(rows) / span, "mbit_s": 8e-6 * sum(r[2] for r in rows) / span,
+                "latency_p50_s": float(np.median(latency)) if rows else None,
+                "latency_p95_s": float(np.percentile(latency, 95)) if rows else None}
+
+    def close(self):
+        self.executor.shutdown(timeout_sec=1.0)
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+        self._thread.join(timeout=2.0)

@@ -1,0 +1,145 @@
+"""Soak: the whole graph for a long time, sampled for memory, latency, fds and /dev/shm.
+
+``python -m bifocal_reid_ros.reliability.soak --minutes 30 [--graph config/graph.yaml] [--every 10]``
+
+Runs the graph file (default: the simulator graph, camera_node rendering a looping scenario)
+and every ``--every`` s samples each node's RSS and open file descriptors, the Fast DDS
+segments in /dev/shm and the latency of ``persons/identities`` (arrival - camera stamp).
+Baselines are taken after a warm-up (10 % of the run, at least 60 s). Fails (exit 1) when a
+node's or the graph's RSS grows more than 5 % over its baseline, when the latency of the last
+quarter exceeds the first quarter's by more than 20 % + 50 ms, when a node's fd count grows,
+or when /dev/shm holds more Fast DDS entries after the graph stopped than before it started.
+Writes docs/results/reliability/soak.{md,json}.
+"""
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from bifocal_reid_ros.graph import GraphRunner, exit_reason, load_graph
+from bifocal_reid_ros.reliability.common import DEFAULT_GRAPH, RESULTS, graph_env, use_gallery, work_dir, write_results
+from bifocal_reid_ros.reliability.procstats import growth, sample, shm_segments
+
+MEMORY_LIMIT = 0.05
+LATENCY_FACTOR, LATENCY_SLACK_S = 1.2, 0.05
+FD_SLACK = 2  # DDS may open a socket for a late-discovered peer
+
+
+def judge(samples: list[dict], latencies: list[tuple], warmup_s: float, shm_before: int, shm_after: int) -> dict:
+    """Checks of a soak from its samples [{t, nodes: {name: {rss_kib, fds}}}] and latencies [(t, s)]."""
+    steady = [s for s in samples if s["t"] >= warmup_s] or samples[-1:]
+    first, last = steady[0], steady[-1]
+    names = sorted(first["nodes"])
+    total = [sum(s["nodes"][n]["rss_kib"] for n in names if n in s["nodes"]) for s in (first, last)]
+    per_node = {n: {"rss_kib_start": first["nodes"][n]["rss_kib"], "rss_kib_end": last["nodes"][n]["rss_kib"],
+                    "rss_growth": round(growth(first["nodes"][n]["rss_kib"], last["nodes"][n]["rss_kib"]), 4),
+                    "fds_start": first["nodes"][n]["fds"], "fds_end": last["nodes"][n]["fds"]}
+                for n in names if n in last["nodes"]}
+    lat = [l for t, l in latencies if t >= warmup_s]
+    quarter = max(1, len(lat) // 4)
+    lat_first = float(np.median(lat[:quarter])) if lat else None
+    lat_last = float(np.median(lat[-quarter:])) if lat else None
+    failures = []
+    for n, row in per_node.items():
+        if row["rss_growth"] > MEMORY_LIMIT:
+            failures.append(f"{n}: RSS grew {100 * row['rss_growth']:.1f} %")
+        if row["fds_end"] > row["fds_start"] + FD_SLACK:
+            failures.append(f"{n}: open fds {row['fds_start']} -> {row['fds_end']}")
+    if growth(*total) > MEMORY_LIMIT:
+        failures.append(f"graph RSS grew {100 * growth(*total):.1f} %")
+    if not lat:
+        failures.append("no persons/identities after the warm-up")
+    elif lat_last > LATENCY_FACTOR * lat_first + LATENCY_SLACK_S:
+        failures.append(f"latency rose from {lat_first:.3f} s to {lat_last:.3f} s")
+    if shm_after > shm_before:
+        failures.append(f"/dev/shm Fast DDS entries {shm_before} before, {shm_after} after the run")
+    return {"nodes": per_node, "graph_rss_kib": total, "graph_rss_growth": round(growth(*total), 4),
+            "latency_first_quarter_s": lat_first, "latency_last_quarter_s": lat_last,
+            "latency_p95_s": float(np.percentile(lat, 95)) if lat else None, "identities_after_warmup": len(lat),
+            "shm_before": shm_before, "shm_after": shm_after, "failures": failures}
+
+
+def markdown(args, verdict, samples, shm_during) -> str:
+    lines = ["# Soak", "", f"`python -m bifocal_reid_ros.reliability.soak --minutes {args.minutes:g}` on "
+             f"`{args.graph.name}` (simulator graph, this machine: 2 cores); samples every {args.every:g} s, "
+             f"baseline after {verdict['warmup_s']:.0f} s of warm-up.", "",
+             f"**{'PASS' if not verdict['failures'] else 'FAIL'}**" +
+             ("" if not verdict["failures"] else ": " + "; ".join(verdict["failures"])), "",
+             "| node | RSS start [MiB] | RSS end [MiB] | growth | fds start | fds end |", "|---|---|---|---|---|---|"]
+    for n, r in verdict["nodes"].items():
+        lines.append(f"| {n} | {r['rss_kib_start'] / 1024:.1f} | {r['rss_kib_end'] / 1024:.1f} | "
+                     f"{100 * r['rss_growth']:+.2f} % | {r['fds_start']} | {r['fds_end']} |")
+    a, b = verdict["graph_rss_kib"]
+    fmt = (lambda v: "n/a" if v is None else f"{1000 * v:.0f} ms")
+    lines += [f"| **graph** | {a / 1024:.1f} | {b / 1024:.1f} | {100 * verdict['graph_rss_growth']:+.2f} % | | |", "",
+              f"* persons/identities after warm-up: {verdict['identities_after_warmup']}; latency (arrival - camera "
+              f"stamp) median first quarter {fmt(verdict['latency_first_quarter_s'])}, last quarter "
+              f"{fmt(verdict['latency_last_quarter_s'])}, p95 {fmt(verdict['latency_p95_s'])}",
+              f"* Fast DDS entries in /dev/shm: {verdict['shm_before']} before, max {shm_during} while running, "
+              f"{verdict['shm_after']} after the graph stopped", f"* samples: {len(samples)}", ""]
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--minutes", type=float, default=30.0)
+    parser.add_argument("--every", type=float, default=10.0, help="sampling period [s]")
+    parser.add_argument("--graph", type=Path, default=DEFAULT_GRAPH)
+    parser.add_argument("--domain-id", type=int, default=80 + os.getpid() % 10)
+    parser.add_argument("--out", type=Path, default=None, help="results folder (default docs/results/reliability)")
+    args = parser.parse_args(argv)
+    from bifocal_reid_ros.reliability.monitor import Monitor
+
+    work = work_dir("bifocal_soak_")
+    env = graph_env(args.domain_id, work / "ros_log")
+    nodes = load_graph(args.graph)
+    use_gallery(nodes, work / "gallery.sqlite")
+    for spec in nodes:  # the scenario must not end during the soak
+        if spec.executable == "camera_node":
+            spec.params["loop"] = True
+    shm_before = len(shm_segments())
+    monitor = Monitor(["persons/identities"], args.domain_id, "soak_monitor")
+    runner = GraphRunner(nodes, work / "logs", env)
+    duration = 60.0 * args.minutes
+    warmup = max(60.0, 0.1 * duration)
+    samples, shm_during, died = [], 0, {}
+    runner.start()
+    t0 = time.time()
+    try:
+        while time.time() - t0 < duration:
+            time.sleep(args.every)
+            died = runner.poll()
+            if died:
+                break
+            row = {"t": round(time.time() - t0, 1), "nodes": {}}
+            for name, process in runner.processes.items():
+                try:
+                    row["nodes"][name] = sample(process.pid)
+                except (OSError, ValueError):
+                    pass
+            shm_during = max(shm_during, len(shm_segments()))
+            samples.append(row)
+            print(f"soak {row['t']:7.0f} s: graph RSS {sum(v['rss_kib'] for v in row['nodes'].values()) / 1024:.0f} MiB,"
+                  f" identities {len(monitor.records['persons/identities'])}", flush=True)
+    finally:
+        codes = runner.stop()
+        latencies = [(a - t0, a - s) for a, s, _ in monitor.records["persons/identities"]]
+        monitor.close()
+    time.sleep(1.0)
+    verdict = judge(samples, latencies, warmup, shm_before, len(shm_segments()))
+    verdict["warmup_s"] = warmup
+    if died:
+        verdict["failures"].insert(0, "nodes died: " + ", ".join(f"{n} {exit_reason(c)}" for n, c in died.items()))
+    verdict["exit_codes"] = codes
+    data = {"minutes": args.minutes, "every_s": args.every, "graph": args.graph.name, "verdict": verdict,
+            "samples": samples, "latency": [(round(t, 2), round(l, 4)) for t, l in latencies]}
+    write_results("soak", data, markdown(args, verdict, samples, shm_during), args.out or RESULTS)
+    print("\n".join(verdict["failures"]) or "soak: pass")
+    return 1 if verdict["failures"] else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
