@@ -103,7 +103,7 @@ def kill_each_node(graph, domain_id: int) -> dict:
     use_gallery(nodes, work / "gallery.sqlite")
     monitor = Monitor(sorted(set(NODE_OUTPUT.values())), domain_id, "kill_each_monitor")
     runner = GraphRunner(nodes, work / "logs", env)
-    restarted, rows = [], []
+    restarted, rows, killed = [], [], set()
     runner.start()
     try:
         up = monitor.first_after("persons/identities", time.time(), timeout=180)
@@ -115,6 +115,7 @@ def kill_each_node(graph, domain_id: int) -> dict:
             time.sleep(3.0)
             os.killpg(process.pid, signal.SIGKILL)
             process.wait()
+            killed.add(spec.label)
             time.sleep(1.0)
             again = GraphRunner([spec], work / "logs" / f"restart_{spec.label}", env)
             restart_at = time.time()
@@ -125,7 +126,7 @@ def kill_each_node(graph, domain_id: int) -> dict:
             rows.append({"node": spec.label, "output": output,
                          "own_output_resumed_s": None if own is None else round(own - restart_at, 2),
                          "identities_resumed_s": None if end is None else round(end - restart_at, 2),
-                         "others_alive": not any(n != spec.label for n in runner.poll())})
+                         "others_alive": set(runner.poll()) <= killed and not any(r.poll() for r in restarted)})
             print(f"kill -9 {spec.label}: {rows[-1]}", flush=True)
     finally:
         for r in restarted:
