@@ -43,8 +43,9 @@ from bifocal_reid_ros.rectify.dewarp import dewarped_camera
 from bifocal_reid_ros.rig.precision import depth_sigma, height_sigma, lateral_sigma
 from bifocal_reid_ros.rig.rig import load_rig
 from bifocal_reid_ros.ros_io.image import array_to_image
-from bifocal_reid_ros.sim.scenario import load_scenario
-from bifocal_reid_ros.sim.textures import procedural_appearance
+from bifocal_reid_ros.demo import train_model
+from bifocal_reid_ros.sim.scenario import load_scenario, with_dataset
+from bifocal_reid_ros.sim.textures import dataset_identities, gallery_images, procedural_appearance
 from ros_harness import NodeProcess, RosTest, acquire_domain_id
 
 SCALE = 0.5
@@ -161,25 +162,35 @@ def rule_margin(box, size, settings) -> float:
 class Replay:
     """The running graph, the observer's collections and the bags' ground truth."""
 
-    def __init__(self, ros: RosTest, folder):
-        self.ros, self.folder = ros, folder
+    def __init__(self, ros: RosTest, folder, dataset=None, bags=("walk", "cross")):
+        self.ros, self.folder, self.dataset = ros, folder, dataset
         rig_file, view_file = write_rig_files(folder, SCALE)
         self.rig = load_rig(rig_file)
         self.dewarped = dewarped_camera(self.rig.fisheye, width=round(1280 * SCALE), height=round(960 * SCALE),
                                         hfov_deg=120.0)
         self.settings = FusionSettings((self.dewarped.width, self.dewarped.height),
                                        (self.rig.rectilinear.width, self.rig.rectilinear.height))
-        graph = write_graph_file(folder / "graph.yaml", graph_nodes(rig_file, view_file, folder / "gallery.db"))
-        self.runner = GraphRunner(load_graph(graph), folder / "logs", env=ros.env)
         self.bags = {}
-        for name, text, start in (("walk", WALK, WALK_START_S), ("cross", CROSS, CROSS_START_S)):
+        scenarios = {"walk": (WALK, WALK_START_S), "cross": (CROSS, CROSS_START_S)}
+        for name in bags:
+            text, start = scenarios[name]
             (folder / f"{name}.yaml").write_text(text)
+            textures = ["--dataset", str(dataset)] if dataset else []
             result = subprocess.run([shutil.which("bifocal_sim"), "bag", str(folder / f"{name}.yaml"), "-o",
-                                     str(folder / name), "--start-time", str(start)],
+                                     str(folder / name), "--start-time", str(start), *textures],
                                     capture_output=True, text=True, timeout=120, env=ros.env)
             assert result.returncode == 0, result.stderr
             self.bags[name] = folder / name
         self.walk = load_scenario(folder / "walk.yaml")
+        reid = {}
+        if dataset:  # PKU people: camera-02 images rendered, camera-01 images enrolled
+            self.walk = with_dataset(self.walk, dataset)
+            rendered = {p.texture for p in self.walk.people}
+            self.distractors = [i for i in dataset_identities(dataset) if i not in rendered][:VISITORS]
+            reid["model"] = str(train_model(dataset, rendered | set(self.distractors), folder))
+        graph = write_graph_file(folder / "graph.yaml",
+                                 graph_nodes(rig_file, view_file, folder / "gallery.db", reid=reid))
+        self.runner = GraphRunner(load_graph(graph), folder / "logs", env=ros.env)
         self.truth = {name: Truth(bag, self.rig, self.dewarped) for name, bag in self.bags.items()}
         self.identities = ros.collect(IdentityArray, "persons/identities")
         self.heights = ros.collect(PersonHeightArray, "persons/heights")
@@ -207,10 +218,14 @@ class Replay:
     def enroll(self):
         """The owner from its appearance texture (the image the renderer wraps on it), plus
         procedural visitors; the stranger is not enrolled."""
-        owner = self.walk.appearances[[p.id for p in self.walk.people].index(OWNER)]
-        gallery = {OWNER: owner.images}
-        gallery.update({f"visitor{k}": procedural_appearance(np.random.default_rng(1000 + k)).images
-                        for k in range(VISITORS)})
+        owner = [p.id for p in self.walk.people].index(OWNER)
+        if self.dataset:
+            gallery = {OWNER: gallery_images(self.dataset, self.walk.people[owner].texture)}
+            gallery.update({person: gallery_images(self.dataset, person) for person in self.distractors})
+        else:
+            gallery = {OWNER: self.walk.appearances[owner].images}
+            gallery.update({f"visitor{k}": procedural_appearance(np.random.default_rng(1000 + k)).images
+                            for k in range(VISITORS)})
         for person, images in gallery.items():
             request = Enroll.Request(person_id=person, track_id=-1, images=[
                 array_to_image(np.ascontiguousarray(img), "rgb8") for img in images])
@@ -306,7 +321,7 @@ def test_every_stage_delivers_most_frames(replay):
     assert got >= 0.8 * frames, f"{got} of {frames} walk frames reached persons/identities"
 
 
-def test_owner_is_identified_and_the_stranger_is_not(replay):
+def owner_and_stranger_decisions(replay):
     owner, stranger = Counter(), Counter()
     for key, _, person, identity in walk_rows(replay):
         path, _ = replay.expected_path("walk", key, person) if person else (None, 0)
@@ -314,11 +329,21 @@ def test_owner_is_identified_and_the_stranger_is_not(replay):
             owner[identity.person_id or "unknown"] += 1
         elif person == STRANGER:
             stranger[identity.person_id or "unknown"] += 1
+    return owner, stranger
+
+
+def assert_owner_identified(owner, stranger):
+    # "Most frames": at least 3 in 4 of the frames where the owner is whole in a usable view;
+    # the stranger (unenrolled) must never be taken for the owner.
     total = sum(owner.values())
     assert total >= 20, owner
     assert owner[OWNER] >= 0.75 * total, f"owner decided as {dict(owner)}"
     assert sum(stranger.values()) >= 10, stranger
     assert stranger[OWNER] == 0, f"stranger decided as {dict(stranger)}"
+
+
+def test_owner_is_identified_and_the_stranger_is_not(replay):
+    assert_owner_identified(*owner_and_stranger_decisions(replay))
 
 
 def test_paths_follow_the_true_boxes(replay):
@@ -398,3 +423,25 @@ def test_runner_reports_a_killed_node(replay):
     dead = replay.runner.poll()
     assert set(dead) == {"height_node"}, dead
     assert exit_reason(dead["height_node"]) == "killed by SIGKILL"
+
+
+@pytest.mark.xfail(strict=True, reason="known: with PKU textures on the 0.5-scaled rig the owner is decided as "
+                   "a distractor (measured: '009' on 24, unknown on 9, '010' on 5 of 38 frames, owner on 0)")
+def test_pku_textured_owner_is_identified(tmp_path, shared_data):
+    """The walk with PKU-Reid people (camera-02 images rendered, camera-01 enrolled, LOMO+XQDA
+    trained on the identities neither rendered nor enrolled)."""
+    dataset = shared_data / "reid" / "pku_reid_62"
+    if not dataset.is_dir():
+        pytest.skip(f"needs {dataset}")
+    domain_id, lock = acquire_domain_id()
+    ros = RosTest(domain_id, tmp_path)
+    r = Replay(ros, tmp_path, dataset=dataset, bags=("walk",))
+    try:
+        r.start()
+        r.enroll()
+        r.play("walk")
+        assert_owner_identified(*owner_and_stranger_decisions(r))
+    finally:
+        r.runner.stop()
+        ros.close()
+        lock.close()

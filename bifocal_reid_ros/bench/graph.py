@@ -88,3 +88,258 @@ def write_graph_file(path: Path, nodes: list[NodeSpec]) -> Path:
         entries.append(entry)
     path.write_text(yaml.safe_dump({"nodes": entries}, sort_keys=False))
     return path
+
+
+# Three people at 4-10 m in front of a robot-height rig, all in both views' field of view.
+BENCH_SCENARIO = """# bench_graph: three people walking at 4-10 m (written by bifocal_reid_ros/bench/graph.py)
+rig: {{file: rig.yaml}}
+duration_s: 600.0
+rate_hz: {rate}
+lux: 500.0
+seed: 11
+people:
+  - {{id: owner, texture: procedural, height_m: 1.75, waypoints: [[4.0, 0.5], [9.0, 0.5]], speed_mps: 1.0,
+     mode: back_and_forth}}
+  - {{id: p1, texture: procedural, height_m: 1.65, waypoints: [[6.0, -2.2], [6.0, 1.8]], speed_mps: 0.8,
+     mode: back_and_forth}}
+  - {{id: p2, texture: procedural, height_m: 1.85, waypoints: [[10.0, 2.5], [7.5, -2.5]], speed_mps: 0.9,
+     mode: back_and_forth}}
+"""
+GALLERY_VISITORS = 20
+LOCK_DIR = Path(tempfile.gettempdir()) / "bifocal_reid_ros_domains"  # shared with test/ros_harness.py
+
+
+def _lock_domain():
+    """(domain id, lock file) of a free ROS_DOMAIN_ID in 1..100 (the tests' locking scheme)."""
+    import fcntl
+    LOCK_DIR.mkdir(exist_ok=True)
+    for offset in range(100):
+        domain = 1 + (os.getpid() + offset) % 100
+        handle = open(LOCK_DIR / f"{domain}.lock", "w")
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            return domain, handle
+        except BlockingIOError:
+            handle.close()
+    raise RuntimeError("no free ROS_DOMAIN_ID in 1..100")
+
+
+def _group_pids(pgid: int) -> list[int]:
+    """Processes of the process group ``pgid`` (a node and anything it started)."""
+    pids = []
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                fields = Path(f"/proc/{entry}/stat").read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if int(fields[2]) == pgid:  # fields after the name: state ppid pgrp ...
+                pids.append(int(entry))
+    return pids
+
+
+def _cpu_ticks(pids) -> int:
+    total = 0
+    for pid in pids:
+        try:
+            fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        total += int(fields[11]) + int(fields[12])  # utime, stime
+    return total
+
+
+def _max_rss_mb(pids) -> float:
+    best = 0
+    for pid in pids:
+        try:
+            for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+                if line.startswith("VmHWM:"):
+                    best = max(best, int(line.split()[1]))
+        except OSError:
+            continue
+    return best / 1024.0
+
+
+class _Observer:
+    """Arrival times and capture stamps of the graph's outputs, on its own context."""
+
+    TOPICS = {"persons/identities": "IdentityArray", "persons/heights": "PersonHeightArray",
+              "fisheye/reid": "ReIdResultArray", "rectilinear/reid": "ReIdResultArray",
+              "rectilinear/detections": "PersonDetectionArray", "rectilinear/camera_info": None,
+              "stereo/disparity": "DisparityImage"}
+
+    def __init__(self, domain_id: int):
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+        from sensor_msgs.msg import CameraInfo
+        from stereo_msgs.msg import DisparityImage
+
+        import bifocal_reid_msgs.msg as msgs
+        from bifocal_reid_ros.ros_io.qos import SENSOR_SUBSCRIBER
+
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=domain_id)
+        self.node = rclpy.create_node("bench_graph_observer", context=self.context)
+        self.lock = threading.Lock()
+        self.arrivals = {topic: [] for topic in self.TOPICS}  # (arrival wall time, stamp [s])
+        for topic, type_name in self.TOPICS.items():
+            msg_type = CameraInfo if type_name is None else \
+                DisparityImage if type_name == "DisparityImage" else getattr(msgs, type_name)
+            self.node.create_subscription(msg_type, topic, lambda m, t=topic: self._on(t, m), SENSOR_SUBSCRIBER)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.thread.start()
+
+    def _spin(self):
+        try:
+            self.executor.spin()
+        except Exception:  # context shut down at close
+            pass
+
+    def _on(self, topic, msg):
+        now = time.time()
+        stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+        with self.lock:
+            self.arrivals[topic].append((now, stamp))
+
+    def window(self, topic, start, end):
+        with self.lock:
+            return [(a, s) for a, s in self.arrivals[topic] if start <= a < end]
+
+    def call(self, srv_type, service, request, timeout=60.0):
+        client = self.node.create_client(srv_type, service)
+        if not client.wait_for_service(timeout_sec=timeout):
+            raise RuntimeError(f"{service} not available")
+        future = client.call_async(request)
+        deadline = time.monotonic() + timeout
+        while not future.done() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        if not future.done():
+            raise RuntimeError(f"{service}: no answer in {timeout} s")
+        return future.result()
+
+    def close(self):
+        import rclpy
+        self.executor.shutdown(timeout_sec=1.0)
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+        self.thread.join(timeout=2.0)
+
+
+def _enroll(observer: _Observer, scenario_path: Path) -> int:
+    """The scenario's people (their textures) plus procedural visitors, into the shared gallery."""
+    from bifocal_reid_msgs.srv import Enroll
+
+    from bifocal_reid_ros.ros_io.image import array_to_image
+    from bifocal_reid_ros.sim.scenario import load_scenario
+    from bifocal_reid_ros.sim.textures import procedural_appearance
+
+    scenario = load_scenario(scenario_path)
+    people = {p.id: a.images for p, a in zip(scenario.people, scenario.appearances)}
+    people.update({f"visitor{k}": procedural_appearance(np.random.default_rng(1000 + k)).images
+                   for k in range(GALLERY_VISITORS)})
+    for person, images in people.items():
+        request = Enroll.Request(person_id=person, track_id=-1,
+                                 images=[array_to_image(np.ascontiguousarray(i), "rgb8") for i in images])
+        result = observer.call(Enroll, "reid_rectilinear/gallery/enroll", request)
+        if not result.success:
+            raise RuntimeError(f"enrol {person}: {result.message}")
+    return len(people)
+
+
+def _rate(arrivals, seconds) -> float:
+    return len(arrivals) / seconds
+
+
+def bench_graph(seconds: float = 60.0, rate_hz: float = 5.0, scale: float = 1.0, warmup_s: float = 8.0,
+                echo: bool = False) -> dict:
+    """Run the whole graph live on the 3-person scenario and measure it (module docstring)."""
+    work = Path(tempfile.mkdtemp(prefix="bifocal_bench_graph_"))
+    domain_id, lock = _lock_domain()
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain_id), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+               ROS_LOG_DIR=str(work / "ros_log"), RCUTILS_LOGGING_BUFFERED_STREAM="0")
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # the observer in this process too
+    rig_file, view_file = write_rig_files(work, scale)
+    scenario = work / "three_people.yaml"
+    scenario.write_text(BENCH_SCENARIO.format(rate=float(rate_hz)))
+    nodes = graph_nodes(rig_file, view_file, work / "gallery.db",
+                        camera={"sim.scenario": str(scenario), "rate_hz": float(rate_hz)})
+    write_graph_file(work / "graph.yaml", nodes)
+    runner = GraphRunner(nodes, work / "logs", env=env, echo=echo)
+    observer = None
+    try:
+        runner.start()
+        observer = _Observer(domain_id)
+        gallery = _enroll(observer, scenario)
+        deadline = time.monotonic() + 120.0
+        while not observer.arrivals["persons/identities"] and time.monotonic() < deadline:
+            if runner.poll():
+                break
+            time.sleep(0.2)
+        dead = runner.poll()
+        if dead or not observer.arrivals["persons/identities"]:
+            raise RuntimeError("graph produced no identities: " + "; ".join(
+                f"{n} {exit_reason(c)}: {runner.log_tail(n, 5)}" for n, c in dead.items()))
+        time.sleep(warmup_s)
+        groups = {name: _group_pids(p.pid) for name, p in runner.processes.items()}
+        tick = os.sysconf("SC_CLK_TCK")
+        cpu0 = {name: _cpu_ticks(pids) for name, pids in groups.items()}
+        start_wall, start_mono = time.time(), time.monotonic()
+        time.sleep(seconds)
+        elapsed = time.monotonic() - start_mono
+        end_wall = start_wall + elapsed
+        cpu = {name: 100.0 * (_cpu_ticks(pids) - cpu0[name]) / tick / elapsed for name, pids in groups.items()}
+        rss = {name: _max_rss_mb(pids) for name, pids in groups.items()}
+        dead = runner.poll()
+        windows = {t: observer.window(t, start_wall, end_wall) for t in observer.TOPICS}
+    finally:
+        if observer is not None:
+            observer.close()
+        runner.stop()
+        lock.close()
+        shutil.rmtree(work, ignore_errors=True)
+    latency = np.array([a - s for a, s in windows["persons/identities"]]) * 1000.0
+    per_node = {name: {"cpu_percent": round(cpu[name], 1), "max_rss_mb": round(rss[name], 1)} for name in cpu}
+    bottleneck = max(cpu, key=cpu.get)
+    fps = _rate(windows["persons/identities"], elapsed)
+    result = {
+        "scale": scale, "image": f"{round(1936 * scale)}x{round(1216 * scale)}", "people": 3,
+        "gallery_people": gallery, "rate_hz_requested": rate_hz, "seconds": round(elapsed, 1),
+        "disparity": "ROI mode, rectified " + "x".join(str(round(v * scale)) for v in RECTIFY_SIZE)
+                     + f", {DISPARITY_RANGE} disparities",
+        "identities_fps": round(fps, 2),
+        "stage_fps": {t: round(_rate(w, elapsed), 2) for t, w in windows.items()},
+        "stage_latency_p50_ms": {t: round(float(np.median([1000.0 * (a - s) for a, s in w])), 1) if w else None
+                                 for t, w in windows.items()},
+        "latency_ms": {"p50": round(float(np.percentile(latency, 50)), 1) if latency.size else None,
+                       "p95": round(float(np.percentile(latency, 95)), 1) if latency.size else None,
+                       "samples": int(latency.size)},
+        "nodes": per_node,
+        "bottleneck": {"node": bottleneck, "cpu_percent": round(cpu[bottleneck], 1),
+                       "total_cpu_percent": round(sum(cpu.values()), 1), "cores": os.cpu_count()},
+        "nodes_died": {n: exit_reason(c) for n, c in dead.items()},
+        "targets": {"fps": 5.0, "latency_p50_ms": 300.0},
+    }
+    result["meets_targets"] = bool(fps >= 0.95 * 5.0 and latency.size and np.percentile(latency, 50) <= 300.0)
+    return result
+
+
+def main(argv=None) -> int:
+    import argparse
+    import json
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=60.0, help="measurement window [s]")
+    parser.add_argument("--rate", type=float, nargs="+", default=[5.0], help="camera pair rate(s) to try [Hz]")
+    parser.add_argument("--scale", type=float, default=1.0, help="rig scale (1.0 = 1936x1216)")
+    parser.add_argument("--echo", action="store_true", help="forward the nodes' output")
+    args = parser.parse_args(argv)
+    results = [bench_graph(args.seconds, rate, args.scale, echo=args.echo) for rate in args.rate]
+    print(json.dumps(results if len(results) > 1 else results[0], indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
