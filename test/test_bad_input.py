@@ -172,7 +172,7 @@ def test_dewarp_node(ros, tmp_path):
              "differs from the calibration (mei", "fisheye/camera_info"),
         Case("out-of-order stamp", lambda: player.publish(1, good), "not after", "fisheye/image_raw"),
     ]
-    gaps = ("out-of-order stamp",)
+    gaps = ()
     missing = run_cases(ros, node, "/dewarp_node", cases, gaps)
     n = len(dewarped)
     sec = stamps.sec
@@ -236,7 +236,7 @@ def test_disparity_node(ros):
              "stereo pair"),
         Case("out-of-order stamp", old_stamp, "not after", "stereo pair"),
     ]
-    gaps = ("out-of-order stamp",)
+    gaps = ()
     missing = run_cases(ros, node, "/disparity_node", cases, gaps)
     n = len(disparities)
     assert until(ros, node, lambda: player.publish(good), lambda: len(disparities) > n), node.output()
@@ -274,7 +274,7 @@ def test_detector_node(ros, tmp_path):
         Case("data too short", image(raw_image(W, H, data_len=10)), "Image.data has 10 bytes", "rectilinear image"),
         Case("out-of-order stamp", image(array_to_image(good, "rgb8"), sec=1), "not after", "rectilinear image"),
     ]
-    gaps = ("out-of-order stamp",)
+    gaps = ()
     missing = run_cases(ros, node, "/detector_node", cases, gaps)
     n = len(detections)
     assert until(ros, node, send_good, lambda: len(detections) > n), node.output()

@@ -79,7 +79,7 @@ class DetectorNode(Node):
         self._reject = RejectionLog(self)
         self.tracker = BifocalTracker(self.views)
         self._build(values)
-        self.sync = ExactTimeSync(self.views)
+        self.sync = ExactTimeSync(self.views, on_reject=lambda view, why: self._reject(f"{view} image", why))
         self.pubs = {v: self.create_publisher(PersonDetectionArray, f"{v}/detections", PUBLISHER) for v in VIEWS}
         for view in self.views:
             if self.backend == "groundtruth":

@@ -43,7 +43,8 @@ class DewarpNode(Node):
         self._reject = RejectionLog(self)
         self._buffers: dict[tuple, ReusableImage] = {}
         self.info_error = {cam: None for cam in CAMERAS}
-        self.sync = ExactTimeSync(CAMERAS)
+        self.last_stamp = {cam: (-1, 0) for cam in CAMERAS}
+        self.sync = ExactTimeSync(CAMERAS, on_reject=lambda cam, why: self._reject(f"{cam}/image_raw", why))
         self.dewarped_pub = self.create_publisher(Image, "fisheye/image_dewarped", PUBLISHER)
         self.dewarped_info_pub = self.create_publisher(CameraInfo, "fisheye/dewarped/camera_info", PUBLISHER)
         self.rect_pubs = {cam: self.create_publisher(Image, f"stereo/{cam}/image_rect", PUBLISHER) for cam in CAMERAS}
@@ -75,6 +76,11 @@ class DewarpNode(Node):
             self._reject(f"{cam}/camera_info", self.info_error[cam])
 
     def _on_image(self, cam: str, msg: Image):
+        stamp = stamp_key(msg.header)
+        if stamp <= self.last_stamp[cam]:  # the dewarped view is published before pairing
+            return self._reject(f"{cam}/image_raw", f"stamp {stamp[0]}.{stamp[1]:09d} is not after the last "
+                                                   f"frame ({self.last_stamp[cam][0]}.{self.last_stamp[cam][1]:09d})")
+        self.last_stamp[cam] = stamp
         if self.info_error[cam]:
             return self._reject(f"{cam}/image_raw", f"its camera_info contradicts the rig: {self.info_error[cam]}")
         camera = self.rig.camera(cam)

@@ -160,7 +160,8 @@ class DisparityNode(Node):
         self.matcher = SgmMatcher(sgm_parameters(values))
         self._reject = RejectionLog(self)
         self.info_seen = {side: False for side in SIDES}
-        self.sync = ExactTimeSync(("left", "right", "left_info", "right_info"))
+        self.sync = ExactTimeSync(("left", "right", "left_info", "right_info"),
+                                  on_reject=lambda _, why: self._reject("stereo pair", why))
         self.disparity_pub = self.create_publisher(DisparityImage, "stereo/disparity", PUBLISHER)
         self.points_pub = self.create_publisher(PointCloud2, "stereo/points2", PUBLISHER)
         for side in SIDES:

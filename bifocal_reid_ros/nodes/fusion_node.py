@@ -76,7 +76,7 @@ class FusionNode(Node):
         self.schema = ParameterSchema(PARAMS, cross_check=rig_error, overrides_check=incomplete_rig)
         self._build(self.schema.declare(self))
         self._reject = RejectionLog(self)
-        self.sync = ExactTimeSync(VIEWS)
+        self.sync = ExactTimeSync(VIEWS, on_reject=lambda view, why: self._reject(f"{view}/reid", why))
         self.last_stamp = {view: -math.inf for view in VIEWS}
         self.heights = {}                             # track id -> TrackHeight
         self.identities_pub = self.create_publisher(IdentityArray, "persons/identities", PUBLISHER)

@@ -53,7 +53,7 @@ class HeightNode(Node):
         self._build(self.schema.declare(self))
         self._reject = RejectionLog(self)
         self.info = None
-        self.sync = ExactTimeSync(("disparity", "detections"))
+        self.sync = ExactTimeSync(("disparity", "detections"), on_reject=self._reject)
         self.publisher = self.create_publisher(PersonHeightArray, "persons/heights", PUBLISHER)
         self.create_subscription(DisparityImage, "stereo/disparity", lambda m: self._add("disparity", m),
                                  SENSOR_SUBSCRIBER)
@@ -74,10 +74,7 @@ class HeightNode(Node):
         self.info = msg
 
     def _add(self, key: str, msg):
-        late = self.sync.late
         pair = self.sync.add(key, stamp_key(msg.header), msg)
-        if self.sync.late > late:
-            return self._reject(key, f"stamp {_seconds(msg.header):.9f} s is not after the last paired frame")
         if pair is not None:
             self._process(pair["disparity"], pair["detections"])
 

@@ -117,7 +117,8 @@ class ReidNode(Node):
         self._reject = RejectionLog(self)
         self.collections: list[tuple[TrackCollection, Future]] = []
         self.latest_tracks = None  # track ids of the latest paired detections
-        self.sync = ExactTimeSync(("image", "detections"))
+        self.sync = ExactTimeSync(("image", "detections"), on_reject=lambda key, why: self._reject(
+            self.image_topic if key == "image" else f"{self.view}/detections", why))
         self.image_topic = values["image_topic"] or IMAGE_TOPICS[self.view]
         self.result_pub = self.create_publisher(ReIdResultArray, f"{self.view}/reid", PUBLISHER)
         self.create_subscription(Image, self.image_topic, lambda m: self._on_message("image", m),
@@ -141,14 +142,7 @@ class ReidNode(Node):
     # -- frames -------------------------------------------------------------------------
 
     def _on_message(self, key: str, msg):
-        late, duplicates = self.sync.late, self.sync.duplicates
         pair = self.sync.add(key, stamp_key(msg.header), msg)
-        topic = self.image_topic if key == "image" else f"{self.view}/detections"
-        stamp = f"{msg.header.stamp.sec}.{msg.header.stamp.nanosec:09d} s"
-        if self.sync.late > late:
-            return self._reject(topic, f"stamp {stamp} is not after the last paired frame")
-        if self.sync.duplicates > duplicates:
-            self._reject(topic, f"duplicate stamp {stamp} (the later message replaces the earlier)")
         if pair is not None:
             self._on_frame(pair["image"], pair["detections"])
 
