@@ -8,7 +8,7 @@ BUILD_STAMP := install/.build-stamp
 PKG_SOURCES := package.xml setup.py setup.cfg resource/bifocal_reid_ros $(shell find msg_defs -type f) \
   $(wildcard config/*.yaml config/*.xml config/scenarios/*.yaml launch/*.py)
 
-.PHONY: setup demo test bench lock clean
+.PHONY: setup demo test bench soak faults netns lock clean
 
 setup: $(BUILD_STAMP)
 
@@ -33,6 +33,16 @@ test: setup
 
 bench: setup
 	bash tools/with_env.sh python -m bifocal_reid_ros.bench
+
+# Reliability runs too long for CI; results in docs/results/reliability/.
+soak: setup
+	bash tools/with_env.sh python -m bifocal_reid_ros.reliability.soak --minutes 30
+
+faults: setup
+	bash tools/with_env.sh python -m bifocal_reid_ros.reliability.faults
+
+netns: setup
+	bash tools/with_env.sh python -m bifocal_reid_ros.reliability.netns
 
 # Re-resolve requirements.txt in a scratch venv and write the full lock.
 lock:

@@ -6,7 +6,6 @@ localhost, logs go to the test's temp dir, and every started process group is en
 """
 import fcntl
 import os
-import shutil
 import signal
 import subprocess
 import tempfile
@@ -165,10 +164,3 @@ class RosTest:
         self.node.destroy_node()
         rclpy.try_shutdown(context=self.context)
         self._spinner.join(timeout=2.0)
-
-
-def clean_shared_memory(env) -> None:
-    """Remove Fast DDS shared-memory segments whose owners are gone."""
-    fastdds = shutil.which("fastdds", path=env.get("PATH"))
-    if fastdds:
-        subprocess.run([fastdds, "shm", "clean"], env=env, capture_output=True, timeout=30)

@@ -17,11 +17,11 @@ from bifocal_reid_ros.capture.pair_source import CameraPair, SimulatedPair
 from bifocal_reid_ros.capture.sources import SOURCE_TYPES, EndOfStream, FrameReadError, SourceError
 from bifocal_reid_ros.rig.rig import CAMERAS
 from bifocal_reid_ros.ros_io.camera_info import camera_info_from_model
-from bifocal_reid_ros.ros_io.detections import detection_array, ground_truth_identities
 from bifocal_reid_ros.ros_io.image import array_to_image, convert_encoding
 from bifocal_reid_ros.ros_io.parameters import Param, ParameterSchema
 from bifocal_reid_ros.ros_io.qos import PUBLISHER
 from bifocal_reid_ros.ros_io.rejections import RejectionLog
+from bifocal_reid_ros.ros_io.sim_messages import truth_messages
 from bifocal_reid_ros.ros_io.rig_parameters import incomplete_rig, rig_error, rig_from_values, rig_params
 from bifocal_reid_ros.ros_io.spin import StartupError, main_for, request_exit
 
@@ -83,9 +83,10 @@ class CameraNode(Node):
         self.image_pubs = {cam: self.create_publisher(Image, f"{cam}/image_raw", PUBLISHER) for cam in CAMERAS}
         self.info_pubs = {cam: self.create_publisher(CameraInfo, f"{cam}/camera_info", PUBLISHER)
                           for cam in CAMERAS}
-        self.truth_pubs = {cam: self.create_publisher(PersonDetectionArray, f"{cam}/groundtruth/detections",
-                                                      PUBLISHER) for cam in CAMERAS}
-        self.identity_truth_pub = self.create_publisher(IdentityArray, "groundtruth/identities", PUBLISHER)
+        self.truth_pubs = {f"{cam}/groundtruth/detections": self.create_publisher(
+            PersonDetectionArray, f"{cam}/groundtruth/detections", PUBLISHER) for cam in CAMERAS}
+        self.truth_pubs["groundtruth/identities"] = self.create_publisher(IdentityArray, "groundtruth/identities",
+                                                                          PUBLISHER)
         self.add_post_set_parameters_callback(lambda _: self._apply(self.schema.values))
         self.get_logger().info(
             f"publishing pairs at {values['rate_hz']} Hz from " + (
@@ -133,13 +134,8 @@ class CameraNode(Node):
             self._publish_truth(truth, stamp)
 
     def _publish_truth(self, truth, stamp):
-        for cam in CAMERAS:
-            header = Header(stamp=stamp, frame_id=self.rig.camera(cam).frame_id)
-            self.truth_pubs[cam].publish(detection_array(
-                header, ((p.label, p.box, 1.0) for p in truth.people[cam])))
-        people = {p.label: p for cam in CAMERAS for p in truth.people[cam]}.values()
-        header = Header(stamp=stamp, frame_id=self.rig.rectilinear.frame_id)
-        self.identity_truth_pub.publish(ground_truth_identities(header, people))
+        for topic, msg in truth_messages(truth, self.rig, stamp):
+            self.truth_pubs[topic].publish(msg)
 
     def destroy_node(self):
         self.pair_source.close()

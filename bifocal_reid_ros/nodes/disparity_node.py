@@ -27,7 +27,7 @@ from bifocal_reid_ros.ros_io.camera_info import CameraInfoError, model_from_came
 from bifocal_reid_ros.ros_io.image import ImageConversionError, array_to_image, convert_encoding, image_to_array
 from bifocal_reid_ros.ros_io.parameters import Param, ParameterSchema
 from bifocal_reid_ros.ros_io.rejections import RejectionLog
-from bifocal_reid_ros.ros_io.qos import PUBLISHER, SENSOR_SUBSCRIBER
+from bifocal_reid_ros.ros_io.qos import LATEST_ONLY, PUBLISHER, SENSOR_SUBSCRIBER
 from bifocal_reid_ros.ros_io.spin import main_for
 from bifocal_reid_ros.ros_io.sync import ExactTimeSync, stamp_key
 from bifocal_reid_ros.stereo.points import XYZRGB_DTYPE, baseline_from_projection, disparity_to_points, \
@@ -166,9 +166,9 @@ class DisparityNode(Node):
         self.points_pub = self.create_publisher(PointCloud2, "stereo/points2", PUBLISHER)
         for side in SIDES:
             self.create_subscription(Image, f"{TOPICS[side]}/image_rect", lambda m, s=side: self._on_image(s, m),
-                                     SENSOR_SUBSCRIBER)
+                                     LATEST_ONLY)
             self.create_subscription(CameraInfo, f"{TOPICS[side]}/camera_info", lambda m, s=side: self._on_info(s, m),
-                                     SENSOR_SUBSCRIBER)
+                                     LATEST_ONLY)
         self.detections = None
         self.raw_camera = None
         if values["roi_mode"]:

@@ -53,7 +53,9 @@ class HeightNode(Node):
         self._build(self.schema.declare(self))
         self._reject = RejectionLog(self)
         self.info = None
-        self.sync = ExactTimeSync(("disparity", "detections"), on_reject=self._reject)
+        # Disparity trails the detections by several frames (SGM is the slow stage): keep
+        # enough detections waiting for it.
+        self.sync = ExactTimeSync(("disparity", "detections"), max_pending=16, on_reject=self._reject)
         self.publisher = self.create_publisher(PersonHeightArray, "persons/heights", PUBLISHER)
         self.create_subscription(DisparityImage, "stereo/disparity", lambda m: self._add("disparity", m),
                                  SENSOR_SUBSCRIBER)

@@ -7,3 +7,6 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_
 
 SENSOR_SUBSCRIBER = qos_profile_sensor_data
 PUBLISHER = QoSProfile(depth=2, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+# For expensive consumers (SGM): only the newest frame waits, so a slow node never works
+# through a backlog of stale frames.
+LATEST_ONLY = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST)
