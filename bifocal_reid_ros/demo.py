@@ -20,15 +20,14 @@ from collections import Counter, defaultdict
 from pathlib import Path
 
 import numpy as np
-import rclpy
 from ament_index_python.packages import get_package_share_directory
 from bifocal_reid_msgs.msg import IdentityArray, PersonDetectionArray
 from bifocal_reid_msgs.srv import Enroll
-from rclpy.executors import SingleThreadedExecutor
 
 from bifocal_reid_ros.capture.pair_source import simulated_scenario
 from bifocal_reid_ros.graph import GraphRunner, exit_reason, load_graph
 from bifocal_reid_ros.perception.detection import iou_matrix
+from bifocal_reid_ros.ros_io.background import BackgroundNode
 from bifocal_reid_ros.ros_io.detections import detections_from_array
 from bifocal_reid_ros.ros_io.image import array_to_image
 from bifocal_reid_ros.ros_io.qos import SENSOR_SUBSCRIBER
@@ -47,8 +46,8 @@ class Observer:
     """Follows identities and ground truth; maps track ids to true people by box overlap."""
 
     def __init__(self):
-        rclpy.init()
-        self.node = rclpy.create_node("demo_observer")
+        self._background = BackgroundNode("demo_observer")
+        self.node = self._background.node
         self.lock = threading.Lock()
         self.frames = 0
         self.tracks = defaultdict(lambda: {"truth": Counter(), "decided": Counter(), "paths": [], "heights": []})
@@ -62,10 +61,6 @@ class Observer:
             lambda m: self._on_boxes(m, self._truth_boxes), SENSOR_SUBSCRIBER)
         sub(PersonDetectionArray, "rectilinear/detections", lambda m: self._on_boxes(m, self._detections),
             SENSOR_SUBSCRIBER)
-        self.executor = SingleThreadedExecutor()
-        self.executor.add_node(self.node)
-        self._spinner = threading.Thread(target=self.executor.spin, daemon=True)
-        self._spinner.start()
 
     def _on_truth(self, msg):
         with self.lock:
@@ -176,10 +171,7 @@ class Observer:
         plt.close(fig)
 
     def close(self):
-        self.executor.shutdown(timeout_sec=1.0)
-        self._spinner.join(timeout=2.0)
-        self.node.destroy_node()
-        rclpy.try_shutdown()
+        self._background.close()
 
 
 def train_model(dataset: Path, exclude: set, work: Path) -> Path:

@@ -13,13 +13,11 @@ import threading
 import time
 from pathlib import Path
 
-import rclpy
 from rcl_interfaces.srv import SetParametersAtomically
-from rclpy.context import Context
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 
 from bifocal_reid_ros.graph import NodeSpec
+from bifocal_reid_ros.ros_io.background import BackgroundNode
 from bifocal_reid_ros.ros_io.qos import SENSOR_SUBSCRIBER
 
 DOMAIN_LOCK_DIR = Path(tempfile.gettempdir()) / "bifocal_reid_ros_domains"
@@ -106,19 +104,8 @@ class RosTest:
                         RCUTILS_LOGGING_BUFFERED_STREAM="0")
         self.processes: list[NodeProcess] = []
         self._parameter_clients = {}
-        self.context = Context()
-        rclpy.init(context=self.context, domain_id=domain_id)
-        self.node = rclpy.create_node("test_observer", context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self._spinner = threading.Thread(target=self._spin, daemon=True)
-        self._spinner.start()
-
-    def _spin(self):
-        try:
-            self.executor.spin()
-        except Exception:  # the context is shut down at teardown
-            pass
+        self._observer = BackgroundNode("test_observer", domain_id)
+        self.node = self._observer.node
 
     def start(self, executable: str, params: dict | None = None, params_file=None,
               name: str | None = None) -> NodeProcess:
@@ -160,7 +147,4 @@ class RosTest:
     def close(self):
         for process in self.processes:
             process.stop()
-        self.executor.shutdown(timeout_sec=1.0)
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
-        self._spinner.join(timeout=2.0)
+        self._observer.close()
