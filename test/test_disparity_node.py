@@ -1,5 +1,5 @@
 """disparity_node end to end over DDS: a synthetic pair with a known shift gives that disparity,
-stereo_image_proc's DisparityImage fields, a plane at Z = f*B/d, ROI bands, refused parameters."""
+stereo_image_proc's DisparityImage fields, a plane at Z = f*B/d, ROI boxes, refused parameters."""
 import time
 
 import numpy as np
@@ -120,7 +120,7 @@ def test_disparity_image_fields_values_and_points(ros):
     assert xyz[v, u, 1] == pytest.approx((v - CY) * depth / FOCAL, rel=1e-3)
 
 
-def test_roi_mode_matches_only_the_rows_of_recent_detections(ros):
+def test_roi_mode_matches_only_the_boxes_of_recent_detections(ros):
     node = ros.start("disparity_node", params={**SMALL, "roi_mode": True, "roi_max_age_s": 1.0})
     disparities = ros.collect(DisparityImage, "stereo/disparity")
     publisher = PairPublisher(ros)
@@ -148,13 +148,16 @@ def test_roi_mode_matches_only_the_rows_of_recent_detections(ros):
     assert publish_until(ros, node, publisher, images, lambda: len(disparities),
                          before=publish_detections), node.output()
     disparity = image_to_array(disparities.messages[-1].image)
-    rows = np.zeros(H, bool)
-    rows[box[1]:box[1] + box[3]] = True
-    assert (disparity[~rows] == -1).all()
-    band = disparity[rows, SHIFT + 4:-4]
-    assert np.mean(np.abs(band - SHIFT) <= 0.25) > 0.99
+    inside, near = np.zeros((H, W), bool), np.zeros((H, W), bool)
+    inside[box[1]:box[1] + box[3], box[0]:box[0] + box[2]] = True
+    # The box is mapped through the camera model in floating point: its edges may move by 1e-14 px
+    # and so take in the next pixel.
+    near[box[1] - 1:box[1] + box[3] + 1, box[0] - 1:box[0] + box[2] + 1] = True
+    assert (disparity[~near] == -1).all()
+    roi = disparity[inside]
+    assert np.mean(np.abs(roi - SHIFT) <= 0.25) > 0.99
     full = SgmMatcher(SgmParameters(**SMALL)).compute(images["rectilinear"], images["fisheye"])
-    assert np.mean(band == full[rows, SHIFT + 4:-4]) > 0.99
+    assert np.mean(roi == full[inside]) > 0.99
 
 
 def test_parameters_are_validated_and_bad_input_is_rejected(ros):

@@ -7,8 +7,10 @@ from the right P, invalid pixels below min_disparity) and, when subscribed, ``st
 (PointCloud2 x y z rgb in the left rectified frame). Nothing is matched while neither output
 has a subscriber.
 
-``roi_mode``: only the image rows covering the latest ``rectilinear/detections`` (not older
-than ``roi_max_age_s`` relative to the image stamp) are matched; no detections, no output.
+``roi_mode``: only the boxes of ``rectilinear/detections`` are matched (each in a window
+grown by ``roi_margin`` context and the disparity search reach), pixels outside the boxes
+are invalid; no detections, no output. The detections of the image's own stamp are used
+when they have arrived, otherwise the latest not further than ``roi_max_age_s`` from it.
 The boxes are in the raw rectilinear image, so they are mapped into the rectified left image
 through the raw ``rectilinear/camera_info`` and the rectified left R and P (an identity R with
 the same K and no distortion maps them unchanged).
@@ -32,13 +34,14 @@ from bifocal_reid_ros.ros_io.spin import main_for
 from bifocal_reid_ros.ros_io.sync import ExactTimeSync, stamp_key
 from bifocal_reid_ros.stereo.points import XYZRGB_DTYPE, baseline_from_projection, disparity_to_points, \
     points_to_xyzrgb
-from bifocal_reid_ros.stereo.sgm import PARAMETER_RANGES, SgmMatcher, SgmParameters, bands_for_boxes, \
-    validation_error
+from bifocal_reid_ros.stereo.sgm import PARAMETER_RANGES, SgmMatcher, SgmParameters, validation_error
 
 SIDES = ("left", "right")
 TOPICS = {"left": "stereo/rectilinear", "right": "stereo/fisheye"}
 # OpenCV's fixed-point disparities have 4 fractional bits; without subpixel they are rounded.
 SUBPIXEL_STEP = 1.0 / 16.0
+# Detection arrays kept for roi_mode: they usually arrive before the rectified pair of their stamp.
+_RECENT_DETECTIONS = 8
 _POINT_FIELDS = [PointField(name=name, offset=XYZRGB_DTYPE.fields[name][1], datatype=PointField.FLOAT32, count=1)
                  for name in XYZRGB_DTYPE.names]
 
@@ -50,8 +53,8 @@ def _core_param(name: str, default) -> Param:
 
 PARAMS = [
     *(_core_param(f.name, f.default) for f in fields(SgmParameters)),
-    Param("roi_mode", False, "Match only the image rows covering the latest rectilinear/detections",
-          read_only=True),
+    Param("roi_mode", False, "Match only the boxes of rectilinear/detections (plus roi_margin and the "
+          "search reach); pixels outside them are invalid", read_only=True),
     Param("roi_max_age_s", 0.5, "Detections older (or newer) than this relative to the image stamp are ignored [s]",
           min=0.0, max=3600.0),
     Param("points_organized", False, "stereo/points2 keeps the image grid with NaN points (otherwise only "
@@ -124,14 +127,14 @@ def disparity_image(disparity: np.ndarray, matcher: SgmMatcher, geometry: Stereo
     return msg
 
 
-def match_pair(matcher: SgmMatcher, left: Image, right: Image, bands=None) -> np.ndarray:
-    """Disparity of two rectified Image messages (all rows, or only the row ``bands``)."""
+def match_pair(matcher: SgmMatcher, left: Image, right: Image, boxes=None) -> np.ndarray:
+    """Disparity of two rectified Image messages (the whole image, or only ``boxes`` (x0, y0, x1, y1))."""
     left_grey, right_grey = grey_from_image(left), grey_from_image(right)
     if left_grey.shape != right_grey.shape:
         raise ValueError(f"right image {right.width}x{right.height} differs from left {left.width}x{left.height}")
-    if bands is None:
+    if boxes is None:
         return matcher.compute(left_grey, right_grey)
-    return matcher.compute_bands(left_grey, right_grey, bands)
+    return matcher.compute_boxes(left_grey, right_grey, boxes)
 
 
 def point_cloud(disparity: np.ndarray, colours: np.ndarray, geometry: StereoGeometry, min_disparity: float,
@@ -169,7 +172,7 @@ class DisparityNode(Node):
                                      LATEST_ONLY)
             self.create_subscription(CameraInfo, f"{TOPICS[side]}/camera_info", lambda m, s=side: self._on_info(s, m),
                                      LATEST_ONLY)
-        self.detections = None
+        self.detections: dict[tuple, PersonDetectionArray] = {}  # by stamp, oldest first
         self.raw_camera = None
         if values["roi_mode"]:
             self.create_subscription(PersonDetectionArray, "rectilinear/detections", self._on_detections,
@@ -194,7 +197,9 @@ class DisparityNode(Node):
             self._reject("rectilinear/camera_info", str(err))
 
     def _on_detections(self, msg: PersonDetectionArray):
-        self.detections = msg
+        self.detections[stamp_key(msg.header)] = msg
+        while len(self.detections) > _RECENT_DETECTIONS:
+            del self.detections[next(iter(self.detections))]
 
     def _on_image(self, side: str, msg: Image):
         if not self.info_seen[side]:
@@ -211,10 +216,10 @@ class DisparityNode(Node):
         left, right = pair["left"], pair["right"]
         try:
             geometry = stereo_geometry(pair["left_info"], pair["right_info"], left.width, left.height)
-            bands = self._bands(left, pair["left_info"]) if self.schema.values["roi_mode"] else None
-            if bands == []:
+            boxes = self._boxes(left, pair["left_info"]) if self.schema.values["roi_mode"] else None
+            if boxes == []:
                 return
-            disparity = match_pair(self.matcher, left, right, bands)
+            disparity = match_pair(self.matcher, left, right, boxes)
             colours = rgb_from_image(left) if want_points else None
         except ValueError as err:  # ImageConversionError included
             return self._reject("stereo pair", str(err))
@@ -223,19 +228,19 @@ class DisparityNode(Node):
             self.points_pub.publish(point_cloud(disparity, colours, geometry, self.matcher.params.min_disparity,
                                                 self.schema.values["points_organized"], left.header))
 
-    def _bands(self, left: Image, left_info: CameraInfo):
-        """Row bands of the rectified left image covering the current detections ([] = none)."""
-        det = self.detections
-        if det is None or not det.detections:
+    def _boxes(self, left: Image, left_info: CameraInfo):
+        """Boxes (x0, y0, x1, y1) of the detections in the rectified left image ([] = none)."""
+        if not self.detections:
             return []
-        if abs(_seconds(det.header.stamp) - _seconds(left.header.stamp)) > self.schema.values["roi_max_age_s"]:
+        stamp = stamp_key(left.header)
+        det = self.detections.get(stamp) or next(reversed(self.detections.values()))
+        if not det.detections or \
+                abs(_seconds(det.header.stamp) - _seconds(left.header.stamp)) > self.schema.values["roi_max_age_s"]:
             return []
         if self.raw_camera is None:
             raise ValueError("roi_mode needs rectilinear/camera_info to map the detections; none received yet")
         rois = [d.roi for d in det.detections]
-        boxes = rectified_boxes([(r.x_offset, r.y_offset, r.x_offset + r.width, r.y_offset + r.height) for r in rois],
-                                self.raw_camera, left_info.r, left_info.p, left.width, left.height)
-        return bands_for_boxes(boxes, left.height, 0)
-
+        return rectified_boxes([(r.x_offset, r.y_offset, r.x_offset + r.width, r.y_offset + r.height) for r in rois],
+                               self.raw_camera, left_info.r, left_info.p, left.width, left.height)
 
 main = main_for(DisparityNode, "disparity_node")
