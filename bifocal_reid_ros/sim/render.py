@@ -113,6 +113,13 @@ class _View:
         self.rays_world = world.astype(np.float32)
         self.ray_z = rays[..., 2].astype(np.float32)
         self.ground_radiance, self.ground_depth = self._ground(world, rays[..., 2], pyramid)
+        self._ground_sigma = (None, None)  # ((sensor, lux), noise sigma of the ground)
+
+    def ground_sigma(self, sensor: SensorModel, lux: float) -> np.ndarray:
+        """The sensor's noise sigma of the ground radiance at ``lux`` (kept: it only changes with the light)."""
+        if self._ground_sigma[0] != (sensor, lux):
+            self._ground_sigma = ((sensor, lux), sensor.noise_sigma(self.ground_radiance, lux))
+        return self._ground_sigma[1]
 
     def _ground(self, world: np.ndarray, ray_z: np.ndarray, pyramid: list):
         height = self.pose.centre[2]
@@ -239,7 +246,11 @@ class RigRenderer:
                 labels[v0:v1, u0:u1][front] = k
             drawn.append((k, person, box, whole, int(hits.sum())))
         truths = tuple(t for t in (self._truth(labels, *d) for d in drawn) if t is not None)
-        return self.sensor.expose(radiance, lux, rng), depth, labels, truths
+        # Only the people change the noise sigma of the static ground.
+        sigma = view.ground_sigma(self.sensor, lux).copy()
+        for _, _, (u0, v0, u1, v1), _, _ in drawn:
+            sigma[v0:v1, u0:u1] = self.sensor.noise_sigma(radiance[v0:v1, u0:u1], lux)
+        return self.sensor.expose(radiance, lux, rng, sigma), depth, labels, truths
 
     def _shade(self, view: _View, person: Person, box, t, front, radiance_box):
         u0, v0, u1, v1 = box

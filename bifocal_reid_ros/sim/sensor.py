@@ -41,17 +41,27 @@ class SensorModel:
         s = value * self.signal_scale(lux)
         return s / math.sqrt(s + self.read_noise_e ** 2)
 
-    def expose(self, radiance: np.ndarray, lux: float, rng: np.random.Generator) -> np.ndarray:
+    def noise_sigma(self, radiance: np.ndarray, lux: float) -> np.ndarray:
+        """Standard deviation [electrons] of the shot plus read noise of float32 ``radiance`` (H, W, 3)."""
+        electrons = cv2.multiply(radiance.reshape(radiance.shape[0], -1), self.signal_scale(lux))
+        return cv2.sqrt(cv2.add(electrons, self.read_noise_e ** 2)).reshape(radiance.shape)
+
+    def expose(self, radiance: np.ndarray, lux: float, rng: np.random.Generator,
+               sigma: np.ndarray | None = None) -> np.ndarray:
         """Noisy uint8 image from float32 ``radiance`` (H, W, 3), which is overwritten.
 
-        Gaussian draws come from OpenCV (4x faster than numpy here) seeded from ``rng``, so
-        the output is still a deterministic function of the generator state.
+        ``sigma``: ``noise_sigma(radiance, lux)`` if the caller already has it (the renderer
+        keeps it for the static ground), overwritten too. Gaussian draws come from OpenCV (4x
+        faster than numpy here) seeded from ``rng``, so the output is still a deterministic
+        function of the generator state.
         """
         if isinstance(lux, bool) or not isinstance(lux, (int, float)) or not math.isfinite(lux) or lux <= 0:
             raise ValueError(f"lux: expected a positive number, got {lux!r}")
+        if sigma is None:
+            sigma = self.noise_sigma(radiance, lux)
         electrons = radiance.reshape(radiance.shape[0], -1)  # 2-D view: OpenCV takes <= 4 channels
+        sigma = sigma.reshape(electrons.shape)
         cv2.multiply(electrons, self.signal_scale(lux), dst=electrons)
-        sigma = cv2.sqrt(cv2.add(electrons, self.read_noise_e ** 2))
         noise = np.empty_like(electrons)
         cv2.setRNGSeed(int(rng.integers(2 ** 31)))
         cv2.randn(noise, 0.0, 1.0)
