@@ -246,11 +246,9 @@ class RigRenderer:
                 labels[v0:v1, u0:u1][front] = k
             drawn.append((k, person, box, whole, int(hits.sum())))
         truths = tuple(t for t in (self._truth(labels, *d) for d in drawn) if t is not None)
-        # Only the people change the noise sigma of the static ground.
-        sigma = view.ground_sigma(self.sensor, lux).copy()
-        for _, _, (u0, v0, u1, v1), _, _ in drawn:
-            sigma[v0:v1, u0:u1] = self.sensor.noise_sigma(radiance[v0:v1, u0:u1], lux)
-        return self.sensor.expose(radiance, lux, rng, sigma), depth, labels, truths
+        # Only the people's boxes differ from the static ground, whose noise sigma is kept.
+        pixels = self.sensor.expose(radiance, lux, rng, view.ground_sigma(self.sensor, lux), [d[2] for d in drawn])
+        return pixels, depth, labels, truths
 
     def _shade(self, view: _View, person: Person, box, t, front, radiance_box):
         u0, v0, u1, v1 = box

@@ -47,25 +47,31 @@ class SensorModel:
         return cv2.sqrt(cv2.add(electrons, self.read_noise_e ** 2)).reshape(radiance.shape)
 
     def expose(self, radiance: np.ndarray, lux: float, rng: np.random.Generator,
-               sigma: np.ndarray | None = None) -> np.ndarray:
+               background_sigma: np.ndarray | None = None, changed=()) -> np.ndarray:
         """Noisy uint8 image from float32 ``radiance`` (H, W, 3), which is overwritten.
 
-        ``sigma``: ``noise_sigma(radiance, lux)`` if the caller already has it (the renderer
-        keeps it for the static ground), overwritten too. Gaussian draws come from OpenCV (4x
-        faster than numpy here) seeded from ``rng``, so the output is still a deterministic
-        function of the generator state.
+        ``background_sigma``: ``noise_sigma`` of a radiance that equals ``radiance`` outside
+        the ``changed`` boxes (u0, v0, u1, v1), e.g. the renderer's static ground (read only):
+        then only the boxes' sigma is computed. Gaussian draws come from OpenCV (4x faster
+        than numpy here) seeded from ``rng``, so the output is still a deterministic function
+        of the generator state.
         """
         if isinstance(lux, bool) or not isinstance(lux, (int, float)) or not math.isfinite(lux) or lux <= 0:
             raise ValueError(f"lux: expected a positive number, got {lux!r}")
-        if sigma is None:
-            sigma = self.noise_sigma(radiance, lux)
+        if background_sigma is None:
+            background_sigma, changed = self.noise_sigma(radiance, lux), ()
+        boxes = [(np.s_[v0:v1, u0:u1], self.noise_sigma(radiance[v0:v1, u0:u1], lux)) for u0, v0, u1, v1 in changed]
         electrons = radiance.reshape(radiance.shape[0], -1)  # 2-D view: OpenCV takes <= 4 channels
-        sigma = sigma.reshape(electrons.shape)
         cv2.multiply(electrons, self.signal_scale(lux), dst=electrons)
         noise = np.empty_like(electrons)
         cv2.setRNGSeed(int(rng.integers(2 ** 31)))
         cv2.randn(noise, 0.0, 1.0)
-        cv2.add(electrons, cv2.multiply(sigma, noise, dst=sigma), dst=electrons)
+        draws = noise.reshape(radiance.shape)
+        boxes = [(box, sigma * draws[box]) for box, sigma in boxes]  # before the draws are scaled
+        cv2.multiply(background_sigma.reshape(electrons.shape), noise, dst=noise)
+        for box, box_noise in boxes:
+            draws[box] = box_noise
+        cv2.add(electrons, noise, dst=electrons)
         # Negative readings clip to 0; convertScaleAbs then rounds and saturates at 255.
         cv2.max(electrons, 0.0, dst=electrons)
         pixels = cv2.convertScaleAbs(electrons, alpha=self.gain(lux) * 255.0 / self.full_well_e)
