@@ -29,6 +29,7 @@ from collections import Counter, defaultdict
 
 import numpy as np
 import pytest
+import yaml
 from sensor_msgs.msg import CameraInfo
 
 from bifocal_reid_msgs.msg import IdentityArray, PersonDetectionArray, PersonHeightArray
@@ -36,15 +37,16 @@ from bifocal_reid_msgs.srv import Enroll, ListGallery
 
 from bifocal_reid_ros.bags.storage import deserialize, read_bag
 from bifocal_reid_ros.bench.graph import graph_nodes, write_graph_file, write_rig_files
+from bifocal_reid_ros.capture.pair_source import simulated_scenario
 from bifocal_reid_ros.graph import GraphRunner, exit_reason, load_graph
 from bifocal_reid_ros.perception.detection import detections_in_view, groundtruth_detections, iou_matrix
 from bifocal_reid_ros.perception.fusion import FusionSettings, ViewObservation, choose_path
+from bifocal_reid_ros.reid.matching import Matcher
 from bifocal_reid_ros.rectify.dewarp import dewarped_camera
 from bifocal_reid_ros.rig.precision import depth_sigma, height_sigma, lateral_sigma
 from bifocal_reid_ros.rig.rig import load_rig
 from bifocal_reid_ros.ros_io.image import array_to_image
 from bifocal_reid_ros.demo import train_model
-from bifocal_reid_ros.sim.scenario import load_scenario, with_dataset
 from bifocal_reid_ros.sim.textures import dataset_identities, gallery_images, procedural_appearance
 from ros_harness import NodeProcess, RosTest, acquire_domain_id
 
@@ -86,6 +88,16 @@ people:
   - {id: tall, texture: procedural, clothing: {shirt: [44, 62, 134], trousers: [86, 92, 96]}, height_m: 1.90,
      waypoints: [[9.0, 3.0], [5.0, -3.0]], speed_mps: 1.2, mode: once}
 """
+
+
+def with_textures(scenario_text: str, textures: dict) -> str:
+    """The scenario with the given people wearing the named data-set identities."""
+    if not textures:
+        return scenario_text
+    doc = yaml.safe_load(scenario_text)
+    for person in doc["people"]:
+        person["texture"] = textures.get(person["id"], person["texture"])
+    return yaml.safe_dump(doc, sort_keys=False)
 
 
 def stamp_ns(header) -> int:
@@ -162,7 +174,7 @@ def rule_margin(box, size, settings) -> float:
 class Replay:
     """The running graph, the observer's collections and the bags' ground truth."""
 
-    def __init__(self, ros: RosTest, folder, dataset=None, bags=("walk", "cross")):
+    def __init__(self, ros: RosTest, folder, dataset=None, bags=("walk", "cross"), textures=None):
         self.ros, self.folder, self.dataset = ros, folder, dataset
         rig_file, view_file = write_rig_files(folder, SCALE)
         self.rig = load_rig(rig_file)
@@ -174,20 +186,21 @@ class Replay:
         scenarios = {"walk": (WALK, WALK_START_S), "cross": (CROSS, CROSS_START_S)}
         for name in bags:
             text, start = scenarios[name]
-            (folder / f"{name}.yaml").write_text(text)
-            textures = ["--dataset", str(dataset)] if dataset else []
+            (folder / f"{name}.yaml").write_text(with_textures(text, textures or {}))
+            dataset_args = ["--dataset", str(dataset)] if dataset else []
             result = subprocess.run([shutil.which("bifocal_sim"), "bag", str(folder / f"{name}.yaml"), "-o",
-                                     str(folder / name), "--start-time", str(start), *textures],
+                                     str(folder / name), "--start-time", str(start), *dataset_args],
                                     capture_output=True, text=True, timeout=120, env=ros.env)
             assert result.returncode == 0, result.stderr
             self.bags[name] = folder / name
-        self.walk = load_scenario(folder / "walk.yaml")
+        # as bifocal_sim renders it: named textures kept, procedural people given data-set identities
+        self.walk = simulated_scenario(folder / "walk.yaml", dataset)
         reid = {}
         if dataset:  # PKU people: camera-02 images rendered, camera-01 images enrolled
-            self.walk = with_dataset(self.walk, dataset)
             rendered = {p.texture for p in self.walk.people}
             self.distractors = [i for i in dataset_identities(dataset) if i not in rendered][:VISITORS]
-            reid["model"] = str(train_model(dataset, rendered | set(self.distractors), folder))
+            self.model = train_model(dataset, rendered | set(self.distractors), folder)
+            reid["model"] = str(self.model)
         graph = write_graph_file(folder / "graph.yaml",
                                  graph_nodes(rig_file, view_file, folder / "gallery.db", reid=reid))
         self.runner = GraphRunner(load_graph(graph), folder / "logs", env=ros.env)
@@ -215,9 +228,10 @@ class Replay:
         assert self.ros.wait_for(future.done, timeout), f"{service}: no answer"
         return future.result()
 
-    def enroll(self):
-        """The owner from its appearance texture (the image the renderer wraps on it), plus
-        procedural visitors; the stranger is not enrolled."""
+    def gallery(self) -> dict:
+        """person id -> enrolment images: the owner (camera-01 images of its identity, or its
+        procedural texture, the image the renderer wraps on it) and the visitors; the stranger
+        is not enrolled."""
         owner = [p.id for p in self.walk.people].index(OWNER)
         if self.dataset:
             gallery = {OWNER: gallery_images(self.dataset, self.walk.people[owner].texture)}
@@ -226,6 +240,10 @@ class Replay:
             gallery = {OWNER: self.walk.appearances[owner].images}
             gallery.update({f"visitor{k}": procedural_appearance(np.random.default_rng(1000 + k)).images
                             for k in range(VISITORS)})
+        return gallery
+
+    def enroll(self):
+        gallery = self.gallery()
         for person, images in gallery.items():
             request = Enroll.Request(person_id=person, track_id=-1, images=[
                 array_to_image(np.ascontiguousarray(img), "rgb8") for img in images])
@@ -425,18 +443,36 @@ def test_runner_reports_a_killed_node(replay):
     assert exit_reason(dead["height_node"]) == "killed by SIGKILL"
 
 
-@pytest.mark.xfail(strict=True, reason="known: with PKU textures on the 0.5-scaled rig the owner is decided as "
-                   "a distractor (measured: '009' on 24, unknown on 9, '010' on 5 of 38 frames, owner on 0)")
+# Named PKU identities for the walk. Seed 5 alone would dress the owner as 084, whose frontal
+# camera-02 image the trained LOMO+XQDA ranks behind 009 on the data set itself (no rendering,
+# any scale), so the replay could only repeat that miss; 053 is the identity the demo's owner
+# wears. The precondition in the test checks the choice with the test's own model and gallery.
+PKU_TEXTURES = {OWNER: "053", STRANGER: "022"}
+
+
+def dataset_rank1(replay, person: str) -> str:
+    """Whom the replay's model ranks first for ``person``'s frontal camera-02 image against the
+    replay's gallery images: re-id on the data set, without the renderer or the graph."""
+    matcher = Matcher.load(str(replay.model))
+    appearance = replay.walk.appearances[[p.id for p in replay.walk.people].index(person)]
+    probe = matcher.describe([appearance.texture(0.0)])  # heading 0: walking toward the camera
+    distances = {p: float(matcher.distance(probe, matcher.describe(list(images))).min())
+                 for p, images in replay.gallery().items()}
+    return min(distances, key=distances.get)
+
+
 def test_pku_textured_owner_is_identified(tmp_path, shared_data):
     """The walk with PKU-Reid people (camera-02 images rendered, camera-01 enrolled, LOMO+XQDA
-    trained on the identities neither rendered nor enrolled)."""
+    trained on the identities neither rendered nor enrolled): the graph at half scale keeps
+    the identification the re-id makes on the data set."""
     dataset = shared_data / "reid" / "pku_reid_62"
     if not dataset.is_dir():
         pytest.skip(f"needs {dataset}")
     domain_id, lock = acquire_domain_id()
     ros = RosTest(domain_id, tmp_path)
-    r = Replay(ros, tmp_path, dataset=dataset, bags=("walk",))
+    r = Replay(ros, tmp_path, dataset=dataset, bags=("walk",), textures=PKU_TEXTURES)
     try:
+        assert dataset_rank1(r, OWNER) == OWNER, "the model misses the owner on the data set itself"
         r.start()
         r.enroll()
         r.play("walk")
