@@ -205,6 +205,16 @@ def test_gog_matches_a_direct_patch_and_region_computation():
     np.testing.assert_allclose(output[:1081], expected, rtol=1e-4, atol=1e-4)
 
 
+def test_gog_fusion_is_the_concatenation_of_the_colour_spaces():
+    # Spaces of equal dimension share the batched passes: each must keep its own channels
+    # and its place in the configured order.
+    images = np.stack([PERSON_A, PERSON_B])
+    order = ["nrng", "hsv", "rgb", "lab"]
+    fused = make_extractor("gog", colour_spaces=order)(images)
+    alone = [make_extractor("gog", colour_spaces=[space])(images) for space in order]
+    np.testing.assert_allclose(fused, np.concatenate(alone, axis=1), rtol=1e-5, atol=1e-6)
+
+
 def test_gradient_orientation_bins_of_ramps():
     ramp = np.arange(W, dtype=np.uint8) * 2
     horizontal = np.broadcast_to(ramp[None, :, None], (H, W, 3))

@@ -29,15 +29,18 @@ the configured order (the paper's fusion uses RGB, Lab, HSV, nRnG). The output i
 concatenation: the paper's per-colour-space mean removal and L2 normalisation need
 training-set statistics and belong to the metric-learning step.
 
-Patch moments come from strided 5x5 box sums of the pixel-feature products (no per-patch
-work); the matrix logarithms from symmetric eigen-decompositions (one batched call for the
-patch level): the log of the normalised embedding is V (log l - mean(log l)) V^T, because
+Patch moments of all colour spaces come from one batched product X^T X per patch, X the
+25 pixels' features of every space side by side (the shared y and gradient channels once);
+each space's moments are a sub-matrix. The matrix logarithms come from symmetric
+eigen-decompositions (one batched call per matrix size at the patch level): the log of
+the normalised embedding is V (log l - mean(log l)) V^T, because
 det [[S + mu mu^T, mu], [mu^T, 1]] = det S.
 """
 
 import cv2
 import numpy as np
 import scipy.linalg
+from numpy.lib.stride_tricks import sliding_window_view
 
 from bifocal_reid_ros.reid.features import (
     GALLERY_SIZE,
@@ -53,7 +56,7 @@ _COLOUR_CHANNELS = {"rgb": 3, "lab": 3, "hsv": 3, "nrng": 2}
 _SHARED_CHANNELS = 5  # y and 4 gradient orientation bins
 _TRACE_FLOOR = 0.01  # eps = eps0 * max(tr S, 0.01), the paper's regulariser
 _BATCHED_EIGH_MAX = 16  # matrix size up to which one batched numpy eigh is fastest
-_CHUNK = 4  # images per pass: keeps the (d+1)(d+2)/2 product planes cache-sized (fastest measured)
+_CHUNK = 4  # images per pass (fastest measured)
 
 
 def colour_channels(images: np.ndarray, space: str) -> np.ndarray:
@@ -130,25 +133,22 @@ def gaussian_log_vectors(moments: np.ndarray, epsilon0: float) -> np.ndarray:
     matrix log and half-vectorised (off-diagonal entries * sqrt 2).
     """
     d = moments.shape[-1] - 1
-    diagonal = np.diagonal(moments, axis1=-2, axis2=-1)
+    regularised = moments.copy()
+    flat_shape = moments.shape[:-2] + ((d + 1) ** 2,)
+    # Every (d+2)-th entry of a flattened matrix is on its diagonal: a strided view.
+    diagonal = regularised.reshape(flat_shape)[..., :: d + 2][..., :d]
     mean = moments[..., d, :d]
-    trace = diagonal[..., :d].sum(axis=-1) - np.einsum("...i,...i->...", mean, mean)
-    eps = epsilon0 * np.maximum(trace, _TRACE_FLOOR)
-    regularised = moments + eps[..., None, None] * np.diag(np.r_[np.ones(d), 0.0])
+    trace = diagonal.sum(axis=-1) - np.einsum("...i,...i->...", mean, mean)
+    diagonal += epsilon0 * np.maximum(trace, _TRACE_FLOOR)[..., None]
     values, vectors = _eigh(regularised)
     logs = np.log(values)
     logs -= logs.mean(axis=-1, keepdims=True)  # det normalisation |S|^(-1/(d+1))
     log_matrix = (vectors * logs[..., None, :]) @ np.swapaxes(vectors, -1, -2)
     rows, cols = np.triu_indices(d + 1)
-    weights = np.where(rows == cols, 1.0, np.sqrt(2.0))
-    return log_matrix[..., rows, cols] * weights
-
-
-def _strided_box_mean(values: np.ndarray, size: int, step: int, rows: int, cols: int) -> np.ndarray:
-    """Mean over size x size windows at stride step of (..., H, W) planes: (..., rows, cols)."""
-    span_r, span_c = step * (rows - 1) + 1, step * (cols - 1) + 1
-    row_sums = sum(values[..., t:t + span_r:step, :] for t in range(size))
-    return sum(row_sums[..., t:t + span_c:step] for t in range(size)) / (size * size)
+    # np.take on the flattened matrices: much faster than indexing two axes with arrays.
+    flat = log_matrix.reshape(flat_shape).take(rows * (d + 1) + cols, axis=-1)
+    flat *= np.where(rows == cols, 1.0, np.sqrt(2.0))
+    return flat
 
 
 class GogExtractor:
@@ -199,12 +199,31 @@ class GogExtractor:
         sigma = self.weight_sigma_ratio * width
         self._column_weights = np.exp(-((centres - (width - 1) / 2.0) ** 2) / (2 * sigma**2))
         self.dim = sum(self.space_dim(c) for c in self.colour_spaces)
+        self._groups = self._channel_groups()
 
     def space_dim(self, space: str) -> int:
         """Output dimension contributed by one colour space: G * (p+1)(p+2)/2."""
         d = _SHARED_CHANNELS + _COLOUR_CHANNELS[space]
         patch = (d + 1) * (d + 2) // 2
         return self.num_regions * (patch + 1) * (patch + 2) // 2
+
+    def _channel_groups(self) -> list:
+        """Colour spaces grouped by dimension: (space indices, (S, d+1) feature channels).
+
+        Feature channels are the shared ones, then each colour space's in the configured
+        order, then the constant 1 (the augmented coordinate of the patch moment).
+        """
+        offsets = np.cumsum([_SHARED_CHANNELS] + [_COLOUR_CHANNELS[c] for c in self.colour_spaces])
+        ones = offsets[-1]
+        groups = {}
+        for index, space in enumerate(self.colour_spaces):
+            own = np.arange(offsets[index], offsets[index + 1])
+            channels = np.r_[np.arange(_SHARED_CHANNELS), own, ones]
+            groups.setdefault(channels.size, []).append((index, channels))
+        return [
+            ([index for index, _ in members], np.stack([channels for _, channels in members]))
+            for members in groups.values()
+        ]
 
     def _strip_patch_rows(self) -> list:
         """Per strip, the slice of patch-grid rows whose patches lie inside it."""
@@ -232,46 +251,52 @@ class GogExtractor:
         return np.concatenate(chunks, axis=0).astype(np.float32)
 
     def _describe(self, images: np.ndarray) -> np.ndarray:
-        shared = shared_channels(images)
-        return np.concatenate(
-            [
-                self._regions(
-                    self._patches(np.concatenate([shared, colour_channels(images, c)], axis=3))
-                )
-                for c in self.colour_spaces
-            ],
-            axis=1,
+        count = images.shape[0]
+        features = np.concatenate(
+            [shared_channels(images)]
+            + [colour_channels(images, c) for c in self.colour_spaces]
+            + [np.ones(images.shape[:3] + (1,))],
+            axis=3,
         )
+        moments = self._patch_moments(features)
+        described = [None] * len(self.colour_spaces)
+        for spaces, channels in self._groups:
+            # All colour spaces of one dimension share the batched eigh and region passes.
+            size = channels.shape[1]
+            pairs = (channels[:, :, None] * moments.shape[1] + channels[:, None, :]).ravel()
+            sub = moments.reshape(moments.shape[0], -1).take(pairs, axis=1)
+            sub = sub.reshape(-1, len(spaces), size, size)
+            patches = gaussian_log_vectors(sub, self.epsilon0)
+            patches = patches.reshape(count, self._rows, self._cols, len(spaces), -1)
+            regions = self._regions(np.moveaxis(patches, 3, 1))
+            for k, space in enumerate(spaces):
+                described[space] = regions[:, k]
+        return np.concatenate(described, axis=1)
 
-    def _patches(self, features: np.ndarray) -> np.ndarray:
-        """(N, H, W, d) pixel features -> (N, rows, cols, p) patch vectors."""
-        count, _, _, d = features.shape
-        # Planes first: products and box sums then run on contiguous (N, H, W) planes.
-        augmented = np.concatenate(
-            [np.moveaxis(features, 3, 0), np.ones((1,) + features.shape[:3])]
-        )
-        upper_r, upper_c = np.triu_indices(d + 1)
-        products = np.empty((upper_r.size,) + augmented.shape[1:])
-        for i, start in enumerate(np.flatnonzero(upper_c == upper_r)):  # row i of the triangle
-            np.multiply(augmented[i], augmented[i:], out=products[start:start + d + 1 - i])
-        sums = _strided_box_mean(products, self.patch_size, self.patch_step, self._rows, self._cols)
-        # Expand the upper triangle to the symmetric (d+1)x(d+1) second moment.
-        full = np.empty((d + 1, d + 1), dtype=np.intp)
-        full[upper_r, upper_c] = full[upper_c, upper_r] = np.arange(upper_r.size)
-        moments = np.moveaxis(sums[full.ravel()], 0, -1)
-        moments = moments.reshape(count, self._rows, self._cols, d + 1, d + 1)
-        return gaussian_log_vectors(moments, self.epsilon0)
+    def _patch_moments(self, features: np.ndarray) -> np.ndarray:
+        """(N, H, W, C) features (last one constant 1) -> (N*rows*cols, C, C) patch E[f f^T].
+
+        One small matrix product per patch over all channels of all colour spaces: fewer
+        operations than box sums of each product plane, and the shared y and gradient
+        channels are multiplied once for every colour space.
+        """
+        k, step = self.patch_size, self.patch_step
+        windows = sliding_window_view(features, (k, k), axis=(1, 2))[:, ::step, ::step]
+        samples = windows.reshape(-1, features.shape[3], k * k)
+        return (samples @ np.swapaxes(samples, 1, 2)) / (k * k)
 
     def _regions(self, patches: np.ndarray) -> np.ndarray:
-        """(N, rows, cols, p) patch vectors -> (N, G * (p+1)(p+2)/2) region vectors."""
-        count = patches.shape[0]
-        augmented = np.concatenate([patches, np.ones(patches.shape[:3] + (1,))], axis=3)
-        moments = np.empty((count, len(self._strips)) + (augmented.shape[3],) * 2)
+        """(N, S, rows, cols, p) patch vectors of S colour spaces -> (N, S, G * (p+1)(p+2)/2)."""
+        count, spaces = patches.shape[:2]
+        augmented = np.concatenate([patches, np.ones(patches.shape[:4] + (1,))], axis=4)
+        size = augmented.shape[4]
+        moments = np.empty((count, spaces, len(self._strips), size, size))
         for g, rows in enumerate(self._strips):  # G = 7 strips of hundreds of patches each
-            strip = augmented[:, rows]
-            w = np.broadcast_to(self._column_weights, strip.shape[1:3]).reshape(-1, 1)
-            weighted = strip.reshape(count, -1, strip.shape[3]) * np.sqrt(w / w.sum())
+            strip = augmented[:, :, rows]
+            w = np.broadcast_to(self._column_weights, strip.shape[2:4]).reshape(-1, 1)
+            weighted = strip.reshape(count, spaces, -1, size) * np.sqrt(w / w.sum())
             # cv2.mulTransposed: several times faster than numpy matmul/einsum here.
             for n in range(count):
-                moments[n, g] = cv2.mulTransposed(weighted[n], True)
-        return gaussian_log_vectors(moments, self.epsilon0).reshape(count, -1)
+                for c in range(spaces):
+                    moments[n, c, g] = cv2.mulTransposed(weighted[n, c], True)
+        return gaussian_log_vectors(moments, self.epsilon0).reshape(count, spaces, -1)
