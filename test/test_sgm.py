@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from bifocal_reid_ros.stereo.synthetic import synthetic_pair
-from bifocal_reid_ros.stereo.sgm import (PARAMETER_RANGES, SgmMatcher, SgmParameters, bands_for_boxes,
+from bifocal_reid_ros.stereo.sgm import (PARAMETER_RANGES, SgmMatcher, SgmParameters,
                                          fill_from_background, validation_error)
 
 
@@ -79,11 +79,6 @@ def test_fill_takes_the_farther_neighbour():
     np.testing.assert_array_equal(filled, [[5, 5, 5, 9, 9], [3, 3, 3, 3, 3]])
 
 
-def test_bands_for_boxes_merge_and_clip():
-    bands = bands_for_boxes([(0, 10, 5, 20), (0, 24, 5, 30), (0, 90, 5, 99)], height=100, pad=3)
-    assert bands == [(7, 33), (87, 100)]
-
-
 def test_roi_equals_full_frame_inside_boxes():
     # piecewise shifts so the result is not trivially constant
     left, right = synthetic_pair(400, 260, 9, seed=3)
@@ -99,8 +94,6 @@ def test_roi_equals_full_frame_inside_boxes():
     assert np.all(roi[~inside] == -1)
     agree = np.abs(roi[inside] - full[inside]) <= 0.25
     assert agree.mean() > 0.99
-    bands = m.compute_bands(left, right, [(90, 190)])
-    assert np.all(bands[:90] == -1) and np.mean(np.abs(bands[90:190] - full[90:190]) <= 0.25) > 0.99
 
 
 def test_tsukuba_accuracy_target(shared_data):

@@ -227,29 +227,6 @@ def fill_from_background(disparity: np.ndarray, invalid: np.ndarray) -> np.ndarr
     return np.where(invalid & np.isfinite(fill), fill, disparity).astype(np.float32)
 
 
-def bands_for_boxes(boxes: Sequence[Sequence[float]], height: int, pad: int) -> list[tuple[int, int]]:
-    """Row bands ``[(row0, row1), ...]`` (half-open, sorted, disjoint) covering the boxes
-    ``(x0, y0, x1, y1)`` grown by ``pad`` rows and clipped to the image; touching bands merge."""
-    if height <= 0:
-        raise ValueError(f"height {height} must be > 0")
-    if pad < 0:
-        raise ValueError(f"pad {pad} must be >= 0")
-    spans = []
-    for box in boxes:
-        if len(box) != 4:
-            raise ValueError(f"boxes: expected (x0, y0, x1, y1), got {box!r}")
-        y0, y1 = max(0, math.floor(box[1]) - pad), min(height, math.ceil(box[3]) + pad)
-        if y1 > y0:
-            spans.append((y0, y1))
-    bands: list[tuple[int, int]] = []
-    for y0, y1 in sorted(spans):
-        if bands and y0 <= bands[-1][1]:
-            bands[-1] = (bands[-1][0], max(bands[-1][1], y1))
-        else:
-            bands.append((y0, y1))
-    return bands
-
-
 def _merge_rectangles(rects: list[list[int]]) -> list[list[int]]:
     """Replace overlapping rectangles (x0, y0, x1, y1) by their bounding boxes until none overlap."""
     merged = True
@@ -409,8 +386,3 @@ class SgmMatcher:
             disp = self._compute_grey(np.ascontiguousarray(left_g[window]), np.ascontiguousarray(right_g[window]))
             out[window] = np.where(keep[window], disp, out[window])
         return out
-
-    def compute_bands(self, left, right, bands: Sequence[tuple[int, int]]) -> np.ndarray:
-        """Full-size disparity computed only for the row bands (row0, row1), invalid elsewhere."""
-        width = np.asarray(left).shape[1]
-        return self.compute_boxes(left, right, [(0, r0, width, r1) for r0, r1 in bands])
