@@ -38,6 +38,9 @@ def rectified_boxes(boxes: Sequence[Sequence[float]], source: CameraModel, rotat
         if not len(rays):
             continue
         pixels = rays[:, :2] / rays[:, 2:]
+        # Round-off of an exact mapping (e.g. 149.99999999999997) must not widen the box by a pixel.
+        nearest = np.round(pixels)
+        pixels = np.where(np.abs(pixels - nearest) < 1e-6, nearest, pixels)
         x0, y0 = np.maximum(pixels.min(axis=0), 0.0)
         x1, y1 = np.minimum(pixels.max(axis=0), [width, height])
         if x1 > x0 and y1 > y0:
