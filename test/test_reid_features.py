@@ -92,6 +92,15 @@ def test_deterministic_finite_and_batch_independent(name, lomo_extractor, gog_ex
     assert np.array_equal(extractor(batch[1:2])[0], first[1])
 
 
+def test_gog_batch_of_several_chunks_is_deterministic_and_batch_independent(gog_extractor):
+    # Nine crops span three chunks of the batch, described by worker threads.
+    batch = np.random.default_rng(6).integers(0, 256, (9, H, W, 3), dtype=np.uint8)
+    whole = gog_extractor(batch)
+    assert np.array_equal(whole, gog_extractor(batch))
+    for index in (0, 5, 8):
+        assert np.array_equal(whole[index], gog_extractor(batch[index:index + 1])[0])
+
+
 def test_lomo_parts_are_unit_norm(lomo_extractor):
     features = lomo_extractor(np.stack([PERSON_A, PERSON_B]))
     colour, texture = 512 * 40, 81 * 40

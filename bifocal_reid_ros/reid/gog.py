@@ -37,6 +37,9 @@ the normalised embedding is V (log l - mean(log l)) V^T, because
 det [[S + mu mu^T, mu], [mu^T, 1]] = det S.
 """
 
+import concurrent.futures
+import os
+
 import cv2
 import numpy as np
 import scipy.linalg
@@ -56,7 +59,9 @@ _COLOUR_CHANNELS = {"rgb": 3, "lab": 3, "hsv": 3, "nrng": 2}
 _SHARED_CHANNELS = 5  # y and 4 gradient orientation bins
 _TRACE_FLOOR = 0.01  # eps = eps0 * max(tr S, 0.01), the paper's regulariser
 _BATCHED_EIGH_MAX = 16  # matrix size up to which one batched numpy eigh is fastest
+_SYEVD = scipy.linalg.lapack.get_lapack_funcs("syevd", dtype=np.float64)
 _CHUNK = 4  # images per pass (fastest measured)
+_WORKERS = min(2, os.cpu_count() or 1)  # threads over chunks of a batch
 
 
 def colour_channels(images: np.ndarray, space: str) -> np.ndarray:
@@ -113,14 +118,15 @@ def _eigh(matrices: np.ndarray):
     if n <= _BATCHED_EIGH_MAX:  # patch level: many tiny matrices, one batched LAPACK call
         return np.linalg.eigh(matrices)
     # Region level: a few 37x37 to 46x46 matrices per crop. numpy's batched call runs them
-    # through multithreaded OpenBLAS, measured 5-20x slower than scipy's per-matrix call
-    # on a loaded 2-core machine (its threads spin).
-    pairs = [
-        scipy.linalg.eigh(m, driver="evd", check_finite=False)
-        for m in matrices.reshape(-1, n, n)
-    ]
-    values = np.stack([v for v, _ in pairs]).reshape(matrices.shape[:-1])
-    vectors = np.stack([v for _, v in pairs]).reshape(matrices.shape)
+    # through multithreaded OpenBLAS, measured 5-20x slower than scipy's per-matrix LAPACK
+    # call on a loaded 2-core machine (its threads spin). LAPACK is called directly:
+    # scipy.linalg.eigh's checks and workspace query cost ~10 % more.
+    values = np.empty(matrices.shape[:-1])
+    vectors = np.empty(matrices.shape)
+    for m, w, v in zip(matrices.reshape(-1, n, n), values.reshape(-1, n), vectors.reshape(-1, n, n)):
+        w[:], v[:], info = _SYEVD(m)
+        if info:
+            raise np.linalg.LinAlgError(f"syevd failed (info {info})")
     return values, vectors
 
 
@@ -244,11 +250,15 @@ class GogExtractor:
 
     def __call__(self, images: np.ndarray) -> np.ndarray:
         check_batch(images, self.input_size)
-        chunks = [
-            self._describe(images[start:start + _CHUNK])
-            for start in range(0, images.shape[0], _CHUNK)
-        ]
-        return np.concatenate(chunks, axis=0).astype(np.float32)
+        chunks = [images[start:start + _CHUNK] for start in range(0, images.shape[0], _CHUNK)]
+        workers = min(_WORKERS, len(chunks))
+        if workers > 1:
+            # numpy's eigh, BLAS and OpenCV release the GIL: chunks run on separate cores.
+            with concurrent.futures.ThreadPoolExecutor(workers) as pool:
+                parts = list(pool.map(self._describe, chunks))
+        else:
+            parts = [self._describe(chunk) for chunk in chunks]
+        return np.concatenate(parts, axis=0).astype(np.float32)
 
     def _describe(self, images: np.ndarray) -> np.ndarray:
         count = images.shape[0]
