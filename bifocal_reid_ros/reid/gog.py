@@ -133,23 +133,25 @@ def _eigh(matrices: np.ndarray):
 def gaussian_log_vectors(moments: np.ndarray, epsilon0: float) -> np.ndarray:
     """Flatten Gaussians to (..., (d+1)(d+2)/2) log-Euclidean vectors.
 
-    ``moments`` (..., d+1, d+1) is the second moment E[x x^T] of the augmented vector
-    x = [f, 1], i.e. [[S + mu mu^T, mu], [mu^T, 1]]. S is regularised by eps I
-    (eps = epsilon0 * max(tr S, 0.01)), the det-normalised embedding is mapped by the
-    matrix log and half-vectorised (off-diagonal entries * sqrt 2).
+    ``moments`` (..., d+1, d+1), C-contiguous, is the second moment E[x x^T] of the
+    augmented vector x = [f, 1], i.e. [[S + mu mu^T, mu], [mu^T, 1]]; it is used as scratch
+    space (overwritten). S is regularised by eps I (eps = epsilon0 * max(tr S, 0.01)), the
+    det-normalised embedding is mapped by the matrix log and half-vectorised (off-diagonal
+    entries * sqrt 2).
     """
     d = moments.shape[-1] - 1
-    regularised = moments.copy()
     flat_shape = moments.shape[:-2] + ((d + 1) ** 2,)
     # Every (d+2)-th entry of a flattened matrix is on its diagonal: a strided view.
-    diagonal = regularised.reshape(flat_shape)[..., :: d + 2][..., :d]
+    diagonal = moments.reshape(flat_shape)[..., :: d + 2][..., :d]
     mean = moments[..., d, :d]
     trace = diagonal.sum(axis=-1) - np.einsum("...i,...i->...", mean, mean)
     diagonal += epsilon0 * np.maximum(trace, _TRACE_FLOOR)[..., None]
-    values, vectors = _eigh(regularised)
+    values, vectors = _eigh(moments)
     logs = np.log(values)
     logs -= logs.mean(axis=-1, keepdims=True)  # det normalisation |S|^(-1/(d+1))
-    log_matrix = (vectors * logs[..., None, :]) @ np.swapaxes(vectors, -1, -2)
+    # Reusing the input buffer saves allocating (and page-faulting) another large stack.
+    scaled = np.multiply(vectors, logs[..., None, :], out=moments)
+    log_matrix = scaled @ np.swapaxes(vectors, -1, -2)
     rows, cols = np.triu_indices(d + 1)
     # np.take on the flattened matrices: much faster than indexing two axes with arrays.
     flat = log_matrix.reshape(flat_shape).take(rows * (d + 1) + cols, axis=-1)
