@@ -301,14 +301,16 @@ class GogExtractor:
         """(N, S, rows, cols, p) patch vectors of S colour spaces -> (N, S, G * (p+1)(p+2)/2)."""
         count, spaces = patches.shape[:2]
         augmented = np.concatenate([patches, np.ones(patches.shape[:4] + (1,))], axis=4)
+        # Square roots of the column weights applied once; each strip's sum is divided out
+        # by mulTransposed's scale. Strips are then views: no per-strip copies.
+        augmented *= np.sqrt(self._column_weights)[:, None]
         size = augmented.shape[4]
         moments = np.empty((count, spaces, len(self._strips), size, size))
         for g, rows in enumerate(self._strips):  # G = 7 strips of hundreds of patches each
-            strip = augmented[:, :, rows]
-            w = np.broadcast_to(self._column_weights, strip.shape[2:4]).reshape(-1, 1)
-            weighted = strip.reshape(count, spaces, -1, size) * np.sqrt(w / w.sum())
+            scale = 1.0 / ((rows.stop - rows.start) * self._column_weights.sum())
             # cv2.mulTransposed: several times faster than numpy matmul/einsum here.
             for n in range(count):
                 for c in range(spaces):
-                    moments[n, c, g] = cv2.mulTransposed(weighted[n, c], True)
+                    strip = augmented[n, c, rows].reshape(-1, size)
+                    moments[n, c, g] = cv2.mulTransposed(strip, True, scale=scale)
         return gaussian_log_vectors(moments, self.epsilon0).reshape(count, spaces, -1)
