@@ -61,7 +61,7 @@ _TRACE_FLOOR = 0.01  # eps = eps0 * max(tr S, 0.01), the paper's regulariser
 _BATCHED_EIGH_MAX = 16  # matrix size up to which one batched numpy eigh is fastest
 _SYEVD = scipy.linalg.lapack.get_lapack_funcs("syevd", dtype=np.float64)
 _CHUNK = 4  # images per pass (fastest measured)
-_WORKERS = min(2, os.cpu_count() or 1)  # threads over chunks of a batch
+_WORKERS = min(2, len(os.sched_getaffinity(0)))  # threads over chunks, on the usable cores
 
 
 def colour_channels(images: np.ndarray, space: str) -> np.ndarray:
