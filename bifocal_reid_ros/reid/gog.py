@@ -294,8 +294,9 @@ class GogExtractor:
         """
         k, step = self.patch_size, self.patch_step
         windows = sliding_window_view(features, (k, k), axis=(1, 2))[:, ::step, ::step]
-        samples = windows.reshape(-1, features.shape[3], k * k)
-        return (samples @ np.swapaxes(samples, 1, 2)) / (k * k)
+        # Pixels as rows (N*rows*cols, k*k, C): the faster layout for the product, measured.
+        samples = np.moveaxis(windows, 3, 5).reshape(-1, k * k, features.shape[3])
+        return (np.swapaxes(samples, 1, 2) @ samples) / (k * k)
 
     def _regions(self, patches: np.ndarray) -> np.ndarray:
         """(N, S, rows, cols, p) patch vectors of S colour spaces -> (N, S, G * (p+1)(p+2)/2)."""
