@@ -31,6 +31,27 @@ def shm_segments() -> list[str]:
         return []
 
 
+def shm_in_use() -> set[str]:
+    """Names of /dev/shm entries some live process has open or mapped (Fast DDS maps its
+    segments and keeps its port lock files open)."""
+    used = set()
+    for proc in Path("/proc").iterdir():
+        if not proc.name.isdigit():
+            continue
+        try:
+            paths = [line.split(None, 5)[-1] for line in (proc / "maps").read_text().splitlines()]
+            fds = list((proc / "fd").iterdir())
+        except OSError:  # gone meanwhile, or not ours to read
+            continue
+        for fd in fds:
+            try:
+                paths.append(os.readlink(fd))
+            except OSError:  # closed meanwhile (e.g. the descriptor that listed the directory)
+                pass
+        used.update(p[len("/dev/shm/"):].removesuffix(" (deleted)") for p in paths if p.startswith("/dev/shm/"))
+    return used
+
+
 def sample(pid: int) -> dict:
     """{rss_kib, fds, cpu_s} of a live process."""
     return {"rss_kib": rss_kib(pid), "fds": open_fds(pid), "cpu_s": cpu_s(pid)}

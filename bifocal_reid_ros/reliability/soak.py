@@ -5,10 +5,15 @@
 Runs the graph file (default: the simulator graph, camera_node rendering a looping scenario)
 and every ``--every`` s samples each node's RSS and open file descriptors, the Fast DDS
 segments in /dev/shm and the latency of ``persons/identities`` (arrival - camera stamp).
-Baselines are taken after a warm-up (10 % of the run, at least 60 s). Fails (exit 1) when a
-node's or the graph's RSS grows more than 5 % over its baseline, when the latency of the last
-quarter exceeds the first quarter's by more than 20 % + 50 ms, when a node's fd count grows,
-or when /dev/shm holds more Fast DDS entries after the graph stopped than before it started.
+Memory is judged after a warm-up (the longest of 60 s, 10 % of the run and one loop of the
+simulated scenario: allocator arenas, caches and DDS pools grow until every input size, e.g.
+the crops and stereo ROIs of a person walking near and far, has been seen) on the median RSS of the first and of the last
+quarter of the remaining samples: a single sample may catch a frame in flight (a 7 MB image
+and its copies, freed right after), which a median ignores and a leak does not escape.
+Fails (exit 1) when a node's or the graph's RSS grows more than 5 % so, when the latency of
+the last quarter exceeds the first quarter's by more than 20 % + 50 ms, when a node's fd
+count grows, or when the graph leaves Fast DDS entries in /dev/shm (new since the start and
+held by no live process once it stopped; other users' segments are not counted).
 Writes docs/results/reliability/soak.{md,json}.
 """
 import argparse
@@ -21,23 +26,43 @@ import numpy as np
 
 from bifocal_reid_ros.graph import GraphRunner, exit_reason, load_graph
 from bifocal_reid_ros.reliability.common import DEFAULT_GRAPH, RESULTS, graph_env, use_gallery, work_dir, write_results
-from bifocal_reid_ros.reliability.procstats import growth, sample, shm_segments
+from bifocal_reid_ros.reliability.procstats import growth, sample, shm_in_use, shm_segments
+from bifocal_reid_ros.sim.scenario import load_scenario
 
 MEMORY_LIMIT = 0.05
 LATENCY_FACTOR, LATENCY_SLACK_S = 1.2, 0.05
 FD_SLACK = 2  # DDS may open a socket for a late-discovered peer
+CAMERA_RATE_HZ = 10.0  # camera_node's rate_hz default
 
 
-def judge(samples: list[dict], latencies: list[tuple], warmup_s: float, shm_before: int, shm_after: int) -> dict:
-    """Checks of a soak from its samples [{t, nodes: {name: {rss_kib, fds}}}] and latencies [(t, s)]."""
+def scenario_loop_s(nodes) -> float:
+    """Seconds camera_node takes to render its scenario once (0 without a simulated camera)."""
+    for spec in nodes:
+        if spec.executable == "camera_node" and spec.params.get("sim.scenario"):
+            frames = len(load_scenario(spec.params["sim.scenario"]).times())
+            return frames / float(spec.params.get("rate_hz", CAMERA_RATE_HZ))
+    return 0.0
+
+
+def _median_rss(samples: list[dict], name: str) -> float:
+    return float(np.median([s["nodes"][name]["rss_kib"] for s in samples if name in s["nodes"]]))
+
+
+def judge(samples: list[dict], latencies: list[tuple], warmup_s: float, shm_left: list[str]) -> dict:
+    """Checks of a soak from its samples [{t, nodes: {name: {rss_kib, fds}}}], latencies [(t, s)]
+    and the Fast DDS entries the graph left in /dev/shm."""
     steady = [s for s in samples if s["t"] >= warmup_s] or samples[-1:]
-    first, last = steady[0], steady[-1]
-    names = sorted(first["nodes"])
-    total = [sum(s["nodes"][n]["rss_kib"] for n in names if n in s["nodes"]) for s in (first, last)]
-    per_node = {n: {"rss_kib_start": first["nodes"][n]["rss_kib"], "rss_kib_end": last["nodes"][n]["rss_kib"],
-                    "rss_growth": round(growth(first["nodes"][n]["rss_kib"], last["nodes"][n]["rss_kib"]), 4),
-                    "fds_start": first["nodes"][n]["fds"], "fds_end": last["nodes"][n]["fds"]}
-                for n in names if n in last["nodes"]}
+    window = max(1, len(steady) // 4)
+    head, tail = steady[:window], steady[-window:]
+    names = sorted(n for n in head[0]["nodes"] if any(n in s["nodes"] for s in tail))
+    per_node = {}
+    for n in names:
+        start, end = _median_rss(head, n), _median_rss(tail, n)
+        per_node[n] = {"rss_kib_start": start, "rss_kib_end": end, "rss_growth": round(growth(start, end), 4),
+                       "rss_kib_peak": max(s["nodes"][n]["rss_kib"] for s in steady if n in s["nodes"]),
+                       "fds_start": head[0]["nodes"][n]["fds"], "fds_end": tail[-1]["nodes"][n]["fds"]}
+    total = [float(np.median([sum(s["nodes"][n]["rss_kib"] for n in names if n in s["nodes"]) for s in part]))
+             for part in (head, tail)]
     lat = [l for t, l in latencies if t >= warmup_s]
     quarter = max(1, len(lat) // 4)
     lat_first = float(np.median(lat[:quarter])) if lat else None
@@ -54,32 +79,36 @@ def judge(samples: list[dict], latencies: list[tuple], warmup_s: float, shm_befo
         failures.append("no persons/identities after the warm-up")
     elif lat_last > LATENCY_FACTOR * lat_first + LATENCY_SLACK_S:
         failures.append(f"latency rose from {lat_first:.3f} s to {lat_last:.3f} s")
-    if shm_after > shm_before:
-        failures.append(f"/dev/shm Fast DDS entries {shm_before} before, {shm_after} after the run")
+    if shm_left:
+        failures.append(f"{len(shm_left)} Fast DDS entries left in /dev/shm: {', '.join(shm_left[:5])}")
     return {"nodes": per_node, "graph_rss_kib": total, "graph_rss_growth": round(growth(*total), 4),
-            "latency_first_quarter_s": lat_first, "latency_last_quarter_s": lat_last,
+            "rss_window_samples": window, "latency_first_quarter_s": lat_first, "latency_last_quarter_s": lat_last,
             "latency_p95_s": float(np.percentile(lat, 95)) if lat else None, "identities_after_warmup": len(lat),
-            "shm_before": shm_before, "shm_after": shm_after, "failures": failures}
+            "shm_left": shm_left, "failures": failures}
 
 
-def markdown(args, verdict, samples, shm_during) -> str:
+def markdown(args, verdict, samples, shm_during, shm_counts) -> str:
     lines = ["# Soak", "", f"`python -m bifocal_reid_ros.reliability.soak --minutes {args.minutes:g}` on "
-             f"`{args.graph.name}` (simulator graph, this machine: 2 cores); samples every {args.every:g} s, "
-             f"baseline after {verdict['warmup_s']:.0f} s of warm-up.", "",
+             f"`{args.graph.name}` (simulator graph, this machine: 2 cores); samples every {args.every:g} s. "
+             f"Memory after {verdict['warmup_s']:.0f} s of warm-up: start / end are the median RSS of the first / "
+             f"last {verdict['rss_window_samples']} samples after it (peak: the largest single sample).", "",
              f"**{'PASS' if not verdict['failures'] else 'FAIL'}**" +
              ("" if not verdict["failures"] else ": " + "; ".join(verdict["failures"])), "",
-             "| node | RSS start [MiB] | RSS end [MiB] | growth | fds start | fds end |", "|---|---|---|---|---|---|"]
+             "| node | RSS start [MiB] | RSS end [MiB] | growth | peak [MiB] | fds start | fds end |",
+             "|---|---|---|---|---|---|---|"]
     for n, r in verdict["nodes"].items():
         lines.append(f"| {n} | {r['rss_kib_start'] / 1024:.1f} | {r['rss_kib_end'] / 1024:.1f} | "
-                     f"{100 * r['rss_growth']:+.2f} % | {r['fds_start']} | {r['fds_end']} |")
+                     f"{100 * r['rss_growth']:+.2f} % | {r['rss_kib_peak'] / 1024:.1f} | {r['fds_start']} | "
+                     f"{r['fds_end']} |")
     a, b = verdict["graph_rss_kib"]
     fmt = (lambda v: "n/a" if v is None else f"{1000 * v:.0f} ms")
-    lines += [f"| **graph** | {a / 1024:.1f} | {b / 1024:.1f} | {100 * verdict['graph_rss_growth']:+.2f} % | | |", "",
+    lines += [f"| **graph** | {a / 1024:.1f} | {b / 1024:.1f} | {100 * verdict['graph_rss_growth']:+.2f} % | | | |", "",
               f"* persons/identities after warm-up: {verdict['identities_after_warmup']}; latency (arrival - camera "
               f"stamp) median first quarter {fmt(verdict['latency_first_quarter_s'])}, last quarter "
               f"{fmt(verdict['latency_last_quarter_s'])}, p95 {fmt(verdict['latency_p95_s'])}",
-              f"* Fast DDS entries in /dev/shm: {verdict['shm_before']} before, max {shm_during} while running, "
-              f"{verdict['shm_after']} after the graph stopped", f"* samples: {len(samples)}", ""]
+              f"* Fast DDS entries in /dev/shm (all users): {shm_counts[0]} before, max {shm_during} while running, "
+              f"{shm_counts[1]} after the graph stopped; left by the graph: {len(verdict['shm_left'])}",
+              f"* samples: {len(samples)}", ""]
     return "\n".join(lines)
 
 
@@ -100,11 +129,11 @@ def main(argv=None) -> int:
     for spec in nodes:  # the scenario must not end during the soak
         if spec.executable == "camera_node":
             spec.params["loop"] = True
-    shm_before = len(shm_segments())
+    shm_before = set(shm_segments())
     monitor = Monitor(["persons/identities"], args.domain_id, "soak_monitor")
     runner = GraphRunner(nodes, work / "logs", env)
     duration = 60.0 * args.minutes
-    warmup = max(60.0, 0.1 * duration)
+    warmup = max(60.0, 0.1 * duration, scenario_loop_s(nodes))
     samples, shm_during, died = [], 0, {}
     runner.start()
     t0 = time.time()
@@ -129,14 +158,16 @@ def main(argv=None) -> int:
         latencies = [(a - t0, a - s) for a, s, _ in monitor.records["persons/identities"]]
         monitor.close()
     time.sleep(1.0)
-    verdict = judge(samples, latencies, warmup, shm_before, len(shm_segments()))
+    shm_after = set(shm_segments())
+    verdict = judge(samples, latencies, warmup, sorted(shm_after - shm_before - shm_in_use()))
     verdict["warmup_s"] = warmup
     if died:
         verdict["failures"].insert(0, "nodes died: " + ", ".join(f"{n} {exit_reason(c)}" for n, c in died.items()))
     verdict["exit_codes"] = codes
     data = {"minutes": args.minutes, "every_s": args.every, "graph": args.graph.name, "verdict": verdict,
             "samples": samples, "latency": [(round(t, 2), round(l, 4)) for t, l in latencies]}
-    write_results("soak", data, markdown(args, verdict, samples, shm_during), args.out or RESULTS)
+    shm_counts = (len(shm_before), len(shm_after))
+    write_results("soak", data, markdown(args, verdict, samples, shm_during, shm_counts), args.out or RESULTS)
     print("\n".join(verdict["failures"]) or "soak: pass")
     return 1 if verdict["failures"] else 0
 
