@@ -123,7 +123,8 @@ def _eigh(matrices: np.ndarray):
     # scipy.linalg.eigh's checks and workspace query cost ~10 % more.
     values = np.empty(matrices.shape[:-1])
     vectors = np.empty(matrices.shape)
-    for m, w, v in zip(matrices.reshape(-1, n, n), values.reshape(-1, n), vectors.reshape(-1, n, n)):
+    stacks = (matrices.reshape(-1, n, n), values.reshape(-1, n), vectors.reshape(-1, n, n))
+    for m, w, v in zip(*stacks):
         w[:], v[:], info = _SYEVD(m)
         if info:
             raise np.linalg.LinAlgError(f"syevd failed (info {info})")
@@ -224,7 +225,7 @@ class GogExtractor:
         offsets = np.cumsum([_SHARED_CHANNELS] + [_COLOUR_CHANNELS[c] for c in self.colour_spaces])
         ones = offsets[-1]
         groups = {}
-        for index, space in enumerate(self.colour_spaces):
+        for index in range(len(self.colour_spaces)):
             own = np.arange(offsets[index], offsets[index + 1])
             channels = np.r_[np.arange(_SHARED_CHANNELS), own, ones]
             groups.setdefault(channels.size, []).append((index, channels))
@@ -288,8 +289,8 @@ class GogExtractor:
     def _patch_moments(self, features: np.ndarray) -> np.ndarray:
         """(N, H, W, C) features (last one constant 1) -> (N*rows*cols, C, C) patch E[f f^T].
 
-        One small matrix product per patch over all channels of all colour spaces: fewer
-        operations than box sums of each product plane, and the shared y and gradient
+        One small matrix product per patch over all channels of all colour spaces: faster
+        than box sums of each product plane (measured), and the shared y and gradient
         channels are multiplied once for every colour space.
         """
         k, step = self.patch_size, self.patch_step
