@@ -13,6 +13,10 @@
     <transport_descriptor>
       <transport_id>udp</transport_id>
       <type>UDPv4</type>
+      <!-- A best-effort image is lost with any of its ~110 datagrams: the socket must hold a
+           whole 7 MB frame. The kernel caps these at net.core.{w,r}mem_max (then doubles). -->
+      <sendBufferSize>16777216</sendBufferSize>
+      <receiveBufferSize>16777216</receiveBufferSize>
     </transport_descriptor>
   </transport_descriptors>
   <participant profile_name="bifocal_large_data" is_default_profile="true">

@@ -28,6 +28,9 @@ HALF_A = ("camera_node", "dewarp_node")
 CROSSING = ["rectilinear/image_raw", "fisheye/image_dewarped", "stereo/rectilinear/image_rect",
             "stereo/rectilinear/camera_info"]
 END = "persons/identities"
+# Fast DDS asks for 16 MB socket buffers (config/fastdds_profile.xml) and gets at most these
+# limits (doubled): raised where the kernel lets a namespace, reported either way.
+NAMESPACE_SYSCTLS = {"net.core.rmem_max": 16777216, "net.core.wmem_max": 16777216}
 
 
 def ip(*args, check=True):
@@ -52,10 +55,21 @@ class Namespaces:
                 ip("-n", ns, "addr", "add", f"{addr}/24", "dev", dev)
                 ip("-n", ns, "link", "set", dev, "up")
                 ip("-n", ns, "route", "add", "224.0.0.0/4", "dev", dev)  # DDS discovery multicast
+            self.sysctls = {ns: self.tune(ns) for ns in (self.a, self.b)}
         except BaseException:
             self.__exit__()
             raise
         return self
+
+    @staticmethod
+    def tune(ns: str) -> dict:
+        """Applies NAMESPACE_SYSCTLS in ``ns`` where allowed; {key: value in effect}."""
+        out = {}
+        for key, value in NAMESPACE_SYSCTLS.items():
+            subprocess.run(["ip", "netns", "exec", ns, "sysctl", "-q", "-w", f"{key}={value}"], capture_output=True)
+            read = subprocess.run(["ip", "netns", "exec", ns, "sysctl", "-n", key], capture_output=True, text=True)
+            out[key] = int(read.stdout) if read.returncode == 0 else None
+        return out
 
     def link(self, up: bool):
         ip("-n", self.a, "link", "set", self.veth_a, "up" if up else "down")
@@ -148,7 +162,12 @@ def markdown(r: dict) -> str:
                      f"{r['during_cut'][t]['rate_hz']:.2f} | {r['recovery_s'][t]} | "
                      f"{r['after_restore'][t]['rate_hz']:.2f} |")
     lines += ["", f"Link down for {r['cut_s']} s (`ip link set <veth> down` in A), then up; recovery = first "
-              "message stamped after the restore.", ""]
+              "message stamped after the restore."]
+    if "sysctls" in r:
+        effect = next(iter(r["sysctls"]["in_effect"].values()))
+        lines.append("Kernel settings in both namespaces (asked -> in effect): " + ", ".join(
+            f"{k} {v} -> {effect.get(k)}" for k, v in r["sysctls"]["asked"].items()))
+    lines.append("")
     return "\n".join(lines)
 
 
@@ -185,6 +204,7 @@ def main(argv=None) -> int:
     result = json.loads(path.read_text()) if path.is_file() else {"error": "the observer wrote no result",
                                                                    "addresses": [ns.addr_a, ns.addr_b]}
     result["namespaces_left"] = left
+    result["sysctls"] = {"asked": NAMESPACE_SYSCTLS, "in_effect": ns.sysctls}
     write_results("netns", result, markdown(result))
     ok = "error" not in result and not left and all(v is not None for v in result["recovery_s"].values())
     return 0 if ok else 1
