@@ -95,10 +95,15 @@ def _bags():
     return bench_bag(pairs=60)
 
 
+def _graph():
+    from bifocal_reid_ros.bench.graph import bench_graph
+    return bench_graph(seconds=45.0, rate_hz=5.0)
+
+
 SECTIONS = {
     "transport": _transport, "dewarp": _dewarp, "sgm": _sgm, "disparity_node": _disparity_node,
     "stereo_accuracy": _stereo_accuracy, "features": _features, "gallery": _gallery, "render": _render,
-    "reid_node": _reid_node, "detector": _detector, "bags": _bags,
+    "reid_node": _reid_node, "detector": _detector, "bags": _bags, "graph": _graph,
 }
 
 

@@ -41,6 +41,10 @@ def _targets(r) -> list[tuple[str, str, object, bool | None]]:
         _get(r, "features", "wall_ms_per_crop", "gog"), lambda v: v <= 30, " ms")
     add("one probe vs 10 000 gallery samples <= 5 ms",
         _get(r, "gallery", "dim64_n10000", "match_ms"), lambda v: v <= 5, " ms")
+    add("whole graph, full resolution, 3 people, ROI disparity: >= 5 Hz identities",
+        _get(r, "graph", "identities_fps"), lambda v: v >= 5, " Hz")
+    add("whole graph: capture-to-identity latency p50 <= 300 ms",
+        _get(r, "graph", "latency_ms", "p50"), lambda v: v <= 300, " ms")
     add("render one full-resolution pair well under 1 s", _get(r, "render", "median_ms"), lambda v: v < 500, " ms")
     return rows
 

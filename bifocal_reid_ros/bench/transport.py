@@ -17,7 +17,9 @@ import numpy as np
 from bifocal_reid_ros.ros_io.image import ENCODINGS, array_to_image, image_to_array
 
 WIDTH, HEIGHT = 1936, 1216
-STREAMS = {"bench/rgb8": "rgb8", "bench/mono8": "mono8"}
+# The smaller frame goes out first: both carry the tick's stamp, so the second one's latency
+# includes the first one's publish time.
+STREAMS = {"bench/mono8": "mono8", "bench/rgb8": "rgb8"}
 MODULE = "bifocal_reid_ros.bench.transport"
 
 
