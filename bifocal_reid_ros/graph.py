@@ -17,17 +17,41 @@ A graph file (YAML) lists the nodes::
 
 ``$CONFIG`` in a string parameter is the graph file's folder.
 """
+import fcntl
 import os
 import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import yaml
+
+
+DOMAIN_LOCK_DIR = Path(tempfile.gettempdir()) / "bifocal_reid_ros_domains"
+
+
+def acquire_domain_id():
+    """Lock and return (domain_id, lock_file) of an unused ROS_DOMAIN_ID in 1..100.
+
+    The flock is held while the lock file is open, so concurrent test runs and benchmarks on
+    one machine never share a domain.
+    """
+    DOMAIN_LOCK_DIR.mkdir(exist_ok=True)
+    start = os.getpid() % 100
+    for offset in range(100):
+        domain = 1 + (start + offset) % 100
+        handle = open(DOMAIN_LOCK_DIR / f"{domain}.lock", "w")
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            return domain, handle
+        except BlockingIOError:
+            handle.close()
+    raise RuntimeError("no free ROS_DOMAIN_ID in 1..100")
 
 
 class GraphError(ValueError):

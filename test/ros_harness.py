@@ -4,11 +4,9 @@ Each test that uses ``ros`` gets a ROS_DOMAIN_ID of its own, held by an flock so
 concurrent pytest runs on one machine never share a domain; discovery is limited to
 localhost, logs go to the test's temp dir, and every started process group is ended.
 """
-import fcntl
 import os
 import signal
 import subprocess
-import tempfile
 import threading
 import time
 from pathlib import Path
@@ -19,24 +17,6 @@ from rclpy.parameter import Parameter
 from bifocal_reid_ros.graph import NodeSpec
 from bifocal_reid_ros.ros_io.background import BackgroundNode
 from bifocal_reid_ros.ros_io.qos import SENSOR_SUBSCRIBER
-
-DOMAIN_LOCK_DIR = Path(tempfile.gettempdir()) / "bifocal_reid_ros_domains"
-
-
-def acquire_domain_id():
-    """Lock and return (domain_id, lock_file) for an unused ROS_DOMAIN_ID in 1..100."""
-    DOMAIN_LOCK_DIR.mkdir(exist_ok=True)
-    start = os.getpid() % 100
-    for offset in range(100):
-        domain = 1 + (start + offset) % 100
-        handle = open(DOMAIN_LOCK_DIR / f"{domain}.lock", "w")
-        try:
-            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            return domain, handle
-        except BlockingIOError:
-            handle.close()
-    raise RuntimeError("no free ROS_DOMAIN_ID in 1..100")
-
 
 class NodeProcess:
     """One executable started in its own process group; output goes to a log file."""

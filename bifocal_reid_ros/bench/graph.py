@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from bifocal_reid_ros.graph import GraphRunner, NodeSpec, exit_reason
+from bifocal_reid_ros.graph import GraphRunner, NodeSpec, acquire_domain_id, exit_reason
 from bifocal_reid_ros.rig.rig import Mounting, default_rig, save_rig
 from bifocal_reid_ros.sim.render import scaled_rig
 
@@ -106,24 +106,6 @@ people:
      mode: back_and_forth}}
 """
 GALLERY_VISITORS = 20
-LOCK_DIR = Path(tempfile.gettempdir()) / "bifocal_reid_ros_domains"  # shared with test/ros_harness.py
-
-
-def _lock_domain():
-    """(domain id, lock file) of a free ROS_DOMAIN_ID in 1..100 (the tests' locking scheme)."""
-    import fcntl
-    LOCK_DIR.mkdir(exist_ok=True)
-    for offset in range(100):
-        domain = 1 + (os.getpid() + offset) % 100
-        handle = open(LOCK_DIR / f"{domain}.lock", "w")
-        try:
-            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            return domain, handle
-        except BlockingIOError:
-            handle.close()
-    raise RuntimeError("no free ROS_DOMAIN_ID in 1..100")
-
-
 def _group_pids(pgid: int) -> list[int]:
     """Processes of the process group ``pgid`` (a node and anything it started)."""
     pids = []
@@ -170,34 +152,21 @@ class _Observer:
               "stereo/disparity": "DisparityImage"}
 
     def __init__(self, domain_id: int):
-        import rclpy
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
         from sensor_msgs.msg import CameraInfo
         from stereo_msgs.msg import DisparityImage
 
         import bifocal_reid_msgs.msg as msgs
+        from bifocal_reid_ros.ros_io.background import BackgroundNode
         from bifocal_reid_ros.ros_io.qos import SENSOR_SUBSCRIBER
 
-        self.context = Context()
-        rclpy.init(context=self.context, domain_id=domain_id)
-        self.node = rclpy.create_node("bench_graph_observer", context=self.context)
+        self._background = BackgroundNode("bench_graph_observer", domain_id)
+        self.node = self._background.node
         self.lock = threading.Lock()
         self.arrivals = {topic: [] for topic in self.TOPICS}  # (arrival wall time, stamp [s])
         for topic, type_name in self.TOPICS.items():
             msg_type = CameraInfo if type_name is None else \
                 DisparityImage if type_name == "DisparityImage" else getattr(msgs, type_name)
             self.node.create_subscription(msg_type, topic, lambda m, t=topic: self._on(t, m), SENSOR_SUBSCRIBER)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self.thread = threading.Thread(target=self._spin, daemon=True)
-        self.thread.start()
-
-    def _spin(self):
-        try:
-            self.executor.spin()
-        except Exception:  # context shut down at close
-            pass
 
     def _on(self, topic, msg):
         now = time.time()
@@ -222,11 +191,7 @@ class _Observer:
         return future.result()
 
     def close(self):
-        import rclpy
-        self.executor.shutdown(timeout_sec=1.0)
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
-        self.thread.join(timeout=2.0)
+        self._background.close()
 
 
 def _enroll(observer: _Observer, scenario_path: Path) -> int:
@@ -258,7 +223,7 @@ def bench_graph(seconds: float = 60.0, rate_hz: float = 5.0, scale: float = 1.0,
                 echo: bool = False) -> dict:
     """Run the whole graph live on the 3-person scenario and measure it (module docstring)."""
     work = Path(tempfile.mkdtemp(prefix="bifocal_bench_graph_"))
-    domain_id, lock = _lock_domain()
+    domain_id, lock = acquire_domain_id()
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain_id), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                ROS_LOG_DIR=str(work / "ros_log"), RCUTILS_LOGGING_BUFFERED_STREAM="0")
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # the observer in this process too

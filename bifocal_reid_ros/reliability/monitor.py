@@ -11,10 +11,8 @@ import threading
 import time
 
 import numpy as np
-import rclpy
-from rclpy.context import Context
-from rclpy.executors import SingleThreadedExecutor
 
+from bifocal_reid_ros.ros_io.background import BackgroundNode
 from bifocal_reid_ros.ros_io.qos import SENSOR_SUBSCRIBER
 
 # Topic -> message type ("package/Type") of the graph's outputs the runs watch.
@@ -47,24 +45,13 @@ def message_type(name: str):
 
 class Monitor:
     def __init__(self, topics, domain_id: int | None = None, name: str = "reliability_monitor"):
-        self.context = Context()
-        rclpy.init(context=self.context, domain_id=domain_id)
-        self.node = rclpy.create_node(name, context=self.context)
+        self._background = BackgroundNode(name, domain_id)
+        self.node = self._background.node
         self._lock = threading.Lock()
         self.records = {topic: [] for topic in topics}  # (arrival, stamp, bytes)
         for topic in topics:
             self.node.create_subscription(message_type(GRAPH_TOPICS[topic]), topic,
                                           lambda raw, t=topic: self._on(t, raw), SENSOR_SUBSCRIBER, raw=True)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._thread.start()
-
-    def _spin(self):
-        try:
-            self.executor.spin()
-        except Exception:  # the context is shut down by close()
-            pass
 
     def _on(self, topic, raw: bytes):
         sec, nanosec = struct.unpack_from("<iI", raw, 4)  # after the 4-byte CDR encapsulation header
@@ -97,7 +84,4 @@ class Monitor:
                 "latency_p95_s": float(np.percentile(latency, 95)) if rows else None}
 
     def close(self):
-        self.executor.shutdown(timeout_sec=1.0)
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
-        self._thread.join(timeout=2.0)
+        self._background.close()
