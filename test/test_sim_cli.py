@@ -7,6 +7,7 @@ from collections import defaultdict
 
 import cv2
 import numpy as np
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 import pytest
 from sensor_msgs.msg import CameraInfo
 
@@ -154,7 +155,8 @@ def test_dataset_dresses_the_procedural_people_as_with_dataset(tmp_path, shared_
 def test_replayed_bag_reaches_a_subscriber(ros, scenario_bag):
     _, bag, _ = scenario_bag
     topic = "/rectilinear/groundtruth/detections"
-    received = ros.collect(PersonDetectionArray, topic)
+    # Reliable and deep enough for the whole bag: a loaded machine must not drop what we compare.
+    received = ros.collect(PersonDetectionArray, topic, qos=QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
     player = NodeProcess([shutil.which("bifocal_bag"), "play", str(bag), "--topics", topic,
                           "--wait-for-subscribers"], ros.env, ros.tmp_path / "play.log")
     ros.processes.append(player)
