@@ -414,14 +414,7 @@ def test_height_node(ros, tmp_path, truth_scene):  # noqa: F811
 # -- fusion_node ----------------------------------------------------------------------------
 
 def test_fusion_node(ros, tmp_path):
-    heights_file = tmp_path / "heights.yaml"
-    heights_file.write_text("alice: 1.62\nbob: 1.80\ncarol: 1.79\n")
-    node = ros.start("fusion_node", params_file=write_rig(tmp_path / "rig.yaml", W, H),
-                     params={"gallery_heights_file": str(heights_file), "owner_id": "bob",
-                             "dewarp.width": 200, "dewarp.height": 150})
-    pubs = {topic: ros.node.create_publisher(kind, topic, PUBLISHER) for topic, kind in
-            (("fisheye/reid", ReIdResultArray), ("rectilinear/reid", ReIdResultArray),
-             ("persons/heights", PersonHeightArray))}
+    node, pubs = fusion_t.start_fusion(ros, tmp_path)
     identities = ros.collect(IdentityArray, "persons/identities")
     stamps = Stamps()
     fish_box, rect_box = (50, 20, 20, 40), (100, 50, 30, 100)  # long path: rectilinear alone picks bob

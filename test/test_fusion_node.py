@@ -38,8 +38,8 @@ def heights_array(sec, height, sigma):
                                                                   foot=point(FOOT), distance=4.0)])
 
 
-@pytest.fixture
-def fusion(ros, tmp_path):
+def start_fusion(ros, tmp_path):
+    """fusion_node on a small rig with known gallery heights, and publishers of its inputs."""
     heights_file = tmp_path / "heights.yaml"
     heights_file.write_text("alice: 1.62\nbob: 1.80\ncarol: 1.79\n")
     node = ros.start("fusion_node", params_file=write_rig(tmp_path / "rig.yaml", W, H),
@@ -49,6 +49,11 @@ def fusion(ros, tmp_path):
             (("fisheye/reid", ReIdResultArray), ("rectilinear/reid", ReIdResultArray),
              ("persons/heights", PersonHeightArray))}
     return node, pubs
+
+
+@pytest.fixture
+def fusion(ros, tmp_path):
+    return start_fusion(ros, tmp_path)
 
 
 def play_until(ros, node, pubs, done, frame, timeout=20):
