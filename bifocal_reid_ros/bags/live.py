@@ -123,8 +123,10 @@ class Recorder(Node):
         if missing and not self._warned_waiting and time.monotonic() - self._started > 3.0:
             self.get_logger().info(f"waiting for publishers on {', '.join(missing)}")
             self._warned_waiting = True
+        # Normally the first message at or past the duration ends the recording (_receive); this
+        # only ends it when the topics went silent, a grace second later.
         if self.duration_ns is not None and self.first_ns is not None:
-            self.done |= self.get_clock().now().nanoseconds - self.first_ns >= self.duration_ns
+            self.done |= self.get_clock().now().nanoseconds - self.first_ns >= self.duration_ns + 1_000_000_000
 
     def _subscribe(self, topic, msgtype, publishers):
         cls = message_class(msgtype, topic)
@@ -143,6 +145,9 @@ class Recorder(Node):
         self.bag.write(topic, now, raw)
         self.count += 1
         if self.max_messages is not None and self.count >= self.max_messages:
+            self.done = True
+        # The bag covers at least the duration: the message that reaches it is kept.
+        if self.duration_ns is not None and now - self.first_ns >= self.duration_ns:
             self.done = True
 
 
