@@ -4,10 +4,10 @@ params_files: [rig.yaml]
 nodes:
   - executable: camera_node
     params: {sim.scenario: $CONFIG/scenarios/robot_walk.yaml, rate_hz: 2.0}
-  # The overlap pair is rectified at half resolution (f = 426.6 px): SGM on 2 cores then
-  # keeps up with the pair rate; disparity_range 64 reaches down to 1.4 m.
+  # dewarp_node rectifies the overlap pair at the fisheye's scale by default (968x608,
+  # f = 426.6 px): SGM on 2 cores keeps up with the pair rate; disparity_range 64 reaches
+  # down to 1.4 m.
   - executable: dewarp_node
-    params: {rectify.width: 968, rectify.height: 608, rectify.focal_px: 426.6}
   - executable: disparity_node
     params: {roi_mode: true, disparity_range: 64}
   - executable: detector_node

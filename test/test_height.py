@@ -22,7 +22,7 @@ PITCHED = dataclasses.replace(LEVEL, mounting=Mounting(1.2, 10.0))
 
 
 def geometry_of(rig):
-    info = StereoRectifier(rig).camera_info("left")
+    info = StereoRectifier(rig, focal_px=rig.rectilinear.central_fx).camera_info("left")  # = the rectilinear view
     p = np.reshape(info["p"], (3, 4))
     return StereoGeometry(p[0, 0], p[1, 1], p[0, 2], p[1, 2], rig.baseline_m, np.reshape(info["r"], (3, 3)))
 

@@ -31,7 +31,7 @@ def truth_scene():
     person = Person("a", 10.0, 0.2, 0.0, 1.75, procedural_appearance(np.random.default_rng(1)))
     frame = render_pair(rig, WorldState((person,)), 500.0, np.random.default_rng(0))
     truth = frame.people["rectilinear"][0]
-    info = StereoRectifier(rig).camera_info("left")
+    info = StereoRectifier(rig, focal_px=rig.rectilinear.central_fx).camera_info("left")  # = the rectilinear view
     assert np.allclose(np.reshape(info["r"], (3, 3)), np.eye(3))  # rectified left = rectilinear view
     f = info["p"][0]
     depth = frame.depth["rectilinear"]

@@ -45,7 +45,7 @@ def test_boxes_cover_the_pixels_the_remap_moves_them_to():
 
 def test_identity_rectification_keeps_boxes_and_clips_to_the_image():
     rig = default_rig()
-    pinhole = StereoRectifier(rig).left_camera
+    pinhole = StereoRectifier(rig, focal_px=rig.rectilinear.central_fx).left_camera  # 1936x1216
     k = pinhole.K
     p = np.hstack([k, np.zeros((3, 1))])
     assert rectified_boxes([(10, 20, 110, 220)], pinhole, np.eye(3), p, pinhole.width, pinhole.height) == \

@@ -42,7 +42,8 @@ def rig():
 
 @pytest.fixture(scope="module")
 def rectifier(rig):
-    return StereoRectifier(rig)
+    # At the rectilinear's own scale: the finest pair, where row errors in px are largest.
+    return StereoRectifier(rig, focal_px=rig.rectilinear.central_fx)
 
 
 def _render_dots(camera: CameraModel, pixels: np.ndarray) -> np.ndarray:
@@ -105,6 +106,14 @@ def test_rectified_pair_rows_align_and_disparity_gives_depth(rig, rectifier):
     cam = rectifier.left_camera
     tri = np.stack([(cl[:, 0] - cam.cx) * depth / f, (cl[:, 1] - cam.cy) * depth / f, depth], axis=-1)
     np.testing.assert_allclose(tri @ rectifier.rotation_left, X_rect_frame, atol=0.02 * 8.0)
+
+
+def test_default_pair_is_at_the_fisheye_scale_with_the_rectilinear_field_of_view():
+    rig = default_rig()  # fisheye 426.6 px at the centre, rectilinear 853.2 px over 1936x1216
+    left = StereoRectifier(rig).left_camera
+    assert left.fx == pytest.approx(426.57, abs=0.01)
+    assert (left.width, left.height) == (968, 608)
+    assert StereoRectifier(rig, 640, 480).left_camera.fx == pytest.approx(426.57, abs=0.01)
 
 
 def test_rectified_cameras_and_projection_matrices(rig, rectifier):

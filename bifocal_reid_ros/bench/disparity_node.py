@@ -35,7 +35,8 @@ def bench_node_overhead(repeats: int = 5, disparity_range: int = 128, shift: int
     params = SgmParameters(disparity_range=disparity_range, left_right_check=False, fill_holes=False,
                            median_radius=0, match_left_border=False)
     opencv, matcher = create_opencv_matcher(params), SgmMatcher(params)
-    rectifier = StereoRectifier(default_rig())
+    rig = default_rig()
+    rectifier = StereoRectifier(rig, WIDTH, HEIGHT, rig.rectilinear.central_fx)
     header = Header(frame_id="rectilinear_optical")
     infos = [CameraInfo(header=header, **rectifier.camera_info(side)) for side in ("left", "right")]
     messages = {

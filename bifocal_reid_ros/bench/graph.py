@@ -31,28 +31,25 @@ import numpy as np
 import yaml
 
 from bifocal_reid_ros.graph import GraphRunner, NodeSpec, acquire_domain_id, exit_reason
-from bifocal_reid_ros.rig.rig import Mounting, default_rig, save_rig
+from bifocal_reid_ros.rectify.stereo_rectify import default_rectified_size, native_focal_px
+from bifocal_reid_ros.rig.rig import Mounting, default_rig, load_rig, save_rig
 from bifocal_reid_ros.sim.render import scaled_rig
 
-# graph.yaml at the reference resolution: dewarped view 1280x960 (120 deg), rectified pair
-# 968x608 with f = 426.6 px, 64 disparities.
+# graph.yaml at the reference resolution: dewarped view 1280x960 (120 deg), the rectified
+# pair at dewarp_node's default (the fisheye's scale, 968x608), 64 disparities.
 DEWARP_SIZE = (1280, 960)
-RECTIFY_SIZE = (968, 608)
-RECTIFY_FOCAL_PX = 426.6
 DISPARITY_RANGE = 64
 ROBOT_MOUNTING = Mounting(1.2, 0.0)
 
 
 def write_rig_files(folder: Path, scale: float, mounting: Mounting = ROBOT_MOUNTING) -> tuple[Path, Path]:
     """(rig file, view file) in ``folder``: the default rig scaled by ``scale`` with ``mounting``,
-    and the dewarped view / rectified pair sizes scaled alike (dewarp.* is read by dewarp,
-    detector and fusion; rectify.* by dewarp), so every node agrees on the images."""
+    and the dewarped view size scaled alike (dewarp.* is read by dewarp, detector and fusion),
+    so every node agrees on the images. The rectified pair follows the rig by default."""
     rig = dataclasses.replace(default_rig() if scale == 1.0 else scaled_rig(default_rig(), scale), mounting=mounting)
     rig_file = folder / "rig.yaml"
     save_rig(rig, rig_file)
-    view = {"dewarp": {"width": round(DEWARP_SIZE[0] * scale), "height": round(DEWARP_SIZE[1] * scale)},
-            "rectify": {"width": round(RECTIFY_SIZE[0] * scale), "height": round(RECTIFY_SIZE[1] * scale),
-                        "focal_px": RECTIFY_FOCAL_PX * scale}}
+    view = {"dewarp": {"width": round(DEWARP_SIZE[0] * scale), "height": round(DEWARP_SIZE[1] * scale)}}
     view_file = folder / "views.yaml"
     view_file.write_text(yaml.safe_dump({"/**": {"ros__parameters": view}}))
     return rig_file, view_file
@@ -228,6 +225,8 @@ def bench_graph(seconds: float = 60.0, rate_hz: float = 5.0, scale: float = 1.0,
                ROS_LOG_DIR=str(work / "ros_log"), RCUTILS_LOGGING_BUFFERED_STREAM="0")
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # the observer in this process too
     rig_file, view_file = write_rig_files(work, scale)
+    rig = load_rig(rig_file)
+    rectified = default_rectified_size(rig, native_focal_px(rig))
     scenario = work / "three_people.yaml"
     scenario.write_text(BENCH_SCENARIO.format(rate=float(rate_hz)))
     nodes = graph_nodes(rig_file, view_file, work / "gallery.db",
@@ -273,8 +272,7 @@ def bench_graph(seconds: float = 60.0, rate_hz: float = 5.0, scale: float = 1.0,
     result = {
         "scale": scale, "image": f"{round(1936 * scale)}x{round(1216 * scale)}", "people": 3,
         "gallery_people": gallery, "rate_hz_requested": rate_hz, "seconds": round(elapsed, 1),
-        "disparity": "ROI mode, rectified " + "x".join(str(round(v * scale)) for v in RECTIFY_SIZE)
-                     + f", {DISPARITY_RANGE} disparities",
+        "disparity": f"ROI mode, rectified {rectified[0]}x{rectified[1]}, {DISPARITY_RANGE} disparities",
         "identities_fps": round(fps, 2),
         "stage_fps": {t: round(_rate(w, elapsed), 2) for t, w in windows.items()},
         "stage_latency_p50_ms": {t: round(float(np.median([1000.0 * (a - s) for a, s in w])), 1) if w else None

@@ -24,8 +24,12 @@ def _targets(r) -> list[tuple[str, str, object, bool | None]]:
             _get(r, "transport", "profile", enc, "rate_hz"), lambda v: v >= 29.5, " Hz")
         add(f"transport {enc} with profile: latency p50 <= 20 ms",
             _get(r, "transport", "profile", enc, "latency_p50_ms"), lambda v: v <= 20, " ms")
-    add("dewarp_node: all outputs of one pair <= 15 ms", _get(r, "dewarp", "node_ms"), lambda v: v <= 15, " ms")
-    add("dewarp_node: overhead over bare cv2.remap <= 10 %", _get(r, "dewarp", "overhead"), lambda v: v <= 0.10)
+    add("dewarp_node defaults (dewarped 1280x960 rgb8, pair 968x608 mono8): all outputs of one pair <= 15 ms",
+        _get(r, "dewarp", "node_ms"), lambda v: v <= 15, " ms")
+    add("dewarp_node defaults: overhead over bare cv2.remap <= 10 %", _get(r, "dewarp", "overhead"),
+        lambda v: v <= 0.10)
+    add("dewarp_node, pair at the rectilinear's full scale (1936x1216): all outputs of one pair <= 15 ms",
+        _get(r, "dewarp", "full_scale", "node_ms"), lambda v: v <= 15, " ms")
     add("disparity_node: overhead over bare StereoSGBM (mono8) <= 10 %",
         _get(r, "disparity_node", "overhead_mono8"), lambda v: v <= 0.10)
     add("SGM ROI mode, 3 people: >= 4x faster than full frame",

@@ -62,7 +62,8 @@ class Scene:
         self.renderer = renderer_for(self.rig)
         self.dewarper = PerspectiveDewarper(self.rig.fisheye, round(DEFAULT_SIZE[0] * scale),
                                             round(DEFAULT_SIZE[1] * scale), hfov_deg=DEFAULT_HFOV_DEG)
-        self.rectifier = StereoRectifier(self.rig)
+        # The precision experiments run SGM at the rectilinear's full scale, as the model's f.
+        self.rectifier = StereoRectifier(self.rig, focal_px=self.rig.rectilinear.central_fx)
         left = self.rectifier.left_camera
         self.geometry = StereoGeometry(left.fx, left.fy, left.cx, left.cy, self.rectifier.baseline_m,
                                        self.rectifier.rotation_left)

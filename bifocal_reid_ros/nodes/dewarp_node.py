@@ -25,9 +25,12 @@ from bifocal_reid_ros.ros_io.sync import ExactTimeSync, stamp_key
 
 PARAMS = [
     *DEWARP_PARAMS,
-    Param("rectify.width", 0, "rectified pair width [px]; 0 = the rectilinear width", min=0, max=8192),
-    Param("rectify.height", 0, "rectified pair height [px]; 0 = the rectilinear height", min=0, max=8192),
-    Param("rectify.focal_px", 0.0, "rectified focal length [px]; 0 = the rectilinear focal length",
+    Param("rectify.width", 0, "rectified pair width [px]; 0 = the rectilinear width scaled by "
+          "rectify.focal_px over the rectilinear focal length (the rectilinear field of view)", min=0, max=8192),
+    Param("rectify.height", 0, "rectified pair height [px]; 0 = the rectilinear height, scaled as the width",
+          min=0, max=8192),
+    Param("rectify.focal_px", 0.0, "rectified focal length [px]; 0 = the coarser camera's central focal "
+          "length (a finer pair only interpolates the fisheye, at 4x the work per halving)",
           min=0.0, max=100000.0),
     Param("rectify.encoding", "mono8", "encoding of the rectified pair: mono8 (what SGM matches; a "
           "third of the remap work of rgb8) or same (as the raw images)", choices=("mono8", "same")),

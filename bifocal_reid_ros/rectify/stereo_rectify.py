@@ -23,8 +23,26 @@ def rectifying_rotation(rotation: np.ndarray, translation: np.ndarray) -> np.nda
     return np.vstack([e1, e2, np.cross(e1, e2)])
 
 
+def native_focal_px(rig: Rig) -> float:
+    """Default focal length of the rectified pair: the coarser camera's central focal length.
+
+    A finer pair only interpolates the coarser image (the fisheye, by half on the reference
+    rig) while each halving of the pixel size costs 4x the remap and SGM work.
+    """
+    return min(rig.rectilinear.central_fx, rig.fisheye.central_fx)
+
+
+def default_rectified_size(rig: Rig, focal_px: float) -> tuple[int, int]:
+    """(width, height) of a pair at ``focal_px`` with the rectilinear field of view."""
+    scale = focal_px / rig.rectilinear.central_fx
+    return round(rig.rectilinear.width * scale), round(rig.rectilinear.height * scale)
+
+
 class StereoRectifier:
     """Maps for the overlap pair; both outputs share size, focal length and principal point.
+
+    Defaults: focal length :func:`native_focal_px`, size the rectilinear image scaled by that
+    focal length over the rectilinear's (the rectilinear field of view).
 
     In rectified coordinates the right (fisheye) centre is at x = +baseline, so a point at
     depth Z has disparity ``d = x_left - x_right = f * baseline / Z``.
@@ -36,9 +54,10 @@ class StereoRectifier:
         if rig.translation[0] <= 0:
             raise ValueError("rig.fisheye_in_rectilinear.translation: the fisheye must lie to the right "
                              f"(+x) of the rectilinear camera, got {rig.translation.tolist()}")
-        width = left.width if width is None else width
-        height = left.height if height is None else height
-        focal = left.central_fx if focal_px is None else focal_px
+        focal = native_focal_px(rig) if focal_px is None else focal_px
+        default_width, default_height = default_rectified_size(rig, focal)
+        width = default_width if width is None else width
+        height = default_height if height is None else height
         rect = rectifying_rotation(rig.rotation, rig.translation)
         self.rotation_left = rect
         self.rotation_right = rect @ rig.rotation
