@@ -6,13 +6,13 @@ import math
 import numpy as np
 import pytest
 
-from bifocal_reid_ros.perception.height import HeightError, HeightEstimator, HeightFilter, HeightSettings, \
-    StereoGeometry
+from bifocal_reid_ros.perception.height import HeightError, HeightEstimator, HeightFilter, HeightSettings
 from bifocal_reid_ros.rectify.stereo_rectify import StereoRectifier
 from bifocal_reid_ros.rig.rig import Mounting, default_rig
 from bifocal_reid_ros.sim.render import render_pair, scaled_rig
 from bifocal_reid_ros.sim.textures import procedural_appearance
 from bifocal_reid_ros.sim.world import Person, WorldState
+from bifocal_reid_ros.stereo.geometry import StereoGeometry
 
 SIGMA_M = 0.5       # per-frame disparity error of the whole person [px]
 PIXEL_NOISE = 0.2   # independent per-pixel disparity noise on top [px]

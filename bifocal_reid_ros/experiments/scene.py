@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..perception.detection import detections_in_view, groundtruth_detections
-from ..perception.height import StereoGeometry
+from ..stereo.geometry import StereoGeometry
 from ..rectify.dewarp import DEFAULT_HFOV_DEG, DEFAULT_SIZE, PerspectiveDewarper
 from ..rectify.stereo_rectify import StereoRectifier
 from ..rig.rig import Rig, default_rig

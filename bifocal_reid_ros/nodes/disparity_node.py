@@ -16,7 +16,7 @@ through the raw ``rectilinear/camera_info`` and the rectified left R and P (an i
 the same K and no distortion maps them unchanged).
 """
 import array
-from dataclasses import dataclass, fields
+from dataclasses import fields
 
 import numpy as np
 from rclpy.node import Node
@@ -32,6 +32,7 @@ from bifocal_reid_ros.ros_io.rejections import RejectionLog
 from bifocal_reid_ros.ros_io.qos import LATEST_ONLY, PUBLISHER, SENSOR_SUBSCRIBER
 from bifocal_reid_ros.ros_io.spin import main_for
 from bifocal_reid_ros.ros_io.sync import ExactTimeSync, stamp_key
+from bifocal_reid_ros.stereo.geometry import StereoGeometry
 from bifocal_reid_ros.stereo.points import XYZRGB_DTYPE, baseline_from_projection, disparity_to_points, \
     points_to_xyzrgb
 from bifocal_reid_ros.stereo.sgm import PARAMETER_RANGES, SgmMatcher, SgmParameters, validation_error
@@ -71,18 +72,6 @@ def sgm_error(values) -> str | None:
     return validation_error(sgm_parameters(values))
 
 
-@dataclass(frozen=True)
-class StereoGeometry:
-    """What the rectified CameraInfo pair says about the images: left P intrinsics, baseline."""
-
-    fx: float
-    fy: float
-    cx: float
-    cy: float
-    cx_right: float
-    baseline_m: float
-
-
 def stereo_geometry(left: CameraInfo, right: CameraInfo, width: int, height: int) -> StereoGeometry:
     """Geometry of a rectified pair of ``width`` x ``height``; ValueError names the bad field."""
     for side, info in zip(SIDES, (left, right)):
@@ -98,7 +87,7 @@ def stereo_geometry(left: CameraInfo, right: CameraInfo, width: int, height: int
         baseline = baseline_from_projection(right.p)
     except ValueError as err:
         raise ValueError(f"right camera_info {err}") from None
-    return StereoGeometry(p_left[0, 0], p_left[1, 1], p_left[0, 2], p_left[1, 2], right.p[2], baseline)
+    return StereoGeometry(p_left[0, 0], p_left[1, 1], p_left[0, 2], p_left[1, 2], baseline, cx_right=right.p[2])
 
 
 def grey_from_image(msg: Image) -> np.ndarray:

@@ -13,8 +13,7 @@ from sensor_msgs.msg import CameraInfo
 from stereo_msgs.msg import DisparityImage
 
 from bifocal_reid_msgs.msg import PersonDetection, PersonDetectionArray, PersonHeight, PersonHeightArray
-from bifocal_reid_ros.perception.height import HeightError, HeightEstimator, HeightFilter, HeightSettings, \
-    StereoGeometry
+from bifocal_reid_ros.perception.height import HeightError, HeightEstimator, HeightFilter, HeightSettings
 from bifocal_reid_ros.ros_io.detections import detections_from_array, point
 from bifocal_reid_ros.ros_io.image import ImageConversionError, image_to_array
 from bifocal_reid_ros.ros_io.parameters import Param, ParameterSchema
@@ -23,6 +22,7 @@ from bifocal_reid_ros.ros_io.rig_parameters import incomplete_rig, rig_error, ri
 from bifocal_reid_ros.ros_io.rejections import RejectionLog
 from bifocal_reid_ros.ros_io.spin import main_for
 from bifocal_reid_ros.ros_io.sync import ExactTimeSync, stamp_key
+from bifocal_reid_ros.stereo.geometry import StereoGeometry
 
 PARAMS = [
     Param("sigma_m_px", 0.5, "matching standard deviation of a person's disparity [px] (eq. 1 sigma_m)",

@@ -33,6 +33,7 @@ from ..rectify.boxes import rectified_boxes
 from ..rig.camera_model import CameraModel
 from ..rig.precision import depth_sigma, height_sigma, lateral_sigma
 from ..rig.rig import Mounting
+from ..stereo.geometry import StereoGeometry
 
 # Torso band as fractions of the box: rows 20-60 % from the top, the central half of the columns.
 TORSO_ROWS = (0.2, 0.6)
@@ -49,36 +50,6 @@ RANSAC_INLIER_SIGMAS = 3.0
 
 class HeightError(ValueError):
     """A box that gives no height measurement; the message says why."""
-
-
-@dataclass(frozen=True)
-class StereoGeometry:
-    """The rectified left camera (from its CameraInfo P and R) and the baseline."""
-
-    fx: float
-    fy: float
-    cx: float
-    cy: float
-    baseline_m: float
-    rotation: np.ndarray  # rectified-from-rectilinear
-
-    def __post_init__(self):
-        for name in ("fx", "fy", "baseline_m"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"{name}: must be finite and > 0, got {value!r}")
-        rot = np.asarray(self.rotation, dtype=np.float64).reshape(3, 3)
-        if not np.allclose(rot @ rot.T, np.eye(3), atol=1e-6):
-            raise ValueError(f"rotation: not a rotation matrix: {rot.tolist()}")
-        object.__setattr__(self, "rotation", rot)
-
-    @property
-    def projection(self) -> np.ndarray:
-        return np.array([[self.fx, 0.0, self.cx, 0.0], [0.0, self.fy, self.cy, 0.0], [0.0, 0.0, 1.0, 0.0]])
-
-    def point(self, u: float, v: float, depth: float) -> np.ndarray:
-        """Rectified-frame 3D point of pixel (u, v) at depth Z."""
-        return np.array([(u - self.cx) * depth / self.fx, (v - self.cy) * depth / self.fy, depth])
 
 
 @dataclass(frozen=True)
