@@ -246,6 +246,41 @@ def test_live_track_enrolment_collects_samples_while_frames_are_processed(ros, t
     assert by_track[7].ranking[0].person_id == "alice" and by_track[8].ranking[0].person_id == "bob"
 
 
+def test_forget_during_a_live_track_enrolment_cancels_it(ros, tmp_path):
+    node, gallery, camera = start(ros, tmp_path / "gallery.sqlite")
+    assert gallery.enroll_images("alice", enrolment_crops("alice", (1, 2))).success
+    box = (30, 40, 50, 170)
+    image = scene([("alice", box)], seed=2)
+    # 2 frames/s: 8 samples take 4 s, time enough for the forget to arrive while collecting.
+    with Streaming(camera, image, [(7, box, 0.9)], period=0.5):
+        # Frames have arrived once an unknown track is refused as such.
+        assert ros.wait_for(lambda: "unknown track id 99" in gallery.call(
+            Enroll, person_id="nobody", track_id=99, num_samples=1, timeout_s=1.0).message, 20), node.output()
+        enrolment = gallery.clients[Enroll].call_async(
+            Enroll.Request(person_id="alice", track_id=7, num_samples=8, timeout_s=30.0))
+        time.sleep(1.2)
+        assert not enrolment.done()
+        response = gallery.call(Forget, person_id="alice")
+        assert response.success and response.num_samples == 2, response.message
+        assert "cancelled 1 pending" in response.message
+        assert ros.wait_for(enrolment.done, 10, process=node), node.output()
+        reply = enrolment.result()
+        assert not reply.success and "forgotten" in reply.message and reply.num_samples == 0, reply.message
+        time.sleep(1.0)  # later frames of the track must not bring alice back
+    assert gallery.listing() == {}
+    # A pending enrolment alone (nothing stored yet) is cancelled too; the id is then unknown.
+    with Streaming(camera, image, [(7, box, 0.9)], period=0.5):
+        enrolment = gallery.clients[Enroll].call_async(
+            Enroll.Request(person_id="carol", track_id=7, num_samples=8, timeout_s=30.0))
+        time.sleep(1.2)
+        response = gallery.call(Forget, person_id="carol")
+        assert response.success and response.num_samples == 0 and "cancelled 1 pending" in response.message
+        assert ros.wait_for(enrolment.done, 10, process=node) and not enrolment.result().success
+    assert gallery.listing() == {}
+    assert not gallery.call(Forget, person_id="carol").success
+    assert node.returncode is None
+
+
 def test_acknowledged_samples_survive_sigkill(ros, tmp_path):
     path = tmp_path / "gallery.sqlite"
     node, gallery, _ = start(ros, path)

@@ -31,7 +31,7 @@ from sensor_msgs.msg import Image, RegionOfInterest
 from bifocal_reid_msgs.msg import GalleryMatch, PersonDetectionArray, ReIdResult, ReIdResultArray
 from bifocal_reid_msgs.srv import Enroll, Forget, ListGallery
 from bifocal_reid_ros.reid.evaluation import FEATURES
-from bifocal_reid_ros.reid.gallery import Gallery, GalleryError
+from bifocal_reid_ros.reid.gallery import Gallery, GalleryError, UnknownPersonError
 from bifocal_reid_ros.reid.matching import (TRACK_NONE, Crop, CropError, Matcher, Rejection, TrackCollection,
                                             crop_box, crop_detections, enroll_request_error, thumbnail_png,
                                             to_rgb)
@@ -230,7 +230,7 @@ class ReidNode(Node):
         if track_id not in self.latest_tracks:
             return self._refuse("gallery/enroll", f"unknown track id {track_id}: not in the latest detections "
                                                   f"(tracks {sorted(self.latest_tracks)})")
-        collection, future = TrackCollection(track_id, num_samples), Future(executor=self.executor)
+        collection, future = TrackCollection(person_id, track_id, num_samples), Future(executor=self.executor)
         timer = self.create_timer(timeout_s, lambda: future.done() or future.set_result(False))
         self.collections.append((collection, future))
         try:
@@ -238,6 +238,9 @@ class ReidNode(Node):
         finally:
             self.destroy_timer(timer)
             self.collections.remove((collection, future))
+        if collection.cancelled:
+            return self._refuse("gallery/enroll", f"{person_id!r} was forgotten while track {track_id} was "
+                                                  "collected; nothing stored")
         got = len(collection.descriptors)
         if not got:
             return self._refuse("gallery/enroll", f"track {track_id}: no usable crop within {timeout_s:g} s; "
@@ -254,13 +257,23 @@ class ReidNode(Node):
         return True, f"stored {stored} samples of {person_id!r} {source}", stored
 
     def _on_forget(self, request, response):
+        # A live-track enrolment of the person still collecting would store it again later.
+        pending = [(c, f) for c, f in self.collections if c.person_id == request.person_id and not f.done()]
+        for collection, future in pending:
+            collection.cancel()
+            future.set_result(False)
+        cancelled = f"; cancelled {len(pending)} pending live-track enrolment(s)" if pending else ""
         try:
             response.num_samples = self.gallery.forget(request.person_id)
+        except UnknownPersonError as err:
+            if not pending:
+                response.success, response.message, _ = self._refuse("gallery/forget", str(err))
+                return response
         except GalleryError as err:
-            response.success, response.message, _ = self._refuse("gallery/forget", str(err))
+            response.success, response.message, _ = self._refuse("gallery/forget", str(err) + cancelled)
             return response
         response.success = True
-        response.message = f"forgot {request.person_id!r} and its {response.num_samples} samples"
+        response.message = f"forgot {request.person_id!r} and its {response.num_samples} samples{cancelled}"
         self.get_logger().info(f"gallery/forget: {response.message}")
         return response
 

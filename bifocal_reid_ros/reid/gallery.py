@@ -51,6 +51,10 @@ class GalleryError(ValueError):
     """A gallery operation was refused; the message names the problem."""
 
 
+class UnknownPersonError(GalleryError):
+    """The person id is not in the gallery."""
+
+
 @dataclass(frozen=True)
 class Sample:
     id: int
@@ -287,7 +291,7 @@ class Gallery:
             removed = conn.execute("SELECT COUNT(*) FROM samples WHERE person_id = ?",
                                    (person_id,)).fetchone()[0]
             if conn.execute("DELETE FROM persons WHERE person_id = ?", (person_id,)).rowcount == 0:
-                raise GalleryError(f"unknown person id {person_id!r}")
+                raise UnknownPersonError(f"unknown person id {person_id!r}")
         with self._lock:
             self._scrub()
         return removed

@@ -178,11 +178,19 @@ def enroll_request_error(person_id: str, track_id: int, num_samples: int, timeou
 class TrackCollection:
     """Samples of one live track gathered for an enrolment: at most one per frame."""
 
-    def __init__(self, track_id: int, num_samples: int):
+    def __init__(self, person_id: str, track_id: int, num_samples: int):
+        self.person_id = person_id
         self.track_id, self.num_samples = int(track_id), int(num_samples)
         self.descriptors: list[np.ndarray] = []
         self.thumbnails: list[bytes | None] = []
+        self.cancelled = False
         self._frames: set = set()
+
+    def cancel(self) -> None:
+        """Drop what was gathered (the person was forgotten meanwhile) and take nothing more."""
+        self.cancelled = True
+        self.descriptors.clear()
+        self.thumbnails.clear()
 
     @property
     def done(self) -> bool:
@@ -190,7 +198,7 @@ class TrackCollection:
 
     def add(self, frame_key, descriptor: np.ndarray, thumbnail: bytes | None = None) -> bool:
         """Take the track's sample of frame ``frame_key`` unless full or already sampled; returns done."""
-        if not self.done and frame_key not in self._frames:
+        if not self.cancelled and not self.done and frame_key not in self._frames:
             self._frames.add(frame_key)
             self.descriptors.append(np.asarray(descriptor, dtype=np.float32))
             self.thumbnails.append(thumbnail)
