@@ -5,7 +5,7 @@ from pathlib import Path
 
 import pytest
 
-from bifocal_reid_ros.reliability.procstats import shm_in_use
+from bifocal_reid_ros.reliability.procstats import shm_domain, shm_in_use
 from bifocal_reid_ros.reliability.soak import MEMORY_LIMIT, judge
 
 WARMUP_S = 60.0
@@ -60,3 +60,13 @@ def test_shm_in_use_sees_an_open_file():
     with tempfile.NamedTemporaryFile(dir=shm, prefix="soak_test_") as held:
         assert Path(held.name).name in shm_in_use()
     assert os.path.basename(held.name) not in shm_in_use()
+
+
+def test_port_segments_are_attributed_to_their_domain():
+    # RTPS: participant p of domain d uses unicast ports 7410 + 250 d + 2 p (metatraffic) and +1 (user).
+    assert shm_domain("fastrtps_port7410") == 0
+    assert shm_domain("fastrtps_port26911") == 78
+    assert shm_domain("sem.fastrtps_port27413_mutex") == 80
+    assert shm_domain("fastdds_port12171") == 19
+    assert shm_domain("fastrtps_3f2a9c0d1e4b5a6c") is None  # a data segment: no domain in its name
+    assert shm_domain("fastrtps_port7000_el") is None  # below the domain mapping: counted by the soak

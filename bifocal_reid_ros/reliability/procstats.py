@@ -1,6 +1,7 @@
 """Per-process resource samples from /proc (Linux; no ROS import): RSS, open file
 descriptors, CPU time, and the Fast DDS shared-memory files in /dev/shm."""
 import os
+import re
 from pathlib import Path
 
 SHM_DIR = Path("/dev/shm")
@@ -29,6 +30,19 @@ def shm_segments() -> list[str]:
         return sorted(p.name for p in SHM_DIR.iterdir() if p.name.startswith(SHM_PREFIXES))
     except FileNotFoundError:
         return []
+
+
+_PORT_BASE, _DOMAIN_GAIN = 7400, 250  # RTPS port mapping: port = 7400 + 250 * domain + offset
+_PORT_SEGMENT = re.compile(r"^(?:sem\.)?fast(?:rtps|dds)_port(\d+)(?:_.*)?$")
+
+
+def shm_domain(name: str) -> int | None:
+    """ROS domain of a Fast DDS port segment (its name carries the RTPS port), None for other
+    entries and for ports outside the domain mapping (such as Fast DDS's own port 7000)."""
+    match = _PORT_SEGMENT.match(name)
+    if match is None or int(match.group(1)) < _PORT_BASE:
+        return None
+    return (int(match.group(1)) - _PORT_BASE) // _DOMAIN_GAIN
 
 
 def shm_in_use() -> set[str]:

@@ -13,7 +13,8 @@ and its copies, freed right after), which a median ignores and a leak does not e
 Fails (exit 1) when a node's or the graph's RSS grows more than 5 % so, when the latency of
 the last quarter exceeds the first quarter's by more than 20 % + 50 ms, when a node's fd
 count grows, or when the graph leaves Fast DDS entries in /dev/shm (new since the start and
-held by no live process once it stopped; other users' segments are not counted).
+held by no live process once it stopped; port segments of other ROS domains, i.e. other
+users of the machine, are not counted).
 Writes docs/results/reliability/soak.{md,json}.
 """
 import argparse
@@ -26,7 +27,7 @@ import numpy as np
 
 from bifocal_reid_ros.graph import GraphRunner, exit_reason, load_graph
 from bifocal_reid_ros.reliability.common import DEFAULT_GRAPH, RESULTS, graph_env, use_gallery, work_dir, write_results
-from bifocal_reid_ros.reliability.procstats import growth, sample, shm_in_use, shm_segments
+from bifocal_reid_ros.reliability.procstats import growth, sample, shm_domain, shm_in_use, shm_segments
 from bifocal_reid_ros.sim.scenario import load_scenario
 
 MEMORY_LIMIT = 0.05
@@ -159,7 +160,9 @@ def main(argv=None) -> int:
         monitor.close()
     time.sleep(1.0)
     shm_after = set(shm_segments())
-    verdict = judge(samples, latencies, warmup, sorted(shm_after - shm_before - shm_in_use()))
+    # Port segments of other domains belong to other ROS users of the machine, not to this graph.
+    left = sorted(n for n in shm_after - shm_before - shm_in_use() if shm_domain(n) in (None, args.domain_id))
+    verdict = judge(samples, latencies, warmup, left)
     verdict["warmup_s"] = warmup
     if died:
         verdict["failures"].insert(0, "nodes died: " + ", ".join(f"{n} {exit_reason(c)}" for n, c in died.items()))
