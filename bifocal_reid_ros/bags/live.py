@@ -26,6 +26,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProf
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 from rosgraph_msgs.msg import Clock
 
+from bifocal_reid_ros.bags.header_stamps import header_stamp_ns, shift_header_stamp, starts_with_header
 from bifocal_reid_ros.bags.storage import BagError, BagReader, BagWriter
 from bifocal_reid_ros.ros_io.qos import PUBLISHER
 
@@ -152,13 +153,18 @@ class Recorder(Node):
 
 
 class Player:
-    """Publishes the messages of ``bag`` through ``node`` with the recorded timing."""
+    """Publishes the messages of ``bag`` through ``node`` with the recorded timing.
+
+    ``restamp`` (with ``loop``): every pass after the first has its header stamps (and
+    ``/clock``) moved past the previous pass by the stamp span of the bag plus its smallest
+    stamp step, so consumers that require increasing stamps take every pass as new frames.
+    """
 
     def __init__(self, node: Node, bag: BagReader, topics=None, remap=None, rate=1.0, loop=False,
-                 clock_hz=None):
+                 clock_hz=None, restamp=False):
         if rate <= 0:
             raise BagError(f"rate must be > 0, got {rate}")
-        self.node, self.bag, self.rate, self.loop = node, bag, rate, loop
+        self.node, self.bag, self.rate, self.loop, self.restamp = node, bag, rate, loop, restamp
         available = {t.name: t for t in bag.topics()}
         self.topics = sorted(available) if topics is None else [_absolute(t) for t in topics]
         unknown = [t for t in self.topics if t not in available]
@@ -173,6 +179,8 @@ class Player:
                     message_class(available[t].msgtype, t), remap.get(t, t), qos_for_playback(available[t].qos))
             except InvalidTopicNameException as err:
                 raise BagError(f"topic {t}: cannot publish as '{remap.get(t, t)}': {_first_line(err)}") from None
+        self.headered = {t for t in self.topics if starts_with_header(message_class(available[t].msgtype, t))}
+        self._stamps: set[int] = set()  # header stamps of the first pass, for the restamp offset
         self.clock_period = None if clock_hz is None else 1.0 / clock_hz
         self.clock = node.create_publisher(Clock, "/clock", 10) if clock_hz else None
         self.count = 0
@@ -201,15 +209,24 @@ class Player:
 
     def play(self, stop: threading.Event) -> int:
         """Publish until the end (or forever with ``loop``) or until ``stop``; returns the count."""
+        offset_ns = 0
         while not stop.is_set():
-            played = self._pass(stop)
+            played = self._pass(stop, offset_ns)
             if not self.loop or played == 0:
                 break
+            if self.restamp:
+                offset_ns += self._pass_span_ns()
         for publisher in self.publishers.values():  # reliable data still in flight must arrive
             publisher.wait_for_all_acked(Duration(seconds=2))
         return self.count
 
-    def _pass(self, stop) -> int:
+    def _pass_span_ns(self) -> int:
+        """How far each pass is restamped past the one before: stamp span + smallest step."""
+        stamps = sorted(self._stamps)
+        steps = [b - a for a, b in zip(stamps, stamps[1:])]
+        return stamps[-1] - stamps[0] + min(steps, default=1) if stamps else 0
+
+    def _pass(self, stop, offset_ns: int = 0) -> int:
         played, start_bag, start_wall, next_clock = 0, None, 0.0, 0.0
         for topic, _, stamp, raw in self.bag.messages(self.topics):
             if start_bag is None:
@@ -221,7 +238,7 @@ class Player:
                 if self.clock is not None and now >= next_clock:
                     # The tick's scheduled time, not now(): the clock then starts exactly
                     # at the first message and advances in even steps.
-                    self._publish_clock(start_bag + round((next_clock - start_wall) * self.rate * 1e9))
+                    self._publish_clock(start_bag + offset_ns + round((next_clock - start_wall) * self.rate * 1e9))
                     next_clock += self.clock_period
                 if now >= target or stop.is_set():
                     break
@@ -229,6 +246,10 @@ class Player:
                 stop.wait(min(until - now, 0.05))
             if stop.is_set():
                 break
+            if self.restamp and topic in self.headered:
+                if offset_ns == 0:
+                    self._stamps.add(header_stamp_ns(raw))
+                raw = shift_header_stamp(raw, offset_ns)
             self.publishers[topic].publish(raw if type(raw) is bytes else bytes(raw))
             self._last_wall = time.monotonic()
             if self._first_wall is None:
@@ -290,7 +311,7 @@ def record(out_dir, topics=(), all_topics=False, storage="mcap", duration_s=None
 
 
 def play(bag_path, topics=None, remap=None, rate=1.0, loop=False, clock_hz=None,
-         wait_for_subscribers=False, ros_args=None, on_open=None) -> tuple[int, float]:
+         wait_for_subscribers=False, ros_args=None, on_open=None, restamp=False) -> tuple[int, float]:
     """Play a bag until its end (or SIGINT/SIGTERM).
 
     Returns the number of messages published and the seconds from the first to the last.
@@ -305,7 +326,7 @@ def play(bag_path, topics=None, remap=None, rate=1.0, loop=False, clock_hz=None,
         try:
             with _stop_on_signals() as stop:
                 node = Node("bifocal_bag_player", context=context)
-                player = Player(node, bag, topics, remap, rate, loop, clock_hz)
+                player = Player(node, bag, topics, remap, rate, loop, clock_hz, restamp)
                 if wait_for_subscribers and not player.wait_for_subscribers(stop):
                     return 0, 0.0
                 return player.play(stop), player.elapsed_s

@@ -38,6 +38,9 @@ def build_parser() -> ArgumentParser:
     play.add_argument("bag", help="bag directory, or a single .mcap/.db3 file")
     play.add_argument("--rate", type=positive_float, default=1.0, help="speed factor (2 = twice as fast)")
     play.add_argument("--loop", action="store_true", help="start again at the end")
+    play.add_argument("--restamp", action="store_true",
+                      help="with --loop: move the header stamps (and /clock) of each pass past the previous "
+                           "pass, so nodes that require increasing stamps take every pass")
     play.add_argument("--clock", type=positive_float, nargs="?", const=40.0, metavar="HZ",
                       help="publish /clock with the bag time at HZ (default 40)")
     play.add_argument("--topics", nargs="+", metavar="TOPIC", help="play only these topics")
@@ -100,7 +103,7 @@ def main(argv=None) -> int:
             print(f"recorded {sum(counts.values())} messages on {len(counts)} topics into {args.out_dir}")
             return 0
         count, seconds = live.play(args.bag, args.topics, dict(args.remap), args.rate, args.loop, args.clock,
-                          args.wait_for_subscribers, ros_args, on_open=_warn_damage)
+                          args.wait_for_subscribers, ros_args, on_open=_warn_damage, restamp=args.restamp)
         print(f"played {count} messages from {args.bag} in {seconds:.3f} s")
         return 0
     except BagError as err:

@@ -6,12 +6,12 @@ with. Stamps of the sim graph are wall time (camera_node stamps with its clock),
 latency = arrival - stamp.
 """
 import importlib
-import struct
 import threading
 import time
 
 import numpy as np
 
+from bifocal_reid_ros.bags.header_stamps import header_stamp_ns
 from bifocal_reid_ros.ros_io.background import BackgroundNode
 from bifocal_reid_ros.ros_io.qos import SENSOR_SUBSCRIBER
 
@@ -54,9 +54,9 @@ class Monitor:
                                           lambda raw, t=topic: self._on(t, raw), SENSOR_SUBSCRIBER, raw=True)
 
     def _on(self, topic, raw: bytes):
-        sec, nanosec = struct.unpack_from("<iI", raw, 4)  # after the 4-byte CDR encapsulation header
+        stamp = header_stamp_ns(raw) * 1e-9
         with self._lock:
-            self.records[topic].append((time.time(), sec + 1e-9 * nanosec, len(raw)))
+            self.records[topic].append((time.time(), stamp, len(raw)))
 
     def since(self, topic: str, t: float) -> list[tuple]:
         with self._lock:
