@@ -14,8 +14,11 @@ A graph file (YAML) lists the nodes::
         params: {view: rectilinear, gallery: $CONFIG/../gallery.db}
         params_files: []
         remaps: {rectilinear/reid: reid/long}
+      - executable: bifocal_bag  # a command with arguments before --ros-args
+        name: bag_player
+        arguments: [play, $CONFIG/../walk_bag, --loop, --restamp]
 
-``$CONFIG`` in a string parameter is the graph file's folder.
+``$CONFIG`` in a string parameter or argument is the graph file's folder.
 """
 import fcntl
 import os
@@ -66,6 +69,7 @@ class NodeSpec:
     name: str = ""
     remaps: dict = field(default_factory=dict)
     namespace: str = ""
+    arguments: list = field(default_factory=list)  # before --ros-args, as launch's Node(arguments=...)
 
     @property
     def label(self) -> str:
@@ -75,7 +79,7 @@ class NodeSpec:
         path = shutil.which(self.executable)
         if path is None:
             raise FileNotFoundError(f"executable '{self.executable}' is not on PATH (source env.sh)")
-        argv = [path, "--ros-args"]
+        argv = [path, *map(str, self.arguments), "--ros-args"]
         if self.name:
             argv += ["-r", f"__node:={self.name}"]
         if self.namespace:
@@ -129,16 +133,20 @@ def load_graph(path) -> list[NodeSpec]:
         where = f"nodes[{i}]"
         if not isinstance(entry, dict) or not isinstance(entry.get("executable"), str):
             raise GraphError(f"{path}: {where} needs an 'executable', got {entry!r}")
-        bad = set(entry) - {"executable", "name", "params", "params_files", "remaps"}
+        bad = set(entry) - {"executable", "name", "params", "params_files", "remaps", "arguments"}
         if bad:
             raise GraphError(f"{path}: {where}: unknown key(s) {sorted(bad)}")
         params = entry.get("params", {}) or {}
         remaps = entry.get("remaps", {}) or {}
         if not isinstance(params, dict) or not isinstance(remaps, dict):
             raise GraphError(f"{path}: {where}: params and remaps must be mappings")
+        arguments = entry.get("arguments", [])
+        if not isinstance(arguments, list) or not all(isinstance(a, (str, int, float)) for a in arguments):
+            raise GraphError(f"{path}: {where}: arguments must be a list of strings, got {arguments!r}")
         params = {k: v.replace("$CONFIG", config) if isinstance(v, str) else v for k, v in params.items()}
+        arguments = [str(a).replace("$CONFIG", config) for a in arguments]
         specs.append(NodeSpec(entry["executable"], params, shared + files(entry, where), entry.get("name", ""),
-                              {str(k): str(v) for k, v in remaps.items()}, doc.get("namespace") or ""))
+                              {str(k): str(v) for k, v in remaps.items()}, doc.get("namespace") or "", arguments))
     names = [s.label for s in specs]
     if len(set(names)) != len(names):
         raise GraphError(f"{path}: node names must be unique (give 'name'), got {names}")

@@ -6,7 +6,7 @@ from pathlib import Path
 import pytest
 
 from bifocal_reid_ros.reliability.procstats import shm_domain, shm_in_use
-from bifocal_reid_ros.reliability.soak import MEMORY_LIMIT, judge
+from bifocal_reid_ros.reliability.soak import MEMORY_LIMIT, input_latencies, judge
 
 WARMUP_S = 60.0
 
@@ -70,3 +70,9 @@ def test_port_segments_are_attributed_to_their_domain():
     assert shm_domain("fastdds_port12171") == 19
     assert shm_domain("fastrtps_3f2a9c0d1e4b5a6c") is None  # a data segment: no domain in its name
     assert shm_domain("fastrtps_port7000_el") is None  # below the domain mapping: counted by the soak
+
+
+def test_latency_is_output_arrival_minus_the_arrival_of_the_input_with_its_stamp():
+    inputs = [(100.0, 5.0, 1), (100.5, 5.5, 1), (101.0, 6.0, 1)]
+    outputs = [(100.25, 5.0, 1), (101.5, 6.0, 1), (102.0, 7.0, 1)]  # stamp 7.0: its input was not seen
+    assert input_latencies(inputs, outputs, t0=100.0) == [(0.25, 0.25), (1.5, 0.5)]

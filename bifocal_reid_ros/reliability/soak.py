@@ -1,10 +1,15 @@
 """Soak: the whole graph for a long time, sampled for memory, latency, fds and /dev/shm.
 
-``python -m bifocal_reid_ros.reliability.soak --minutes 30 [--graph config/graph.yaml] [--every 10]``
+``python -m bifocal_reid_ros.reliability.soak --minutes 30 [--source bag|sim] [--bag DIR]
+[--graph config/graph.yaml] [--every 10]``
 
-Runs the graph file (default: the simulator graph, camera_node rendering a looping scenario)
-and every ``--every`` s samples each node's RSS and open file descriptors, the Fast DDS
-segments in /dev/shm and the latency of ``persons/identities`` (arrival - camera stamp).
+Runs the graph file fed by a replayed bag (default): camera_node's scenario is rendered
+into a bag once (``bifocal_sim bag``, or ``--bag`` gives one) and ``bifocal_bag play --loop
+--restamp`` replays it in camera_node's place at camera_node's frame rate, each pass with
+later stamps. ``--source sim`` keeps camera_node rendering the looping scenario live.
+Every ``--every`` s it samples each process's RSS and open file descriptors, the Fast DDS
+segments in /dev/shm and the latency of ``persons/identities`` (its arrival minus the
+arrival of ``rectilinear/camera_info`` with the same stamp, the frame's input).
 Memory is judged after a warm-up (the longest of 60 s, 10 % of the run and one loop of the
 simulated scenario: allocator arenas, caches and DDS pools grow until every input size, e.g.
 the crops and stereo ROIs of a person walking near and far, has been seen) on the median RSS of the first and of the last
@@ -15,17 +20,19 @@ the last quarter exceeds the first quarter's by more than 20 % + 50 ms, when a n
 count grows, or when the graph leaves Fast DDS entries in /dev/shm (new since the start and
 held by no live process once it stopped; port segments of other ROS domains, i.e. other
 users of the machine, are not counted).
-Writes docs/results/reliability/soak.{md,json}.
+Writes docs/results/reliability/soak.{md,json} (``soak_sim`` for the simulator source).
 """
 import argparse
 import os
+import shutil
+import subprocess
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-from bifocal_reid_ros.graph import GraphRunner, exit_reason, load_graph
+from bifocal_reid_ros.graph import GraphRunner, NodeSpec, exit_reason, load_graph
 from bifocal_reid_ros.reliability.common import DEFAULT_GRAPH, RESULTS, graph_env, use_gallery, work_dir, write_results
 from bifocal_reid_ros.reliability.procstats import growth, sample, shm_domain, shm_in_use, shm_segments
 from bifocal_reid_ros.sim.scenario import load_scenario
@@ -36,13 +43,47 @@ FD_SLACK = 2  # DDS may open a socket for a late-discovered peer
 CAMERA_RATE_HZ = 10.0  # camera_node's rate_hz default
 
 
+def simulated_camera(nodes) -> NodeSpec | None:
+    return next((s for s in nodes if s.executable == "camera_node" and s.params.get("sim.scenario")), None)
+
+
 def scenario_loop_s(nodes) -> float:
     """Seconds camera_node takes to render its scenario once (0 without a simulated camera)."""
-    for spec in nodes:
-        if spec.executable == "camera_node" and spec.params.get("sim.scenario"):
-            frames = len(load_scenario(spec.params["sim.scenario"]).times())
-            return frames / float(spec.params.get("rate_hz", CAMERA_RATE_HZ))
-    return 0.0
+    camera = simulated_camera(nodes)
+    if camera is None:
+        return 0.0
+    frames = len(load_scenario(camera.params["sim.scenario"]).times())
+    return frames / float(camera.params.get("rate_hz", CAMERA_RATE_HZ))
+
+
+def replay_instead_of_camera(nodes, work: Path, env: dict, bag: Path | None) -> tuple[list, Path | None]:
+    """The nodes with camera_node replaced by a looping, restamped player of its scenario's
+    bag (rendered into ``work`` unless ``bag`` is given), and the rendered bag to delete."""
+    camera = simulated_camera(nodes)
+    if camera is None:
+        raise SystemExit("soak --source bag: the graph has no camera_node with sim.scenario to render")
+    scenario = camera.params["sim.scenario"]
+    rendered = None
+    if bag is None:
+        bag = rendered = work / "scenario_bag"
+        dataset = ["--dataset", camera.params["sim.dataset"]] if camera.params.get("sim.dataset") else []
+        print(f"soak: rendering {scenario} into {bag} ...", flush=True)
+        done = subprocess.run([shutil.which("bifocal_sim", path=env["PATH"]), "bag", str(scenario), "-o", str(bag),
+                               *dataset], env=env, capture_output=True, text=True)
+        if done.returncode:
+            raise SystemExit(f"soak: bifocal_sim bag failed: {done.stderr.strip()}")
+    # camera_node's frame rate: the scenario's frames, one per 1/rate_hz of wall time.
+    rate = float(camera.params.get("rate_hz", CAMERA_RATE_HZ)) / load_scenario(scenario).rate_hz
+    player = NodeSpec("bifocal_bag", name="bag_player",
+                      arguments=["play", bag, "--loop", "--restamp", "--rate", f"{rate:g}"])
+    return [player] + [s for s in nodes if s is not camera], rendered
+
+
+def input_latencies(inputs: list[tuple], outputs: list[tuple], t0: float) -> list[tuple]:
+    """[(t, latency)] of each output record (arrival, stamp, size): its arrival minus the
+    arrival of the input record with the same stamp (outputs without one are skipped)."""
+    arrived = {stamp: arrival for arrival, stamp, _ in inputs}
+    return [(a - t0, a - arrived[s]) for a, s, _ in outputs if s in arrived]
 
 
 def _median_rss(samples: list[dict], name: str) -> float:
@@ -89,8 +130,10 @@ def judge(samples: list[dict], latencies: list[tuple], warmup_s: float, shm_left
 
 
 def markdown(args, verdict, samples, shm_during, shm_counts) -> str:
-    lines = ["# Soak", "", f"`python -m bifocal_reid_ros.reliability.soak --minutes {args.minutes:g}` on "
-             f"`{args.graph.name}` (simulator graph, this machine: 2 cores); samples every {args.every:g} s. "
+    source = ("fed by its scenario's bag, replayed in a loop with new stamps each pass" if args.source == "bag"
+              else "camera_node rendering its scenario live")
+    lines = ["# Soak", "", f"`python -m bifocal_reid_ros.reliability.soak --minutes {args.minutes:g} --source "
+             f"{args.source}` on `{args.graph.name}` ({source}; this machine: 2 cores); samples every {args.every:g} s. "
              f"Memory after {verdict['warmup_s']:.0f} s of warm-up: start / end are the median RSS of the first / "
              f"last {verdict['rss_window_samples']} samples after it (peak: the largest single sample).", "",
              f"**{'PASS' if not verdict['failures'] else 'FAIL'}**" +
@@ -104,8 +147,8 @@ def markdown(args, verdict, samples, shm_during, shm_counts) -> str:
     a, b = verdict["graph_rss_kib"]
     fmt = (lambda v: "n/a" if v is None else f"{1000 * v:.0f} ms")
     lines += [f"| **graph** | {a / 1024:.1f} | {b / 1024:.1f} | {100 * verdict['graph_rss_growth']:+.2f} % | | | |", "",
-              f"* persons/identities after warm-up: {verdict['identities_after_warmup']}; latency (arrival - camera "
-              f"stamp) median first quarter {fmt(verdict['latency_first_quarter_s'])}, last quarter "
+              f"* persons/identities after warm-up: {verdict['identities_after_warmup']}; latency (its arrival - "
+              f"the frame's camera_info arrival) median first quarter {fmt(verdict['latency_first_quarter_s'])}, last quarter "
               f"{fmt(verdict['latency_last_quarter_s'])}, p95 {fmt(verdict['latency_p95_s'])}",
               f"* Fast DDS entries in /dev/shm (all users): {shm_counts[0]} before, max {shm_during} while running, "
               f"{shm_counts[1]} after the graph stopped; left by the graph: {len(verdict['shm_left'])}",
@@ -118,6 +161,10 @@ def main(argv=None) -> int:
     parser.add_argument("--minutes", type=float, default=30.0)
     parser.add_argument("--every", type=float, default=10.0, help="sampling period [s]")
     parser.add_argument("--graph", type=Path, default=DEFAULT_GRAPH)
+    parser.add_argument("--source", choices=("bag", "sim"), default="bag",
+                        help="bag: camera_node's scenario replayed from a bag in its place; sim: camera_node live")
+    parser.add_argument("--bag", type=Path, default=None, help="with --source bag: replay this bag (default: "
+                        "render camera_node's scenario)")
     parser.add_argument("--domain-id", type=int, default=80 + os.getpid() % 10)
     parser.add_argument("--out", type=Path, default=None, help="results folder (default docs/results/reliability)")
     args = parser.parse_args(argv)
@@ -127,14 +174,18 @@ def main(argv=None) -> int:
     env = graph_env(args.domain_id, work / "ros_log")
     nodes = load_graph(args.graph)
     use_gallery(nodes, work / "gallery.sqlite")
+    warmup_loop_s = scenario_loop_s(nodes)
+    rendered = None
+    if args.source == "bag":
+        nodes, rendered = replay_instead_of_camera(nodes, work, env, args.bag)
     for spec in nodes:  # the scenario must not end during the soak
         if spec.executable == "camera_node":
             spec.params["loop"] = True
     shm_before = set(shm_segments())
-    monitor = Monitor(["persons/identities"], args.domain_id, "soak_monitor")
+    monitor = Monitor(["rectilinear/camera_info", "persons/identities"], args.domain_id, "soak_monitor")
     runner = GraphRunner(nodes, work / "logs", env)
     duration = 60.0 * args.minutes
-    warmup = max(60.0, 0.1 * duration, scenario_loop_s(nodes))
+    warmup = max(60.0, 0.1 * duration, warmup_loop_s)
     samples, shm_during, died = [], 0, {}
     runner.start()
     t0 = time.time()
@@ -156,8 +207,11 @@ def main(argv=None) -> int:
                   f" identities {len(monitor.records['persons/identities'])}", flush=True)
     finally:
         codes = runner.stop()
-        latencies = [(a - t0, a - s) for a, s, _ in monitor.records["persons/identities"]]
+        latencies = input_latencies(monitor.records["rectilinear/camera_info"], monitor.records["persons/identities"],
+                                    t0)
         monitor.close()
+        if rendered is not None:
+            shutil.rmtree(rendered, ignore_errors=True)  # gigabytes of raw frames
     time.sleep(1.0)
     shm_after = set(shm_segments())
     # Port segments of other domains belong to other ROS users of the machine, not to this graph.
@@ -170,7 +224,9 @@ def main(argv=None) -> int:
     data = {"minutes": args.minutes, "every_s": args.every, "graph": args.graph.name, "verdict": verdict,
             "samples": samples, "latency": [(round(t, 2), round(l, 4)) for t, l in latencies]}
     shm_counts = (len(shm_before), len(shm_after))
-    write_results("soak", data, markdown(args, verdict, samples, shm_during, shm_counts), args.out or RESULTS)
+    data["source"] = args.source
+    write_results("soak" if args.source == "bag" else "soak_sim", data,
+                  markdown(args, verdict, samples, shm_during, shm_counts), args.out or RESULTS)
     print("\n".join(verdict["failures"]) or "soak: pass")
     return 1 if verdict["failures"] else 0
 
