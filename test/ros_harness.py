@@ -89,7 +89,7 @@ class RosTest:
 
     def start(self, executable: str, params: dict | None = None, params_file=None,
               name: str | None = None) -> NodeProcess:
-        argv = NodeSpec(executable, params or {}, [params_file] if params_file else []).argv()
+        argv = NodeSpec(executable, params or {}, [params_file] if params_file else [], name or "").argv()
         log = self.tmp_path / f"{name or executable}-{len(self.processes)}.log"
         process = NodeProcess(argv, self.env, log)
         self.processes.append(process)

@@ -95,9 +95,9 @@ class Streaming:
 
 
 class GalleryClient:
-    def __init__(self, ros, node):
+    def __init__(self, ros, node, node_name="reid_node"):
         self.ros, self.node = ros, node
-        self.clients = {srv: ros.node.create_client(srv, f"reid_node/gallery/{name}")
+        self.clients = {srv: ros.node.create_client(srv, f"{node_name}/gallery/{name}")
                         for srv, name in ((Enroll, "enroll"), (Forget, "forget"), (ListGallery, "list"))}
 
     def call(self, srv, timeout=30.0, attempts=1, **fields):
@@ -279,6 +279,28 @@ def test_forget_during_a_live_track_enrolment_cancels_it(ros, tmp_path):
     assert gallery.listing() == {}
     assert not gallery.call(Forget, person_id="carol").success
     assert node.returncode is None
+
+
+def test_forget_on_one_node_cancels_the_enrolment_another_node_is_collecting(ros, tmp_path):
+    params = {**PARAMS, "gallery": str(tmp_path / "gallery.sqlite")}
+    first, second = ros.start("reid_node", params, name="reid_a"), ros.start("reid_node", params, name="reid_b")
+    forgetting, collecting = GalleryClient(ros, first, "reid_a"), GalleryClient(ros, second, "reid_b")
+    camera = Camera(ros)
+    assert forgetting.enroll_images("alice", enrolment_crops("alice", (1, 2))).success
+    box = (30, 40, 50, 170)
+    with Streaming(camera, scene([("alice", box)], seed=2), [(7, box, 0.9)], period=0.5):
+        assert ros.wait_for(lambda: "unknown track id 99" in collecting.call(
+            Enroll, person_id="nobody", track_id=99, num_samples=1, timeout_s=1.0).message, 20), second.output()
+        enrolment = collecting.clients[Enroll].call_async(
+            Enroll.Request(person_id="alice", track_id=7, num_samples=8, timeout_s=30.0))
+        time.sleep(1.2)
+        response = forgetting.call(Forget, person_id="alice")
+        assert response.success and response.num_samples == 2 and "cancelled" not in response.message
+        assert ros.wait_for(enrolment.done, 10, process=second), second.output()
+        assert not enrolment.result().success and "forgotten" in enrolment.result().message
+        time.sleep(1.0)
+    assert collecting.listing() == {} and forgetting.listing() == {}
+    assert first.returncode is None and second.returncode is None
 
 
 def test_acknowledged_samples_survive_sigkill(ros, tmp_path):

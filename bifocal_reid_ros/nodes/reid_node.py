@@ -17,7 +17,9 @@ file): ``gallery/enroll`` from the given crops, or from a live track (one crop p
 following frame until ``num_samples`` or ``timeout_s``; the request is a coroutine in its own
 callback group, so frames keep being processed while it collects), ``gallery/forget``, ``gallery/list``.
 Samples from given images are confirmed; samples from a live track are not, and with
-``retention_s`` > 0 they are deleted once older than that.
+``retention_s`` > 0 they are deleted once older than that. A forget cancels the person's
+live-track enrolments still collecting and is announced on ``gallery/forgotten``
+(std_msgs/String, reliable), so the other reid_nodes on the gallery cancel theirs too.
 """
 from dataclasses import dataclass
 from pathlib import Path
@@ -27,6 +29,7 @@ from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.node import Node
 from rclpy.task import Future
 from sensor_msgs.msg import Image, RegionOfInterest
+from std_msgs.msg import String
 
 from bifocal_reid_msgs.msg import GalleryMatch, PersonDetectionArray, ReIdResult, ReIdResultArray
 from bifocal_reid_msgs.srv import Enroll, Forget, ListGallery
@@ -38,7 +41,7 @@ from bifocal_reid_ros.reid.matching import (TRACK_NONE, Crop, CropError, Matcher
 from bifocal_reid_ros.ros_io.detections import detections_from_array
 from bifocal_reid_ros.ros_io.image import ImageConversionError, image_to_array
 from bifocal_reid_ros.ros_io.parameters import Param, ParameterSchema
-from bifocal_reid_ros.ros_io.qos import PUBLISHER, SENSOR_SUBSCRIBER
+from bifocal_reid_ros.ros_io.qos import EVENTS, PUBLISHER, SENSOR_SUBSCRIBER
 from bifocal_reid_ros.ros_io.rejections import RejectionLog
 from bifocal_reid_ros.ros_io.spin import StartupError, main_for
 from bifocal_reid_ros.ros_io.sync import ExactTimeSync, stamp_key
@@ -130,6 +133,9 @@ class ReidNode(Node):
         self.create_service(Enroll, "~/gallery/enroll", self._on_enroll, callback_group=ReentrantCallbackGroup())
         self.create_service(Forget, "~/gallery/forget", self._on_forget)
         self.create_service(ListGallery, "~/gallery/list", self._on_list)
+        # Another reid_node on the same gallery may be collecting the person a forget removes.
+        self.forgotten_pub = self.create_publisher(String, "gallery/forgotten", EVENTS)
+        self.create_subscription(String, "gallery/forgotten", lambda m: self._cancel_enrolments(m.data), EVENTS)
         if values["retention_s"] > 0:
             period = min(max(values["retention_s"] * _EXPIRY_FRACTION, _EXPIRY_MIN_S), _EXPIRY_MAX_S)
             self.create_timer(period, self._expire)
@@ -256,22 +262,31 @@ class ReidNode(Node):
             return self._refuse("gallery/enroll", f"{err}; nothing stored")
         return True, f"stored {stored} samples of {person_id!r} {source}", stored
 
-    def _on_forget(self, request, response):
-        # A live-track enrolment of the person still collecting would store it again later.
-        pending = [(c, f) for c, f in self.collections if c.person_id == request.person_id and not f.done()]
+    def _cancel_enrolments(self, person_id: str) -> int:
+        """Cancel the live-track enrolments of ``person_id`` still collecting (they would store
+        the person again when they end); returns how many."""
+        pending = [(c, f) for c, f in self.collections if c.person_id == person_id and not f.done()]
         for collection, future in pending:
             collection.cancel()
             future.set_result(False)
-        cancelled = f"; cancelled {len(pending)} pending live-track enrolment(s)" if pending else ""
+        return len(pending)
+
+    def _on_forget(self, request, response):
+        pending = self._cancel_enrolments(request.person_id)
+        cancelled = f"; cancelled {pending} pending live-track enrolment(s)" if pending else ""
         try:
             response.num_samples = self.gallery.forget(request.person_id)
         except UnknownPersonError as err:
+            # Still announced: another reid_node may be collecting the person right now.
+            self.forgotten_pub.publish(String(data=request.person_id))
             if not pending:
                 response.success, response.message, _ = self._refuse("gallery/forget", str(err))
                 return response
         except GalleryError as err:
             response.success, response.message, _ = self._refuse("gallery/forget", str(err) + cancelled)
             return response
+        else:
+            self.forgotten_pub.publish(String(data=request.person_id))
         response.success = True
         response.message = f"forgot {request.person_id!r} and its {response.num_samples} samples{cancelled}"
         self.get_logger().info(f"gallery/forget: {response.message}")

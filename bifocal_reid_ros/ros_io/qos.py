@@ -10,3 +10,5 @@ PUBLISHER = QoSProfile(depth=2, reliability=ReliabilityPolicy.RELIABLE, history=
 # For expensive consumers (SGM): only the newest frame waits, so a slow node never works
 # through a backlog of stale frames.
 LATEST_ONLY = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST)
+# Events that must not be lost (a forgotten person): reliable both ways, a few queued.
+EVENTS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
