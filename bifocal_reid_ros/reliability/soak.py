@@ -133,7 +133,8 @@ def markdown(args, verdict, samples, shm_during, shm_counts) -> str:
     source = ("fed by its scenario's bag, replayed in a loop with new stamps each pass" if args.source == "bag"
               else "camera_node rendering its scenario live")
     lines = ["# Soak", "", f"`python -m bifocal_reid_ros.reliability.soak --minutes {args.minutes:g} --source "
-             f"{args.source}` on `{args.graph.name}` ({source}; this machine: 2 cores); samples every {args.every:g} s. "
+             f"{args.source}` on `{args.graph.name}` ({source}; this machine: 2 cores); "
+             f"samples every {args.every:g} s. "
              f"Memory after {verdict['warmup_s']:.0f} s of warm-up: start / end are the median RSS of the first / "
              f"last {verdict['rss_window_samples']} samples after it (peak: the largest single sample).", "",
              f"**{'PASS' if not verdict['failures'] else 'FAIL'}**" +
@@ -148,7 +149,8 @@ def markdown(args, verdict, samples, shm_during, shm_counts) -> str:
     fmt = (lambda v: "n/a" if v is None else f"{1000 * v:.0f} ms")
     lines += [f"| **graph** | {a / 1024:.1f} | {b / 1024:.1f} | {100 * verdict['graph_rss_growth']:+.2f} % | | | |", "",
               f"* persons/identities after warm-up: {verdict['identities_after_warmup']}; latency (its arrival - "
-              f"the frame's camera_info arrival) median first quarter {fmt(verdict['latency_first_quarter_s'])}, last quarter "
+              f"the frame's camera_info arrival) median first quarter {fmt(verdict['latency_first_quarter_s'])}, "
+              f"last quarter "
               f"{fmt(verdict['latency_last_quarter_s'])}, p95 {fmt(verdict['latency_p95_s'])}",
               f"* Fast DDS entries in /dev/shm (all users): {shm_counts[0]} before, max {shm_during} while running, "
               f"{shm_counts[1]} after the graph stopped; left by the graph: {len(verdict['shm_left'])}",
