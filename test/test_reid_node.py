@@ -112,6 +112,17 @@ class GalleryClient:
             client.remove_pending_request(future)
         raise AssertionError(f"no reply from gallery service {srv.__name__}:\n{self.node.output()}")
 
+    def wait_for_frames(self, timeout=20.0):
+        """Until the node has paired frames: an unknown track is then refused as such."""
+        assert self.ros.wait_for(lambda: "unknown track id 99" in self.call(
+            Enroll, person_id="nobody", track_id=99, num_samples=1, timeout_s=1.0).message, timeout), \
+            self.node.output()
+
+    def enroll_track_later(self, person_id, track_id, num_samples=8, timeout_s=30.0):
+        """Send a live-track enrolment; the future of its reply."""
+        return self.clients[Enroll].call_async(Enroll.Request(person_id=person_id, track_id=track_id,
+                                                              num_samples=num_samples, timeout_s=timeout_s))
+
     def enroll_images(self, person_id, crops, encoding="rgb8"):
         return self.call(Enroll, person_id=person_id, images=[array_to_image(c, encoding) for c in crops])
 
@@ -253,11 +264,8 @@ def test_forget_during_a_live_track_enrolment_cancels_it(ros, tmp_path):
     image = scene([("alice", box)], seed=2)
     # 2 frames/s: 8 samples take 4 s, time enough for the forget to arrive while collecting.
     with Streaming(camera, image, [(7, box, 0.9)], period=0.5):
-        # Frames have arrived once an unknown track is refused as such.
-        assert ros.wait_for(lambda: "unknown track id 99" in gallery.call(
-            Enroll, person_id="nobody", track_id=99, num_samples=1, timeout_s=1.0).message, 20), node.output()
-        enrolment = gallery.clients[Enroll].call_async(
-            Enroll.Request(person_id="alice", track_id=7, num_samples=8, timeout_s=30.0))
+        gallery.wait_for_frames()
+        enrolment = gallery.enroll_track_later("alice", 7)
         time.sleep(1.2)
         assert not enrolment.done()
         response = gallery.call(Forget, person_id="alice")
@@ -270,8 +278,7 @@ def test_forget_during_a_live_track_enrolment_cancels_it(ros, tmp_path):
     assert gallery.listing() == {}
     # A pending enrolment alone (nothing stored yet) is cancelled too; the id is then unknown.
     with Streaming(camera, image, [(7, box, 0.9)], period=0.5):
-        enrolment = gallery.clients[Enroll].call_async(
-            Enroll.Request(person_id="carol", track_id=7, num_samples=8, timeout_s=30.0))
+        enrolment = gallery.enroll_track_later("carol", 7)
         time.sleep(1.2)
         response = gallery.call(Forget, person_id="carol")
         assert response.success and response.num_samples == 0 and "cancelled 1 pending" in response.message
@@ -289,10 +296,8 @@ def test_forget_on_one_node_cancels_the_enrolment_another_node_is_collecting(ros
     assert forgetting.enroll_images("alice", enrolment_crops("alice", (1, 2))).success
     box = (30, 40, 50, 170)
     with Streaming(camera, scene([("alice", box)], seed=2), [(7, box, 0.9)], period=0.5):
-        assert ros.wait_for(lambda: "unknown track id 99" in collecting.call(
-            Enroll, person_id="nobody", track_id=99, num_samples=1, timeout_s=1.0).message, 20), second.output()
-        enrolment = collecting.clients[Enroll].call_async(
-            Enroll.Request(person_id="alice", track_id=7, num_samples=8, timeout_s=30.0))
+        collecting.wait_for_frames()
+        enrolment = collecting.enroll_track_later("alice", 7)
         time.sleep(1.2)
         response = forgetting.call(Forget, person_id="alice")
         assert response.success and response.num_samples == 2 and "cancelled" not in response.message
