@@ -32,7 +32,8 @@ def header_stamp_ns(raw) -> int:
 
 def shift_header_stamp(raw, offset_ns: int) -> bytes:
     """A copy of the serialised message with its header stamp moved by ``offset_ns``."""
-    out = bytearray(raw)
     sec, nanosec = divmod(header_stamp_ns(raw) + offset_ns, _NS)
-    struct.pack_into(_layout(raw), out, _STAMP_OFFSET, sec, nanosec)
-    return bytes(out)
+    stamp = struct.pack(_layout(raw), sec, nanosec)
+    view = memoryview(raw)
+    # One copy of the payload (an image is megabytes), straight into the immutable result.
+    return b"".join((view[:_STAMP_OFFSET], stamp, view[_STAMP_OFFSET + len(stamp):]))

@@ -274,19 +274,19 @@ class ReidNode(Node):
     def _on_forget(self, request, response):
         pending = self._cancel_enrolments(request.person_id)
         cancelled = f"; cancelled {pending} pending live-track enrolment(s)" if pending else ""
+        unknown = None
         try:
             response.num_samples = self.gallery.forget(request.person_id)
         except UnknownPersonError as err:
-            # Still announced: another reid_node may be collecting the person right now.
-            self.forgotten_pub.publish(String(data=request.person_id))
-            if not pending:
-                response.success, response.message, _ = self._refuse("gallery/forget", str(err))
-                return response
+            unknown = err
         except GalleryError as err:
             response.success, response.message, _ = self._refuse("gallery/forget", str(err) + cancelled)
             return response
-        else:
-            self.forgotten_pub.publish(String(data=request.person_id))
+        # Announced even for an id this gallery lacks: another reid_node may be collecting it now.
+        self.forgotten_pub.publish(String(data=request.person_id))
+        if unknown is not None and not pending:
+            response.success, response.message, _ = self._refuse("gallery/forget", str(unknown))
+            return response
         response.success = True
         response.message = f"forgot {request.person_id!r} and its {response.num_samples} samples{cancelled}"
         self.get_logger().info(f"gallery/forget: {response.message}")
