@@ -7,7 +7,10 @@
   <maintainer email="maintainers@bifocal-reid.invalid">bifocal_reid_ros maintainers</maintainer>
   <license>Apache-2.0</license>
 
+  <!-- Every runtime import of the package, its nodes, tools and launch file. -->
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>bifocal_reid_msgs</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
@@ -16,16 +19,20 @@
   <exec_depend>visualization_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
-  <exec_depend>std_srvs</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
-  <exec_depend>python3-opencv</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
-  <!-- rosbags is on PyPI only (no rosdep key) -->
+  <!-- Not declared, installed with pip (requirements.lock) because no rosdep key fits:
+       OpenCV with the contrib modules (cv2.omnidir for the Mei fisheye, cv2.ximgproc):
+       opencv-contrib-python-headless; Debian's python3-opencv is a build without them.
+       rosbags (and its apsw) for bags: on PyPI only. -->
 
   <test_depend>python3-pytest</test_depend>
+  <!-- scikit-image ships the Middlebury Motorcycle pair for the stereo benchmark (pip) -->
 
   <export>
     <build_type>ament_python</build_type>

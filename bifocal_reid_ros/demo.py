@@ -191,6 +191,8 @@ def main(argv=None) -> int:
     share = Path(get_package_share_directory("bifocal_reid_ros"))
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--graph", type=Path, default=share / "config" / "graph.yaml")
+    parser.add_argument("--scenario", type=Path, default=share / "config" / "scenarios" / "robot_walk.yaml",
+                        help="what camera_node renders (the graph's scenario launch argument)")
     parser.add_argument("--seconds", type=float, default=150.0, help="how long to run after enrolment")
     parser.add_argument("--out", type=Path, default=Path("demo_output"))
     parser.add_argument("--procedural", action="store_true", help="procedural people even if PKU data exists")
@@ -198,7 +200,7 @@ def main(argv=None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     work = Path(tempfile.mkdtemp(prefix="bifocal_demo_"))
     dataset = PKU if PKU.is_dir() and not args.procedural else None
-    nodes = load_graph(args.graph)
+    nodes = load_graph(args.graph, {"scenario": str(args.scenario)})
     camera = next(s for s in nodes if s.executable == "camera_node")
     gallery_people = {}
     if dataset:

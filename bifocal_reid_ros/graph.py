@@ -1,27 +1,38 @@
 """Start, watch and stop a graph of node executables (what a launch file does, for this venv).
 
 Every node runs in its own process group; its output goes to a log file and, when asked,
-to this process's stdout with a ``[name]`` prefix. ``poll`` reports nodes that died, and
-``stop`` ends all of them (SIGINT, then SIGKILL after a grace time).
+to this process's stdout with a ``[name]`` prefix. ``poll`` reports nodes that died,
+``supervise`` restarts the ones that respawn, and ``stop`` ends all of them (SIGINT, then
+SIGKILL after a grace time).
 
-A graph file (YAML) lists the nodes::
+A graph file (YAML) lists the nodes; it is the one description of the graph, read by
+``bifocal_graph`` here and by the launch file on a full ROS 2 install::
 
+    launch_arguments:            # optional; set with name:=value on either command line
+      gallery: {default: $DATA/gallery.db, description: the gallery file}
+      respawn: {default: true, description: restart a node that dies}
     namespace: robot1            # optional, pushed onto every node
     params_files: [rig.yaml]     # optional, given to every node (relative to this file)
+    params: {use_sim_time: false}    # optional, given to every node
+    respawn: $(var respawn)      # optional default of every node (and respawn_delay_s)
     nodes:
       - executable: reid_node
         name: reid_rectilinear   # optional node name (also the log prefix)
-        params: {view: rectilinear, gallery: $CONFIG/../gallery.db}
+        params: {view: rectilinear, gallery: $(var gallery)}
         params_files: []
         remaps: {rectilinear/reid: reid/long}
       - executable: bifocal_bag  # a command with arguments before --ros-args
         name: bag_player
         arguments: [play, $CONFIG/../walk_bag, --loop, --restamp]
 
-``$CONFIG`` in a string parameter or argument is the graph file's folder.
+``$CONFIG`` in a string is the graph file's folder, ``$DATA`` the user's data folder
+(``$XDG_DATA_HOME/bifocal_reid_ros``, default ``~/.local/share/bifocal_reid_ros``).
+``$(var name)`` as a whole value is the launch argument ``name``, typed as its default
+(a launch argument given as ``0`` for a string default stays the string ``"0"``).
 """
 import fcntl
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -29,7 +40,8 @@ import sys
 import tempfile
 import threading
 import time
-from dataclasses import dataclass, field
+from collections import Counter
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import yaml
@@ -61,6 +73,51 @@ class GraphError(ValueError):
     """A graph file that cannot be used; names the file and the entry."""
 
 
+ARGUMENT_TYPES = (str, bool, int, float)
+_VAR = re.compile(r"\$\(var ([A-Za-z_][A-Za-z0-9_]*)\)")
+
+
+@dataclass(frozen=True)
+class ArgRef:
+    """A value that is the launch argument ``name`` (``$(var name)`` in a graph file)."""
+    name: str
+
+
+@dataclass(frozen=True)
+class LaunchArgument:
+    name: str
+    default: str | bool | int | float
+    description: str = ""
+
+    @property
+    def type(self) -> type:
+        return type(self.default)
+
+    @property
+    def default_text(self) -> str:
+        """The default as launch's DeclareLaunchArgument takes it (a string)."""
+        return ros_value(self.default) if isinstance(self.default, bool) else str(self.default)
+
+    def typed(self, text: str):
+        """``text`` given on a command line as this argument's type (launch_ros's
+        ``ParameterValue(..., value_type=...)`` rule: no YAML guessing for strings)."""
+        if self.type is str:
+            return text
+        if self.type is bool:
+            if text.lower() not in ("true", "false"):
+                raise GraphError(f"launch argument {self.name} must be true or false, got {text!r}")
+            return text.lower() == "true"
+        try:
+            value = yaml.safe_load(text)
+            if self.type is float and isinstance(value, int) and not isinstance(value, bool):
+                value = float(value)
+            if type(value) is not self.type:
+                raise ValueError
+            return value
+        except (yaml.YAMLError, ValueError):
+            raise GraphError(f"launch argument {self.name} must be {self.type.__name__}, got {text!r}") from None
+
+
 @dataclass
 class NodeSpec:
     executable: str
@@ -70,6 +127,8 @@ class NodeSpec:
     remaps: dict = field(default_factory=dict)
     namespace: str = ""
     arguments: list = field(default_factory=list)  # before --ros-args, as launch's Node(arguments=...)
+    respawn: bool = False
+    respawn_delay_s: float = 0.0
 
     @property
     def label(self) -> str:
@@ -93,6 +152,38 @@ class NodeSpec:
         return argv
 
 
+@dataclass
+class GraphFile:
+    """A graph file as written: values may still be ``ArgRef``s (the launch file maps them to
+    LaunchConfigurations, ``resolve`` to the values given on the command line)."""
+    path: Path
+    arguments: dict[str, LaunchArgument]
+    namespace: "str | ArgRef"
+    nodes: list[NodeSpec]
+
+    def resolve(self, values: dict[str, str] | None = None) -> list[NodeSpec]:
+        """The nodes with every ``$(var ...)`` replaced by its typed value (given or default)."""
+        values = dict(values or {})
+        unknown = set(values) - set(self.arguments)
+        if unknown:
+            raise GraphError(f"{self.path}: unknown launch argument(s) {sorted(unknown)}; "
+                             f"known: {sorted(self.arguments)}")
+        typed = {name: arg.typed(values[name]) if name in values else arg.default
+                 for name, arg in self.arguments.items()}
+
+        def value(v):
+            return _expand(typed[v.name], self.path) if isinstance(v, ArgRef) else v
+
+        namespace = value(self.namespace)
+        for spec in self.nodes:
+            for f in spec.params_files:
+                if isinstance(f, ArgRef) and not Path(value(f)).is_file():
+                    raise GraphError(f"{self.path}: launch argument {f.name}: {value(f)} does not exist")
+        return [replace(spec, params={k: value(v) for k, v in spec.params.items()},
+                        params_files=[Path(value(f)) for f in spec.params_files],
+                        respawn=value(spec.respawn), namespace=namespace) for spec in self.nodes]
+
+
 def ros_value(value) -> str:
     """A parameter value in ``-p name:=value`` syntax (YAML)."""
     if isinstance(value, bool):
@@ -100,11 +191,65 @@ def ros_value(value) -> str:
     if isinstance(value, (list, tuple)):
         return "[" + ",".join(ros_value(v) for v in value) + "]"
     if isinstance(value, str):
-        return value if value else "''"
+        # rcl YAML-types -p values: a string that reads as another type is quoted.
+        try:
+            plain = isinstance(yaml.safe_load(value), str) and "'" not in value
+        except yaml.YAMLError:
+            plain = False
+        return value if plain else "'" + value.replace("'", "''") + "'"
     return repr(value)
 
 
-def load_graph(path) -> list[NodeSpec]:
+def user_data_dir() -> Path:
+    """Where per-user files (the gallery) live by default: an absolute path, whatever the cwd."""
+    base = os.environ.get("XDG_DATA_HOME") or Path.home() / ".local" / "share"
+    return Path(base) / "bifocal_reid_ros"
+
+
+def _expand(value, path: Path):
+    """``$CONFIG`` and ``$DATA`` in a string value."""
+    if not isinstance(value, str):
+        return value
+    return value.replace("$CONFIG", str(path.resolve().parent)).replace("$DATA", str(user_data_dir()))
+
+
+def _value(raw, path: Path, where: str, arguments: dict, types=ARGUMENT_TYPES + (list,)):
+    """A literal (with $CONFIG/$DATA expanded) or an ArgRef for a whole-value ``$(var name)``."""
+    if isinstance(raw, str) and _VAR.search(raw):
+        match = _VAR.fullmatch(raw)
+        if match is None:
+            raise GraphError(f"{path}: {where}: $(var ...) must be the whole value, got {raw!r}")
+        if match.group(1) not in arguments:
+            raise GraphError(f"{path}: {where}: $(var {match.group(1)}) is not a declared launch argument")
+        return ArgRef(match.group(1))
+    if not isinstance(raw, types):
+        raise GraphError(f"{path}: {where} must be one of {[t.__name__ for t in types]}, got {raw!r}")
+    return _expand(raw, path)
+
+
+def _launch_arguments(doc, path: Path) -> dict[str, LaunchArgument]:
+    raw = doc.get("launch_arguments", {}) or {}
+    if not isinstance(raw, dict):
+        raise GraphError(f"{path}: launch_arguments must be a mapping of name: {{default, description}}")
+    arguments = {}
+    for name, entry in raw.items():
+        if not isinstance(entry, dict) or "default" not in entry or set(entry) - {"default", "description"}:
+            raise GraphError(f"{path}: launch_arguments.{name} needs 'default' (and optionally 'description'), "
+                             f"got {entry!r}")
+        if not isinstance(entry["default"], ARGUMENT_TYPES):
+            raise GraphError(f"{path}: launch_arguments.{name}.default must be a string, bool or number")
+        arguments[str(name)] = LaunchArgument(str(name), _expand(entry["default"], path),
+                                              str(entry.get("description", "")))
+    return arguments
+
+
+DEFAULT_RESPAWN_DELAY_S = 1.0  # a node that dies at start-up must not be restarted in a tight loop
+NODE_KEYS = {"executable", "name", "params", "params_files", "remaps", "arguments", "respawn", "respawn_delay_s"}
+GRAPH_KEYS = {"launch_arguments", "namespace", "params_files", "params", "respawn", "respawn_delay_s", "nodes"}
+
+
+def read_graph(path) -> GraphFile:
+    """Parse and check a graph file without resolving its launch arguments."""
     path = Path(path)
     try:
         doc = yaml.safe_load(path.read_text())
@@ -112,45 +257,75 @@ def load_graph(path) -> list[NodeSpec]:
         raise GraphError(f"{path}: cannot read graph file: {err}") from None
     if not isinstance(doc, dict) or not isinstance(doc.get("nodes"), list) or not doc["nodes"]:
         raise GraphError(f"{path}: expected a mapping with a non-empty 'nodes' list")
-    unknown = set(doc) - {"namespace", "params_files", "nodes"}
+    unknown = set(doc) - GRAPH_KEYS
     if unknown:
         raise GraphError(f"{path}: unknown key(s) {sorted(unknown)}")
-    config = str(path.resolve().parent)
+    arguments = _launch_arguments(doc, path)
+    config = path.resolve().parent
 
     def files(entry, where):
         value = entry.get("params_files", [])
-        if not isinstance(value, list) or not all(isinstance(f, str) for f in value):
+        if not isinstance(value, list):
             raise GraphError(f"{path}: {where}.params_files must be a list of paths, got {value!r}")
-        resolved = [Path(config) / f for f in value]
-        for f in resolved:
-            if not f.is_file():
-                raise GraphError(f"{path}: {where}.params_files: {f} does not exist")
+        resolved = []
+        for f in value:
+            f = _value(f, path, f"{where}.params_files", arguments, (str,))
+            if not isinstance(f, ArgRef):
+                f = config / f
+                if not f.is_file():
+                    raise GraphError(f"{path}: {where}.params_files: {f} does not exist")
+            resolved.append(f)
         return resolved
 
-    shared = files(doc, "graph")
+    def params(entry, where):
+        value = entry.get("params", {}) or {}
+        if not isinstance(value, dict):
+            raise GraphError(f"{path}: {where}: params must be a mapping")
+        return {str(k): _value(v, path, f"{where}.params.{k}", arguments) for k, v in value.items()}
+
+    def respawn(entry, where, default):
+        value = entry["respawn"] if "respawn" in entry else default
+        if not isinstance(value, ArgRef):
+            value = _value(value, path, f"{where}.respawn", arguments, (bool,))
+        delay = entry.get("respawn_delay_s")
+        if delay is not None and (not isinstance(delay, (int, float)) or isinstance(delay, bool) or delay < 0):
+            raise GraphError(f"{path}: {where}.respawn_delay_s must be a number of seconds >= 0, got {delay!r}")
+        return value, delay
+
+    shared_files, shared_params = files(doc, "graph"), params(doc, "graph")
+    shared_respawn, shared_delay = respawn(doc, "graph", False)
+    shared_delay = DEFAULT_RESPAWN_DELAY_S if shared_delay is None else shared_delay
+    namespace = _value(doc.get("namespace") or "", path, "namespace", arguments, (str,))
     specs = []
     for i, entry in enumerate(doc["nodes"]):
         where = f"nodes[{i}]"
         if not isinstance(entry, dict) or not isinstance(entry.get("executable"), str):
             raise GraphError(f"{path}: {where} needs an 'executable', got {entry!r}")
-        bad = set(entry) - {"executable", "name", "params", "params_files", "remaps", "arguments"}
+        bad = set(entry) - NODE_KEYS
         if bad:
             raise GraphError(f"{path}: {where}: unknown key(s) {sorted(bad)}")
-        params = entry.get("params", {}) or {}
         remaps = entry.get("remaps", {}) or {}
-        if not isinstance(params, dict) or not isinstance(remaps, dict):
-            raise GraphError(f"{path}: {where}: params and remaps must be mappings")
-        arguments = entry.get("arguments", [])
-        if not isinstance(arguments, list) or not all(isinstance(a, (str, int, float)) for a in arguments):
-            raise GraphError(f"{path}: {where}: arguments must be a list of strings, got {arguments!r}")
-        params = {k: v.replace("$CONFIG", config) if isinstance(v, str) else v for k, v in params.items()}
-        arguments = [str(a).replace("$CONFIG", config) for a in arguments]
-        specs.append(NodeSpec(entry["executable"], params, shared + files(entry, where), entry.get("name", ""),
-                              {str(k): str(v) for k, v in remaps.items()}, doc.get("namespace") or "", arguments))
+        if not isinstance(remaps, dict):
+            raise GraphError(f"{path}: {where}: remaps must be a mapping")
+        arguments_ = entry.get("arguments", [])
+        if not isinstance(arguments_, list) or not all(isinstance(a, (str, int, float)) for a in arguments_):
+            raise GraphError(f"{path}: {where}: arguments must be a list of strings, got {arguments_!r}")
+        node_respawn, node_delay = respawn(entry, where, shared_respawn)
+        specs.append(NodeSpec(entry["executable"], {**shared_params, **params(entry, where)},
+                              shared_files + files(entry, where), entry.get("name", ""),
+                              {str(k): str(v) for k, v in remaps.items()}, "",
+                              [str(_expand(str(a), path)) for a in arguments_], node_respawn,
+                              float(shared_delay if node_delay is None else node_delay)))
     names = [s.label for s in specs]
     if len(set(names)) != len(names):
         raise GraphError(f"{path}: node names must be unique (give 'name'), got {names}")
-    return specs
+    return GraphFile(path, arguments, namespace, specs)
+
+
+def load_graph(path, arguments: dict[str, str] | None = None) -> list[NodeSpec]:
+    """The nodes of a graph file, launch arguments set from ``arguments`` (strings, as typed
+    on a command line) or their defaults."""
+    return read_graph(path).resolve(arguments)
 
 
 class GraphRunner:
@@ -160,27 +335,57 @@ class GraphRunner:
         self.processes: dict[str, subprocess.Popen] = {}
         self._threads = []
         self._print_lock = threading.Lock()
+        self._died_at: dict[str, float] = {}
+        self.respawns: Counter = Counter()
 
     def start(self) -> None:
         self.log_dir.mkdir(parents=True, exist_ok=True)
         for spec in self.nodes:
-            process = subprocess.Popen(spec.argv(), env=self.env, stdout=subprocess.PIPE,
-                                       stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                       start_new_session=True)
-            self.processes[spec.label] = process
-            thread = threading.Thread(target=self._forward, args=(spec.label, process), daemon=True)
-            thread.start()
-            self._threads.append(thread)
+            self._spawn(spec)
+
+    def _spawn(self, spec: NodeSpec) -> None:
+        process = subprocess.Popen(spec.argv(), env=self.env, stdout=subprocess.PIPE,
+                                   stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                   start_new_session=True)
+        self.processes[spec.label] = process
+        thread = threading.Thread(target=self._forward, args=(spec.label, process), daemon=True)
+        thread.start()
+        self._threads.append(thread)
 
     def _forward(self, name: str, process: subprocess.Popen) -> None:
-        with open(self.log_dir / f"{name}.log", "wb") as log:
+        # Appending: a respawned node's log follows its predecessor's.
+        with open(self.log_dir / f"{name}.log", "ab") as log:
             for line in process.stdout:
                 log.write(line)
                 log.flush()
                 if self.echo:
-                    with self._print_lock:
-                        sys.stdout.write(f"[{name}] {line.decode(errors='replace')}")
-                        sys.stdout.flush()
+                    self._echo(name, line.decode(errors="replace"))
+
+    def _echo(self, name: str, text: str) -> None:
+        with self._print_lock:
+            sys.stdout.write(f"[{name}] {text}")
+            sys.stdout.flush()
+
+    def supervise(self) -> dict[str, int]:
+        """Restart each dead node that respawns once its ``respawn_delay_s`` has passed (counted
+        in ``respawns``); return the dead nodes that do not respawn, with their exit codes."""
+        now = time.monotonic()
+        final = {}
+        for spec in self.nodes:
+            code = self.processes[spec.label].poll()
+            if code is None:
+                continue
+            if not spec.respawn:
+                final[spec.label] = code
+                continue
+            died = self._died_at.setdefault(spec.label, now)
+            if now - died >= spec.respawn_delay_s:
+                del self._died_at[spec.label]
+                self.respawns[spec.label] += 1
+                if self.echo:
+                    self._echo(spec.label, f"{exit_reason(code)}; respawn {self.respawns[spec.label]}\n")
+                self._spawn(spec)
+        return final
 
     def poll(self) -> dict[str, int]:
         """Nodes that have exited, with their exit codes (negative: killed by that signal)."""

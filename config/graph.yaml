@@ -1,9 +1,26 @@
-# The whole bifocal re-id graph, fed by the rig simulator (bifocal_graph config/graph.yaml).
-# For real cameras: drop sim.scenario and set fisheye.source / rectilinear.source.
-params_files: [rig.yaml]
+# The whole bifocal re-id graph: the one description read by bifocal_graph and by the launch
+# file (launch/bifocal_reid.launch.py). Launch arguments: `bifocal_graph config/graph.yaml
+# scenario:=$PWD/config/scenarios/robot_walk.yaml` here, `ros2 launch bifocal_reid_ros
+# bifocal_reid.launch.py scenario:=...` on a full install.
+launch_arguments:
+  rig: {default: $CONFIG/rig.yaml, description: "rig calibration (ROS params file) given to every node"}
+  scenario: {default: "", description: "simulator scenario YAML to render instead of the cameras (config/scenarios/); empty = the cameras"}
+  fisheye_source: {default: "0", description: "fisheye camera source (device index, /dev/videoN, video file, image folder)"}
+  rectilinear_source: {default: "1", description: "rectilinear camera source"}
+  gallery: {default: $DATA/gallery.db, description: "the gallery file (SQLite) shared by both reid nodes"}
+  owner_id: {default: owner, description: "gallery person id followed on owner/pose"}
+  namespace: {default: "", description: "namespace pushed onto every node and topic"}
+  use_sim_time: {default: false, description: "every node on /clock (bag replay with bifocal_bag play --clock)"}
+  respawn: {default: true, description: "restart a node that dies"}
+namespace: $(var namespace)
+params_files: [$(var rig)]
+params: {use_sim_time: $(var use_sim_time)}
+respawn: $(var respawn)
+respawn_delay_s: 2.0
 nodes:
   - executable: camera_node
-    params: {sim.scenario: $CONFIG/scenarios/robot_walk.yaml, rate_hz: 2.0}
+    params: {sim.scenario: $(var scenario), fisheye.source: $(var fisheye_source),
+             rectilinear.source: $(var rectilinear_source), rate_hz: 2.0}
   # dewarp_node rectifies the overlap pair at the fisheye's scale by default (968x608,
   # f = 426.6 px): SGM on 2 cores keeps up with the pair rate; disparity_range 64 reaches
   # down to 1.4 m.
@@ -14,10 +31,10 @@ nodes:
     params: {backend: groundtruth}
   - executable: reid_node
     name: reid_fisheye
-    params: {view: fisheye, gallery: gallery.db}
+    params: {view: fisheye, gallery: $(var gallery)}
   - executable: reid_node
     name: reid_rectilinear
-    params: {view: rectilinear, gallery: gallery.db}
+    params: {view: rectilinear, gallery: $(var gallery)}
   - executable: height_node
   - executable: fusion_node
-    params: {owner_id: owner}
+    params: {owner_id: $(var owner_id)}

@@ -1,8 +1,12 @@
 """The whole bifocal re-id graph for full ROS 2 installs (ros2 launch bifocal_reid_ros bifocal_reid.launch.py).
 
-Every node reads the rig calibration from ``rig`` (default config/rig.yaml); the Fast DDS
-profile for large images is set for all of them. ``scenario:=<yaml>`` feeds the graph
-from the simulator instead of cameras; ``namespace:=<ns>`` pushes every topic under it.
+The graph is config/graph.yaml, the same file bifocal_graph runs: its launch arguments become
+DeclareLaunchArguments (``ros2 launch ... --show-args`` lists them: scenario:=, namespace:=,
+use_sim_time:=, respawn:=, gallery:=, ...) and its nodes launch_ros Nodes. Every parameter set
+from an argument is typed by the argument's default (ParameterValue with value_type), because
+launch_ros would otherwise YAML-type the text and ``fisheye_source:=0`` would reach camera_node
+as an integer. The project's Fast DDS profile (large images over shared memory) is set only
+when the user has chosen no profile of their own.
 """
 import os
 
@@ -11,38 +15,35 @@ from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, GroupAction, SetEnvironmentVariable
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node, PushRosNamespace
+from launch_ros.parameter_descriptions import ParameterValue
+
+from bifocal_reid_ros.graph import ArgRef, read_graph
+
+PROFILE_VARIABLES = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")
 
 
 def generate_launch_description():
     share = get_package_share_directory("bifocal_reid_ros")
-    rig = LaunchConfiguration("rig")
-    gallery = LaunchConfiguration("gallery")
-    def node(executable, name=None, params=()):
-        return Node(package="bifocal_reid_ros", executable=executable, name=name or executable,
-                    output="screen", parameters=[rig, *params])
+    graph = read_graph(os.path.join(share, "config", "graph.yaml"))
 
-    views = ("fisheye", "rectilinear")
-    return LaunchDescription([
-        DeclareLaunchArgument("rig", default_value=os.path.join(share, "config", "rig.yaml")),
-        DeclareLaunchArgument("scenario", default_value="", description="simulator scenario; empty = cameras"),
-        DeclareLaunchArgument("fisheye_source", default_value="0"),
-        DeclareLaunchArgument("rectilinear_source", default_value="1"),
-        DeclareLaunchArgument("gallery", default_value="gallery.db"),
-        DeclareLaunchArgument("owner_id", default_value="owner"),
-        DeclareLaunchArgument("namespace", default_value=""),
-        SetEnvironmentVariable("FASTRTPS_DEFAULT_PROFILES_FILE",
-                               os.path.join(share, "config", "fastdds_profile.xml")),
-        GroupAction([
-            PushRosNamespace(LaunchConfiguration("namespace")),
-            node("camera_node", params=[{"sim.scenario": LaunchConfiguration("scenario"),
-                                         "fisheye.source": LaunchConfiguration("fisheye_source"),
-                                         "rectilinear.source": LaunchConfiguration("rectilinear_source")}]),
-            node("dewarp_node"),
-            node("disparity_node", params=[{"roi_mode": True}]),
-            node("detector_node"),
-            *[node("reid_node", name=f"reid_{view}", params=[{"view": view, "gallery": gallery}])
-              for view in views],
-            node("height_node"),
-            node("fusion_node", params=[{"owner_id": LaunchConfiguration("owner_id")}]),
-        ]),
-    ])
+    def parameter(value):
+        if isinstance(value, ArgRef):
+            return ParameterValue(LaunchConfiguration(value.name), value_type=graph.arguments[value.name].type)
+        return value
+
+    def substitution(value):
+        return LaunchConfiguration(value.name) if isinstance(value, ArgRef) else value
+
+    actions = [DeclareLaunchArgument(arg.name, default_value=arg.default_text, description=arg.description)
+               for arg in graph.arguments.values()]
+    if not any(os.environ.get(variable) for variable in PROFILE_VARIABLES):
+        actions.append(SetEnvironmentVariable(PROFILE_VARIABLES[0],
+                                              os.path.join(share, "config", "fastdds_profile.xml")))
+    nodes = [Node(package="bifocal_reid_ros", executable=spec.executable, name=spec.label, output="screen",
+                  arguments=spec.arguments, remappings=list(spec.remaps.items()),
+                  parameters=[*(substitution(f) for f in spec.params_files),
+                              {key: parameter(value) for key, value in spec.params.items()}],
+                  respawn=substitution(spec.respawn), respawn_delay=spec.respawn_delay_s)
+             for spec in graph.nodes]
+    actions.append(GroupAction([PushRosNamespace(substitution(graph.namespace)), *nodes]))
+    return LaunchDescription(actions)

@@ -1,10 +1,11 @@
 """Graph files: what load_graph accepts and refuses, and the command line each node gets."""
 import shutil
+import time
 from pathlib import Path
 
 import pytest
 
-from bifocal_reid_ros.graph import GraphError, NodeSpec, load_graph
+from bifocal_reid_ros.graph import GraphError, GraphRunner, NodeSpec, load_graph
 
 
 def write(folder: Path, text: str) -> Path:
@@ -58,3 +59,94 @@ def test_unknown_executable_names_the_missing_command():
         pytest.skip("an executable of that name exists here")
     with pytest.raises(FileNotFoundError, match="no_such_node_exe"):
         NodeSpec("no_such_node_exe").argv()
+
+
+ARGUMENTS = """
+launch_arguments:
+  source: {default: "0", description: a string that looks like a number}
+  rate: {default: 2.0}
+  sim_time: {default: false}
+  respawn: {default: true}
+  rig: {default: $CONFIG/rig.yaml}
+params_files: [$(var rig)]
+params: {use_sim_time: $(var sim_time)}
+respawn: $(var respawn)
+respawn_delay_s: 0.5
+nodes:
+  - executable: camera_node
+    params: {fisheye.source: $(var source), rate_hz: $(var rate)}
+  - executable: fusion_node
+    respawn: false
+"""
+
+
+def test_launch_arguments_are_typed_by_their_defaults(tmp_path):
+    path = write(tmp_path, ARGUMENTS)
+    camera, fusion = load_graph(path)
+    assert camera.params == {"use_sim_time": False, "fisheye.source": "0", "rate_hz": 2.0}
+    assert camera.params_files == [tmp_path / "rig.yaml"]
+    assert (camera.respawn, camera.respawn_delay_s) == (True, 0.5) and fusion.respawn is False
+    camera, fusion = load_graph(path, {"source": "1", "rate": "5", "sim_time": "True", "respawn": "false"})
+    assert camera.params == {"use_sim_time": True, "fisheye.source": "1", "rate_hz": 5.0}
+    assert camera.respawn is False
+
+
+@pytest.mark.parametrize("given, reason", [
+    ({"colour": "red"}, "unknown launch argument(s) ['colour']"),
+    ({"rate": "fast"}, "rate must be float, got 'fast'"),
+    ({"sim_time": "yes"}, "sim_time must be true or false"),
+    ({"rig": "/nonexistent/rig.yaml"}, "launch argument rig: /nonexistent/rig.yaml does not exist"),
+])
+def test_bad_launch_argument_values_are_refused(tmp_path, given, reason):
+    with pytest.raises(GraphError, match=reason.replace("[", r"\[").replace("(", r"\(").replace(")", r"\)")):
+        load_graph(write(tmp_path, ARGUMENTS), given)
+
+
+@pytest.mark.parametrize("text, reason", [
+    ("nodes: [{executable: a, params: {x: $(var nope)}}]", "$(var nope) is not a declared launch argument"),
+    ("launch_arguments: {a: {default: x}}\nnodes: [{executable: a, params: {x: pre$(var a)}}]",
+     "must be the whole value"),
+    ("launch_arguments: {a: {value: x}}\nnodes: [{executable: a}]", "needs 'default'"),
+    ("nodes: [{executable: a, respawn: sometimes}]", "respawn must be one of ['bool']"),
+    ("nodes: [{executable: a, respawn_delay_s: -1}]", "respawn_delay_s must be a number of seconds >= 0"),
+])
+def test_bad_launch_argument_declarations_are_refused(tmp_path, text, reason):
+    with pytest.raises(GraphError, match=reason.replace("[", r"\[").replace("(", r"\(").replace(")", r"\)")
+                       .replace("$", r"\$")):
+        load_graph(write(tmp_path, text))
+
+
+def test_shipped_graph_defaults_to_the_cameras_with_an_absolute_per_user_gallery():
+    nodes = {s.label: s for s in load_graph(Path(__file__).resolve().parents[1] / "config" / "graph.yaml")}
+    assert nodes["camera_node"].params["sim.scenario"] == ""
+    galleries = {nodes[n].params["gallery"] for n in ("reid_fisheye", "reid_rectilinear")}
+    assert len(galleries) == 1 and Path(galleries.pop()).is_absolute()
+    assert all(s.respawn for s in nodes.values())
+
+
+def test_supervise_restarts_respawning_nodes_and_reports_the_others(tmp_path):
+    respawning = NodeSpec("true", name="respawns", respawn=True, respawn_delay_s=0.3)
+    final = NodeSpec("false", name="final")
+    runner = GraphRunner([respawning, final], tmp_path)
+    runner.start()
+    try:
+        dead, deadline = {}, time.monotonic() + 10.0
+        while runner.respawns["respawns"] < 2 and time.monotonic() < deadline:
+            dead.update(runner.supervise())
+            time.sleep(0.05)
+        assert runner.respawns["respawns"] >= 2
+        assert dead == {"final": 1} and runner.respawns["final"] == 0
+    finally:
+        runner.stop()
+
+
+def test_strings_that_read_as_other_types_reach_a_node_as_strings(ros):
+    """``-p fisheye.source:=0`` would give camera_node an integer: the graph quotes it."""
+    from rcl_interfaces.srv import GetParameters
+    process = ros.start("fusion_node", {"owner_id": "0"})
+    client = ros.node.create_client(GetParameters, "/fusion_node/get_parameters")
+    assert client.wait_for_service(timeout_sec=20), process.output()
+    future = client.call_async(GetParameters.Request(names=["owner_id"]))
+    assert ros.wait_for(future.done, 10)
+    (value,) = future.result().values
+    assert value.string_value == "0", process.output()

@@ -1,7 +1,10 @@
 """bifocal_graph: run every node of a graph file as its own process (what `ros2 launch` does).
 
-Logs are forwarded with a ``[node]`` prefix and kept in --log-dir; Ctrl-C stops all nodes
-cleanly, and so does the death of any node (reported with its exit reason; exit code 1).
+Launch arguments are set as ``name:=value`` after the graph file, as with ``ros2 launch``.
+Logs are forwarded with a ``[node]`` prefix and kept in --log-dir. A node that dies is
+restarted after its ``respawn_delay_s`` when it respawns (``respawn``, config/graph.yaml's
+default); otherwise the whole graph stops (reported with the node's exit reason; exit code 1).
+Ctrl-C stops all nodes cleanly.
 """
 import argparse
 import signal
@@ -10,18 +13,33 @@ import tempfile
 import time
 from pathlib import Path
 
-from bifocal_reid_ros.graph import GraphError, GraphRunner, exit_reason, load_graph
+from bifocal_reid_ros.graph import GraphError, GraphRunner, exit_reason, read_graph
+
+
+def launch_argument(text: str) -> tuple[str, str]:
+    name, sep, value = text.partition(":=")
+    if not sep or not name:
+        raise argparse.ArgumentTypeError(f"expected name:=value, got {text!r}")
+    return name, value
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="bifocal_graph", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("graph", type=Path, help="graph YAML (e.g. config/graph.yaml)")
+    parser.add_argument("arguments", nargs="*", type=launch_argument, metavar="name:=value",
+                        help="launch arguments of the graph file")
     parser.add_argument("--log-dir", type=Path, help="where node logs go (default: a new temp dir)")
     parser.add_argument("--quiet", action="store_true", help="do not forward node output")
+    parser.add_argument("--show-arguments", action="store_true", help="list the launch arguments and exit")
     args = parser.parse_args(argv)
     try:
-        nodes = load_graph(args.graph)
+        graph = read_graph(args.graph)
+        if args.show_arguments:
+            for arg in graph.arguments.values():
+                print(f"{arg.name}:={arg.default_text!r}  ({arg.type.__name__}) {arg.description}")
+            return 0
+        nodes = graph.resolve(dict(args.arguments))
     except GraphError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
@@ -33,7 +51,7 @@ def main(argv=None) -> int:
     try:
         runner.start()
         while True:
-            dead = runner.poll()
+            dead = runner.supervise()
             if dead:
                 for name, rc in dead.items():
                     print(f"bifocal_graph: node {name} {exit_reason(rc)}; stopping the graph", file=sys.stderr)

@@ -10,6 +10,8 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[2]
 RESULTS = REPO / "docs" / "results" / "reliability"
 DEFAULT_GRAPH = REPO / "config" / "graph.yaml"
+# The graph's launch arguments for the reliability runs: camera_node renders the robot walk.
+SIMULATED_WALK = {"scenario": str(REPO / "config" / "scenarios" / "robot_walk.yaml")}
 
 
 def graph_env(domain_id: int, log_dir: Path, discovery: str = "LOCALHOST") -> dict:

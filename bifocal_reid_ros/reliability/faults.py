@@ -24,8 +24,8 @@ from collections import Counter
 import numpy as np
 
 from bifocal_reid_ros.graph import GraphRunner, NodeSpec, load_graph
-from bifocal_reid_ros.reliability.common import (DEFAULT_GRAPH, clean_shared_memory, graph_env, use_gallery,
-                                                 work_dir, write_results)
+from bifocal_reid_ros.reliability.common import (DEFAULT_GRAPH, SIMULATED_WALK, clean_shared_memory, graph_env,
+                                                 use_gallery, work_dir, write_results)
 from bifocal_reid_ros.reliability.procstats import shm_segments
 
 RESUME_LIMIT_S = 10.0
@@ -99,7 +99,7 @@ def kill_each_node(graph, domain_id: int) -> dict:
 
     work = work_dir("bifocal_kill_each_")
     env = graph_env(domain_id, work / "ros_log")
-    nodes = load_graph(graph)
+    nodes = load_graph(graph, SIMULATED_WALK)
     use_gallery(nodes, work / "gallery.sqlite")
     monitor = Monitor(sorted(set(NODE_OUTPUT.values())), domain_id, "kill_each_monitor")
     runner = GraphRunner(nodes, work / "logs", env)

@@ -22,7 +22,7 @@ import time
 from pathlib import Path
 
 from bifocal_reid_ros.graph import GraphRunner, load_graph
-from bifocal_reid_ros.reliability.common import DEFAULT_GRAPH, graph_env, use_gallery, write_results
+from bifocal_reid_ros.reliability.common import DEFAULT_GRAPH, SIMULATED_WALK, graph_env, use_gallery, write_results
 
 HALF_A = ("camera_node", "dewarp_node")
 CROSSING = ["rectilinear/image_raw", "fisheye/image_dewarped", "stereo/rectilinear/image_rect",
@@ -80,7 +80,7 @@ class Namespaces:
 
 
 def run_half(half: str, graph: Path, work: Path, domain_id: int) -> int:
-    nodes = [s for s in load_graph(graph) if (s.label in HALF_A) == (half == "a")]
+    nodes = [s for s in load_graph(graph, SIMULATED_WALK) if (s.label in HALF_A) == (half == "a")]
     use_gallery(nodes, work / "gallery.sqlite")
     runner = GraphRunner(nodes, work / f"logs_{half}", graph_env(domain_id, work / f"ros_log_{half}", "SUBNET"))
     stop = []

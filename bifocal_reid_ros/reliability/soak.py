@@ -33,7 +33,8 @@ from pathlib import Path
 import numpy as np
 
 from bifocal_reid_ros.graph import GraphRunner, NodeSpec, exit_reason, load_graph
-from bifocal_reid_ros.reliability.common import DEFAULT_GRAPH, RESULTS, graph_env, use_gallery, work_dir, write_results
+from bifocal_reid_ros.reliability.common import (DEFAULT_GRAPH, RESULTS, SIMULATED_WALK, graph_env, use_gallery,
+                                                 work_dir, write_results)
 from bifocal_reid_ros.reliability.procstats import growth, sample, shm_domain, shm_in_use, shm_segments
 from bifocal_reid_ros.sim.scenario import load_scenario
 
@@ -174,7 +175,7 @@ def main(argv=None) -> int:
 
     work = work_dir("bifocal_soak_")
     env = graph_env(args.domain_id, work / "ros_log")
-    nodes = load_graph(args.graph)
+    nodes = load_graph(args.graph, SIMULATED_WALK)
     use_gallery(nodes, work / "gallery.sqlite")
     warmup_loop_s = scenario_loop_s(nodes)
     rendered = None
