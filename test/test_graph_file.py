@@ -150,3 +150,12 @@ def test_strings_that_read_as_other_types_reach_a_node_as_strings(ros):
     assert ros.wait_for(future.done, 10)
     (value,) = future.result().values
     assert value.string_value == "0", process.output()
+
+
+def test_bifocal_graph_lists_and_checks_launch_arguments(tmp_path, capsys):
+    from bifocal_reid_ros.cli.graph import main
+    path = write(tmp_path, ARGUMENTS)
+    assert main([str(path), "--show-arguments"]) == 0
+    assert "source:='0'  (str)" in capsys.readouterr().out
+    assert main([str(path), "rate:=fast"]) == 2
+    assert "rate must be float" in capsys.readouterr().err
