@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from bifocal_reid_ros.bench.gallery import bench_match
-from bifocal_reid_ros.reid.gallery import SCHEMA_VERSION, Gallery, GalleryError
+from bifocal_reid_ros.reid.gallery import SCHEMA_VERSION, Gallery, GalleryError, HeightReader, UnknownPersonError
 
 REPO = Path(__file__).resolve().parents[1]
 DIM = 8
@@ -155,6 +155,116 @@ def test_expire_removes_only_old_unconfirmed_samples(gallery):
     assert gallery.expire(3600, now=time.time() + 7200) == 2
     assert gallery.list() == [("kept", 1)]
     assert gallery.samples("kept")[0].confirmed
+
+
+# -- heights, old files, file modes ---------------------------------------------------------
+
+# The layout of schema version 1 (before heights), written here statement by statement.
+V1_SCHEMA = [
+    "CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL)",
+    "CREATE TABLE persons (person_id TEXT PRIMARY KEY, created REAL NOT NULL)",
+    "CREATE TABLE samples (id INTEGER PRIMARY KEY AUTOINCREMENT, person_id TEXT NOT NULL "
+    "REFERENCES persons(person_id) ON DELETE CASCADE, vector BLOB NOT NULL, thumbnail BLOB, "
+    "created REAL NOT NULL, source_track INTEGER, confirmed INTEGER NOT NULL)",
+    "CREATE INDEX samples_by_person ON samples(person_id)",
+    "CREATE INDEX samples_by_age ON samples(confirmed, created)",
+]
+
+
+def write_v1_gallery(path):
+    conn = sqlite3.connect(path)
+    for statement in V1_SCHEMA:
+        conn.execute(statement)
+    conn.executemany("INSERT INTO meta VALUES (?, ?)", [("model_id", "m"), ("dim", str(DIM))])
+    conn.execute("INSERT INTO persons VALUES ('bob', 100.0)")
+    conn.executemany("INSERT INTO samples (person_id, vector, thumbnail, created, source_track, confirmed) "
+                     "VALUES ('bob', ?, NULL, 100.0, ?, ?)",
+                     [(unit(0).astype("<f4").tobytes(), 4, 1), (unit(5).astype("<f4").tobytes(), None, 0)])
+    conn.execute("PRAGMA user_version = 1")
+    conn.commit()
+    conn.close()
+
+
+def test_version_1_file_opens_keeps_its_samples_and_gains_heights(tmp_path):
+    path = tmp_path / "old.db"
+    write_v1_gallery(path)
+    with Gallery.open(path, "m", DIM, read_only=True) as old:  # read-only: read as it is, no heights
+        assert old.list() == [("bob", 2)] and old.heights() == {}
+        with pytest.raises(GalleryError, match="version 1 opened read-only has no heights"):
+            old.set_height("bob", 1.8, 0.02)
+    with Gallery.open(path, "m", DIM) as g:
+        bob = g.samples("bob")
+        np.testing.assert_array_equal(np.stack([s.vector for s in bob]), np.stack([unit(0), unit(5)]))
+        assert [(s.source_track, s.confirmed, s.created) for s in bob] == [(4, True, 100.0), (None, False, 100.0)]
+        assert g.heights() == {}
+        assert g.set_height("bob", 1.8, 0.02) == (1.8, 0.02)
+        assert g.match(unit(5), sq_dist, 1) == [("bob", 0.0)]
+    with sqlite3.connect(path) as conn:
+        assert conn.execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION == 2
+        assert conn.execute("SELECT person_id, created, height, height_sigma FROM persons").fetchall() == \
+            [("bob", 100.0, 1.8, 0.02)]
+
+
+def test_heights_are_stored_combined_and_validated(gallery):
+    assert gallery.enroll("bob", unit(0), height=(1.80, 0.04)) == 1
+    assert gallery.enroll("alice", unit(1)) == 1
+    assert gallery.heights() == {"bob": (1.80, 0.04)}
+    # Inverse-variance weighting: weights 1/0.04^2 = 625 and 1/0.03^2 = 1111.1.
+    h, s = gallery.set_height("bob", 1.70, 0.03)
+    assert h == pytest.approx((625 * 1.80 + 1111.11 * 1.70) / 1736.11, abs=1e-4)
+    assert s == pytest.approx(0.024, abs=1e-4)
+    for height, sigma, message in [(0.2, 0.01, "not a person's height"), (2.7, 0.01, "not a person's height"),
+                                   (1.7, 0.0, "must be > 0"), (1.7, -0.1, "must be > 0"),
+                                   (1.7, 1.5, "at most 1"), (float("nan"), 0.1, "finite")]:
+        with pytest.raises(GalleryError, match=message):
+            gallery.set_height("alice", height, sigma)
+        with pytest.raises(GalleryError, match=message):
+            gallery.enroll("carol", unit(2), height=(height, sigma))
+    with pytest.raises(UnknownPersonError, match="unknown person id 'dave'"):
+        gallery.set_height("dave", 1.7, 0.02)
+    assert [p for p, _ in gallery.list()] == ["alice", "bob"]  # refused enrolments stored nothing
+    assert set(gallery.heights()) == {"bob"}
+    gallery.forget("bob")
+    assert gallery.heights() == {}
+
+
+def test_height_reader_follows_other_connections_and_replaced_files(tmp_path):
+    path = tmp_path / "g.db"
+    reader = HeightReader(path)
+    with pytest.raises(GalleryError, match="No such file"):
+        reader.refresh()
+    with Gallery.open(path, "m", DIM) as g:
+        assert reader.refresh() == {}
+        g.enroll("bob", unit(0), height=(1.8, 0.02))
+        assert reader.refresh() == {"bob": (1.8, 0.02)}
+        g.forget("bob")
+        assert reader.refresh() == {}
+    path.unlink()
+    for side in ("-wal", "-shm"):
+        Path(f"{path}{side}").unlink(missing_ok=True)
+    write_v1_gallery(path)  # another file at the same path
+    assert reader.refresh() == {}
+    with Gallery.open(path, "m", DIM) as g:  # migrates
+        g.set_height("bob", 1.6, 0.05)
+    assert reader.refresh() == {"bob": (1.6, 0.05)}
+    reader.close()
+
+
+def test_gallery_and_side_files_are_owner_only(tmp_path):
+    path = tmp_path / "g.db"
+    old = os.umask(0)  # the permissions must not depend on the process's umask
+    try:
+        with Gallery.open(path, "m", DIM) as g:
+            g.enroll("bob", unit(0))
+            reader = HeightReader(path)
+            reader.refresh()
+            files = [path, Path(f"{path}-wal"), Path(f"{path}-shm")]
+            assert all(f.exists() for f in files)
+            modes = {f.name: stat.S_IMODE(f.stat().st_mode) for f in files}
+            reader.close()
+    finally:
+        os.umask(old)
+    assert modes == {"g.db": 0o600, "g.db-wal": 0o600, "g.db-shm": 0o600}
 
 
 # -- refusals and bad input -----------------------------------------------------------------

@@ -5,6 +5,15 @@ disk and survives a killed process or a power cut. Privacy: ``secure_delete`` ze
 rows in place and every deletion ends with a ``wal_checkpoint(TRUNCATE)``, so a forgotten
 person's vectors, thumbnails and id linger in neither the database file nor its WAL.
 Thumbnails are stored only when the gallery is opened with ``store_thumbnails=True``.
+Access: a file the gallery creates is readable and writable by its owner only (0600); SQLite
+creates its WAL and shared-memory side files with the database file's permissions, so they
+are owner-only too. An existing file keeps the permissions it has.
+
+Heights: each person may carry a height over the ground and its standard deviation (NULL =
+unknown), for fusion_node's height rejection. A new estimate is combined with the stored one
+by inverse-variance weighting. Schema version 1 files (without heights) gain the two columns
+when opened writable; nothing stored is lost. :class:`HeightReader` reads the heights for a
+process that only needs them, re-reading only after another connection committed.
 
 Matching runs on an in-memory matrix of all vectors, sorted by person, rebuilt lazily after
 own writes or when ``PRAGMA data_version`` shows that another connection has committed.
@@ -12,6 +21,7 @@ own writes or when ``PRAGMA data_version`` shows that another connection has com
 from __future__ import annotations
 
 import math
+import os
 import sqlite3
 import threading
 import time
@@ -22,7 +32,10 @@ from typing import Callable, Iterator
 
 import numpy as np
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+# Plausible heights of a person [m] and the largest accepted standard deviation [m].
+HEIGHT_RANGE_M = (0.3, 2.6)
+MAX_HEIGHT_SIGMA_M = 1.0
 # Waiting this long for another process's write lock or readers beats failing at once.
 _BUSY_TIMEOUT_MS = 5000
 _THUMBNAIL_MAGIC = (b"\x89PNG\r\n\x1a\n", b"\xff\xd8\xff")
@@ -30,7 +43,8 @@ _VECTOR_DTYPE = np.dtype("<f4")
 
 _SCHEMA = """
 CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
-CREATE TABLE persons (person_id TEXT PRIMARY KEY, created REAL NOT NULL);
+CREATE TABLE persons (person_id TEXT PRIMARY KEY, created REAL NOT NULL,
+                      height REAL, height_sigma REAL);  -- [m], NULL = unknown
 CREATE TABLE samples (
     id INTEGER PRIMARY KEY AUTOINCREMENT,  -- never reused: an id names one sample forever
     person_id TEXT NOT NULL REFERENCES persons(person_id) ON DELETE CASCADE,
@@ -43,6 +57,10 @@ CREATE TABLE samples (
 CREATE INDEX samples_by_person ON samples(person_id);
 CREATE INDEX samples_by_age ON samples(confirmed, created);
 """
+# Schema version -> statements that bring a file of that version to the next one.
+_MIGRATIONS = {
+    1: ("ALTER TABLE persons ADD COLUMN height REAL", "ALTER TABLE persons ADD COLUMN height_sigma REAL"),
+}
 
 DistanceFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
@@ -82,6 +100,27 @@ def _check_person_id(person_id) -> str:
     return person_id
 
 
+def height_error(height, sigma) -> str | None:
+    """Why (height, sigma) [m] is not a usable height estimate of a person, or None."""
+    low, high = HEIGHT_RANGE_M
+    for name, value in (("height", height), ("height_sigma", sigma)):
+        if isinstance(value, bool) or not isinstance(value, (int, float, np.number)) or not math.isfinite(value):
+            return f"{name} must be a finite number of metres, got {value!r}"
+    if not low <= height <= high:
+        return f"height {height:g} m is not a person's height ({low:g}..{high:g} m)"
+    if not 0 < sigma <= MAX_HEIGHT_SIGMA_M:
+        return f"height_sigma {sigma:g} m must be > 0 and at most {MAX_HEIGHT_SIGMA_M:g} m"
+    return None
+
+
+def combine_heights(stored: tuple[float, float] | None, new: tuple[float, float]) -> tuple[float, float]:
+    """Inverse-variance weighted mean of two independent estimates (height, sigma) [m]."""
+    if stored is None:
+        return float(new[0]), float(new[1])
+    w1, w2 = stored[1] ** -2, new[1] ** -2
+    return float((w1 * stored[0] + w2 * new[0]) / (w1 + w2)), float((w1 + w2) ** -0.5)
+
+
 def _as_matrix(name: str, array, dim: int) -> np.ndarray:
     """(dim,) or (N, dim) finite numbers -> (N, dim) contiguous little-endian float32."""
     array = np.asarray(array)
@@ -114,6 +153,17 @@ def _check_thumbnails(thumbnails, count: int) -> list[bytes | None]:
     return [None if t is None else bytes(t) for t in thumbnails]
 
 
+def _create_private(path: Path) -> None:
+    """Create ``path`` empty and owner-only (0600) unless it exists; SQLite fills an empty file
+    as a new database and gives its WAL and -shm files the database file's permissions."""
+    try:
+        os.close(os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600))
+    except FileExistsError:
+        pass
+    except OSError as exc:
+        raise GalleryError(f"gallery {path}: cannot create the file: {exc.strerror}") from None
+
+
 def _describe(path: Path, exc: sqlite3.Error) -> GalleryError:
     text = str(exc)
     if "disk is full" in text:
@@ -139,6 +189,7 @@ class Gallery:
         self.model_id = model_id
         self.dim = dim
         self.store_thumbnails = store_thumbnails
+        self._has_heights = True
 
     @classmethod
     def open(cls, path, model_id: str, dim: int, store_thumbnails: bool = False, *,
@@ -160,6 +211,8 @@ class Gallery:
             raise GalleryError(f"gallery {path}: no such file to open read-only")
         if not path.parent.is_dir():
             raise GalleryError(f"gallery {path}: directory {path.parent} does not exist")
+        if not read_only:
+            _create_private(path)
         uri = path.absolute().as_uri() + ("?mode=ro" if read_only else "?mode=rwc")
         try:
             conn = sqlite3.connect(uri, uri=True, isolation_level=None, check_same_thread=False,
@@ -168,11 +221,13 @@ class Gallery:
             raise _describe(path, exc) from exc
         try:
             cls._configure(conn, path, read_only, max_bytes)
-            cls._check_or_create_schema(conn, path, model_id, int(dim), read_only)
+            version = cls._check_or_create_schema(conn, path, model_id, int(dim), read_only)
         except BaseException:
             conn.close()
             raise
-        return cls(conn, path, model_id, int(dim), bool(store_thumbnails))
+        gallery = cls(conn, path, model_id, int(dim), bool(store_thumbnails))
+        gallery._has_heights = version >= 2  # a version 1 file opened read-only has no heights
+        return gallery
 
     @staticmethod
     def _configure(conn, path, read_only, max_bytes):
@@ -194,9 +249,10 @@ class Gallery:
             raise GalleryError(f"gallery {path}: cannot switch to WAL journal (got {mode!r})")
 
     @staticmethod
-    def _check_or_create_schema(conn, path, model_id, dim, read_only):
+    def _check_or_create_schema(conn, path, model_id, dim, read_only) -> int:
+        """Create, migrate (unless ``read_only``) or check the schema; returns the file's version."""
         try:
-            # IMMEDIATE: two processes creating the same new file must not both create it.
+            # IMMEDIATE: two processes creating or migrating the same file must not both do it.
             conn.execute("BEGIN" if read_only else "BEGIN IMMEDIATE")
             try:
                 version = conn.execute("PRAGMA user_version").fetchone()[0]
@@ -209,20 +265,28 @@ class Gallery:
                                      [("model_id", model_id), ("dim", str(dim))])
                     conn.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
                     conn.execute("COMMIT")
-                    return
-                if version != SCHEMA_VERSION:
+                    return SCHEMA_VERSION
+                if version != SCHEMA_VERSION and version not in _MIGRATIONS:
                     raise GalleryError(f"gallery {path}: schema version {version} found, "
                                        f"expected {SCHEMA_VERSION} (not a gallery of this version)")
                 meta = dict(conn.execute("SELECT key, value FROM meta"))
+                found = (meta.get("model_id"), meta.get("dim"))
+                if found != (model_id, str(dim)):
+                    raise GalleryError(f"gallery {path} was made for model_id {found[0]!r} dim {found[1]}, "
+                                       f"expected model_id {model_id!r} dim {dim}")
+                if version == SCHEMA_VERSION or read_only:
+                    return version
+                for old in range(version, SCHEMA_VERSION):
+                    for statement in _MIGRATIONS[old]:
+                        conn.execute(statement)
+                conn.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
+                conn.execute("COMMIT")
+                return SCHEMA_VERSION
             finally:
                 if conn.in_transaction:
                     conn.execute("ROLLBACK")
         except sqlite3.Error as exc:
             raise _describe(path, exc) from exc
-        found = (meta.get("model_id"), meta.get("dim"))
-        if found != (model_id, str(dim)):
-            raise GalleryError(f"gallery {path} was made for model_id {found[0]!r} dim {found[1]}, "
-                               f"expected model_id {model_id!r} dim {dim}")
 
     # -- writes ---------------------------------------------------------------------------
 
@@ -260,13 +324,16 @@ class Gallery:
                                "reading so old pages stay in the WAL until the next checkpoint")
 
     def enroll(self, person_id: str, vectors, thumbnails=None, source_track: int | None = None,
-               confirmed: bool = True) -> int:
+               confirmed: bool = True, height: tuple[float, float] | None = None) -> int:
         """Store samples of ``person_id`` (created if new); returns the number stored.
 
         ``thumbnails`` (PNG/JPEG bytes or None per vector) are dropped unless the gallery was
         opened with ``store_thumbnails``. Unconfirmed samples are subject to :meth:`expire`.
+        ``height``: (height, sigma) [m] of the person, combined with a stored one, in the same
+        transaction as the samples.
         """
         person_id = _check_person_id(person_id)
+        self._check_height(height)
         matrix = _as_matrix("vectors", vectors, self.dim)
         thumbs = [None] * len(matrix) if thumbnails is None else _check_thumbnails(thumbnails, len(matrix))
         if not self.store_thumbnails:
@@ -279,10 +346,39 @@ class Gallery:
         rows = [(person_id, row.tobytes(), thumb, now, track, int(bool(confirmed)))
                 for row, thumb in zip(matrix, thumbs)]
         with self._write() as conn:
-            conn.execute("INSERT OR IGNORE INTO persons VALUES (?, ?)", (person_id, now))
+            conn.execute("INSERT OR IGNORE INTO persons (person_id, created) VALUES (?, ?)", (person_id, now))
             conn.executemany("INSERT INTO samples (person_id, vector, thumbnail, created, "
                              "source_track, confirmed) VALUES (?, ?, ?, ?, ?, ?)", rows)
+            if height is not None:
+                self._store_height(conn, person_id, height)
         return len(rows)
+
+    def set_height(self, person_id: str, height: float, sigma: float) -> tuple[float, float]:
+        """Combine (height, sigma) [m] with the stored height of an enrolled person; returns the
+        stored (height, sigma) afterwards."""
+        person_id = _check_person_id(person_id)
+        self._check_height((height, sigma))
+        with self._write() as conn:
+            if not conn.execute("SELECT 1 FROM persons WHERE person_id = ?", (person_id,)).fetchone():
+                raise UnknownPersonError(f"unknown person id {person_id!r}")
+            return self._store_height(conn, person_id, (height, sigma))
+
+    def _check_height(self, height):
+        if height is None:
+            return
+        if not self._has_heights:
+            raise GalleryError(f"gallery {self.path}: schema version 1 opened read-only has no heights")
+        reason = height_error(*height) if len(height) == 2 else f"height: expected (height, sigma), got {height!r}"
+        if reason:
+            raise GalleryError(reason)
+
+    @staticmethod
+    def _store_height(conn, person_id: str, height) -> tuple[float, float]:
+        stored = conn.execute("SELECT height, height_sigma FROM persons WHERE person_id = ?",
+                              (person_id,)).fetchone()
+        combined = combine_heights(None if stored[0] is None else stored, (float(height[0]), float(height[1])))
+        conn.execute("UPDATE persons SET height = ?, height_sigma = ? WHERE person_id = ?", (*combined, person_id))
+        return combined
 
     def forget(self, person_id: str) -> int:
         """Remove the person and all its samples, leaving no trace; returns samples removed."""
@@ -327,6 +423,13 @@ class Gallery:
         return self._read("SELECT p.person_id, COUNT(s.id) FROM persons p "
                           "LEFT JOIN samples s ON s.person_id = p.person_id "
                           "GROUP BY p.person_id ORDER BY p.person_id")
+
+    def heights(self) -> dict[str, tuple[float, float]]:
+        """person_id -> (height, sigma) [m] of every person whose height is known."""
+        if not self._has_heights:
+            return {}
+        return {p: (h, s) for p, h, s in self._read(
+            "SELECT person_id, height, height_sigma FROM persons WHERE height IS NOT NULL ORDER BY person_id")}
 
     def samples(self, person_id: str) -> list[Sample]:
         """All samples of a person, oldest first."""
@@ -415,3 +518,63 @@ class Gallery:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+class HeightReader:
+    """The persons' heights of a gallery file, for a process that reads nothing else
+    (fusion_node; no model id needed). :meth:`refresh` is cheap when nothing changed: one
+    ``stat`` and one ``PRAGMA data_version`` on a kept read-only connection; the heights are
+    read again only after another connection committed or the file was replaced."""
+
+    def __init__(self, path):
+        self.path = Path(path)
+        self.heights: dict[str, tuple[float, float]] = {}
+        self._conn: sqlite3.Connection | None = None
+        self._file_id = None
+        self._data_version = None
+
+    def refresh(self) -> dict[str, tuple[float, float]]:
+        """The current heights. Raises GalleryError naming the problem (no file yet, not a
+        gallery, ...); the heights are then empty until the file is usable again."""
+        try:
+            st = os.stat(self.path)
+        except OSError as exc:
+            self._drop()
+            raise GalleryError(f"gallery {self.path}: {exc.strerror}; no heights known") from None
+        try:
+            if (st.st_dev, st.st_ino) != self._file_id:
+                self._drop()
+                self._conn = sqlite3.connect(self.path.absolute().as_uri() + "?mode=ro", uri=True,
+                                             isolation_level=None, timeout=_BUSY_TIMEOUT_MS / 1000)
+                self._file_id = (st.st_dev, st.st_ino)
+            version = self._conn.execute("PRAGMA data_version").fetchone()[0]
+            if version != self._data_version:
+                self.heights = self._load()
+                self._data_version = version
+        except sqlite3.Error as exc:
+            self._drop()
+            raise _describe(self.path, exc) from exc
+        except GalleryError:
+            self._drop()
+            raise
+        return self.heights
+
+    def _load(self) -> dict[str, tuple[float, float]]:
+        version = self._conn.execute("PRAGMA user_version").fetchone()[0]
+        if version == 0 and not self._conn.execute("SELECT 1 FROM sqlite_master").fetchone():
+            return {}  # created, schema not yet written
+        if version == 1:
+            return {}  # heights arrive with version 2 (the next writable open migrates)
+        if version != SCHEMA_VERSION:
+            raise GalleryError(f"gallery {self.path}: schema version {version} found, expected {SCHEMA_VERSION}")
+        return {p: (h, s) for p, h, s in self._conn.execute(
+            "SELECT person_id, height, height_sigma FROM persons WHERE height IS NOT NULL")}
+
+    def _drop(self):
+        if self._conn is not None:
+            self._conn.close()
+        self._conn, self._file_id, self._data_version = None, None, None
+        self.heights = {}
+
+    def close(self) -> None:
+        self._drop()
