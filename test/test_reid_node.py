@@ -1,4 +1,5 @@
 """reid_node end to end over DDS: gallery services, rankings, bad crops, live-track enrolment, durability."""
+import math
 import signal
 import threading
 import time
@@ -9,7 +10,7 @@ import pytest
 from sensor_msgs.msg import Image
 from std_msgs.msg import Header
 
-from bifocal_reid_msgs.msg import PersonDetectionArray, ReIdResultArray
+from bifocal_reid_msgs.msg import PersonDetectionArray, PersonHeight, PersonHeightArray, ReIdResultArray
 from bifocal_reid_msgs.srv import Enroll, Forget, ListGallery
 from bifocal_reid_ros.reid.datasets import load_dataset
 from bifocal_reid_ros.reid.features import extract, make_extractor
@@ -255,6 +256,99 @@ def test_live_track_enrolment_collects_samples_while_frames_are_processed(ros, t
     assert camera.publish_until(node, image, detections, lambda: results.messages[-1].header.stamp.sec > after)
     by_track = {r.track_id: r for r in results.messages[-1].results}
     assert by_track[7].ranking[0].person_id == "alice" and by_track[8].ranking[0].person_id == "bob"
+
+
+def stored_heights(path):
+    matcher = Matcher.load("", "lomo")
+    with Gallery.open(path, matcher.model_id, matcher.dim, read_only=True) as stored:
+        return stored.heights()
+
+
+def test_enroll_with_a_given_height_stores_it_and_refuses_bad_heights(ros, tmp_path):
+    path = tmp_path / "gallery.sqlite"
+    node, gallery, _ = start(ros, path)
+    crops = [array_to_image(c, "rgb8") for c in enrolment_crops("alice", (1, 2))]
+    response = gallery.call(Enroll, person_id="alice", images=crops, height=1.68, height_sigma=0.01)
+    assert response.success and response.num_samples == 2, response.message
+    assert (response.height, response.height_sigma) == (1.68, 0.01)
+    # Without a height the stored one is kept and reported; bob has none (NaN).
+    response = gallery.call(Enroll, person_id="bob", images=[array_to_image(enrolment_crops("bob", (3,))[0], "rgb8")])
+    assert response.success and math.isnan(response.height) and math.isnan(response.height_sigma)
+    for height, sigma, reason in [(3.1, 0.02, "not a person's height (0.3..2.6 m)"),
+                                  (0.1, 0.02, "not a person's height"),
+                                  (1.7, 0.0, "height_sigma 0 m must be > 0"),
+                                  (1.7, math.nan, "height_sigma must be a finite number"),
+                                  (0.0, 0.05, "height_sigma 0.05 m given without a height")]:
+        response = gallery.call(Enroll, person_id="carol", images=crops, height=height, height_sigma=sigma)
+        assert not response.success and reason in response.message and response.num_samples == 0, response.message
+    # Neither images nor a track: the height of an enrolled person is set, combined with the stored
+    # one by inverse-variance weighting (equal sigmas: the mean, sigma / sqrt(2)).
+    response = gallery.call(Enroll, person_id="alice", height=1.70, height_sigma=0.01)
+    assert response.success and response.num_samples == 0, response.message
+    assert response.height == pytest.approx(1.69) and response.height_sigma == pytest.approx(0.01 / math.sqrt(2))
+    response = gallery.call(Enroll, person_id="dave", height=1.70, height_sigma=0.01)
+    assert not response.success and "unknown person id 'dave'" in response.message
+    listing = gallery.call(ListGallery)
+    assert list(listing.person_ids) == ["alice", "bob"] and list(listing.num_samples) == [2, 1]
+    assert listing.heights[0] == pytest.approx(1.69) and math.isnan(listing.heights[1])
+    assert listing.height_sigmas[0] == pytest.approx(0.01 / math.sqrt(2)) and math.isnan(listing.height_sigmas[1])
+    (alice,) = stored_heights(path).items()
+    assert alice[0] == "alice" and alice[1] == pytest.approx((1.69, 0.01 / math.sqrt(2)))
+    assert node.returncode is None
+
+
+class Periodic:
+    """Calls ``fn()`` every ``period`` s in a thread."""
+
+    def __init__(self, fn, period=0.1):
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, args=(fn, period), daemon=True)
+
+    def _run(self, fn, period):
+        while not self._stop.wait(period):
+            fn()
+
+    def __enter__(self):
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self._stop.set()
+        self._thread.join()
+
+
+def test_live_track_enrolment_stores_the_tracks_filtered_height(ros, tmp_path):
+    path = tmp_path / "gallery.sqlite"
+    node, gallery, camera = start(ros, path)
+    boxes = {7: ("alice", (30, 40, 50, 170)), 8: ("bob", (200, 30, 60, 180))}
+    image = scene(list(boxes.values()), seed=2)
+    heights_pub = ros.node.create_publisher(PersonHeightArray, "persons/heights", PUBLISHER)
+    # height_node's filtered estimates: track 7 a plausible person, track 8 implausibly tall.
+    estimates = {7: (1.734, 0.012, 6), 8: (3.4, 0.02, 6)}
+
+    def publish_heights():
+        msg = PersonHeightArray(header=Header(frame_id="rectilinear_optical"))
+        msg.header.stamp.sec = camera.sec
+        msg.heights = [PersonHeight(track_id=t, height=h, sigma=s, num_measurements=n)
+                       for t, (h, s, n) in estimates.items()]
+        heights_pub.publish(msg)
+    with Streaming(camera, image, [(t, box, 0.9) for t, (_, box) in boxes.items()]), Periodic(publish_heights):
+        gallery.wait_for_frames()
+        response = gallery.call(Enroll, person_id="alice", track_id=7, num_samples=4, timeout_s=10.0)
+        assert response.success and response.num_samples == 4, response.message
+        assert "measured height 1.734 ± 0.012 m (6 stereo measurements)" in response.message
+        assert (response.height, response.height_sigma) == pytest.approx((1.734, 0.012))
+        response = gallery.call(Enroll, person_id="bob", track_id=8, num_samples=2, timeout_s=10.0)
+        assert response.success and "measured height not stored: height 3.4 m is not a person's height" \
+            in response.message, response.message
+        assert math.isnan(response.height)
+    # Without height messages the samples are stored and the reply says no height came.
+    with Streaming(camera, image, [(7, boxes[7][1], 0.9)]):
+        response = gallery.call(Enroll, person_id="carol", track_id=7, num_samples=2, timeout_s=10.0)
+        assert response.success and "no stereo height of the track received" in response.message
+    assert set(stored_heights(path)) == {"alice"}
+    assert stored_heights(path)["alice"] == pytest.approx((1.734, 0.012))
+    assert node.returncode is None
 
 
 def test_forget_during_a_live_track_enrolment_cancels_it(ros, tmp_path):

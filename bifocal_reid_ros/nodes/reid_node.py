@@ -17,10 +17,15 @@ file): ``gallery/enroll`` from the given crops, or from a live track (one crop p
 following frame until ``num_samples`` or ``timeout_s``; the request is a coroutine in its own
 callback group, so frames keep being processed while it collects), ``gallery/forget``, ``gallery/list``.
 Samples from given images are confirmed; samples from a live track are not, and with
-``retention_s`` > 0 they are deleted once older than that. A forget cancels the person's
+``retention_s`` > 0 they are deleted once older than that. Heights: a live-track enrolment
+stores the track's filtered stereo height from ``persons/heights`` (height_node's latest
+estimate received while collecting); a request may give the height (``height``,
+``height_sigma``), and with neither images nor a track it sets an enrolled person's height.
+Each new height is combined with the stored one (inverse-variance weighting). A forget cancels the person's
 live-track enrolments still collecting and is announced on ``gallery/forgotten``
 (std_msgs/String, reliable), so the other reid_nodes on the gallery cancel theirs too.
 """
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -31,13 +36,13 @@ from rclpy.task import Future
 from sensor_msgs.msg import Image, RegionOfInterest
 from std_msgs.msg import String
 
-from bifocal_reid_msgs.msg import GalleryMatch, PersonDetectionArray, ReIdResult, ReIdResultArray
+from bifocal_reid_msgs.msg import GalleryMatch, PersonDetectionArray, PersonHeightArray, ReIdResult, ReIdResultArray
 from bifocal_reid_msgs.srv import Enroll, Forget, ListGallery
 from bifocal_reid_ros.reid.evaluation import FEATURES
-from bifocal_reid_ros.reid.gallery import Gallery, GalleryError, UnknownPersonError
+from bifocal_reid_ros.reid.gallery import Gallery, GalleryError, UnknownPersonError, combine_heights, height_error
 from bifocal_reid_ros.reid.matching import (TRACK_NONE, Crop, CropError, Matcher, Rejection, TrackCollection,
-                                            crop_box, crop_detections, enroll_request_error, thumbnail_png,
-                                            to_rgb)
+                                            crop_box, crop_detections, enroll_height, enroll_request_error,
+                                            thumbnail_png, to_rgb)
 from bifocal_reid_ros.ros_io.detections import detections_from_array
 from bifocal_reid_ros.ros_io.image import ImageConversionError, image_to_array
 from bifocal_reid_ros.ros_io.parameters import Param, ParameterSchema
@@ -136,6 +141,8 @@ class ReidNode(Node):
         # Another reid_node on the same gallery may be collecting the person a forget removes.
         self.forgotten_pub = self.create_publisher(String, "gallery/forgotten", EVENTS)
         self.create_subscription(String, "gallery/forgotten", lambda m: self._cancel_enrolments(m.data), EVENTS)
+        # Filtered stereo heights of the tracks, stored with a live-track enrolment.
+        self.create_subscription(PersonHeightArray, "persons/heights", self._on_heights, SENSOR_SUBSCRIBER)
         if values["retention_s"] > 0:
             period = min(max(values["retention_s"] * _EXPIRY_FRACTION, _EXPIRY_MIN_S), _EXPIRY_MAX_S)
             self.create_timer(period, self._expire)
@@ -182,6 +189,12 @@ class ReidNode(Node):
                     if collection.add(frame_key, descriptor, self._thumbnail(crop.pixels)):
                         future.set_result(True)
 
+    def _on_heights(self, msg: PersonHeightArray):
+        for collection, future in self.collections:
+            for h in msg.heights:
+                if h.track_id == collection.track_id and not future.done():
+                    collection.add_height(h.height, h.sigma, h.num_measurements)
+
     def _thumbnail(self, pixels):
         return thumbnail_png(pixels, self.matcher.input_size) if self.gallery.store_thumbnails else None
 
@@ -202,22 +215,38 @@ class ReidNode(Node):
 
     async def _on_enroll(self, request, response):
         response.success, response.message, response.num_samples = await self._enroll(request)
+        try:
+            response.height, response.height_sigma = self.gallery.heights().get(request.person_id, (math.nan,) * 2)
+        except GalleryError as err:
+            response.height = response.height_sigma = math.nan
+            self._reject("gallery/enroll", f"stored height unreadable: {err}")
         if response.success:
             self.get_logger().info(f"gallery/enroll: {response.message}")
         return response
 
     async def _enroll(self, request):
         values = self.schema.values
-        error = enroll_request_error(request.person_id, request.track_id, request.num_samples,
-                                     request.timeout_s, len(request.images), values["max_enroll_images"])
+        height, error = enroll_height(request.height, request.height_sigma)
+        error = error or enroll_request_error(request.person_id, request.track_id, request.num_samples,
+                                              request.timeout_s, len(request.images), values["max_enroll_images"],
+                                              height_given=height is not None)
         if error:
             return self._refuse("gallery/enroll", error)
+        if request.track_id == TRACK_NONE and not request.images:
+            return self._set_height(request.person_id, height)
         if request.track_id == TRACK_NONE:
-            return self._enroll_images(request.person_id, request.images, values["min_crop_height_px"])
+            return self._enroll_images(request.person_id, request.images, values["min_crop_height_px"], height)
         return await self._enroll_track(request.person_id, request.track_id, request.num_samples,
-                                        request.timeout_s)
+                                        request.timeout_s, height)
 
-    def _enroll_images(self, person_id: str, images, min_height_px: int):
+    def _set_height(self, person_id: str, height):
+        try:
+            stored = self.gallery.set_height(person_id, *height)
+        except GalleryError as err:  # also an unknown person
+            return self._refuse("gallery/enroll", f"{err}; nothing stored")
+        return True, f"height of {person_id!r} is now {stored[0]:.3f} ± {stored[1]:.3f} m", 0
+
+    def _enroll_images(self, person_id: str, images, min_height_px: int, height):
         crops = []
         for index, image_msg in enumerate(images):
             try:
@@ -227,9 +256,9 @@ class ReidNode(Node):
                 return self._refuse("gallery/enroll", f"images[{index}]: {err}; nothing stored")
             crops.append(crop)
         return self._store(person_id, self.matcher.describe(crops), [self._thumbnail(c) for c in crops],
-                           f"from {len(crops)} images", confirmed=True)
+                           f"from {len(crops)} images", confirmed=True, height=height)
 
-    async def _enroll_track(self, person_id: str, track_id: int, num_samples: int, timeout_s: float):
+    async def _enroll_track(self, person_id: str, track_id: int, num_samples: int, timeout_s: float, given):
         if self.latest_tracks is None:
             return self._refuse("gallery/enroll", f"track {track_id}: no frames received on {self.image_topic} "
                                                   f"+ {self.view}/detections yet")
@@ -252,8 +281,18 @@ class ReidNode(Node):
             return self._refuse("gallery/enroll", f"track {track_id}: no usable crop within {timeout_s:g} s; "
                                                   "nothing stored")
         short = "" if collection.done else f", {num_samples} asked: timeout after {timeout_s:g} s"
+        if collection.height is None:
+            measured, note = None, "; no stereo height of the track received"
+        else:
+            h, sigma, n = collection.height
+            reason = height_error(h, sigma)
+            measured = None if reason else (h, sigma)
+            note = f"; measured height not stored: {reason}" if reason else \
+                f"; measured height {h:.3f} ± {sigma:.3f} m ({n} stereo measurements)"
+        height = given if measured is None else combine_heights(given, measured)
         return self._store(person_id, np.stack(collection.descriptors), collection.thumbnails,
-                           f"from track {track_id}{short}", confirmed=False, source_track=track_id)
+                           f"from track {track_id}{short}{note}", confirmed=False, source_track=track_id,
+                           height=height)
 
     def _store(self, person_id, descriptors, thumbnails, source: str, **kwargs):
         try:
@@ -294,12 +333,15 @@ class ReidNode(Node):
 
     def _on_list(self, _request, response):
         try:
-            entries = self.gallery.list()
+            entries, heights = self.gallery.list(), self.gallery.heights()
         except GalleryError as err:
             self._reject("gallery/list", str(err))
             return response
         response.person_ids = [p for p, _ in entries]
         response.num_samples = [n for _, n in entries]
+        unknown = (math.nan, math.nan)
+        response.heights = [heights.get(p, unknown)[0] for p, _ in entries]
+        response.height_sigmas = [heights.get(p, unknown)[1] for p, _ in entries]
         return response
 
     def destroy_node(self):

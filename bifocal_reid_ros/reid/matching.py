@@ -23,6 +23,7 @@ import cv2
 import numpy as np
 
 from bifocal_reid_ros.reid.features import extract, make_extractor, resample_crop
+from bifocal_reid_ros.reid.gallery import height_error
 from bifocal_reid_ros.reid.model_file import load_model
 from bifocal_reid_ros.reid.xqda import euclidean_distance
 
@@ -153,13 +154,25 @@ def thumbnail_png(crop: np.ndarray, size) -> bytes:
 TRACK_NONE = -1
 
 
+def enroll_height(height: float, sigma: float) -> tuple[tuple[float, float] | None, str | None]:
+    """An enrolment request's (height, height_sigma) -> ((height, sigma) or None when not given,
+    reason it is refused or None). A height of 0 or NaN means not given."""
+    if height == 0 or math.isnan(height):
+        if sigma == 0 or math.isnan(sigma):
+            return None, None
+        return None, f"height_sigma {sigma:g} m given without a height"
+    reason = height_error(height, sigma)
+    return (None, reason) if reason else ((float(height), float(sigma)), None)
+
+
 def enroll_request_error(person_id: str, track_id: int, num_samples: int, timeout_s: float,
-                         num_images: int, max_images: int) -> str | None:
-    """Why an enrolment request is malformed, or None. Images and a live track exclude each other."""
+                         num_images: int, max_images: int, height_given: bool = False) -> str | None:
+    """Why an enrolment request is malformed, or None. Images and a live track exclude each other;
+    neither, with a height, sets the height of an enrolled person."""
     if not person_id.strip():
         return f"person_id must not be empty, got {person_id!r}"
     if track_id == TRACK_NONE:
-        if num_images == 0:
+        if num_images == 0 and not height_given:
             return "give images or a live track_id (>= 0); got neither"
         if num_images > max_images:
             return f"{num_images} images exceed max_enroll_images {max_images}"
@@ -184,6 +197,7 @@ class TrackCollection:
         self.descriptors: list[np.ndarray] = []
         self.thumbnails: list[bytes | None] = []
         self.cancelled = False
+        self.height = None  # (height, sigma, measurements): the track's latest filtered stereo height
         self._frames: set = set()
 
     def cancel(self) -> None:
@@ -191,6 +205,13 @@ class TrackCollection:
         self.cancelled = True
         self.descriptors.clear()
         self.thumbnails.clear()
+        self.height = None
+
+    def add_height(self, height: float, sigma: float, measurements: int) -> None:
+        """The track's filtered height as height_node publishes it; the latest one is kept, as the
+        per-track filter has combined every earlier measurement into it."""
+        if not self.cancelled:
+            self.height = (float(height), float(sigma), int(measurements))
 
     @property
     def done(self) -> bool:
