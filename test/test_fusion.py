@@ -3,8 +3,7 @@ import numpy as np
 import pytest
 
 from bifocal_reid_ros.perception.fusion import (PATH_LONG, PATH_NEAR, PATH_OVERLAP, FusionSettings, ViewObservation,
-                                                choose_path, decide, fuse_rankings, load_gallery_heights,
-                                                reject_by_height)
+                                                choose_path, decide, fuse_rankings, reject_by_height)
 from bifocal_reid_ros.perception.height import TrackHeight
 
 # Fisheye view 200 x 150, rectilinear 320 x 240; usable probes are >= 0.5 * 128 = 64 px tall.
@@ -95,13 +94,10 @@ def test_unknown_when_nobody_is_clearly_closer_than_the_crowd():
     assert len(everyone_rejected.rejected) == 4
 
 
-def test_gallery_heights_file(tmp_path):
-    good = tmp_path / "h.yaml"
-    good.write_text("alice: 1.68\nbob: 1.9\n")
-    assert load_gallery_heights(good) == {"alice": 1.68, "bob": 1.9}
-    bad = tmp_path / "bad.yaml"
-    bad.write_text("alice: 168\n")
-    with pytest.raises(ValueError, match="alice"):
-        load_gallery_heights(bad)
-    with pytest.raises(ValueError, match="missing"):
-        load_gallery_heights(tmp_path / "missing.yaml")
+def test_a_gallery_heights_sigma_widens_the_gate():
+    # Track 1.80 +- 0.02 m: the gate alone is [1.76, 1.84]. A gallery height measured at enrolment
+    # with sigma 0.03 gives e = sqrt(0.02^2 + 0.03^2) = 0.0361, gate [1.728, 1.872].
+    ranking = [("exact", 1.0), ("measured", 1.1), ("far", 1.2)]
+    gallery = {"exact": 1.74, "measured": (1.74, 0.03), "far": (1.60, 0.03)}
+    kept, rejected = reject_by_height(ranking, gallery, 1.80, 0.02)
+    assert [p for p, _ in kept] == ["measured"] and rejected == ["exact", "far"]

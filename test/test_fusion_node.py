@@ -9,6 +9,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from bifocal_reid_msgs.msg import GalleryMatch, IdentityArray, PersonHeight, PersonHeightArray, ReIdResult, \
     ReIdResultArray
+from bifocal_reid_ros.reid.gallery import Gallery
 from bifocal_reid_ros.ros_io.detections import point
 from bifocal_reid_ros.ros_io.qos import PUBLISHER
 from rigs import write_rig
@@ -19,6 +20,16 @@ TRACK = 3
 FISHEYE = [("alice", 1.0), ("bob", 1.02), ("carol", 3.0), ("dave", 3.5)]
 RECTILINEAR = [("bob", 10.0), ("alice", 30.0), ("carol", 32.0), ("dave", 35.0)]
 HEAD, FOOT = (0.1, -0.6, 4.0), (0.1, 1.2, 4.0)
+# Heights in the reid nodes' gallery file (sigma 1 mm: the gate is the track's); dave has none.
+GALLERY_HEIGHTS = {"alice": 1.62, "bob": 1.80, "carol": 1.79}
+
+
+def write_gallery(path, heights=GALLERY_HEIGHTS):
+    with Gallery.open(path, "some-model", 4) as gallery:
+        for k, person in enumerate(["alice", "bob", "carol", "dave"]):
+            gallery.enroll(person, [float(k == i) for i in range(4)],
+                           height=(heights[person], 0.001) if person in heights else None)
+    return path
 
 
 def reid_array(view, sec, ranking, box, track=TRACK):
@@ -38,13 +49,12 @@ def heights_array(sec, height, sigma):
                                                                   foot=point(FOOT), distance=4.0)])
 
 
-def start_fusion(ros, tmp_path):
-    """fusion_node on a small rig with known gallery heights, and publishers of its inputs."""
-    heights_file = tmp_path / "heights.yaml"
-    heights_file.write_text("alice: 1.62\nbob: 1.80\ncarol: 1.79\n")
+def start_fusion(ros, tmp_path, gallery=None):
+    """fusion_node on a small rig reading the heights of a gallery file (written here unless
+    given), and publishers of its inputs."""
+    gallery = gallery or write_gallery(tmp_path / "gallery.db")
     node = ros.start("fusion_node", params_file=write_rig(tmp_path / "rig.yaml", W, H),
-                     params={"gallery_heights_file": str(heights_file), "owner_id": "bob",
-                             "dewarp.width": 200, "dewarp.height": 150})
+                     params={"gallery": str(gallery), "owner_id": "bob", "dewarp.width": 200, "dewarp.height": 150})
     pubs = {topic: ros.node.create_publisher(kind, topic, PUBLISHER) for topic, kind in
             (("fisheye/reid", ReIdResultArray), ("rectilinear/reid", ReIdResultArray),
              ("persons/heights", PersonHeightArray))}
@@ -84,6 +94,7 @@ def test_overlap_fuses_both_views_rejects_by_height_and_publishes_owner(ros, fus
     identity = fused()[-1]
     assert identity.track_id == TRACK and identity.person_id == "bob"
     # Eq. (5): [1.81 - 0.04, 1.81 + 0.04] rejects alice (1.62); carol (1.79) stays; dave has no height.
+    # The heights come from the gallery file alone: no other source of heights exists.
     assert identity.num_rejected_by_height == 1
     assert [m.person_id for m in identity.ranking] == ["bob", "carol", "dave"]
     bob = (1.02 / 2.01 + 10 / 31) / 2       # medians 2.01 and 31
@@ -134,3 +145,42 @@ def test_single_view_paths_and_bad_input(ros, fusion):
     for reason in ("result without track id", "must be finite", "expected 'rectilinear'", "is older than the last"):
         assert ros.wait_for(lambda: reason in out(), 10), (reason, out())
     assert node.returncode is None
+
+
+def test_heights_follow_the_gallery_file_and_a_missing_file_turns_the_gate_off(ros, tmp_path):
+    path = tmp_path / "later.db"
+    node, pubs = start_fusion(ros, tmp_path, gallery=path)
+    identities = ros.collect(IdentityArray, "persons/identities")
+
+    def frame(sec):
+        return {"persons/heights": heights_array(sec, 1.81, 0.02),
+                "fisheye/reid": reid_array("fisheye", sec, FISHEYE, (50, 20, 40, 100)),
+                "rectilinear/reid": reid_array("rectilinear", sec, RECTILINEAR, (100, 50, 30, 100))}
+
+    def latest_overlap(start):
+        found = [i for m in identities.messages[start:] for i in m.identities if i.path == "overlap"]
+        return found[-1] if found else None
+
+    assert play_until(ros, node, pubs, lambda: latest_overlap(0), frame), node.output()
+    assert "height rejection off until the gallery is readable" in node.output()
+    assert latest_overlap(0).num_rejected_by_height == 0  # no file: nobody has a height
+    write_gallery(path)
+    n = len(identities)
+    assert play_until(ros, node, pubs, lambda: latest_overlap(n) and latest_overlap(n).num_rejected_by_height == 1,
+                      lambda sec: frame(100 + sec)), node.output()
+    # carol's height changes in the file (another process): she is rejected too from then on.
+    with Gallery.open(path, "some-model", 4) as gallery:
+        gallery.forget("carol")
+        gallery.enroll("carol", [0.0, 0.0, 1.0, 0.0], height=(1.60, 0.001))
+    n = len(identities)
+    assert play_until(ros, node, pubs, lambda: latest_overlap(n) and latest_overlap(n).num_rejected_by_height == 2,
+                      lambda sec: frame(300 + sec)), node.output()
+    assert [m.person_id for m in latest_overlap(n).ranking] == ["bob", "dave"]
+    assert "4 persons with a known height" not in node.output() and "3 persons with a known height" in node.output()
+    assert node.returncode is None
+
+
+def test_a_gallery_path_is_required(ros, tmp_path):
+    node = ros.start("fusion_node", params={"owner_id": "bob"})
+    assert node.wait(30) != 0
+    assert "gallery: a file path is required" in node.output()

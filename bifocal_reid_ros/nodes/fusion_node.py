@@ -8,8 +8,15 @@ Publishes ``persons/identities`` (IdentityArray, header of the triggering re-id 
 ``persons/markers`` (a cylinder foot -> head and a text per identified person with a
 height, rectilinear optical frame) and ``owner/pose`` (foot point of ``owner_id`` when it is
 identified and its position is known). Path rule, fusion and rejection: perception/fusion.py.
+
+The gallery heights for the rejection come from the reid nodes' SQLite ``gallery`` file
+(stored at enrolment: measured from a live track or given in ``Enroll``), checked every
+second and re-read only when another process has committed to it; a person without a height
+is never rejected. A missing or unreadable file is logged (WARN) and means no heights until
+it is readable.
 """
 import math
+from pathlib import Path
 
 import numpy as np
 from geometry_msgs.msg import Pose, PoseStamped
@@ -19,9 +26,9 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from bifocal_reid_msgs.msg import GalleryMatch, Identity, IdentityArray, PersonDetection, PersonHeightArray, \
     ReIdResultArray
-from bifocal_reid_ros.perception.fusion import FusionSettings, ViewObservation, cylinder_pose, decide, \
-    load_gallery_heights
+from bifocal_reid_ros.perception.fusion import FusionSettings, ViewObservation, cylinder_pose, decide
 from bifocal_reid_ros.perception.height import TrackHeight
+from bifocal_reid_ros.reid.gallery import GalleryError, HeightReader
 from bifocal_reid_ros.ros_io.detections import point
 from bifocal_reid_ros.ros_io.dewarp_parameters import DEWARP_PARAMS
 from bifocal_reid_ros.ros_io.parameters import Param, ParameterSchema
@@ -32,22 +39,15 @@ from bifocal_reid_ros.ros_io.spin import main_for
 from bifocal_reid_ros.ros_io.sync import ExactTimeSync, stamp_key
 
 VIEWS = ("fisheye", "rectilinear")
-
-
-def _gallery_file_error(path: str):
-    if not path:
-        return None
-    try:
-        load_gallery_heights(path)
-    except ValueError as err:
-        return str(err)
-    return None
+# How often the gallery file is checked for changes [s]: a stat and one PRAGMA when unchanged.
+_GALLERY_CHECK_S = 1.0
 
 
 PARAMS = [
     Param("owner_id", "", "gallery person id whose pose is published on owner/pose ('' = none)"),
-    Param("gallery_heights_file", "", "YAML mapping person_id: height [m] for the height rejection "
-          "('' = no known heights: nobody is rejected)", check=_gallery_file_error),
+    Param("gallery", "", "SQLite gallery file of the reid nodes (required); the persons' heights for the "
+          "height rejection are read from it and re-read when it changes", read_only=True,
+          check=lambda v: None if v.strip() else "gallery: a file path is required"),
     Param("view_max_age_s", 1.0, "a view whose last re-id array is older than this (in stamps) is silent: "
           "the other view's arrays are then decided alone instead of waiting for the pair [s]",
           min=0.0, max=60.0),
@@ -74,8 +74,13 @@ class FusionNode(Node):
     def __init__(self):
         super().__init__("fusion_node")
         self.schema = ParameterSchema(PARAMS, cross_check=rig_error, overrides_check=incomplete_rig)
-        self._build(self.schema.declare(self))
+        values = self.schema.declare(self)
+        self._build(values)
         self._reject = RejectionLog(self)
+        self.gallery = HeightReader(Path(values["gallery"]).expanduser())
+        self._gallery_problem = ""
+        self._refresh_heights()
+        self.create_timer(_GALLERY_CHECK_S, self._refresh_heights)
         self.sync = ExactTimeSync(VIEWS, on_reject=lambda view, why: self._reject(f"{view}/reid", why))
         self.last_stamp = {view: -math.inf for view in VIEWS}
         self.heights = {}                             # track id -> TrackHeight
@@ -93,8 +98,19 @@ class FusionNode(Node):
         self.settings = FusionSettings((values["dewarp.width"], values["dewarp.height"]), (rect.width, rect.height),
                                        values["gallery_height_px"], values["min_height_fraction"],
                                        values["border_px"], values["unknown_distance"], values["min_confidence"])
-        path = values["gallery_heights_file"]
-        self.gallery_heights = load_gallery_heights(path) if path else {}
+
+    def _refresh_heights(self):
+        before = self.gallery.heights
+        try:
+            heights, problem = self.gallery.refresh(), None
+        except GalleryError as err:
+            heights, problem = {}, str(err)
+        if problem != self._gallery_problem:
+            self._gallery_problem = problem
+            if problem:
+                self.get_logger().warning(f"height rejection off until the gallery is readable: {problem}")
+        if heights is not before and not problem:
+            self.get_logger().info(f"gallery {self.gallery.path}: {len(heights)} persons with a known height")
 
     def _on_heights(self, msg: PersonHeightArray):
         stamp = _seconds(msg.header)
@@ -140,7 +156,7 @@ class FusionNode(Node):
         for track_id in sorted(set(seen["fisheye"]) | set(seen["rectilinear"])):
             try:
                 d = decide(track_id, seen["fisheye"].get(track_id), seen["rectilinear"].get(track_id),
-                           self.heights.get(track_id), self.gallery_heights, self.settings)
+                           self.heights.get(track_id), self.gallery.heights, self.settings)
             except ValueError as err:
                 self._reject(f"track {track_id}", str(err))
                 continue
@@ -179,6 +195,10 @@ class FusionNode(Node):
         text.scale.z = 0.25
         text.color.r = text.color.g = text.color.b = text.color.a = 1.0
         return [body, text]
+
+    def destroy_node(self):
+        self.gallery.close()
+        return super().destroy_node()
 
 
 def _pose_at(position, quaternion=(0.0, 0.0, 0.0, 1.0)):

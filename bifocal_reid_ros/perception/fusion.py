@@ -15,6 +15,8 @@ normalised distance.
 
 Rejection (eq. 5): with the track's filtered height h and sigma e, gallery people whose known
 height lies outside [h - 2e, h + 2e] are dropped; people of unknown height are never dropped.
+A gallery height with its own sigma s_g (measured at enrolment) widens the interval to
+e = sqrt(e_track^2 + s_g^2), the sigma of the difference of two independent estimates.
 It is applied whenever the track has a height: measured in the overlap, it still holds when
 the person walks on into the near or long range under the same track id.
 
@@ -27,11 +29,9 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Mapping, Sequence
 
 import numpy as np
-import yaml
 
 from ..rig.precision import keep_candidates
 from .height import TrackHeight
@@ -116,16 +116,21 @@ def fuse_rankings(rankings: Sequence[Sequence]) -> list:
     return sorted(fused, key=lambda item: (item[1], item[0]))
 
 
-def reject_by_height(ranking: Sequence, gallery_heights: Mapping[str, float], height: float, sigma: float):
-    """(kept ranking, rejected person ids) by eq. (5); unknown heights are always kept."""
+def reject_by_height(ranking: Sequence, gallery_heights: Mapping, height: float, sigma: float):
+    """(kept ranking, rejected person ids) by eq. (5); unknown heights are always kept.
+
+    ``gallery_heights``: person_id -> height [m] (known exactly) or (height, sigma) [m]."""
     known = [pid for pid, _ in ranking if pid in gallery_heights]
-    keep = dict(zip(known, keep_candidates([gallery_heights[p] for p in known], height, sigma)))
+    stored = np.array([gallery_heights[p] if np.ndim(gallery_heights[p]) else (gallery_heights[p], 0.0)
+                       for p in known], dtype=np.float64).reshape(-1, 2)
+    e = np.sqrt(sigma ** 2 + stored[:, 1] ** 2)
+    keep = dict(zip(known, keep_candidates(stored[:, 0], height, e)))
     kept = [(pid, s) for pid, s in ranking if keep.get(pid, True)]
     return kept, [pid for pid, _ in ranking if not keep.get(pid, True)]
 
 
 def decide(track_id: int, fisheye: ViewObservation | None, rectilinear: ViewObservation | None,
-           height: TrackHeight | None, gallery_heights: Mapping[str, float], settings: FusionSettings) -> Decision:
+           height: TrackHeight | None, gallery_heights: Mapping, settings: FusionSettings) -> Decision:
     """The identity of one track from its views' re-id and its height (see the module docstring)."""
     path = choose_path(fisheye, rectilinear, settings)
     views = {PATH_NEAR: [fisheye], PATH_LONG: [rectilinear], PATH_OVERLAP: [fisheye, rectilinear]}[path]
@@ -140,22 +145,6 @@ def decide(track_id: int, fisheye: ViewObservation | None, rectilinear: ViewObse
     confidence = 1.0 if second is None else ((second - best) / second if second > 0 else 0.0)
     known = best <= settings.unknown_distance and confidence >= settings.min_confidence
     return Decision(track_id, path, ranking[0][0] if known else "", confidence, ranking, rejected, height)
-
-
-def load_gallery_heights(path) -> dict:
-    """YAML mapping person_id -> height [m]; ValueError names the bad entry."""
-    try:
-        doc = yaml.safe_load(Path(path).read_text())
-    except (OSError, yaml.YAMLError) as err:
-        raise ValueError(f"gallery heights file {path}: {err}") from None
-    if not isinstance(doc, dict):
-        raise ValueError(f"gallery heights file {path}: expected a mapping person_id: height_m")
-    heights = {}
-    for pid, value in doc.items():
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 < value < 3:
-            raise ValueError(f"gallery heights file {path}: {pid}: height {value!r} is not in (0, 3) m")
-        heights[str(pid)] = float(value)
-    return heights
 
 
 def cylinder_pose(head, foot) -> tuple[np.ndarray, np.ndarray, float]:
