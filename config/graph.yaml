@@ -10,8 +10,11 @@ nodes:
   - executable: dewarp_node
   - executable: disparity_node
     params: {roi_mode: true, disparity_range: 64}
+  # The simulator's true boxes stand in for a detector: external input, tracked like detections.
   - executable: detector_node
-    params: {backend: groundtruth}
+    params: {backend: external}
+    remaps: {fisheye/external/detections: fisheye/groundtruth/detections,
+             rectilinear/external/detections: rectilinear/groundtruth/detections}
   - executable: reid_node
     name: reid_fisheye
     params: {view: fisheye, gallery: gallery.db}
@@ -19,5 +22,6 @@ nodes:
     name: reid_rectilinear
     params: {view: rectilinear, gallery: gallery.db}
   - executable: height_node
+  # Heights for the height rejection come from the reid nodes' gallery.
   - executable: fusion_node
-    params: {owner_id: owner}
+    params: {owner_id: owner, gallery: gallery.db}

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from bifocal_reid_ros.perception.detection import (Detection, HogDetector, HogSettings, detections_in_view,
-                                                   groundtruth_detections, iou_matrix, non_max_suppression)
+                                                   external_detections, groundtruth_detections, iou_matrix,
+                                                   non_max_suppression)
 from bifocal_reid_ros.rectify.dewarp import PerspectiveDewarper
 from bifocal_reid_ros.rig.rig import default_rig
 from bifocal_reid_ros.sim.render import scaled_rig
@@ -34,6 +35,15 @@ def test_groundtruth_backend_passes_boxes_through():
     assert [d.score for d in groundtruth_detections(boxes, [0.3, 0.8])] == [0.3, 0.8]
     with pytest.raises(ValueError):
         groundtruth_detections(boxes, [0.3])
+
+
+def test_external_boxes_are_checked_against_their_image():
+    given = [((10, 20, 30, 80), 0.9), ((0, 0, 0, 10), 0.5), ((320, 0, 10, 10), 0.5), ((5, 5, 10, 10), 1.5),
+             ((5, 5, 10, 10), float("nan")), ((300, 230, 40, 40), 0.2)]
+    kept, reasons = external_detections(given, 320, 240)
+    assert kept == [Detection((10.0, 20.0, 30.0, 80.0), 0.9), Detection((300.0, 230.0, 40.0, 40.0), 0.2)]
+    assert reasons == ["box (0, 0, 0, 10) is empty", "box (320, 0, 10, 10) is outside the 320x240 image",
+                       "box (5, 5, 10, 10): score 1.5 is not in 0..1", "box (5, 5, 10, 10): score nan is not in 0..1"]
 
 
 def test_boxes_mapped_into_the_dewarped_view_keep_the_centre_ray():

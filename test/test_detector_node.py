@@ -1,14 +1,17 @@
-"""detector_node over DDS: tracked ids from simulator ground truth, dewarped boxes, HOG on video."""
+"""detector_node over DDS: another detector's boxes tracked (the simulator's ground truth wired in
+by a remap), dewarped boxes, bad external boxes, HOG on video."""
 import dataclasses
 import math
 
 import cv2
 import numpy as np
+import pytest
 from std_msgs.msg import Header
 from sensor_msgs.msg import Image
 
 from bifocal_reid_msgs.msg import PersonDetectionArray
 
+from bifocal_reid_ros.bench.graph import GROUNDTRUTH_DETECTIONS
 from bifocal_reid_ros.rectify.dewarp import PerspectiveDewarper
 from bifocal_reid_ros.rig.rig import Mounting, default_rig, save_rig
 from bifocal_reid_ros.ros_io.detections import detection_array, detections_from_array
@@ -47,8 +50,9 @@ def test_groundtruth_tracks_keep_one_id_per_person_over_frames_and_across_views(
     (tmp_path / "scenario.yaml").write_text(SCENARIO)
     camera = ros.start("camera_node", params_file=tmp_path / "rig.yaml",
                        params={"sim.scenario": str(tmp_path / "scenario.yaml"), "rate_hz": 10.0})
-    detector = ros.start("detector_node", params_file=tmp_path / "rig.yaml",
-                         params={"backend": "groundtruth", "fisheye.view": "raw", "tracker.min_hits": 2})
+    # The ground truth is an external detector: its topics remapped onto the external input.
+    detector = ros.start("detector_node", params_file=tmp_path / "rig.yaml", remaps=GROUNDTRUTH_DETECTIONS,
+                         params={"backend": "external", "fisheye.view": "raw", "tracker.min_hits": 2})
     views = ("fisheye", "rectilinear")
     truth = {v: ros.collect(PersonDetectionArray, f"{v}/groundtruth/detections") for v in views}
     out = {v: ros.collect(PersonDetectionArray, f"{v}/detections") for v in views}
@@ -73,16 +77,16 @@ def test_groundtruth_tracks_keep_one_id_per_person_over_frames_and_across_views(
     assert all(m.header.frame_id == small_rig().camera(v).frame_id for v in views for m in out[v].messages)
 
 
-def test_raw_groundtruth_boxes_are_mapped_into_the_dewarped_view(ros, tmp_path):
+def test_external_raw_boxes_are_tracked_and_mapped_into_the_dewarped_view(ros, tmp_path):
     rig = small_rig()
     save_rig(rig, tmp_path / "rig.yaml")
     dewarp = {"dewarp.width": 320, "dewarp.height": 240, "dewarp.hfov_deg": 110.0}
     detector = ros.start("detector_node", params_file=tmp_path / "rig.yaml",
-                         params={"backend": "groundtruth", "tracker.min_hits": 1, **dewarp})
+                         params={"backend": "external", "tracker.min_hits": 1, **dewarp})
     person = Person("p", 5.0, -1.0, math.pi, 1.75, procedural_appearance(np.random.default_rng(0)))
     frame = renderer_for(rig).render(WorldState((person,)), 500.0, np.random.default_rng(0))
     views = ("fisheye", "rectilinear")
-    pubs = {v: ros.node.create_publisher(PersonDetectionArray, f"{v}/groundtruth/detections", PUBLISHER) for v in views}
+    pubs = {v: ros.node.create_publisher(PersonDetectionArray, f"{v}/external/detections", PUBLISHER) for v in views}
     out = {v: ros.collect(PersonDetectionArray, f"{v}/detections") for v in views}
     for sec in range(1, 200):
         for v in views:
@@ -135,3 +139,37 @@ def test_hog_finds_people_in_video_frames_and_rejects_a_wrong_size(ros, tmp_path
     assert 1 <= len(msg.detections) <= 15
     assert all(d.track_id >= 1 and 0.5 <= d.score <= 1.0 for d in msg.detections)
     assert detector.returncode is None
+
+
+def test_external_boxes_from_the_dewarped_view_pass_through_and_bad_boxes_are_refused(ros, tmp_path):
+    rig = small_rig()
+    save_rig(rig, tmp_path / "rig.yaml")
+    dewarp = {"dewarp.width": 320, "dewarp.height": 240}
+    detector = ros.start("detector_node", params_file=tmp_path / "rig.yaml",
+                         params={"backend": "external", "views": ["fisheye"], "external.fisheye_image": "dewarped",
+                                 "tracker.min_hits": 1, **dewarp})
+    pub = ros.node.create_publisher(PersonDetectionArray, "fisheye/external/detections", PUBLISHER)
+    out = ros.collect(PersonDetectionArray, "fisheye/detections")
+    good = (100, 40, 40, 120)
+    bad = [(-1, (0, 0, 0, 50), 0.9), (-1, (400, 10, 30, 90), 0.9), (-1, (10, 10, 30, 90), math.nan)]
+    for sec in range(1, 200):
+        header = Header(frame_id=rig.fisheye.frame_id)
+        header.stamp.sec = sec
+        pub.publish(detection_array(header, [(-1, good, 0.7), *bad]))
+        if ros.wait_for(lambda: len(out) and out.messages[-1].detections, 0.1, process=detector):
+            break
+    (track_id, box, score), = detections_from_array(out.messages[-1])
+    assert box == good and score == pytest.approx(0.7) and track_id >= 1  # untracked input gets a track id
+    assert out.messages[-1].header.stamp.sec >= 1
+    for reason in ("box (0, 0, 0, 50) is empty", "box (400, 10, 30, 90) is outside the 320x240 image",
+                   "score nan is not in 0..1"):
+        assert ros.wait_for(lambda: reason in detector.output(), 10), (reason, detector.output())
+    assert "fisheye/external/detections rejected" in detector.output() and detector.returncode is None
+
+
+def test_dewarped_external_boxes_need_the_dewarped_fisheye_view(ros, tmp_path):
+    save_rig(small_rig(), tmp_path / "rig.yaml")
+    detector = ros.start("detector_node", params_file=tmp_path / "rig.yaml",
+                         params={"backend": "external", "fisheye.view": "raw", "external.fisheye_image": "dewarped"})
+    assert detector.wait(30) != 0
+    assert "external.fisheye_image = dewarped needs fisheye.view = dewarped" in detector.output()

@@ -55,6 +55,10 @@ def write_rig_files(folder: Path, scale: float, mounting: Mounting = ROBOT_MOUNT
     return rig_file, view_file
 
 
+# The simulator's true boxes as detector_node's external input.
+GROUNDTRUTH_DETECTIONS = {f"{v}/external/detections": f"{v}/groundtruth/detections" for v in ("fisheye", "rectilinear")}
+
+
 def graph_nodes(rig_file: Path, view_file: Path, gallery: Path, camera: dict | None = None,
                 owner_id: str = "owner", reid: dict | None = None) -> list[NodeSpec]:
     """The nodes of config/graph.yaml with the given rig and view files (every node gets both).
@@ -65,11 +69,11 @@ def graph_nodes(rig_file: Path, view_file: Path, gallery: Path, camera: dict | N
     nodes += [
         NodeSpec("dewarp_node", {}, files),
         NodeSpec("disparity_node", {"roi_mode": True, "disparity_range": DISPARITY_RANGE}, files),
-        NodeSpec("detector_node", {"backend": "groundtruth"}, files),
+        NodeSpec("detector_node", {"backend": "external"}, files, remaps=GROUNDTRUTH_DETECTIONS),
         NodeSpec("reid_node", dict(reid, view="fisheye"), files, "reid_fisheye"),
         NodeSpec("reid_node", dict(reid, view="rectilinear"), files, "reid_rectilinear"),
         NodeSpec("height_node", {}, files),
-        NodeSpec("fusion_node", {"owner_id": owner_id}, files),
+        NodeSpec("fusion_node", {"owner_id": owner_id, "gallery": str(gallery)}, files),
     ]
     return nodes
 
@@ -82,6 +86,8 @@ def write_graph_file(path: Path, nodes: list[NodeSpec]) -> Path:
                  "params_files": [os.path.relpath(f, path.parent) for f in spec.params_files]}
         if spec.name:
             entry["name"] = spec.name
+        if spec.remaps:
+            entry["remaps"] = spec.remaps
         entries.append(entry)
     path.write_text(yaml.safe_dump({"nodes": entries}, sort_keys=False))
     return path

@@ -2,15 +2,19 @@
 
 Subscribes per view in ``views`` either the image (``backend: hog``) -
 ``rectilinear/image_raw`` and, for the fisheye, the near-path view ``fisheye/image_dewarped``
-(``fisheye.view: dewarped``) or ``fisheye/image_raw`` (``fisheye.view: raw``) - or the
-simulator's ``<view>/groundtruth/detections`` (``backend: groundtruth``). Publishes
+(``fisheye.view: dewarped``) or ``fisheye/image_raw`` (``fisheye.view: raw``) - or another
+detector's boxes on ``<view>/external/detections`` (``backend: external``: PersonDetectionArray,
+header stamp and frame copied from the image the boxes were found in, rectilinear boxes in
+``rectilinear/image_raw``, fisheye boxes in the image ``external.fisheye_image`` names; track
+ids in the input are ignored). The simulator's ground truth is one such detector: remap
+``<view>/external/detections`` to camera_node's ``<view>/groundtruth/detections``. Publishes
 ``fisheye/detections`` and ``rectilinear/detections`` (PersonDetectionArray, header copied
 from the input, track ids shared across the views in the overlap).
 
 Fisheye boxes are always in the coordinates of the fisheye image the near path uses: with
-``fisheye.view: dewarped`` the raw-image ground-truth boxes are mapped into the dewarped
-view, whose camera follows from the ``dewarp.*`` parameters (the same names and defaults
-as dewarp_node's, so one params file configures both). With both views, the two inputs of
+``fisheye.view: dewarped`` raw-image boxes (external input from ``fisheye/image_raw``) are
+mapped into the dewarped view, whose camera follows from the ``dewarp.*`` parameters (the
+same names and defaults as dewarp_node's, so one params file configures both). With both views, the two inputs of
 one stamp are tracked together (exact stamp match); a stamp whose partner never arrives is
 dropped.
 """
@@ -22,7 +26,7 @@ from bifocal_reid_msgs.msg import PersonDetectionArray
 
 from bifocal_reid_ros.perception.cross_view import VIEWS, BifocalTracker, CrossViewMatcher
 from bifocal_reid_ros.perception.detection import (BACKENDS, HogDetector, HogSettings, detections_in_view,
-                                                   groundtruth_detections)
+                                                   external_detections)
 from bifocal_reid_ros.perception.tracking import TrackerSettings
 from bifocal_reid_ros.ros_io.detections import detection_array, detections_from_array
 from bifocal_reid_ros.ros_io.image import ImageConversionError, image_to_array
@@ -45,12 +49,23 @@ def _stride_reason(stride) -> str | None:
     return None if stride % 8 == 0 else f"hog.win_stride = {stride} is not a multiple of the 8 px HOG cell"
 
 
+def _cross_reason(values) -> str | None:
+    if values["external.fisheye_image"] == "dewarped" and values["fisheye.view"] == "raw":
+        return "external.fisheye_image = dewarped needs fisheye.view = dewarped (boxes are not mapped back " \
+               "into the raw fisheye image)"
+    return rig_error(values)
+
+
 PARAMS = [
-    Param("backend", "hog", "detector: hog (OpenCV HOG people detector on the images) or groundtruth "
-          "(the simulator's true boxes, tracked like detections)", choices=BACKENDS, read_only=True),
+    Param("backend", "hog", "detector: hog (OpenCV HOG people detector on the images) or external "
+          "(another detector's boxes on <view>/external/detections, e.g. the simulator's ground truth, "
+          "tracked like detections)", choices=BACKENDS, read_only=True),
     Param("views", ["fisheye", "rectilinear"], "views to detect in", read_only=True, check=_views_reason),
     Param("fisheye.view", "dewarped", "fisheye image the boxes refer to: dewarped (fisheye/image_dewarped, "
           "the near path) or raw (fisheye/image_raw)", choices=("dewarped", "raw"), read_only=True),
+    Param("external.fisheye_image", "raw", "image the external fisheye boxes were found in: raw "
+          "(fisheye/image_raw; mapped into the dewarped view when fisheye.view is dewarped) or dewarped "
+          "(fisheye/image_dewarped)", choices=("raw", "dewarped"), read_only=True),
     *DEWARP_PARAMS,
     Param("hog.resize", 0.5, "image scale factor before HOG (people below ~100 px at this scale are missed)",
           min=0.05, max=4.0),
@@ -73,7 +88,7 @@ PARAMS = [
 class DetectorNode(Node):
     def __init__(self):
         super().__init__("detector_node")
-        self.schema = ParameterSchema(PARAMS, cross_check=rig_error, overrides_check=incomplete_rig)
+        self.schema = ParameterSchema(PARAMS, cross_check=_cross_reason, overrides_check=incomplete_rig)
         values = self.schema.declare(self)
         self.backend, self.views = values["backend"], tuple(values["views"])
         self._reject = RejectionLog(self)
@@ -82,16 +97,18 @@ class DetectorNode(Node):
         self.sync = ExactTimeSync(self.views, on_reject=lambda view, why: self._reject(f"{view} image", why))
         self.pubs = {v: self.create_publisher(PersonDetectionArray, f"{v}/detections", PUBLISHER) for v in VIEWS}
         for view in self.views:
-            if self.backend == "groundtruth":
-                self.create_subscription(PersonDetectionArray, f"{view}/groundtruth/detections",
-                                         lambda m, v=view: self._on_truth(v, m), SENSOR_SUBSCRIBER)
+            if self.backend == "external":
+                self.create_subscription(PersonDetectionArray, f"{view}/external/detections",
+                                         lambda m, v=view: self._on_external(v, m), SENSOR_SUBSCRIBER)
             else:
                 topic = ("fisheye/image_dewarped" if values["fisheye.view"] == "dewarped" else "fisheye/image_raw") \
                     if view == "fisheye" else "rectilinear/image_raw"
                 self.create_subscription(Image, topic, lambda m, v=view: self._on_image(v, m), SENSOR_SUBSCRIBER)
         self.add_post_set_parameters_callback(lambda _: self._build(self.schema.values))
+        source = f", external fisheye boxes from the {values['external.fisheye_image']} view" \
+            if self.backend == "external" else ""
         self.get_logger().info(f"{self.backend} detection in {', '.join(self.views)}"
-                               f" (fisheye boxes in the {values['fisheye.view']} view)")
+                               f" (fisheye boxes in the {values['fisheye.view']} view{source})")
 
     def _build(self, values):
         self.rig = rig_from_values(values)
@@ -99,6 +116,10 @@ class DetectorNode(Node):
         self.cameras = {"rectilinear": self.rig.rectilinear,
                         "fisheye": dewarped_view(self.rig.fisheye, values)
                         if self.dewarped else self.rig.fisheye}
+        # The camera whose image external boxes are in, per view.
+        self.inputs = {"rectilinear": self.rig.rectilinear,
+                       "fisheye": self.cameras["fisheye"] if values["external.fisheye_image"] == "dewarped"
+                       else self.rig.fisheye}
         self.hog = HogDetector(HogSettings(values["hog.resize"], values["hog.win_stride"], values["hog.scale"],
                                            values["hog.hit_threshold"], values["hog.nms_iou"])) \
             if self.backend == "hog" else None
@@ -124,13 +145,16 @@ class DetectorNode(Node):
             return self._reject(what, str(err))
         self._add(view, msg.header, detections)
 
-    def _on_truth(self, view: str, msg: PersonDetectionArray):
+    def _on_external(self, view: str, msg: PersonDetectionArray):
         if not self._wanted():
             return
-        boxes = [box for _, box, _ in detections_from_array(msg)]
-        detections = groundtruth_detections(boxes)
-        if view == "fisheye" and self.dewarped:
-            detections = detections_in_view(detections, self.rig.fisheye, self.cameras["fisheye"])
+        camera = self.inputs[view]
+        detections, reasons = external_detections(((box, score) for _, box, score in detections_from_array(msg)),
+                                                  camera.width, camera.height)
+        for reason in reasons:
+            self._reject(f"{view}/external/detections", reason)
+        if camera is not self.cameras[view]:
+            detections = detections_in_view(detections, camera, self.cameras[view])
         self._add(view, msg.header, detections)
 
     def _add(self, view: str, header, detections):

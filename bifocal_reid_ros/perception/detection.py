@@ -1,4 +1,5 @@
-"""Person detectors: OpenCV's HOG + linear SVM people detector, and a ground-truth backend.
+"""Person detectors: OpenCV's HOG + linear SVM people detector, and boxes from elsewhere (another
+detector, the simulator's ground truth) checked as detections.
 
 A detection is ``Detection(box, score)`` with ``box = (x, y, w, h)`` in pixels of the image
 that was given (float, top-left corner and size) and ``score`` in 0..1.
@@ -21,7 +22,7 @@ import numpy as np
 from ..rectify.boxes import rectified_boxes
 from ..rig.camera_model import CameraModel
 
-BACKENDS = ("hog", "groundtruth")
+BACKENDS = ("hog", "external")
 
 
 @dataclass(frozen=True)
@@ -143,3 +144,21 @@ def detections_in_view(detections: Iterable[Detection], source: CameraModel, tar
         mapped = rectified_boxes([(x, y, x + w, y + h)], source, np.eye(3), projection, target.width, target.height)
         out += [Detection((x0, y0, x1 - x0, y1 - y0), d.score) for x0, y0, x1, y1 in mapped]
     return out
+
+
+def external_detections(boxes_scores: Iterable, width: int, height: int) -> tuple[list[Detection], list[str]]:
+    """Boxes ``(x, y, w, h)`` with scores from another detector, checked against the image they
+    refer to (``width`` x ``height``): (kept detections, reasons for the others). A box must have
+    a size, overlap the image and carry a score in 0..1."""
+    kept, reasons = [], []
+    for (x, y, w, h), score in boxes_scores:
+        what = f"box ({x}, {y}, {w}, {h})"
+        if w <= 0 or h <= 0:
+            reasons.append(f"{what} is empty")
+        elif x >= width or y >= height or x + w <= 0 or y + h <= 0:
+            reasons.append(f"{what} is outside the {width}x{height} image")
+        elif not 0.0 <= score <= 1.0:  # also NaN
+            reasons.append(f"{what}: score {score} is not in 0..1")
+        else:
+            kept.append(((x, y, w, h), score))
+    return groundtruth_detections([b for b, _ in kept], [s for _, s in kept]), reasons
