@@ -4,9 +4,13 @@ Runs config/graph.yaml (camera_node rendering a person walking 2 m -> 25 m -> 2 
 of a robot-height rig -> dewarp -> disparity (ROI) -> detector (ground-truth boxes) -> reid
 per view -> height -> fusion). With ../shared/data present the people wear PKU-Reid
 identities and the gallery holds 20 of them (camera-01 images) besides the owner;
-otherwise people are procedural and the owner is enrolled from its live track. Prints one
-line per second, then a per-track table (true id, decided id, paths, height vs truth) and
-writes plots plus a bag of the run's low-rate topics into --out.
+otherwise people are procedural and the owner is enrolled from its live track. The height
+gate is on: fusion_node reads the gallery's heights. The owner's height is the stereo
+measurement of its live track (stored by the live-track enrolment; with PKU images the
+owner's samples stay the camera-01 images and the measured height is given through Enroll),
+never the simulator's true height; the other gallery people have no height, as a robot
+would not know theirs. Prints one line per second, then a per-track table (true id, decided
+id, paths, height vs truth) and writes plots plus a bag of the run's low-rate topics into --out.
 """
 import argparse
 import shutil
@@ -21,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 from ament_index_python.packages import get_package_share_directory
-from bifocal_reid_msgs.msg import IdentityArray, PersonDetectionArray
+from bifocal_reid_msgs.msg import IdentityArray, PersonDetectionArray, PersonHeightArray
 from bifocal_reid_msgs.srv import Enroll
 
 from bifocal_reid_ros.capture.pair_source import simulated_scenario
@@ -54,7 +58,9 @@ class Observer:
         self.truth_heights = {}
         self._truth_boxes, self._detections, self.latest = {}, {}, None
         self.seen_tracks, self.names = set(), {}
+        self.measured = {}  # track id -> latest filtered (height, sigma, measurements) from height_node
         sub = self.node.create_subscription
+        sub(PersonHeightArray, "persons/heights", self._on_heights, SENSOR_SUBSCRIBER)
         sub(IdentityArray, "persons/identities", self._on_identities, SENSOR_SUBSCRIBER)
         sub(IdentityArray, "groundtruth/identities", self._on_truth, SENSOR_SUBSCRIBER)
         sub(PersonDetectionArray, "rectilinear/groundtruth/detections",
@@ -67,6 +73,22 @@ class Observer:
             for i in msg.identities:
                 self.names[i.track_id] = i.person_id
                 self.truth_heights[i.person_id] = i.height
+
+    def _on_heights(self, msg):
+        with self.lock:
+            for h in msg.heights:
+                self.measured[h.track_id] = (h.height, h.sigma, h.num_measurements)
+
+    def measured_height(self, track_id: int, timeout_s: float, min_measurements: int = 5):
+        """The track's filtered stereo height once it combines ``min_measurements``, else None."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            with self.lock:
+                found = self.measured.get(track_id)
+            if found and found[2] >= min_measurements:
+                return found
+            time.sleep(0.2)
+        return None
 
     def _on_boxes(self, msg, store):
         with self.lock:
@@ -110,12 +132,14 @@ class Observer:
                 if np.isfinite(i.height):
                     track["heights"].append((time.monotonic(), i.position.z, i.height, i.height_sigma))
 
-    def enroll(self, service: str, person_id: str, images=None, track_id: int = -1, timeout_s: float = 60.0):
+    def enroll(self, service: str, person_id: str, images=None, track_id: int = -1, timeout_s: float = 60.0,
+               height=(0.0, 0.0)):
         client = self.node.create_client(Enroll, service)
         if not client.wait_for_service(timeout_sec=timeout_s):
             return f"{service} not available"
         request = Enroll.Request(person_id=person_id, track_id=track_id, num_samples=5, timeout_s=timeout_s,
-                                 images=[array_to_image(np.ascontiguousarray(img), "rgb8") for img in images or []])
+                                 images=[array_to_image(np.ascontiguousarray(img), "rgb8") for img in images or []],
+                                 height=float(height[0]), height_sigma=float(height[1]))
         future = client.call_async(request)
         deadline = time.monotonic() + timeout_s + 15
         while not future.done() and time.monotonic() < deadline:
@@ -123,7 +147,9 @@ class Observer:
         if not future.done():
             return "timed out"
         result = future.result()
-        return f"{'ok' if result.success else 'failed'}: {result.message}"
+        stored = f"; gallery height {result.height:.3f} ± {result.height_sigma:.3f} m" \
+            if np.isfinite(result.height) else "; no height in the gallery"
+        return f"{'ok' if result.success else 'failed'}: {result.message}{stored}"
 
     def line(self) -> str:
         with self.lock:
@@ -218,10 +244,10 @@ def main(argv=None) -> int:
                           for k in range(DISTRACTORS)}
         model = None
     for spec in nodes:
-        if spec.executable == "reid_node":
+        if spec.executable in ("reid_node", "fusion_node"):
             spec.params["gallery"] = str(work / "gallery.db")
-            if model:
-                spec.params["model"] = str(model)
+        if spec.executable == "reid_node" and model:
+            spec.params["model"] = str(model)
     runner = GraphRunner(nodes, work / "logs")
     print(f"demo: {args.graph.name} with {'PKU textures' if dataset else 'procedural people'}; logs in "
           f"{work / 'logs'}", flush=True)
@@ -239,10 +265,15 @@ def main(argv=None) -> int:
             if person == OWNER or not result.startswith("ok"):
                 print(f"demo: enrol {person}: {result}", flush=True)
         print(f"demo: gallery of {len(gallery_people)} people enrolled from images", flush=True)
+        track_id = observer.first_track(timeout_s=120.0)
         if not dataset:
-            track_id = observer.first_track(timeout_s=120.0)
             print(f"demo: enrolling the owner from its live track {track_id}:",
                   observer.enroll(service, OWNER, track_id=track_id, timeout_s=90.0), flush=True)
+        else:
+            measured = observer.measured_height(track_id, timeout_s=60.0)
+            print(f"demo: owner's height measured on its live track {track_id}: " + (
+                observer.enroll(service, OWNER, height=measured[:2]) if measured else "none within 60 s"),
+                flush=True)
         end = time.monotonic() + args.seconds
         while time.monotonic() < end:
             time.sleep(1.0)
