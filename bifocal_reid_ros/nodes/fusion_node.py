@@ -78,7 +78,7 @@ class FusionNode(Node):
         self._build(values)
         self._reject = RejectionLog(self)
         self.gallery = HeightReader(Path(values["gallery"]).expanduser())
-        self._gallery_problem = ""
+        self._gallery_problem, self._logged_heights = "", None
         self._refresh_heights()
         self.create_timer(_GALLERY_CHECK_S, self._refresh_heights)
         self.sync = ExactTimeSync(VIEWS, on_reject=lambda view, why: self._reject(f"{view}/reid", why))
@@ -100,17 +100,18 @@ class FusionNode(Node):
                                        values["border_px"], values["unknown_distance"], values["min_confidence"])
 
     def _refresh_heights(self):
-        before = self.gallery.heights
         try:
             heights, problem = self.gallery.refresh(), None
         except GalleryError as err:
-            heights, problem = {}, str(err)
+            heights, problem = None, str(err)
         if problem != self._gallery_problem:
             self._gallery_problem = problem
             if problem:
                 self.get_logger().warning(f"height rejection off until the gallery is readable: {problem}")
-        if heights is not before and not problem:
-            self.get_logger().info(f"gallery {self.gallery.path}: {len(heights)} persons with a known height")
+        if heights != self._logged_heights:  # logged when the heights change, not at every commit
+            self._logged_heights = None if heights is None else dict(heights)
+            if heights is not None:
+                self.get_logger().info(f"gallery {self.gallery.path}: {len(heights)} persons with a known height")
 
     def _on_heights(self, msg: PersonHeightArray):
         stamp = _seconds(msg.header)
