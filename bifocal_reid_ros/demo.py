@@ -31,6 +31,7 @@ from bifocal_reid_msgs.srv import Enroll
 from bifocal_reid_ros.capture.pair_source import simulated_scenario
 from bifocal_reid_ros.graph import GraphRunner, exit_reason, load_graph
 from bifocal_reid_ros.perception.detection import iou_matrix
+from bifocal_reid_ros.reliability.common import use_gallery
 from bifocal_reid_ros.ros_io.background import BackgroundNode
 from bifocal_reid_ros.ros_io.detections import detections_from_array
 from bifocal_reid_ros.ros_io.image import array_to_image
@@ -243,9 +244,8 @@ def main(argv=None) -> int:
         gallery_people = {f"visitor{k}": list(procedural_appearance(np.random.default_rng(1000 + k)).images)
                           for k in range(DISTRACTORS)}
         model = None
+    use_gallery(nodes, work / "gallery.db")
     for spec in nodes:
-        if spec.executable in ("reid_node", "fusion_node"):
-            spec.params["gallery"] = str(work / "gallery.db")
         if spec.executable == "reid_node" and model:
             spec.params["model"] = str(model)
     runner = GraphRunner(nodes, work / "logs")

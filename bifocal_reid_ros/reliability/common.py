@@ -23,8 +23,9 @@ def work_dir(prefix: str) -> Path:
 
 
 def use_gallery(nodes, path: Path) -> None:
+    """Point every node that opens the gallery (reid nodes; fusion_node for the heights) at ``path``."""
     for spec in nodes:
-        if spec.executable == "reid_node":
+        if spec.executable in ("reid_node", "fusion_node"):
             spec.params["gallery"] = str(path)
 
 
