@@ -58,3 +58,13 @@ def test_unknown_executable_names_the_missing_command():
         pytest.skip("an executable of that name exists here")
     with pytest.raises(FileNotFoundError, match="no_such_node_exe"):
         NodeSpec("no_such_node_exe").argv()
+
+
+def test_shipped_graph_runs_the_height_gate_on_the_reid_gallery_and_ground_truth_as_external_input():
+    nodes = {spec.label: spec for spec in load_graph(Path(__file__).resolve().parents[1] / "config" / "graph.yaml")}
+    galleries = {nodes[name].params["gallery"] for name in ("reid_fisheye", "reid_rectilinear", "fusion_node")}
+    assert len(galleries) == 1  # fusion_node reads its heights from the file the reid nodes enrol into
+    detector = nodes["detector_node"]
+    assert detector.params["backend"] == "external"
+    assert detector.remaps == {f"{v}/external/detections": f"{v}/groundtruth/detections"
+                               for v in ("fisheye", "rectilinear")}
