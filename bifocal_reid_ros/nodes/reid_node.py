@@ -21,7 +21,8 @@ Samples from given images are confirmed; samples from a live track are not, and 
 stores the track's filtered stereo height from ``persons/heights`` (height_node's latest
 estimate received while collecting); a request may give the height (``height``,
 ``height_sigma``), and with neither images nor a track it sets an enrolled person's height.
-Each new height is combined with the stored one (inverse-variance weighting). A forget cancels the person's
+Each new height is combined with the stored one (inverse-variance weighting); the reply
+reports the stored height. A forget cancels the person's
 live-track enrolments still collecting and is announced on ``gallery/forgotten``
 (std_msgs/String, reliable), so the other reid_nodes on the gallery cancel theirs too.
 """
@@ -219,7 +220,7 @@ class ReidNode(Node):
             response.height, response.height_sigma = self.gallery.heights().get(request.person_id, (math.nan,) * 2)
         except GalleryError as err:
             response.height = response.height_sigma = math.nan
-            self._reject("gallery/enroll", f"stored height unreadable: {err}")
+            self.get_logger().error(f"gallery/enroll: stored height unreadable: {err}")
         if response.success:
             self.get_logger().info(f"gallery/enroll: {response.message}")
         return response
