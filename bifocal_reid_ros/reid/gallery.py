@@ -181,7 +181,7 @@ class Gallery:
     """Open with :meth:`Gallery.open`. Safe to share between threads of one process."""
 
     def __init__(self, conn: sqlite3.Connection, path: Path, model_id: str, dim: int,
-                 store_thumbnails: bool):
+                 store_thumbnails: bool, has_heights: bool = True):
         self._conn = conn
         self._lock = threading.RLock()
         self._cache: _MatchCache | None = None
@@ -189,7 +189,7 @@ class Gallery:
         self.model_id = model_id
         self.dim = dim
         self.store_thumbnails = store_thumbnails
-        self._has_heights = True
+        self._has_heights = has_heights  # False: a version 1 file opened read-only
 
     @classmethod
     def open(cls, path, model_id: str, dim: int, store_thumbnails: bool = False, *,
@@ -225,9 +225,7 @@ class Gallery:
         except BaseException:
             conn.close()
             raise
-        gallery = cls(conn, path, model_id, int(dim), bool(store_thumbnails))
-        gallery._has_heights = version >= 2  # a version 1 file opened read-only has no heights
-        return gallery
+        return cls(conn, path, model_id, int(dim), bool(store_thumbnails), has_heights=version >= 2)
 
     @staticmethod
     def _configure(conn, path, read_only, max_bytes):
