@@ -180,6 +180,7 @@ class GraphFile:
                 if isinstance(f, ArgRef) and not Path(value(f)).is_file():
                     raise GraphError(f"{self.path}: launch argument {f.name}: {value(f)} does not exist")
         return [replace(spec, params={k: value(v) for k, v in spec.params.items()},
+                        remaps={k: value(v) for k, v in spec.remaps.items()},
                         params_files=[Path(value(f)) for f in spec.params_files],
                         respawn=value(spec.respawn), namespace=namespace) for spec in self.nodes]
 
@@ -204,6 +205,13 @@ def user_data_dir() -> Path:
     """Where per-user files (the gallery) live by default: an absolute path, whatever the cwd."""
     base = os.environ.get("XDG_DATA_HOME") or Path.home() / ".local" / "share"
     return Path(base) / "bifocal_reid_ros"
+
+
+def simulator_arguments(scenario) -> dict[str, str]:
+    """The launch arguments that run config/graph.yaml on the rig simulator: camera_node
+    renders ``scenario`` and its true boxes stand in for a detector (external backend)."""
+    return {"scenario": str(scenario), "detector": "external",
+            **{f"{view}_external_detections": f"{view}/groundtruth/detections" for view in ("fisheye", "rectilinear")}}
 
 
 def _expand(value, path: Path):
@@ -307,13 +315,14 @@ def read_graph(path) -> GraphFile:
         remaps = entry.get("remaps", {}) or {}
         if not isinstance(remaps, dict):
             raise GraphError(f"{path}: {where}: remaps must be a mapping")
+        remaps = {str(k): _value(str(v), path, f"{where}.remaps.{k}", arguments, (str,)) for k, v in remaps.items()}
         arguments_ = entry.get("arguments", [])
         if not isinstance(arguments_, list) or not all(isinstance(a, (str, int, float)) for a in arguments_):
             raise GraphError(f"{path}: {where}: arguments must be a list of strings, got {arguments_!r}")
         node_respawn, node_delay = respawn(entry, where, shared_respawn)
         specs.append(NodeSpec(entry["executable"], {**shared_params, **params(entry, where)},
                               shared_files + files(entry, where), entry.get("name", ""),
-                              {str(k): str(v) for k, v in remaps.items()}, "",
+                              remaps, "",
                               [str(_expand(str(a), path)) for a in arguments_], node_respawn,
                               float(shared_delay if node_delay is None else node_delay)))
     names = [s.label for s in specs]

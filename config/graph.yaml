@@ -9,6 +9,9 @@ launch_arguments:
   rectilinear_source: {default: "1", description: "rectilinear camera source"}
   gallery: {default: $DATA/gallery.db, description: "the gallery file (SQLite) shared by both reid nodes"}
   owner_id: {default: owner, description: "gallery person id followed on owner/pose"}
+  detector: {default: hog, description: "detector_node backend: hog (people found in the images), external (another detector's PersonDetectionArray per view)"}
+  fisheye_external_detections: {default: fisheye/external/detections, description: "where the external backend reads the fisheye boxes"}
+  rectilinear_external_detections: {default: rectilinear/external/detections, description: "where the external backend reads the rectilinear boxes"}
   namespace: {default: "", description: "namespace pushed onto every node and topic"}
   use_sim_time: {default: false, description: "every node on /clock (bag replay with bifocal_bag play --clock)"}
   respawn: {default: true, description: "restart a node that dies"}
@@ -27,8 +30,12 @@ nodes:
   - executable: dewarp_node
   - executable: disparity_node
     params: {roi_mode: true, disparity_range: 64}
+  # backend external reads another detector's boxes; on the simulator those are its true boxes
+  # (simulator_arguments in bifocal_reid_ros/graph.py).
   - executable: detector_node
-    params: {backend: groundtruth}
+    params: {backend: $(var detector)}
+    remaps: {fisheye/external/detections: $(var fisheye_external_detections),
+             rectilinear/external/detections: $(var rectilinear_external_detections)}
   - executable: reid_node
     name: reid_fisheye
     params: {view: fisheye, gallery: $(var gallery)}
@@ -36,5 +43,6 @@ nodes:
     name: reid_rectilinear
     params: {view: rectilinear, gallery: $(var gallery)}
   - executable: height_node
+  # Heights for the height rejection come from the reid nodes' gallery.
   - executable: fusion_node
-    params: {owner_id: $(var owner_id)}
+    params: {owner_id: $(var owner_id), gallery: $(var gallery)}

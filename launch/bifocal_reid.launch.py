@@ -40,7 +40,8 @@ def generate_launch_description():
         actions.append(SetEnvironmentVariable(PROFILE_VARIABLES[0],
                                               os.path.join(share, "config", "fastdds_profile.xml")))
     nodes = [Node(package="bifocal_reid_ros", executable=spec.executable, name=spec.label, output="screen",
-                  arguments=spec.arguments, remappings=list(spec.remaps.items()),
+                  arguments=spec.arguments,
+                  remappings=[(source, substitution(target)) for source, target in spec.remaps.items()],
                   parameters=[*(substitution(f) for f in spec.params_files),
                               {key: parameter(value) for key, value in spec.params.items()}],
                   respawn=substitution(spec.respawn), respawn_delay=spec.respawn_delay_s)

@@ -5,7 +5,7 @@ from pathlib import Path
 
 import pytest
 
-from bifocal_reid_ros.graph import GraphError, GraphRunner, NodeSpec, load_graph
+from bifocal_reid_ros.graph import GraphError, GraphRunner, NodeSpec, load_graph, simulator_arguments
 
 
 def write(folder: Path, text: str) -> Path:
@@ -118,7 +118,8 @@ def test_bad_launch_argument_declarations_are_refused(tmp_path, text, reason):
 
 def test_shipped_graph_defaults_to_the_cameras_with_an_absolute_per_user_gallery():
     nodes = {s.label: s for s in load_graph(Path(__file__).resolve().parents[1] / "config" / "graph.yaml")}
-    assert nodes["camera_node"].params["sim.scenario"] == ""
+    assert nodes["camera_node"].params["sim.scenario"] == "" and nodes["detector_node"].params["backend"] == "hog"
+    assert nodes["detector_node"].remaps["fisheye/external/detections"] == "fisheye/external/detections"
     galleries = {nodes[n].params["gallery"] for n in ("reid_fisheye", "reid_rectilinear")}
     assert len(galleries) == 1 and Path(galleries.pop()).is_absolute()
     assert all(s.respawn for s in nodes.values())
@@ -143,7 +144,7 @@ def test_supervise_restarts_respawning_nodes_and_reports_the_others(tmp_path):
 def test_strings_that_read_as_other_types_reach_a_node_as_strings(ros):
     """``-p fisheye.source:=0`` would give camera_node an integer: the graph quotes it."""
     from rcl_interfaces.srv import GetParameters
-    process = ros.start("fusion_node", {"owner_id": "0"})
+    process = ros.start("fusion_node", {"owner_id": "0", "gallery": str(ros.tmp_path / "gallery.db")})
     client = ros.node.create_client(GetParameters, "/fusion_node/get_parameters")
     assert client.wait_for_service(timeout_sec=20), process.output()
     future = client.call_async(GetParameters.Request(names=["owner_id"]))
@@ -159,3 +160,15 @@ def test_bifocal_graph_lists_and_checks_launch_arguments(tmp_path, capsys):
     assert "source:='0'  (str)" in capsys.readouterr().out
     assert main([str(path), "rate:=fast"]) == 2
     assert "rate must be float" in capsys.readouterr().err
+
+
+def test_shipped_graph_runs_the_height_gate_on_the_reid_gallery_and_ground_truth_as_external_input():
+    graph = Path(__file__).resolve().parents[1] / "config" / "graph.yaml"
+    nodes = {spec.label: spec for spec in load_graph(graph, simulator_arguments(graph.parent / "scenarios" / "x.yaml"))}
+    galleries = {nodes[name].params["gallery"] for name in ("reid_fisheye", "reid_rectilinear", "fusion_node")}
+    assert len(galleries) == 1  # fusion_node reads its heights from the file the reid nodes enrol into
+    detector = nodes["detector_node"]
+    assert detector.params["backend"] == "external"
+    assert detector.remaps == {f"{v}/external/detections": f"{v}/groundtruth/detections"
+                               for v in ("fisheye", "rectilinear")}
+    assert nodes["camera_node"].params["sim.scenario"].endswith("x.yaml")

@@ -7,11 +7,13 @@ import subprocess
 import tempfile
 from pathlib import Path
 
+from bifocal_reid_ros.graph import simulator_arguments
+
 REPO = Path(__file__).resolve().parents[2]
 RESULTS = REPO / "docs" / "results" / "reliability"
 DEFAULT_GRAPH = REPO / "config" / "graph.yaml"
 # The graph's launch arguments for the reliability runs: camera_node renders the robot walk.
-SIMULATED_WALK = {"scenario": str(REPO / "config" / "scenarios" / "robot_walk.yaml")}
+SIMULATED_WALK = simulator_arguments(REPO / "config" / "scenarios" / "robot_walk.yaml")
 
 
 def graph_env(domain_id: int, log_dir: Path, discovery: str = "LOCALHOST") -> dict:
@@ -25,8 +27,9 @@ def work_dir(prefix: str) -> Path:
 
 
 def use_gallery(nodes, path: Path) -> None:
+    """Point every node that opens the gallery (reid nodes; fusion_node for the heights) at ``path``."""
     for spec in nodes:
-        if spec.executable == "reid_node":
+        if spec.executable in ("reid_node", "fusion_node"):
             spec.params["gallery"] = str(path)
 
 
