@@ -145,7 +145,7 @@ def test_dewarp_node(ros, tmp_path):
     node = ros.start("dewarp_node", params_file=write_rig(tmp_path / "rig.yaml", W, H), params=dewarp_t.DEWARP)
     rig = rig_for_size(W, H)
     player = dewarp_t.RawPublisher(ros, rig)
-    dewarped = ros.collect(Image, "fisheye/image_dewarped")
+    dewarped = ros.collect(Image, "fisheye/dewarped/image")
     good, stamps = dewarp_t.scene(), Stamps()
     assert until(ros, node, lambda: player.publish(stamps(), good), lambda: len(dewarped)), node.output()
     before = image_to_array(dewarped.messages[-1]).copy()

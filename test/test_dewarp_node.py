@@ -60,7 +60,7 @@ def publish_until(ros, node, publisher, images, done, infos=None, timeout=20):
 def test_outputs_equal_the_core_remaps_with_copied_headers(ros, dewarp):
     node, publisher = dewarp
     out = {topic: ros.collect(Image, topic) for topic in
-           ("fisheye/image_dewarped", "stereo/rectilinear/image_rect", "stereo/fisheye/image_rect")}
+           ("fisheye/dewarped/image", "stereo/rectilinear/image_rect", "stereo/fisheye/image_rect")}
     infos = {topic: ros.collect(CameraInfo, topic) for topic in
              ("fisheye/dewarped/camera_info", "stereo/rectilinear/camera_info", "stereo/fisheye/camera_info")}
     images = scene()
@@ -71,7 +71,7 @@ def test_outputs_equal_the_core_remaps_with_copied_headers(ros, dewarp):
     rectifier = StereoRectifier(rig)
     grey = {cam: cv2.cvtColor(image, cv2.COLOR_RGB2GRAY) for cam, image in images.items()}
     expected_left, expected_right = rectifier.apply(grey["rectilinear"], grey["fisheye"])  # mono8 default
-    np.testing.assert_array_equal(image_to_array(out["fisheye/image_dewarped"].messages[-1]), expected_dewarp)
+    np.testing.assert_array_equal(image_to_array(out["fisheye/dewarped/image"].messages[-1]), expected_dewarp)
     np.testing.assert_array_equal(image_to_array(out["stereo/rectilinear/image_rect"].messages[-1]), expected_left)
     np.testing.assert_array_equal(image_to_array(out["stereo/fisheye/image_rect"].messages[-1]), expected_right)
     left, right = out["stereo/rectilinear/image_rect"].messages[-1], out["stereo/fisheye/image_rect"].messages[-1]
@@ -88,7 +88,7 @@ def test_outputs_equal_the_core_remaps_with_copied_headers(ros, dewarp):
 
 def test_wrong_size_and_contradicting_camera_info_are_rejected(ros, dewarp):
     node, publisher = dewarp
-    dewarped = ros.collect(Image, "fisheye/image_dewarped")
+    dewarped = ros.collect(Image, "fisheye/dewarped/image")
     diagnostics = ros.collect(DiagnosticArray, "/diagnostics")
     small = scene(size=(H // 2, W // 2))
     assert publish_until(ros, node, publisher, small, lambda: "160x120 differs from rig.fisheye 320x240" in node.output())
@@ -110,7 +110,7 @@ def test_wrong_size_and_contradicting_camera_info_are_rejected(ros, dewarp):
 
 def test_parameter_change_rebuilds_maps_and_bad_values_are_refused(ros, dewarp):
     node, publisher = dewarp
-    dewarped = ros.collect(Image, "fisheye/image_dewarped")
+    dewarped = ros.collect(Image, "fisheye/dewarped/image")
     assert ros.set_parameters("dewarp_node", {"dewarp.width": 96}).successful
     assert publish_until(ros, node, publisher, scene(), lambda: any(m.width == 96 for m in dewarped.messages))
     refused = ros.set_parameters("dewarp_node", {"dewarp.hfov_deg": 200.0})

@@ -1,7 +1,7 @@
 """detector_node: people detected and tracked per view, one track id per person across views.
 
 Subscribes per view in ``views`` either the image (``backend: hog``) -
-``rectilinear/image_raw`` and, for the fisheye, the near-path view ``fisheye/image_dewarped``
+``rectilinear/image_raw`` and, for the fisheye, the near-path view ``fisheye/dewarped/image``
 (``fisheye.view: dewarped``) or ``fisheye/image_raw`` (``fisheye.view: raw``) - or the
 simulator's ``<view>/groundtruth/detections`` (``backend: groundtruth``). Publishes
 ``fisheye/detections`` and ``rectilinear/detections`` (PersonDetectionArray, header copied
@@ -49,7 +49,7 @@ PARAMS = [
     Param("backend", "hog", "detector: hog (OpenCV HOG people detector on the images) or groundtruth "
           "(the simulator's true boxes, tracked like detections)", choices=BACKENDS, read_only=True),
     Param("views", ["fisheye", "rectilinear"], "views to detect in", read_only=True, check=_views_reason),
-    Param("fisheye.view", "dewarped", "fisheye image the boxes refer to: dewarped (fisheye/image_dewarped, "
+    Param("fisheye.view", "dewarped", "fisheye image the boxes refer to: dewarped (fisheye/dewarped/image, "
           "the near path) or raw (fisheye/image_raw)", choices=("dewarped", "raw"), read_only=True),
     *DEWARP_PARAMS,
     Param("hog.resize", 0.5, "image scale factor before HOG (people below ~100 px at this scale are missed)",
@@ -86,7 +86,7 @@ class DetectorNode(Node):
                 self.create_subscription(PersonDetectionArray, f"{view}/groundtruth/detections",
                                          lambda m, v=view: self._on_truth(v, m), SENSOR_SUBSCRIBER)
             else:
-                topic = ("fisheye/image_dewarped" if values["fisheye.view"] == "dewarped" else "fisheye/image_raw") \
+                topic = ("fisheye/dewarped/image" if values["fisheye.view"] == "dewarped" else "fisheye/image_raw") \
                     if view == "fisheye" else "rectilinear/image_raw"
                 self.create_subscription(Image, topic, lambda m, v=view: self._on_image(v, m), SENSOR_SUBSCRIBER)
         self.add_post_set_parameters_callback(lambda _: self._build(self.schema.values))

@@ -1,7 +1,7 @@
 """dewarp_node: perspective view of the fisheye (near path) and the rectified overlap pair.
 
 Subscribes ``fisheye/image_raw``, ``rectilinear/image_raw`` and their ``camera_info``;
-publishes ``fisheye/image_dewarped`` + ``fisheye/dewarped/camera_info`` and
+publishes ``fisheye/dewarped/image`` + ``fisheye/dewarped/camera_info`` and
 ``stereo/rectilinear/image_rect``, ``stereo/fisheye/image_rect`` + ``stereo/*/camera_info``
 (P of the right view carries -fx * baseline, as stereo_image_proc expects). Maps are built
 once per calibration; a ``rig.*`` or output parameter change rebuilds them.
@@ -48,7 +48,7 @@ class DewarpNode(Node):
         self.info_error = {cam: None for cam in CAMERAS}
         self.last_stamp = {cam: (-1, 0) for cam in CAMERAS}
         self.sync = ExactTimeSync(CAMERAS, on_reject=lambda cam, why: self._reject(f"{cam}/image_raw", why))
-        self.dewarped_pub = self.create_publisher(Image, "fisheye/image_dewarped", PUBLISHER)
+        self.dewarped_pub = self.create_publisher(Image, "fisheye/dewarped/image", PUBLISHER)
         self.dewarped_info_pub = self.create_publisher(CameraInfo, "fisheye/dewarped/camera_info", PUBLISHER)
         self.rect_pubs = {cam: self.create_publisher(Image, f"stereo/{cam}/image_rect", PUBLISHER) for cam in CAMERAS}
         self.rect_info_pubs = {cam: self.create_publisher(CameraInfo, f"stereo/{cam}/camera_info", PUBLISHER)

@@ -4,7 +4,7 @@ Subscribes ``image_topic`` and ``<view>/detections`` (paired by identical stamps
 publishes ``<view>/reid`` (ReIdResultArray, header copied from the image; one result per
 accepted detection with the box as cropped, i.e. clipped to the image; an empty array when
 no detection is usable). The fisheye detector runs on the dewarped near view, so fisheye
-boxes are in ``fisheye/image_dewarped``, that view's default image topic; the rectilinear
+boxes are in ``fisheye/dewarped/image``, that view's default image topic; the rectilinear
 default is ``rectilinear/image_raw``.
 
 ``model``: a model file from ``bifocal_train`` (its feature and XQDA metric); empty means no
@@ -46,12 +46,12 @@ from bifocal_reid_ros.ros_io.rejections import RejectionLog
 from bifocal_reid_ros.ros_io.spin import StartupError, main_for
 from bifocal_reid_ros.ros_io.sync import ExactTimeSync, stamp_key
 
-IMAGE_TOPICS = {"fisheye": "fisheye/image_dewarped", "rectilinear": "rectilinear/image_raw"}
+IMAGE_TOPICS = {"fisheye": "fisheye/dewarped/image", "rectilinear": "rectilinear/image_raw"}
 
 PARAMS = [
     Param("view", "fisheye", "camera view whose detections are re-identified", choices=tuple(IMAGE_TOPICS),
           read_only=True),
-    Param("image_topic", "", "image the detections refer to; empty = fisheye/image_dewarped for the fisheye "
+    Param("image_topic", "", "image the detections refer to; empty = fisheye/dewarped/image for the fisheye "
           "(its detections are in the dewarped view), rectilinear/image_raw for the rectilinear", read_only=True),
     Param("model", "", "model file from bifocal_train (feature + XQDA metric); empty = no trained metric: "
           "the raw `feature` with Euclidean distance", read_only=True),

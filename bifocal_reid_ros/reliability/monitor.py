@@ -20,7 +20,7 @@ GRAPH_TOPICS = {
     "rectilinear/camera_info": "sensor_msgs/CameraInfo",
     "stereo/rectilinear/camera_info": "sensor_msgs/CameraInfo",
     "stereo/rectilinear/image_rect": "sensor_msgs/Image",
-    "fisheye/image_dewarped": "sensor_msgs/Image",
+    "fisheye/dewarped/image": "sensor_msgs/Image",
     "rectilinear/image_raw": "sensor_msgs/Image",
     "stereo/disparity": "stereo_msgs/DisparityImage",
     "rectilinear/detections": "bifocal_reid_msgs/PersonDetectionArray",

@@ -25,7 +25,7 @@ from bifocal_reid_ros.graph import GraphRunner, load_graph
 from bifocal_reid_ros.reliability.common import DEFAULT_GRAPH, graph_env, use_gallery, write_results
 
 HALF_A = ("camera_node", "dewarp_node")
-CROSSING = ["rectilinear/image_raw", "fisheye/image_dewarped", "stereo/rectilinear/image_rect",
+CROSSING = ["rectilinear/image_raw", "fisheye/dewarped/image", "stereo/rectilinear/image_rect",
             "stereo/rectilinear/camera_info"]
 END = "persons/identities"
 # Fast DDS asks for 16 MB socket buffers (config/fastdds_profile.xml) and gets at most these

@@ -7,7 +7,8 @@ robust for a narrow lens than omnidir's, whose initialisation assumes a wide fie
 Stereo pose: both cameras' corners are undistorted to normalised image coordinates with the
 calibrated intrinsics, then ``cv2.stereoCalibrate`` (identity K, no distortion, intrinsics
 fixed) estimates X_rectilinear = R X_fisheye + t. Reported errors are in raw pixels, from
-``cv2.omnidir.projectPoints`` (a pinhole is a Mei camera with xi = 0).
+the OpenCV projection of each model (cv2.omnidir for Mei, which takes 4 coefficients only;
+cv2.projectPoints for a pinhole with 4, 5 or 8; cv2.fisheye for equidistant).
 """
 from __future__ import annotations
 
@@ -200,9 +201,15 @@ def views_from_corner_file(path, object_scale: float = 1.0, single_camera: str =
 
 
 def project(camera: CameraModel, object_points: np.ndarray, rvec, tvec) -> np.ndarray:
-    """Board points (N, 3) -> pixels (N, 2) through ``cv2.omnidir.projectPoints``."""
-    pixels, _ = cv2.omnidir.projectPoints(object_points.reshape(1, -1, 3), np.asarray(rvec, np.float64),
-                                          np.asarray(tvec, np.float64), camera.K, camera.xi, camera.D)
+    """Board points (N, 3) -> pixels (N, 2) through the OpenCV projection of the camera's model."""
+    obj = object_points.reshape(1, -1, 3).astype(np.float64)
+    rvec, tvec = np.asarray(rvec, np.float64), np.asarray(tvec, np.float64)
+    if camera.model == "mei":
+        pixels, _ = cv2.omnidir.projectPoints(obj, rvec, tvec, camera.K, camera.xi, camera.D)
+    elif camera.model == "equidistant":
+        pixels, _ = cv2.fisheye.projectPoints(obj, rvec, tvec, camera.K, camera.D)
+    else:
+        pixels, _ = cv2.projectPoints(obj, rvec, tvec, camera.K, camera.D)
     return pixels.reshape(-1, 2)
 
 
@@ -246,8 +253,13 @@ def calibrate_camera(views: BoardViews, camera: str, model: str, min_views: int 
 
 def normalised_points(camera: CameraModel, pixels: np.ndarray) -> np.ndarray:
     """Pixels (N, 2) -> undistorted normalised image coordinates (x/z, y/z)."""
-    out = cv2.omnidir.undistortPoints(pixels.reshape(1, -1, 2).astype(np.float64), camera.K, camera.D,
-                                      np.array([[camera.xi]]), np.eye(3))
+    pts = pixels.reshape(1, -1, 2).astype(np.float64)
+    if camera.model == "mei":
+        out = cv2.omnidir.undistortPoints(pts, camera.K, camera.D, np.array([[camera.xi]]), np.eye(3))
+    elif camera.model == "equidistant":
+        out = cv2.fisheye.undistortPoints(pts, camera.K, camera.D, criteria=_CRITERIA)
+    else:
+        out = cv2.undistortPoints(pts, camera.K, camera.D, criteria=_CRITERIA)
     return out.reshape(-1, 2)
 
 

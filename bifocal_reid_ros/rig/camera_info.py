@@ -1,7 +1,9 @@
 """CameraInfo fields and camera_calibration_parsers YAML for the rig's camera models.
 
-Pinhole cameras use the ROS standard ``plumb_bob`` model, ``d = [k1, k2, p1, p2, 0]``.
-Mei cameras use ``distortion_model: "mei"`` (not a ROS standard model) with
+Pinhole cameras use the ROS standard models ``plumb_bob`` (``d = [k1, k2, p1, p2, k3]``) and
+``rational_polynomial`` (``d = [k1, k2, p1, p2, k3, k4, k5, k6]``); equidistant fisheyes ROS's
+``equidistant`` (Kannala-Brandt as cv2.fisheye, ``d = [k1, k2, k3, k4]``). Mei cameras use
+``distortion_model: "mei"`` (this project's convention, no ROS standard model) with
 ``d = [k1, k2, p1, p2, xi]``; k holds fx fy cx cy as usual.
 """
 from __future__ import annotations
@@ -15,14 +17,22 @@ from .camera_model import CameraModel
 
 MEI_DISTORTION_MODEL = "mei"
 PINHOLE_DISTORTION_MODEL = "plumb_bob"
+RATIONAL_DISTORTION_MODEL = "rational_polynomial"
+EQUIDISTANT_DISTORTION_MODEL = "equidistant"
+DISTORTION_MODELS = (PINHOLE_DISTORTION_MODEL, RATIONAL_DISTORTION_MODEL, EQUIDISTANT_DISTORTION_MODEL,
+                     MEI_DISTORTION_MODEL)
 
 
 def camera_info_fields(camera: CameraModel) -> dict:
     """sensor_msgs/CameraInfo fields as plain lists: width, height, distortion_model, d, k, r, p."""
     if camera.model == "mei":
         model, d = MEI_DISTORTION_MODEL, list(camera.distortion) + [camera.xi]
+    elif camera.model == "equidistant":
+        model, d = EQUIDISTANT_DISTORTION_MODEL, list(camera.distortion)
+    elif len(camera.distortion) == 8:
+        model, d = RATIONAL_DISTORTION_MODEL, list(camera.distortion)
     else:
-        model, d = PINHOLE_DISTORTION_MODEL, list(camera.distortion) + [0.0]
+        model, d = PINHOLE_DISTORTION_MODEL, (list(camera.distortion) + [0.0])[:5]
     k = camera.K
     p = np.hstack([k, np.zeros((3, 1))])
     return {"width": camera.width, "height": camera.height, "distortion_model": model,
@@ -32,7 +42,7 @@ def camera_info_fields(camera: CameraModel) -> dict:
 
 def camera_from_camera_info(width: int, height: int, distortion_model: str, d, k,
                             frame_id: str = "") -> CameraModel:
-    """Inverse of :func:`camera_info_fields` (only ``mei`` and ``plumb_bob`` are representable)."""
+    """Inverse of :func:`camera_info_fields`: the models of :data:`DISTORTION_MODELS`, others refused."""
     d = [float(v) for v in d]
     k = np.asarray(k, dtype=np.float64).reshape(-1)
     if k.shape != (9,):
@@ -44,12 +54,21 @@ def camera_from_camera_info(width: int, height: int, distortion_model: str, d, k
             raise ValueError(f"d: distortion_model mei needs [k1, k2, p1, p2, xi], got {d!r}")
         model, dist, xi = "mei", d[:4], d[4]
     elif distortion_model == PINHOLE_DISTORTION_MODEL:
-        if len(d) not in (4, 5) or (len(d) == 5 and d[4] != 0.0):
-            raise ValueError(f"d: plumb_bob needs [k1, k2, p1, p2, 0] (k3 unsupported), got {d!r}")
-        model, dist, xi = "pinhole", d[:4], 0.0
+        if len(d) not in (4, 5):
+            raise ValueError(f"d: plumb_bob needs [k1, k2, p1, p2, k3], got {d!r}")
+        # k3 = 0 is the 4-coefficient radtan of the rig file (and of cv2.omnidir).
+        model, dist, xi = "pinhole", d[:4] if len(d) == 4 or d[4] == 0.0 else d, 0.0
+    elif distortion_model == RATIONAL_DISTORTION_MODEL:
+        if len(d) != 8:
+            raise ValueError(f"d: rational_polynomial needs [k1, k2, p1, p2, k3, k4, k5, k6], got {d!r}")
+        model, dist, xi = "pinhole", d, 0.0
+    elif distortion_model == EQUIDISTANT_DISTORTION_MODEL:
+        if len(d) != 4:
+            raise ValueError(f"d: equidistant needs [k1, k2, k3, k4], got {d!r}")
+        model, dist, xi = "equidistant", d, 0.0
     else:
-        raise ValueError(f"distortion_model: must be {MEI_DISTORTION_MODEL} or {PINHOLE_DISTORTION_MODEL}, "
-                         f"got {distortion_model!r}")
+        raise ValueError(f"distortion_model: {distortion_model!r} is not supported; supported are "
+                         f"{', '.join(DISTORTION_MODELS)}")
     return CameraModel(model, width, height, k[0], k[4], k[2], k[5], tuple(dist), xi, frame_id)
 
 

@@ -1,8 +1,16 @@
-"""Mei unified (omnidirectional) and pinhole camera models with radtan distortion.
+"""Camera models: Mei unified (omnidirectional), pinhole and equidistant (Kannala-Brandt) fisheye.
 
-Projection follows OpenCV ``cv2.omnidir`` (and Kalibr ``omni-radtan``): the point is put on
-the unit sphere, shifted by ``xi`` along z, projected to the normalised plane, distorted
-(k1, k2, p1, p2) and mapped with K. A pinhole is the special case ``xi = 0``.
+* ``mei``: as OpenCV ``cv2.omnidir`` (and Kalibr ``omni-radtan``): the point is put on the
+  unit sphere, shifted by ``xi`` along z, projected to the normalised plane, distorted
+  (k1, k2, p1, p2) and mapped with K.
+* ``pinhole``: as ``cv2.projectPoints``, the special case ``xi = 0`` of the above with
+  distortion (k1, k2, p1, p2), (k1, k2, p1, p2, k3) (ROS ``plumb_bob``) or
+  (k1, k2, p1, p2, k3, k4, k5, k6) (ROS ``rational_polynomial``).
+* ``equidistant``: as ``cv2.fisheye`` (ROS ``equidistant``): the incidence angle theta is
+  distorted to ``theta * (1 + k1 theta^2 + k2 theta^4 + k3 theta^6 + k4 theta^8)``, the image
+  radius on the normalised plane; distortion (k1, k2, k3, k4). Unlike cv2.fisheye, angles at
+  and beyond 90 deg are imaged too (theta from atan2), as long as the mapping is monotonic.
+
 Camera frames are REP-103 optical frames: x right, y down, z forward.
 """
 from __future__ import annotations
@@ -11,8 +19,15 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.polynomial import Polynomial as P
 
-MODELS = ("mei", "pinhole")
+MODELS = ("mei", "pinhole", "equidistant")
+# Number of distortion coefficients each model takes, in OpenCV order.
+DISTORTION_COEFFICIENTS = {
+    "mei": ("k1, k2, p1, p2",),
+    "pinhole": ("k1, k2, p1, p2", "k1, k2, p1, p2, k3", "k1, k2, p1, p2, k3, k4, k5, k6"),
+    "equidistant": ("k1, k2, k3, k4",),
+}
 
 # Newton iterations for inverting the distortion; converges in < 10 for sane lenses.
 _UNDISTORT_ITERATIONS = 20
@@ -38,7 +53,7 @@ def _check_size(name: str, value) -> int:
 
 @dataclass(frozen=True)
 class CameraModel:
-    """Intrinsics of one camera: Mei unified model (``xi > 0``) or pinhole (``xi = 0``)."""
+    """Intrinsics of one camera: Mei unified model, pinhole (``xi = 0``) or equidistant fisheye."""
 
     model: str
     width: int
@@ -64,14 +79,17 @@ class CameraModel:
                 raise ValueError(f"{name}: must be > 0, got {getattr(self, name)!r}")
         if self.xi < 0:
             raise ValueError(f"xi: must be >= 0, got {self.xi!r}")
-        if self.model == "pinhole" and self.xi != 0:
-            raise ValueError(f"xi: must be 0 for a pinhole camera, got {self.xi!r}")
+        if self.model != "mei" and self.xi != 0:
+            raise ValueError(f"xi: must be 0 for a {self.model} camera, got {self.xi!r}")
+        names = DISTORTION_COEFFICIENTS[self.model]
+        lengths = [n.count(",") + 1 for n in names]
+        expected = " or ".join(f"[{n}]" for n in names)
         try:
             dist = tuple(self.distortion)
         except TypeError:
-            raise ValueError(f"distortion: expected 4 numbers, got {self.distortion!r}") from None
-        if len(dist) != 4:
-            raise ValueError(f"distortion: expected 4 numbers (k1, k2, p1, p2), got {self.distortion!r}")
+            raise ValueError(f"distortion: expected {expected}, got {self.distortion!r}") from None
+        if len(dist) not in lengths:
+            raise ValueError(f"distortion: the {self.model} model takes {expected}, got {self.distortion!r}")
         set_(self, "distortion", tuple(_check_finite("distortion", d) for d in dist))
         if not isinstance(self.frame_id, str):
             raise ValueError(f"frame_id: expected a string, got {self.frame_id!r}")
@@ -84,7 +102,7 @@ class CameraModel:
 
     @property
     def D(self) -> np.ndarray:
-        """Distortion (k1, k2, p1, p2) as a (1, 4) array, the shape cv2.omnidir expects."""
+        """Distortion coefficients as a (1, n) array, as cv2.omnidir / cv2.projectPoints / cv2.fisheye take them."""
         return np.array([self.distortion], dtype=np.float64)
 
     @property
@@ -97,20 +115,38 @@ class CameraModel:
         """Vertical focal length [px] at the image centre (fy / (1 + xi) for Mei)."""
         return self.fy / (1.0 + self.xi)
 
+    def _radial_polynomials(self):
+        """(numerator, denominator) of the radial factor as numpy Polynomials in s = r^2."""
+        d = self.distortion + (0.0,) * (8 - len(self.distortion))
+        k1, k2, _, _, k3, k4, k5, k6 = d
+        return P([1.0, k1, k2, k3]), P([1.0, k4, k5, k6])
+
     @property
     def _max_undistorted_r2(self) -> float:
-        """Squared normalised radius where radial distortion stops being monotonic."""
-        k1, k2 = self.distortion[:2]
-        # d(r * (1 + k1 r^2 + k2 r^4))/dr = 1 + 3 k1 s + 5 k2 s^2 with s = r^2.
-        roots = np.roots([5.0 * k2, 3.0 * k1, 1.0]) if (k1 or k2) else []
-        positive = [r.real for r in np.atleast_1d(roots) if abs(r.imag) < 1e-12 and r.real > 0]
-        return min(positive) if positive else math.inf
+        """Squared normalised radius where radial distortion stops being monotonic (radtan models)."""
+        num, den = self._radial_polynomials()
+        # d(r * N(s) / D(s))/dr = (N D + 2 s (N' D - N D')) / D^2 with s = r^2; D must stay > 0.
+        slope = num * den + P([0.0, 2.0]) * (num.deriv() * den - num * den.deriv())
+        return min(_first_positive_root(slope), _first_positive_root(den))
+
+    @property
+    def _max_theta(self) -> float:
+        """Incidence angle [rad] where the equidistant mapping stops being monotonic (at most pi)."""
+        k1, k2, k3, k4 = self.distortion
+        # d(theta (1 + k1 t + k2 t^2 + k3 t^3 + k4 t^4))/dtheta with t = theta^2.
+        return min(math.sqrt(_first_positive_root(P([1.0, 3 * k1, 5 * k2, 7 * k3, 9 * k4]))), math.pi)
+
+    def _radial(self, r2):
+        """Radial factor and its derivative with respect to r^2."""
+        num, den = self._radial_polynomials()
+        n, d = num(r2), den(r2)
+        return n / d, (num.deriv()(r2) * d - n * den.deriv()(r2)) / (d * d)
 
     # -- projection ---------------------------------------------------------------------
     def _distort(self, x, y):
-        k1, k2, p1, p2 = self.distortion
+        p1, p2 = self.distortion[2:4]
         r2 = x * x + y * y
-        radial = 1.0 + k1 * r2 + k2 * r2 * r2
+        radial, _ = self._radial(r2)
         xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
         yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
         return xd, yd
@@ -119,12 +155,12 @@ class CameraModel:
         """Invert the radtan distortion by vectorised Newton iterations; NaN where it fails."""
         if not any(self.distortion):
             return xd, yd
-        k1, k2, p1, p2 = self.distortion
+        p1, p2 = self.distortion[2:4]
         x, y = xd.copy(), yd.copy()
         for _ in range(_UNDISTORT_ITERATIONS):
             r2 = x * x + y * y
-            radial = 1.0 + k1 * r2 + k2 * r2 * r2
-            dradial = 2.0 * k1 + 4.0 * k2 * r2  # d(radial)/dx = dradial * x
+            radial, slope = self._radial(r2)
+            dradial = 2.0 * slope  # d(radial)/dx = dradial * x
             ex, ey = self._distort(x, y)
             ex, ey = ex - xd, ey - yd
             a = radial + dradial * x * x + 2.0 * p1 * y + 6.0 * p2 * x
@@ -142,11 +178,44 @@ class CameraModel:
         y[bad] = np.nan
         return x, y
 
+    def _theta_distorted(self, theta):
+        k1, k2, k3, k4 = self.distortion
+        t = theta * theta
+        return theta * (1.0 + t * (k1 + t * (k2 + t * (k3 + t * k4))))
+
+    def _project_equidistant(self, pts) -> np.ndarray:
+        rho = np.hypot(pts[..., 0], pts[..., 1])
+        theta = np.arctan2(rho, pts[..., 2])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            scale = np.where(rho > 0, self._theta_distorted(theta) / rho, 0.0)
+        out = np.stack([self.fx * scale * pts[..., 0] + self.cx, self.fy * scale * pts[..., 1] + self.cy], axis=-1)
+        out[~((np.linalg.norm(pts, axis=-1) > 0) & (theta < self._max_theta))] = np.nan
+        return out
+
+    def _unproject_equidistant(self, xd, yd) -> np.ndarray:
+        theta_d = np.hypot(xd, yd)
+        theta = theta_d.copy()
+        k1, k2, k3, k4 = self.distortion
+        for _ in range(_UNDISTORT_ITERATIONS):
+            t = theta * theta
+            error = self._theta_distorted(theta) - theta_d
+            theta = theta - error / (1.0 + t * (3 * k1 + t * (5 * k2 + t * (7 * k3 + t * 9 * k4))))
+            if np.nanmax(np.abs(error), initial=0.0) < _UNDISTORT_TOLERANCE:
+                break
+        bad = ~(np.abs(self._theta_distorted(theta) - theta_d) < 1e-9) | ~(theta < self._max_theta)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            scale = np.where(theta_d > 0, np.sin(theta) / theta_d, 1.0)
+        rays = np.stack([scale * xd, scale * yd, np.cos(theta)], axis=-1)
+        rays[bad] = np.nan
+        return rays
+
     def project(self, points) -> np.ndarray:
         """Camera-frame points (..., 3) -> pixels (..., 2); NaN where the model cannot image them."""
         pts = np.asarray(points, dtype=np.float64)
         if pts.shape[-1:] != (3,):
             raise ValueError(f"points: expected shape (N, 3), got {pts.shape}")
+        if self.model == "equidistant":
+            return self._project_equidistant(pts)
         norm = np.linalg.norm(pts, axis=-1)
         # Mei images a point when z/|X| > -xi (xi <= 1) or > -1/xi (xi > 1); pinhole: z > 0.
         limit = self.xi if self.xi <= 1.0 else 1.0 / self.xi
@@ -167,6 +236,8 @@ class CameraModel:
             raise ValueError(f"pixels: expected shape (N, 2), got {pix.shape}")
         xd = np.atleast_1d((pix[..., 0] - self.cx) / self.fx)
         yd = np.atleast_1d((pix[..., 1] - self.cy) / self.fy)
+        if self.model == "equidistant":
+            return self._unproject_equidistant(xd, yd).reshape(pix.shape[:-1] + (3,))
         x, y = self._undistort(xd, yd)
         r2 = x * x + y * y
         disc = 1.0 + (1.0 - self.xi * self.xi) * r2
@@ -205,6 +276,13 @@ class CameraModel:
     def working_distance_m(self, person_height_px: float = 128.0, person_height_m: float = 1.75) -> float:
         """Depth at which a person of ``person_height_m`` is ``person_height_px`` tall at the centre."""
         return working_distance_m(self.central_fy, person_height_px, person_height_m)
+
+
+def _first_positive_root(poly) -> float:
+    """Smallest positive real root of a numpy Polynomial, inf if none."""
+    roots = poly.trim().roots() if poly.trim().degree() > 0 else []
+    positive = [r.real for r in np.atleast_1d(roots) if abs(r.imag) < 1e-12 and r.real > 0]
+    return min(positive) if positive else math.inf
 
 
 def focal_px(focal_mm: float, pixel_pitch_um: float) -> float:

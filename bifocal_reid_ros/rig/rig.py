@@ -19,16 +19,19 @@ _QUATERNION_TOLERANCE = 1e-4
 
 RIG_FILE_HEADER = """\
 # Bifocal rig calibration (ROS 2 params file, read by every node that needs the rig).
-# Per camera: model ("mei" = Mei unified omnidirectional model, or "pinhole"), image size,
-# intrinsics fx fy cx cy [px], radtan distortion [k1, k2, p1, p2] (OpenCV omnidir / Kalibr
-# order) and xi (Mei mirror parameter, 0 for a pinhole).
+# Per camera: model ("mei" = Mei unified omnidirectional model, "pinhole", or "equidistant" =
+# Kannala-Brandt fisheye as cv2.fisheye), image size, intrinsics fx fy cx cy [px], distortion
+# in OpenCV order (mei: [k1, k2, p1, p2]; pinhole: [k1, k2, p1, p2], [k1, k2, p1, p2, k3] or
+# [k1, k2, p1, p2, k3, k4, k5, k6]; equidistant: [k1, k2, k3, k4]) and xi (Mei mirror
+# parameter, 0 for the other models).
 # fisheye_in_rectilinear: pose of the fisheye in the rectilinear optical frame,
 #   X_rectilinear = R(rotation) * X_fisheye + translation; translation [m],
 #   rotation as quaternion [x, y, z, w].
 # mounting: height of the rig above the ground [m], pitch toward the ground [deg].
 # CameraInfo published for the fisheye uses distortion_model "mei" (not a ROS standard
-# model) with d = [k1, k2, p1, p2, xi] and k from fx fy cx cy; the rectilinear camera uses
-# "plumb_bob" with d = [k1, k2, p1, p2, 0].
+# model) with d = [k1, k2, p1, p2, xi] and k from fx fy cx cy; a pinhole uses "plumb_bob"
+# (d = [k1, k2, p1, p2, k3]) or, with 8 coefficients, "rational_polynomial"; an equidistant
+# camera "equidistant".
 """
 
 
@@ -110,15 +113,15 @@ def default_rig() -> Rig:
 
 
 # -- flat ROS parameters ------------------------------------------------------------------
-_CAMERA_FIELDS = {  # field -> (kind, length)
+_CAMERA_FIELDS = {  # field -> (kind, list lengths allowed or None)
     "model": ("string", None), "width": ("int", None), "height": ("int", None),
     "fx": ("double", None), "fy": ("double", None), "cx": ("double", None), "cy": ("double", None),
-    "distortion": ("double", 4), "xi": ("double", None), "frame_id": ("string", None),
+    "distortion": ("double", (4, 5, 8)), "xi": ("double", None), "frame_id": ("string", None),
 }
 _PARAMETER_KINDS = {f"rig.{cam}.{field}": spec for cam in CAMERAS for field, spec in _CAMERA_FIELDS.items()}
 _PARAMETER_KINDS.update({
-    "rig.fisheye_in_rectilinear.translation": ("double", 3),
-    "rig.fisheye_in_rectilinear.rotation": ("double", 4),
+    "rig.fisheye_in_rectilinear.translation": ("double", (3,)),
+    "rig.fisheye_in_rectilinear.rotation": ("double", (4,)),
     "rig.mounting.height_m": ("double", None),
     "rig.mounting.pitch_deg": ("double", None),
 })
@@ -149,10 +152,11 @@ def _is_number(value) -> bool:
 def _typed(key: str, value):
     kind, length = _PARAMETER_KINDS[key]
     if length is not None:
-        if isinstance(value, (str, bytes)) or not hasattr(value, "__len__") or len(value) != length:
-            raise RigError(f"{key}: expected a list of {length} numbers, got {value!r}")
+        count = " or ".join(map(str, length))
+        if isinstance(value, (str, bytes)) or not hasattr(value, "__len__") or len(value) not in length:
+            raise RigError(f"{key}: expected a list of {count} numbers, got {value!r}")
         if not all(_is_number(v) and math.isfinite(v) for v in value):
-            raise RigError(f"{key}: expected {length} finite numbers, got {value!r}")
+            raise RigError(f"{key}: expected {count} finite numbers, got {value!r}")
         return [float(v) for v in value]
     if kind == "string":
         if not isinstance(value, str):

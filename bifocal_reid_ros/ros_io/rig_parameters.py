@@ -3,12 +3,14 @@ from bifocal_reid_ros.rig.rig import RIG_PARAMETER_DEFAULTS, Rig, RigError, rig_
 from bifocal_reid_ros.ros_io.parameters import Param
 
 _DESCRIPTIONS = {
-    "model": "camera model: mei (Mei unified, fisheye) or pinhole",
+    "model": "camera model: mei (Mei unified, fisheye), pinhole or equidistant (Kannala-Brandt fisheye, "
+             "cv2.fisheye)",
     "width": "image width [px]", "height": "image height [px]",
     "fx": "focal length x [px]", "fy": "focal length y [px]",
     "cx": "principal point x [px]", "cy": "principal point y [px]",
-    "distortion": "radial-tangential distortion [k1, k2, p1, p2] (cv2.omnidir order)",
-    "xi": "Mei mirror parameter (0 for a pinhole)", "frame_id": "optical frame id of the camera",
+    "distortion": "distortion in OpenCV order: mei [k1, k2, p1, p2]; pinhole [k1, k2, p1, p2], "
+                  "[k1, k2, p1, p2, k3] or [k1, k2, p1, p2, k3, k4, k5, k6]; equidistant [k1, k2, k3, k4]",
+    "xi": "Mei mirror parameter (0 for the other models)", "frame_id": "optical frame id of the camera",
     "translation": "fisheye origin in the rectilinear optical frame [m]",
     "rotation": "fisheye orientation in the rectilinear optical frame, quaternion [x, y, z, w]",
     "height_m": "rig height above the ground [m]", "pitch_deg": "rig pitch toward the ground [deg]",
