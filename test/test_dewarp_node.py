@@ -1,4 +1,7 @@
-"""dewarp_node end to end over DDS: outputs equal the core's remaps, bad frames are rejected."""
+"""dewarp_node end to end over DDS: outputs equal the core's remaps, bad frames are rejected,
+the calibration comes from the CameraInfos received."""
+import dataclasses
+
 import cv2
 import numpy as np
 import pytest
@@ -8,10 +11,10 @@ from std_msgs.msg import Header
 
 from bifocal_reid_ros.rectify.dewarp import PerspectiveDewarper
 from bifocal_reid_ros.rectify.stereo_rectify import StereoRectifier
-from bifocal_reid_ros.ros_io.camera_info import camera_info_from_model
+from bifocal_reid_ros.ros_io.camera_info import raw_camera_infos
 from bifocal_reid_ros.ros_io.image import array_to_image, image_to_array
 from bifocal_reid_ros.ros_io.qos import PUBLISHER
-from rigs import rig_for_size, write_rig
+from rigs import rig_for_size
 
 W, H = 320, 240
 DEWARP = {"dewarp.width": 200, "dewarp.height": 150, "dewarp.hfov_deg": 100.0}
@@ -30,7 +33,7 @@ class RawPublisher:
         for cam, (image_pub, info_pub) in self.pubs.items():
             header = Header(frame_id=self.rig.camera(cam).frame_id)
             header.stamp.sec = sec
-            info = (infos or {}).get(cam) or camera_info_from_model(self.rig.camera(cam))
+            info = (infos or {}).get(cam) or raw_camera_infos(self.rig)[cam]
             info.header = header
             info_pub.publish(info)
             image_pub.publish(array_to_image(images[cam], "rgb8", header))
@@ -42,9 +45,8 @@ def scene(seed=0, size=(H, W)):
 
 
 @pytest.fixture
-def dewarp(ros, tmp_path):
-    rig_path = write_rig(tmp_path / "rig.yaml", W, H)
-    node = ros.start("dewarp_node", params_file=rig_path, params=DEWARP)
+def dewarp(ros):
+    node = ros.start("dewarp_node", params=DEWARP)  # no rig: the calibration is the CameraInfos'
     return node, RawPublisher(ros, rig_for_size(W, H))
 
 
@@ -91,9 +93,11 @@ def test_wrong_size_and_contradicting_camera_info_are_rejected(ros, dewarp):
     dewarped = ros.collect(Image, "fisheye/dewarped/image")
     diagnostics = ros.collect(DiagnosticArray, "/diagnostics")
     small = scene(size=(H // 2, W // 2))
-    assert publish_until(ros, node, publisher, small, lambda: "160x120 differs from rig.fisheye 320x240" in node.output())
-    wrong = camera_info_from_model(rig_for_size(W, H).rectilinear)  # pinhole info on the fisheye topic
-    assert publish_until(ros, node, publisher, scene(), lambda: "contradicts the rig" in node.output(),
+    assert publish_until(ros, node, publisher, small,
+                         lambda: "160x120 differs from fisheye/camera_info 320x240" in node.output())
+    wrong = raw_camera_infos(rig_for_size(W, H))["fisheye"]
+    wrong.distortion_model = "fisheye"  # no model this project (or ROS) defines
+    assert publish_until(ros, node, publisher, scene(), lambda: "'fisheye' is not supported" in node.output(),
                          infos={"fisheye": wrong})
     assert len(dewarped) == 0
 
@@ -115,5 +119,48 @@ def test_parameter_change_rebuilds_maps_and_bad_values_are_refused(ros, dewarp):
     assert publish_until(ros, node, publisher, scene(), lambda: any(m.width == 96 for m in dewarped.messages))
     refused = ros.set_parameters("dewarp_node", {"dewarp.hfov_deg": 200.0})
     assert not refused.successful and "dewarp.hfov_deg" in refused.reason
-    refused = ros.set_parameters("dewarp_node", {"rig.fisheye_in_rectilinear.rotation": [0.0, 0.0, 0.0, 2.0]})
-    assert not refused.successful and "quaternion" in refused.reason
+
+
+def test_a_calibration_change_in_the_camera_infos_rebuilds_every_output(ros, dewarp):
+    """No parameter changes: new intrinsics and a new baseline arrive in the raw CameraInfos
+    and the dewarped view, the rectified pair and their CameraInfos follow them."""
+    node, publisher = dewarp
+    images = scene(seed=4)
+    out = {topic: ros.collect(Image, topic) for topic in ("fisheye/dewarped/image", "stereo/fisheye/image_rect")}
+    right = ros.collect(CameraInfo, "stereo/fisheye/camera_info")
+    dewarped_info = ros.collect(CameraInfo, "fisheye/dewarped/camera_info")
+    assert publish_until(ros, node, publisher, images, lambda: len(right) and all(len(c) for c in out.values()))
+    before = right.messages[-1]
+    rig = rig_for_size(W, H)
+    fisheye = dataclasses.replace(rig.fisheye, fx=rig.fisheye.fx * 0.8, fy=rig.fisheye.fy * 0.8, cx=150.0)
+    changed = dataclasses.replace(rig, fisheye=fisheye, translation=np.array([0.30, 0.0, 0.0]))
+    infos = raw_camera_infos(changed)
+    # The rectified focal length defaults to the coarser camera's central one, now the changed fisheye's.
+    focal = fisheye.fx / (1.0 + fisheye.xi)
+    assert focal < rig.rectilinear.fx and before.p[0] != pytest.approx(focal)
+
+    def followed():
+        return right.messages and right.messages[-1].p[0] == pytest.approx(focal)
+    assert publish_until(ros, node, publisher, images, followed, infos=infos), node.output()
+    info = right.messages[-1]
+    assert info.p[3] == pytest.approx(-focal * 0.30)  # the new baseline
+    expected_right = StereoRectifier(changed).apply_right(cv2.cvtColor(images["fisheye"], cv2.COLOR_RGB2GRAY))
+    assert publish_until(ros, node, publisher, images, lambda: np.array_equal(
+        image_to_array(out["stereo/fisheye/image_rect"].messages[-1]), expected_right), infos=infos)
+    expected_dewarp = PerspectiveDewarper(fisheye, 200, 150, hfov_deg=100.0).apply(images["fisheye"])
+    np.testing.assert_array_equal(image_to_array(out["fisheye/dewarped/image"].messages[-1]), expected_dewarp)
+    assert dewarped_info.messages[-1].k[2] == pytest.approx(99.5)  # the view's own centre, not the raw cx
+    assert node.output().count("rectification maps built") == 2  # once per calibration, not per frame
+
+
+def test_dewarped_image_and_its_camera_info_are_siblings(ros, dewarp):
+    """image_transport's rule: <ns>/image and <ns>/camera_info; the old name is gone."""
+    node, publisher = dewarp
+    image = ros.collect(Image, "fisheye/dewarped/image")
+    info = ros.collect(CameraInfo, "fisheye/dewarped/camera_info")
+    old = ros.collect(Image, "fisheye/image_dewarped")
+    assert publish_until(ros, node, publisher, scene(), lambda: len(image) and len(info))
+    assert image.messages[-1].header == info.messages[-1].header
+    assert (image.messages[-1].width, image.messages[-1].height) == (info.messages[-1].width, info.messages[-1].height)
+    assert ros.node.count_publishers("/fisheye/dewarped/image") == 1
+    assert ros.node.count_publishers("/fisheye/image_dewarped") == 0 and len(old) == 0

@@ -2,7 +2,10 @@
 
 Publishes ``fisheye/image_raw``, ``fisheye/camera_info``, ``rectilinear/image_raw``,
 ``rectilinear/camera_info``; both images of a pair carry one identical stamp. CameraInfo
-comes from the ``rig.*`` parameters (config/rig.yaml). With ``sim.scenario`` set, the rig
+comes from the ``rig.*`` parameters (config/rig.yaml); its R and P carry the stereo pose as in
+a calibrated ROS stereo pair (the right P holds -fx * baseline), so downstream nodes take the
+whole calibration from it. A live ``rig.*`` change that contradicts the frames the sources
+deliver (their size) is refused with the reason; one that keeps the size is published. With ``sim.scenario`` set, the rig
 simulator renders the pairs and the ground truth is published too:
 ``{fisheye,rectilinear}/groundtruth/detections`` (true boxes, track id = person label) and
 ``groundtruth/identities`` (true person ids, heights, foot points in the rectilinear frame).
@@ -16,7 +19,7 @@ from bifocal_reid_msgs.msg import IdentityArray, PersonDetectionArray
 from bifocal_reid_ros.capture.pair_source import CameraPair, SimulatedPair
 from bifocal_reid_ros.capture.sources import SOURCE_TYPES, EndOfStream, FrameReadError, SourceError
 from bifocal_reid_ros.rig.rig import CAMERAS
-from bifocal_reid_ros.ros_io.camera_info import camera_info_from_model
+from bifocal_reid_ros.ros_io.camera_info import raw_camera_infos
 from bifocal_reid_ros.ros_io.image import array_to_image, convert_encoding
 from bifocal_reid_ros.ros_io.parameters import Param, ParameterSchema
 from bifocal_reid_ros.ros_io.qos import PUBLISHER
@@ -55,7 +58,8 @@ PARAMS = [
 class CameraNode(Node):
     def __init__(self):
         super().__init__("camera_node")
-        self.schema = ParameterSchema(PARAMS, cross_check=rig_error, overrides_check=incomplete_rig)
+        self.frame_sizes = {}  # (width, height) per camera, known once the first pair is read
+        self.schema = ParameterSchema(PARAMS, cross_check=self._parameters_error, overrides_check=incomplete_rig)
         values = self.schema.declare(self)
         try:
             if values["sim.scenario"]:
@@ -80,6 +84,7 @@ class CameraNode(Node):
                 raise StartupError(
                     f"{cam}.source '{source}' delivers {frame.shape[1]}x{frame.shape[0]} "
                     f"frames but rig.{cam}.width x rig.{cam}.height is {camera.width}x{camera.height}")
+        self.frame_sizes = {cam: frame.shape[1::-1] for cam, frame in self._pending[0].items()}
         self.image_pubs = {cam: self.create_publisher(Image, f"{cam}/image_raw", PUBLISHER) for cam in CAMERAS}
         self.info_pubs = {cam: self.create_publisher(CameraInfo, f"{cam}/camera_info", PUBLISHER)
                           for cam in CAMERAS}
@@ -93,10 +98,28 @@ class CameraNode(Node):
                 f"scenario {values['sim.scenario']}" if values["sim.scenario"] else
                 f"{values['fisheye.source']} | {values['rectilinear.source']}"))
 
+    def _parameters_error(self, values) -> str | None:
+        """Why these parameter values are refused: an invalid rig, or CameraInfo that would
+        contradict the frames the sources deliver."""
+        reason = rig_error(values)
+        if reason:
+            return reason
+        rig = rig_from_values(values)
+        try:
+            raw_camera_infos(rig)  # the pose must describe a stereo pair, fisheye on the right
+        except ValueError as err:
+            return str(err)
+        for cam, (width, height) in self.frame_sizes.items():
+            camera = rig.camera(cam)
+            if (camera.width, camera.height) != (width, height):
+                return (f"rig.{cam}.width x rig.{cam}.height {camera.width}x{camera.height} contradicts the "
+                        f"{width}x{height} frames {cam}.source delivers: CameraInfo must describe the images")
+        return None
+
     def _apply(self, values):
         self.values = values
         self.rig = rig_from_values(values)
-        self.infos = {cam: camera_info_from_model(self.rig.camera(cam)) for cam in CAMERAS}
+        self.infos = raw_camera_infos(self.rig)
         if getattr(self, "timer", None) is not None:
             self.destroy_timer(self.timer)
         self.timer = self.create_timer(1.0 / values["rate_hz"], self._tick)

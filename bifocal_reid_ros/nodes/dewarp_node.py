@@ -3,8 +3,12 @@
 Subscribes ``fisheye/image_raw``, ``rectilinear/image_raw`` and their ``camera_info``;
 publishes ``fisheye/dewarped/image`` + ``fisheye/dewarped/camera_info`` and
 ``stereo/rectilinear/image_rect``, ``stereo/fisheye/image_rect`` + ``stereo/*/camera_info``
-(P of the right view carries -fx * baseline, as stereo_image_proc expects). Maps are built
-once per calibration; a ``rig.*`` or output parameter change rebuilds them.
+(P of the right view carries -fx * baseline, as stereo_image_proc expects).
+
+The calibration is the raw CameraInfos' (as in image_proc): K and distortion per camera, the
+stereo pose from their R and P as in a calibrated ROS stereo pair (rectilinear left, fisheye
+right; rectify/stereo_rectify.py). Maps are built once per calibration: a CameraInfo whose
+content changes, or an output parameter change, rebuilds them (logged once).
 """
 
 from rclpy.node import Node
@@ -13,13 +17,13 @@ from sensor_msgs.msg import CameraInfo, Image
 from bifocal_reid_ros.rectify.dewarp import PerspectiveDewarper
 from bifocal_reid_ros.rectify.stereo_rectify import StereoRectifier
 from bifocal_reid_ros.rig.rig import CAMERAS
-from bifocal_reid_ros.ros_io.camera_info import camera_info_from_model, camera_info_mismatch, camera_info_msg
+from bifocal_reid_ros.ros_io.camera_info import CameraInfoError, camera_info_from_model, camera_info_key, \
+    camera_info_msg, model_from_camera_info, stereo_from_camera_infos
 from bifocal_reid_ros.ros_io.dewarp_parameters import DEWARP_PARAMS, dewarp_settings
 from bifocal_reid_ros.ros_io.image import ImageConversionError, ReusableImage, convert_encoding, image_to_array
 from bifocal_reid_ros.ros_io.parameters import Param, ParameterSchema
 from bifocal_reid_ros.ros_io.rejections import RejectionLog
 from bifocal_reid_ros.ros_io.qos import PUBLISHER, SENSOR_SUBSCRIBER
-from bifocal_reid_ros.ros_io.rig_parameters import incomplete_rig, rig_error, rig_from_values, rig_params
 from bifocal_reid_ros.ros_io.spin import main_for
 from bifocal_reid_ros.ros_io.sync import ExactTimeSync, stamp_key
 
@@ -34,18 +38,20 @@ PARAMS = [
           min=0.0, max=100000.0),
     Param("rectify.encoding", "mono8", "encoding of the rectified pair: mono8 (what SGM matches; a "
           "third of the remap work of rgb8) or same (as the raw images)", choices=("mono8", "same")),
-    *rig_params(),
 ]
 
 
 class DewarpNode(Node):
     def __init__(self):
         super().__init__("dewarp_node")
-        self.schema = ParameterSchema(PARAMS, cross_check=rig_error, overrides_check=incomplete_rig)
-        self._build(self.schema.declare(self))
+        self.schema = ParameterSchema(PARAMS)
+        self.schema.declare(self)
         self._reject = RejectionLog(self)
         self._buffers: dict[tuple, ReusableImage] = {}
+        self.infos = {cam: None for cam in CAMERAS}       # latest CameraInfo per raw camera
+        self.info_keys = {cam: None for cam in CAMERAS}   # its content, to notice a change cheaply
         self.info_error = {cam: None for cam in CAMERAS}
+        self.dewarper = self.rectifier = None             # built on demand from the infos
         self.last_stamp = {cam: (-1, 0) for cam in CAMERAS}
         self.sync = ExactTimeSync(CAMERAS, on_reject=lambda cam, why: self._reject(f"{cam}/image_raw", why))
         self.dewarped_pub = self.create_publisher(Image, "fisheye/dewarped/image", PUBLISHER)
@@ -58,25 +64,54 @@ class DewarpNode(Node):
                                      SENSOR_SUBSCRIBER)
             self.create_subscription(CameraInfo, f"{cam}/camera_info", lambda m, c=cam: self._on_info(c, m),
                                      SENSOR_SUBSCRIBER)
-        self.add_post_set_parameters_callback(lambda _: self._build(self.schema.values))
+        self.add_post_set_parameters_callback(lambda _: self._invalidate(*CAMERAS))
 
-    def _build(self, values):
-        self.rig = rig_from_values(values)
-        self.dewarper = PerspectiveDewarper(self.rig.fisheye, **dewarp_settings(values))
-        self.rectifier = StereoRectifier(self.rig, values["rectify.width"] or None,
-                                         values["rectify.height"] or None, values["rectify.focal_px"] or None)
-        self.rect_fields = {"rectilinear": self.rectifier.camera_info("left"),
-                            "fisheye": self.rectifier.camera_info("right")}
-        self.get_logger().info(
-            f"maps built: dewarped {self.dewarper.camera.width}x{self.dewarper.camera.height} "
-            f"f={self.dewarper.camera.fx:.1f}px, rectified {self.rectifier.left_camera.width}x"
-            f"{self.rectifier.left_camera.height} f={self.rectifier.left_camera.fx:.1f}px "
-            f"baseline={self.rectifier.baseline_m:.3f}m")
+    def _invalidate(self, *cams):
+        """Maps that depend on ``cams`` are rebuilt before their next use."""
+        if "fisheye" in cams:
+            self.dewarper = None
+        self.rectifier = None
+
+    def _dewarper(self) -> PerspectiveDewarper:
+        if self.dewarper is None:
+            self.dewarper = PerspectiveDewarper(model_from_camera_info(self.infos["fisheye"]),
+                                                **dewarp_settings(self.schema.values))
+            camera = self.dewarper.camera
+            self.get_logger().info(f"dewarp map built: {camera.width}x{camera.height} f={camera.fx:.1f}px")
+        return self.dewarper
+
+    def _rectifier(self) -> StereoRectifier:
+        """The rectifier of the latest infos; CameraInfoError when they describe no stereo pair."""
+        if self.rectifier is None:
+            values = self.schema.values
+            stereo = stereo_from_camera_infos(self.infos["rectilinear"], self.infos["fisheye"])
+            try:
+                self.rectifier = StereoRectifier(stereo, values["rectify.width"] or None,
+                                                 values["rectify.height"] or None, values["rectify.focal_px"] or None)
+            except ValueError as err:
+                raise CameraInfoError(f"camera_info R/P of the pair: {err}") from None
+            self.rect_fields = {"rectilinear": self.rectifier.camera_info("left"),
+                                "fisheye": self.rectifier.camera_info("right")}
+            left = self.rectifier.left_camera
+            self.get_logger().info(f"rectification maps built: {left.width}x{left.height} f={left.fx:.1f}px "
+                                   f"baseline={self.rectifier.baseline_m:.3f}m")
+        return self.rectifier
 
     def _on_info(self, cam: str, msg: CameraInfo):
-        self.info_error[cam] = camera_info_mismatch(msg, self.rig.camera(cam))
-        if self.info_error[cam]:
+        key = camera_info_key(msg)
+        if key == self.info_keys[cam]:
+            return
+        self.infos[cam], self.info_keys[cam] = msg, key
+        try:
+            model_from_camera_info(msg)
+            self.info_error[cam] = None
+            self.get_logger().info(f"{cam}/camera_info: calibration {msg.width}x{msg.height} {msg.distortion_model} "
+                                   f"k={[round(v, 3) for v in msg.k]} d={[round(v, 6) for v in msg.d]}; "
+                                   "maps follow it")
+        except CameraInfoError as err:
+            self.info_error[cam] = str(err)
             self._reject(f"{cam}/camera_info", self.info_error[cam])
+        self._invalidate(cam)
 
     def _on_image(self, cam: str, msg: Image):
         stamp = stamp_key(msg.header)
@@ -84,12 +119,14 @@ class DewarpNode(Node):
             return self._reject(f"{cam}/image_raw", f"stamp {stamp[0]}.{stamp[1]:09d} is not after the last "
                                                    f"frame ({self.last_stamp[cam][0]}.{self.last_stamp[cam][1]:09d})")
         self.last_stamp[cam] = stamp
+        info = self.infos[cam]
+        if info is None:
+            return self._reject(f"{cam}/image_raw", f"no {cam}/camera_info received yet")
         if self.info_error[cam]:
-            return self._reject(f"{cam}/image_raw", f"its camera_info contradicts the rig: {self.info_error[cam]}")
-        camera = self.rig.camera(cam)
-        if (msg.width, msg.height) != (camera.width, camera.height):
-            return self._reject(f"{cam}/image_raw", f"size {msg.width}x{msg.height} differs from rig.{cam} "
-                                                    f"{camera.width}x{camera.height}")
+            return self._reject(f"{cam}/image_raw", f"its camera_info is unusable: {self.info_error[cam]}")
+        if (msg.width, msg.height) != (info.width, info.height):
+            return self._reject(f"{cam}/image_raw", f"size {msg.width}x{msg.height} differs from {cam}/camera_info "
+                                                    f"{info.width}x{info.height}")
         try:
             self._process(cam, msg, image_to_array(msg))
         except ImageConversionError as err:
@@ -102,6 +139,10 @@ class DewarpNode(Node):
         pair = self.sync.add(cam, stamp_key(msg.header), (msg, pixels))
         if pair is None or not any(p.get_subscription_count() for p in self.rect_pubs.values()):
             return
+        try:
+            self._rectifier()
+        except CameraInfoError as err:
+            return self._reject("stereo pair", str(err))
         for side, (raw, image) in pair.items():
             self.rect_pubs[side].publish(self.rectify(side, image, raw.encoding, raw.header))
             self.rect_info_pubs[side].publish(camera_info_msg(self.rect_fields[side], raw.header))
@@ -115,8 +156,9 @@ class DewarpNode(Node):
     def dewarp(self, pixels, encoding: str, header) -> Image:
         """The dewarped view as a message, remapped straight into the outgoing buffer."""
         out = self._buffer("dewarped", encoding)
-        camera = self.dewarper.camera
-        self.dewarper.apply(pixels, out.pixels(camera.height, camera.width))
+        dewarper = self._dewarper()
+        camera = dewarper.camera
+        dewarper.apply(pixels, out.pixels(camera.height, camera.width))
         return out.message(header)
 
     def rectify(self, side: str, pixels, encoding: str, header) -> Image:

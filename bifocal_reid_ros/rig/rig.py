@@ -60,14 +60,16 @@ class Mounting:
 
 
 @dataclass(frozen=True, eq=False)
-class Rig:
-    """Fisheye + rectilinear camera with ``X_rectilinear = rotation @ X_fisheye + translation``."""
+class StereoCameras:
+    """Fisheye + rectilinear camera with ``X_rectilinear = rotation @ X_fisheye + translation``.
+
+    What the rectification needs; downstream nodes build it from the CameraInfos they receive.
+    """
 
     fisheye: CameraModel
     rectilinear: CameraModel
     rotation: np.ndarray
     translation: np.ndarray
-    mounting: Mounting
 
     def __post_init__(self):
         rot = np.array(self.rotation, dtype=np.float64)
@@ -93,6 +95,13 @@ class Rig:
         if name not in CAMERAS:
             raise ValueError(f"camera: must be one of {', '.join(CAMERAS)}, got {name!r}")
         return getattr(self, name)
+
+
+@dataclass(frozen=True, eq=False)
+class Rig(StereoCameras):
+    """The stereo cameras plus the mounting: the whole calibration camera_node serves."""
+
+    mounting: Mounting
 
 
 def default_rig() -> Rig:

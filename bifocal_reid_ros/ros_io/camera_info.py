@@ -2,12 +2,14 @@
 
 The fisheye uses the project's ``mei`` convention, d = [k1, k2, p1, p2, xi]; it is no
 ROS standard model, so generic ROS tools (image_proc) cannot undistort it: dewarp_node does.
+The raw pair's R and P carry the stereo pose (rectify/stereo_rectify.py).
 """
-import numpy as np
 from sensor_msgs.msg import CameraInfo
 
+from bifocal_reid_ros.rectify.stereo_rectify import pose_from_rectification, raw_camera_info_fields
 from bifocal_reid_ros.rig.camera_info import camera_from_camera_info, camera_info_fields
 from bifocal_reid_ros.rig.camera_model import CameraModel
+from bifocal_reid_ros.rig.rig import StereoCameras
 
 
 class CameraInfoError(ValueError):
@@ -35,19 +37,27 @@ def model_from_camera_info(msg: CameraInfo) -> CameraModel:
         raise CameraInfoError(f"CameraInfo.{err}") from None
 
 
-def camera_info_mismatch(msg: CameraInfo, camera: CameraModel, tolerance: float = 1e-6) -> str | None:
-    """Why ``msg`` contradicts the calibrated ``camera`` (size, model, K, distortion), or None."""
-    if (msg.width, msg.height) != (camera.width, camera.height):
-        return (f"CameraInfo size {msg.width}x{msg.height} differs from the calibration "
-                f"{camera.width}x{camera.height}")
+def camera_info_key(msg: CameraInfo) -> tuple:
+    """The calibration content of ``msg`` (no header): equal keys, equal calibration. Cheap enough per frame."""
+    return (msg.width, msg.height, msg.distortion_model, tuple(msg.d), tuple(msg.k), tuple(msg.r), tuple(msg.p),
+            msg.header.frame_id)
+
+
+def raw_camera_infos(rig: StereoCameras) -> dict:
+    """CameraInfo per raw camera; R and P carry the stereo pose as in a calibrated ROS stereo pair."""
+    return {cam: camera_info_msg(fields) for cam, fields in raw_camera_info_fields(rig).items()}
+
+
+def stereo_from_camera_infos(rectilinear: CameraInfo, fisheye: CameraInfo) -> StereoCameras:
+    """Both cameras and the pose between them from the raw CameraInfos (rectilinear = left)."""
+    cameras = {}
+    for cam, msg in (("rectilinear", rectilinear), ("fisheye", fisheye)):
+        try:
+            cameras[cam] = model_from_camera_info(msg)
+        except CameraInfoError as err:
+            raise CameraInfoError(f"{cam}/camera_info: {err}") from None
     try:
-        other = model_from_camera_info(msg)
-    except CameraInfoError as err:
-        return str(err)
-    mine = [camera.fx, camera.fy, camera.cx, camera.cy, camera.xi, *camera.distortion]
-    theirs = [other.fx, other.fy, other.cx, other.cy, other.xi, *other.distortion]
-    if other.model != camera.model or not np.allclose(mine, theirs, rtol=tolerance, atol=tolerance):
-        return (f"CameraInfo ({msg.distortion_model}, k={np.round(msg.k, 3).tolist()}, "
-                f"d={np.round(msg.d, 6).tolist()}) differs from "
-                f"the calibration ({camera.model}, fx={camera.fx}, xi={camera.xi})")
-    return None
+        rotation, translation = pose_from_rectification(rectilinear.r, rectilinear.p, fisheye.r, fisheye.p)
+        return StereoCameras(cameras["fisheye"], cameras["rectilinear"], rotation, translation)
+    except ValueError as err:  # RigError included
+        raise CameraInfoError(f"camera_info R/P of the pair (rectilinear left, fisheye right): {err}") from None

@@ -6,7 +6,7 @@ Topic names are relative, as the node publishes them: ``{fisheye,rectilinear}/im
 from std_msgs.msg import Header
 
 from bifocal_reid_ros.rig.rig import CAMERAS, Rig
-from bifocal_reid_ros.ros_io.camera_info import camera_info_from_model
+from bifocal_reid_ros.ros_io.camera_info import raw_camera_infos
 from bifocal_reid_ros.ros_io.detections import detection_array, ground_truth_identities
 from bifocal_reid_ros.ros_io.image import array_to_image, convert_encoding
 
@@ -28,10 +28,11 @@ def truth_messages(frame, rig: Rig, stamp) -> list[tuple[str, object]]:
 def frame_messages(frame, rig: Rig, stamp, encoding: str = "rgb8") -> list[tuple[str, object]]:
     """Both images (RGB converted to ``encoding``) and CameraInfos of ``rig``, then the ground truth."""
     out = []
+    infos = raw_camera_infos(rig)
     for cam in CAMERAS:
-        camera = rig.camera(cam)
-        header = Header(stamp=stamp, frame_id=camera.frame_id)
+        header = Header(stamp=stamp, frame_id=rig.camera(cam).frame_id)
         pixels = convert_encoding(getattr(frame, cam), "rgb8", encoding)
         out.append((f"{cam}/image_raw", array_to_image(pixels, encoding, header)))
-        out.append((f"{cam}/camera_info", camera_info_from_model(camera, header)))
+        infos[cam].header = header
+        out.append((f"{cam}/camera_info", infos[cam]))
     return out + truth_messages(frame, rig, stamp)
