@@ -170,3 +170,34 @@ def test_live_parameter_change_is_validated(ros, tmp_path):
     assert ros.set_parameters("camera_node", {"rig.fisheye.fx": 300.0}).successful
     assert ros.wait_for(lambda: infos.messages and infos.messages[-1].k[0] == 300.0, 10)
     assert node.returncode is None
+
+
+def test_live_change_that_contradicts_the_frames_is_refused(ros, tmp_path):
+    """A size the source does not deliver would make CameraInfo lie about the images: refused
+    with the reason; the node keeps publishing consistent infos, and a same-size change goes out."""
+    folder, _ = image_folder(tmp_path, 2)
+    rig_path = tmp_path / "rig.yaml"
+    save_rig(rig_for_size(40, 30), rig_path)
+    infos = {cam: ros.collect(CameraInfo, f"{cam}/camera_info") for cam in ("fisheye", "rectilinear")}
+    images = ros.collect(Image, "rectilinear/image_raw")
+    node = ros.start("camera_node", params_file=rig_path,
+                     params={"fisheye.source": str(folder), "rectilinear.source": str(folder)})
+    refused = ros.set_parameters("camera_node", {"rig.rectilinear.width": 640})
+    assert not refused.successful
+    assert "rig.rectilinear.width x rig.rectilinear.height 640x30 contradicts the 40x30 frames" in refused.reason
+    refused = ros.set_parameters("camera_node", {"rig.fisheye.width": 80, "rig.fisheye.height": 60})
+    assert not refused.successful and "80x60" in refused.reason
+    # A pose that puts the fisheye left of the rectilinear camera describes no stereo pair here.
+    refused = ros.set_parameters("camera_node", {"rig.fisheye_in_rectilinear.translation": [-0.21, 0.0, 0.0]})
+    assert not refused.successful and "right (+x)" in refused.reason
+    count = len(images)
+    assert ros.wait_for(lambda: len(images) >= count + 3, 10, process=node)
+    assert {(m.width, m.height) for c in infos.values() for m in c.messages} == {(40, 30)}
+    assert node.returncode is None
+    # Intrinsics and the pose may change: same size, so published.
+    assert ros.set_parameters("camera_node", {"rig.rectilinear.fx": 700.0, "rig.rectilinear.fy": 700.0,
+                                              "rig.fisheye_in_rectilinear.translation": [0.3, 0.0, 0.0]}).successful
+    assert ros.wait_for(lambda: infos["rectilinear"].messages[-1].k[0] == 700.0, 10)
+    right_p = infos["fisheye"].messages[-1].p
+    assert right_p[3] == pytest.approx(-right_p[0] * 0.3)  # the baseline travels in the fisheye's P
+    assert infos["rectilinear"].messages[-1].p[3] == 0.0
