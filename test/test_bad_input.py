@@ -157,9 +157,10 @@ def test_dewarp_node(ros, tmp_path):
             msg.header = header(sec, rig.fisheye.frame_id)
             fish_pub.publish(msg)
         return send
-    wrong_info = camera_info_from_model(rig.rectilinear)  # pinhole info on the fisheye topic
+    wrong_info = camera_info_from_model(rig.fisheye)
+    wrong_info.distortion_model = "fisheye"  # no model this project or ROS defines
     cases = [
-        Case("wrong size", fisheye(raw_image(W // 2, H // 2)), "160x120 differs from rig.fisheye 320x240",
+        Case("wrong size", fisheye(raw_image(W // 2, H // 2)), "160x120 differs from fisheye/camera_info 320x240",
              "fisheye/image_raw"),
         Case("empty image", fisheye(raw_image(0, 0)), "size 0x0 differs", "fisheye/image_raw"),
         Case("wrong encoding", fisheye(raw_image(W, H, "yuv422", step=W * 2)), "'yuv422' is not supported",
@@ -168,8 +169,8 @@ def test_dewarp_node(ros, tmp_path):
              "fisheye/image_raw"),
         Case("data too short", fisheye(raw_image(W, H, data_len=100)), "Image.data has 100 bytes",
              "fisheye/image_raw"),
-        Case("camera_info contradicts the rig", lambda: player.publish(stamps(), good, {"fisheye": wrong_info}),
-             "differs from the calibration (mei", "fisheye/camera_info"),
+        Case("camera_info of no supported model", lambda: player.publish(stamps(), good, {"fisheye": wrong_info}),
+             "'fisheye' is not supported", "fisheye/camera_info"),
         Case("out-of-order stamp", lambda: player.publish(1, good), "not after", "fisheye/image_raw"),
     ]
     gaps = ()

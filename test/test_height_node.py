@@ -1,5 +1,6 @@
 """height_node over DDS: synthetic DisparityImage (simulator depth, d = f B / Z plus noise of
 known sigma) and detections in; the published height matches the truth within eq. (4)."""
+import dataclasses
 import math
 
 import numpy as np
@@ -10,7 +11,7 @@ from stereo_msgs.msg import DisparityImage
 
 from bifocal_reid_msgs.msg import PersonHeightArray
 from bifocal_reid_ros.rectify.stereo_rectify import StereoRectifier
-from bifocal_reid_ros.ros_io.camera_info import camera_info_msg
+from bifocal_reid_ros.ros_io.camera_info import camera_info_from_model, camera_info_msg
 from bifocal_reid_ros.ros_io.detections import detection_array
 from bifocal_reid_ros.ros_io.image import array_to_image
 from bifocal_reid_ros.ros_io.qos import PUBLISHER
@@ -18,7 +19,7 @@ from bifocal_reid_ros.sim.render import render_pair
 from bifocal_reid_ros.sim.textures import procedural_appearance
 from bifocal_reid_ros.sim.world import Person, WorldState
 from bifocal_reid_msgs.msg import PersonDetectionArray
-from rigs import rig_for_size, write_rig
+from rigs import rig_for_size
 
 W, H = 320, 240
 SIGMA_M = 0.5
@@ -47,13 +48,15 @@ class Player:
         self.disparity = ros.node.create_publisher(DisparityImage, "stereo/disparity", PUBLISHER)
         self.detections = ros.node.create_publisher(PersonDetectionArray, "rectilinear/detections", PUBLISHER)
         self.camera_info = ros.node.create_publisher(CameraInfo, "stereo/rectilinear/camera_info", PUBLISHER)
+        self.raw_info = ros.node.create_publisher(CameraInfo, "rectilinear/camera_info", PUBLISHER)
         self.rng = np.random.default_rng(2)
 
-    def publish(self, sec, disparity=None, boxes=None):
+    def publish(self, sec, disparity=None, boxes=None, raw_camera=None):
         header = Header(frame_id=self.rig.rectilinear.frame_id)
         header.stamp.sec = sec
         if disparity is None:
             disparity = self.ideal + np.float32(self.rng.normal(0.0, SIGMA_M)) * self.mask
+        self.raw_info.publish(camera_info_from_model(raw_camera or self.rig.rectilinear, header))
         self.camera_info.publish(camera_info_msg(self.info, header))
         msg = DisparityImage(header=header, f=float(self.info["p"][0]), t=self.rig.baseline_m, min_disparity=0.0,
                              max_disparity=128.0, delta_d=1.0 / 16)
@@ -71,9 +74,10 @@ def run_until(ros, node, play, done, start=1, timeout=20, **kwargs):
 
 
 @pytest.fixture
-def height_node(ros, tmp_path):
-    node = ros.start("height_node", params_file=write_rig(tmp_path / "rig.yaml", W, H),
-                     params={"sigma_m_px": SIGMA_M, "filter_max_age_s": 1000.0})
+def height_node(ros):
+    # No rig file: the raw rectilinear camera comes from rectilinear/camera_info, the mounting
+    # keeps its default (1.2 m, level), as the truth scene.
+    node = ros.start("height_node", params={"sigma_m_px": SIGMA_M, "filter_max_age_s": 1000.0})
     return node
 
 
@@ -121,4 +125,29 @@ def test_bad_input_is_rejected_with_reasons_and_the_node_keeps_running(ros, heig
     play.publish(1)  # older than what was paired already
     assert ros.wait_for(lambda: "is not after the last paired frame" in out(), 5), out()
     assert run_until(ros, height_node, play, lambda: any(m.heights for m in heights.messages), start=sec + 1), out()
+    assert height_node.returncode is None
+
+
+def test_the_raw_camera_follows_rectilinear_camera_info(ros, height_node, truth_scene):
+    """No parameter: a calibration change in rectilinear/camera_info reaches the height measurement."""
+    heights = ros.collect(PersonHeightArray, "persons/heights")
+    play = Player(ros, truth_scene)
+    out = height_node.output
+    sec = run_until(ros, height_node, play, lambda: any(m.heights for m in heights.messages))
+    assert sec, out()
+    rig = truth_scene[0]
+    # The raw camera now says its images are 120 px wide: the true box (x > 150) leaves them.
+    narrow = dataclasses.replace(rig.rectilinear, width=120)
+    sec = run_until(ros, height_node, play, lambda: "leaves the 120x240 image" in out(), start=sec + 1,
+                    raw_camera=narrow)
+    assert sec, out()
+    assert "rectilinear/camera_info: calibration 120x240" in out()
+    # An unusable CameraInfo is rejected with its reason; the next good one is followed again.
+    bad = camera_info_from_model(rig.rectilinear, Header(frame_id=rig.rectilinear.frame_id))
+    bad.distortion_model = "kannala_brandt"
+    play.raw_info.publish(bad)
+    assert ros.wait_for(lambda: "'kannala_brandt' is not supported" in out(), 5), out()
+    count = len([m for m in heights.messages if m.heights])
+    assert run_until(ros, height_node, play, lambda: len([m for m in heights.messages if m.heights]) > count,
+                     start=sec + 1), out()
     assert height_node.returncode is None

@@ -4,7 +4,8 @@ Subscribes ``stereo/disparity`` and ``rectilinear/detections`` (paired by identi
 boxes in the raw rectilinear image) and ``stereo/rectilinear/camera_info`` (the rectified
 left R and P, to map the boxes into the disparity image); publishes ``persons/heights``
 (PersonHeightArray, header of the detections: rectilinear optical frame) with the tracks
-measured in that frame. The raw rectilinear camera and the mounting come from ``rig.*``.
+measured in that frame. The raw rectilinear camera comes from ``rectilinear/camera_info`` (a
+changed calibration there is followed), the mounting from ``rig.mounting.*``.
 """
 
 import numpy as np
@@ -14,11 +15,12 @@ from stereo_msgs.msg import DisparityImage
 
 from bifocal_reid_msgs.msg import PersonDetection, PersonDetectionArray, PersonHeight, PersonHeightArray
 from bifocal_reid_ros.perception.height import HeightError, HeightEstimator, HeightFilter, HeightSettings
+from bifocal_reid_ros.ros_io.camera_info import CameraInfoError, camera_info_key, model_from_camera_info
 from bifocal_reid_ros.ros_io.detections import detections_from_array, point
 from bifocal_reid_ros.ros_io.image import ImageConversionError, image_to_array
 from bifocal_reid_ros.ros_io.parameters import Param, ParameterSchema
 from bifocal_reid_ros.ros_io.qos import PUBLISHER, SENSOR_SUBSCRIBER
-from bifocal_reid_ros.ros_io.rig_parameters import incomplete_rig, rig_error, rig_from_values, rig_params
+from bifocal_reid_ros.ros_io.rig_parameters import mounting_from_values, mounting_params
 from bifocal_reid_ros.ros_io.rejections import RejectionLog
 from bifocal_reid_ros.ros_io.spin import main_for
 from bifocal_reid_ros.ros_io.sync import ExactTimeSync, stamp_key
@@ -35,8 +37,10 @@ PARAMS = [
           min=0.01, max=3600.0),
     Param("min_valid_pixels", 30, "valid disparity pixels needed in the torso band (and on the ground "
           "for the plane fit)", min=1, max=1000000),
-    *rig_params(),
+    *mounting_params(),
 ]
+
+
 def _seconds(header) -> float:
     return header.stamp.sec + 1e-9 * header.stamp.nanosec
 
@@ -49,10 +53,11 @@ def geometry_from_info(info: CameraInfo, baseline_m: float) -> StereoGeometry:
 class HeightNode(Node):
     def __init__(self):
         super().__init__("height_node")
-        self.schema = ParameterSchema(PARAMS, cross_check=rig_error, overrides_check=incomplete_rig)
-        self._build(self.schema.declare(self))
+        self.schema = ParameterSchema(PARAMS)
+        self.schema.declare(self)
         self._reject = RejectionLog(self)
         self.info = None
+        self.raw_key, self.raw_error, self.camera = None, "no rectilinear/camera_info received yet", None
         # Disparity trails the detections by several frames (SGM is the slow stage): keep
         # enough detections waiting for it.
         self.sync = ExactTimeSync(("disparity", "detections"), max_pending=16, on_reject=self._reject)
@@ -62,18 +67,35 @@ class HeightNode(Node):
         self.create_subscription(PersonDetectionArray, "rectilinear/detections",
                                  lambda m: self._add("detections", m), SENSOR_SUBSCRIBER)
         self.create_subscription(CameraInfo, "stereo/rectilinear/camera_info", self._on_info, SENSOR_SUBSCRIBER)
-        self.add_post_set_parameters_callback(lambda _: self._build(self.schema.values))
+        self.create_subscription(CameraInfo, "rectilinear/camera_info", self._on_raw_info, SENSOR_SUBSCRIBER)
+        self.add_post_set_parameters_callback(lambda _: self._build())
 
-    def _build(self, values):
-        rig = rig_from_values(values)
+    def _build(self):
+        if self.camera is None:
+            return  # built when the first rectilinear/camera_info arrives
+        values = self.schema.values
         settings = HeightSettings(values["sigma_m_px"], values["sigma_row_px"], values["ground_model"],
                                   values["min_valid_pixels"])
-        self.estimator = HeightEstimator(rig.rectilinear, rig.mounting, settings)
-        # New settings change every sigma: earlier measurements are not comparable.
+        self.estimator = HeightEstimator(self.camera, mounting_from_values(values), settings)
+        # New settings or a new calibration change every sigma: earlier measurements are not comparable.
         self.filter = HeightFilter(values["filter_max_age_s"])
 
     def _on_info(self, msg: CameraInfo):
         self.info = msg
+
+    def _on_raw_info(self, msg: CameraInfo):
+        key = camera_info_key(msg)
+        if key == self.raw_key:
+            return
+        self.raw_key = key
+        try:
+            self.camera, self.raw_error = model_from_camera_info(msg), None
+        except CameraInfoError as err:
+            self.raw_error = f"rectilinear/camera_info: {err}"
+            return self._reject("rectilinear/camera_info", str(err))
+        self.get_logger().info(f"rectilinear/camera_info: calibration {msg.width}x{msg.height} "
+                               f"fx={self.camera.fx:.2f} fy={self.camera.fy:.2f}; heights follow it")
+        self._build()
 
     def _add(self, key: str, msg):
         pair = self.sync.add(key, stamp_key(msg.header), msg)
@@ -83,6 +105,8 @@ class HeightNode(Node):
     def _process(self, disparity_msg: DisparityImage, detections: PersonDetectionArray):
         if self.info is None:
             return self._reject("stereo/disparity", "no stereo/rectilinear/camera_info received yet")
+        if self.raw_error:
+            return self._reject("stereo/disparity", self.raw_error)
         try:
             disparity = image_to_array(disparity_msg.image)
             if disparity.dtype != np.float32 or disparity.ndim != 2:

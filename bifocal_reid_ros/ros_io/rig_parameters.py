@@ -1,5 +1,9 @@
-"""The rig calibration as node parameters (``rig.*``), shared by every node that needs it."""
-from bifocal_reid_ros.rig.rig import RIG_PARAMETER_DEFAULTS, Rig, RigError, rig_from_parameters
+"""The rig calibration as node parameters (``rig.*``).
+
+camera_node serves the whole calibration (and publishes it in CameraInfo); downstream nodes
+that need the ground plane declare the mounting only (:func:`mounting_params`).
+"""
+from bifocal_reid_ros.rig.rig import RIG_PARAMETER_DEFAULTS, Mounting, Rig, RigError, rig_from_parameters
 from bifocal_reid_ros.ros_io.parameters import Param
 
 _DESCRIPTIONS = {
@@ -21,6 +25,18 @@ def rig_params() -> list[Param]:
     """Param specs of the rig with the reference hardware as defaults."""
     return [Param(name, default, f"rig: {name.split('.')[1]} {_DESCRIPTIONS[name.rsplit('.', 1)[1]]}")
             for name, default in RIG_PARAMETER_DEFAULTS.items()]
+
+
+def mounting_params() -> list[Param]:
+    """``rig.mounting.*`` with the reference defaults, for nodes that need the ground plane."""
+    return [Param("rig.mounting.height_m", RIG_PARAMETER_DEFAULTS["rig.mounting.height_m"],
+                  f"rig: mounting {_DESCRIPTIONS['height_m']}", min=0.01, max=1000.0),
+            Param("rig.mounting.pitch_deg", RIG_PARAMETER_DEFAULTS["rig.mounting.pitch_deg"],
+                  f"rig: mounting {_DESCRIPTIONS['pitch_deg']}", min=-90.0, max=90.0)]
+
+
+def mounting_from_values(values) -> Mounting:
+    return Mounting(values["rig.mounting.height_m"], values["rig.mounting.pitch_deg"])
 
 
 def rig_error(values) -> str | None:
