@@ -252,11 +252,14 @@ def test_detector_node(ros, tmp_path):
                      params={"backend": "hog", "views": ["rectilinear"]})
     detections = ros.collect(PersonDetectionArray, "rectilinear/detections")
     pub = ros.node.create_publisher(Image, "rectilinear/image_raw", PUBLISHER)
+    info_pub = ros.node.create_publisher(CameraInfo, "rectilinear/camera_info", PUBLISHER)
     stamps = Stamps()
     good = reid_t.scene([("alice", (100, 40, 60, 180))], seed=1)
 
     def send_good():
-        pub.publish(array_to_image(good, "rgb8", header(stamps())))
+        h = header(stamps())
+        info_pub.publish(camera_info_from_model(rig_for_size(W, H).rectilinear, h))
+        pub.publish(array_to_image(good, "rgb8", h))
     assert until(ros, node, send_good, lambda: len(detections)), node.output()
     before = [(d.roi.x_offset, d.roi.y_offset, d.roi.width, d.roi.height) for d in detections.messages[-1].detections]
 

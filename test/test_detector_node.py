@@ -5,12 +5,13 @@ import math
 import cv2
 import numpy as np
 from std_msgs.msg import Header
-from sensor_msgs.msg import Image
+from sensor_msgs.msg import CameraInfo, Image
 
 from bifocal_reid_msgs.msg import PersonDetectionArray
 
 from bifocal_reid_ros.rectify.dewarp import PerspectiveDewarper
 from bifocal_reid_ros.rig.rig import Mounting, default_rig, save_rig
+from bifocal_reid_ros.ros_io.camera_info import camera_info_from_model, raw_camera_infos
 from bifocal_reid_ros.ros_io.detections import detection_array, detections_from_array
 from bifocal_reid_ros.ros_io.image import array_to_image
 from bifocal_reid_ros.ros_io.qos import PUBLISHER
@@ -74,35 +75,59 @@ def test_groundtruth_tracks_keep_one_id_per_person_over_frames_and_across_views(
 
 
 def test_raw_groundtruth_boxes_are_mapped_into_the_dewarped_view(ros, tmp_path):
+    """The cameras are the CameraInfos': the raw pair (pose in R and P) and the dewarped view's;
+    a new dewarped CameraInfo moves the boxes without a parameter change."""
     rig = small_rig()
-    save_rig(rig, tmp_path / "rig.yaml")
-    dewarp = {"dewarp.width": 320, "dewarp.height": 240, "dewarp.hfov_deg": 110.0}
+    save_rig(rig, tmp_path / "rig.yaml")  # the mounting; the cameras come from the infos
     detector = ros.start("detector_node", params_file=tmp_path / "rig.yaml",
-                         params={"backend": "groundtruth", "tracker.min_hits": 1, **dewarp})
+                         params={"backend": "groundtruth", "tracker.min_hits": 1})
     person = Person("p", 5.0, -1.0, math.pi, 1.75, procedural_appearance(np.random.default_rng(0)))
     frame = renderer_for(rig).render(WorldState((person,)), 500.0, np.random.default_rng(0))
     views = ("fisheye", "rectilinear")
     pubs = {v: ros.node.create_publisher(PersonDetectionArray, f"{v}/groundtruth/detections", PUBLISHER) for v in views}
+    info_pubs = {topic: ros.node.create_publisher(CameraInfo, topic, PUBLISHER) for topic in
+                 ("fisheye/camera_info", "rectilinear/camera_info", "fisheye/dewarped/camera_info")}
     out = {v: ros.collect(PersonDetectionArray, f"{v}/detections") for v in views}
-    for sec in range(1, 200):
-        for v in views:
-            header = Header(frame_id=rig.camera(v).frame_id)
-            header.stamp.sec = sec
-            pubs[v].publish(detection_array(header, ((7, p.box, 1.0) for p in frame.people[v])))
-        if ros.wait_for(lambda: all(len(c) and c.messages[-1].detections for c in out.values()), 0.1,
-                        process=detector):
-            break
+    camera = PerspectiveDewarper(rig.fisheye, 320, 240, hfov_deg=110.0).camera
+    sec = 0
+
+    def publish_until(done, dewarped_camera):
+        nonlocal sec
+        infos = {f"{cam}/camera_info": info for cam, info in raw_camera_infos(rig).items()}
+        infos["fisheye/dewarped/camera_info"] = camera_info_from_model(dewarped_camera)
+        for sec in range(sec + 1, sec + 200):
+            for topic, info in infos.items():
+                info.header = Header(frame_id=rig.fisheye.frame_id)
+                info.header.stamp.sec = sec
+                info_pubs[topic].publish(info)
+            for v in views:
+                header = Header(frame_id=rig.camera(v).frame_id)
+                header.stamp.sec = sec
+                pubs[v].publish(detection_array(header, ((7, p.box, 1.0) for p in frame.people[v])))
+            if ros.wait_for(done, 0.1, process=detector):
+                return True
+        return False
+    assert publish_until(lambda: all(len(c) and c.messages[-1].detections for c in out.values()), camera), \
+        detector.output()
     (fish_id, (x, y, w, h), _), = detections_from_array(out["fisheye"].messages[-1])
     (rect_id, rect_box, _), = detections_from_array(out["rectilinear"].messages[-1])
+    x, y, w, h = (float(v) for v in (x, y, w, h))
     assert fish_id == rect_id != 7  # ids are the tracker's, shared by the two views
     assert rect_box == frame.people["rectilinear"][0].box
     # The true head and foot points imaged by dewarp_node's pinhole lie inside the box.
-    camera = PerspectiveDewarper(rig.fisheye, 320, 240, hfov_deg=110.0).camera
     (hu, hv), (fu, fv) = (camera.project(rig.rotation.T @ (point - rig.translation))
                           for point in (frame.people["fisheye"][0].head, frame.people["fisheye"][0].foot))
     assert x - 1 <= min(hu, fu) and max(hu, fu) <= x + w + 1 and y - 2 <= hv and fv <= y + h + 2
     assert h <= 1.3 * (fv - hv) + 4  # tight around the person, as in the dewarped image
     assert out["fisheye"].messages[-1].header.stamp == out["rectilinear"].messages[-1].header.stamp
+    # A dewarped view of half the size at the same opening angle: every box coordinate halves.
+    half = PerspectiveDewarper(rig.fisheye, 160, 120, hfov_deg=110.0).camera
+
+    def halved():
+        boxes = [b for _, b, _ in detections_from_array(out["fisheye"].messages[-1])]
+        return len(boxes) == 1 and abs(boxes[0][2] - w / 2) <= 1.5 and abs(boxes[0][0] - x / 2) <= 1.5
+    assert publish_until(halved, half), detector.output()
+    assert "fisheye/dewarped/camera_info: calibration 160x120" in detector.output()
 
 
 def test_hog_finds_people_in_video_frames_and_rejects_a_wrong_size(ros, tmp_path, shared_data):
@@ -114,12 +139,16 @@ def test_hog_finds_people_in_video_frames_and_rejects_a_wrong_size(ros, tmp_path
     detector = ros.start("detector_node", params_file=tmp_path / "rig.yaml",
                          params={"views": ["rectilinear"], "hog.resize": 1.0, "tracker.min_hits": 1})
     pub = ros.node.create_publisher(Image, "rectilinear/image_raw", PUBLISHER)
+    info_pub = ros.node.create_publisher(CameraInfo, "rectilinear/camera_info", PUBLISHER)
+    info = camera_info_from_model(rig_for_size(frame.shape[1], frame.shape[0]).rectilinear)
     out = ros.collect(PersonDetectionArray, "rectilinear/detections")
 
     def publish_until(image, done):
         for sec in range(1, 60):
             header = Header(frame_id="rectilinear_optical")
             header.stamp.sec = sec
+            info.header = header
+            info_pub.publish(info)
             pub.publish(array_to_image(image, "bgr8", header))
             if ros.wait_for(done, 0.5, process=detector):
                 return True

@@ -9,14 +9,17 @@ from the input, track ids shared across the views in the overlap).
 
 Fisheye boxes are always in the coordinates of the fisheye image the near path uses: with
 ``fisheye.view: dewarped`` the raw-image ground-truth boxes are mapped into the dewarped
-view, whose camera follows from the ``dewarp.*`` parameters (the same names and defaults
-as dewarp_node's, so one params file configures both). With both views, the two inputs of
-one stamp are tracked together (exact stamp match); a stamp whose partner never arrives is
-dropped.
+view. The cameras come from the CameraInfos received, never from parameters: each view's
+image camera from its sibling (``rectilinear/camera_info``, ``fisheye/dewarped/camera_info``
+or ``fisheye/camera_info``), the pose between the views (cross-view association) from the raw
+pair's R and P, the ground plane from ``rig.mounting.*``; a changed CameraInfo is followed.
+Input arriving before the CameraInfos it needs is rejected with the reason. With both views,
+the two inputs of one stamp are tracked together (exact stamp match); a stamp whose partner
+never arrives is dropped.
 """
 
 from rclpy.node import Node
-from sensor_msgs.msg import Image
+from sensor_msgs.msg import CameraInfo, Image
 
 from bifocal_reid_msgs.msg import PersonDetectionArray
 
@@ -24,13 +27,14 @@ from bifocal_reid_ros.perception.cross_view import VIEWS, BifocalTracker, CrossV
 from bifocal_reid_ros.perception.detection import (BACKENDS, HogDetector, HogSettings, detections_in_view,
                                                    groundtruth_detections)
 from bifocal_reid_ros.perception.tracking import TrackerSettings
+from bifocal_reid_ros.ros_io.camera_info import CameraInfoError, camera_info_key, model_from_camera_info, \
+    stereo_from_camera_infos
 from bifocal_reid_ros.ros_io.detections import detection_array, detections_from_array
 from bifocal_reid_ros.ros_io.image import ImageConversionError, image_to_array
-from bifocal_reid_ros.ros_io.dewarp_parameters import DEWARP_PARAMS, dewarped_view
 from bifocal_reid_ros.ros_io.parameters import Param, ParameterSchema
 from bifocal_reid_ros.ros_io.rejections import RejectionLog
 from bifocal_reid_ros.ros_io.qos import PUBLISHER, SENSOR_SUBSCRIBER
-from bifocal_reid_ros.ros_io.rig_parameters import incomplete_rig, rig_error, rig_from_values, rig_params
+from bifocal_reid_ros.ros_io.rig_parameters import mounting_from_values, mounting_params
 from bifocal_reid_ros.ros_io.spin import main_for
 from bifocal_reid_ros.ros_io.sync import ExactTimeSync, stamp_key
 
@@ -51,7 +55,6 @@ PARAMS = [
     Param("views", ["fisheye", "rectilinear"], "views to detect in", read_only=True, check=_views_reason),
     Param("fisheye.view", "dewarped", "fisheye image the boxes refer to: dewarped (fisheye/dewarped/image, "
           "the near path) or raw (fisheye/image_raw)", choices=("dewarped", "raw"), read_only=True),
-    *DEWARP_PARAMS,
     Param("hog.resize", 0.5, "image scale factor before HOG (people below ~100 px at this scale are missed)",
           min=0.05, max=4.0),
     Param("hog.win_stride", 8, "HOG window step [px of the resized image]", min=8, max=64, check=_stride_reason),
@@ -66,18 +69,43 @@ PARAMS = [
           "a fisheye box for one person", min=0.01, max=1.0),
     Param("cross_view.link_frames", 3, "consecutive associations before two tracks with different ids "
           "are given one id", min=1, max=100),
-    *rig_params(),
+    *mounting_params(),
 ]
+
+INFO_TOPICS = {"rectilinear": "rectilinear/camera_info", "fisheye": "fisheye/camera_info",
+               "dewarped": "fisheye/dewarped/camera_info"}
+
+
+def needed_infos(views, backend: str, dewarped: bool) -> list[str]:
+    """Keys of INFO_TOPICS the configuration needs: each view's image camera, the raw fisheye
+    to map raw truth boxes into the dewarped view, both raw infos for the pose between views."""
+    needed = set()
+    if "rectilinear" in views:
+        needed.add("rectilinear")
+    if "fisheye" in views:
+        needed.add("dewarped" if dewarped else "fisheye")
+        if dewarped and backend == "groundtruth":
+            needed.add("fisheye")
+    if len(views) == 2:
+        needed |= {"rectilinear", "fisheye"}
+    return [key for key in INFO_TOPICS if key in needed]
 
 
 class DetectorNode(Node):
     def __init__(self):
         super().__init__("detector_node")
-        self.schema = ParameterSchema(PARAMS, cross_check=rig_error, overrides_check=incomplete_rig)
+        self.schema = ParameterSchema(PARAMS)
         values = self.schema.declare(self)
         self.backend, self.views = values["backend"], tuple(values["views"])
+        self.dewarped = values["fisheye.view"] == "dewarped"
         self._reject = RejectionLog(self)
         self.tracker = BifocalTracker(self.views)
+        self.infos = {key: None for key in needed_infos(self.views, self.backend, self.dewarped)}
+        self.info_keys = dict.fromkeys(self.infos)
+        self.cameras = None  # built from the infos on demand
+        for key in self.infos:
+            self.create_subscription(CameraInfo, INFO_TOPICS[key], lambda m, k=key: self._on_info(k, m),
+                                     SENSOR_SUBSCRIBER)
         self._build(values)
         self.sync = ExactTimeSync(self.views, on_reject=lambda view, why: self._reject(f"{view} image", why))
         self.pubs = {v: self.create_publisher(PersonDetectionArray, f"{v}/detections", PUBLISHER) for v in VIEWS}
@@ -94,18 +122,44 @@ class DetectorNode(Node):
                                f" (fisheye boxes in the {values['fisheye.view']} view)")
 
     def _build(self, values):
-        self.rig = rig_from_values(values)
-        self.dewarped = values["fisheye.view"] == "dewarped"
-        self.cameras = {"rectilinear": self.rig.rectilinear,
-                        "fisheye": dewarped_view(self.rig.fisheye, values)
-                        if self.dewarped else self.rig.fisheye}
         self.hog = HogDetector(HogSettings(values["hog.resize"], values["hog.win_stride"], values["hog.scale"],
                                            values["hog.hit_threshold"], values["hog.nms_iou"])) \
             if self.backend == "hog" else None
+        self.cameras = None  # the matcher takes min_iou and the mounting: rebuilt with the cameras
+
+    def _on_info(self, key: str, msg: CameraInfo):
+        content = camera_info_key(msg)
+        if content != self.info_keys[key]:
+            self.infos[key], self.info_keys[key], self.cameras = msg, content, None
+            self.get_logger().info(f"{INFO_TOPICS[key]}: calibration {msg.width}x{msg.height} "
+                                   f"k={[round(v, 3) for v in msg.k]}; cameras follow it")
+
+    def _cameras(self) -> dict:
+        """Image camera per view (and the raw fisheye); CameraInfoError naming what is missing or bad."""
+        if self.cameras is not None:
+            return self.cameras
+        missing = [INFO_TOPICS[k] for k, msg in self.infos.items() if msg is None]
+        if missing:
+            raise CameraInfoError(f"no {', '.join(missing)} received yet")
+        models = {}
+        for key, msg in self.infos.items():
+            try:
+                models[key] = model_from_camera_info(msg)
+            except CameraInfoError as err:
+                raise CameraInfoError(f"{INFO_TOPICS[key]}: {err}") from None
+        cameras = {"rectilinear": models.get("rectilinear"),
+                   "fisheye": models.get("dewarped" if self.dewarped else "fisheye"), "raw fisheye": models.get("fisheye")}
+        values = self.schema.values
         settings = TrackerSettings(values["tracker.min_hits"], values["tracker.max_misses"],
                                    values["tracker.max_distance"], values["tracker.max_size_ratio"])
-        matcher = CrossViewMatcher.from_rig(self.rig, self.cameras["fisheye"], values["cross_view.min_iou"])
+        matcher = None
+        if len(self.views) == 2:
+            stereo = stereo_from_camera_infos(self.infos["rectilinear"], self.infos["fisheye"])
+            matcher = CrossViewMatcher(stereo.rectilinear, cameras["fisheye"], stereo.rotation, stereo.translation,
+                                       mounting_from_values(values), values["cross_view.min_iou"])
         self.tracker.reconfigure(settings, matcher, values["cross_view.link_frames"])
+        self.cameras = cameras
+        return cameras
 
     def _wanted(self) -> bool:
         return any(self.pubs[v].get_subscription_count() for v in self.views)
@@ -113,11 +167,14 @@ class DetectorNode(Node):
     def _on_image(self, view: str, msg: Image):
         if not self._wanted():
             return
-        camera = self.cameras[view]
         what = f"{view} image"
+        try:
+            camera = self._cameras()[view]
+        except CameraInfoError as err:
+            return self._reject(what, str(err))
         if (msg.width, msg.height) != (camera.width, camera.height):
             return self._reject(what, f"size {msg.width}x{msg.height} differs from the {view} camera "
-                                      f"{camera.width}x{camera.height} (rig / dewarp parameters)")
+                                      f"{camera.width}x{camera.height} (its camera_info)")
         try:
             detections = self.hog.detect(image_to_array(msg))
         except (ImageConversionError, ValueError) as err:
@@ -127,10 +184,14 @@ class DetectorNode(Node):
     def _on_truth(self, view: str, msg: PersonDetectionArray):
         if not self._wanted():
             return
+        try:
+            cameras = self._cameras()
+        except CameraInfoError as err:
+            return self._reject(f"{view}/groundtruth/detections", str(err))
         boxes = [box for _, box, _ in detections_from_array(msg)]
         detections = groundtruth_detections(boxes)
         if view == "fisheye" and self.dewarped:
-            detections = detections_in_view(detections, self.rig.fisheye, self.cameras["fisheye"])
+            detections = detections_in_view(detections, cameras["raw fisheye"], cameras["fisheye"])
         self._add(view, msg.header, detections)
 
     def _add(self, view: str, header, detections):
