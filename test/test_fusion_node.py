@@ -4,6 +4,7 @@ import math
 
 import pytest
 from geometry_msgs.msg import PoseStamped
+from sensor_msgs.msg import CameraInfo
 from std_msgs.msg import Header
 from visualization_msgs.msg import Marker, MarkerArray
 
@@ -14,6 +15,7 @@ from bifocal_reid_ros.ros_io.qos import PUBLISHER
 from rigs import write_rig
 
 W, H = 320, 240  # rectilinear image; dewarped fisheye 200 x 150
+VIEW_INFOS = {"fisheye/dewarped/camera_info": (200, 150), "rectilinear/camera_info": (W, H)}
 TRACK = 3
 # Fisheye alone cannot tell alice from bob; the rectilinear view (another scale) prefers bob.
 FISHEYE = [("alice", 1.0), ("bob", 1.02), ("carol", 3.0), ("dave", 3.5)]
@@ -38,16 +40,23 @@ def heights_array(sec, height, sigma):
                                                                   foot=point(FOOT), distance=4.0)])
 
 
-def start_fusion(ros, tmp_path):
-    """fusion_node on a small rig with known gallery heights, and publishers of its inputs."""
+def start_fusion(ros, tmp_path, view_infos=None):
+    """fusion_node with known gallery heights, publishers of its inputs, and the views'
+    CameraInfos (``view_infos``: topic -> (width, height), changeable) published at 10 Hz."""
     heights_file = tmp_path / "heights.yaml"
     heights_file.write_text("alice: 1.62\nbob: 1.80\ncarol: 1.79\n")
     node = ros.start("fusion_node", params_file=write_rig(tmp_path / "rig.yaml", W, H),
-                     params={"gallery_heights_file": str(heights_file), "owner_id": "bob",
-                             "dewarp.width": 200, "dewarp.height": 150})
+                     params={"gallery_heights_file": str(heights_file), "owner_id": "bob"})
     pubs = {topic: ros.node.create_publisher(kind, topic, PUBLISHER) for topic, kind in
             (("fisheye/reid", ReIdResultArray), ("rectilinear/reid", ReIdResultArray),
              ("persons/heights", PersonHeightArray))}
+    sizes = dict(VIEW_INFOS) if view_infos is None else view_infos
+    info_pubs = {topic: ros.node.create_publisher(CameraInfo, topic, PUBLISHER) for topic in VIEW_INFOS}
+
+    def publish_infos():
+        for topic, (width, height) in list(sizes.items()):
+            info_pubs[topic].publish(CameraInfo(width=width, height=height))
+    ros.node.create_timer(0.1, publish_infos)
     return node, pubs
 
 
@@ -133,4 +142,31 @@ def test_single_view_paths_and_bad_input(ros, fusion):
     pubs["fisheye/reid"].publish(reid_array("fisheye", 2, FISHEYE, (50, 20, 40, 100)))
     for reason in ("result without track id", "must be finite", "expected 'rectilinear'", "is older than the last"):
         assert ros.wait_for(lambda: reason in out(), 10), (reason, out())
+    assert node.returncode is None
+
+
+def test_view_sizes_follow_the_camera_infos(ros, tmp_path):
+    """No parameter: a view's size comes from its CameraInfo; until it arrives its arrays wait."""
+    sizes = {"rectilinear/camera_info": (W, H)}
+    node, pubs = start_fusion(ros, tmp_path, view_infos=sizes)
+    identities = ros.collect(IdentityArray, "persons/identities")
+    out = node.output
+
+    def paths(start=0):
+        return [i.path for m in identities.messages[start:] for i in m.identities]
+
+    def frame(sec):
+        return {"fisheye/reid": reid_array("fisheye", sec, FISHEYE, (50, 20, 40, 100)),
+                "rectilinear/reid": reid_array("rectilinear", sec, RECTILINEAR, (100, 50, 30, 100))}
+    assert play_until(ros, node, pubs, lambda: "no fisheye/dewarped/camera_info received yet" in out(), frame), out()
+    sizes["fisheye/dewarped/camera_info"] = (200, 150)  # the 40x100 box at (50, 20) fits: overlap
+    assert play_until(ros, node, pubs, lambda: "overlap" in paths(), frame), out()
+    sizes["fisheye/dewarped/camera_info"] = (80, 100)   # now it is cut at the view's edges: long
+    n = len(identities)
+    assert play_until(ros, node, pubs, lambda: "long" in paths(n), frame), out()
+    assert "fisheye/dewarped/camera_info: fisheye view 80x100" in out()
+    sizes["fisheye/dewarped/camera_info"] = (200, 150)
+    sizes["rectilinear/camera_info"] = (120, 120)       # the rectilinear box is cut instead: near
+    n = len(identities)
+    assert play_until(ros, node, pubs, lambda: "near" in paths(n), frame), out()
     assert node.returncode is None

@@ -135,7 +135,9 @@ class DewarpNode(Node):
     def _process(self, cam: str, msg: Image, pixels):
         if cam == "fisheye" and self.dewarped_pub.get_subscription_count():
             self.dewarped_pub.publish(self.dewarp(pixels, msg.encoding, msg.header))
-            self.dewarped_info_pub.publish(camera_info_from_model(self.dewarper.camera, msg.header))
+        if cam == "fisheye" and (self.dewarped_pub.get_subscription_count()
+                                 or self.dewarped_info_pub.get_subscription_count()):  # fusion_node reads its size
+            self.dewarped_info_pub.publish(camera_info_from_model(self._dewarper().camera, msg.header))
         pair = self.sync.add(cam, stamp_key(msg.header), (msg, pixels))
         if pair is None or not any(p.get_subscription_count() for p in self.rect_pubs.values()):
             return

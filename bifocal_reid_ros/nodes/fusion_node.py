@@ -8,6 +8,9 @@ Publishes ``persons/identities`` (IdentityArray, header of the triggering re-id 
 ``persons/markers`` (a cylinder foot -> head and a text per identified person with a
 height, rectilinear optical frame) and ``owner/pose`` (foot point of ``owner_id`` when it is
 identified and its position is known). Path rule, fusion and rejection: perception/fusion.py.
+The views' image sizes (is the whole person inside?) come from ``fisheye/dewarped/camera_info``
+and ``rectilinear/camera_info``; a view's re-id arrays wait for its CameraInfo (rejected with
+the reason until then).
 """
 import math
 
@@ -15,6 +18,7 @@ import numpy as np
 from geometry_msgs.msg import Pose, PoseStamped
 from rclpy.duration import Duration
 from rclpy.node import Node
+from sensor_msgs.msg import CameraInfo
 from visualization_msgs.msg import Marker, MarkerArray
 
 from bifocal_reid_msgs.msg import GalleryMatch, Identity, IdentityArray, PersonDetection, PersonHeightArray, \
@@ -23,15 +27,15 @@ from bifocal_reid_ros.perception.fusion import FusionSettings, ViewObservation, 
     load_gallery_heights
 from bifocal_reid_ros.perception.height import TrackHeight
 from bifocal_reid_ros.ros_io.detections import point
-from bifocal_reid_ros.ros_io.dewarp_parameters import DEWARP_PARAMS
 from bifocal_reid_ros.ros_io.parameters import Param, ParameterSchema
 from bifocal_reid_ros.ros_io.qos import PUBLISHER, SENSOR_SUBSCRIBER
-from bifocal_reid_ros.ros_io.rig_parameters import incomplete_rig, rig_error, rig_from_values, rig_params
 from bifocal_reid_ros.ros_io.rejections import RejectionLog
 from bifocal_reid_ros.ros_io.spin import main_for
 from bifocal_reid_ros.ros_io.sync import ExactTimeSync, stamp_key
 
 VIEWS = ("fisheye", "rectilinear")
+# The image each view's re-id boxes are in: the near path's dewarped view, the raw rectilinear.
+INFO_TOPICS = {"fisheye": "fisheye/dewarped/camera_info", "rectilinear": "rectilinear/camera_info"}
 
 
 def _gallery_file_error(path: str):
@@ -52,7 +56,6 @@ PARAMS = [
           "the other view's arrays are then decided alone instead of waiting for the pair [s]",
           min=0.0, max=60.0),
     Param("height_max_age_s", 2.0, "a track's height is used if not older than this [s]", min=0.0, max=3600.0),
-    *DEWARP_PARAMS,
     Param("gallery_height_px", 128.0, "person height of the gallery images [px]", min=1.0, max=4096.0),
     Param("min_height_fraction", 0.5, "a view is usable when the probe is at least this fraction of the "
           "gallery height tall", min=0.0, max=10.0),
@@ -62,7 +65,6 @@ PARAMS = [
           min=0.0, max=100.0),
     Param("min_confidence", 0.05, "unknown when the confidence (s2 - s1) / s2 is below", min=0.0, max=1.0),
     Param("marker_lifetime_s", 1.0, "lifetime of the markers [s]", min=0.0, max=3600.0),
-    *rig_params(),
 ]
 
 
@@ -73,7 +75,8 @@ def _seconds(header) -> float:
 class FusionNode(Node):
     def __init__(self):
         super().__init__("fusion_node")
-        self.schema = ParameterSchema(PARAMS, cross_check=rig_error, overrides_check=incomplete_rig)
+        self.schema = ParameterSchema(PARAMS)
+        self.view_sizes = {view: None for view in VIEWS}  # (width, height) from each view's CameraInfo
         self._build(self.schema.declare(self))
         self._reject = RejectionLog(self)
         self.sync = ExactTimeSync(VIEWS, on_reject=lambda view, why: self._reject(f"{view}/reid", why))
@@ -86,15 +89,27 @@ class FusionNode(Node):
             self.create_subscription(ReIdResultArray, f"{view}/reid", lambda m, v=view: self._on_reid(v, m),
                                      SENSOR_SUBSCRIBER)
         self.create_subscription(PersonHeightArray, "persons/heights", self._on_heights, SENSOR_SUBSCRIBER)
+        for view, topic in INFO_TOPICS.items():
+            self.create_subscription(CameraInfo, topic, lambda m, v=view: self._on_info(v, m), SENSOR_SUBSCRIBER)
         self.add_post_set_parameters_callback(lambda _: self._build(self.schema.values))
 
     def _build(self, values):
-        rect = rig_from_values(values).rectilinear
-        self.settings = FusionSettings((values["dewarp.width"], values["dewarp.height"]), (rect.width, rect.height),
-                                       values["gallery_height_px"], values["min_height_fraction"],
-                                       values["border_px"], values["unknown_distance"], values["min_confidence"])
+        self._build_settings(values)
         path = values["gallery_heights_file"]
         self.gallery_heights = load_gallery_heights(path) if path else {}
+
+    def _build_settings(self, values):
+        # A view without CameraInfo yet has no observations (they are rejected): its size is unused.
+        sizes = [self.view_sizes[view] or (0, 0) for view in VIEWS]
+        self.settings = FusionSettings(*sizes, values["gallery_height_px"], values["min_height_fraction"],
+                                       values["border_px"], values["unknown_distance"], values["min_confidence"])
+
+    def _on_info(self, view: str, msg: CameraInfo):
+        size = (msg.width, msg.height)
+        if size != self.view_sizes[view]:
+            self.view_sizes[view] = size
+            self.get_logger().info(f"{INFO_TOPICS[view]}: {view} view {size[0]}x{size[1]}")
+            self._build_settings(self.schema.values)
 
     def _on_heights(self, msg: PersonHeightArray):
         stamp = _seconds(msg.header)
@@ -111,6 +126,8 @@ class FusionNode(Node):
         stamp = _seconds(msg.header)
         if msg.view and msg.view != view:
             return self._reject(f"{view}/reid", f"view is '{msg.view}', expected '{view}'")
+        if self.view_sizes[view] is None:
+            return self._reject(f"{view}/reid", f"no {INFO_TOPICS[view]} received yet (the view's image size)")
         if stamp < self.last_stamp[view]:
             return self._reject(f"{view}/reid", f"stamp {stamp:.9f} s is older than the last {self.last_stamp[view]:.9f} s")
         self.last_stamp[view] = stamp
