@@ -20,11 +20,13 @@ def render() -> str:
     rig_documented = False
     for name in NODES:
         params = importlib.import_module(f"bifocal_reid_ros.nodes.{name}").PARAMS
-        own = [p for p in params if not p.name.startswith("rig.")]
-        uses_rig = len(own) != len(params)
+        # Nodes downstream of the camera declare the mounting only: listed as their own.
+        uses_rig = any(p.name.startswith("rig.") and not p.name.startswith("rig.mounting.") for p in params)
+        own = [p for p in params if not (uses_rig and p.name.startswith("rig."))]
         out += [f"## {name}", ""]
         if uses_rig:
-            out += ["Also takes the rig calibration `rig.*` (see the end of this page).", ""]
+            out += ["Also takes the rig calibration `rig.*` (see the end of this page), which it publishes "
+                    "in CameraInfo: downstream nodes take the calibration from there.", ""]
         out += ["| parameter | default | range / choices | description |", "|---|---|---|---|"]
         for p in own:
             limits = f"{p.min} .. {p.max}" if p.min is not None else ", ".join(map(str, p.choices))
@@ -34,7 +36,7 @@ def render() -> str:
         if uses_rig and not rig_documented:
             rig = [p for p in params if p.name.startswith("rig.")]
             rig_documented = True
-    out += ["## rig.* (every node that needs the calibration)", "",
+    out += ["## rig.* (camera_node: the calibration it serves)", "",
             "Defaults are the reference hardware; `config/rig.yaml` holds the same values in params-file form.", "",
             "| parameter | default | description |", "|---|---|---|"]
     out += [f"| `{p.name}` | {_cell(p.default)} | {p.description} |" for p in rig]

@@ -14,12 +14,11 @@ content changes, or an output parameter change, rebuilds them (logged once).
 from rclpy.node import Node
 from sensor_msgs.msg import CameraInfo, Image
 
-from bifocal_reid_ros.rectify.dewarp import PerspectiveDewarper
+from bifocal_reid_ros.rectify.dewarp import DEFAULT_HFOV_DEG, DEFAULT_SIZE, PerspectiveDewarper
 from bifocal_reid_ros.rectify.stereo_rectify import StereoRectifier
 from bifocal_reid_ros.rig.rig import CAMERAS
 from bifocal_reid_ros.ros_io.camera_info import CameraInfoError, camera_info_from_model, camera_info_key, \
     camera_info_msg, model_from_camera_info, stereo_from_camera_infos
-from bifocal_reid_ros.ros_io.dewarp_parameters import DEWARP_PARAMS, dewarp_settings
 from bifocal_reid_ros.ros_io.image import ImageConversionError, ReusableImage, convert_encoding, image_to_array
 from bifocal_reid_ros.ros_io.parameters import Param, ParameterSchema
 from bifocal_reid_ros.ros_io.rejections import RejectionLog
@@ -28,7 +27,12 @@ from bifocal_reid_ros.ros_io.spin import main_for
 from bifocal_reid_ros.ros_io.sync import ExactTimeSync, stamp_key
 
 PARAMS = [
-    *DEWARP_PARAMS,
+    Param("dewarp.width", DEFAULT_SIZE[0], "dewarped fisheye view width [px]", min=16, max=8192),
+    Param("dewarp.height", DEFAULT_SIZE[1], "dewarped fisheye view height [px]", min=16, max=8192),
+    Param("dewarp.hfov_deg", DEFAULT_HFOV_DEG, "horizontal opening angle of the dewarped view [deg]; "
+          "0 = use dewarp.focal_px", min=0.0, max=179.0),
+    Param("dewarp.focal_px", 0.0, "focal length of the dewarped view [px] when dewarp.hfov_deg is 0; "
+          "0 = the fisheye's focal length at its centre", min=0.0, max=100000.0),
     Param("rectify.width", 0, "rectified pair width [px]; 0 = the rectilinear width scaled by "
           "rectify.focal_px over the rectilinear focal length (the rectilinear field of view)", min=0, max=8192),
     Param("rectify.height", 0, "rectified pair height [px]; 0 = the rectilinear height, scaled as the width",
@@ -39,6 +43,13 @@ PARAMS = [
     Param("rectify.encoding", "mono8", "encoding of the rectified pair: mono8 (what SGM matches; a "
           "third of the remap work of rgb8) or same (as the raw images)", choices=("mono8", "same")),
 ]
+
+
+def dewarp_settings(values) -> dict:
+    """Keyword arguments of PerspectiveDewarper from parameter values."""
+    hfov = values["dewarp.hfov_deg"] or None
+    return {"width": values["dewarp.width"], "height": values["dewarp.height"], "hfov_deg": hfov,
+            "focal_px": None if hfov else (values["dewarp.focal_px"] or None)}
 
 
 class DewarpNode(Node):

@@ -18,7 +18,8 @@ DEFAULT_FRAME_IDS = {"fisheye": "fisheye_optical_frame", "rectilinear": "rectili
 _QUATERNION_TOLERANCE = 1e-4
 
 RIG_FILE_HEADER = """\
-# Bifocal rig calibration (ROS 2 params file, read by every node that needs the rig).
+# Bifocal rig calibration (ROS 2 params file). camera_node serves it in CameraInfo, where every
+# downstream node takes it from; nodes that need the ground plane read mounting from here.
 # Per camera: model ("mei" = Mei unified omnidirectional model, "pinhole", or "equidistant" =
 # Kannala-Brandt fisheye as cv2.fisheye), image size, intrinsics fx fy cx cy [px], distortion
 # in OpenCV order (mei: [k1, k2, p1, p2]; pinhole: [k1, k2, p1, p2], [k1, k2, p1, p2, k3] or
@@ -31,7 +32,8 @@ RIG_FILE_HEADER = """\
 # CameraInfo published for the fisheye uses distortion_model "mei" (not a ROS standard
 # model) with d = [k1, k2, p1, p2, xi] and k from fx fy cx cy; a pinhole uses "plumb_bob"
 # (d = [k1, k2, p1, p2, k3]) or, with 8 coefficients, "rational_polynomial"; an equidistant
-# camera "equidistant".
+# camera "equidistant". R and P of the two CameraInfos carry the pose as in a calibrated ROS
+# stereo pair (rectilinear left, fisheye right: its P holds -fx * baseline).
 """
 
 
