@@ -17,15 +17,18 @@ from std_msgs.msg import Header
 
 from bifocal_reid_ros.bench.timing import median_ms
 from bifocal_reid_ros.nodes.dewarp_node import DewarpNode
+from bifocal_reid_ros.rig.rig import default_rig
+from bifocal_reid_ros.ros_io.camera_info import raw_camera_infos
 from bifocal_reid_ros.ros_io.image import array_to_image, image_to_array
 
 
 def _measure(node: DewarpNode, raw: dict, received: dict, repeats: int) -> dict:
     header = Header()
-    dewarp_remap = node.dewarper._remap
-    left, right = node.rectifier._left, node.rectifier._right
+    dewarper, rectifier = node._dewarper(), node._rectifier()  # the maps of the received calibration
+    dewarp_remap = dewarper._remap
+    left, right = rectifier._left, rectifier._right
     # Preallocated outputs, as the node's reusable buffers: allocation is not what is compared.
-    dewarped, rectified = node.dewarper.camera, node.rectifier.left_camera
+    dewarped, rectified = dewarper.camera, rectifier.left_camera
     dewarped_out = np.empty((dewarped.height, dewarped.width, 3), np.uint8)
     grey = {cam: np.empty(image.shape[:2], np.uint8) for cam, image in raw.items()}
     rectified_out = {cam: np.empty((rectified.height, rectified.width), np.uint8) for cam in raw}
@@ -64,13 +67,16 @@ def bench_dewarp_node(repeats: int = 15) -> dict:
     ``full_scale`` the pair rectified at the rectilinear's own focal length and size."""
     rclpy.init()
     node = DewarpNode()
+    rig = default_rig()
+    for cam, info in raw_camera_infos(rig).items():  # as camera_node publishes them
+        node._on_info(cam, info)
     try:
         rng = np.random.default_rng(0)
         raw = {cam: rng.integers(0, 256, (1216, 1936, 3), dtype=np.uint8) for cam in ("fisheye", "rectilinear")}
         received = {cam: deserialize_message(serialize_message(array_to_image(img, "rgb8")), Image)
                     for cam, img in raw.items()}
         result = _measure(node, raw, received, repeats)
-        node.set_parameters([Parameter("rectify.focal_px", value=node.rig.rectilinear.central_fx)])
+        node.set_parameters([Parameter("rectify.focal_px", value=rig.rectilinear.central_fx)])
         result["full_scale"] = _measure(node, raw, received, repeats)
         return {**result, "rectified_encoding": "mono8", "repeats": repeats}
     finally:

@@ -132,7 +132,7 @@ class DetectorNode(Node):
         if content != self.info_keys[key]:
             self.infos[key], self.info_keys[key], self.cameras = msg, content, None
             self.get_logger().info(f"{INFO_TOPICS[key]}: calibration {msg.width}x{msg.height} "
-                                   f"k={[round(v, 3) for v in msg.k]}; cameras follow it")
+                                   f"k={[round(float(v), 3) for v in msg.k]}; cameras follow it")
 
     def _cameras(self) -> dict:
         """Image camera per view (and the raw fisheye); CameraInfoError naming what is missing or bad."""

@@ -117,7 +117,7 @@ class DewarpNode(Node):
             model_from_camera_info(msg)
             self.info_error[cam] = None
             self.get_logger().info(f"{cam}/camera_info: calibration {msg.width}x{msg.height} {msg.distortion_model} "
-                                   f"k={[round(v, 3) for v in msg.k]} d={[round(v, 6) for v in msg.d]}; "
+                                   f"k={[round(float(v), 3) for v in msg.k]} d={[round(float(v), 6) for v in msg.d]}; "
                                    "maps follow it")
         except CameraInfoError as err:
             self.info_error[cam] = str(err)
