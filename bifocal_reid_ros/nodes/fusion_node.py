@@ -81,6 +81,7 @@ class FusionNode(Node):
         self._reject = RejectionLog(self)
         self.sync = ExactTimeSync(VIEWS, on_reject=lambda view, why: self._reject(f"{view}/reid", why))
         self.last_stamp = {view: -math.inf for view in VIEWS}
+        self.first_stamp = None  # a view not heard from yet is silent only view_max_age_s after this
         self.heights = {}                             # track id -> TrackHeight
         self.identities_pub = self.create_publisher(IdentityArray, "persons/identities", PUBLISHER)
         self.markers_pub = self.create_publisher(MarkerArray, "persons/markers", PUBLISHER)
@@ -131,11 +132,12 @@ class FusionNode(Node):
         if stamp < self.last_stamp[view]:
             return self._reject(f"{view}/reid", f"stamp {stamp:.9f} s is older than the last {self.last_stamp[view]:.9f} s")
         self.last_stamp[view] = stamp
+        self.first_stamp = stamp if self.first_stamp is None else self.first_stamp
         other = VIEWS[1 - VIEWS.index(view)]
         pair = self.sync.add(view, stamp_key(msg.header), msg)
         if pair is not None:
             self._decide(pair, msg.header)
-        elif self.last_stamp[other] < stamp - self.schema.values["view_max_age_s"]:
+        elif max(self.last_stamp[other], self.first_stamp) < stamp - self.schema.values["view_max_age_s"]:
             self._decide({view: msg}, msg.header)  # the other view is silent: this one alone
 
     def _decide(self, arrays: dict, header):
