@@ -1,6 +1,7 @@
 """The whole bifocal re-id graph for full ROS 2 installs (ros2 launch bifocal_reid_ros bifocal_reid.launch.py).
 
-Every node reads the rig calibration from ``rig`` (default config/rig.yaml); the Fast DDS
+camera_node serves the rig calibration from ``rig`` (default config/rig.yaml) in CameraInfo,
+where the other nodes take it from (they read only the mounting from the file); the Fast DDS
 profile for large images is set for all of them. ``scenario:=<yaml>`` feeds the graph
 from the simulator instead of cameras; ``namespace:=<ns>`` pushes every topic under it.
 """
