@@ -1,4 +1,5 @@
-"""Distortion models from CameraInfo: plumb_bob with k3, rational_polynomial, equidistant, mei.
+"""Distortion models from CameraInfo: plumb_bob with k3, rational_polynomial, equidistant, mei;
+the stereo pose in the raw CameraInfos' R and P.
 
 Each model goes CameraInfo -> CameraModel -> projection and is checked against an
 independent OpenCV call (cv2.projectPoints, cv2.fisheye.projectPoints, cv2.omnidir), and
@@ -7,12 +8,17 @@ back through unproject and the OpenCV undistortion.
 import cv2
 import numpy as np
 import pytest
+import yaml
+from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import CameraInfo
 
+from bifocal_reid_ros.cli import rig_tool
+from bifocal_reid_ros.rectify.stereo_rectify import pose_from_rectification
 from bifocal_reid_ros.rig.calibration import normalised_points, project
 from bifocal_reid_ros.rig.camera_model import CameraModel
-from bifocal_reid_ros.rig.rig import RigError, default_rig, rig_from_parameters, rig_to_parameters
-from bifocal_reid_ros.ros_io.camera_info import CameraInfoError, camera_info_from_model, model_from_camera_info
+from bifocal_reid_ros.rig.rig import Rig, RigError, default_rig, rig_from_parameters, rig_to_parameters, save_rig
+from bifocal_reid_ros.ros_io.camera_info import CameraInfoError, camera_info_from_model, model_from_camera_info, \
+    stereo_from_camera_infos
 
 K = [800.0, 0.0, 640.5, 0.0, 805.0, 480.2, 0.0, 0.0, 1.0]
 PLUMB_BOB_K3 = [-0.28, 0.09, 1e-3, -5e-4, -0.015]
@@ -113,3 +119,29 @@ def test_rig_parameters_take_five_and_eight_coefficients_and_equidistant():
     params["rig.fisheye.distortion"] = [0.0] * 6
     with pytest.raises(RigError, match="rig.fisheye.distortion: expected a list of 4 or 5 or 8 numbers"):
         rig_from_parameters(params)
+
+
+def test_exported_camera_info_files_carry_the_stereo_pose(tmp_path):
+    """bifocal_rig export-camera-info writes R and P of the pair, from which the pose comes back."""
+    base = default_rig()
+    rotation = Rotation.from_euler("xyz", [2.0, -3.0, 1.5], degrees=True).as_matrix()
+    rig = Rig(base.fisheye, base.rectilinear, rotation, np.array([0.21, 0.01, -0.005]), base.mounting)
+    save_rig(rig, tmp_path / "rig.yaml")
+    assert rig_tool.main(["export-camera-info", str(tmp_path / "rig.yaml"), "-o", str(tmp_path / "info")]) == 0
+    docs = {cam: yaml.safe_load((tmp_path / "info" / f"{cam}.yaml").read_text()) for cam in ("fisheye", "rectilinear")}
+    r_left, p_left = (docs["rectilinear"][k]["data"] for k in ("rectification_matrix", "projection_matrix"))
+    r_right, p_right = (docs["fisheye"][k]["data"] for k in ("rectification_matrix", "projection_matrix"))
+    rot, trans = pose_from_rectification(r_left, p_left, r_right, p_right)
+    np.testing.assert_allclose(rot, rotation, atol=1e-9)
+    np.testing.assert_allclose(trans, [0.21, 0.01, -0.005], atol=1e-9)
+
+
+def test_pose_from_camera_infos_refuses_a_pair_without_baseline():
+    rig = default_rig()
+    # Two mono CameraInfos (R = I, P = [K | 0]) describe no stereo pair.
+    with pytest.raises(CameraInfoError, match="right P: its 3x3 part differs from the left P's"):
+        stereo_from_camera_infos(camera_info_from_model(rig.rectilinear), camera_info_from_model(rig.fisheye))
+    left, right = camera_info_from_model(rig.rectilinear), camera_info_from_model(rig.fisheye)
+    right.p = left.p
+    with pytest.raises(CameraInfoError, match="right P: Tx = 0.0 carries no baseline"):
+        stereo_from_camera_infos(left, right)

@@ -7,6 +7,7 @@ from pathlib import Path
 from bifocal_reid_ros.cli.parser import ArgumentParser
 from bifocal_reid_ros.rig.camera_info import write_camera_info
 from bifocal_reid_ros.rig.kalibr import load_kalibr
+from bifocal_reid_ros.rectify.stereo_rectify import raw_camera_info_fields
 from bifocal_reid_ros.rig.rig import CAMERAS, Mounting, RigError, default_rig, load_rig, save_rig
 
 # A 180 deg fisheye lens images nothing beyond 90 deg from its axis, whatever the model says.
@@ -55,9 +56,11 @@ def _export_camera_info(args) -> int:
     rig = load_rig(args.rig)
     out = Path(args.output)
     out.mkdir(parents=True, exist_ok=True)
+    # R and P of the stereo pair carry the pose between the cameras, as camera_node publishes them.
+    stereo = raw_camera_info_fields(rig)
     for name in CAMERAS:
         path = out / f"{name}.yaml"
-        write_camera_info(rig.camera(name), path, name)
+        write_camera_info(rig.camera(name), path, name, {k: stereo[name][k] for k in ("r", "p")})
         print(f"wrote {path}")
     return 0
 
@@ -80,7 +83,8 @@ def build_parser() -> ArgumentParser:
     s.add_argument("--height-m", type=float, default=mount.height_m, help="mounting height [m]")
     s.add_argument("--pitch-deg", type=float, default=mount.pitch_deg, help="mounting pitch toward the ground [deg]")
     s.set_defaults(func=_import_kalibr)
-    s = sub.add_parser("export-camera-info", help="write fisheye.yaml and rectilinear.yaml (CameraInfo) to a folder")
+    s = sub.add_parser("export-camera-info", help="write fisheye.yaml and rectilinear.yaml (CameraInfo, R and P "
+                       "of the stereo pair) to a folder")
     s.add_argument("rig")
     s.add_argument("-o", "--output", required=True, help="output folder")
     s.set_defaults(func=_export_camera_info)
@@ -91,7 +95,7 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (RigError, OSError) as exc:
+    except (ValueError, OSError) as exc:  # RigError included
         print(f"error: {exc}", file=sys.stderr)
         return 1
 

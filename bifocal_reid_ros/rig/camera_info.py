@@ -76,20 +76,21 @@ def _matrix(rows: int, cols: int, data) -> dict:
     return {"rows": rows, "cols": cols, "data": [float(v) for v in data]}
 
 
-def camera_info_yaml(camera: CameraModel, camera_name: str) -> dict:
-    """The camera_calibration_parsers YAML document for one camera."""
-    f = camera_info_fields(camera)
+def camera_info_yaml(camera: CameraModel, camera_name: str, stereo: dict | None = None) -> dict:
+    """The camera_calibration_parsers YAML document for one camera; ``stereo`` (fields r and p)
+    the rectification of a stereo pair, as camera_calibration writes it."""
+    f = {**camera_info_fields(camera), **(stereo or {})}
     return {"image_width": f["width"], "image_height": f["height"], "camera_name": camera_name,
             "camera_matrix": _matrix(3, 3, f["k"]), "distortion_model": f["distortion_model"],
             "distortion_coefficients": _matrix(1, len(f["d"]), f["d"]),
             "rectification_matrix": _matrix(3, 3, f["r"]), "projection_matrix": _matrix(3, 4, f["p"])}
 
 
-def write_camera_info(camera: CameraModel, path, camera_name: str) -> None:
+def write_camera_info(camera: CameraModel, path, camera_name: str, stereo: dict | None = None) -> None:
     """Write :func:`camera_info_yaml` to ``path``."""
     header = "# distortion_model mei: d = [k1, k2, p1, p2, xi] (Mei unified model)\n" \
         if camera.model == "mei" else ""
-    Path(path).write_text(header + yaml.safe_dump(camera_info_yaml(camera, camera_name),
+    Path(path).write_text(header + yaml.safe_dump(camera_info_yaml(camera, camera_name, stereo),
                                                   default_flow_style=None, sort_keys=False))
 
 
