@@ -44,8 +44,8 @@ ROBOT_MOUNTING = Mounting(1.2, 0.0)
 
 def write_rig_files(folder: Path, scale: float, mounting: Mounting = ROBOT_MOUNTING) -> tuple[Path, Path]:
     """(rig file, view file) in ``folder``: the default rig scaled by ``scale`` with ``mounting``,
-    and the dewarped view size scaled alike (dewarp.* is read by dewarp, detector and fusion),
-    so every node agrees on the images. The rectified pair follows the rig by default."""
+    and the dewarped view size scaled alike (dewarp_node's dewarp.*; the nodes downstream read
+    the view from its CameraInfo). The rectified pair follows the rig by default."""
     rig = dataclasses.replace(default_rig() if scale == 1.0 else scaled_rig(default_rig(), scale), mounting=mounting)
     rig_file = folder / "rig.yaml"
     save_rig(rig, rig_file)
