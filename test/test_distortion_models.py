@@ -16,6 +16,7 @@ from bifocal_reid_ros.cli import rig_tool
 from bifocal_reid_ros.rectify.stereo_rectify import pose_from_rectification
 from bifocal_reid_ros.rig.calibration import normalised_points, project
 from bifocal_reid_ros.rig.camera_model import CameraModel
+from bifocal_reid_ros.rig.kalibr import rig_from_kalibr
 from bifocal_reid_ros.rig.rig import Rig, RigError, default_rig, rig_from_parameters, rig_to_parameters, save_rig
 from bifocal_reid_ros.ros_io.camera_info import CameraInfoError, camera_info_from_model, model_from_camera_info, \
     stereo_from_camera_infos
@@ -145,3 +146,23 @@ def test_pose_from_camera_infos_refuses_a_pair_without_baseline():
     right.p = left.p
     with pytest.raises(CameraInfoError, match="right P: Tx = 0.0 carries no baseline"):
         stereo_from_camera_infos(left, right)
+
+
+def test_kalibr_pinhole_equidistant_fisheye_imports_as_equidistant():
+    doc = {
+        "cam0": {"camera_model": "pinhole", "intrinsics": [430.0, 431.0, 968.0, 608.0],
+                 "distortion_model": "equidistant", "distortion_coeffs": EQUIDISTANT, "resolution": [1936, 1216]},
+        "cam1": {"camera_model": "pinhole", "intrinsics": [850.0, 851.0, 968.0, 608.0],
+                 "distortion_model": "radtan", "distortion_coeffs": [-0.05, 0.01, 0.0, 0.0],
+                 "resolution": [1936, 1216],
+                 "T_cn_cnm1": [[1.0, 0, 0, 0.21], [0, 1.0, 0, 0], [0, 0, 1.0, 0], [0, 0, 0, 1.0]]},
+    }
+    rig = rig_from_kalibr(doc)  # the equidistant camera is the fisheye
+    assert rig.fisheye.model == "equidistant" and rig.fisheye.distortion == tuple(EQUIDISTANT)
+    assert camera_info_from_model(rig.fisheye).distortion_model == "equidistant"
+    assert rig.rectilinear.model == "pinhole"
+    doc["cam1"]["camera_model"] = "omni"
+    doc["cam1"]["intrinsics"] = [1.0, 850.0, 851.0, 968.0, 608.0]
+    doc["cam1"]["distortion_model"] = "equidistant"
+    with pytest.raises(RigError, match="cam1.distortion_model: equidistant needs camera_model pinhole"):
+        rig_from_kalibr(doc, fisheye="cam1")

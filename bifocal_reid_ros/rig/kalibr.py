@@ -1,4 +1,4 @@
-"""Import a two-camera Kalibr camchain YAML (omni/pinhole + radtan) as a Rig."""
+"""Import a two-camera Kalibr camchain YAML (omni/pinhole + radtan, pinhole + equidistant) as a Rig."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -28,18 +28,21 @@ def _camera(name: str, cam: Mapping, frame_id: str) -> CameraModel:
     dist_model = cam.get("distortion_model")
     if dist_model == "none":
         dist = [0.0] * 4
-    elif dist_model == "radtan":
+    elif dist_model in ("radtan", "equidistant"):
         dist = cam.get("distortion_coeffs")
+        names = "[k1, k2, r1, r2]" if dist_model == "radtan" else "[k1, k2, k3, k4]"
         if not isinstance(dist, list) or len(dist) != 4:
-            raise RigError(f"{name}.distortion_coeffs: radtan needs [k1, k2, r1, r2], got {dist!r}")
+            raise RigError(f"{name}.distortion_coeffs: {dist_model} needs {names}, got {dist!r}")
+        if dist_model == "equidistant" and model != "pinhole":
+            raise RigError(f"{name}.distortion_model: equidistant needs camera_model pinhole, got {model!r}")
     else:
-        raise RigError(f"{name}.distortion_model: must be radtan or none, got {dist_model!r}")
+        raise RigError(f"{name}.distortion_model: must be radtan, equidistant or none, got {dist_model!r}")
     res = cam.get("resolution")
     if not isinstance(res, list) or len(res) != 2:
         raise RigError(f"{name}.resolution: expected [width, height], got {res!r}")
     try:
-        return CameraModel("mei" if model == "omni" else "pinhole", res[0], res[1], fx, fy, cx, cy,
-                           tuple(dist), xi, frame_id)
+        ours = "mei" if model == "omni" else "equidistant" if dist_model == "equidistant" else "pinhole"
+        return CameraModel(ours, res[0], res[1], fx, fy, cx, cy, tuple(dist), xi, frame_id)
     except ValueError as exc:
         raise RigError(f"{name}: {exc}") from None
 
@@ -66,10 +69,11 @@ def rig_from_kalibr(camchain: Mapping, fisheye: str | None = None, mounting: Mou
     if not isinstance(camchain, Mapping) or any(not isinstance(camchain.get(c), Mapping) for c in _KALIBR_CAMERAS):
         raise RigError("camchain: expected cam0 and cam1 entries")
     if fisheye is None:
-        omni = [c for c in _KALIBR_CAMERAS if camchain[c].get("camera_model") == "omni"]
+        omni = [c for c in _KALIBR_CAMERAS if camchain[c].get("camera_model") == "omni"
+                or camchain[c].get("distortion_model") == "equidistant"]
         if len(omni) != 1:
-            raise RigError(f"fisheye: cannot tell which camera is the fisheye ({len(omni)} omni cameras); "
-                           "name it explicitly (cam0 or cam1)")
+            raise RigError(f"fisheye: cannot tell which camera is the fisheye ({len(omni)} omni or equidistant "
+                           "cameras); name it explicitly (cam0 or cam1)")
         fisheye = omni[0]
     if fisheye not in _KALIBR_CAMERAS:
         raise RigError(f"fisheye: must be cam0 or cam1, got {fisheye!r}")
