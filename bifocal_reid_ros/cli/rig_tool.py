@@ -8,7 +8,7 @@ from bifocal_reid_ros.cli.parser import ArgumentParser
 from bifocal_reid_ros.rig.camera_info import write_camera_info
 from bifocal_reid_ros.rig.kalibr import load_kalibr
 from bifocal_reid_ros.rectify.stereo_rectify import raw_camera_info_fields
-from bifocal_reid_ros.rig.rig import CAMERAS, Mounting, RigError, default_rig, load_rig, save_rig
+from bifocal_reid_ros.rig.rig import CAMERAS, Mounting, default_rig, load_rig, save_rig
 
 # A 180 deg fisheye lens images nothing beyond 90 deg from its axis, whatever the model says.
 _FISHEYE_MAX_INCIDENCE_DEG = 90.0
