@@ -145,7 +145,7 @@ def test_dewarp_node(ros, tmp_path):
     node = ros.start("dewarp_node", params_file=write_rig(tmp_path / "rig.yaml", W, H), params=dewarp_t.DEWARP)
     rig = rig_for_size(W, H)
     player = dewarp_t.RawPublisher(ros, rig)
-    dewarped = ros.collect(Image, "fisheye/image_dewarped")
+    dewarped = ros.collect(Image, "fisheye/dewarped/image")
     good, stamps = dewarp_t.scene(), Stamps()
     assert until(ros, node, lambda: player.publish(stamps(), good), lambda: len(dewarped)), node.output()
     before = image_to_array(dewarped.messages[-1]).copy()
@@ -157,9 +157,10 @@ def test_dewarp_node(ros, tmp_path):
             msg.header = header(sec, rig.fisheye.frame_id)
             fish_pub.publish(msg)
         return send
-    wrong_info = camera_info_from_model(rig.rectilinear)  # pinhole info on the fisheye topic
+    wrong_info = camera_info_from_model(rig.fisheye)
+    wrong_info.distortion_model = "fisheye"  # no model this project or ROS defines
     cases = [
-        Case("wrong size", fisheye(raw_image(W // 2, H // 2)), "160x120 differs from rig.fisheye 320x240",
+        Case("wrong size", fisheye(raw_image(W // 2, H // 2)), "160x120 differs from fisheye/camera_info 320x240",
              "fisheye/image_raw"),
         Case("empty image", fisheye(raw_image(0, 0)), "size 0x0 differs", "fisheye/image_raw"),
         Case("wrong encoding", fisheye(raw_image(W, H, "yuv422", step=W * 2)), "'yuv422' is not supported",
@@ -168,8 +169,8 @@ def test_dewarp_node(ros, tmp_path):
              "fisheye/image_raw"),
         Case("data too short", fisheye(raw_image(W, H, data_len=100)), "Image.data has 100 bytes",
              "fisheye/image_raw"),
-        Case("camera_info contradicts the rig", lambda: player.publish(stamps(), good, {"fisheye": wrong_info}),
-             "differs from the calibration (mei", "fisheye/camera_info"),
+        Case("camera_info of no supported model", lambda: player.publish(stamps(), good, {"fisheye": wrong_info}),
+             "'fisheye' is not supported", "fisheye/camera_info"),
         Case("out-of-order stamp", lambda: player.publish(1, good), "not after", "fisheye/image_raw"),
     ]
     gaps = ()
@@ -251,11 +252,14 @@ def test_detector_node(ros, tmp_path):
                      params={"backend": "hog", "views": ["rectilinear"]})
     detections = ros.collect(PersonDetectionArray, "rectilinear/detections")
     pub = ros.node.create_publisher(Image, "rectilinear/image_raw", PUBLISHER)
+    info_pub = ros.node.create_publisher(CameraInfo, "rectilinear/camera_info", PUBLISHER)
     stamps = Stamps()
     good = reid_t.scene([("alice", (100, 40, 60, 180))], seed=1)
 
     def send_good():
-        pub.publish(array_to_image(good, "rgb8", header(stamps())))
+        h = header(stamps())
+        info_pub.publish(camera_info_from_model(rig_for_size(W, H).rectilinear, h))
+        pub.publish(array_to_image(good, "rgb8", h))
     assert until(ros, node, send_good, lambda: len(detections)), node.output()
     before = [(d.roi.x_offset, d.roi.y_offset, d.roi.width, d.roi.height) for d in detections.messages[-1].detections]
 
