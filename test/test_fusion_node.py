@@ -38,13 +38,13 @@ def heights_array(sec, height, sigma):
                                                                   foot=point(FOOT), distance=4.0)])
 
 
-def start_fusion(ros, tmp_path):
-    """fusion_node on a small rig with known gallery heights, and publishers of its inputs."""
+def start_fusion(ros, tmp_path, params=None):
+    """fusion_node on a small rig with known gallery heights (and ``params``), and publishers of its inputs."""
     heights_file = tmp_path / "heights.yaml"
     heights_file.write_text("alice: 1.62\nbob: 1.80\ncarol: 1.79\n")
     node = ros.start("fusion_node", params_file=write_rig(tmp_path / "rig.yaml", W, H),
                      params={"gallery_heights_file": str(heights_file), "owner_id": "bob",
-                             "dewarp.width": 200, "dewarp.height": 150})
+                             "dewarp.width": 200, "dewarp.height": 150, **(params or {})})
     pubs = {topic: ros.node.create_publisher(kind, topic, PUBLISHER) for topic, kind in
             (("fisheye/reid", ReIdResultArray), ("rectilinear/reid", ReIdResultArray),
              ("persons/heights", PersonHeightArray))}

@@ -1,5 +1,5 @@
-"""Exact-stamp pairing: complete sets, bounded pending sets, out-of-order and duplicate input."""
-from bifocal_reid_ros.ros_io.sync import ExactTimeSync
+"""Stamp pairing, exact and approximate: complete sets, bounded pending sets, out-of-order and duplicate input, counts."""
+from bifocal_reid_ros.ros_io.sync import ApproximateTimeSync, ExactTimeSync, time_sync
 
 
 def test_pairs_by_identical_stamps_and_drops_incomplete_sets():
@@ -28,3 +28,103 @@ def test_out_of_order_and_duplicate_messages_are_reported():
     assert rejected[-1][0] == "a" and "duplicate stamp" in rejected[-1][1]
     assert sync.add("b", (6, 0), 7) == {"a": 6, "b": 7}
     assert (sync.late, sync.duplicates) == (2, 1)
+
+
+def test_exact_pairing_counts_received_paired_and_unpaired_messages():
+    sync = ExactTimeSync(("a", "b"), max_pending=1)
+    sync.add("a", (1, 0), 1)
+    sync.add("b", (1, 1_000_000), 2)  # 1 ms later: another stamp, never a set
+    sync.add("a", (2, 0), 3)
+    assert sync.add("b", (2, 0), 4) == {"a": 3, "b": 4}
+    assert sync.paired == 1 and sync.received == {"a": 2, "b": 2}
+    assert sync.unpaired == {"a": 1, "b": 1}
+
+
+MS = 1_000_000
+
+
+def stamp(ms):
+    return ms // 1000, (ms % 1000) * MS
+
+
+def test_approximate_pairs_streams_offset_by_1_to_20_ms_with_the_primary_stamp():
+    for offset in (1, 5, 20):
+        sync = ApproximateTimeSync(("a", "b"), tolerance_s=0.025, queue_size=4)
+        sets = []
+        for i in range(10):
+            t = 1000 + 100 * i
+            for key, ms in (("a", t), ("b", t + offset)):
+                out = sync.add(key, stamp(ms), (key, ms))
+                if out is not None:
+                    sets.append(out)
+        # Each b is at or after its a: the set is known complete as soon as the b arrives.
+        assert [s["a"][1] for s in sets] == [1000 + 100 * i for i in range(10)], offset
+        assert all(s["b"][1] - s["a"][1] == offset for s in sets)
+        assert sync.paired == 10 and not sync.unpaired
+    # b 1-20 ms *before* a: each set completes with the next b (the one that proves no closer b comes).
+    sync, sets = ApproximateTimeSync(("a", "b"), tolerance_s=0.025), []
+    for i in range(10):
+        t = 1000 + 100 * i
+        for key, ms in (("b", t - 1 - 2 * i), ("a", t)):
+            out = sync.add(key, stamp(ms), ms)
+            if out is not None:
+                sets.append(out)
+    assert [(s["a"], s["b"]) for s in sets] == [(1000 + 100 * i, 999 + 98 * i) for i in range(9)]
+
+
+def test_approximate_prefers_the_closest_partner_and_counts_the_others():
+    sync = ApproximateTimeSync(("a", "b"), tolerance_s=0.010, queue_size=8)
+    for ms in (995, 998, 1003):
+        assert sync.add("b", stamp(ms), ms) is None
+    assert sync.add("a", stamp(1000), "a") == {"a": "a", "b": 998}  # 1003 exists: 998 is known closest
+    assert sync.unpaired == {"b": 1}   # 995: older than the chosen partner
+    # 1003 is still queued for later primaries; a primary at 1100 has nothing within 10 ms.
+    assert sync.add("a", stamp(1100), "a2") is None
+    assert sync.add("b", stamp(1200), 1200) is None
+    assert sync.unpaired == {"a": 1, "b": 2}
+    assert sync.paired == 1
+
+
+def test_approximate_waits_while_a_closer_partner_may_come():
+    sync = ApproximateTimeSync(("a", "b"), tolerance_s=0.010)
+    sync.add("b", stamp(996), "early")
+    assert sync.add("a", stamp(1000), "a") is None     # a b between 996 and 1004 would be closer
+    assert sync.add("b", stamp(1002), "close") == {"a": "a", "b": "close"}
+
+
+def test_approximate_beyond_tolerance_is_unpaired_and_queues_are_bounded():
+    sync = ApproximateTimeSync(("a", "b"), tolerance_s=0.001, queue_size=3)
+    for i in range(10):
+        assert sync.add("a", stamp(1000 + 100 * i), i) is None
+        assert sync.add("b", stamp(1000 + 100 * i + 5), i) is None  # 5 ms apart, 1 ms allowed
+    assert sync.paired == 0 and sync.received == {"a": 10, "b": 10}
+    assert sync.unpaired["a"] == 10 and sync.unpaired["b"] >= 7
+    for i in range(20):  # b never comes: a's queue stays at queue_size
+        sync.add("a", stamp(5000 + 100 * i), i)
+    assert len(sync._queues["a"]) <= 3
+
+
+def test_approximate_out_of_order_and_duplicates_are_reported():
+    rejected = []
+    sync = ApproximateTimeSync(("a", "b"), tolerance_s=0.01, on_reject=lambda k, why: rejected.append((k, why)))
+    sync.add("a", stamp(1000), 1)
+    sync.add("a", stamp(1000), 2)   # replaces the queued one
+    sync.add("a", stamp(900), 3)
+    assert [k for k, _ in rejected] == ["a", "a"]
+    assert "duplicate stamp" in rejected[0][1] and "not after" in rejected[1][1]
+    assert sync.add("b", stamp(1001), "b") == {"a": 2, "b": "b"}
+    assert (sync.late, sync.duplicates) == (1, 1)
+
+
+def test_three_inputs_around_a_primary():
+    sync = ApproximateTimeSync(("left", "right", "info"), tolerance_s=0.005, primary="right")
+    sync.add("left", stamp(1000), "L")
+    sync.add("info", stamp(1004), "I")
+    assert sync.add("right", stamp(1002), "R") is None  # a left within 1000..1004 would be closer
+    assert sync.add("left", stamp(1010), "L2") == {"right": "R", "left": "L", "info": "I"}
+
+
+def test_time_sync_follows_the_parameters():
+    assert isinstance(time_sync(("a", "b"), False, 4, 0.02), ExactTimeSync)
+    approx = time_sync(("a", "b"), True, 7, 0.02, primary="b")
+    assert isinstance(approx, ApproximateTimeSync) and approx.primary == "b" and approx.queue_size == 7

@@ -17,6 +17,7 @@ from bifocal_reid_ros.capture.pair_source import CameraPair, SimulatedPair
 from bifocal_reid_ros.capture.sources import SOURCE_TYPES, EndOfStream, FrameReadError, SourceError
 from bifocal_reid_ros.rig.rig import CAMERAS
 from bifocal_reid_ros.ros_io.camera_info import camera_info_from_model
+from bifocal_reid_ros.ros_io.diagnostics import DIAGNOSTICS_PARAMS, FrameRate
 from bifocal_reid_ros.ros_io.image import array_to_image, convert_encoding
 from bifocal_reid_ros.ros_io.parameters import Param, ParameterSchema
 from bifocal_reid_ros.ros_io.qos import PUBLISHER
@@ -48,6 +49,7 @@ PARAMS = [
     Param("encoding", "rgb8", "published image encoding", choices=ENCODINGS),
     Param("on_read_error", "retry", "a frame that cannot be read: skip the pair and retry "
           "at the next tick, or stop the node (exit code 2)", choices=("retry", "stop")),
+    *DIAGNOSTICS_PARAMS,
     *rig_params(),
 ]
 
@@ -67,6 +69,7 @@ class CameraNode(Node):
         except SourceError as err:
             raise StartupError(str(err)) from None
         self._reject = RejectionLog(self)
+        self.frame_rate = FrameRate(self._reject, self.schema, lambda: self.values["rate_hz"])
         self._apply(values)
         # The first pair is read now so that a size that contradicts the calibration stops
         # the node at start-up instead of at every frame.
@@ -110,6 +113,7 @@ class CameraNode(Node):
                 request_exit(self, 2)
             else:
                 self._reject("frame pair", f"{err}; pair skipped (on_read_error=retry)")
+                self.frame_rate.failed()
         except EndOfStream as end:
             self.get_logger().info(f"end of stream '{end}'; stopping")
             request_exit(self, 0)
@@ -119,6 +123,7 @@ class CameraNode(Node):
         pair, self._pending = self._pending or self._read_pair(), None
         if pair is None:
             return
+        self.frame_rate.produced()
         frames, truth = pair
         stamp = self.get_clock().now().to_msg()
         for cam, frame in frames.items():

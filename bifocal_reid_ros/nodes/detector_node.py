@@ -27,12 +27,13 @@ from bifocal_reid_ros.perception.tracking import TrackerSettings
 from bifocal_reid_ros.ros_io.detections import detection_array, detections_from_array
 from bifocal_reid_ros.ros_io.image import ImageConversionError, image_to_array
 from bifocal_reid_ros.ros_io.dewarp_parameters import DEWARP_PARAMS, dewarped_view
+from bifocal_reid_ros.ros_io.diagnostics import DIAGNOSTICS_PARAMS, InputMonitor, sync_params
 from bifocal_reid_ros.ros_io.parameters import Param, ParameterSchema
 from bifocal_reid_ros.ros_io.rejections import RejectionLog
 from bifocal_reid_ros.ros_io.qos import PUBLISHER, SENSOR_SUBSCRIBER
 from bifocal_reid_ros.ros_io.rig_parameters import incomplete_rig, rig_error, rig_from_values, rig_params
 from bifocal_reid_ros.ros_io.spin import main_for
-from bifocal_reid_ros.ros_io.sync import ExactTimeSync, stamp_key
+from bifocal_reid_ros.ros_io.sync import stamp_key
 
 
 def _views_reason(views) -> str | None:
@@ -66,6 +67,7 @@ PARAMS = [
           "a fisheye box for one person", min=0.01, max=1.0),
     Param("cross_view.link_frames", 3, "consecutive associations before two tracks with different ids "
           "are given one id", min=1, max=100),
+    *sync_params(), *DIAGNOSTICS_PARAMS,
     *rig_params(),
 ]
 
@@ -79,16 +81,19 @@ class DetectorNode(Node):
         self._reject = RejectionLog(self)
         self.tracker = BifocalTracker(self.views)
         self._build(values)
-        self.sync = ExactTimeSync(self.views, on_reject=lambda view, why: self._reject(f"{view} image", why))
+        self.inputs = InputMonitor(self._reject, self.schema)
+        # Each view's detections keep that view's stamp: reid_node pairs them with its image.
+        self.sync = self.inputs.pairing(self.views, idle=lambda: not self._wanted(),
+                                        on_reject=lambda view, why: self._reject(f"{view} image", why))
         self.pubs = {v: self.create_publisher(PersonDetectionArray, f"{v}/detections", PUBLISHER) for v in VIEWS}
         for view in self.views:
             if self.backend == "groundtruth":
-                self.create_subscription(PersonDetectionArray, f"{view}/groundtruth/detections",
-                                         lambda m, v=view: self._on_truth(v, m), SENSOR_SUBSCRIBER)
+                self.inputs.subscribe(PersonDetectionArray, f"{view}/groundtruth/detections",
+                                      lambda m, v=view: self._on_truth(v, m), SENSOR_SUBSCRIBER)
             else:
                 topic = ("fisheye/image_dewarped" if values["fisheye.view"] == "dewarped" else "fisheye/image_raw") \
                     if view == "fisheye" else "rectilinear/image_raw"
-                self.create_subscription(Image, topic, lambda m, v=view: self._on_image(v, m), SENSOR_SUBSCRIBER)
+                self.inputs.subscribe(Image, topic, lambda m, v=view: self._on_image(v, m), SENSOR_SUBSCRIBER)
         self.add_post_set_parameters_callback(lambda _: self._build(self.schema.values))
         self.get_logger().info(f"{self.backend} detection in {', '.join(self.views)}"
                                f" (fisheye boxes in the {values['fisheye.view']} view)")
@@ -137,7 +142,8 @@ class DetectorNode(Node):
         frame = self.sync.add(view, stamp_key(header), (header, detections))
         if frame is None:
             return
-        t = header.stamp.sec + 1e-9 * header.stamp.nanosec
+        stamp = frame[self.views[0]][0].stamp  # the set's time: its primary view's stamp
+        t = stamp.sec + 1e-9 * stamp.nanosec
         try:
             tracked = self.tracker.update({v: d for v, (_, d) in frame.items()}, t)
         except ValueError as err:

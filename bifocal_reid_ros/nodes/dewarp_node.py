@@ -9,19 +9,21 @@ once per calibration; a ``rig.*`` or output parameter change rebuilds them.
 
 from rclpy.node import Node
 from sensor_msgs.msg import CameraInfo, Image
+from std_msgs.msg import Header
 
 from bifocal_reid_ros.rectify.dewarp import PerspectiveDewarper
 from bifocal_reid_ros.rectify.stereo_rectify import StereoRectifier
 from bifocal_reid_ros.rig.rig import CAMERAS
 from bifocal_reid_ros.ros_io.camera_info import camera_info_from_model, camera_info_mismatch, camera_info_msg
 from bifocal_reid_ros.ros_io.dewarp_parameters import DEWARP_PARAMS, dewarp_settings
+from bifocal_reid_ros.ros_io.diagnostics import DIAGNOSTICS_PARAMS, InputMonitor, sync_params
 from bifocal_reid_ros.ros_io.image import ImageConversionError, ReusableImage, convert_encoding, image_to_array
 from bifocal_reid_ros.ros_io.parameters import Param, ParameterSchema
 from bifocal_reid_ros.ros_io.rejections import RejectionLog
 from bifocal_reid_ros.ros_io.qos import PUBLISHER, SENSOR_SUBSCRIBER
 from bifocal_reid_ros.ros_io.rig_parameters import incomplete_rig, rig_error, rig_from_values, rig_params
 from bifocal_reid_ros.ros_io.spin import main_for
-from bifocal_reid_ros.ros_io.sync import ExactTimeSync, stamp_key
+from bifocal_reid_ros.ros_io.sync import stamp_key
 
 PARAMS = [
     *DEWARP_PARAMS,
@@ -34,6 +36,7 @@ PARAMS = [
           min=0.0, max=100000.0),
     Param("rectify.encoding", "mono8", "encoding of the rectified pair: mono8 (what SGM matches; a "
           "third of the remap work of rgb8) or same (as the raw images)", choices=("mono8", "same")),
+    *sync_params(), *DIAGNOSTICS_PARAMS,
     *rig_params(),
 ]
 
@@ -47,17 +50,20 @@ class DewarpNode(Node):
         self._buffers: dict[tuple, ReusableImage] = {}
         self.info_error = {cam: None for cam in CAMERAS}
         self.last_stamp = {cam: (-1, 0) for cam in CAMERAS}
-        self.sync = ExactTimeSync(CAMERAS, on_reject=lambda cam, why: self._reject(f"{cam}/image_raw", why))
+        self.inputs = InputMonitor(self._reject, self.schema)
+        # The rectified pair is one stereo pair: both sides take the rectilinear (left) stamp.
+        self.sync = self.inputs.pairing(CAMERAS, primary="rectilinear",
+                                        on_reject=lambda cam, why: self._reject(f"{cam}/image_raw", why))
         self.dewarped_pub = self.create_publisher(Image, "fisheye/image_dewarped", PUBLISHER)
         self.dewarped_info_pub = self.create_publisher(CameraInfo, "fisheye/dewarped/camera_info", PUBLISHER)
         self.rect_pubs = {cam: self.create_publisher(Image, f"stereo/{cam}/image_rect", PUBLISHER) for cam in CAMERAS}
         self.rect_info_pubs = {cam: self.create_publisher(CameraInfo, f"stereo/{cam}/camera_info", PUBLISHER)
                                for cam in CAMERAS}
         for cam in CAMERAS:
-            self.create_subscription(Image, f"{cam}/image_raw", lambda m, c=cam: self._on_image(c, m),
-                                     SENSOR_SUBSCRIBER)
-            self.create_subscription(CameraInfo, f"{cam}/camera_info", lambda m, c=cam: self._on_info(c, m),
-                                     SENSOR_SUBSCRIBER)
+            self.inputs.subscribe(Image, f"{cam}/image_raw", lambda m, c=cam: self._on_image(c, m),
+                                  SENSOR_SUBSCRIBER)
+            self.inputs.subscribe(CameraInfo, f"{cam}/camera_info", lambda m, c=cam: self._on_info(c, m),
+                                  SENSOR_SUBSCRIBER)
         self.add_post_set_parameters_callback(lambda _: self._build(self.schema.values))
 
     def _build(self, values):
@@ -102,9 +108,11 @@ class DewarpNode(Node):
         pair = self.sync.add(cam, stamp_key(msg.header), (msg, pixels))
         if pair is None or not any(p.get_subscription_count() for p in self.rect_pubs.values()):
             return
+        stamp = pair["rectilinear"][0].header.stamp
         for side, (raw, image) in pair.items():
-            self.rect_pubs[side].publish(self.rectify(side, image, raw.encoding, raw.header))
-            self.rect_info_pubs[side].publish(camera_info_msg(self.rect_fields[side], raw.header))
+            header = Header(stamp=stamp, frame_id=raw.header.frame_id)
+            self.rect_pubs[side].publish(self.rectify(side, image, raw.encoding, header))
+            self.rect_info_pubs[side].publish(camera_info_msg(self.rect_fields[side], header))
 
     def _buffer(self, output: str, encoding: str) -> ReusableImage:
         key = (output, encoding)

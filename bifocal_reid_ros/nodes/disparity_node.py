@@ -26,12 +26,13 @@ from stereo_msgs.msg import DisparityImage
 from bifocal_reid_msgs.msg import PersonDetectionArray
 from bifocal_reid_ros.rectify.boxes import rectified_boxes
 from bifocal_reid_ros.ros_io.camera_info import CameraInfoError, model_from_camera_info
+from bifocal_reid_ros.ros_io.diagnostics import DIAGNOSTICS_PARAMS, InputMonitor, sync_params
 from bifocal_reid_ros.ros_io.image import ImageConversionError, array_to_image, convert_encoding, image_to_array
 from bifocal_reid_ros.ros_io.parameters import Param, ParameterSchema
 from bifocal_reid_ros.ros_io.rejections import RejectionLog
 from bifocal_reid_ros.ros_io.qos import LATEST_ONLY, PUBLISHER, SENSOR_SUBSCRIBER
 from bifocal_reid_ros.ros_io.spin import main_for
-from bifocal_reid_ros.ros_io.sync import ExactTimeSync, stamp_key
+from bifocal_reid_ros.ros_io.sync import stamp_key
 from bifocal_reid_ros.stereo.geometry import StereoGeometry
 from bifocal_reid_ros.stereo.points import XYZRGB_DTYPE, baseline_from_projection, disparity_to_points, \
     points_to_xyzrgb
@@ -60,6 +61,7 @@ PARAMS = [
           min=0.0, max=3600.0),
     Param("points_organized", False, "stereo/points2 keeps the image grid with NaN points (otherwise only "
           "valid points, is_dense)"),
+    *sync_params(), *DIAGNOSTICS_PARAMS,
 ]
 
 
@@ -152,21 +154,22 @@ class DisparityNode(Node):
         self.matcher = SgmMatcher(sgm_parameters(values))
         self._reject = RejectionLog(self)
         self.info_seen = {side: False for side in SIDES}
-        self.sync = ExactTimeSync(("left", "right", "left_info", "right_info"),
-                                  on_reject=lambda _, why: self._reject("stereo pair", why))
+        self.inputs = InputMonitor(self._reject, self.schema)
+        self.sync = self.inputs.pairing(("left", "right", "left_info", "right_info"),
+                                        on_reject=lambda _, why: self._reject("stereo pair", why))
         self.disparity_pub = self.create_publisher(DisparityImage, "stereo/disparity", PUBLISHER)
         self.points_pub = self.create_publisher(PointCloud2, "stereo/points2", PUBLISHER)
         for side in SIDES:
-            self.create_subscription(Image, f"{TOPICS[side]}/image_rect", lambda m, s=side: self._on_image(s, m),
-                                     LATEST_ONLY)
-            self.create_subscription(CameraInfo, f"{TOPICS[side]}/camera_info", lambda m, s=side: self._on_info(s, m),
-                                     LATEST_ONLY)
+            self.inputs.subscribe(Image, f"{TOPICS[side]}/image_rect", lambda m, s=side: self._on_image(s, m),
+                                  LATEST_ONLY)
+            self.inputs.subscribe(CameraInfo, f"{TOPICS[side]}/camera_info", lambda m, s=side: self._on_info(s, m),
+                                  LATEST_ONLY)
         self.detections: dict[tuple, PersonDetectionArray] = {}  # by stamp, oldest first
         self.raw_camera = None
         if values["roi_mode"]:
-            self.create_subscription(PersonDetectionArray, "rectilinear/detections", self._on_detections,
-                                     SENSOR_SUBSCRIBER)
-            self.create_subscription(CameraInfo, "rectilinear/camera_info", self._on_raw_info, SENSOR_SUBSCRIBER)
+            self.inputs.subscribe(PersonDetectionArray, "rectilinear/detections", self._on_detections,
+                                  SENSOR_SUBSCRIBER)
+            self.inputs.subscribe(CameraInfo, "rectilinear/camera_info", self._on_raw_info, SENSOR_SUBSCRIBER)
         self.add_post_set_parameters_callback(self._rebuild)
 
     def _rebuild(self, _):

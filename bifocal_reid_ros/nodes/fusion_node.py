@@ -24,12 +24,13 @@ from bifocal_reid_ros.perception.fusion import FusionSettings, ViewObservation, 
 from bifocal_reid_ros.perception.height import TrackHeight
 from bifocal_reid_ros.ros_io.detections import point
 from bifocal_reid_ros.ros_io.dewarp_parameters import DEWARP_PARAMS
+from bifocal_reid_ros.ros_io.diagnostics import DIAGNOSTICS_PARAMS, OK, WARN, InputMonitor, sync_params
 from bifocal_reid_ros.ros_io.parameters import Param, ParameterSchema
 from bifocal_reid_ros.ros_io.qos import PUBLISHER, SENSOR_SUBSCRIBER
 from bifocal_reid_ros.ros_io.rig_parameters import incomplete_rig, rig_error, rig_from_values, rig_params
 from bifocal_reid_ros.ros_io.rejections import RejectionLog
 from bifocal_reid_ros.ros_io.spin import main_for
-from bifocal_reid_ros.ros_io.sync import ExactTimeSync, stamp_key
+from bifocal_reid_ros.ros_io.sync import stamp_key
 
 VIEWS = ("fisheye", "rectilinear")
 
@@ -62,6 +63,7 @@ PARAMS = [
           min=0.0, max=100.0),
     Param("min_confidence", 0.05, "unknown when the confidence (s2 - s1) / s2 is below", min=0.0, max=1.0),
     Param("marker_lifetime_s", 1.0, "lifetime of the markers [s]", min=0.0, max=3600.0),
+    *sync_params(), *DIAGNOSTICS_PARAMS,
     *rig_params(),
 ]
 
@@ -76,16 +78,20 @@ class FusionNode(Node):
         self.schema = ParameterSchema(PARAMS, cross_check=rig_error, overrides_check=incomplete_rig)
         self._build(self.schema.declare(self))
         self._reject = RejectionLog(self)
-        self.sync = ExactTimeSync(VIEWS, on_reject=lambda view, why: self._reject(f"{view}/reid", why))
+        self.inputs = InputMonitor(self._reject, self.schema)
+        self.sync = self.inputs.pairing(VIEWS, primary="rectilinear",
+                                        on_reject=lambda view, why: self._reject(f"{view}/reid", why))
         self.last_stamp = {view: -math.inf for view in VIEWS}
         self.heights = {}                             # track id -> TrackHeight
         self.identities_pub = self.create_publisher(IdentityArray, "persons/identities", PUBLISHER)
         self.markers_pub = self.create_publisher(MarkerArray, "persons/markers", PUBLISHER)
         self.owner_pub = self.create_publisher(PoseStamped, "owner/pose", PUBLISHER)
         for view in VIEWS:
-            self.create_subscription(ReIdResultArray, f"{view}/reid", lambda m, v=view: self._on_reid(v, m),
-                                     SENSOR_SUBSCRIBER)
-        self.create_subscription(PersonHeightArray, "persons/heights", self._on_heights, SENSOR_SUBSCRIBER)
+            # One view alone is decided alone (view_max_age_s): a silent view degrades, never stops the node.
+            self.inputs.subscribe(ReIdResultArray, f"{view}/reid", lambda m, v=view: self._on_reid(v, m),
+                                  SENSOR_SUBSCRIBER, needed=WARN)
+        # Heights come only for people in the stereo overlap.
+        self.inputs.subscribe(PersonHeightArray, "persons/heights", self._on_heights, SENSOR_SUBSCRIBER, needed=OK)
         self.add_post_set_parameters_callback(lambda _: self._build(self.schema.values))
 
     def _build(self, values):
@@ -117,7 +123,7 @@ class FusionNode(Node):
         other = VIEWS[1 - VIEWS.index(view)]
         pair = self.sync.add(view, stamp_key(msg.header), msg)
         if pair is not None:
-            self._decide(pair, msg.header)
+            self._decide(pair, pair["rectilinear"].header)  # a pair's stamp: the rectilinear one
         elif self.last_stamp[other] < stamp - self.schema.values["view_max_age_s"]:
             self._decide({view: msg}, msg.header)  # the other view is silent: this one alone
 

@@ -15,13 +15,14 @@ from stereo_msgs.msg import DisparityImage
 from bifocal_reid_msgs.msg import PersonDetection, PersonDetectionArray, PersonHeight, PersonHeightArray
 from bifocal_reid_ros.perception.height import HeightError, HeightEstimator, HeightFilter, HeightSettings
 from bifocal_reid_ros.ros_io.detections import detections_from_array, point
+from bifocal_reid_ros.ros_io.diagnostics import DIAGNOSTICS_PARAMS, InputMonitor, sync_params
 from bifocal_reid_ros.ros_io.image import ImageConversionError, image_to_array
 from bifocal_reid_ros.ros_io.parameters import Param, ParameterSchema
 from bifocal_reid_ros.ros_io.qos import PUBLISHER, SENSOR_SUBSCRIBER
 from bifocal_reid_ros.ros_io.rig_parameters import incomplete_rig, rig_error, rig_from_values, rig_params
 from bifocal_reid_ros.ros_io.rejections import RejectionLog
 from bifocal_reid_ros.ros_io.spin import main_for
-from bifocal_reid_ros.ros_io.sync import ExactTimeSync, stamp_key
+from bifocal_reid_ros.ros_io.sync import stamp_key
 from bifocal_reid_ros.stereo.geometry import StereoGeometry
 
 PARAMS = [
@@ -35,6 +36,9 @@ PARAMS = [
           min=0.01, max=3600.0),
     Param("min_valid_pixels", 30, "valid disparity pixels needed in the torso band (and on the ground "
           "for the plane fit)", min=1, max=1000000),
+    # Disparity trails the detections by several frames (SGM is the slow stage): keep
+    # enough detections waiting for it.
+    *sync_params(queue_size=16), *DIAGNOSTICS_PARAMS,
     *rig_params(),
 ]
 def _seconds(header) -> float:
@@ -53,15 +57,16 @@ class HeightNode(Node):
         self._build(self.schema.declare(self))
         self._reject = RejectionLog(self)
         self.info = None
-        # Disparity trails the detections by several frames (SGM is the slow stage): keep
-        # enough detections waiting for it.
-        self.sync = ExactTimeSync(("disparity", "detections"), max_pending=16, on_reject=self._reject)
+        self.inputs = InputMonitor(self._reject, self.schema)
+        self.sync = self.inputs.pairing(("disparity", "detections"), primary="detections", on_reject=self._reject)
+        self.people = False  # the latest detections hold someone
         self.publisher = self.create_publisher(PersonHeightArray, "persons/heights", PUBLISHER)
-        self.create_subscription(DisparityImage, "stereo/disparity", lambda m: self._add("disparity", m),
-                                 SENSOR_SUBSCRIBER)
-        self.create_subscription(PersonDetectionArray, "rectilinear/detections",
-                                 lambda m: self._add("detections", m), SENSOR_SUBSCRIBER)
-        self.create_subscription(CameraInfo, "stereo/rectilinear/camera_info", self._on_info, SENSOR_SUBSCRIBER)
+        # disparity_node in roi_mode publishes nothing while nobody is detected.
+        self.inputs.subscribe(DisparityImage, "stereo/disparity", lambda m: self._add("disparity", m),
+                              SENSOR_SUBSCRIBER, expected=lambda: self.people)
+        self.inputs.subscribe(PersonDetectionArray, "rectilinear/detections", lambda m: self._add("detections", m),
+                              SENSOR_SUBSCRIBER)
+        self.inputs.subscribe(CameraInfo, "stereo/rectilinear/camera_info", self._on_info, SENSOR_SUBSCRIBER)
         self.add_post_set_parameters_callback(lambda _: self._build(self.schema.values))
 
     def _build(self, values):
@@ -76,6 +81,8 @@ class HeightNode(Node):
         self.info = msg
 
     def _add(self, key: str, msg):
+        if key == "detections":
+            self.people = bool(msg.detections)
         pair = self.sync.add(key, stamp_key(msg.header), msg)
         if pair is not None:
             self._process(pair["disparity"], pair["detections"])

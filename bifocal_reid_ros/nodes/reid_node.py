@@ -39,12 +39,13 @@ from bifocal_reid_ros.reid.matching import (TRACK_NONE, Crop, CropError, Matcher
                                             crop_box, crop_detections, enroll_request_error, thumbnail_png,
                                             to_rgb)
 from bifocal_reid_ros.ros_io.detections import detections_from_array
+from bifocal_reid_ros.ros_io.diagnostics import DIAGNOSTICS_PARAMS, InputMonitor, sync_params
 from bifocal_reid_ros.ros_io.image import ImageConversionError, image_to_array
 from bifocal_reid_ros.ros_io.parameters import Param, ParameterSchema
 from bifocal_reid_ros.ros_io.qos import EVENTS, PUBLISHER, SENSOR_SUBSCRIBER
 from bifocal_reid_ros.ros_io.rejections import RejectionLog
 from bifocal_reid_ros.ros_io.spin import StartupError, main_for
-from bifocal_reid_ros.ros_io.sync import ExactTimeSync, stamp_key
+from bifocal_reid_ros.ros_io.sync import stamp_key
 
 IMAGE_TOPICS = {"fisheye": "fisheye/image_dewarped", "rectilinear": "rectilinear/image_raw"}
 
@@ -68,6 +69,7 @@ PARAMS = [
           min=1, max=10000),
     Param("retention_s", 0.0, "delete samples enrolled from live tracks once older than this [s]; 0 = keep",
           min=0.0, max=1e9, read_only=True),
+    *sync_params(), *DIAGNOSTICS_PARAMS,
 ]
 # Expiry runs this often relative to retention_s, within these bounds [s].
 _EXPIRY_FRACTION, _EXPIRY_MIN_S, _EXPIRY_MAX_S = 0.25, 0.5, 60.0
@@ -120,14 +122,14 @@ class ReidNode(Node):
         self._reject = RejectionLog(self)
         self.collections: list[tuple[TrackCollection, Future]] = []
         self.latest_tracks = None  # track ids of the latest paired detections
-        self.sync = ExactTimeSync(("image", "detections"), on_reject=lambda key, why: self._reject(
+        self.inputs = InputMonitor(self._reject, self.schema)
+        self.sync = self.inputs.pairing(("image", "detections"), on_reject=lambda key, why: self._reject(
             self.image_topic if key == "image" else f"{self.view}/detections", why))
         self.image_topic = values["image_topic"] or IMAGE_TOPICS[self.view]
         self.result_pub = self.create_publisher(ReIdResultArray, f"{self.view}/reid", PUBLISHER)
-        self.create_subscription(Image, self.image_topic, lambda m: self._on_message("image", m),
-                                 SENSOR_SUBSCRIBER)
-        self.create_subscription(PersonDetectionArray, f"{self.view}/detections",
-                                 lambda m: self._on_message("detections", m), SENSOR_SUBSCRIBER)
+        self.inputs.subscribe(Image, self.image_topic, lambda m: self._on_message("image", m), SENSOR_SUBSCRIBER)
+        self.inputs.subscribe(PersonDetectionArray, f"{self.view}/detections",
+                              lambda m: self._on_message("detections", m), SENSOR_SUBSCRIBER)
         # An awaiting callback holds its group busy: in the node's default group it would stop
         # the frames it waits for. Reentrant: enrolments may also wait side by side.
         self.create_service(Enroll, "~/gallery/enroll", self._on_enroll, callback_group=ReentrantCallbackGroup())

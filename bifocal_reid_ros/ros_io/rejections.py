@@ -1,10 +1,12 @@
-"""Counted, throttled warnings for rejected input, and their ``/diagnostics`` status.
+"""Counted, throttled warnings for rejected input, and the node's ``/diagnostics`` publisher.
 
 Throttled per message text rather than per call site (rclpy's throttle): one repeated
 problem must not hide a different one arriving in the same second. Every node publishes
-its counts once per period as diagnostic_msgs/DiagnosticArray on ``/diagnostics`` (the
-standard ROS topic, absolute so that a pushed namespace does not hide it): level WARN
-while input is being rejected, OK otherwise, one key per kind of rejected input.
+once per period a diagnostic_msgs/DiagnosticArray on ``/diagnostics`` (the standard ROS
+topic, absolute so that a pushed namespace does not hide it) holding the rejection status
+(``<node>: rejected input``: WARN while input is being rejected, OK otherwise, one key per
+kind of rejected input) followed by the status of every source added with
+``add_status_source`` (per-input rate and age, pairing, camera frames: ros_io/diagnostics.py).
 """
 import math
 import time
@@ -27,6 +29,7 @@ class RejectionLog:
         self._logged = {}
         self._reported = Counter()
         self._last_reason = {}
+        self._sources = []
         self._publisher = node.create_publisher(DiagnosticArray, "/diagnostics", PUBLISHER)
         node.create_timer(DIAGNOSTICS_PERIOD_S, self.publish_status)
 
@@ -48,13 +51,19 @@ class RejectionLog:
             level, message = DiagnosticStatus.WARN, "rejecting input: " + "; ".join(
                 f"{what} x{n} ({self._last_reason[what]})" for what, n in recent.items())
         else:
-            level, message = DiagnosticStatus.OK, "input ok"
+            # Says nothing about whether input arrives: the input statuses do.
+            level, message = DiagnosticStatus.OK, "nothing rejected"
         values = [KeyValue(key=f"rejected {what}", value=str(n)) for what, n in sorted(self.counts.items())]
-        return DiagnosticStatus(level=level, name=f"{self.node.get_fully_qualified_name()}: input",
+        return DiagnosticStatus(level=level, name=f"{self.node.get_fully_qualified_name()}: rejected input",
                                 message=message[:1000], hardware_id=self.node.get_fully_qualified_name(),
                                 values=values)
+
+    def add_status_source(self, fn) -> None:
+        """Publish ``fn()`` (a DiagnosticStatus) with the node's other statuses every period."""
+        self._sources.append(fn)
 
     def publish_status(self) -> None:
         # Diagnostics report the node's own time (the one place now() is right).
         header = Header(stamp=self.node.get_clock().now().to_msg())
-        self._publisher.publish(DiagnosticArray(header=header, status=[self.status()]))
+        statuses = [self.status()] + [fn() for fn in self._sources]
+        self._publisher.publish(DiagnosticArray(header=header, status=statuses))

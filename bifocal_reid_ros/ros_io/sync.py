@@ -1,53 +1,169 @@
-"""Pair messages of several topics by identical header stamps (exact-time policy).
+"""Pair messages of several topics by their header stamps: exact or approximate time policy.
 
-Pending stamps are bounded: when a set never completes (a dropped best-effort frame),
-the oldest is discarded, so memory stays flat and the newest frames win.
+* ``ExactTimeSync``: a set is the messages of identical stamps (one driver stamps them all,
+  as camera_node does). The default.
+* ``ApproximateTimeSync``: for independent drivers. Sets are built around the messages of a
+  *primary* input: for each primary message, in stamp order, every other input contributes
+  its message closest in stamp, if that lies within the tolerance; a primary message without
+  such partners is unpaired. The set's output stamp is the primary message's stamp (the
+  node publishes with the primary's header).
+
+Both count every message: ``received`` and ``unpaired`` per input, ``paired`` sets, ``late``
+(out of order) and ``duplicates``, so that nothing is dropped silently. Pending messages are
+bounded (``queue_size`` sets or messages per input): when a set never completes (a dropped
+best-effort frame), the oldest is discarded and counted, memory stays flat and the newest
+frames win. ``on_reject(key, reason)``, if given, hears of out-of-order and duplicate messages.
 """
-from collections import OrderedDict
+from collections import Counter, OrderedDict, deque
 
 
 def stamp_key(header) -> tuple[int, int]:
     return header.stamp.sec, header.stamp.nanosec
 
 
-class ExactTimeSync:
-    """``on_reject(key, reason)``, if given, hears of out-of-order and duplicate messages."""
+def _ns(stamp: tuple[int, int]) -> int:
+    return stamp[0] * 1_000_000_000 + stamp[1]
 
-    def __init__(self, keys, max_pending: int = 4, on_reject=None):
+
+def _text(stamp: tuple[int, int]) -> str:
+    return f"{stamp[0]}.{stamp[1]:09d}"
+
+
+class _Counts:
+    """What both policies count; ``newest`` is the latest stamp per input (for diagnostics)."""
+
+    approximate = False
+
+    def __init__(self, keys, on_reject):
         self.keys = tuple(keys)
-        self.max_pending = max_pending
         self.on_reject = on_reject
-        self._pending: OrderedDict[tuple, dict] = OrderedDict()
-        self.dropped = 0      # incomplete sets discarded
-        self.duplicates = 0   # second message of one key for one stamp
-        self.late = 0         # not newer than the newest completed set
-        self._last_complete = None
+        self.received = Counter()
+        self.unpaired = Counter()   # messages discarded without being part of a set
+        self.paired = 0             # sets completed
+        self.late = 0               # not newer than what was already paired / received
+        self.duplicates = 0         # second message of one input for one stamp
+        self.newest: dict[str, tuple[int, int]] = {}
 
-    def add(self, key: str, stamp: tuple[int, int], item):
-        """Add ``item``; return {key: item} when the set for ``stamp`` is complete, else None."""
-        if self._last_complete is not None and stamp <= self._last_complete:
-            self.late += 1
-            self._rejected(key, f"stamp {stamp[0]}.{stamp[1]:09d} is not after the last paired frame "
-                                f"({self._last_complete[0]}.{self._last_complete[1]:09d}): out of order or repeated")
-            return None
-        entry = self._pending.setdefault(stamp, {})
-        if key in entry:
-            self.duplicates += 1
-            self._rejected(key, f"duplicate stamp {stamp[0]}.{stamp[1]:09d}: the newer message replaces the earlier")
-        entry[key] = item
-        if len(entry) == len(self.keys):
-            del self._pending[stamp]
-            # Sets older than a completed one can only complete out of order: drop them.
-            for old in [s for s in self._pending if s < stamp]:
-                del self._pending[old]
-                self.dropped += 1
-            self._last_complete = stamp
-            return entry
-        while len(self._pending) > self.max_pending:
-            self._pending.popitem(last=False)
-            self.dropped += 1
-        return None
+    def _arrived(self, key, stamp):
+        self.received[key] += 1
+        if key not in self.newest or stamp > self.newest[key]:
+            self.newest[key] = stamp
 
     def _rejected(self, key, reason):
         if self.on_reject is not None:
             self.on_reject(key, reason)
+
+
+class ExactTimeSync(_Counts):
+    def __init__(self, keys, max_pending: int = 4, on_reject=None):
+        super().__init__(keys, on_reject)
+        self.max_pending = max_pending
+        self._pending: OrderedDict[tuple, dict] = OrderedDict()
+        self.dropped = 0      # incomplete sets discarded
+        self._last_complete = None
+
+    def add(self, key: str, stamp: tuple[int, int], item):
+        """Add ``item``; return {key: item} when the set for ``stamp`` is complete, else None."""
+        self._arrived(key, stamp)
+        if self._last_complete is not None and stamp <= self._last_complete:
+            self.late += 1
+            self._rejected(key, f"stamp {_text(stamp)} is not after the last paired frame "
+                                f"({_text(self._last_complete)}): out of order or repeated")
+            return None
+        entry = self._pending.setdefault(stamp, {})
+        if key in entry:
+            self.duplicates += 1
+            self._rejected(key, f"duplicate stamp {_text(stamp)}: the newer message replaces the earlier")
+        entry[key] = item
+        if len(entry) == len(self.keys):
+            del self._pending[stamp]
+            self.paired += 1
+            # Sets older than a completed one can only complete out of order: drop them.
+            for old in [s for s in self._pending if s < stamp]:
+                self._drop(self._pending.pop(old))
+            self._last_complete = stamp
+            return entry
+        while len(self._pending) > self.max_pending:
+            self._drop(self._pending.popitem(last=False)[1])
+        return None
+
+    def _drop(self, entry: dict):
+        self.dropped += 1
+        self.unpaired.update(entry.keys())
+
+
+class ApproximateTimeSync(_Counts):
+    """Sets around ``primary`` (default: the first key) within ``tolerance_s``, closest partner first."""
+
+    approximate = True
+
+    def __init__(self, keys, tolerance_s: float, queue_size: int = 4, on_reject=None, primary: str | None = None):
+        super().__init__(keys, on_reject)
+        self.primary = primary or self.keys[0]
+        if self.primary not in self.keys:
+            raise ValueError(f"primary input {self.primary!r} is not one of {self.keys}")
+        self.tolerance_ns = round(tolerance_s * 1e9)
+        self.queue_size = queue_size
+        self._queues = {k: deque() for k in self.keys}  # (ns, item), in stamp order
+
+    def add(self, key: str, stamp: tuple[int, int], item):
+        """Add ``item``; return {key: item} when it completes a set, else None."""
+        newest = self.newest.get(key)
+        self._arrived(key, stamp)
+        queue, ns = self._queues[key], _ns(stamp)
+        if newest is not None and stamp <= newest:
+            if stamp == newest and queue and queue[-1][0] == ns:
+                self.duplicates += 1
+                self._rejected(key, f"duplicate stamp {_text(stamp)}: the newer message replaces the earlier")
+                queue[-1] = (ns, item)
+                return self._match()
+            self.late += 1
+            self._rejected(key, f"stamp {_text(stamp)} is not after the last message of this input "
+                                f"({_text(newest)}): out of order or repeated")
+            return None
+        queue.append((ns, item))
+        while len(queue) > self.queue_size:
+            queue.popleft()
+            self.unpaired[key] += 1
+        return self._match()
+
+    def _match(self):
+        """The set of the oldest primary message, once every partner is known, else None.
+
+        A partner is known when its input has a message at or after the primary stamp: later
+        messages can only be farther away. One set per call: a second set that became
+        complete is returned by the next call."""
+        primary = self._queues[self.primary]
+        while primary:
+            t, chosen = primary[0][0], {}
+            for key, queue in self._queues.items():
+                if key == self.primary:
+                    continue
+                while queue and queue[0][0] < t - self.tolerance_ns:  # too old for this and later primaries
+                    queue.popleft()
+                    self.unpaired[key] += 1
+                if not queue or queue[-1][0] < t:
+                    return None  # a closer partner may still come
+                chosen[key] = min(range(len(queue)), key=lambda i: abs(queue[i][0] - t))
+            if all(abs(self._queues[k][i][0] - t) <= self.tolerance_ns for k, i in chosen.items()):
+                out = {self.primary: primary.popleft()[1]}
+                for key, index in chosen.items():
+                    queue = self._queues[key]
+                    for _ in range(index):  # older than the chosen partner: later primaries are farther
+                        queue.popleft()
+                        self.unpaired[key] += 1
+                    out[key] = queue.popleft()[1]
+                self.paired += 1
+                return out
+            primary.popleft()  # some input has nothing within the tolerance
+            self.unpaired[self.primary] += 1
+        return None
+
+
+def time_sync(keys, approximate: bool, queue_size: int, tolerance_s: float, on_reject=None,
+              primary: str | None = None):
+    """The policy the parameters ask for (``approximate_sync``, ``queue_size``,
+    ``approximate_sync_tolerance_seconds``)."""
+    if approximate:
+        return ApproximateTimeSync(keys, tolerance_s, queue_size, on_reject, primary)
+    return ExactTimeSync(keys, queue_size, on_reject)

@@ -1,0 +1,275 @@
+"""Per-input rate and age, pairing and frame-rate statuses on ``/diagnostics``.
+
+As diagnostic_updater's FrequencyStatus and TimeStampStatus do, every node reports for each
+input topic its rate (over the last ``WINDOW_PERIODS`` diagnostics periods), the age of its
+last message and that message's stamp delay. Statuses are published with the node's
+rejection status (ros_io/rejections.py, ``RejectionLog.add_status_source``), one per input,
+named ``<node>: <topic>``:
+
+* OK only while the input flows (a message within ``diagnostics.input_timeout_s`` and, if
+  ``diagnostics.min_rate_hz`` > 0, at least that rate);
+* WARN when it has been silent longer than ``diagnostics.input_timeout_s``, is slower than
+  ``diagnostics.min_rate_hz``, or nothing has arrived since the node started (a node without
+  input is never OK);
+* ERROR when an input the node cannot work without (camera_info, the images, the partner of
+  a pair) has been silent, or never arrived, for ``diagnostics.error_timeout_s``.
+
+Inputs a node can do without (fusion_node's heights) are reported at OK whatever their
+flow; inputs needed only at times (height_node's disparity while people are detected) are
+OK while not needed, and their silence counts from when they became needed.
+
+Ages are by the node's clock at arrival (``use_sim_time`` follows ``/clock``, so bag replay
+works): header stamps may be far in the past in a replayed bag, so the stamp delay is
+reported but never judged. When the clock jumps back (a bag loop) windows restart.
+
+Each stamp pairing (ros_io/sync.py) gets a ``<node>: pairing`` status: WARN when fewer sets
+were paired than ``diagnostics.min_pairing_share`` of the slowest paired input's messages
+over the window, with the counts of unpaired messages and the newest stamps' offset. A node
+that skips pairing while nobody subscribes to its outputs reports "idle: no subscribers" (OK).
+"""
+import math
+from collections import deque
+
+from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+
+from bifocal_reid_ros.ros_io.parameters import Param
+from bifocal_reid_ros.ros_io.sync import time_sync
+
+OK, WARN, ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
+WINDOW_PERIODS = 5        # rates over the last 5 diagnostics periods (FrequencyStatus' window)
+RATE_TOLERANCE = 0.1      # a node's own output below (1 - this) x its target rate warns (FrequencyStatus)
+_MIN_TO_JUDGE = 3         # pairing share judged only over at least this many messages per input
+
+DIAGNOSTICS_PARAMS = [
+    Param("diagnostics.input_timeout_s", 2.0, "an expected input silent for this long is a WARN on "
+          "/diagnostics (nothing received since start: WARN at once) [s]", min=0.01, max=3600.0),
+    Param("diagnostics.error_timeout_s", 10.0, "an input the node cannot work without, silent (or never "
+          "received) for this long, is an ERROR on /diagnostics [s]", min=0.01, max=86400.0),
+    Param("diagnostics.min_rate_hz", 1.0, "an expected input slower than this over the last 5 diagnostics "
+          "periods is a WARN [Hz]; 0 = no rate check", min=0.0, max=1000.0),
+    Param("diagnostics.min_pairing_share", 0.5, "WARN when fewer sets are paired than this share of the "
+          "slowest paired input's messages over the last 5 diagnostics periods", min=0.0, max=1.0),
+]
+
+
+def sync_params(queue_size: int = 4) -> list[Param]:
+    """stereo_image_proc's names for the pairing policy of a node that pairs inputs."""
+    return [
+        Param("approximate_sync", False, "pair messages whose stamps differ by up to "
+              "approximate_sync_tolerance_seconds (inputs from independent drivers); false = identical "
+              "stamps only (one driver stamps every input, as camera_node does)", read_only=True),
+        Param("queue_size", queue_size, "pending stamps (exact) or messages per input (approximate) kept "
+              "while their partners are awaited; the oldest beyond it is dropped and counted as unpaired",
+              min=1, max=1000, read_only=True),
+        Param("approximate_sync_tolerance_seconds", 0.02, "largest stamp difference within one approximate "
+              "set [s]; the closest partner wins; the set takes the stamp of the node's primary input",
+              min=0.0, max=10.0, read_only=True),
+    ]
+
+
+class Window:
+    """Counters sampled once per diagnostics period; differences over the last WINDOW_PERIODS."""
+
+    def __init__(self):
+        self._samples = deque(maxlen=WINDOW_PERIODS + 1)
+
+    def add(self, now: float, counts: tuple) -> bool:
+        """Add a sample; False (and the window restarted) when the clock went back."""
+        back = bool(self._samples) and now < self._samples[-1][0]
+        if back:
+            self._samples.clear()
+        self._samples.append((now, counts))
+        return not back
+
+    def delta(self):
+        """(seconds, per-counter differences) over the window, or None before two samples."""
+        if len(self._samples) < 2 or self._samples[-1][0] <= self._samples[0][0]:
+            return None
+        (t0, c0), (t1, c1) = self._samples[0], self._samples[-1]
+        return t1 - t0, tuple(b - a for a, b in zip(c0, c1))
+
+
+class Flow:
+    """Arrivals of one input (or a node's own frames), by the node's clock [s]."""
+
+    def __init__(self):
+        self.count = 0
+        self.last = None       # time of the last arrival
+        self.delay = None      # arrival time minus the last message's header stamp
+        self.started = None    # first sample: the node's start
+        self.since = None      # silence is counted from here at most (start, clock jump, became needed)
+        self.window = Window()
+
+    def arrived(self, now: float, stamp_s: float | None = None) -> None:
+        self.count += 1
+        self.last = now
+        self.delay = None if stamp_s is None else now - stamp_s
+
+    def sample(self, now: float) -> None:
+        if self.started is None:
+            self.started = self.since = now
+        if not self.window.add(now, (self.count,)):
+            self.since = now
+            self.last = None if self.last is None else min(self.last, now)
+
+    def rate(self) -> float | None:
+        d = self.window.delta()
+        return None if d is None else d[1][0] / d[0]
+
+    def silence(self, now: float) -> float:
+        return now - max(self.since, -math.inf if self.last is None else self.last)
+
+    def never_received(self) -> bool:
+        return self.last is None and self.since == self.started
+
+
+def flow_level(flow: Flow, now: float, values, needed: int, min_rate_hz: float) -> tuple[int, str]:
+    """Level and message of a sampled flow; ``needed`` is the highest level its silence may reach."""
+    rate = flow.rate()
+    silence, timeout = flow.silence(now), values["diagnostics.input_timeout_s"]
+    if flow.never_received():
+        text = f"nothing received since start ({silence:.1f} s)"
+    elif flow.last is None:
+        text = f"nothing received for {silence:.1f} s"
+    elif silence > timeout:
+        text = f"silent for {silence:.1f} s"
+    else:
+        text = ("rate not known yet" if rate is None else f"{rate:.2f} Hz") + f", last {silence:.2f} s ago"
+    if needed == OK:
+        return OK, f"optional: {text}"
+    if needed == ERROR and silence > values["diagnostics.error_timeout_s"]:
+        return ERROR, f"{text}: the node cannot work without it"
+    if flow.never_received() or silence > timeout:
+        return WARN, text
+    if rate is not None and rate < min_rate_hz:
+        return WARN, f"{rate:.2f} Hz, below the expected {min_rate_hz:g} Hz"
+    return OK, text
+
+
+def _status(node, name: str, level: int, message: str, values: dict) -> DiagnosticStatus:
+    fqn = node.get_fully_qualified_name()
+    return DiagnosticStatus(level=level, name=f"{fqn}: {name}", message=message[:1000], hardware_id=fqn,
+                            values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
+
+
+def _seconds(value) -> str:
+    return "n/a" if value is None else f"{value:.3f}"
+
+
+class InputMonitor:
+    """Subscriptions whose flow is reported, and stamp pairings whose share is reported.
+
+    ``log`` is the node's RejectionLog (it publishes the statuses), ``schema`` its
+    ParameterSchema (holding DIAGNOSTICS_PARAMS and, for pairing, ``sync_params()``)."""
+
+    def __init__(self, log, schema):
+        self.log, self.node, self.schema = log, log.node, schema
+
+    def now(self) -> float:
+        return self.node.get_clock().now().nanoseconds * 1e-9
+
+    def subscribe(self, msg_type, topic: str, callback, qos, needed: int = ERROR, expected=None, **kwargs):
+        """create_subscription whose input is reported; ``needed``: ERROR (the node cannot work
+        without it), WARN (it works degraded) or OK (optional); ``expected()``, if given, says
+        whether the input is needed at the moment."""
+        flow = Flow()
+
+        def received(msg):
+            header = getattr(msg, "header", None)
+            flow.arrived(self.now(), None if header is None else header.stamp.sec + 1e-9 * header.stamp.nanosec)
+            callback(msg)
+        subscription = self.node.create_subscription(msg_type, topic, received, qos, **kwargs)
+        state = {"expected": True}
+
+        def status():
+            now = self.now()
+            flow.sample(now)
+            is_expected = expected is None or bool(expected())
+            if is_expected and not state["expected"]:
+                flow.since = now  # silence while it was not needed does not count
+            state["expected"] = is_expected
+            values = self.schema.values
+            if is_expected:
+                level, message = flow_level(flow, now, values, needed, values["diagnostics.min_rate_hz"])
+            else:
+                level, message = OK, "not needed now"
+            rate = flow.rate()
+            return _status(self.node, subscription.topic_name, level, message, {
+                "rate [Hz]": "n/a" if rate is None else f"{rate:.2f}",
+                "age [s]": _seconds(None if flow.last is None else now - flow.last),
+                "stamp delay [s]": _seconds(flow.delay), "received": flow.count})
+        self.log.add_status_source(status)
+        return subscription
+
+    def pairing(self, keys, on_reject=None, primary: str | None = None, idle=None, name: str = "pairing"):
+        """The node's time sync from its parameters, with a pairing status; ``idle()``, if
+        given, is true while the node skips pairing for want of subscribers."""
+        v = self.schema.values
+        sync = time_sync(keys, v["approximate_sync"], v["queue_size"], v["approximate_sync_tolerance_seconds"],
+                         on_reject, primary)
+        window = Window()
+
+        def status():
+            window.add(self.now(), (sync.paired, *(sync.received[k] for k in sync.keys)))
+            policy = (f"approximate, tolerance {v['approximate_sync_tolerance_seconds'] * 1e3:g} ms, "
+                      f"stamp of {sync.primary}") if sync.approximate else "exact stamps"
+            stamps = [sync.newest[k] for k in sync.keys if k in sync.newest]
+            offset_ms = (max(stamps)[0] - min(stamps)[0]) * 1e3 + (max(stamps)[1] - min(stamps)[1]) * 1e-6 \
+                if len(stamps) == len(sync.keys) else None
+            values = {"policy": policy, "queue size": v["queue_size"], "sets paired": sync.paired,
+                      **{f"received {k}": sync.received[k] for k in sync.keys},
+                      **{f"unpaired {k}": sync.unpaired[k] for k in sync.keys},
+                      "late": sync.late, "duplicates": sync.duplicates,
+                      "newest stamps offset [ms]": "n/a" if offset_ms is None else f"{offset_ms:.3f}"}
+            d = window.delta()
+            if idle is not None and idle():
+                return _status(self.node, name, OK, "idle: no subscribers", values)
+            slowest = None if d is None else min(d[1][1:])
+            if slowest is None or slowest < _MIN_TO_JUDGE:
+                return _status(self.node, name, OK, f"{policy}: too few messages to judge the pairing", values)
+            share = d[1][0] / slowest
+            unpaired = ", ".join(f"{k} {sync.unpaired[k]}" for k in sync.keys if sync.unpaired[k])
+            text = f"{d[1][0]} sets paired of {slowest} messages of the slowest input ({share:.0%}), {policy}"
+            if share >= self.schema.values["diagnostics.min_pairing_share"]:
+                return _status(self.node, name, OK, text, values)
+            hint = "" if offset_ms is None else f"; newest stamps differ by {offset_ms:.3f} ms"
+            return _status(self.node, name, WARN, f"{text}; unpaired so far: {unpaired or 'none'}{hint}", values)
+        self.log.add_status_source(status)
+        return sync
+
+
+class FrameRate:
+    """A node's own frame production against its target rate (camera_node): rate, missed
+    frames (target x time minus frames made) and failed reads over the window."""
+
+    def __init__(self, log, schema, target_hz, name: str = "frames"):
+        self.node, self.schema, self.target_hz, self.name = log.node, schema, target_hz, name
+        self.frames, self.failures = Flow(), 0
+        self._failures = Window()
+        log.add_status_source(self.status)
+
+    def now(self) -> float:
+        return self.node.get_clock().now().nanoseconds * 1e-9
+
+    def produced(self) -> None:
+        self.frames.arrived(self.now())
+
+    def failed(self) -> None:
+        self.failures += 1
+
+    def status(self) -> DiagnosticStatus:
+        now, target = self.now(), self.target_hz()
+        self.frames.sample(now)
+        self._failures.add(now, (self.failures,))
+        d, failed = self.frames.window.delta(), self._failures.delta()
+        missed = None if d is None else max(0, round(target * d[0] - d[1][0]))
+        failed_recently = 0 if failed is None else failed[1][0]
+        level, message = flow_level(self.frames, now, self.schema.values, ERROR, (1.0 - RATE_TOLERANCE) * target)
+        if failed_recently:
+            level, message = max(level, WARN), f"{message}; {failed_recently} failed reads"
+        rate = self.frames.rate()
+        return _status(self.node, self.name, level, message, {
+            "rate [Hz]": "n/a" if rate is None else f"{rate:.2f}", "target rate [Hz]": f"{target:g}",
+            "frames": self.frames.count, "missed frames (window)": "n/a" if missed is None else missed,
+            "failed reads": self.failures, "age [s]": _seconds(None if self.frames.last is None
+                                                              else now - self.frames.last)})
