@@ -98,8 +98,8 @@ def test_wrong_size_and_contradicting_camera_info_are_rejected(ros, dewarp):
     assert len(dewarped) == 0
 
     def warned():
-        return [s for m in diagnostics.messages for s in m.status
-                if s.hardware_id == "/dewarp_node" and s.level == DiagnosticStatus.WARN]
+        return [s for m in diagnostics.messages for s in m.status if s.hardware_id == "/dewarp_node"
+                and s.name.endswith(": rejected input") and s.level == DiagnosticStatus.WARN]
     assert ros.wait_for(lambda: any("fisheye/image_raw" in s.message for s in warned()), 5)
     counts = {v.key: int(v.value) for v in warned()[-1].values}
     assert counts["rejected fisheye/image_raw"] >= 1 and counts["rejected fisheye/camera_info"] >= 1
