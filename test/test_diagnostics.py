@@ -10,12 +10,19 @@ import time
 
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from sensor_msgs.msg import Image
+from std_msgs.msg import Header
 
-from bifocal_reid_msgs.msg import IdentityArray
+from bifocal_reid_msgs.msg import IdentityArray, PersonDetectionArray
+from bifocal_reid_ros.ros_io.camera_info import camera_info_from_model
+from bifocal_reid_ros.ros_io.detections import detection_array
 from bifocal_reid_ros.ros_io.diagnostics import DIAGNOSTICS_PARAMS, Flow, flow_level
+from bifocal_reid_ros.ros_io.image import array_to_image
+from bifocal_reid_ros.ros_io.qos import PUBLISHER
 from bifocal_reid_ros.rig.rig import save_rig
 from rigs import rig_for_size, write_rig
 
+import test_dewarp_node as dewarp_t
 import test_fusion_node as fusion_t
 from test_camera_node import image_folder
 
@@ -177,6 +184,68 @@ def test_views_1_ms_apart_pair_only_in_approximate_mode(ros, tmp_path, approxima
         values = {v.key: v.value for v in warned[-1].values}
         assert int(values["unpaired fisheye"]) > 0 and int(values["sets paired"]) == 0
         assert "differ by 1.000 ms" in warned[-1].message and "exact stamps" in warned[-1].message
+
+
+def test_dewarp_rectified_pair_of_independent_cameras_takes_the_rectilinear_stamp(ros, tmp_path):
+    node = ros.start("dewarp_node", params_file=write_rig(tmp_path / "rig.yaml", dewarp_t.W, dewarp_t.H),
+                     params={**dewarp_t.DEWARP, "approximate_sync": True})
+    player = dewarp_t.RawPublisher(ros, rig_for_size(dewarp_t.W, dewarp_t.H))
+    out = {t: ros.collect(Image, t) for t in ("stereo/rectilinear/image_rect", "stereo/fisheye/image_rect",
+                                              "fisheye/image_dewarped")}
+    images = dewarp_t.scene()
+    sec = 0
+
+    def play():
+        nonlocal sec
+        sec += 1
+        for cam, offset_ms in (("rectilinear", 0), ("fisheye", 7)):  # the fisheye driver stamps 7 ms later
+            header = Header(frame_id=player.rig.camera(cam).frame_id)
+            header.stamp.sec, header.stamp.nanosec = sec, offset_ms * 1_000_000
+            image_pub, info_pub = player.pubs[cam]
+            info = camera_info_from_model(player.rig.camera(cam))
+            info.header = header
+            info_pub.publish(info)
+            image_pub.publish(array_to_image(images[cam], "rgb8", header))
+    assert until(ros, node, play, lambda: all(len(c) >= 2 for c in out.values())), node.output()
+    left, right = (out[f"stereo/{cam}/image_rect"].messages[-1] for cam in ("rectilinear", "fisheye"))
+    assert left.header.stamp == right.header.stamp and left.header.stamp.nanosec == 0
+    assert right.header.frame_id == player.rig.fisheye.frame_id
+    assert out["fisheye/image_dewarped"].messages[-1].header.stamp.nanosec == 7_000_000  # its own image's stamp
+
+
+def test_lazy_detector_reports_idle_not_a_pairing_failure(ros, tmp_path):
+    node = ros.start("detector_node", params_file=write_rig(tmp_path / "rig.yaml", 320, 240),
+                     params={"backend": "groundtruth", "fisheye.view": "raw"})
+    diagnostics = ros.collect(DiagnosticArray, "/diagnostics")
+    pubs = {v: ros.node.create_publisher(PersonDetectionArray, f"{v}/groundtruth/detections", PUBLISHER)
+            for v in ("fisheye", "rectilinear")}
+    sec = 0
+
+    def play():
+        nonlocal sec
+        sec += 1
+        for view, pub in pubs.items():
+            header = Header(frame_id=f"{view}_optical_frame")
+            header.stamp.sec = sec
+            pub.publish(detection_array(header, [(1, (100, 50, 30, 100), 1.0)]))
+
+    def pairing():
+        return [s for _, s in statuses(diagnostics, "/detector_node", ": pairing")]
+    assert until(ros, node, play, lambda: len(pairing()) >= 6), node.output()
+    inputs = [s for _, s in statuses(diagnostics, "/detector_node", "/groundtruth/detections")]
+    assert inputs[-1].level == OK  # inputs flow although nobody reads the output
+    assert pairing()[-1].level == OK and pairing()[-1].message == "idle: no subscribers"
+    # With a subscriber the same input is paired.
+    detections = ros.collect(PersonDetectionArray, "rectilinear/detections")
+    assert until(ros, node, play, lambda: len(detections) >= 3), node.output()
+
+
+def until(ros, node, send, done, timeout=20.0):
+    for _ in range(int(timeout / 0.1)):
+        send()
+        if ros.wait_for(done, 0.1, process=node):
+            return True
+    return False
 
 
 def camera_frames(ros, tmp_path, corrupt_index=None):
