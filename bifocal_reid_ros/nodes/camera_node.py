@@ -6,6 +6,7 @@ comes from the ``rig.*`` parameters (config/rig.yaml). With ``sim.scenario`` set
 simulator renders the pairs and the ground truth is published too:
 ``{fisheye,rectilinear}/groundtruth/detections`` (true boxes, track id = person label) and
 ``groundtruth/identities`` (true person ids, heights, foot points in the rectilinear frame).
+``/diagnostics`` carries the pair rate against ``rate_hz``, missed pairs and failed reads.
 """
 from rclpy.node import Node
 from sensor_msgs.msg import CameraInfo, Image

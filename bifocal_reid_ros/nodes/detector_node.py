@@ -11,8 +11,9 @@ Fisheye boxes are always in the coordinates of the fisheye image the near path u
 ``fisheye.view: dewarped`` the raw-image ground-truth boxes are mapped into the dewarped
 view, whose camera follows from the ``dewarp.*`` parameters (the same names and defaults
 as dewarp_node's, so one params file configures both). With both views, the two inputs of
-one stamp are tracked together (exact stamp match); a stamp whose partner never arrives is
-dropped.
+one stamp are tracked together (exact stamp match, or within the tolerance with
+``approximate_sync``; each view's detections keep that view's stamp); a stamp whose partner
+never arrives is counted as unpaired on ``/diagnostics``.
 """
 
 from rclpy.node import Node

@@ -4,7 +4,9 @@ Subscribes ``fisheye/image_raw``, ``rectilinear/image_raw`` and their ``camera_i
 publishes ``fisheye/image_dewarped`` + ``fisheye/dewarped/camera_info`` and
 ``stereo/rectilinear/image_rect``, ``stereo/fisheye/image_rect`` + ``stereo/*/camera_info``
 (P of the right view carries -fx * baseline, as stereo_image_proc expects). Maps are built
-once per calibration; a ``rig.*`` or output parameter change rebuilds them.
+once per calibration; a ``rig.*`` or output parameter change rebuilds them. The rectified pair is
+made of the raw images of one stamp (or, with ``approximate_sync``, the closest within the
+tolerance) and carries the rectilinear image's stamp on both sides.
 """
 
 from rclpy.node import Node

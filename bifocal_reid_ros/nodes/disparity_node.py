@@ -1,7 +1,8 @@
 """disparity_node: SGM disparity of the rectified pair, as stereo_image_proc's disparity node.
 
 Subscribes ``stereo/rectilinear/image_rect`` (left), ``stereo/fisheye/image_rect`` (right)
-and their ``stereo/*/camera_info``, paired by identical stamps; publishes
+and their ``stereo/*/camera_info``, paired by identical stamps (or, with ``approximate_sync``, around
+the left image within the tolerance); publishes
 ``stereo/disparity`` (stereo_msgs/DisparityImage: 32FC1, f = fx of the left P, T = baseline
 from the right P, invalid pixels below min_disparity) and, when subscribed, ``stereo/points2``
 (PointCloud2 x y z rgb in the left rectified frame). Nothing is matched while neither output

@@ -1,7 +1,8 @@
 """fusion_node: identity per track from both views' re-id and the stereo height.
 
 Subscribes ``fisheye/reid``, ``rectilinear/reid`` (ReIdResultArray) and ``persons/heights``;
-the two views' arrays of one stamp (paired by identical stamps; a view silent for
+the two views' arrays of one stamp (paired by identical stamps, or around the rectilinear array
+within the tolerance with ``approximate_sync``; a view silent for
 ``view_max_age_s`` is not waited for) decide every track they contain, with the track's
 latest height (if not older than ``height_max_age_s``): one decision per track and frame.
 Publishes ``persons/identities`` (IdentityArray, header of the triggering re-id array),

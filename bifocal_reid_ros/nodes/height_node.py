@@ -1,6 +1,7 @@
 """height_node: stereo height of every tracked person, filtered per track.
 
-Subscribes ``stereo/disparity`` and ``rectilinear/detections`` (paired by identical stamps;
+Subscribes ``stereo/disparity`` and ``rectilinear/detections`` (paired by identical stamps, or
+around the detections within the tolerance with ``approximate_sync``;
 boxes in the raw rectilinear image) and ``stereo/rectilinear/camera_info`` (the rectified
 left R and P, to map the boxes into the disparity image); publishes ``persons/heights``
 (PersonHeightArray, header of the detections: rectilinear optical frame) with the tracks

@@ -1,6 +1,7 @@
 """reid_node: 2D re-identification of the detections of one view against the gallery.
 
-Subscribes ``image_topic`` and ``<view>/detections`` (paired by identical stamps) and
+Subscribes ``image_topic`` and ``<view>/detections`` (paired by identical stamps, or around the
+image within the tolerance with ``approximate_sync``) and
 publishes ``<view>/reid`` (ReIdResultArray, header copied from the image; one result per
 accepted detection with the box as cropped, i.e. clipped to the image; an empty array when
 no detection is usable). The fisheye detector runs on the dewarped near view, so fisheye
