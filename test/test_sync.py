@@ -1,4 +1,5 @@
-"""Stamp pairing, exact and approximate: complete sets, bounded pending sets, out-of-order and duplicate input, counts."""
+"""Stamp pairing, exact and approximate: complete sets, bounded pending sets, out-of-order and
+duplicate input, counts."""
 from bifocal_reid_ros.ros_io.sync import ApproximateTimeSync, ExactTimeSync, time_sync
 
 

@@ -152,6 +152,11 @@ def _status(node, name: str, level: int, message: str, values: dict) -> Diagnost
                             values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
 
 
+def node_time(node) -> float:
+    """The node's clock (ROS time: follows /clock with use_sim_time) [s]."""
+    return node.get_clock().now().nanoseconds * 1e-9
+
+
 def _seconds(value) -> str:
     return "n/a" if value is None else f"{value:.3f}"
 
@@ -165,9 +170,6 @@ class InputMonitor:
     def __init__(self, log, schema):
         self.log, self.node, self.schema = log, log.node, schema
 
-    def now(self) -> float:
-        return self.node.get_clock().now().nanoseconds * 1e-9
-
     def subscribe(self, msg_type, topic: str, callback, qos, needed: int = ERROR, expected=None, **kwargs):
         """create_subscription whose input is reported; ``needed``: ERROR (the node cannot work
         without it), WARN (it works degraded) or OK (optional); ``expected()``, if given, says
@@ -175,14 +177,14 @@ class InputMonitor:
         flow = Flow()
 
         def received(msg):
-            header = getattr(msg, "header", None)
-            flow.arrived(self.now(), None if header is None else header.stamp.sec + 1e-9 * header.stamp.nanosec)
+            stamp = getattr(getattr(msg, "header", None), "stamp", None)
+            flow.arrived(node_time(self.node), None if stamp is None else stamp.sec + 1e-9 * stamp.nanosec)
             callback(msg)
         subscription = self.node.create_subscription(msg_type, topic, received, qos, **kwargs)
         state = {"expected": True}
 
         def status():
-            now = self.now()
+            now = node_time(self.node)
             flow.sample(now)
             is_expected = expected is None or bool(expected())
             if is_expected and not state["expected"]:
@@ -201,7 +203,7 @@ class InputMonitor:
         self.log.add_status_source(status)
         return subscription
 
-    def pairing(self, keys, on_reject=None, primary: str | None = None, idle=None, name: str = "pairing"):
+    def pairing(self, keys, on_reject=None, primary: str | None = None, idle=None):
         """The node's time sync from its parameters, with a pairing status; ``idle()``, if
         given, is true while the node skips pairing for want of subscribers."""
         v = self.schema.values
@@ -210,7 +212,7 @@ class InputMonitor:
         window = Window()
 
         def status():
-            window.add(self.now(), (sync.paired, *(sync.received[k] for k in sync.keys)))
+            window.add(node_time(self.node), (sync.paired, *(sync.received[k] for k in sync.keys)))
             policy = (f"approximate, tolerance {v['approximate_sync_tolerance_seconds'] * 1e3:g} ms, "
                       f"stamp of {sync.primary}") if sync.approximate else "exact stamps"
             stamps = [sync.newest[k] for k in sync.keys if k in sync.newest]
@@ -223,17 +225,17 @@ class InputMonitor:
                       "newest stamps offset [ms]": "n/a" if offset_ms is None else f"{offset_ms:.3f}"}
             d = window.delta()
             if idle is not None and idle():
-                return _status(self.node, name, OK, "idle: no subscribers", values)
+                return _status(self.node, "pairing", OK, "idle: no subscribers", values)
             slowest = None if d is None else min(d[1][1:])
             if slowest is None or slowest < _MIN_TO_JUDGE:
-                return _status(self.node, name, OK, f"{policy}: too few messages to judge the pairing", values)
+                return _status(self.node, "pairing", OK, f"{policy}: too few messages to judge the pairing", values)
             share = d[1][0] / slowest
             unpaired = ", ".join(f"{k} {sync.unpaired[k]}" for k in sync.keys if sync.unpaired[k])
             text = f"{d[1][0]} sets paired of {slowest} messages of the slowest input ({share:.0%}), {policy}"
             if share >= self.schema.values["diagnostics.min_pairing_share"]:
-                return _status(self.node, name, OK, text, values)
+                return _status(self.node, "pairing", OK, text, values)
             hint = "" if offset_ms is None else f"; newest stamps differ by {offset_ms:.3f} ms"
-            return _status(self.node, name, WARN, f"{text}; unpaired so far: {unpaired or 'none'}{hint}", values)
+            return _status(self.node, "pairing", WARN, f"{text}; unpaired so far: {unpaired or 'none'}{hint}", values)
         self.log.add_status_source(status)
         return sync
 
@@ -248,17 +250,14 @@ class FrameRate:
         self._failures = Window()
         log.add_status_source(self.status)
 
-    def now(self) -> float:
-        return self.node.get_clock().now().nanoseconds * 1e-9
-
     def produced(self) -> None:
-        self.frames.arrived(self.now())
+        self.frames.arrived(node_time(self.node))
 
     def failed(self) -> None:
         self.failures += 1
 
     def status(self) -> DiagnosticStatus:
-        now, target = self.now(), self.target_hz()
+        now, target = node_time(self.node), self.target_hz()
         self.frames.sample(now)
         self._failures.add(now, (self.failures,))
         d, failed = self.frames.window.delta(), self._failures.delta()
