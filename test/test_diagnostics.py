@@ -10,6 +10,7 @@ import time
 
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Image
 from std_msgs.msg import Header
 
@@ -148,6 +149,33 @@ def test_input_that_stops_turns_warn_within_the_timeout(ros, tmp_path):
     assert "silent for" in warned[0][1].message
     later = [s for m in diagnostics.messages[n:] for s in m.status if s.name.endswith("/rectilinear/reid")]
     assert later and all(s.level == OK for s in later)
+
+
+def test_rates_and_ages_follow_the_sim_clock(ros, tmp_path):
+    """With use_sim_time, rates are per second of /clock: 10 arrays per wall second while the
+    clock runs 5x faster are 2 Hz."""
+    node, pubs = fusion_t.start_fusion(ros, tmp_path, {"use_sim_time": True})
+    clock_pub = ros.node.create_publisher(Clock, "/clock", 10)
+    diagnostics = ros.collect(DiagnosticArray, "/diagnostics")
+    sim = 1000.0
+    sec = 0
+
+    def rates():
+        return [float({v.key: v.value for v in s.values}["rate [Hz]"])
+                for _, s in statuses(diagnostics, "/fusion_node", "/rectilinear/reid")
+                if {v.key: v.value for v in s.values}["rate [Hz]"] != "n/a"]
+    deadline = time.monotonic() + 30
+    while len(rates()) < 8:
+        assert time.monotonic() < deadline and node.returncode is None, node.output()
+        sim += 0.5
+        clock = Clock()
+        clock.clock.sec, clock.clock.nanosec = int(sim), int(sim % 1 * 1e9)
+        clock_pub.publish(clock)
+        sec += 1
+        publish_views(pubs, sec)
+        time.sleep(0.1)
+    assert rates()[-1] == pytest.approx(2.0, abs=0.5), rates()
+    assert diagnostics.messages[-1].header.stamp.sec >= 1000  # published at the node's (sim) time
 
 
 @pytest.mark.parametrize("approximate", [True, False])
