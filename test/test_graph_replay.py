@@ -30,6 +30,7 @@ from collections import Counter, defaultdict
 import numpy as np
 import pytest
 import yaml
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from sensor_msgs.msg import CameraInfo
 
 from bifocal_reid_msgs.msg import IdentityArray, PersonDetectionArray, PersonHeightArray
@@ -209,6 +210,8 @@ class Replay:
         self.heights = ros.collect(PersonHeightArray, "persons/heights")
         self.detections = {v: ros.collect(PersonDetectionArray, f"{v}/detections") for v in ("fisheye", "rectilinear")}
         self.rect_info = ros.collect(CameraInfo, "stereo/rectilinear/camera_info")
+        self.diagnostics = ros.collect(DiagnosticArray, "/diagnostics")
+        self.played = {}  # bag name -> (start, end) of its play, time.monotonic
 
     def start(self):
         self.runner.start()
@@ -258,10 +261,12 @@ class Replay:
         player = NodeProcess([shutil.which("bifocal_bag"), "play", str(self.bags[name]), "--wait-for-subscribers",
                               "--topics", *PLAYED], self.ros.env, self.folder / f"play_{name}.log")
         self.ros.processes.append(player)
+        start = time.monotonic()
         try:
             code = player.wait(timeout=60)
         except subprocess.TimeoutExpired:
             code = None
+        self.played[name] = (start, time.monotonic())
         assert code == 0, f"bag play: {code}\n{player.output()}"
         last = self.truth[name].stamps[-1]
         self.ros.wait_for(lambda: any(stamp_ns(m.header) == last for m in self.identities.messages), settle_s)
@@ -337,6 +342,23 @@ def test_every_stage_delivers_most_frames(replay):
     frames = len(replay.truth["walk"].stamps)
     got = len(replay.in_bag("walk", replay.identities.messages))
     assert got >= 0.8 * frames, f"{got} of {frames} walk frames reached persons/identities"
+
+
+def test_diagnostics_are_ok_while_the_bags_play(replay):
+    """No false alarm: from one diagnostics period (plus slack) after the first identities of a
+    bag to the end of its play, every input and pairing status of every node is OK (rejection
+    statuses aside: they report bad input, not its flow). Nobody is in view at times, so
+    height_node's disparity (roi_mode) comes and goes."""
+    expected = {f"/{s.label}" for s in replay.runner.nodes}
+    for name, (start, end) in replay.played.items():
+        first = min(t for t in replay.identities.times if t >= start)
+        window = [s for msg, t in zip(list(replay.diagnostics.messages), list(replay.diagnostics.times))
+                  if first + 2.0 <= t <= end for s in msg.status]
+        assert {s.hardware_id for s in window} >= expected, (name, {s.hardware_id for s in window})
+        assert any(s.name.endswith(": pairing") for s in window)
+        not_ok = [(s.name, s.message) for s in window
+                  if not s.name.endswith(": rejected input") and s.level != DiagnosticStatus.OK]
+        assert not not_ok, (name, not_ok[:10])
 
 
 def owner_and_stranger_decisions(replay):
