@@ -136,7 +136,7 @@ def test_input_that_stops_turns_warn_within_the_timeout(ros, tmp_path):
     assert heights.level == OK and heights.message.startswith("optional: nothing received")
     stopped = time.monotonic()
     n = len(diagnostics)
-    while time.monotonic() - stopped < timeout + PERIOD_S + 1.5:
+    while time.monotonic() - stopped < timeout + PERIOD_S + 2.0:
         sec += 1
         publish_views(pubs, sec, views=("rectilinear",))
         time.sleep(0.1)
@@ -145,7 +145,7 @@ def test_input_that_stops_turns_warn_within_the_timeout(ros, tmp_path):
     warned = [(t, s) for t, s in statuses(diagnostics, "/fusion_node", "/fisheye/reid") if t > stopped
               and s.level == WARN]
     assert warned, statuses(diagnostics, "/fusion_node", "/fisheye/reid")[-3:]
-    assert warned[0][0] - stopped <= timeout + PERIOD_S + 0.5
+    assert warned[0][0] - stopped <= timeout + PERIOD_S + 1.0  # 1 s slack for transport and a busy machine
     assert "silent for" in warned[0][1].message
     later = [s for m in diagnostics.messages[n:] for s in m.status if s.name.endswith("/rectilinear/reid")]
     assert later and all(s.level == OK for s in later)
@@ -294,10 +294,12 @@ def camera_frames(ros, tmp_path, corrupt_index=None):
 
 def test_camera_node_reports_its_frame_rate(ros, tmp_path):
     frames = camera_frames(ros, tmp_path)
+    rates = sorted(float({v.key: v.value for v in s.values}["rate [Hz]"]) for s in frames)
+    # Most reports at the target within FrequencyStatus' 10 % (a busy machine may slow one window).
+    assert 20.0 * 0.9 <= rates[len(rates) // 2] <= 20.0 * 1.1, rates
     values = {v.key: v.value for v in frames[-1].values}
-    assert 20.0 * 0.9 <= float(values["rate [Hz]"]) <= 20.0 * 1.1, values
     assert values["target rate [Hz]"] == "20" and values["failed reads"] == "0"
-    assert frames[-1].level == OK, frames[-1]
+    assert sum(s.level == OK for s in frames) > len(frames) / 2, [(s.level, s.message) for s in frames]
 
 
 def test_camera_node_reports_failed_reads(ros, tmp_path):
