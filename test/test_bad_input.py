@@ -99,7 +99,8 @@ def run_cases(ros, node, fqn, cases, gaps=()):
     def warned():
         for msg in reversed(diagnostics.messages):
             for status in msg.status:
-                if status.hardware_id == fqn and status.level == DiagnosticStatus.WARN:
+                if status.hardware_id == fqn and status.level == DiagnosticStatus.WARN \
+                        and status.name.endswith("rejected input"):
                     counts = {v.key: int(v.value) for v in status.values}
                     if all(counts.get(f"rejected {k}", 0) >= n for k, n in expected.items()):
                         return True

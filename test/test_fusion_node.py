@@ -51,13 +51,13 @@ def heights_array(sec, height, sigma):
                                                                   foot=point(FOOT), distance=4.0)])
 
 
-def start_fusion(ros, tmp_path, gallery=None, view_infos=None):
-    """fusion_node reading the heights of a gallery file (written here unless given), publishers
-    of its inputs, and the views' CameraInfos (``view_infos``: topic -> (width, height),
-    changeable) published at 10 Hz."""
+def start_fusion(ros, tmp_path, gallery=None, view_infos=None, params=None):
+    """fusion_node reading the heights of a gallery file (written here unless given) with
+    ``params``, publishers of its inputs, and the views' CameraInfos (``view_infos``: topic ->
+    (width, height), changeable) published at 10 Hz."""
     gallery = gallery or write_gallery(tmp_path / "gallery.db")
     node = ros.start("fusion_node", params_file=write_rig(tmp_path / "rig.yaml", W, H),
-                     params={"gallery": str(gallery), "owner_id": "bob"})
+                     params={"gallery": str(gallery), "owner_id": "bob", **(params or {})})
     pubs = {topic: ros.node.create_publisher(kind, topic, PUBLISHER) for topic, kind in
             (("fisheye/reid", ReIdResultArray), ("rectilinear/reid", ReIdResultArray),
              ("persons/heights", PersonHeightArray))}

@@ -13,13 +13,14 @@ from the input, track ids shared across the views in the overlap).
 
 Fisheye boxes are always in the coordinates of the fisheye image the near path uses: with
 ``fisheye.view: dewarped`` raw-image boxes (external input from ``fisheye/image_raw``) are
-mapped into the dewarped view. The cameras come from the CameraInfos received, never from parameters: each view's
-image camera from its sibling (``rectilinear/camera_info``, ``fisheye/dewarped/camera_info``
-or ``fisheye/camera_info``), the pose between the views (cross-view association) from the raw
+mapped into the dewarped view. The cameras come from the CameraInfos received, never from
+parameters: each view's image camera from its sibling (``rectilinear/camera_info``,
+``fisheye/dewarped/camera_info`` or ``fisheye/camera_info``), the pose between the views (cross-view association) from the raw
 pair's R and P, the ground plane from ``rig.mounting.*``; a changed CameraInfo is followed.
 Input arriving before the CameraInfos it needs is rejected with the reason. With both views,
-the two inputs of one stamp are tracked together (exact stamp match); a stamp whose partner
-never arrives is dropped.
+the two inputs of one stamp are tracked together (exact stamp match, or within the tolerance
+with ``approximate_sync``; each view's detections keep that view's stamp); a stamp whose
+partner never arrives is counted as unpaired on ``/diagnostics``.
 """
 
 from rclpy.node import Node
@@ -35,12 +36,13 @@ from bifocal_reid_ros.ros_io.camera_info import CameraInfoError, camera_info_key
     stereo_from_camera_infos
 from bifocal_reid_ros.ros_io.detections import detection_array, detections_from_array
 from bifocal_reid_ros.ros_io.image import ImageConversionError, image_to_array
+from bifocal_reid_ros.ros_io.diagnostics import DIAGNOSTICS_PARAMS, InputMonitor, sync_params
 from bifocal_reid_ros.ros_io.parameters import Param, ParameterSchema
 from bifocal_reid_ros.ros_io.rejections import RejectionLog
 from bifocal_reid_ros.ros_io.qos import PUBLISHER, SENSOR_SUBSCRIBER
 from bifocal_reid_ros.ros_io.rig_parameters import mounting_from_values, mounting_params
 from bifocal_reid_ros.ros_io.spin import main_for
-from bifocal_reid_ros.ros_io.sync import ExactTimeSync, stamp_key
+from bifocal_reid_ros.ros_io.sync import stamp_key
 
 
 def _views_reason(views) -> str | None:
@@ -84,6 +86,7 @@ PARAMS = [
           "a fisheye box for one person", min=0.01, max=1.0),
     Param("cross_view.link_frames", 3, "consecutive associations before two tracks with different ids "
           "are given one id", min=1, max=100),
+    *sync_params(), *DIAGNOSTICS_PARAMS,
     *mounting_params(),
 ]
 
@@ -117,23 +120,26 @@ class DetectorNode(Node):
         self.raw_fisheye_input = self.backend == "external" and values["external.fisheye_image"] == "raw"
         self._reject = RejectionLog(self)
         self.tracker = BifocalTracker(self.views)
+        self.inputs = InputMonitor(self._reject, self.schema)
         self.infos = {key: None for key in needed_infos(self.views, self.dewarped, self.raw_fisheye_input)}
         self.info_keys = dict.fromkeys(self.infos)
         self.cameras = None  # built from the infos on demand
         for key in self.infos:
-            self.create_subscription(CameraInfo, INFO_TOPICS[key], lambda m, k=key: self._on_info(k, m),
-                                     SENSOR_SUBSCRIBER)
+            self.inputs.subscribe(CameraInfo, INFO_TOPICS[key], lambda m, k=key: self._on_info(k, m),
+                                  SENSOR_SUBSCRIBER)
         self._build(values)
-        self.sync = ExactTimeSync(self.views, on_reject=lambda view, why: self._reject(f"{view} image", why))
+        # Each view's detections keep that view's stamp: reid_node pairs them with its image.
+        self.sync = self.inputs.pairing(self.views, idle=lambda: not self._wanted(),
+                                        on_reject=lambda view, why: self._reject(f"{view} image", why))
         self.pubs = {v: self.create_publisher(PersonDetectionArray, f"{v}/detections", PUBLISHER) for v in VIEWS}
         for view in self.views:
             if self.backend == "external":
-                self.create_subscription(PersonDetectionArray, f"{view}/external/detections",
-                                         lambda m, v=view: self._on_external(v, m), SENSOR_SUBSCRIBER)
+                self.inputs.subscribe(PersonDetectionArray, f"{view}/external/detections",
+                                      lambda m, v=view: self._on_external(v, m), SENSOR_SUBSCRIBER)
             else:
                 topic = ("fisheye/dewarped/image" if values["fisheye.view"] == "dewarped" else "fisheye/image_raw") \
                     if view == "fisheye" else "rectilinear/image_raw"
-                self.create_subscription(Image, topic, lambda m, v=view: self._on_image(v, m), SENSOR_SUBSCRIBER)
+                self.inputs.subscribe(Image, topic, lambda m, v=view: self._on_image(v, m), SENSOR_SUBSCRIBER)
         self.add_post_set_parameters_callback(lambda _: self._build(self.schema.values))
         source = f", external fisheye boxes from the {values['external.fisheye_image']} view" \
             if self.backend == "external" else ""
@@ -222,7 +228,8 @@ class DetectorNode(Node):
         frame = self.sync.add(view, stamp_key(header), (header, detections))
         if frame is None:
             return
-        t = header.stamp.sec + 1e-9 * header.stamp.nanosec
+        stamp = frame[self.views[0]][0].stamp  # the set's time: its primary view's stamp
+        t = stamp.sec + 1e-9 * stamp.nanosec
         try:
             tracked = self.tracker.update({v: d for v, (_, d) in frame.items()}, t)
         except ValueError as err:

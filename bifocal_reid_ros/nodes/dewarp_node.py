@@ -8,23 +8,27 @@ publishes ``fisheye/dewarped/image`` + ``fisheye/dewarped/camera_info`` and
 The calibration is the raw CameraInfos' (as in image_proc): K and distortion per camera, the
 stereo pose from their R and P as in a calibrated ROS stereo pair (rectilinear left, fisheye
 right; rectify/stereo_rectify.py). Maps are built once per calibration: a CameraInfo whose
-content changes, or an output parameter change, rebuilds them (logged once).
+content changes, or an output parameter change, rebuilds them (logged once). The rectified pair is made of
+the raw images of one stamp (or, with ``approximate_sync``, the closest within the tolerance)
+and carries the rectilinear image's stamp on both sides.
 """
 
 from rclpy.node import Node
 from sensor_msgs.msg import CameraInfo, Image
+from std_msgs.msg import Header
 
 from bifocal_reid_ros.rectify.dewarp import DEFAULT_HFOV_DEG, DEFAULT_SIZE, PerspectiveDewarper
 from bifocal_reid_ros.rectify.stereo_rectify import StereoRectifier
 from bifocal_reid_ros.rig.rig import CAMERAS
 from bifocal_reid_ros.ros_io.camera_info import CameraInfoError, camera_info_from_model, camera_info_key, \
     camera_info_msg, model_from_camera_info, stereo_from_camera_infos
+from bifocal_reid_ros.ros_io.diagnostics import DIAGNOSTICS_PARAMS, InputMonitor, sync_params
 from bifocal_reid_ros.ros_io.image import ImageConversionError, ReusableImage, convert_encoding, image_to_array
 from bifocal_reid_ros.ros_io.parameters import Param, ParameterSchema
 from bifocal_reid_ros.ros_io.rejections import RejectionLog
 from bifocal_reid_ros.ros_io.qos import PUBLISHER, SENSOR_SUBSCRIBER
 from bifocal_reid_ros.ros_io.spin import main_for
-from bifocal_reid_ros.ros_io.sync import ExactTimeSync, stamp_key
+from bifocal_reid_ros.ros_io.sync import stamp_key
 
 PARAMS = [
     Param("dewarp.width", DEFAULT_SIZE[0], "dewarped fisheye view width [px]", min=16, max=8192),
@@ -42,6 +46,7 @@ PARAMS = [
           min=0.0, max=100000.0),
     Param("rectify.encoding", "mono8", "encoding of the rectified pair: mono8 (what SGM matches; a "
           "third of the remap work of rgb8) or same (as the raw images)", choices=("mono8", "same")),
+    *sync_params(), *DIAGNOSTICS_PARAMS,
 ]
 
 
@@ -64,17 +69,20 @@ class DewarpNode(Node):
         self.info_error = {cam: None for cam in CAMERAS}
         self.dewarper = self.rectifier = None             # built on demand from the infos
         self.last_stamp = {cam: (-1, 0) for cam in CAMERAS}
-        self.sync = ExactTimeSync(CAMERAS, on_reject=lambda cam, why: self._reject(f"{cam}/image_raw", why))
+        self.inputs = InputMonitor(self._reject, self.schema)
+        # The rectified pair is one stereo pair: both sides take the rectilinear (left) stamp.
+        self.sync = self.inputs.pairing(CAMERAS, primary="rectilinear",
+                                        on_reject=lambda cam, why: self._reject(f"{cam}/image_raw", why))
         self.dewarped_pub = self.create_publisher(Image, "fisheye/dewarped/image", PUBLISHER)
         self.dewarped_info_pub = self.create_publisher(CameraInfo, "fisheye/dewarped/camera_info", PUBLISHER)
         self.rect_pubs = {cam: self.create_publisher(Image, f"stereo/{cam}/image_rect", PUBLISHER) for cam in CAMERAS}
         self.rect_info_pubs = {cam: self.create_publisher(CameraInfo, f"stereo/{cam}/camera_info", PUBLISHER)
                                for cam in CAMERAS}
         for cam in CAMERAS:
-            self.create_subscription(Image, f"{cam}/image_raw", lambda m, c=cam: self._on_image(c, m),
-                                     SENSOR_SUBSCRIBER)
-            self.create_subscription(CameraInfo, f"{cam}/camera_info", lambda m, c=cam: self._on_info(c, m),
-                                     SENSOR_SUBSCRIBER)
+            self.inputs.subscribe(Image, f"{cam}/image_raw", lambda m, c=cam: self._on_image(c, m),
+                                  SENSOR_SUBSCRIBER)
+            self.inputs.subscribe(CameraInfo, f"{cam}/camera_info", lambda m, c=cam: self._on_info(c, m),
+                                  SENSOR_SUBSCRIBER)
         self.add_post_set_parameters_callback(lambda _: self._invalidate(*CAMERAS))
 
     def _invalidate(self, *cams):
@@ -156,9 +164,11 @@ class DewarpNode(Node):
             self._rectifier()
         except CameraInfoError as err:
             return self._reject("stereo pair", str(err))
+        stamp = pair["rectilinear"][0].header.stamp
         for side, (raw, image) in pair.items():
-            self.rect_pubs[side].publish(self.rectify(side, image, raw.encoding, raw.header))
-            self.rect_info_pubs[side].publish(camera_info_msg(self.rect_fields[side], raw.header))
+            header = Header(stamp=stamp, frame_id=raw.header.frame_id)
+            self.rect_pubs[side].publish(self.rectify(side, image, raw.encoding, header))
+            self.rect_info_pubs[side].publish(camera_info_msg(self.rect_fields[side], header))
 
     def _buffer(self, output: str, encoding: str) -> ReusableImage:
         key = (output, encoding)

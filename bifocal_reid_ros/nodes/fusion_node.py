@@ -1,7 +1,8 @@
 """fusion_node: identity per track from both views' re-id and the stereo height.
 
 Subscribes ``fisheye/reid``, ``rectilinear/reid`` (ReIdResultArray) and ``persons/heights``;
-the two views' arrays of one stamp (paired by identical stamps; a view silent for
+the two views' arrays of one stamp (paired by identical stamps, or around the rectilinear array
+within the tolerance with ``approximate_sync``; a view silent for
 ``view_max_age_s`` is not waited for) decide every track they contain, with the track's
 latest height (if not older than ``height_max_age_s``): one decision per track and frame.
 Publishes ``persons/identities`` (IdentityArray, header of the triggering re-id array),
@@ -34,11 +35,12 @@ from bifocal_reid_ros.perception.fusion import FusionSettings, ViewObservation, 
 from bifocal_reid_ros.perception.height import TrackHeight
 from bifocal_reid_ros.reid.gallery import GalleryError, HeightReader
 from bifocal_reid_ros.ros_io.detections import point
+from bifocal_reid_ros.ros_io.diagnostics import DIAGNOSTICS_PARAMS, OK, WARN, InputMonitor, sync_params
 from bifocal_reid_ros.ros_io.parameters import Param, ParameterSchema
 from bifocal_reid_ros.ros_io.qos import PUBLISHER, SENSOR_SUBSCRIBER
 from bifocal_reid_ros.ros_io.rejections import RejectionLog
 from bifocal_reid_ros.ros_io.spin import main_for
-from bifocal_reid_ros.ros_io.sync import ExactTimeSync, stamp_key
+from bifocal_reid_ros.ros_io.sync import stamp_key
 
 VIEWS = ("fisheye", "rectilinear")
 # How often the gallery file is checked for changes [s]: a stat and one PRAGMA when unchanged.
@@ -65,6 +67,7 @@ PARAMS = [
           min=0.0, max=100.0),
     Param("min_confidence", 0.05, "unknown when the confidence (s2 - s1) / s2 is below", min=0.0, max=1.0),
     Param("marker_lifetime_s", 1.0, "lifetime of the markers [s]", min=0.0, max=3600.0),
+    *sync_params(), *DIAGNOSTICS_PARAMS,
 ]
 
 
@@ -84,7 +87,9 @@ class FusionNode(Node):
         self._gallery_problem, self._logged_heights = "", None
         self._refresh_heights()
         self.create_timer(_GALLERY_CHECK_S, self._refresh_heights)
-        self.sync = ExactTimeSync(VIEWS, on_reject=lambda view, why: self._reject(f"{view}/reid", why))
+        self.inputs = InputMonitor(self._reject, self.schema)
+        self.sync = self.inputs.pairing(VIEWS, primary="rectilinear",
+                                        on_reject=lambda view, why: self._reject(f"{view}/reid", why))
         self.last_stamp = {view: -math.inf for view in VIEWS}
         self.first_stamp = None  # a view not heard from yet is silent only view_max_age_s after this
         self.heights = {}                             # track id -> TrackHeight
@@ -92,11 +97,14 @@ class FusionNode(Node):
         self.markers_pub = self.create_publisher(MarkerArray, "persons/markers", PUBLISHER)
         self.owner_pub = self.create_publisher(PoseStamped, "owner/pose", PUBLISHER)
         for view in VIEWS:
-            self.create_subscription(ReIdResultArray, f"{view}/reid", lambda m, v=view: self._on_reid(v, m),
-                                     SENSOR_SUBSCRIBER)
-        self.create_subscription(PersonHeightArray, "persons/heights", self._on_heights, SENSOR_SUBSCRIBER)
+            # One view alone is decided alone (view_max_age_s): a silent view degrades, never stops the node.
+            self.inputs.subscribe(ReIdResultArray, f"{view}/reid", lambda m, v=view: self._on_reid(v, m),
+                                  SENSOR_SUBSCRIBER, needed=WARN)
+        # Heights come only for people in the stereo overlap.
+        self.inputs.subscribe(PersonHeightArray, "persons/heights", self._on_heights, SENSOR_SUBSCRIBER, needed=OK)
         for view, topic in INFO_TOPICS.items():
-            self.create_subscription(CameraInfo, topic, lambda m, v=view: self._on_info(v, m), SENSOR_SUBSCRIBER)
+            self.inputs.subscribe(CameraInfo, topic, lambda m, v=view: self._on_info(v, m), SENSOR_SUBSCRIBER,
+                                  needed=WARN)
         self.add_post_set_parameters_callback(lambda _: self._build_settings(self.schema.values))
 
     def _refresh_heights(self):
@@ -150,7 +158,7 @@ class FusionNode(Node):
         other = VIEWS[1 - VIEWS.index(view)]
         pair = self.sync.add(view, stamp_key(msg.header), msg)
         if pair is not None:
-            self._decide(pair, msg.header)
+            self._decide(pair, pair["rectilinear"].header)  # a pair's stamp: the rectilinear one
         elif max(self.last_stamp[other], self.first_stamp) < stamp - self.schema.values["view_max_age_s"]:
             self._decide({view: msg}, msg.header)  # the other view is silent: this one alone
 
