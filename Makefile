@@ -5,7 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 DEPS_STAMP := $(VENV)/.deps-installed
 BUILD_STAMP := install/.build-stamp
-PKG_SOURCES := package.xml setup.py setup.cfg resource/bifocal_reid_ros $(shell find msg_defs -type f) \
+PKG_SOURCES := package.xml setup.py setup.cfg resource/bifocal_reid_ros $(shell find msg_defs compat -type f) \
   $(wildcard config/*.yaml config/*.xml config/scenarios/*.yaml launch/*.py)
 
 .PHONY: setup demo test bench soak faults netns lock clean

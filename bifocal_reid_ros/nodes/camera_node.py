@@ -6,6 +6,9 @@ comes from the ``rig.*`` parameters (config/rig.yaml). With ``sim.scenario`` set
 simulator renders the pairs and the ground truth is published too:
 ``{fisheye,rectilinear}/groundtruth/detections`` (true boxes, track id = person label) and
 ``groundtruth/identities`` (true person ids, heights, foot points in the rectilinear frame).
+With ``publish_tf`` (default) the rig's static transforms go to ``/tf_static`` (rig/frames.py:
+``base_frame`` -> rectilinear optical frame from the mounting -> fisheye optical frame from the
+rig), again whenever the rig parameters change.
 """
 from rclpy.node import Node
 from sensor_msgs.msg import CameraInfo, Image
@@ -15,6 +18,7 @@ from bifocal_reid_msgs.msg import IdentityArray, PersonDetectionArray
 
 from bifocal_reid_ros.capture.pair_source import CameraPair, SimulatedPair
 from bifocal_reid_ros.capture.sources import SOURCE_TYPES, EndOfStream, FrameReadError, SourceError
+from bifocal_reid_ros.rig.frames import rig_links
 from bifocal_reid_ros.rig.rig import CAMERAS
 from bifocal_reid_ros.ros_io.camera_info import camera_info_from_model
 from bifocal_reid_ros.ros_io.image import array_to_image, convert_encoding
@@ -22,8 +26,10 @@ from bifocal_reid_ros.ros_io.parameters import Param, ParameterSchema
 from bifocal_reid_ros.ros_io.qos import PUBLISHER
 from bifocal_reid_ros.ros_io.rejections import RejectionLog
 from bifocal_reid_ros.ros_io.sim_messages import truth_messages
-from bifocal_reid_ros.ros_io.rig_parameters import incomplete_rig, rig_error, rig_from_values, rig_params
+from bifocal_reid_ros.ros_io.rig_parameters import incomplete_rig, rig_from_values, rig_params
 from bifocal_reid_ros.ros_io.spin import StartupError, main_for, request_exit
+from bifocal_reid_ros.ros_io.tf import BASE_FRAME_PARAM, TF_STATIC_PUBLISHER, TF_STATIC_TOPIC, TFMessage, \
+    rig_frames_error, tf_message
 
 ENCODINGS = ("rgb8", "bgr8", "mono8")
 
@@ -48,6 +54,9 @@ PARAMS = [
     Param("encoding", "rgb8", "published image encoding", choices=ENCODINGS),
     Param("on_read_error", "retry", "a frame that cannot be read: skip the pair and retry "
           "at the next tick, or stop the node (exit code 2)", choices=("retry", "stop")),
+    Param("publish_tf", True, "publish the rig's static transforms on /tf_static (off when the robot's "
+          "own description, e.g. a URDF, publishes them)", read_only=True),
+    BASE_FRAME_PARAM,
     *rig_params(),
 ]
 
@@ -55,7 +64,7 @@ PARAMS = [
 class CameraNode(Node):
     def __init__(self):
         super().__init__("camera_node")
-        self.schema = ParameterSchema(PARAMS, cross_check=rig_error, overrides_check=incomplete_rig)
+        self.schema = ParameterSchema(PARAMS, cross_check=rig_frames_error, overrides_check=incomplete_rig)
         values = self.schema.declare(self)
         try:
             if values["sim.scenario"]:
@@ -87,6 +96,9 @@ class CameraNode(Node):
             PersonDetectionArray, f"{cam}/groundtruth/detections", PUBLISHER) for cam in CAMERAS}
         self.truth_pubs["groundtruth/identities"] = self.create_publisher(IdentityArray, "groundtruth/identities",
                                                                           PUBLISHER)
+        self.tf_pub = self.create_publisher(TFMessage, TF_STATIC_TOPIC, TF_STATIC_PUBLISHER) \
+            if values["publish_tf"] else None
+        self._publish_tf()
         self.add_post_set_parameters_callback(lambda _: self._apply(self.schema.values))
         self.get_logger().info(
             f"publishing pairs at {values['rate_hz']} Hz from " + (
@@ -100,6 +112,13 @@ class CameraNode(Node):
         if getattr(self, "timer", None) is not None:
             self.destroy_timer(self.timer)
         self.timer = self.create_timer(1.0 / values["rate_hz"], self._tick)
+        if getattr(self, "tf_pub", None) is not None:
+            self._publish_tf()
+
+    def _publish_tf(self):
+        if self.tf_pub is not None:  # static transforms: one message with the whole tree, as tf2 sends it
+            links = rig_links(self.rig, self.values["base_frame"])
+            self.tf_pub.publish(tf_message(links, self.get_clock().now().to_msg()))
 
     def _read_pair(self):
         try:

@@ -110,7 +110,8 @@ class HeightNode(Node):
                 continue
             out.heights.append(PersonHeight(track_id=track_id, height=track.height, sigma=track.sigma,
                                             num_measurements=track.count, head=point(track.head),
-                                            foot=point(track.foot), distance=track.distance))
+                                            foot=point(track.foot), distance=track.distance,
+                                            foot_covariance=[float(c) for c in track.foot_covariance.ravel()]))
         self.publisher.publish(out)
 
 

@@ -21,6 +21,8 @@ row, eq. (4) with the pitch of the rectified axis toward the ground; a fitted pl
 its own least-squares uncertainty propagated to the head. Eq. (4) treats the sigma_Z part
 of sigma_Y as independent of the sin(beta) sigma_Z term: exact for a level camera,
 approximate (by the cross term 2 sin(beta) cos(beta) (y - ppy)/f sigma_Z^2) when pitched.
+The foot point's 3x3 covariance is eqs. (1)-(3) with their correlations (rig/precision.py
+point_covariance: sigma_m on the disparity, sigma_row_px on both pixel axes of the foot).
 """
 from __future__ import annotations
 
@@ -31,7 +33,7 @@ import numpy as np
 
 from ..rectify.boxes import rectified_boxes
 from ..rig.camera_model import CameraModel
-from ..rig.precision import depth_sigma, height_sigma, lateral_sigma
+from ..rig.precision import depth_sigma, height_sigma, lateral_sigma, point_covariance
 from ..rig.rig import Mounting
 from ..stereo.geometry import StereoGeometry
 
@@ -139,7 +141,8 @@ def _plane_height_variance(plane: GroundPlane, geometry: StereoGeometry, point: 
 
 @dataclass(frozen=True)
 class HeightMeasurement:
-    """One frame's height [m] and sigma [m]; head, foot and torso points in the rectilinear frame."""
+    """One frame's height [m] and sigma [m]; head, foot and torso points in the rectilinear frame,
+    the foot's covariance [m^2] there too."""
 
     height: float
     sigma: float
@@ -147,6 +150,7 @@ class HeightMeasurement:
     foot: np.ndarray
     distance: float
     valid_pixels: int
+    foot_covariance: np.ndarray | None = None
 
 
 def robust_disparity(disparity: np.ndarray, box, min_disparity: float, min_pixels: int) -> tuple[float, int]:
@@ -233,14 +237,17 @@ class HeightEstimator:
         sigma_y = lateral_sigma(y0 - geometry.cy, depth, geometry.fy, sigma_z, s.sigma_row_px)
         variance = float(height_sigma(plane.pitch_deg, sigma_z, sigma_y)) ** 2
         variance += _plane_height_variance(plane, geometry, head)
+        foot_covariance = point_covariance(u, y1, depth, geometry.fx, geometry.baseline_m, s.sigma_m_px,
+                                           geometry.cx, geometry.cy, s.sigma_row_px, s.sigma_row_px)
         back = geometry.rotation.T  # rectified -> rectilinear frame
         return HeightMeasurement(plane.height(head), math.sqrt(variance), back @ head, back @ foot,
-                                 float((back @ torso)[2]), used)
+                                 float((back @ torso)[2]), used, back @ foot_covariance @ back.T)
 
 
 @dataclass(frozen=True)
 class TrackHeight:
-    """Filtered height of one track; head, foot and distance are the latest measurement's."""
+    """Filtered height of one track; head, foot (and its covariance) and distance are the latest
+    measurement's."""
 
     track_id: int
     height: float
@@ -250,6 +257,7 @@ class TrackHeight:
     foot: np.ndarray
     distance: float
     stamp: float
+    foot_covariance: np.ndarray | None = None
 
 
 class HeightFilter:
@@ -283,7 +291,7 @@ class HeightFilter:
         self._sums[track_id] = (weight_sum, weighted)
         count = 1 if track_id not in self._tracks else self._tracks[track_id].count + 1
         track = TrackHeight(track_id, weighted / weight_sum, 1.0 / math.sqrt(weight_sum), count, m.head, m.foot,
-                            m.distance, stamp)
+                            m.distance, stamp, m.foot_covariance)
         self._tracks[track_id] = track
         return track
 

@@ -69,6 +69,21 @@ def point_sigmas(x, y, depth, focal_px, baseline, sigma_m, ppx, ppy, sigma_x=1.0
             lateral_sigma(np.asarray(y) - ppy, depth, focal_px, sz, sigma_y), sz)
 
 
+def point_covariance(x, y, depth, focal_px, baseline, sigma_m, ppx, ppy, sigma_x=1.0, sigma_y=1.0) -> np.ndarray:
+    """3x3 covariance of the stereo point of image point (x, y) at depth Z = f B / d (one focal
+    length for both axes, as after rectification): J diag(sigma_m^2, sigma_x^2, sigma_y^2) J^T with
+    J the Jacobian of (X, Y, Z) by (d, x, y). Its diagonal is eqs. (1)-(3) squared; the
+    off-diagonal terms say that X, Y and Z err together along the viewing ray."""
+    f, z = _positive("focal_px", focal_px), _positive("depth", depth)
+    dz_dd = -z * z / (f * _positive("baseline", baseline))  # dZ/dd = -Z / d
+    jacobian = np.array([[(x - ppx) / f * dz_dd, z / f, 0.0],
+                         [(y - ppy) / f * dz_dd, 0.0, z / f],
+                         [dz_dd, 0.0, 0.0]])
+    noise = np.diag([_non_negative("sigma_m", sigma_m) ** 2, _non_negative("sigma_x", sigma_x) ** 2,
+                     _non_negative("sigma_y", sigma_y) ** 2])
+    return jacobian @ noise @ jacobian.T
+
+
 def parallax_sigma_for_depth_step(depth, focal_px, baseline, depth_step):
     """Eq. (1) solved for sigma_m: matching precision [px] that resolves ``depth_step`` at Z."""
     z = _positive("depth", depth)
