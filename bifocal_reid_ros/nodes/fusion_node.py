@@ -4,34 +4,49 @@ Subscribes ``fisheye/reid``, ``rectilinear/reid`` (ReIdResultArray) and ``person
 the two views' arrays of one stamp (paired by identical stamps; a view silent for
 ``view_max_age_s`` is not waited for) decide every track they contain, with the track's
 latest height (if not older than ``height_max_age_s``): one decision per track and frame.
-Publishes ``persons/identities`` (IdentityArray, header of the triggering re-id array),
-``persons/markers`` (a cylinder foot -> head and a text per identified person with a
-height, rectilinear optical frame) and ``owner/pose`` (foot point of ``owner_id`` when it is
-identified and its position is known). Path rule, fusion and rejection: perception/fusion.py.
+Every output is in ``base_frame`` (z up) whatever view triggered it, stamped with the input's
+stamp: ``persons/identities`` (IdentityArray), ``persons/markers`` (an upright cylinder and a
+text per identified person with a position) and, for ``owner_id``, ``owner/pose``
+(PoseStamped) and ``owner/pose_with_covariance``. Positions (perception/positions.py): near
+path from the fisheye foot point on the mounting's ground plane, overlap and long from the
+stereo foot point, both with their covariance; orientation = direction of motion, else facing
+the rig. The transforms into the base frame come from ``/tf_static`` (camera_node or the
+robot's description); until they have arrived identities carry NaN positions, no marker or
+pose is published, and ``/diagnostics`` says why. Path rule, fusion and rejection:
+perception/fusion.py.
 """
 import math
 
 import numpy as np
-from geometry_msgs.msg import Pose, PoseStamped
+from geometry_msgs.msg import Pose, PoseStamped, PoseWithCovarianceStamped
 from rclpy.duration import Duration
 from rclpy.node import Node
+from std_msgs.msg import Header
 from visualization_msgs.msg import Marker, MarkerArray
 
 from bifocal_reid_msgs.msg import GalleryMatch, Identity, IdentityArray, PersonDetection, PersonHeightArray, \
     ReIdResultArray
-from bifocal_reid_ros.perception.fusion import FusionSettings, ViewObservation, cylinder_pose, decide, \
+from bifocal_reid_ros.perception.fusion import PATH_NEAR, FusionSettings, ViewObservation, decide, \
     load_gallery_heights
-from bifocal_reid_ros.perception.height import TrackHeight
+from bifocal_reid_ros.perception.height import TrackHeight, mounting_ground
+from bifocal_reid_ros.perception.positions import Headings, Position, PositionError, ground_foot_point, \
+    ground_plane_in, transformed, yaw_quaternion
+from bifocal_reid_ros.rig.frames import StaticTransforms
 from bifocal_reid_ros.ros_io.detections import point
-from bifocal_reid_ros.ros_io.dewarp_parameters import DEWARP_PARAMS
+from bifocal_reid_ros.ros_io.dewarp_parameters import DEWARP_PARAMS, dewarped_view
 from bifocal_reid_ros.ros_io.parameters import Param, ParameterSchema
 from bifocal_reid_ros.ros_io.qos import PUBLISHER, SENSOR_SUBSCRIBER
-from bifocal_reid_ros.ros_io.rig_parameters import incomplete_rig, rig_error, rig_from_values, rig_params
+from bifocal_reid_ros.ros_io.rig_parameters import incomplete_rig, rig_from_values, rig_params
 from bifocal_reid_ros.ros_io.rejections import RejectionLog
 from bifocal_reid_ros.ros_io.spin import main_for
 from bifocal_reid_ros.ros_io.sync import ExactTimeSync, stamp_key
+from bifocal_reid_ros.ros_io.tf import BASE_FRAME_PARAM, TF_STATIC_SUBSCRIBER, TF_STATIC_TOPIC, TFMessage, \
+    links_from_message, rig_frames_error
 
 VIEWS = ("fisheye", "rectilinear")
+REFERENCE_HEIGHT_M = 1.75  # DESIGN h_pW: the marker's length for a person without a stereo height
+# Roll and pitch of a person are 0 by model (upright); a small variance keeps the matrix regular.
+UPRIGHT_VARIANCE = 1e-6
 
 
 def _gallery_file_error(path: str):
@@ -62,6 +77,18 @@ PARAMS = [
           min=0.0, max=100.0),
     Param("min_confidence", 0.05, "unknown when the confidence (s2 - s1) / s2 is below", min=0.0, max=1.0),
     Param("marker_lifetime_s", 1.0, "lifetime of the markers [s]", min=0.0, max=3600.0),
+    BASE_FRAME_PARAM,
+    Param("foot_sigma_px", 2.0, "localisation sigma of the near-path foot point (the box's bottom centre in the "
+          "dewarped view) on each pixel axis; propagated to the ground position's covariance [px]",
+          min=0.01, max=100.0),
+    Param("person_radius_m", 0.15, "a box's bottom is the front of the feet: the near-path position is moved "
+          "this far on along the viewing direction to the body's centre [m]", min=0.0, max=1.0),
+    Param("person_radius_sigma_m", 0.05, "uncertainty of where the body's centre lies behind the box's bottom "
+          "centre, in every ground direction; part of the near-path position's covariance [m]", min=0.0, max=1.0),
+    Param("heading_window_s", 1.0, "the orientation is the direction of motion over this window [s]",
+          min=0.05, max=60.0),
+    Param("heading_min_speed_mps", 0.3, "slower than this over the window the person is taken to face the "
+          "rig [m/s]", min=0.0, max=10.0),
     *rig_params(),
 ]
 
@@ -73,15 +100,20 @@ def _seconds(header) -> float:
 class FusionNode(Node):
     def __init__(self):
         super().__init__("fusion_node")
-        self.schema = ParameterSchema(PARAMS, cross_check=rig_error, overrides_check=incomplete_rig)
+        self.schema = ParameterSchema(PARAMS, cross_check=rig_frames_error, overrides_check=incomplete_rig)
         self._build(self.schema.declare(self))
         self._reject = RejectionLog(self)
         self.sync = ExactTimeSync(VIEWS, on_reject=lambda view, why: self._reject(f"{view}/reid", why))
         self.last_stamp = {view: -math.inf for view in VIEWS}
         self.heights = {}                             # track id -> TrackHeight
+        self.height_frames = {}                       # track id -> frame id of its stereo points
+        self.tree = StaticTransforms()
         self.identities_pub = self.create_publisher(IdentityArray, "persons/identities", PUBLISHER)
         self.markers_pub = self.create_publisher(MarkerArray, "persons/markers", PUBLISHER)
         self.owner_pub = self.create_publisher(PoseStamped, "owner/pose", PUBLISHER)
+        self.owner_cov_pub = self.create_publisher(PoseWithCovarianceStamped, "owner/pose_with_covariance",
+                                                   PUBLISHER)
+        self.create_subscription(TFMessage, TF_STATIC_TOPIC, self._on_tf_static, TF_STATIC_SUBSCRIBER)
         for view in VIEWS:
             self.create_subscription(ReIdResultArray, f"{view}/reid", lambda m, v=view: self._on_reid(v, m),
                                      SENSOR_SUBSCRIBER)
@@ -89,7 +121,10 @@ class FusionNode(Node):
         self.add_post_set_parameters_callback(lambda _: self._build(self.schema.values))
 
     def _build(self, values):
-        rect = rig_from_values(values).rectilinear
+        rig = rig_from_values(values)
+        rect = rig.rectilinear
+        self.rig, self.dewarped = rig, dewarped_view(rig.fisheye, values)
+        self.headings = Headings(values["heading_window_s"], values["heading_min_speed_mps"])
         self.settings = FusionSettings((values["dewarp.width"], values["dewarp.height"]), (rect.width, rect.height),
                                        values["gallery_height_px"], values["min_height_fraction"],
                                        values["border_px"], values["unknown_distance"], values["min_confidence"])
@@ -105,7 +140,15 @@ class FusionNode(Node):
                 continue
             head, foot = (np.array([p.x, p.y, p.z]) for p in (h.head, h.foot))
             self.heights[h.track_id] = TrackHeight(h.track_id, h.height, h.sigma, h.num_measurements, head, foot,
-                                                   h.distance, stamp)
+                                                   h.distance, stamp, np.reshape(h.foot_covariance, (3, 3)))
+            self.height_frames[h.track_id] = msg.header.frame_id
+
+    def _on_tf_static(self, msg: TFMessage):
+        try:
+            for link in links_from_message(msg):
+                self.tree.add(link)
+        except ValueError as err:
+            self._reject(TF_STATIC_TOPIC, str(err))
 
     def _on_reid(self, view: str, msg: ReIdResultArray):
         stamp = _seconds(msg.header)
@@ -125,6 +168,9 @@ class FusionNode(Node):
         """Identities of every track in the re-id arrays of one stamp (one or both views)."""
         v = self.schema.values
         self.heights = {t: h for t, h in self.heights.items() if _seconds(header) - h.stamp <= v["height_max_age_s"]}
+        self.height_frames = {t: f for t, f in self.height_frames.items() if t in self.heights}
+        self.headings.expire(_seconds(header))
+        frames = {view: msg.header.frame_id for view, msg in arrays.items()}
         seen = {view: {} for view in VIEWS}
         for view, msg in arrays.items():
             for result in msg.results:
@@ -135,6 +181,7 @@ class FusionNode(Node):
                 seen[view][result.track_id] = ViewObservation(
                     (r.x_offset, r.y_offset, r.width, r.height), result.probe_height_px,
                     tuple((m.person_id, m.distance) for m in result.ranking))
+        header = Header(stamp=header.stamp, frame_id=v["base_frame"])  # one frame for the whole stream
         out = IdentityArray(header=header)
         markers = MarkerArray()
         for track_id in sorted(set(seen["fisheye"]) | set(seen["rectilinear"])):
@@ -144,38 +191,89 @@ class FusionNode(Node):
             except ValueError as err:
                 self._reject(f"track {track_id}", str(err))
                 continue
-            out.identities.append(self._identity(d))
-            if d.person_id and d.height is not None:
-                markers.markers.extend(self._markers(header, d))
-            if d.person_id and d.person_id == v["owner_id"] and d.height is not None:
-                self.owner_pub.publish(PoseStamped(header=header, pose=_pose_at(d.height.foot)))
+            position = self._position(d, seen["fisheye"].get(track_id), frames.get("fisheye"))
+            out.identities.append(self._identity(d, position))
+            if position is None:
+                continue
+            yaw = self._heading(track_id, _seconds(header), position)
+            if d.person_id:
+                markers.markers.extend(self._markers(header, d, position.point))
+            if d.person_id and d.person_id == v["owner_id"]:
+                self._publish_owner(header, position, *yaw)
         self.identities_pub.publish(out)
         if markers.markers:
             self.markers_pub.publish(markers)
 
+    def _position(self, d, fisheye: ViewObservation | None, fisheye_frame: str | None) -> Position | None:
+        """The track's foot point in the base frame: stereo unless near (or without a height), else the
+        fisheye foot point on the ground; None (with the reason on /diagnostics) when there is none."""
+        base = self.schema.values["base_frame"]
+        try:
+            h = d.height
+            if d.path != PATH_NEAR and h is not None and np.all(np.isfinite(h.foot)):
+                cov = h.foot_covariance if h.foot_covariance is not None else np.zeros((3, 3))
+                return transformed(Position(h.foot, cov), self.tree.lookup(base, self.height_frames[d.track_id]))
+            if fisheye is None:
+                return None
+            rect_in_base = self.tree.lookup(base, self.rig.rectilinear.frame_id)
+            normal, offset = ground_plane_in(rect_in_base, mounting_ground(self.rig.mounting, np.eye(3)).normal,
+                                             self.rig.mounting.height_m)
+            v = self.schema.values
+            return ground_foot_point(fisheye.box, self.dewarped, self.tree.lookup(base, fisheye_frame), normal,
+                                     offset, v["foot_sigma_px"], v["person_radius_m"], v["person_radius_sigma_m"])
+        except LookupError as err:
+            self._reject("position", f"track {d.track_id}: no transform into {base!r} yet: {err.args[0]}")
+        except PositionError as err:
+            self._reject("position", f"track {d.track_id}: {err}")
+        return None
+
+    def _heading(self, track_id: int, stamp: float, position: Position) -> tuple[float, float]:
+        """(yaw variance [rad^2], yaw [rad]): the direction of motion, else facing the rig (a guess: pi^2)."""
+        # The position was found, so the rectilinear frame is in the tree (the ground plane needs it too).
+        rig = self.tree.lookup(self.schema.values["base_frame"], self.rig.rectilinear.frame_id).translation
+        yaw, travelled = self.headings.update(track_id, stamp, position.point, rig)
+        if travelled is None:
+            return math.pi ** 2, yaw
+        # The end points' horizontal errors across the displacement turn it by sigma / distance.
+        horizontal = 0.5 * (position.covariance[0, 0] + position.covariance[1, 1])
+        return min(math.pi ** 2, 2.0 * horizontal / travelled ** 2), yaw
+
+    def _publish_owner(self, header, position: Position, yaw_variance: float, yaw: float):
+        pose = _pose_at(position.point, yaw_quaternion(yaw))
+        self.owner_pub.publish(PoseStamped(header=header, pose=pose))
+        covariance = np.zeros((6, 6))  # x, y, z, roll, pitch, yaw
+        covariance[:3, :3] = position.covariance
+        covariance[3:, 3:] = np.diag([UPRIGHT_VARIANCE, UPRIGHT_VARIANCE, yaw_variance])
+        msg = PoseWithCovarianceStamped(header=header)
+        msg.pose.pose = pose
+        msg.pose.covariance = [float(c) for c in covariance.ravel()]
+        self.owner_cov_pub.publish(msg)
+
     @staticmethod
-    def _identity(d) -> Identity:
+    def _identity(d, position: Position | None) -> Identity:
         h = d.height
         return Identity(track_id=d.track_id, path=d.path, person_id=d.person_id, confidence=float(d.confidence),
                         ranking=[GalleryMatch(person_id=p, distance=float(s)) for p, s in d.ranking],
                         num_rejected_by_height=len(d.rejected),
                         height=math.nan if h is None else float(h.height),
                         height_sigma=math.nan if h is None else float(h.sigma),
-                        position=point(None if h is None else h.foot))
+                        position=point(None if position is None else position.point))
 
-    def _markers(self, header, d) -> list:
-        centre, q, length = cylinder_pose(d.height.head, d.height.foot)
+    def _markers(self, header, d, foot) -> list:
+        """An upright cylinder (base z is up) from the foot point, as tall as the person, and a text above."""
+        measured = d.height is not None and math.isfinite(d.height.height)
+        length = d.height.height if measured else REFERENCE_HEIGHT_M
         lifetime = Duration(seconds=self.schema.values["marker_lifetime_s"]).to_msg()
         body = Marker(header=header, ns="identities", id=2 * d.track_id, type=Marker.CYLINDER,
                       action=Marker.ADD, lifetime=lifetime)
-        body.pose = _pose_at(centre, q)
+        body.pose = _pose_at(foot + np.array([0.0, 0.0, 0.5 * length]))
         body.scale.x = body.scale.y = 0.5
-        body.scale.z = length
+        body.scale.z = float(length)
         body.color.r, body.color.g, body.color.b, body.color.a = 0.2, 0.6, 1.0, 0.5
         text = Marker(header=header, ns="identities", id=2 * d.track_id + 1, type=Marker.TEXT_VIEW_FACING,
                       action=Marker.ADD, lifetime=lifetime,
-                      text=f"{d.person_id} {d.confidence:.2f} ({d.height.height:.2f} m)")
-        text.pose = _pose_at(d.height.head)
+                      text=f"{d.person_id} {d.confidence:.2f}" + (f" ({d.height.height:.2f} m)" if measured else ""))
+        text.pose = _pose_at(foot + np.array([0.0, 0.0, length + 0.2]))
         text.scale.z = 0.25
         text.color.r = text.color.g = text.color.b = text.color.a = 1.0
         return [body, text]

@@ -156,17 +156,3 @@ def load_gallery_heights(path) -> dict:
             raise ValueError(f"gallery heights file {path}: {pid}: height {value!r} is not in (0, 3) m")
         heights[str(pid)] = float(value)
     return heights
-
-
-def cylinder_pose(head, foot) -> tuple[np.ndarray, np.ndarray, float]:
-    """(centre, quaternion [x, y, z, w], length) of a cylinder whose z axis runs foot -> head."""
-    head, foot = np.asarray(head, dtype=np.float64), np.asarray(foot, dtype=np.float64)
-    axis = head - foot
-    length = float(np.linalg.norm(axis))
-    if not length > 0:
-        raise ValueError("cylinder_pose: head and foot coincide")
-    axis /= length
-    # Shortest rotation of z onto the axis: q = (z x a, 1 + z . a), normalised; z = -a turns about x.
-    w = 1.0 + axis[2]
-    q = np.array([1.0, 0.0, 0.0, 0.0]) if w < 1e-9 else np.array([-axis[1], axis[0], 0.0, w])
-    return 0.5 * (head + foot), q / np.linalg.norm(q), length

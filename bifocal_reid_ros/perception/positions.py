@@ -1,16 +1,21 @@
 """Where a tracked person stands, in the base frame, with its uncertainty, and which way they face.
 
-Near path (fisheye only, no stereo): the foot point is the bottom centre of the person's box in
-the dewarped view, a distortion-free pinhole in the fisheye optical frame. Its ray meets the
-ground plane known from the mounting. The bottom of a box is the front of the feet, nearest the
+Near path (fisheye only, no stereo): the foot point is at the bottom of the person's box in the
+dewarped view, a distortion-free pinhole in the fisheye optical frame. An upright body's axis runs
+in the image through the vanishing point of the vertical (the nadir; at infinity, so straight
+down the image, for a level camera), so the foot pixel is where the line from the box's centre
+toward that point meets the box's bottom edge (a pitched camera sees people off-centre lean).
+Its ray meets the ground plane known from the mounting. The bottom of a box is the front of the feet, nearest the
 rig; the person's centre (the stereo foot point and the simulator's truth are on the body axis)
 lies ``person_radius_m`` further along the horizontal viewing direction.
 
-Uncertainty model: the foot pixel (u, v) errs by independent sigma_px on both axes (box
-localisation); the mounting (ground plane), the camera pose and the person radius are taken as
-exact. The covariance is J diag(sigma_px^2, sigma_px^2) J^T with J the Jacobian of the whole
-mapping pixel -> ground point (central differences); it lies in the ground plane and grows with
-the squared distance along the viewing direction (a grazing ray), less across it.
+Uncertainty model, two independent parts: the foot pixel (u, v) errs by sigma_px on both axes
+(box localisation), giving J diag(sigma_px^2, sigma_px^2) J^T with J the Jacobian of the whole
+mapping pixel -> ground point (central differences), which grows with the squared distance
+along the viewing direction (a grazing ray), less across it; and where the body's centre lies
+behind the box's bottom centre (feet apart, the radius not exact, the box centre not on the
+body's axis) errs by ``radius_sigma_m`` in every ground direction. The mounting (ground plane)
+and the camera pose are taken as exact. The covariance lies in the ground plane.
 
 Overlap and long paths: the stereo foot point from height_node with its covariance (eqs. 1-3),
 moved into the base frame with the covariance rotated alike.
@@ -62,7 +67,7 @@ def _ground_point(pixel, camera: CameraModel, camera_in_base: Transform, ground_
 
 
 def ground_foot_point(box, camera: CameraModel, camera_in_base: Transform, ground_normal, ground_offset: float,
-                      sigma_px: float, person_radius_m: float = 0.0) -> Position:
+                      sigma_px: float, person_radius_m: float = 0.0, radius_sigma_m: float = 0.0) -> Position:
     """Foot point in the base frame of the person in ``box`` (x, y, w, h) of ``camera``'s image.
 
     ``camera_in_base`` maps the camera's optical frame into the base frame; the ground is the
@@ -71,8 +76,12 @@ def ground_foot_point(box, camera: CameraModel, camera_in_base: Transform, groun
     if w <= 0 or h <= 0:
         raise PositionError(f"box {tuple(box)} is empty")
     normal = np.asarray(ground_normal, dtype=np.float64)
-    # Pixel centres sit at integer coordinates: the box's bottom edge is at y + h - 0.5.
-    pixel = np.array([x + (w - 1) / 2.0, y + h - 0.5])
+    # Pixel centres sit at integer coordinates: the box's edges are half a pixel outside them.
+    centre = np.array([x + (w - 1) / 2.0, y + (h - 1) / 2.0, 1.0])
+    bottom = y + h - 0.5
+    nadir = camera.K @ (camera_in_base.rotation.T @ -normal)  # homogeneous image of the down direction
+    foot = np.cross(np.cross(centre, nadir), [0.0, 1.0, -bottom])  # axis line meets the bottom edge
+    pixel = foot[:2] / foot[2] if abs(foot[2]) > 1e-9 * np.linalg.norm(foot) else np.array([centre[0], bottom])
     args = (camera, camera_in_base, normal, float(ground_offset), float(person_radius_m))
     point = _ground_point(pixel, *args)
     jacobian = np.empty((3, 2))
@@ -80,7 +89,8 @@ def ground_foot_point(box, camera: CameraModel, camera_in_base: Transform, groun
         step = np.zeros(2)
         step[axis] = _STEP_PX
         jacobian[:, axis] = (_ground_point(pixel + step, *args) - _ground_point(pixel - step, *args)) / (2 * _STEP_PX)
-    return Position(point, sigma_px ** 2 * jacobian @ jacobian.T)
+    in_plane = np.eye(3) - np.outer(normal, normal)
+    return Position(point, sigma_px ** 2 * jacobian @ jacobian.T + radius_sigma_m ** 2 * in_plane)
 
 
 def ground_plane_in(camera_in_base: Transform, up_in_camera, height_m: float) -> tuple[np.ndarray, float]:
@@ -110,8 +120,9 @@ class Headings:
         self.window_s, self.min_speed = window_s, min_speed
         self._history: dict[int, deque] = {}
 
-    def update(self, track_id: int, stamp: float, point, rig_position) -> float:
-        """Yaw [rad] of ``track_id`` standing at ``point`` (base frame) at ``stamp`` [s]."""
+    def update(self, track_id: int, stamp: float, point, rig_position) -> tuple[float, float | None]:
+        """(yaw [rad], distance travelled over the window [m] or None when not moving) of ``track_id``
+        standing at ``point`` (base frame) at ``stamp`` [s]; ``rig_position``: the rig in the base frame."""
         history = self._history.setdefault(track_id, deque())
         if history and stamp < history[-1][0]:
             history.clear()  # time went back (bag loop): the old positions say nothing now
@@ -120,10 +131,11 @@ class Headings:
             history.popleft()
         t0, x0, y0 = history[0]
         dt, dx, dy = stamp - t0, float(point[0]) - x0, float(point[1]) - y0
+        travelled = math.hypot(dx, dy)
         # Half a window at least, so that one noisy step of a new track is no motion.
-        if dt >= 0.5 * self.window_s and math.hypot(dx, dy) > self.min_speed * dt:
-            return math.atan2(dy, dx)
-        return math.atan2(float(rig_position[1]) - float(point[1]), float(rig_position[0]) - float(point[0]))
+        if dt >= 0.5 * self.window_s and travelled > self.min_speed * dt:
+            return math.atan2(dy, dx), travelled
+        return math.atan2(float(rig_position[1]) - float(point[1]), float(rig_position[0]) - float(point[0])), None
 
     def expire(self, stamp: float) -> None:
         """Forget tracks not seen for a window."""
