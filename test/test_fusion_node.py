@@ -1,17 +1,20 @@
-"""fusion_node over DDS: published ReIdResultArrays and heights in; identities, markers and
-the owner's pose out, with the expected values worked out by hand from the fusion rules."""
+"""fusion_node over DDS: published ReIdResultArrays, heights and /tf_static in; identities, markers
+and the owner's pose out (base frame), with the expected values worked out by hand from the fusion
+rules and the rig's geometry (level at 1.2 m: rectilinear optical (x, y, z) is base (z, -x, 1.2 - y))."""
 import math
 
 import pytest
-from geometry_msgs.msg import PoseStamped
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 from std_msgs.msg import Header
 from visualization_msgs.msg import Marker, MarkerArray
 
 from bifocal_reid_msgs.msg import GalleryMatch, IdentityArray, PersonHeight, PersonHeightArray, ReIdResult, \
     ReIdResultArray
 from bifocal_reid_ros.ros_io.detections import point
+from bifocal_reid_ros.rig.frames import rig_links
 from bifocal_reid_ros.ros_io.qos import PUBLISHER
-from rigs import write_rig
+from bifocal_reid_ros.ros_io.tf import TF_STATIC_PUBLISHER, TFMessage, tf_message
+from rigs import rig_for_size, write_rig
 
 W, H = 320, 240  # rectilinear image; dewarped fisheye 200 x 150
 TRACK = 3
@@ -19,6 +22,8 @@ TRACK = 3
 FISHEYE = [("alice", 1.0), ("bob", 1.02), ("carol", 3.0), ("dave", 3.5)]
 RECTILINEAR = [("bob", 10.0), ("alice", 30.0), ("carol", 32.0), ("dave", 35.0)]
 HEAD, FOOT = (0.1, -0.6, 4.0), (0.1, 1.2, 4.0)
+FOOT_IN_BASE = (4.0, -0.1, 0.0)
+FOOT_COVARIANCE = (0.01, 0.0, 0.0, 0.0, 0.0004, 0.0, 0.0, 0.0, 0.09)  # rectilinear frame: x, y, depth
 
 
 def reid_array(view, sec, ranking, box, track=TRACK):
@@ -35,17 +40,26 @@ def heights_array(sec, height, sigma):
     header.stamp.sec = sec
     return PersonHeightArray(header=header, heights=[PersonHeight(track_id=TRACK, height=height, sigma=sigma,
                                                                   num_measurements=4, head=point(HEAD),
-                                                                  foot=point(FOOT), distance=4.0)])
+                                                                  foot=point(FOOT), distance=4.0,
+                                                                  foot_covariance=FOOT_COVARIANCE)])
 
 
-def start_fusion(ros, tmp_path):
-    """fusion_node on a small rig with known gallery heights, and publishers of its inputs."""
+def publish_tf(ros):
+    """The rig's tree on /tf_static (transient local: fusion_node gets it whenever it starts)."""
+    pub = ros.node.create_publisher(TFMessage, "/tf_static", TF_STATIC_PUBLISHER)
+    pub.publish(tf_message(rig_links(rig_for_size(W, H), "base_link"), ros.node.get_clock().now().to_msg()))
+    return pub
+
+
+def start_fusion(ros, tmp_path, tf=True):
+    """fusion_node on a small rig with known gallery heights, and publishers of its inputs (and /tf_static)."""
     heights_file = tmp_path / "heights.yaml"
     heights_file.write_text("alice: 1.62\nbob: 1.80\ncarol: 1.79\n")
     node = ros.start("fusion_node", params_file=write_rig(tmp_path / "rig.yaml", W, H),
                      params={"gallery_heights_file": str(heights_file), "owner_id": "bob",
-                             "dewarp.width": 200, "dewarp.height": 150})
-    pubs = {topic: ros.node.create_publisher(kind, topic, PUBLISHER) for topic, kind in
+                             "dewarp.width": 200, "dewarp.height": 150, "person_radius_m": 0.0})
+    pubs = {"/tf_static": publish_tf(ros)} if tf else {}
+    pubs |= {topic: ros.node.create_publisher(kind, topic, PUBLISHER) for topic, kind in
             (("fisheye/reid", ReIdResultArray), ("rectilinear/reid", ReIdResultArray),
              ("persons/heights", PersonHeightArray))}
     return node, pubs
@@ -91,17 +105,95 @@ def test_overlap_fuses_both_views_rejects_by_height_and_publishes_owner(ros, fus
     assert identity.ranking[0].distance == pytest.approx(bob, rel=1e-6)
     assert identity.confidence == pytest.approx((carol - bob) / carol, rel=1e-6)
     assert identity.height == pytest.approx(1.81) and identity.height_sigma == pytest.approx(0.02)
-    assert (identity.position.x, identity.position.y, identity.position.z) == pytest.approx(FOOT)
+    assert (identity.position.x, identity.position.y, identity.position.z) == pytest.approx(FOOT_IN_BASE)
     pose = owner.messages[-1]
-    assert (pose.pose.position.x, pose.pose.position.y, pose.pose.position.z) == pytest.approx(FOOT)
-    assert pose.header.stamp.sec >= 1
+    assert pose.header.frame_id == "base_link" and pose.header.stamp.sec >= 1
+    assert (pose.pose.position.x, pose.pose.position.y, pose.pose.position.z) == pytest.approx(FOOT_IN_BASE)
+    # Standing still: facing the rig (base origin below it), yaw atan2(0.1, -4.0) about z.
+    yaw = math.atan2(0.1, -4.0)
+    q = pose.pose.orientation
+    assert (q.x, q.y, q.z, q.w) == pytest.approx((0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)))
     kinds = {m.type: m for m in markers.messages[-1].markers}
     cylinder = kinds[Marker.CYLINDER]
-    assert cylinder.scale.z == pytest.approx(1.8)
-    assert cylinder.pose.position.y == pytest.approx((HEAD[1] + FOOT[1]) / 2)
-    # The cylinder's z axis is turned onto foot -> head = -y: a half-turn about x, quaternion (+-0.707, 0, 0, 0.707).
-    assert abs(cylinder.pose.orientation.x) == pytest.approx(math.sqrt(0.5))
+    assert cylinder.header.frame_id == "base_link"
+    # Upright in the base frame, as tall as the track's height, standing on the foot point.
+    assert cylinder.scale.z == pytest.approx(1.81)
+    p = cylinder.pose.position
+    assert (p.x, p.y, p.z) == pytest.approx((4.0, -0.1, 1.81 / 2))
+    assert cylinder.pose.orientation.w == pytest.approx(1.0)
     assert "bob" in kinds[Marker.TEXT_VIEW_FACING].text
+
+
+def test_owner_pose_with_covariance_is_rotated_into_the_base_frame(ros, fusion):
+    node, pubs = fusion
+    owner = ros.collect(PoseWithCovarianceStamped, "owner/pose_with_covariance")
+    assert play_until(ros, node, pubs, lambda: len(owner), lambda sec: {
+        "persons/heights": heights_array(sec, 1.81, 0.02),
+        "fisheye/reid": reid_array("fisheye", sec, FISHEYE, (50, 20, 40, 100)),
+        "rectilinear/reid": reid_array("rectilinear", sec, RECTILINEAR, (100, 50, 30, 100))}), node.output()
+    msg = owner.messages[-1]
+    assert msg.header.frame_id == "base_link"
+    p = msg.pose.pose.position
+    assert (p.x, p.y, p.z) == pytest.approx(FOOT_IN_BASE)
+    cov = list(msg.pose.covariance)
+    # Rectilinear x (0.01), y (0.0004), depth (0.09) are base -y, -z, x: base diagonal (0.09, 0.01, 0.0004).
+    assert [cov[0], cov[7], cov[14]] == pytest.approx([0.09, 0.01, 0.0004])
+    assert [cov[1], cov[2], cov[8]] == pytest.approx([0.0, 0.0, 0.0], abs=1e-12)
+    assert cov[35] == pytest.approx(math.pi ** 2)  # standing: the yaw is a guess
+
+
+def test_outputs_keep_the_base_frame_on_every_path_and_near_uses_the_fisheye_foot_point(ros, tmp_path):
+    node, pubs = start_fusion(ros, tmp_path, tf=False)
+    identities = ros.collect(IdentityArray, "persons/identities")
+    markers = ros.collect(MarkerArray, "persons/markers")
+    owner = ros.collect(PoseStamped, "owner/pose")
+    out = node.output
+
+    def overlap(sec):
+        return {"persons/heights": heights_array(sec, 1.81, 0.02),
+                "fisheye/reid": reid_array("fisheye", sec, FISHEYE, (50, 20, 40, 100)),
+                "rectilinear/reid": reid_array("rectilinear", sec, RECTILINEAR, (100, 50, 30, 100))}
+
+    # No transforms yet: identities (base frame) without positions, no markers, no pose, and why.
+    assert play_until(ros, node, pubs, lambda: len(identities) >= 3, overlap), out()
+    assert all(math.isnan(i.position.x) for m in identities.messages for i in m.identities)
+    assert ros.wait_for(lambda: "no transform into 'base_link'" in out(), 10), out()
+    assert len(markers) == 0 and len(owner) == 0
+    pubs["/tf_static"] = publish_tf(ros)
+    assert play_until(ros, node, pubs, lambda: len(owner), lambda sec: overlap(100 + sec)), out()
+
+    # Near path (rectilinear box cut), heights still fresh: the position is the fisheye foot point
+    # on the ground, not the last stereo one. Box bottom edge v = 119.5 in the 200 x 150 view
+    # (f = 100 / tan 60 deg, cy = 74.5): tan(down) = 45 / f, ground 1.2 / tan(down) ahead; column
+    # u = 69.5 (cx = 99.5) is 30 / f * depth left of the fisheye axis, the fisheye 0.21 m right of the rig.
+    f = 100 / math.tan(math.radians(60))
+    depth = 1.2 / (45 / f)
+    near_foot = (depth, 30 / f * depth - 0.21, 0.0)
+
+    def near():  # once the new stamps' heights have arrived, the track's height rejects alice
+        return [i for m in identities.messages for i in m.identities if i.path == "near" and i.person_id]
+
+    assert play_until(ros, node, pubs, near, lambda sec: {
+        "persons/heights": heights_array(200 + sec, 1.81, 0.02),
+        "fisheye/reid": reid_array("fisheye", 200 + sec, FISHEYE, (50, 20, 40, 100)),
+        "rectilinear/reid": reid_array("rectilinear", 200 + sec, RECTILINEAR, (100, 0, 30, 200))}), out()
+    got = near()[-1]
+    assert got.person_id == "bob"
+    assert (got.position.x, got.position.y, got.position.z) == pytest.approx(near_foot, abs=1e-6)
+    assert ros.wait_for(lambda: owner.messages[-1].pose.position.x == pytest.approx(depth), 5), out()
+
+    # Long path: stereo again.
+    assert play_until(ros, node, pubs, lambda: any(i.path == "long" for i in identities.messages[-1].identities),
+                      lambda sec: {"persons/heights": heights_array(300 + sec, 1.81, 0.02),
+                                   "fisheye/reid": reid_array("fisheye", 300 + sec, FISHEYE, (50, 20, 20, 40)),
+                                   "rectilinear/reid": reid_array("rectilinear", 300 + sec, RECTILINEAR,
+                                                                  (100, 50, 30, 100))}), out()
+    long = identities.messages[-1].identities[-1]
+    assert (long.position.x, long.position.y, long.position.z) == pytest.approx(FOOT_IN_BASE)
+    # One frame for the whole stream, whichever view triggered the output.
+    frames = {m.header.frame_id for m in identities.messages} | {m.header.frame_id for m in owner.messages} | \
+        {k.header.frame_id for m in markers.messages for k in m.markers}
+    assert frames == {"base_link"}
 
 
 def test_single_view_paths_and_bad_input(ros, fusion):
