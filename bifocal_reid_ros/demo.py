@@ -108,7 +108,8 @@ class Observer:
                 if not track["paths"] or track["paths"][-1] != i.path:
                     track["paths"].append(i.path)
                 if np.isfinite(i.height):
-                    track["heights"].append((time.monotonic(), i.position.z, i.height, i.height_sigma))
+                    # Positions are in the base frame (x forward, on the ground): distance = x.
+                    track["heights"].append((time.monotonic(), i.position.x, i.height, i.height_sigma))
 
     def enroll(self, service: str, person_id: str, images=None, track_id: int = -1, timeout_s: float = 60.0):
         client = self.node.create_client(Enroll, service)
@@ -131,7 +132,7 @@ class Observer:
                 return "waiting for persons/identities ..."
             people = ", ".join(
                 f"track {i.track_id}: {i.person_id or 'unknown'} ({i.path}, conf {i.confidence:.2f}"
-                + (f", h {i.height:.2f}±{i.height_sigma:.2f} m at z {i.position.z:.1f} m" if np.isfinite(i.height)
+                + (f", h {i.height:.2f}±{i.height_sigma:.2f} m at x {i.position.x:.1f} m" if np.isfinite(i.height)
                    else "") + ")" for i in self.latest.identities) or "nobody"
             return f"identities #{self.frames}: {people}"
 
@@ -162,7 +163,7 @@ class Observer:
                 ax.errorbar(z, h, yerr=s, fmt=".", alpha=0.6, label=f"track {track_id} (filtered, ±1σ)")
             for name, true_h in self.truth_heights.items():
                 ax.axhline(true_h, linestyle="--", color="k", linewidth=0.8)
-        ax.set_xlabel("distance Z [m]")
+        ax.set_xlabel("distance ahead x [m]")
         ax.set_ylabel("height [m]")
         ax.set_title("demo: stereo height of each track vs truth (dashed)")
         ax.legend(fontsize=7)
