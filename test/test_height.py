@@ -69,6 +69,11 @@ def test_height_error_within_three_sigma_of_eq4(distance):
     sigma_z = m.distance ** 2 / (geometry.fx * geometry.baseline_m) * SIGMA_M
     assert truth.head[2] - 0.25 - 3 * sigma_z < m.distance < truth.head[2] + 3 * sigma_z
     assert m.foot[1] > m.head[1]  # y down: feet below the head in the optical frame
+    # The foot's covariance in the rectilinear frame: eq. (1) along the depth (the rectified frame of a
+    # level rig is the rectilinear one); X and Z err together along the viewing ray (x - ppx)/f.
+    assert np.allclose(geometry.rotation, np.eye(3))
+    assert math.sqrt(m.foot_covariance[2, 2]) == pytest.approx(sigma_z, rel=1e-6)
+    assert m.foot_covariance[0, 2] == pytest.approx(m.foot[0] / m.distance * sigma_z ** 2, rel=1e-6)
 
 
 def test_error_spread_matches_the_disparity_part_of_eq3():

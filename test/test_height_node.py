@@ -96,6 +96,9 @@ def test_published_height_matches_truth_within_eq4(ros, height_node, truth_scene
     assert p.sigma == pytest.approx(sigma, rel=1e-4)
     assert abs(p.height - truth.height_m) < 3 * sigma
     assert p.foot.y > p.head.y and p.head.z == pytest.approx(p.distance, rel=1e-5)
+    # The foot's covariance travels along: eq. (1) squared in depth.
+    sigma_z = p.distance ** 2 / (info["p"][0] * rig.baseline_m) * SIGMA_M
+    assert len(p.foot_covariance) == 9 and p.foot_covariance[8] == pytest.approx(sigma_z ** 2, rel=1e-3)
     later = next(m.heights[0] for m in heights.messages if m.heights and m.heights[0].num_measurements >= 6)
     # Inverse-variance weights: sigma / sqrt(n), up to the per-frame depth spread (sigma_Z / Z ~ 3 % at 10 m).
     assert later.sigma == pytest.approx(p.sigma / math.sqrt(later.num_measurements), rel=0.15)
