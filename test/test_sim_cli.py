@@ -78,7 +78,7 @@ def test_bag_has_every_topic_once_per_frame(scenario_bag):
                                      capture_output=True, text=True, check=True).stdout)
     frames = len(scenario.times())
     assert frames == 4
-    assert {t["name"]: t["count"] for t in info["topics"]} == {t: frames for t in TOPICS}
+    assert {t["name"]: t["count"] for t in info["topics"]} == {**{t: frames for t in TOPICS}, "/tf_static": 1}
     assert info["storage"] == "mcap"
     assert f"{frames} frames" in result.stdout
 
@@ -86,9 +86,18 @@ def test_bag_has_every_topic_once_per_frame(scenario_bag):
 def test_bag_stamps_are_start_plus_scenario_time(scenario_bag):
     scenario, bag, _ = scenario_bag
     expected = [round(START_S * 1e9) + round(t * 1e9) for t in scenario.times()]
-    for topic, items in bag_messages(bag).items():
-        assert [ts for ts, _ in items] == expected, topic
-        assert [stamp_ns(m) for _, m in items] == expected, topic
+    messages = bag_messages(bag)
+    for topic in TOPICS:
+        assert [ts for ts, _ in messages[topic]] == expected, topic
+        assert [stamp_ns(m) for _, m in messages[topic]] == expected, topic
+    # The rig's tree once, at the start, with the scenario's mounting height.
+    ((ts, tree),) = messages["/tf_static"]
+    assert ts == expected[0]
+    links = {(t.header.frame_id, t.child_frame_id): t.transform for t in tree.transforms}
+    assert set(links) == {("base_link", "rectilinear_optical_frame"),
+                          ("rectilinear_optical_frame", "fisheye_optical_frame")}
+    mounting = links[("base_link", "rectilinear_optical_frame")].translation
+    assert (mounting.x, mounting.y, mounting.z) == pytest.approx((0.0, 0.0, scenario.rig.mounting.height_m))
 
 
 def test_bag_images_and_infos_are_the_scaled_rig_rendering(scenario_bag):

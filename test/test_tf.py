@@ -12,7 +12,8 @@ from scipy.spatial.transform import Rotation
 from tf2_msgs.msg import TFMessage
 
 from bifocal_reid_ros.rig.rig import Mounting, save_rig
-from bifocal_reid_ros.ros_io.tf import TF_STATIC_SUBSCRIBER
+from bifocal_reid_ros.rig.rig import RIG_PARAMETER_DEFAULTS
+from bifocal_reid_ros.ros_io.tf import BASE_FRAME_PARAM, TF_STATIC_SUBSCRIBER, rig_frames_error
 from rigs import rig_for_size
 from test_camera_node import image_folder
 from test_frames import expected_base_point
@@ -68,6 +69,13 @@ def test_fresh_subscriber_receives_the_rig_tree_with_the_right_transforms(ros, t
     assert in_base == pytest.approx(expected_base_point(in_rect, 1.5, 20.0), abs=1e-9)
     # The camera's own origin is 1.5 m above the base origin.
     assert apply(links[("robot_base", "rectilinear_optical_frame")], [0, 0, 0]) == pytest.approx([0, 0, 1.5])
+    # A new mounting, set live, is published again as the whole tree.
+    result = ros.set_parameters("camera_node", {"rig.mounting.height_m": 2.5})
+    assert result.successful, result.reason
+    assert ros.wait_for(lambda: len(tree) >= 2, 10, process=node), node.output()
+    newest = {(t.header.frame_id, t.child_frame_id): t.transform for t in tree.messages[-1].transforms}
+    assert len(newest) == 2
+    assert apply(newest[("robot_base", "rectilinear_optical_frame")], [0, 0, 0]) == pytest.approx([0, 0, 2.5])
 
 
 def test_publish_tf_off_leaves_tf_static_to_the_robot(ros, tmp_path):
@@ -79,3 +87,10 @@ def test_publish_tf_off_leaves_tf_static_to_the_robot(ros, tmp_path):
     assert ros.wait_for(lambda: ros.node.count_publishers("fisheye/camera_info") == 1, 20, process=node), \
         node.output()
     assert ros.node.count_publishers("/tf_static") == 0
+
+
+def test_frame_parameters_are_checked():
+    assert rig_frames_error(dict(RIG_PARAMETER_DEFAULTS, base_frame="base_link")) is None
+    assert "distinct" in rig_frames_error(dict(RIG_PARAMETER_DEFAULTS, base_frame="rectilinear_optical_frame"))
+    assert "leading '/'" in BASE_FRAME_PARAM.reason("/base_link")
+    assert BASE_FRAME_PARAM.reason("") is not None

@@ -1,8 +1,9 @@
 """bifocal_sim: render a simulator scenario into a rosbag2 bag, publish it live, or preview one frame.
 
 ``bag`` writes what camera_node publishes in simulator mode (both images, CameraInfo, the
-ground truth) without DDS, stamped with scenario time: message stamps and bag timestamps
-are ``--start-time`` + t. ``live`` runs the installed camera_node on the scenario; ROS
+ground truth, and once at the start the rig's ``/tf_static`` from ``base_link``, recorded as
+transient local so that a replay serves late subscribers too) without DDS, stamped with
+scenario time: message stamps and bag timestamps are ``--start-time`` + t. ``live`` runs the installed camera_node on the scenario; ROS
 arguments follow ``--ros-args`` as for any node, e.g. ``--ros-args -r __ns:=/robot``.
 """
 from __future__ import annotations
@@ -18,13 +19,16 @@ import numpy as np
 from builtin_interfaces.msg import Time
 from rclpy.serialization import serialize_message  # CDR from the generated types, no DDS involved
 
+from bifocal_reid_ros.bags.live import qos_to_bag
 from bifocal_reid_ros.bags.storage import STORAGES, BagError, BagWriter
 from bifocal_reid_ros.capture.pair_source import simulated_scenario
 from bifocal_reid_ros.cli.parser import ArgumentParser, positive_float, positive_int
 from bifocal_reid_ros.cli.progress import progress_bar
 from bifocal_reid_ros.graph import NodeSpec
+from bifocal_reid_ros.rig.frames import rig_links
 from bifocal_reid_ros.rig.rig import CAMERAS, rig_to_parameters
 from bifocal_reid_ros.ros_io.sim_messages import frame_messages
+from bifocal_reid_ros.ros_io.tf import TF_STATIC_PUBLISHER, TF_STATIC_TOPIC, tf_message
 from bifocal_reid_ros.sim.render import renderer_for, scaled_rig
 from bifocal_reid_ros.sim.scenario import iter_frames
 
@@ -90,6 +94,9 @@ def write_scenario_bag(scenario, out, rig, storage="mcap", frames=None, encoding
     """Render ``scenario`` with ``rig`` into the bag ``out``; returns the message count per topic."""
     total = min(frames or len(scenario.times()), len(scenario.times()))
     with BagWriter(out, storage) as bag:
+        bag.add_topic(TF_STATIC_TOPIC, "tf2_msgs/msg/TFMessage", [qos_to_bag(TF_STATIC_PUBLISHER)])
+        start = Time(sec=start_ns // 1_000_000_000, nanosec=start_ns % 1_000_000_000)
+        bag.write(TF_STATIC_TOPIC, start_ns, serialize_message(tf_message(rig_links(rig, "base_link"), start)))
         for i, (t, frame) in enumerate(iter_frames(scenario, rig)):
             if i == total:
                 break
