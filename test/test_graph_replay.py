@@ -59,7 +59,7 @@ MIN_IOU = 0.5                # a track is a person when their boxes overlap this
 # height_node defaults: the values the published sigma is computed with
 SIGMA_M_PX, SIGMA_ROW_PX = 0.5, 1.0
 PLAYED = [f"/{cam}/{topic}" for cam in ("fisheye", "rectilinear")
-          for topic in ("image_raw", "camera_info", "groundtruth/detections")]
+          for topic in ("image_raw", "camera_info", "groundtruth/detections")] + ["/tf_static"]
 MIN_CROP_PX = 32             # reid_node's min_crop_height_px default: smaller boxes get no re-id
 
 WALK = """
@@ -113,7 +113,7 @@ class Truth:
     the dewarped view as detector_node maps them), person ids and heights."""
 
     def __init__(self, bag, rig, dewarped):
-        self.rect, self.fish, self.names, self.heights = {}, {}, {}, {}
+        self.rect, self.fish, self.names, self.heights, self.feet = {}, {}, {}, {}, {}
         for topic, msgtype, _, raw in read_bag(bag, ["/rectilinear/groundtruth/detections",
                                                      "/fisheye/groundtruth/detections", "/groundtruth/identities"]):
             msg = deserialize(raw, msgtype)
@@ -133,6 +133,7 @@ class Truth:
                 for i in msg.identities:
                     self.names[i.track_id] = i.person_id
                     self.heights[i.person_id] = i.height
+                    self.feet[key, i.person_id] = (i.position.x, i.position.y, i.position.z)
         self.stamps = sorted(self.rect)
 
     def person(self, view_boxes: dict, box) -> str | None:
@@ -417,6 +418,27 @@ def test_heights_within_three_sigma_and_sigma_from_eq4(replay):
                 assert 1 / math.sqrt(increment) == pytest.approx(single, rel=0.05), (n1, s0, s1, single)
                 pairs += 1
     assert pairs >= 10
+
+
+def test_positions_are_in_the_base_frame_near_the_truth_on_every_path(replay):
+    # The level rig at 1.2 m: a rectilinear optical point (x, y, z) is base (z, -x, 1.2 - y).
+    errors = defaultdict(list)
+    for key, _, person, identity in walk_rows(replay):
+        foot = replay.truth["walk"].feet.get((key, person))
+        if foot is None or not math.isfinite(identity.position.x):
+            continue
+        truth = np.array([foot[2], -foot[0], 1.2 - foot[1]])
+        got = np.array([identity.position.x, identity.position.y, identity.position.z])
+        errors[identity.path].append(np.linalg.norm(got[:2] - truth[:2]) / np.linalg.norm(truth[:2]))
+    assert {m.header.frame_id for m in replay.identities.messages} == {"base_link"}
+    for path, rel in errors.items():
+        print(f"{path}: {len(rel)} positions, relative ground error median {np.median(rel):.3f}, max {max(rel):.3f}")
+    assert len(errors["near"]) >= 3 and len(errors["overlap"]) >= 10, {p: len(e) for p, e in errors.items()}
+    # Stereo (overlap, long) within 10 % of the distance. Near: the ground-truth backend's fisheye
+    # boxes are the raw boxes' corners mapped into the dewarped view, taller and wider than the
+    # person there, and fusion_node's person_radius_m (0.15 m) is not the simulator's 0.25 m: 20 %.
+    assert np.median(errors["overlap"]) < 0.1 and np.median(errors["long"]) < 0.1, errors
+    assert np.median(errors["near"]) < 0.2, errors["near"]
 
 
 def test_crossing_keeps_each_persons_track_id(replay):
