@@ -57,7 +57,10 @@ def start_fusion(ros, tmp_path, tf=True):
     heights_file.write_text("alice: 1.62\nbob: 1.80\ncarol: 1.79\n")
     node = ros.start("fusion_node", params_file=write_rig(tmp_path / "rig.yaml", W, H),
                      params={"gallery_heights_file": str(heights_file), "owner_id": "bob",
-                             "dewarp.width": 200, "dewarp.height": 150, "person_radius_m": 0.0})
+                             "dewarp.width": 200, "dewarp.height": 150, "person_radius_m": 0.0,
+                             # Both views are published for every stamp: never decide one alone
+                             # (at start the first fisheye array would be, on the near path).
+                             "view_max_age_s": 30.0})
     pubs = {"/tf_static": publish_tf(ros)} if tf else {}
     pubs |= {topic: ros.node.create_publisher(kind, topic, PUBLISHER) for topic, kind in
             (("fisheye/reid", ReIdResultArray), ("rectilinear/reid", ReIdResultArray),
@@ -91,11 +94,17 @@ def test_overlap_fuses_both_views_rejects_by_height_and_publishes_owner(ros, fus
                 "fisheye/reid": reid_array("fisheye", sec, FISHEYE, (50, 20, 40, 100)),
                 "rectilinear/reid": reid_array("rectilinear", sec, RECTILINEAR, (100, 50, 30, 100))}
 
-    def fused():
-        return [i for m in identities.messages for i in m.identities if i.path == "overlap"]
+    def fused():  # (stamp, identity) decided with the track's height (the first arrays may come before it)
+        return [(m.header.stamp.sec, i) for m in identities.messages for i in m.identities
+                if i.path == "overlap" and i.height > 0]
 
-    assert play_until(ros, node, pubs, lambda: fused() and len(owner) and len(markers), frame), node.output()
-    identity = fused()[-1]
+    def of_fused(collector):  # the owner poses / markers of those decisions
+        stamps = {sec for sec, _ in fused()}
+        return [m for m in collector.messages
+                if (m.header if hasattr(m, "header") else m.markers[0].header).stamp.sec in stamps]
+
+    assert play_until(ros, node, pubs, lambda: of_fused(owner) and of_fused(markers), frame), node.output()
+    identity = fused()[-1][1]
     assert identity.track_id == TRACK and identity.person_id == "bob"
     # Eq. (5): [1.81 - 0.04, 1.81 + 0.04] rejects alice (1.62); carol (1.79) stays; dave has no height.
     assert identity.num_rejected_by_height == 1
@@ -106,14 +115,14 @@ def test_overlap_fuses_both_views_rejects_by_height_and_publishes_owner(ros, fus
     assert identity.confidence == pytest.approx((carol - bob) / carol, rel=1e-6)
     assert identity.height == pytest.approx(1.81) and identity.height_sigma == pytest.approx(0.02)
     assert (identity.position.x, identity.position.y, identity.position.z) == pytest.approx(FOOT_IN_BASE)
-    pose = owner.messages[-1]
+    pose = of_fused(owner)[-1]
     assert pose.header.frame_id == "base_link" and pose.header.stamp.sec >= 1
     assert (pose.pose.position.x, pose.pose.position.y, pose.pose.position.z) == pytest.approx(FOOT_IN_BASE)
     # Standing still: facing the rig (base origin below it), yaw atan2(0.1, -4.0) about z.
     yaw = math.atan2(0.1, -4.0)
     q = pose.pose.orientation
     assert (q.x, q.y, q.z, q.w) == pytest.approx((0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)))
-    kinds = {m.type: m for m in markers.messages[-1].markers}
+    kinds = {m.type: m for m in of_fused(markers)[-1].markers}
     cylinder = kinds[Marker.CYLINDER]
     assert cylinder.header.frame_id == "base_link"
     # Upright in the base frame, as tall as the track's height, standing on the foot point.
@@ -127,7 +136,8 @@ def test_overlap_fuses_both_views_rejects_by_height_and_publishes_owner(ros, fus
 def test_owner_pose_with_covariance_is_rotated_into_the_base_frame(ros, fusion):
     node, pubs = fusion
     owner = ros.collect(PoseWithCovarianceStamped, "owner/pose_with_covariance")
-    assert play_until(ros, node, pubs, lambda: len(owner), lambda sec: {
+    # The first arrays may be decided before the first heights arrive (no stereo yet): a few frames on.
+    assert play_until(ros, node, pubs, lambda: len(owner) >= 3, lambda sec: {
         "persons/heights": heights_array(sec, 1.81, 0.02),
         "fisheye/reid": reid_array("fisheye", sec, FISHEYE, (50, 20, 40, 100)),
         "rectilinear/reid": reid_array("rectilinear", sec, RECTILINEAR, (100, 50, 30, 100))}), node.output()
@@ -171,7 +181,8 @@ def test_outputs_keep_the_base_frame_on_every_path_and_near_uses_the_fisheye_foo
     near_foot = (depth, 30 / f * depth - 0.21, 0.0)
 
     def near():  # once the new stamps' heights have arrived, the track's height rejects alice
-        return [i for m in identities.messages for i in m.identities if i.path == "near" and i.person_id]
+        return [i for m in identities.messages if m.header.stamp.sec > 200 for i in m.identities
+                if i.path == "near" and i.person_id]
 
     assert play_until(ros, node, pubs, near, lambda sec: {
         "persons/heights": heights_array(200 + sec, 1.81, 0.02),
@@ -182,13 +193,16 @@ def test_outputs_keep_the_base_frame_on_every_path_and_near_uses_the_fisheye_foo
     assert (got.position.x, got.position.y, got.position.z) == pytest.approx(near_foot, abs=1e-6)
     assert ros.wait_for(lambda: owner.messages[-1].pose.position.x == pytest.approx(depth), 5), out()
 
-    # Long path: stereo again.
-    assert play_until(ros, node, pubs, lambda: any(i.path == "long" for i in identities.messages[-1].identities),
+    # Long path: stereo again (once the new stamps' heights have arrived).
+    def long_with_height():
+        return [i for i in identities.messages[-1].identities if i.path == "long" and math.isfinite(i.height)]
+
+    assert play_until(ros, node, pubs, long_with_height,
                       lambda sec: {"persons/heights": heights_array(300 + sec, 1.81, 0.02),
                                    "fisheye/reid": reid_array("fisheye", 300 + sec, FISHEYE, (50, 20, 20, 40)),
                                    "rectilinear/reid": reid_array("rectilinear", 300 + sec, RECTILINEAR,
                                                                   (100, 50, 30, 100))}), out()
-    long = identities.messages[-1].identities[-1]
+    long = long_with_height()[-1]
     assert (long.position.x, long.position.y, long.position.z) == pytest.approx(FOOT_IN_BASE)
     # One frame for the whole stream, whichever view triggered the output.
     frames = {m.header.frame_id for m in identities.messages} | {m.header.frame_id for m in owner.messages} | \

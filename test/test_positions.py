@@ -145,6 +145,11 @@ def test_heading_is_the_direction_of_motion_else_facing_the_rig():
     # Time going back (a bag loop) restarts the history instead of inventing a motion.
     yaw, moved = headings.update(2, 0.0, (9.0, 9.0, 0.0), rig)
     assert moved is None
+    # So does another source of positions (stereo after ground points: their biases differ).
+    for k in range(8):
+        headings.update(5, 0.1 * k, (2.0, 0.1 * k, 0.0), rig, "ground")
+    yaw, moved = headings.update(5, 0.8, (2.3, 0.8, 0.0), rig, "stereo")
+    assert moved is None
 
 
 def test_ground_plane_from_the_mounting_in_the_base_frame_is_z_0():

@@ -29,19 +29,19 @@ from bifocal_reid_msgs.msg import GalleryMatch, Identity, IdentityArray, PersonD
 from bifocal_reid_ros.perception.fusion import PATH_NEAR, FusionSettings, ViewObservation, decide, \
     load_gallery_heights
 from bifocal_reid_ros.perception.height import TrackHeight, mounting_ground
-from bifocal_reid_ros.perception.positions import Headings, Position, PositionError, ground_foot_point, \
+from bifocal_reid_ros.perception.positions import STEREO, Headings, Position, PositionError, ground_foot_point, \
     ground_plane_in, transformed, yaw_quaternion
 from bifocal_reid_ros.rig.frames import StaticTransforms
 from bifocal_reid_ros.ros_io.detections import point
 from bifocal_reid_ros.ros_io.dewarp_parameters import DEWARP_PARAMS, dewarped_view
 from bifocal_reid_ros.ros_io.parameters import Param, ParameterSchema
 from bifocal_reid_ros.ros_io.qos import PUBLISHER, SENSOR_SUBSCRIBER
-from bifocal_reid_ros.ros_io.rig_parameters import incomplete_rig, rig_from_values, rig_params
+from bifocal_reid_ros.ros_io.rig_parameters import incomplete_rig, rig_error, rig_from_values, rig_params
 from bifocal_reid_ros.ros_io.rejections import RejectionLog
 from bifocal_reid_ros.ros_io.spin import main_for
 from bifocal_reid_ros.ros_io.sync import ExactTimeSync, stamp_key
 from bifocal_reid_ros.ros_io.tf import BASE_FRAME_PARAM, TF_STATIC_SUBSCRIBER, TF_STATIC_TOPIC, TFMessage, \
-    links_from_message, rig_frames_error
+    links_from_message
 
 VIEWS = ("fisheye", "rectilinear")
 REFERENCE_HEIGHT_M = 1.75  # DESIGN h_pW: the marker's length for a person without a stereo height
@@ -100,7 +100,7 @@ def _seconds(header) -> float:
 class FusionNode(Node):
     def __init__(self):
         super().__init__("fusion_node")
-        self.schema = ParameterSchema(PARAMS, cross_check=rig_frames_error, overrides_check=incomplete_rig)
+        self.schema = ParameterSchema(PARAMS, cross_check=rig_error, overrides_check=incomplete_rig)
         self._build(self.schema.declare(self))
         self._reject = RejectionLog(self)
         self.sync = ExactTimeSync(VIEWS, on_reject=lambda view, why: self._reject(f"{view}/reid", why))
@@ -123,7 +123,10 @@ class FusionNode(Node):
     def _build(self, values):
         rig = rig_from_values(values)
         rect = rig.rectilinear
-        self.rig, self.dewarped = rig, dewarped_view(rig.fisheye, values)
+        # What positions need: the dewarped view's camera (near-path boxes), the rectilinear
+        # frame (the mounting's ground plane hangs from it) and the mounting.
+        self.dewarped = dewarped_view(rig.fisheye, values)
+        self.rect_frame, self.mounting = rect.frame_id, rig.mounting
         self.headings = Headings(values["heading_window_s"], values["heading_min_speed_mps"])
         self.settings = FusionSettings((values["dewarp.width"], values["dewarp.height"]), (rect.width, rect.height),
                                        values["gallery_height_px"], values["min_height_fraction"],
@@ -212,12 +215,13 @@ class FusionNode(Node):
             h = d.height
             if d.path != PATH_NEAR and h is not None and np.all(np.isfinite(h.foot)):
                 cov = h.foot_covariance if h.foot_covariance is not None else np.zeros((3, 3))
-                return transformed(Position(h.foot, cov), self.tree.lookup(base, self.height_frames[d.track_id]))
+                to_base = self.tree.lookup(base, self.height_frames[d.track_id])
+                return transformed(Position(h.foot, cov, STEREO), to_base)
             if fisheye is None:
                 return None
-            rect_in_base = self.tree.lookup(base, self.rig.rectilinear.frame_id)
-            normal, offset = ground_plane_in(rect_in_base, mounting_ground(self.rig.mounting, np.eye(3)).normal,
-                                             self.rig.mounting.height_m)
+            rect_in_base = self.tree.lookup(base, self.rect_frame)
+            normal, offset = ground_plane_in(rect_in_base, mounting_ground(self.mounting, np.eye(3)).normal,
+                                             self.mounting.height_m)
             v = self.schema.values
             return ground_foot_point(fisheye.box, self.dewarped, self.tree.lookup(base, fisheye_frame), normal,
                                      offset, v["foot_sigma_px"], v["person_radius_m"], v["person_radius_sigma_m"])
@@ -230,8 +234,8 @@ class FusionNode(Node):
     def _heading(self, track_id: int, stamp: float, position: Position) -> tuple[float, float]:
         """(yaw variance [rad^2], yaw [rad]): the direction of motion, else facing the rig (a guess: pi^2)."""
         # The position was found, so the rectilinear frame is in the tree (the ground plane needs it too).
-        rig = self.tree.lookup(self.schema.values["base_frame"], self.rig.rectilinear.frame_id).translation
-        yaw, travelled = self.headings.update(track_id, stamp, position.point, rig)
+        rig = self.tree.lookup(self.schema.values["base_frame"], self.rect_frame).translation
+        yaw, travelled = self.headings.update(track_id, stamp, position.point, rig, position.source)
         if travelled is None:
             return math.pi ** 2, yaw
         # The end points' horizontal errors across the displacement turn it by sigma / distance.

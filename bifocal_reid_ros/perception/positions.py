@@ -22,7 +22,8 @@ moved into the base frame with the covariance rotated alike.
 
 Orientation: yaw about the base z axis. When the track moved faster than ``min_speed`` over the
 last ``window_s`` (seen for half a window at least) the direction of that motion; otherwise the
-person is taken to face the rig.
+person is taken to face the rig. Motion is measured within one source of positions: stereo and
+ground points differ by their own biases, so a track switching between them starts afresh.
 """
 from __future__ import annotations
 
@@ -44,10 +45,14 @@ class PositionError(ValueError):
 
 @dataclass(frozen=True, eq=False)
 class Position:
-    """A point [m] and its 3x3 covariance [m^2] in one frame."""
+    """A point [m] and its 3x3 covariance [m^2] in one frame; ``source``: how it was measured."""
 
     point: np.ndarray
     covariance: np.ndarray
+    source: str = ""
+
+
+STEREO, GROUND = "stereo", "ground"
 
 
 def _ground_point(pixel, camera: CameraModel, camera_in_base: Transform, ground_normal: np.ndarray,
@@ -90,7 +95,7 @@ def ground_foot_point(box, camera: CameraModel, camera_in_base: Transform, groun
         step[axis] = _STEP_PX
         jacobian[:, axis] = (_ground_point(pixel + step, *args) - _ground_point(pixel - step, *args)) / (2 * _STEP_PX)
     in_plane = np.eye(3) - np.outer(normal, normal)
-    return Position(point, sigma_px ** 2 * jacobian @ jacobian.T + radius_sigma_m ** 2 * in_plane)
+    return Position(point, sigma_px ** 2 * jacobian @ jacobian.T + radius_sigma_m ** 2 * in_plane, GROUND)
 
 
 def ground_plane_in(camera_in_base: Transform, up_in_camera, height_m: float) -> tuple[np.ndarray, float]:
@@ -103,7 +108,8 @@ def ground_plane_in(camera_in_base: Transform, up_in_camera, height_m: float) ->
 
 def transformed(position: Position, transform: Transform) -> Position:
     """``position`` in the parent frame of ``transform``."""
-    return Position(transform.apply(position.point), transform.rotate_covariance(position.covariance))
+    return Position(transform.apply(position.point), transform.rotate_covariance(position.covariance),
+                    position.source)
 
 
 def yaw_quaternion(yaw: float) -> tuple[float, float, float, float]:
@@ -119,13 +125,17 @@ class Headings:
             raise ValueError(f"window_s must be > 0 and min_speed >= 0, got {window_s!r}, {min_speed!r}")
         self.window_s, self.min_speed = window_s, min_speed
         self._history: dict[int, deque] = {}
+        self._source: dict[int, str] = {}
 
-    def update(self, track_id: int, stamp: float, point, rig_position) -> tuple[float, float | None]:
+    def update(self, track_id: int, stamp: float, point, rig_position, source: str = "") -> tuple[float, float | None]:
         """(yaw [rad], distance travelled over the window [m] or None when not moving) of ``track_id``
-        standing at ``point`` (base frame) at ``stamp`` [s]; ``rig_position``: the rig in the base frame."""
+        standing at ``point`` (base frame, measured by ``source``) at ``stamp`` [s]; ``rig_position``:
+        the rig in the base frame."""
         history = self._history.setdefault(track_id, deque())
-        if history and stamp < history[-1][0]:
-            history.clear()  # time went back (bag loop): the old positions say nothing now
+        # Time going back (a bag loop) or another source: the old positions say nothing now.
+        if history and (stamp < history[-1][0] or source != self._source.get(track_id)):
+            history.clear()
+        self._source[track_id] = source
         history.append((stamp, float(point[0]), float(point[1])))
         while stamp - history[0][0] > self.window_s:
             history.popleft()
@@ -140,4 +150,4 @@ class Headings:
     def expire(self, stamp: float) -> None:
         """Forget tracks not seen for a window."""
         for track_id in [t for t, h in self._history.items() if stamp - h[-1][0] > self.window_s]:
-            del self._history[track_id]
+            del self._history[track_id], self._source[track_id]
