@@ -78,7 +78,7 @@ PARAMS = [
     Param("min_confidence", 0.05, "unknown when the confidence (s2 - s1) / s2 is below", min=0.0, max=1.0),
     Param("marker_lifetime_s", 1.0, "lifetime of the markers [s]", min=0.0, max=3600.0),
     BASE_FRAME_PARAM,
-    Param("foot_sigma_px", 2.0, "localisation sigma of the near-path foot point (the box's bottom centre in the "
+    Param("foot_sigma_px", 2.0, "localisation sigma of the near-path foot pixel (on the box's bottom edge in the "
           "dewarped view) on each pixel axis; propagated to the ground position's covariance [px]",
           min=0.01, max=100.0),
     Param("person_radius_m", 0.15, "a box's bottom is the front of the feet: the near-path position is moved "

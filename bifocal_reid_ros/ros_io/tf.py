@@ -27,9 +27,10 @@ def _frame_id_error(value: str):
     return None
 
 
-BASE_FRAME_PARAM = Param("base_frame", "base_link", "frame of the robot (x forward, y left, z up, origin on "
-                         "the ground below the rectilinear camera for this rig's own tree) that the "
-                         "rig's transforms hang from", read_only=True, check=_frame_id_error)
+BASE_FRAME_PARAM = Param("base_frame", "base_link", "the robot's base frame (x forward, y left, z up): root of "
+                         "camera_node's /tf_static tree, with its origin on the ground below the rectilinear "
+                         "camera, and the frame of every fusion_node output", read_only=True,
+                         check=_frame_id_error)
 
 
 def rig_frames_error(values):
