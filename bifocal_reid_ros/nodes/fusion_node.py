@@ -214,9 +214,8 @@ class FusionNode(Node):
         try:
             h = d.height
             if d.path != PATH_NEAR and h is not None and np.all(np.isfinite(h.foot)):
-                cov = h.foot_covariance if h.foot_covariance is not None else np.zeros((3, 3))
                 to_base = self.tree.lookup(base, self.height_frames[d.track_id])
-                return transformed(Position(h.foot, cov, STEREO), to_base)
+                return transformed(Position(h.foot, h.foot_covariance, STEREO), to_base)
             if fisheye is None:
                 return None
             rect_in_base = self.tree.lookup(base, self.rect_frame)
