@@ -215,9 +215,12 @@ def simulator_arguments(scenario) -> dict[str, str]:
 
 
 def _expand(value, path: Path):
-    """``$CONFIG`` and ``$DATA`` in a string value."""
+    """``$CONFIG`` and ``$DATA`` in a string value; the user's data folder is made (owner-only)
+    when a value uses it, since a fresh account has none and the gallery refuses a missing folder."""
     if not isinstance(value, str):
         return value
+    if "$DATA" in value:
+        user_data_dir().mkdir(mode=0o700, parents=True, exist_ok=True)
     return value.replace("$CONFIG", str(path.resolve().parent)).replace("$DATA", str(user_data_dir()))
 
 

@@ -1,5 +1,6 @@
 """Graph files: what load_graph accepts and refuses, and the command line each node gets."""
 import shutil
+import stat
 import time
 from pathlib import Path
 
@@ -116,8 +117,12 @@ def test_bad_launch_argument_declarations_are_refused(tmp_path, text, reason):
         load_graph(write(tmp_path, text))
 
 
-def test_shipped_graph_defaults_to_the_cameras_with_an_absolute_per_user_gallery():
+def test_shipped_graph_defaults_to_the_cameras_with_an_absolute_per_user_gallery(tmp_path, monkeypatch):
+    monkeypatch.setenv("XDG_DATA_HOME", str(tmp_path / "share"))
     nodes = {s.label: s for s in load_graph(Path(__file__).resolve().parents[1] / "config" / "graph.yaml")}
+    folder = tmp_path / "share" / "bifocal_reid_ros"
+    assert nodes["reid_fisheye"].params["gallery"] == str(folder / "gallery.db")
+    assert folder.is_dir() and stat.S_IMODE(folder.stat().st_mode) == 0o700  # made for a fresh account
     assert nodes["camera_node"].params["sim.scenario"] == "" and nodes["detector_node"].params["backend"] == "hog"
     assert nodes["detector_node"].remaps["fisheye/external/detections"] == "fisheye/external/detections"
     galleries = {nodes[n].params["gallery"] for n in ("reid_fisheye", "reid_rectilinear")}
