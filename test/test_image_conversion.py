@@ -7,7 +7,7 @@ from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import Image
 
 from bifocal_reid_ros.ros_io.image import (ENCODINGS, ImageConversionError, ReusableImage, array_to_image,
-                                         convert_encoding, image_to_array)
+                                         convert_encoding, decoded, image_to_array)
 
 RNG = np.random.default_rng(7)
 
@@ -70,7 +70,7 @@ def test_published_message_is_dense_and_host_order():
 
 
 @pytest.mark.parametrize("mutate, field", [
-    (lambda m: setattr(m, "encoding", "yuv422"), "encoding"),
+    (lambda m: setattr(m, "encoding", "nv12"), "encoding"),
     (lambda m: setattr(m, "step", 5), "step"),
     (lambda m: setattr(m, "height", 9), "data"),
     (lambda m: setattr(m, "width", 0), "empty"),
@@ -110,3 +110,40 @@ def test_convert_encoding():
     assert convert_encoding(grey, "mono8", "mono8") is grey
     with pytest.raises(ImageConversionError, match="32FC1"):
         convert_encoding(_random_pixels("32FC1"), "32FC1", "mono8")
+
+
+# Where each colour sits in the 2x2 cell of a Bayer pattern, read from the encoding's name
+# (sensor_msgs: first row, then second row).
+_CELL = {"r": 0, "g": 1, "b": 2}
+
+
+@pytest.mark.parametrize("encoding", ["bayer_rggb8", "bayer_bggr8", "bayer_gbrg8", "bayer_grbg8"])
+def test_bayer_debayers_to_the_mosaiced_colour(encoding):
+    colour = np.array([200, 120, 40], np.uint8)
+    letters = encoding[len("bayer_"):-1]
+    mosaic = np.zeros((8, 10), np.uint8)
+    for i, letter in enumerate(letters):
+        mosaic[i // 2::2, i % 2::2] = colour[_CELL[letter]]
+    rgb, out = decoded(mosaic, encoding)
+    assert out == "rgb8" and rgb.shape == (8, 10, 3)
+    np.testing.assert_allclose(rgb[2:-2, 2:-2].reshape(-1, 3), np.tile(colour, (24, 1)), atol=1)
+    assert abs(int(convert_encoding(mosaic, encoding, "mono8")[4, 4]) - 0.299 * 200 - 0.587 * 120 - 0.114 * 40) <= 2
+
+
+@pytest.mark.parametrize("encoding, order", [("yuv422", "UYVY"), ("uyvy", "UYVY"),
+                                             ("yuv422_yuy2", "YUYV"), ("yuyv", "YUYV")])
+def test_yuv422_decodes_in_its_byte_order(encoding, order):
+    # BT.601 studio swing for an orange: Y 145, U 54, V 200 -> RGB about (249, 135, 31).
+    planes = {"Y": 145, "U": 54, "V": 200}
+    packed = np.array([planes[c] for c in order], np.uint8)  # two pixels per 4 bytes
+    pixels = np.tile(packed, (4, 3)).reshape(4, 6, 2)
+    rgb, out = decoded(pixels, encoding)
+    assert out == "rgb8" and rgb.shape == (4, 6, 3)
+    y, u, v = 145 - 16, 54 - 128, 200 - 128
+    expected = [1.164 * y + 1.596 * v, 1.164 * y - 0.392 * u - 0.813 * v, 1.164 * y + 2.017 * u]
+    np.testing.assert_allclose(rgb[1, 2], np.clip(expected, 0, 255), atol=3)
+
+
+def test_decoded_keeps_processable_encodings():
+    grey = _random_pixels("mono8")
+    assert decoded(grey, "mono8") == (grey, "mono8")

@@ -25,7 +25,7 @@ from bifocal_reid_ros.perception.detection import (BACKENDS, HogDetector, HogSet
                                                    groundtruth_detections)
 from bifocal_reid_ros.perception.tracking import TrackerSettings
 from bifocal_reid_ros.ros_io.detections import detection_array, detections_from_array
-from bifocal_reid_ros.ros_io.image import ImageConversionError, image_to_array
+from bifocal_reid_ros.ros_io.image import ImageConversionError, decoded, image_to_array
 from bifocal_reid_ros.ros_io.dewarp_parameters import DEWARP_PARAMS, dewarped_view
 from bifocal_reid_ros.ros_io.parameters import Param, ParameterSchema
 from bifocal_reid_ros.ros_io.rejections import RejectionLog
@@ -119,7 +119,7 @@ class DetectorNode(Node):
             return self._reject(what, f"size {msg.width}x{msg.height} differs from the {view} camera "
                                       f"{camera.width}x{camera.height} (rig / dewarp parameters)")
         try:
-            detections = self.hog.detect(image_to_array(msg))
+            detections = self.hog.detect(decoded(image_to_array(msg), msg.encoding)[0])
         except (ImageConversionError, ValueError) as err:
             return self._reject(what, str(err))
         self._add(view, msg.header, detections)

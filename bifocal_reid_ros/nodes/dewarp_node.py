@@ -15,7 +15,7 @@ from bifocal_reid_ros.rectify.stereo_rectify import StereoRectifier
 from bifocal_reid_ros.rig.rig import CAMERAS
 from bifocal_reid_ros.ros_io.camera_info import camera_info_from_model, camera_info_mismatch, camera_info_msg
 from bifocal_reid_ros.ros_io.dewarp_parameters import DEWARP_PARAMS, dewarp_settings
-from bifocal_reid_ros.ros_io.image import ImageConversionError, ReusableImage, convert_encoding, image_to_array
+from bifocal_reid_ros.ros_io.image import ImageConversionError, ReusableImage, convert_encoding, decoded, image_to_array
 from bifocal_reid_ros.ros_io.parameters import Param, ParameterSchema
 from bifocal_reid_ros.ros_io.rejections import RejectionLog
 from bifocal_reid_ros.ros_io.qos import PUBLISHER, SENSOR_SUBSCRIBER
@@ -91,20 +91,20 @@ class DewarpNode(Node):
             return self._reject(f"{cam}/image_raw", f"size {msg.width}x{msg.height} differs from rig.{cam} "
                                                     f"{camera.width}x{camera.height}")
         try:
-            self._process(cam, msg, image_to_array(msg))
+            self._process(cam, msg, *decoded(image_to_array(msg), msg.encoding))
         except ImageConversionError as err:
             self._reject(f"{cam}/image_raw", str(err))
 
-    def _process(self, cam: str, msg: Image, pixels):
+    def _process(self, cam: str, msg: Image, pixels, encoding: str):
         if cam == "fisheye" and self.dewarped_pub.get_subscription_count():
-            self.dewarped_pub.publish(self.dewarp(pixels, msg.encoding, msg.header))
+            self.dewarped_pub.publish(self.dewarp(pixels, encoding, msg.header))
             self.dewarped_info_pub.publish(camera_info_from_model(self.dewarper.camera, msg.header))
-        pair = self.sync.add(cam, stamp_key(msg.header), (msg, pixels))
+        pair = self.sync.add(cam, stamp_key(msg.header), (msg.header, pixels, encoding))
         if pair is None or not any(p.get_subscription_count() for p in self.rect_pubs.values()):
             return
-        for side, (raw, image) in pair.items():
-            self.rect_pubs[side].publish(self.rectify(side, image, raw.encoding, raw.header))
-            self.rect_info_pubs[side].publish(camera_info_msg(self.rect_fields[side], raw.header))
+        for side, (header, image, encoding) in pair.items():
+            self.rect_pubs[side].publish(self.rectify(side, image, encoding, header))
+            self.rect_info_pubs[side].publish(camera_info_msg(self.rect_fields[side], header))
 
     def _buffer(self, output: str, encoding: str) -> ReusableImage:
         key = (output, encoding)

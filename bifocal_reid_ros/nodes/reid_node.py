@@ -39,7 +39,7 @@ from bifocal_reid_ros.reid.matching import (TRACK_NONE, Crop, CropError, Matcher
                                             crop_box, crop_detections, enroll_request_error, thumbnail_png,
                                             to_rgb)
 from bifocal_reid_ros.ros_io.detections import detections_from_array
-from bifocal_reid_ros.ros_io.image import ImageConversionError, image_to_array
+from bifocal_reid_ros.ros_io.image import ImageConversionError, decoded, image_to_array
 from bifocal_reid_ros.ros_io.parameters import Param, ParameterSchema
 from bifocal_reid_ros.ros_io.qos import EVENTS, PUBLISHER, SENSOR_SUBSCRIBER
 from bifocal_reid_ros.ros_io.rejections import RejectionLog
@@ -85,7 +85,7 @@ def describe_frame(matcher: Matcher, image_msg: Image, detections_msg: PersonDet
     """Crops and descriptors of the detections (only ``tracks`` unless None) in the image.
 
     Raises ImageConversionError or CropError for an image that cannot be used at all."""
-    image = to_rgb(image_to_array(image_msg), image_msg.encoding)
+    image = to_rgb(*decoded(image_to_array(image_msg), image_msg.encoding))
     crops, rejected = crop_detections(image, detections_from_array(detections_msg), min_height_px, tracks)
     descriptors = matcher.describe([c.pixels for c in crops]) if crops else np.empty((0, matcher.dim), np.float32)
     return FrameDescription(crops, rejected, descriptors)
@@ -221,7 +221,7 @@ class ReidNode(Node):
         crops = []
         for index, image_msg in enumerate(images):
             try:
-                crop = to_rgb(image_to_array(image_msg), image_msg.encoding)
+                crop = to_rgb(*decoded(image_to_array(image_msg), image_msg.encoding))
                 crop_box(crop, (0, 0, crop.shape[1], crop.shape[0]), min_height_px)
             except (ImageConversionError, CropError) as err:
                 return self._refuse("gallery/enroll", f"images[{index}]: {err}; nothing stored")

@@ -23,6 +23,16 @@ ENCODINGS = {
     "8UC3": (np.uint8, 3),
     "16UC1": (np.uint16, 1),
     "32FC1": (np.float32, 1),
+    # Raw camera encodings: published as the camera delivers them (as ROS camera drivers do)
+    # and decoded by the consumers that need colour (``decoded``).
+    "bayer_rggb8": (np.uint8, 1),
+    "bayer_bggr8": (np.uint8, 1),
+    "bayer_gbrg8": (np.uint8, 1),
+    "bayer_grbg8": (np.uint8, 1),
+    "yuv422": (np.uint8, 2),       # UYVY byte order (sensor_msgs)
+    "uyvy": (np.uint8, 2),
+    "yuv422_yuy2": (np.uint8, 2),  # YUYV byte order
+    "yuyv": (np.uint8, 2),
 }
 _HOST_BIG_ENDIAN = sys.byteorder == "big"
 
@@ -125,6 +135,12 @@ class ReusableImage:
         return self._msg
 
 
+# OpenCV names a Bayer pattern by the second row's second and third pixels, so ROS's
+# bayer_rggb8 (first row R G) is OpenCV's BayerBG (as cv_bridge maps them).
+_BAYER = {"bayer_rggb8": "BG", "bayer_bggr8": "RG", "bayer_gbrg8": "GR", "bayer_grbg8": "GB"}
+_YUV = {"yuv422": "UYVY", "uyvy": "UYVY", "yuv422_yuy2": "YUY2", "yuyv": "YUY2"}
+RAW_ENCODINGS = (*_BAYER, *_YUV)
+
 # Colour conversions between the 8-bit encodings (source, destination) -> cv2 code.
 _CONVERSIONS = {
     ("rgb8", "mono8"): cv2.COLOR_RGB2GRAY, ("bgr8", "mono8"): cv2.COLOR_BGR2GRAY,
@@ -133,6 +149,10 @@ _CONVERSIONS = {
     ("mono8", "rgb8"): cv2.COLOR_GRAY2RGB, ("mono8", "bgr8"): cv2.COLOR_GRAY2BGR,
     ("rgba8", "rgb8"): cv2.COLOR_RGBA2RGB, ("bgra8", "rgb8"): cv2.COLOR_BGRA2RGB,
     ("bgra8", "bgr8"): cv2.COLOR_BGRA2BGR, ("rgba8", "bgr8"): cv2.COLOR_RGBA2BGR,
+    **{(ros, target): getattr(cv2, f"COLOR_Bayer{cv}2{code}")
+       for ros, cv in _BAYER.items() for target, code in (("rgb8", "RGB"), ("bgr8", "BGR"), ("mono8", "GRAY"))},
+    **{(ros, target): getattr(cv2, f"COLOR_YUV2{code}_{cv}")
+       for ros, cv in _YUV.items() for target, code in (("rgb8", "RGB"), ("bgr8", "BGR"), ("mono8", "GRAY"))},
 }
 
 
@@ -144,3 +164,11 @@ def convert_encoding(pixels: np.ndarray, source: str, target: str) -> np.ndarray
         return cv2.cvtColor(pixels, _CONVERSIONS[(source, target)])
     except KeyError:
         raise ImageConversionError(f"Image.encoding '{source}' cannot be converted to '{target}'") from None
+
+
+def decoded(pixels: np.ndarray, encoding: str) -> tuple[np.ndarray, str]:
+    """Pixels a consumer can process: raw camera encodings (Bayer, YUV 4:2:2) become rgb8,
+    everything else is returned as is."""
+    if encoding in RAW_ENCODINGS:
+        return convert_encoding(pixels, encoding, "rgb8"), "rgb8"
+    return pixels, encoding
