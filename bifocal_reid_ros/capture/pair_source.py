@@ -1,21 +1,32 @@
 """Sources of frame pairs for the capture node: two cameras, or the rig simulator.
 
+Polled sources (``CameraPair``, ``SimulatedPair``) are read at the node's rate:
 ``read_pair()`` returns ``(frames, truth)``: RGB frames per camera name and, for the
 simulator, the rendered SimFrame (ground truth) - None for real cameras.
+
+``AravisPair`` is paced by the cameras: ``next_pair(timeout)`` returns the next
+``StampedPair`` (exposure time in host time, frames in the cameras' own encodings).
 """
+import queue
+import threading
+from dataclasses import dataclass
+from functools import partial
+
 import numpy as np
 
+from bifocal_reid_ros.capture.aravis import CameraSettings, StreamingCamera
+from bifocal_reid_ros.capture.pairing import ClockOffset, PairMatcher
 from bifocal_reid_ros.capture.sources import EndOfStream, SourceError, open_source
 from bifocal_reid_ros.sim.render import renderer_for
 from bifocal_reid_ros.sim.scenario import ScenarioError, load_scenario, with_dataset
 
 
 class CameraPair:
-    def __init__(self, specs: dict, kinds: dict, loop: bool):
+    def __init__(self, specs: dict, kinds: dict, loop: bool, device_settings: dict | None = None):
         self.sources = {}
         for cam, spec in specs.items():
             try:
-                self.sources[cam] = open_source(spec, kinds[cam], loop)
+                self.sources[cam] = open_source(spec, kinds[cam], loop, (device_settings or {}).get(cam))
             except SourceError as err:
                 self.close()
                 raise SourceError(f"{cam}.source: {err}") from None
@@ -64,3 +75,100 @@ class SimulatedPair:
 
     def close(self):
         pass
+
+
+@dataclass(frozen=True)
+class StampedPair:
+    stamp_ns: int   # exposure time in host (ROS system) time
+    frames: dict    # camera name -> (pixels, encoding); one camera only while the other is lost
+
+
+class AravisPair:
+    """Two GenICam cameras, each streaming in its own thread, paired by exposure time.
+
+    Frames are stamped with their device timestamps mapped to host time (one ClockOffset
+    per camera) and paired within ``slop_s``; unmatched frames are dropped and counted.
+    Cameras in software trigger mode are triggered together at ``trigger_rate_hz``. With
+    ``require_both`` false, the remaining camera's frames are delivered alone while the
+    other one is lost.
+    """
+
+    def __init__(self, device_ids: dict, settings: dict, slop_s: float, require_both: bool,
+                 trigger_rate_hz: float, queue_size: int = 4):
+        self.require_both = require_both
+        self.names = tuple(device_ids)
+        self.offsets = {cam: ClockOffset() for cam in self.names}
+        self.matcher = PairMatcher(self.names, int(slop_s * 1e9))
+        self.singles = 0
+        self.overflow = 0  # pairs dropped because the consumer did not take them in time
+        self._lock = threading.Lock()
+        self._ready = queue.Queue(maxsize=queue_size)
+        self.cameras = {}
+        try:
+            for cam, device_id in device_ids.items():
+                self.cameras[cam] = StreamingCamera(device_id, settings[cam], partial(self._on_frame, cam))
+        except SourceError as err:
+            self.close()
+            raise SourceError(f"{cam}.source: {err}") from None
+        self._trigger_period = 1.0 / trigger_rate_hz
+        self._stop = threading.Event()
+        self._trigger_thread = threading.Thread(target=self._trigger_loop, name="software trigger", daemon=True)
+        self._trigger_thread.start()
+
+    def sizes(self) -> dict:
+        """Frame size (width, height) each camera is configured to deliver."""
+        return {cam: (c.camera.readback()["width"], c.camera.readback()["height"]) for cam, c in self.cameras.items()}
+
+    def set_trigger_rate(self, rate_hz: float) -> None:
+        self._trigger_period = 1.0 / rate_hz
+
+    def check(self, cam: str, settings: CameraSettings) -> str | None:
+        return self.cameras[cam].check(settings)
+
+    def update(self, cam: str, settings: CameraSettings) -> None:
+        self.cameras[cam].update(settings)
+
+    def _trigger_loop(self):
+        # Both cameras are triggered back to back from one thread, so they expose together.
+        while not self._stop.wait(self._trigger_period):
+            for camera in self.cameras.values():
+                if camera.settings.trigger == "software":
+                    camera.trigger()
+
+    def _on_frame(self, cam: str, frame) -> None:
+        stamp = self.offsets[cam].update(frame.device_ns, frame.host_ns)
+        other = self.names[1] if cam == self.names[0] else self.names[0]
+        with self._lock:
+            if not self.require_both and self.cameras[other].state != "streaming":
+                self.matcher.flush(cam)
+                self.singles += 1
+                self._deliver(StampedPair(stamp, {cam: (frame.pixels, frame.encoding)}))
+                return
+            pair = self.matcher.add(cam, stamp, frame)
+        if pair is not None:
+            stamp, frames = pair
+            self._deliver(StampedPair(stamp, {c: (frames[c].pixels, frames[c].encoding) for c in self.names}))
+
+    def _deliver(self, pair: StampedPair) -> None:
+        while True:
+            try:
+                self._ready.put_nowait(pair)
+                return
+            except queue.Full:
+                try:
+                    self._ready.get_nowait()
+                    self.overflow += 1
+                except queue.Empty:
+                    pass
+
+    def next_pair(self, timeout_s: float) -> StampedPair | None:
+        try:
+            return self._ready.get(timeout=timeout_s)
+        except queue.Empty:
+            return None
+
+    def close(self):
+        if hasattr(self, "_stop"):
+            self._stop.set()
+        for camera in self.cameras.values():
+            camera.close()

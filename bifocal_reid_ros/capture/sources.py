@@ -8,6 +8,7 @@ non-looping stream raises ``EndOfStream``.
 import glob
 import os
 import re
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -36,10 +37,28 @@ def _to_rgb(frame: np.ndarray) -> np.ndarray:
     return cv2.cvtColor(frame, cv2.COLOR_BGR2RGB)
 
 
-class CaptureSource:
-    """cv2.VideoCapture on a device index/path or a video file."""
+@dataclass(frozen=True)
+class DeviceSettings:
+    """What a UVC / V4L2 device is asked for; 0 or "" leaves the device's own choice."""
+    width: int = 0
+    height: int = 0
+    frame_rate: float = 0.0
+    fourcc: str = ""
 
-    def __init__(self, spec: str, kind: str, loop: bool):
+    def requested(self) -> str:
+        parts = [f"{self.width}x{self.height}" if self.width and self.height else "",
+                 f"{self.frame_rate:g} Hz" if self.frame_rate else "", self.fourcc]
+        return ", ".join(p for p in parts if p)
+
+
+class CaptureSource:
+    """cv2.VideoCapture on a device index/path or a video file.
+
+    ``settings`` are requested from the device (OpenCV's V4L2 backend); a device may deliver
+    something else (a video file delivers what it holds), so the caller compares the frames
+    with what it needs and names ``requested`` in its message."""
+
+    def __init__(self, spec: str, kind: str, loop: bool, settings: DeviceSettings | None = None):
         self.spec, self.kind, self.loop = spec, kind, loop
         if kind == "video" and not os.path.isfile(spec):
             raise SourceError(f"video file '{spec}' does not exist")
@@ -47,6 +66,20 @@ class CaptureSource:
         self._capture = cv2.VideoCapture(target)
         if not self._capture.isOpened():
             raise SourceError(f"{kind} '{spec}' cannot be opened")
+        self.requested = ""
+        if settings is not None:
+            self._request(settings)
+
+    def _request(self, s: DeviceSettings) -> None:
+        if s.fourcc:
+            # The format first: it decides which sizes and rates the device offers.
+            self._capture.set(cv2.CAP_PROP_FOURCC, cv2.VideoWriter_fourcc(*s.fourcc))
+        if s.width and s.height:
+            self._capture.set(cv2.CAP_PROP_FRAME_WIDTH, s.width)
+            self._capture.set(cv2.CAP_PROP_FRAME_HEIGHT, s.height)
+        if s.frame_rate:
+            self._capture.set(cv2.CAP_PROP_FPS, s.frame_rate)
+        self.requested = s.requested()
 
     def read(self) -> np.ndarray:
         ok, frame = self._capture.read()
@@ -102,8 +135,9 @@ def source_kind(spec: str) -> str:
     return "video"
 
 
-def open_source(spec: str, kind: str = "auto", loop: bool = True):
-    """Open ``spec`` as a frame source of ``kind`` (one of SOURCE_TYPES)."""
+def open_source(spec: str, kind: str = "auto", loop: bool = True, settings: DeviceSettings | None = None):
+    """Open ``spec`` as a frame source of ``kind`` (one of SOURCE_TYPES); ``settings`` go to
+    devices and video files (a file ignores them, like a device that cannot comply)."""
     if not spec:
         raise SourceError("source is empty: give a device index, a video file or an image folder/glob")
     if kind not in SOURCE_TYPES:
@@ -111,4 +145,4 @@ def open_source(spec: str, kind: str = "auto", loop: bool = True):
     kind = source_kind(spec) if kind == "auto" else kind
     if kind == "images":
         return ImageSource(spec, loop)
-    return CaptureSource(spec, kind, loop)
+    return CaptureSource(spec, kind, loop, settings)

@@ -2,23 +2,37 @@
 
 Publishes ``fisheye/image_raw``, ``fisheye/camera_info``, ``rectilinear/image_raw``,
 ``rectilinear/camera_info``; both images of a pair carry one identical stamp. CameraInfo
-comes from the ``rig.*`` parameters (config/rig.yaml). With ``sim.scenario`` set, the rig
-simulator renders the pairs and the ground truth is published too:
-``{fisheye,rectilinear}/groundtruth/detections`` (true boxes, track id = person label) and
-``groundtruth/identities`` (true person ids, heights, foot points in the rectilinear frame).
+comes from the ``rig.*`` parameters (config/rig.yaml), or per camera from
+``<cam>.camera_info_url``; ``<cam>/set_camera_info`` stores a new calibration. With
+``sim.scenario`` set, the rig simulator renders the pairs and the ground truth is published
+too: ``{fisheye,rectilinear}/groundtruth/detections`` (true boxes, track id = person label)
+and ``groundtruth/identities`` (true person ids, heights, foot points in the rectilinear frame).
+
+Sources ``aravis:<device id>`` are GenICam cameras: they stream on their own, the pair is
+stamped with the exposure time (device timestamps mapped to ROS time) and published as it
+completes, in the cameras' own encodings (Bayer stays Bayer). Other sources are read at
+``rate_hz`` and stamped with the read time.
 """
+import threading
+
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.time import Time
 from sensor_msgs.msg import CameraInfo, Image
+from sensor_msgs.srv import SetCameraInfo
 from std_msgs.msg import Header
 
 from bifocal_reid_msgs.msg import IdentityArray, PersonDetectionArray
 
-from bifocal_reid_ros.capture.pair_source import CameraPair, SimulatedPair
+from bifocal_reid_ros.capture.pair_source import AravisPair, CameraPair, SimulatedPair
 from bifocal_reid_ros.capture.sources import SOURCE_TYPES, EndOfStream, FrameReadError, SourceError
 from bifocal_reid_ros.rig.rig import CAMERAS
 from bifocal_reid_ros.ros_io.camera_info import camera_info_from_model
+from bifocal_reid_ros.ros_io.camera_settings import (ARAVIS_PREFIX, CameraInfoStore, CameraStatus,
+                                                     aravis_settings, device_settings, settings_params)
 from bifocal_reid_ros.ros_io.image import array_to_image, convert_encoding
-from bifocal_reid_ros.ros_io.parameters import Param, ParameterSchema
+from bifocal_reid_ros.ros_io.parameters import Param, ParameterSchema, plain
 from bifocal_reid_ros.ros_io.qos import PUBLISHER
 from bifocal_reid_ros.ros_io.rejections import RejectionLog
 from bifocal_reid_ros.ros_io.sim_messages import truth_messages
@@ -30,10 +44,11 @@ ENCODINGS = ("rgb8", "bgr8", "mono8")
 
 def _source_params(cam: str) -> list[Param]:
     return [
-        Param(f"{cam}.source", "", f"{cam} source: device index or /dev/videoN, video file, "
-              "image folder or glob", read_only=True),
+        Param(f"{cam}.source", "", f"{cam} source: {ARAVIS_PREFIX}<device id> (GenICam camera as Aravis "
+              "lists it), device index or /dev/videoN, video file, image folder or glob", read_only=True),
         Param(f"{cam}.source_type", "auto", f"how to open {cam}.source", choices=SOURCE_TYPES,
               read_only=True),
+        *settings_params(cam),
     ]
 
 
@@ -48,6 +63,10 @@ PARAMS = [
     Param("encoding", "rgb8", "published image encoding", choices=ENCODINGS),
     Param("on_read_error", "retry", "a frame that cannot be read: skip the pair and retry "
           "at the next tick, or stop the node (exit code 2)", choices=("retry", "stop")),
+    Param("pair_slop_s", 0.005, "aravis: largest difference of the two exposure times paired [s]; "
+          "unmatched frames are dropped and counted", min=0.0, max=1.0, read_only=True),
+    Param("require_both", True, "aravis: publish only complete pairs; false = while one camera is "
+          "lost, the other's frames are published alone", read_only=True),
     *rig_params(),
 ]
 
@@ -55,19 +74,72 @@ PARAMS = [
 class CameraNode(Node):
     def __init__(self):
         super().__init__("camera_node")
+        self._closing = threading.Event()
         self.schema = ParameterSchema(PARAMS, cross_check=rig_error, overrides_check=incomplete_rig)
         values = self.schema.declare(self)
+        self.info_store = CameraInfoStore(values)
+        values = self._load_camera_info(values)
+        self.streaming = any(values[f"{cam}.source"].startswith(ARAVIS_PREFIX) for cam in CAMERAS)
         try:
-            if values["sim.scenario"]:
-                self.pair_source = SimulatedPair(values["sim.scenario"], values["sim.dataset"], values["loop"])
-            else:
-                self.pair_source = CameraPair({cam: values[f"{cam}.source"] for cam in CAMERAS},
-                                              {cam: values[f"{cam}.source_type"] for cam in CAMERAS},
-                                              values["loop"])
+            self.pair_source = self._open_source(values)
         except SourceError as err:
             raise StartupError(str(err)) from None
         self._reject = RejectionLog(self)
         self._apply(values)
+        if self.streaming:
+            self._start_streaming(values)
+        else:
+            self._check_first_pair(values)
+        self.image_pubs = {cam: self.create_publisher(Image, f"{cam}/image_raw", PUBLISHER) for cam in CAMERAS}
+        self.info_pubs = {cam: self.create_publisher(CameraInfo, f"{cam}/camera_info", PUBLISHER)
+                          for cam in CAMERAS}
+        self.truth_pubs = {f"{cam}/groundtruth/detections": self.create_publisher(
+            PersonDetectionArray, f"{cam}/groundtruth/detections", PUBLISHER) for cam in CAMERAS}
+        self.truth_pubs["groundtruth/identities"] = self.create_publisher(IdentityArray, "groundtruth/identities",
+                                                                          PUBLISHER)
+        for cam in CAMERAS:
+            self.create_service(SetCameraInfo, f"{cam}/set_camera_info",
+                                lambda request, response, cam=cam: self._set_camera_info(cam, request, response))
+        self.add_on_set_parameters_callback(self._check_settings)
+        self.add_post_set_parameters_callback(lambda _: self._apply(self.schema.values))
+        if self.streaming:
+            self._stream_thread = threading.Thread(target=self._stream, name="publish pairs", daemon=True)
+            self._stream_thread.start()
+        self.get_logger().info(
+            (f"publishing pairs as the cameras deliver them from " if self.streaming else
+             f"publishing pairs at {values['rate_hz']} Hz from ") + (
+                f"scenario {values['sim.scenario']}" if values["sim.scenario"] else
+                f"{values['fisheye.source']} | {values['rectilinear.source']}"))
+
+    def _open_source(self, values):
+        if values["sim.scenario"]:
+            return SimulatedPair(values["sim.scenario"], values["sim.dataset"], values["loop"])
+        if self.streaming:
+            specs = {cam: values[f"{cam}.source"] for cam in CAMERAS}
+            plain = [f"{cam}.source" for cam, spec in specs.items() if not spec.startswith(ARAVIS_PREFIX)]
+            if plain:
+                raise SourceError(f"{plain[0]}: both cameras must be {ARAVIS_PREFIX} sources when one is "
+                                  "(the pair is stamped and paired by the cameras' clocks)")
+            return AravisPair({cam: spec[len(ARAVIS_PREFIX):] for cam, spec in specs.items()},
+                              {cam: aravis_settings(values, cam) for cam in CAMERAS}, values["pair_slop_s"],
+                              values["require_both"], values["rate_hz"])
+        return CameraPair({cam: values[f"{cam}.source"] for cam in CAMERAS},
+                          {cam: values[f"{cam}.source_type"] for cam in CAMERAS}, values["loop"],
+                          {cam: device_settings(values, cam) for cam in CAMERAS})
+
+    def _start_streaming(self, values):
+        for cam, (width, height) in self.pair_source.sizes().items():
+            camera = self.rig.camera(cam)
+            if (width, height) != (camera.width, camera.height):
+                self.pair_source.close()
+                raise StartupError(f"{cam}.source '{values[f'{cam}.source']}' is set to {width}x{height} but "
+                                   f"rig.{cam}.width x rig.{cam}.height is {camera.width}x{camera.height}")
+        for cam in CAMERAS:
+            self._reject.add_status_source(CameraStatus(self.get_fully_qualified_name(), cam, self.pair_source))
+        for cam, camera in self.pair_source.cameras.items():
+            self.get_logger().info(f"{cam}: {camera.device_id} {camera.camera.readback()}")
+
+    def _check_first_pair(self, values):
         # The first pair is read now so that a size that contradicts the calibration stops
         # the node at start-up instead of at every frame.
         self._pending = self._read_pair()
@@ -77,29 +149,62 @@ class CameraNode(Node):
             camera = self.rig.camera(cam)
             if frame.shape[1::-1] != (camera.width, camera.height):
                 source = values["sim.scenario"] or values[f"{cam}.source"]
+                requested = getattr(self.pair_source, "sources", {}).get(cam)
+                requested = f" (requested {requested.requested})" if getattr(requested, "requested", "") else ""
                 raise StartupError(
                     f"{cam}.source '{source}' delivers {frame.shape[1]}x{frame.shape[0]} "
-                    f"frames but rig.{cam}.width x rig.{cam}.height is {camera.width}x{camera.height}")
-        self.image_pubs = {cam: self.create_publisher(Image, f"{cam}/image_raw", PUBLISHER) for cam in CAMERAS}
-        self.info_pubs = {cam: self.create_publisher(CameraInfo, f"{cam}/camera_info", PUBLISHER)
-                          for cam in CAMERAS}
-        self.truth_pubs = {f"{cam}/groundtruth/detections": self.create_publisher(
-            PersonDetectionArray, f"{cam}/groundtruth/detections", PUBLISHER) for cam in CAMERAS}
-        self.truth_pubs["groundtruth/identities"] = self.create_publisher(IdentityArray, "groundtruth/identities",
-                                                                          PUBLISHER)
-        self.add_post_set_parameters_callback(lambda _: self._apply(self.schema.values))
-        self.get_logger().info(
-            f"publishing pairs at {values['rate_hz']} Hz from " + (
-                f"scenario {values['sim.scenario']}" if values["sim.scenario"] else
-                f"{values['fisheye.source']} | {values['rectilinear.source']}"))
+                    f"frames{requested} but rig.{cam}.width x rig.{cam}.height is {camera.width}x{camera.height}")
+
+    def _load_camera_info(self, values):
+        """Intrinsics from each ``<cam>.camera_info_url`` replace the rig file's, as parameters."""
+        loaded = self.info_store.load_all()
+        if loaded:
+            result = self.set_parameters([Parameter(name, value=value) for name, value in loaded.items()])
+            failed = [r.reason for r in result if not r.successful]
+            if failed:
+                raise StartupError(f"camera_info_url: {failed[0]}")
+        return dict(self.schema.values)
+
+    def _check_settings(self, parameters):
+        """Live camera settings are checked against the cameras' own limits."""
+        if not self.streaming:
+            return SetParametersResult(successful=True)
+        proposed = {**self.schema.values, **{p.name: plain(p.value) for p in parameters}}
+        for cam in CAMERAS:
+            reason = self.pair_source.check(cam, aravis_settings(proposed, cam))
+            if reason:
+                return SetParametersResult(successful=False, reason=f"{cam}: {reason}")
+        return SetParametersResult(successful=True)
 
     def _apply(self, values):
         self.values = values
         self.rig = rig_from_values(values)
         self.infos = {cam: camera_info_from_model(self.rig.camera(cam)) for cam in CAMERAS}
+        if self.streaming:
+            self.pair_source.set_trigger_rate(values["rate_hz"])
+            for cam in CAMERAS:
+                self.pair_source.update(cam, aravis_settings(values, cam))
+            return
         if getattr(self, "timer", None) is not None:
             self.destroy_timer(self.timer)
         self.timer = self.create_timer(1.0 / values["rate_hz"], self._tick)
+
+    def _set_camera_info(self, cam, request, response):
+        response.success, response.status_message = self.info_store.store(
+            cam, request.camera_info, lambda values: self.set_parameters(
+                [Parameter(name, value=value) for name, value in values.items()]))
+        (self.get_logger().info if response.success else self._reject_service)(
+            f"{cam}/set_camera_info: {response.status_message}")
+        return response
+
+    def _reject_service(self, text):
+        self._reject("set_camera_info request", text)
+
+    def _stream(self):
+        while self.context.ok() and not self._closing.is_set():
+            pair = self.pair_source.next_pair(0.2)
+            if pair is not None:
+                self._publish(pair.frames, Time(nanoseconds=pair.stamp_ns).to_msg())
 
     def _read_pair(self):
         try:
@@ -121,23 +226,31 @@ class CameraNode(Node):
             return
         frames, truth = pair
         stamp = self.get_clock().now().to_msg()
-        for cam, frame in frames.items():
+        self._publish({cam: (frame, "rgb8") for cam, frame in frames.items()}, stamp, self.values["encoding"])
+        if truth is not None:
+            self._publish_truth(truth, stamp)
+
+    def _publish(self, frames, stamp, encoding=None):
+        """Publish ``frames`` ({cam: (pixels, encoding)}), converted to ``encoding`` if given."""
+        for cam, (pixels, source_encoding) in frames.items():
             header = Header(stamp=stamp, frame_id=self.rig.camera(cam).frame_id)
             info = self.infos[cam]
             info.header = header
             self.info_pubs[cam].publish(info)
             if self.image_pubs[cam].get_subscription_count() == 0:
                 continue  # converting 7 MB frames nobody reads is the main cost
-            pixels = convert_encoding(frame, "rgb8", self.values["encoding"])
-            self.image_pubs[cam].publish(array_to_image(pixels, self.values["encoding"], header))
-        if truth is not None:
-            self._publish_truth(truth, stamp)
+            target = encoding or source_encoding
+            pixels = convert_encoding(pixels, source_encoding, target)
+            self.image_pubs[cam].publish(array_to_image(pixels, target, header))
 
     def _publish_truth(self, truth, stamp):
         for topic, msg in truth_messages(truth, self.rig, stamp):
             self.truth_pubs[topic].publish(msg)
 
     def destroy_node(self):
+        self._closing.set()
+        if getattr(self, "_stream_thread", None) is not None:
+            self._stream_thread.join(timeout=2)
         self.pair_source.close()
         super().destroy_node()
 

@@ -124,17 +124,19 @@ _PARAMETER_KINDS.update({
 })
 
 
+def camera_to_parameters(cam: str, c: CameraModel) -> dict:
+    """The intrinsics of camera ``cam`` as flat ROS parameters (``rig.<cam>.fx`` ...), frame id aside."""
+    return {f"rig.{cam}.model": c.model, f"rig.{cam}.width": c.width, f"rig.{cam}.height": c.height,
+            f"rig.{cam}.fx": c.fx, f"rig.{cam}.fy": c.fy, f"rig.{cam}.cx": c.cx, f"rig.{cam}.cy": c.cy,
+            f"rig.{cam}.distortion": [float(d) for d in c.distortion], f"rig.{cam}.xi": c.xi}
+
+
 def rig_to_parameters(rig: Rig) -> dict:
     """Flat ROS parameter names (``rig.fisheye.fx`` ...) -> plain Python values."""
     params: dict[str, Any] = {}
     for cam in CAMERAS:
-        c = rig.camera(cam)
-        params.update({
-            f"rig.{cam}.model": c.model, f"rig.{cam}.width": c.width, f"rig.{cam}.height": c.height,
-            f"rig.{cam}.fx": c.fx, f"rig.{cam}.fy": c.fy, f"rig.{cam}.cx": c.cx, f"rig.{cam}.cy": c.cy,
-            f"rig.{cam}.distortion": [float(d) for d in c.distortion], f"rig.{cam}.xi": c.xi,
-            f"rig.{cam}.frame_id": c.frame_id,
-        })
+        params.update(camera_to_parameters(cam, rig.camera(cam)))
+        params[f"rig.{cam}.frame_id"] = rig.camera(cam).frame_id
     params["rig.fisheye_in_rectilinear.translation"] = [float(v) for v in rig.translation]
     params["rig.fisheye_in_rectilinear.rotation"] = [float(v) for v in Rotation.from_matrix(rig.rotation).as_quat()]
     params["rig.mounting.height_m"] = rig.mounting.height_m

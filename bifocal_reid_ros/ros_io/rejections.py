@@ -27,6 +27,7 @@ class RejectionLog:
         self._logged = {}
         self._reported = Counter()
         self._last_reason = {}
+        self._status_sources = []
         self._publisher = node.create_publisher(DiagnosticArray, "/diagnostics", PUBLISHER)
         node.create_timer(DIAGNOSTICS_PERIOD_S, self.publish_status)
 
@@ -54,7 +55,12 @@ class RejectionLog:
                                 message=message[:1000], hardware_id=self.node.get_fully_qualified_name(),
                                 values=values)
 
+    def add_status_source(self, fn) -> None:
+        """Publish ``fn()`` (a DiagnosticStatus) with the node's input status every period."""
+        self._status_sources.append(fn)
+
     def publish_status(self) -> None:
         # Diagnostics report the node's own time (the one place now() is right).
         header = Header(stamp=self.node.get_clock().now().to_msg())
-        self._publisher.publish(DiagnosticArray(header=header, status=[self.status()]))
+        statuses = [self.status(), *(fn() for fn in self._status_sources)]
+        self._publisher.publish(DiagnosticArray(header=header, status=statuses))

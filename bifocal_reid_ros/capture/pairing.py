@@ -1,0 +1,71 @@
+"""Stamping and pairing of two independently streaming cameras, without ROS.
+
+``ClockOffset`` maps a camera's device clock to host time. Each frame gives one sample
+``host arrival - device timestamp`` = true offset + transfer delay; the delay is positive
+and often near its minimum, so the lower envelope (minimum over a sliding window) tracks
+the offset, follows drift within the window, and ignores late frames. The minimum delay
+stays in the estimate (the start of the transfer right after exposure on GigE Vision;
+PTP or a timestamp latch would remove it). A jump larger than ``reset_ns`` (camera
+restarted, clock reset) restarts the estimate.
+
+``PairMatcher`` pairs frames whose stamps lie within ``slop_ns``. Both streams are in time
+order, so a waiting frame older than the other camera's newest stamp minus the slop can
+never be matched: it is dropped and counted.
+"""
+from __future__ import annotations
+
+from collections import deque
+
+
+class ClockOffset:
+    def __init__(self, window: int = 100, reset_ns: int = 1_000_000_000):
+        self.window, self.reset_ns = window, reset_ns
+        self._samples: deque[int] = deque(maxlen=window)
+        self.resets = 0
+
+    @property
+    def offset_ns(self) -> int | None:
+        return min(self._samples) if self._samples else None
+
+    def update(self, device_ns: int, host_ns: int) -> int:
+        """Add one frame's timestamps; return the frame's exposure time in host time [ns]."""
+        sample = host_ns - device_ns
+        current = self.offset_ns
+        if current is not None and abs(sample - current) > self.reset_ns:
+            self._samples.clear()
+            self.resets += 1
+        self._samples.append(sample)
+        return device_ns + self.offset_ns
+
+
+class PairMatcher:
+    def __init__(self, names: tuple[str, str], slop_ns: int, max_waiting: int = 16):
+        self.names, self.slop_ns, self.max_waiting = names, slop_ns, max_waiting
+        self._waiting = {name: deque() for name in names}
+        self.dropped = {name: 0 for name in names}
+        self.pairs = 0
+
+    def add(self, name: str, stamp_ns: int, item):
+        """Offer one frame; return ``(stamp_ns, {name: item})`` when it completes a pair, else None.
+
+        The pair's stamp is the mean of the two frames' stamps."""
+        other = self.names[1] if name == self.names[0] else self.names[0]
+        waiting = self._waiting[other]
+        while waiting and waiting[0][0] < stamp_ns - self.slop_ns:
+            waiting.popleft()
+            self.dropped[other] += 1
+        if waiting and abs(waiting[0][0] - stamp_ns) <= self.slop_ns:
+            other_stamp, other_item = waiting.popleft()
+            self.pairs += 1
+            return (stamp_ns + other_stamp) // 2, {name: item, other: other_item}
+        mine = self._waiting[name]
+        mine.append((stamp_ns, item))
+        if len(mine) > self.max_waiting:
+            mine.popleft()
+            self.dropped[name] += 1
+        return None
+
+    def flush(self, name: str) -> None:
+        """Drop (and count) every frame of ``name`` waiting for a partner (its partner is gone)."""
+        self.dropped[name] += len(self._waiting[name])
+        self._waiting[name].clear()
