@@ -214,7 +214,7 @@ def test_software_trigger_exposes_both_together(ros, tmp_path, fake_gv):
 
 
 def camera_levels(diagnostics, cam):
-    return [s.level for m in diagnostics.messages for s in m.status if s.name.endswith(f"{cam} camera")]
+    return [ord(s.level) for m in diagnostics.messages for s in m.status if s.name.endswith(f"{cam} camera")]
 
 
 @needs_aravis
@@ -300,7 +300,7 @@ def test_camera_info_url_is_read_and_set_camera_info_stores_it(ros, tmp_path):
     bad = CameraInfo(width=10, height=10, distortion_model="plumb_bob", d=[0.0] * 5, k=new.k)
     future = client.call_async(SetCameraInfo.Request(camera_info=bad))
     assert ros.wait_for(future.done, 10)
-    assert not future.result().success and "rig" in future.result().status_message
+    assert not future.result().success and "10x10 differs" in future.result().status_message
     assert read_camera_info(url_file).fx == 420.0, "a refused calibration is not written"
 
 

@@ -190,8 +190,9 @@ class CameraNode(Node):
         self.timer = self.create_timer(1.0 / values["rate_hz"], self._tick)
 
     def _set_camera_info(self, cam, request, response):
+        camera = self.rig.camera(cam)
         response.success, response.status_message = self.info_store.store(
-            cam, request.camera_info, lambda values: self.set_parameters(
+            cam, request.camera_info, (camera.width, camera.height), lambda values: self.set_parameters(
                 [Parameter(name, value=value) for name, value in values.items()]))
         (self.get_logger().info if response.success else self._reject_service)(
             f"{cam}/set_camera_info: {response.status_message}")

@@ -136,8 +136,12 @@ class CameraInfoStore:
                     raise ValueError(f"{cam}.camera_info_url: {err}") from None
         return values
 
-    def store(self, cam: str, msg, set_values) -> tuple[bool, str]:
-        """Apply the calibration ``msg`` through ``set_values(rig values) -> results``, then write it."""
+    def store(self, cam: str, msg, image_size, set_values) -> tuple[bool, str]:
+        """Apply the calibration ``msg`` of the camera delivering ``image_size`` (width, height)
+        through ``set_values(rig values) -> results``, then write it."""
+        if (msg.width, msg.height) != tuple(image_size):
+            return False, (f"CameraInfo size {msg.width}x{msg.height} differs from the {cam} images "
+                           f"({image_size[0]}x{image_size[1]}); calibration not stored")
         try:
             model = model_from_camera_info(msg)
         except CameraInfoError as err:
