@@ -8,12 +8,16 @@ BUILD_STAMP := install/.build-stamp
 PKG_SOURCES := package.xml setup.py setup.cfg resource/bifocal_reid_ros $(shell find msg_defs -type f) \
   $(wildcard config/*.yaml config/*.xml config/scenarios/*.yaml launch/*.py)
 
-.PHONY: setup demo test bench soak faults netns lock clean
+.PHONY: setup system demo test bench soak faults netns lock clean
 
-setup: $(BUILD_STAMP)
+# The system check takes milliseconds, so it runs every time: packages added later
+# (Aravis) reach existing checkouts too.
+setup: system $(BUILD_STAMP)
 
-$(PY):
+system:
 	bash tools/check_system.sh
+
+$(PY): | system
 	$(PYTHON) -m venv $(VENV)
 
 $(DEPS_STAMP): requirements.lock | $(PY)
