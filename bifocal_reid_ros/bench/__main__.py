@@ -95,6 +95,11 @@ def _bags():
     return bench_bag(pairs=60)
 
 
+def _aravis():
+    from bifocal_reid_ros.bench.aravis import bench_aravis
+    return bench_aravis(rates=(10.0, 20.0, 30.0), seconds=10.0)
+
+
 def _graph():
     from bifocal_reid_ros.bench.graph import bench_graph
     return bench_graph(seconds=45.0, rate_hz=5.0)
@@ -103,7 +108,7 @@ def _graph():
 SECTIONS = {
     "transport": _transport, "dewarp": _dewarp, "sgm": _sgm, "disparity_node": _disparity_node,
     "stereo_accuracy": _stereo_accuracy, "features": _features, "gallery": _gallery, "render": _render,
-    "reid_node": _reid_node, "detector": _detector, "bags": _bags, "graph": _graph,
+    "reid_node": _reid_node, "detector": _detector, "bags": _bags, "graph": _graph, "aravis": _aravis,
 }
 
 

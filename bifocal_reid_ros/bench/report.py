@@ -49,6 +49,9 @@ def _targets(r) -> list[tuple[str, str, object, bool | None]]:
         _get(r, "graph", "identities_fps"), lambda v: v >= 5, " Hz")
     add("whole graph: capture-to-identity latency p50 <= 300 ms",
         _get(r, "graph", "latency_ms", "p50"), lambda v: v <= 300, " ms")
+    runs = {run["rate_hz"]: run for run in _get(r, "aravis", "runs") or []}
+    add("two GigE Vision fake cameras 1936x1216 through camera_node at 10 Hz: no pair lost",
+        runs.get(10.0, {}).get("pairs_lost"), lambda v: v == 0)
     add("render one full-resolution pair well under 1 s", _get(r, "render", "median_ms"), lambda v: v < 500, " ms")
     return rows
 
