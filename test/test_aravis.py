@@ -241,6 +241,8 @@ def test_live_settings_are_checked_against_the_camera(ros, tmp_path, fake_gv):
     assert ros.wait_for(lambda: len(fish) >= 2, 30, process=node), node.output()
     refused = ros.set_parameters("camera_node", {"fisheye.exposure_us": 5.0})
     assert not refused.successful and "[10.0, 10000000.0]" in refused.reason
+    refused = ros.set_parameters("camera_node", {"fisheye.width": 640})
+    assert not refused.successful and "640x240 frames would contradict rig.fisheye" in refused.reason
     assert ros.set_parameters("camera_node", {"fisheye.pixel_format": "BayerBG8"}).successful
     assert ros.wait_for(lambda: fish.messages[-1].encoding == "bayer_bggr8", 10), node.output()
 

@@ -78,7 +78,7 @@ class CameraNode(Node):
         self.schema = ParameterSchema(PARAMS, cross_check=rig_error, overrides_check=incomplete_rig)
         values = self.schema.declare(self)
         self.info_store = CameraInfoStore(values)
-        values = self._load_camera_info(values)
+        values = self._load_camera_info()
         self.streaming = any(values[f"{cam}.source"].startswith(ARAVIS_PREFIX) for cam in CAMERAS)
         try:
             self.pair_source = self._open_source(values)
@@ -106,7 +106,7 @@ class CameraNode(Node):
             self._stream_thread = threading.Thread(target=self._stream, name="publish pairs", daemon=True)
             self._stream_thread.start()
         self.get_logger().info(
-            (f"publishing pairs as the cameras deliver them from " if self.streaming else
+            ("publishing pairs as the cameras deliver them from " if self.streaming else
              f"publishing pairs at {values['rate_hz']} Hz from ") + (
                 f"scenario {values['sim.scenario']}" if values["sim.scenario"] else
                 f"{values['fisheye.source']} | {values['rectilinear.source']}"))
@@ -155,7 +155,7 @@ class CameraNode(Node):
                     f"{cam}.source '{source}' delivers {frame.shape[1]}x{frame.shape[0]} "
                     f"frames{requested} but rig.{cam}.width x rig.{cam}.height is {camera.width}x{camera.height}")
 
-    def _load_camera_info(self, values):
+    def _load_camera_info(self):
         """Intrinsics from each ``<cam>.camera_info_url`` replace the rig file's, as parameters."""
         loaded = self.info_store.load_all()
         if loaded:
@@ -166,12 +166,18 @@ class CameraNode(Node):
         return dict(self.schema.values)
 
     def _check_settings(self, parameters):
-        """Live camera settings are checked against the cameras' own limits."""
+        """Live camera settings are checked against the cameras' own limits and the rig."""
         if not self.streaming:
             return SetParametersResult(successful=True)
         proposed = {**self.schema.values, **{p.name: plain(p.value) for p in parameters}}
         for cam in CAMERAS:
-            reason = self.pair_source.check(cam, aravis_settings(proposed, cam))
+            settings = aravis_settings(proposed, cam)
+            rig_size = (proposed[f"rig.{cam}.width"], proposed[f"rig.{cam}.height"])
+            if (settings.width, settings.height) != rig_size:
+                return SetParametersResult(successful=False, reason=(
+                    f"{cam}: {settings.width}x{settings.height} frames would contradict rig.{cam} "
+                    f"({rig_size[0]}x{rig_size[1]})"))
+            reason = self.pair_source.check(cam, settings)
             if reason:
                 return SetParametersResult(successful=False, reason=f"{cam}: {reason}")
         return SetParametersResult(successful=True)
