@@ -145,6 +145,20 @@ def test_bad_settings_are_refused_with_the_cameras_limits(fake_gv, settings, lim
 
 
 @needs_aravis
+def test_hardware_and_software_trigger_are_configured(fake_gv):
+    camera = AravisCamera(GV_ID)
+    try:
+        camera.apply(CameraSettings(trigger="hardware", trigger_line="Line0", trigger_activation="RisingEdge"))
+        assert (camera.readback()["trigger_mode"], camera.readback()["trigger_source"]) == ("On", "Line0")
+        camera.apply(CameraSettings(trigger="software"))
+        assert (camera.readback()["trigger_mode"], camera.readback()["trigger_source"]) == ("On", "Software")
+        camera.apply(CameraSettings(trigger="free_run"))
+        assert camera.readback()["trigger_mode"] == "Off"
+    finally:
+        camera.close()
+
+
+@needs_aravis
 def test_wrong_device_id_names_the_devices_aravis_sees(fake_gv):
     with pytest.raises(AravisError) as err:
         AravisCamera("Aravis-Fake-NOPE")

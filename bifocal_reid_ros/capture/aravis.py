@@ -304,7 +304,7 @@ class AravisCamera:
                 "pixel_format": cam.get_pixel_format_as_string(), "frame_rate": cam.get_frame_rate(),
                 "exposure_us": cam.get_exposure_time(),
                 "gain_db": cam.get_gain() if cam.is_gain_available() else 0.0,
-                "trigger_mode": cam.get_string("TriggerMode"),
+                "trigger_mode": cam.get_string("TriggerMode"), "trigger_source": cam.get_string("TriggerSource"),
                 "packet_size": cam.gv_get_packet_size() if cam.is_gv_device() else 0}
 
     @property
