@@ -162,7 +162,7 @@ def test_dewarp_node(ros, tmp_path):
         Case("wrong size", fisheye(raw_image(W // 2, H // 2)), "160x120 differs from rig.fisheye 320x240",
              "fisheye/image_raw"),
         Case("empty image", fisheye(raw_image(0, 0)), "size 0x0 differs", "fisheye/image_raw"),
-        Case("wrong encoding", fisheye(raw_image(W, H, "yuv422", step=W * 2)), "'yuv422' is not supported",
+        Case("wrong encoding", fisheye(raw_image(W, H, "nv21", step=W * 2)), "'nv21' is not supported",
              "fisheye/image_raw"),
         Case("step too small", fisheye(raw_image(W, H, step=W * 3 - 1)), "Image.step 959 is smaller",
              "fisheye/image_raw"),
@@ -267,7 +267,7 @@ def test_detector_node(ros, tmp_path):
     cases = [
         Case("wrong size", image(raw_image(W // 2, H)), "size 160x240 differs", "rectilinear image"),
         Case("empty image", image(raw_image(0, 0)), "size 0x0 differs", "rectilinear image"),
-        Case("wrong encoding", image(raw_image(W, H, "yuv422", step=W * 2)), "'yuv422' is not supported",
+        Case("wrong encoding", image(raw_image(W, H, "nv21", step=W * 2)), "'nv21' is not supported",
              "rectilinear image"),
         Case("step too small", image(raw_image(W, H, step=W * 3 - 4)), "Image.step 956 is smaller",
              "rectilinear image"),
@@ -322,7 +322,7 @@ def test_reid_node_frames_and_services(ros, tmp_path):
     good_msg = array_to_image(image, "rgb8")
     many = [array_to_image(c, "rgb8") for c in reid_t.enrolment_crops("alice", range(9))]
     cases = [
-        Case("wrong encoding", frame(raw_image(W, H, "yuv422", step=W * 2), good), "'yuv422' is not supported",
+        Case("wrong encoding", frame(raw_image(W, H, "nv21", step=W * 2), good), "'nv21' is not supported",
              "rectilinear/image_raw"),
         Case("step too small", frame(raw_image(W, H, step=10), good), "Image.step 10 is smaller",
              "rectilinear/image_raw"),
