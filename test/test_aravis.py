@@ -183,7 +183,9 @@ def stamps(collector):
 @needs_aravis
 def test_pairs_carry_one_exposure_stamp_at_the_set_rate(ros, tmp_path, fake_gv):
     fish, rect = ros.collect(Image, "fisheye/image_raw"), ros.collect(Image, "rectilinear/image_raw")
-    node = start_node(ros, tmp_path, {"fisheye.pixel_format": "Mono8", "rectilinear.pixel_format": "Mono8"})
+    # Both fakes expose on the wall clock's grid of their period, so free-running fakes are in step.
+    node = start_node(ros, tmp_path, {"fisheye.pixel_format": "Mono8", "rectilinear.pixel_format": "Mono8",
+                                      "fisheye.trigger": "free_run", "rectilinear.trigger": "free_run"})
     assert ros.wait_for(lambda: len(fish) >= 25 and len(rect) >= 25, 30, process=node), node.output()
     arrival = time.time_ns()
     common = sorted(set(stamps(fish)) & set(stamps(rect)))
@@ -215,11 +217,9 @@ def test_bayer_is_published_as_bayer_and_debayers_to_the_fakes_test_pattern(ros,
 
 
 @needs_aravis
-def test_software_trigger_exposes_both_together(ros, tmp_path, fake_gv):
+def test_software_trigger_by_default_exposes_both_together(ros, tmp_path, fake_gv):
     fish, rect = ros.collect(Image, "fisheye/image_raw"), ros.collect(Image, "rectilinear/image_raw")
-    node = start_node(ros, tmp_path, {"rate_hz": 4.0, "fisheye.trigger": "software",
-                                      "rectilinear.trigger": "software", "pair_slop_s": 0.005,
-                                      "fisheye.frame_rate": 20.0, "rectilinear.frame_rate": 20.0})
+    node = start_node(ros, tmp_path, {"rate_hz": 4.0, "fisheye.frame_rate": 20.0, "rectilinear.frame_rate": 20.0})
     assert ros.wait_for(lambda: len(fish) >= 10 and len(rect) >= 10, 30, process=node), node.output()
     common = sorted(set(stamps(fish)) & set(stamps(rect)))
     assert len(common) >= 8

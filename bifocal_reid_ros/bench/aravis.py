@@ -48,6 +48,8 @@ def _run_rate(rate_hz: float, seconds: float, work: Path, domain_id: int, observ
     params = {"rate_hz": float(rate_hz), "fisheye.source": f"aravis:Aravis-Fake-{SERIAL}",
               "rectilinear.source": "aravis:Fake_1", "fisheye.pixel_format": "BayerRG8",
               "rectilinear.pixel_format": "BayerRG8", "fisheye.buffers": 16, "rectilinear.buffers": 16,
+              # The fakes expose on the wall clock's grid of their period: free running, they are in step.
+              "fisheye.trigger": "free_run", "rectilinear.trigger": "free_run",
               "fisheye.exposure_us": 1000.0, "rectilinear.exposure_us": 1000.0,
               # The GigE fake paints a full frame (~25 ms) before its first packet leaves, the
               # in-process fake hands it over at once: their mapped stamps differ by that.

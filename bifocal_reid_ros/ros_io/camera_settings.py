@@ -56,9 +56,10 @@ def settings_params(cam: str) -> list[Param]:
               "the network carries (changing it restarts the stream)", min=0, max=65535),
         Param(c + "packet_resend", True, "aravis GigE Vision: ask the camera to resend lost packets"),
         Param(c + "buffers", 8, "aravis: stream buffer pool size (changing it restarts the stream)", min=1, max=256),
-        Param(c + "trigger", "free_run", "aravis: free_run (the camera's frame_rate), software (the node "
-              "triggers both cameras together at rate_hz) or hardware (trigger_line, e.g. the other "
-              "camera's exposure output or an external source)", choices=TRIGGERS),
+        Param(c + "trigger", "software", "aravis: software (the node triggers both cameras together at "
+              "rate_hz), hardware (trigger_line, e.g. the other camera's exposure output or an external "
+              "source) or free_run (the camera's frame_rate; two free-running cameras pair only when their "
+              "clocks and frames are synchronised, e.g. by PTP)", choices=TRIGGERS),
         Param(c + "trigger_line", "Line0", "aravis: hardware trigger input line"),
         Param(c + "trigger_activation", "RisingEdge", "aravis: hardware trigger activation",
               choices=TRIGGER_ACTIVATIONS),
@@ -112,7 +113,10 @@ class CameraStatus:
         if camera.state != "streaming":
             level, message = DiagnosticStatus.ERROR, f"{camera.state}: {camera.error}; reconnecting"
         elif dropped > self._dropped:
-            level, message = DiagnosticStatus.WARN, f"{dropped - self._dropped} frames without a partner dropped"
+            level, message = DiagnosticStatus.WARN, (
+                f"{dropped - self._dropped} frames without a partner within pair_slop_s dropped"
+                + (" (free-running cameras expose at unrelated times unless synchronised: trigger them)"
+                   if camera.settings.trigger == "free_run" else ""))
         else:
             level, message = DiagnosticStatus.OK, "streaming"
         self._dropped = dropped
