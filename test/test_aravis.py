@@ -330,3 +330,37 @@ def test_uvc_size_request_names_what_the_device_delivered(ros, tmp_path, shared_
         "fisheye.frame_rate": 15.0})
     assert node.wait(20) == 1
     assert "delivers 768x576 frames (requested 640x480, 15 Hz, MJPG) but rig.fisheye" in node.output()
+
+
+def test_bayer_frames_reach_the_rectified_pair_as_colour(ros, tmp_path):
+    # A consumer that needs colour debayers through ros_io/image.py: dewarp_node's rectified
+    # pair (rectify.encoding "same") is the remap of the debayered frames.
+    from std_msgs.msg import Header
+
+    from bifocal_reid_ros.rectify.stereo_rectify import StereoRectifier
+    from bifocal_reid_ros.ros_io.camera_info import camera_info_from_model
+    from bifocal_reid_ros.ros_io.image import array_to_image
+    from bifocal_reid_ros.ros_io.qos import PUBLISHER
+    from rigs import rig_for_size
+    rig = rig_for_size(*SIZE)
+    node = ros.start("dewarp_node", params_file=write_rig(tmp_path / "rig.yaml", *SIZE),
+                     params={"rectify.encoding": "same"})
+    out = {side: ros.collect(Image, f"stereo/{side}/image_rect") for side in ("rectilinear", "fisheye")}
+    rng = np.random.default_rng(5)
+    mosaics = {cam: rng.integers(0, 256, (SIZE[1], SIZE[0]), dtype=np.uint8) for cam in ("fisheye", "rectilinear")}
+    pubs = {cam: (ros.node.create_publisher(Image, f"{cam}/image_raw", PUBLISHER),
+                  ros.node.create_publisher(CameraInfo, f"{cam}/camera_info", PUBLISHER)) for cam in mosaics}
+    for sec in range(1, 200):
+        for cam, (image_pub, info_pub) in pubs.items():
+            header = Header(frame_id=rig.camera(cam).frame_id)
+            header.stamp.sec = sec
+            info_pub.publish(camera_info_from_model(rig.camera(cam), header))
+            image_pub.publish(array_to_image(mosaics[cam], "bayer_gbrg8", header))
+        if ros.wait_for(lambda: all(len(c) for c in out.values()), 0.1, process=node):
+            break
+    assert all(len(c) for c in out.values()), node.output()
+    colour = {cam: decoded(mosaic, "bayer_gbrg8")[0] for cam, mosaic in mosaics.items()}
+    left, right = StereoRectifier(rig).apply(colour["rectilinear"], colour["fisheye"])
+    assert out["rectilinear"].messages[-1].encoding == "rgb8"
+    np.testing.assert_array_equal(image_to_array(out["rectilinear"].messages[-1]), left)
+    np.testing.assert_array_equal(image_to_array(out["fisheye"].messages[-1]), right)
