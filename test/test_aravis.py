@@ -159,6 +159,31 @@ def test_hardware_and_software_trigger_are_configured(fake_gv):
 
 
 @needs_aravis
+def test_the_follower_takes_the_leaders_exposure_and_gain(fake_gv):
+    from bifocal_reid_ros.capture.pair_source import AravisPair
+    leader = CameraSettings(width=64, height=48, exposure_us=2500.0, gain_db=3.0, trigger="software")
+    follower = CameraSettings(width=64, height=48, exposure_us=10000.0, gain_db=0.0, trigger="software")
+    pair = AravisPair({"fisheye": GV_ID, "rectilinear": "Fake_1"}, {"fisheye": leader, "rectilinear": follower},
+                      0.005, True, 10.0, exposure_leader="fisheye", follow_period_s=0.2)
+    try:
+        def follower_now():
+            return pair.cameras["rectilinear"].exposure_gain()
+        deadline = time.monotonic() + 5
+        while follower_now() != (2500.0, 3.0) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert follower_now() == (2500.0, 3.0)
+        import dataclasses
+        pair.update("fisheye", dataclasses.replace(leader, exposure_us=4000.0))
+        deadline = time.monotonic() + 5
+        while follower_now() != (4000.0, 3.0) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert follower_now() == (4000.0, 3.0)
+        assert pair.cameras["fisheye"].exposure_gain() == (4000.0, 3.0)
+    finally:
+        pair.close()
+
+
+@needs_aravis
 def test_wrong_device_id_names_the_devices_aravis_sees(fake_gv):
     with pytest.raises(AravisError) as err:
         AravisCamera("Aravis-Fake-NOPE")

@@ -407,6 +407,17 @@ class StreamingCamera:
             camera = self.camera
             return camera.check(settings) if camera is not None else None
 
+    def exposure_gain(self) -> tuple[float, float] | None:
+        """The exposure [us] and gain [dB] the camera uses now (its auto loops' choice), or None."""
+        with self._lock:
+            if self.camera is None or self.state != "streaming":
+                return None
+            try:
+                got = self.camera.readback()
+            except Exception:  # noqa: BLE001 - a vanishing device raises GLib errors
+                return None
+            return got["exposure_us"], got["gain_db"]
+
     def update(self, settings: CameraSettings) -> None:
         """Apply ``settings`` in the camera's thread (live where the camera allows)."""
         with self._lock:

@@ -7,6 +7,7 @@ simulator, the rendered SimFrame (ground truth) - None for real cameras.
 ``AravisPair`` is paced by the cameras: ``next_pair(timeout)`` returns the next
 ``StampedPair`` (exposure time in host time, frames in the cameras' own encodings).
 """
+import dataclasses
 import queue
 import threading
 from dataclasses import dataclass
@@ -90,12 +91,18 @@ class AravisPair:
     per camera) and paired within ``slop_s``; unmatched frames are dropped and counted.
     Cameras in software trigger mode are triggered together at ``trigger_rate_hz``. With
     ``require_both`` false, the remaining camera's frames are delivered alone while the
-    other one is lost.
+    other one is lost. With ``exposure_leader`` set, the other camera takes the leader's
+    exposure and gain (its auto loops' choice) every ``follow_period_s``, so both views keep
+    comparable brightness.
     """
 
     def __init__(self, device_ids: dict, settings: dict, slop_s: float, require_both: bool,
-                 trigger_rate_hz: float, queue_size: int = 4):
+                 trigger_rate_hz: float, queue_size: int = 4, exposure_leader: str = "",
+                 follow_period_s: float = 0.5):
         self.require_both = require_both
+        self.leader, self.follow_period_s = exposure_leader, follow_period_s
+        self._wanted = dict(settings)  # as configured; a follower's exposure and gain are overridden
+        self.follow_error = ""
         self.names = tuple(device_ids)
         self.offsets = {cam: ClockOffset() for cam in self.names}
         self.matcher = PairMatcher(self.names, int(slop_s * 1e9))
@@ -114,6 +121,8 @@ class AravisPair:
         self._stop = threading.Event()
         self._trigger_thread = threading.Thread(target=self._trigger_loop, name="software trigger", daemon=True)
         self._trigger_thread.start()
+        if self.leader:
+            threading.Thread(target=self._follow_loop, name="exposure follower", daemon=True).start()
 
     def sizes(self) -> dict:
         """Frame size (width, height) each camera is configured to deliver."""
@@ -126,7 +135,21 @@ class AravisPair:
         return self.cameras[cam].check(settings)
 
     def update(self, cam: str, settings: CameraSettings) -> None:
-        self.cameras[cam].update(settings)
+        self._wanted[cam] = settings
+        if not self.leader or cam == self.leader:
+            self.cameras[cam].update(settings)
+
+    def _follow_loop(self):
+        follower = next(cam for cam in self.names if cam != self.leader)
+        while not self._stop.wait(self.follow_period_s):
+            current = self.cameras[self.leader].exposure_gain()
+            if current is None:
+                continue
+            settings = dataclasses.replace(self._wanted[follower], exposure_auto=False, exposure_us=current[0],
+                                           gain_auto=False, gain_db=current[1])
+            self.follow_error = self.cameras[follower].check(settings) or ""
+            if not self.follow_error:
+                self.cameras[follower].update(settings)
 
     def _trigger_loop(self):
         # Both cameras are triggered back to back from one thread, so they expose together.

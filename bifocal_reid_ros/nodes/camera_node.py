@@ -67,6 +67,9 @@ PARAMS = [
           "unmatched frames are dropped and counted", min=0.0, max=1.0, read_only=True),
     Param("require_both", True, "aravis: publish only complete pairs; false = while one camera is "
           "lost, the other's frames are published alone", read_only=True),
+    Param("exposure_leader", "", "aravis: camera whose exposure and gain (e.g. its auto loops' choice) the "
+          "other camera takes, so both views keep comparable brightness; empty = each its own",
+          choices=("", *CAMERAS), read_only=True),
     *rig_params(),
 ]
 
@@ -122,7 +125,7 @@ class CameraNode(Node):
                                   "(the pair is stamped and paired by the cameras' clocks)")
             return AravisPair({cam: spec[len(ARAVIS_PREFIX):] for cam, spec in specs.items()},
                               {cam: aravis_settings(values, cam) for cam in CAMERAS}, values["pair_slop_s"],
-                              values["require_both"], values["rate_hz"])
+                              values["require_both"], values["rate_hz"], exposure_leader=values["exposure_leader"])
         return CameraPair({cam: values[f"{cam}.source"] for cam in CAMERAS},
                           {cam: values[f"{cam}.source_type"] for cam in CAMERAS}, values["loop"],
                           {cam: device_settings(values, cam) for cam in CAMERAS})

@@ -110,8 +110,13 @@ class CameraStatus:
                   "pairs": pair.matcher.pairs, "published alone": pair.singles,
                   "pairs dropped (publisher behind)": pair.overflow,
                   "clock offset [s]": "" if offset is None else f"{offset / 1e9:.6f}"}
+        follows = pair.leader and pair.leader != self.cam
+        if follows:
+            values["exposure and gain follow"] = pair.leader
         if camera.state != "streaming":
             level, message = DiagnosticStatus.ERROR, f"{camera.state}: {camera.error}; reconnecting"
+        elif follows and pair.follow_error:
+            level, message = DiagnosticStatus.WARN, f"cannot follow {pair.leader}'s exposure: {pair.follow_error}"
         elif dropped > self._dropped:
             level, message = DiagnosticStatus.WARN, (
                 f"{dropped - self._dropped} frames without a partner within pair_slop_s dropped"
