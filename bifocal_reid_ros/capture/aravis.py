@@ -443,42 +443,50 @@ class StreamingCamera:
                 self.camera = None
 
     def _run(self) -> None:
-        last_frame = time.monotonic()
+        self._last_frame = time.monotonic()
         while not self._stop.is_set():
-            if self.camera is None:
-                try:
-                    camera = self._open()
-                except AravisError as err:
-                    self.error = str(err)
-                    self._stop.wait(self.retry_s)
-                    continue
-                with self._lock:
-                    self.camera = camera
-                self.reconnects += 1
-                last_frame = time.monotonic()
+            try:
+                self._step()
+            except Exception as err:  # noqa: BLE001 - GLib errors of a vanishing device; the thread must live
+                self._lose(f"{type(err).__name__}: {err}")
+                self._stop.wait(self.retry_s)
+
+    def _step(self) -> None:
+        """One turn of the camera thread: reopen a lost camera, apply new settings, read a frame."""
+        if self.camera is None:
+            try:
+                camera = self._open()
+            except AravisError as err:
+                self.error = str(err)
+                self._stop.wait(self.retry_s)
+                return
             with self._lock:
-                pending, self._pending = self._pending, None
-            if pending is not None:
-                try:
-                    self.camera.apply(pending)
-                    self._settings = pending
-                except AravisError as err:
-                    self.error = str(err)
-            frame = self.camera.read(0.1)
-            now = time.monotonic()
-            if frame is not None:
-                last_frame, self._waiting_since = now, None
-                self.frames += 1
-                self.on_frame(frame)
-                continue
-            if self._settings.trigger == "free_run":
-                silent_since = last_frame
-            else:
-                silent_since = self._waiting_since if self._waiting_since is not None else now
-            if self.camera.lost:
-                self._lose("the camera's control channel was lost")
-            elif now - silent_since > self.lost_after_s:
-                self._lose(f"no frame for {self.lost_after_s:.1f} s")
+                self.camera = camera
+            self.reconnects += 1
+            self._last_frame = time.monotonic()
+        with self._lock:
+            pending, self._pending = self._pending, None
+        if pending is not None:
+            try:
+                self.camera.apply(pending)
+                self._settings = pending
+            except AravisError as err:
+                self.error = str(err)
+        frame = self.camera.read(0.1)
+        now = time.monotonic()
+        if frame is not None:
+            self._last_frame, self._waiting_since = now, None
+            self.frames += 1
+            self.on_frame(frame)
+            return
+        if self._settings.trigger == "free_run":
+            silent_since = self._last_frame
+        else:
+            silent_since = self._waiting_since if self._waiting_since is not None else now
+        if self.camera.lost:
+            self._lose("the camera's control channel was lost")
+        elif now - silent_since > self.lost_after_s:
+            self._lose(f"no frame for {self.lost_after_s:.1f} s")
 
     def close(self) -> None:
         self._stop.set()

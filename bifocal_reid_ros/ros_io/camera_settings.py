@@ -102,11 +102,12 @@ class CameraStatus:
 
     def __call__(self) -> DiagnosticStatus:
         camera, pair = self.pair.cameras[self.cam], self.pair
+        device = camera.camera  # None while the camera is lost
         dropped = pair.matcher.dropped[self.cam]
         offset = pair.offsets[self.cam].offset_ns
         values = {"device": camera.device_id, "state": camera.state, "frames": camera.frames,
                   "unmatched frames dropped": dropped, "reconnects": camera.reconnects,
-                  "incomplete buffers": camera.incomplete + (camera.camera.incomplete if camera.camera else 0),
+                  "incomplete buffers": camera.incomplete + (device.incomplete if device is not None else 0),
                   "pairs": pair.matcher.pairs, "published alone": pair.singles,
                   "pairs dropped (publisher behind)": pair.overflow,
                   "clock offset [s]": "" if offset is None else f"{offset / 1e9:.6f}"}
