@@ -1,8 +1,10 @@
 """camera_node with two simulated GenICam cameras at full resolution.
 
 One ``arv-fake-gv-camera-0.8`` process (GigE Vision over 127.0.0.1) and Aravis's in-process
-fake camera (two GigE fakes cannot share 127.0.0.1), both 1936x1216 BayerRG8 free running at
-each rate; camera_node pairs and publishes them. Per rate, over ``seconds``:
+fake camera (two GigE fakes cannot share 127.0.0.1), both 1936x1216 BayerRG8, free running at
+each rate, and software-triggered by camera_node at 10 Hz (the fakes poll their trigger at
+25 Hz, so that mode tops out there); camera_node pairs and publishes them. Per run, over
+``seconds``:
 
 * pairs received per second at an observer (both images of one stamp),
 * pairs lost: the fakes expose on the wall-clock grid of their period, so ``rate x seconds``
@@ -41,7 +43,7 @@ def _fake_gv():
                             stderr=subprocess.DEVNULL, start_new_session=True)
 
 
-def _run_rate(rate_hz: float, seconds: float, work: Path, domain_id: int, observer) -> dict:
+def _run_rate(rate_hz: float, seconds: float, work: Path, domain_id: int, observer, trigger: str) -> dict:
     from bifocal_reid_ros.rig.rig import default_rig, save_rig
     rig_file = work / "rig.yaml"
     save_rig(default_rig(), rig_file)
@@ -49,7 +51,7 @@ def _run_rate(rate_hz: float, seconds: float, work: Path, domain_id: int, observ
               "rectilinear.source": "aravis:Fake_1", "fisheye.pixel_format": "BayerRG8",
               "rectilinear.pixel_format": "BayerRG8", "fisheye.buffers": 16, "rectilinear.buffers": 16,
               # The fakes expose on the wall clock's grid of their period: free running, they are in step.
-              "fisheye.trigger": "free_run", "rectilinear.trigger": "free_run",
+              "fisheye.trigger": trigger, "rectilinear.trigger": trigger,
               "fisheye.exposure_us": 1000.0, "rectilinear.exposure_us": 1000.0,
               # The GigE fake paints a full frame (~25 ms) before its first packet leaves, the
               # in-process fake hands it over at once: their mapped stamps differ by that.
@@ -75,7 +77,7 @@ def _run_rate(rate_hz: float, seconds: float, work: Path, domain_id: int, observ
         pairs = [(a, s) for a, s in observer.pairs() if start <= a < end]
         latency = np.array([a - s for a, s in pairs]) * 1e3
         due = rate_hz * (end - start)
-        return {"rate_hz": rate_hz, "pairs_per_s": len(pairs) / (end - start),
+        return {"trigger": trigger, "rate_hz": rate_hz, "pairs_per_s": len(pairs) / (end - start),
                 "pairs_lost": max(0, round(due) - len(pairs)), "pairs_due": round(due),
                 "cpu_percent": 100.0 * (ticks1 - ticks0) / os.sysconf("SC_CLK_TCK") / (end - start),
                 "latency_ms_p50": float(np.percentile(latency, 50)) if len(latency) else None,
@@ -143,13 +145,14 @@ def bench_aravis(rates=(10.0, 20.0, 30.0), seconds: float = 10.0) -> dict:
     try:
         with tempfile.TemporaryDirectory() as tmp:
             for rate in rates:
-                results.append(_run_rate(rate, seconds, Path(tmp), domain_id, observer))
+                results.append(_run_rate(rate, seconds, Path(tmp), domain_id, observer, "free_run"))
+            software = _run_rate(10.0, seconds, Path(tmp), domain_id, observer, "software")
     finally:
         observer.close()
         lock.close()
     within = [r["rate_hz"] for r in results if r["pairs_lost"] <= 0.01 * r["pairs_due"]]
     return {"size": list(SIZE), "pixel_format": "BayerRG8", "seconds": seconds, "runs": results,
-            "ceiling_hz": max(within) if within else None}
+            "software_trigger_10hz": software, "ceiling_hz": max(within) if within else None}
 
 
 if __name__ == "__main__":

@@ -50,8 +50,10 @@ def _targets(r) -> list[tuple[str, str, object, bool | None]]:
     add("whole graph: capture-to-identity latency p50 <= 300 ms",
         _get(r, "graph", "latency_ms", "p50"), lambda v: v <= 300, " ms")
     runs = {run["rate_hz"]: run for run in _get(r, "aravis", "runs") or []}
-    add("two GigE Vision fake cameras 1936x1216 through camera_node at 10 Hz: no pair lost",
+    add("two GigE Vision fake cameras 1936x1216 through camera_node at 10 Hz (free run): no pair lost",
         runs.get(10.0, {}).get("pairs_lost"), lambda v: v == 0)
+    add("the same, software-triggered by camera_node: no pair lost",
+        _get(r, "aravis", "software_trigger_10hz", "pairs_lost"), lambda v: v == 0)
     add("render one full-resolution pair well under 1 s", _get(r, "render", "median_ms"), lambda v: v < 500, " ms")
     return rows
 

@@ -10,6 +10,7 @@ simulator, the rendered SimFrame (ground truth) - None for real cameras.
 import dataclasses
 import queue
 import threading
+import time
 from dataclasses import dataclass
 from functools import partial
 
@@ -152,8 +153,13 @@ class AravisPair:
                 self.cameras[follower].update(settings)
 
     def _trigger_loop(self):
-        # Both cameras are triggered back to back from one thread, so they expose together.
-        while not self._stop.wait(self._trigger_period):
+        # Both cameras are triggered back to back from one thread, so they expose together;
+        # the schedule is absolute, so the rate does not drift by the time triggering takes.
+        due = time.monotonic()
+        while True:
+            due = max(due + self._trigger_period, time.monotonic() - self._trigger_period)
+            if self._stop.wait(max(0.0, due - time.monotonic())):
+                return
             for camera in self.cameras.values():
                 if camera.settings.trigger == "software":
                     camera.trigger()
