@@ -127,7 +127,11 @@ class AravisPair:
 
     def sizes(self) -> dict:
         """Frame size (width, height) each camera is configured to deliver."""
-        return {cam: (c.camera.readback()["width"], c.camera.readback()["height"]) for cam, c in self.cameras.items()}
+        sizes = {}
+        for cam, camera in self.cameras.items():
+            got = camera.camera.readback()
+            sizes[cam] = (got["width"], got["height"])
+        return sizes
 
     def set_trigger_rate(self, rate_hz: float) -> None:
         self._trigger_period = 1.0 / rate_hz

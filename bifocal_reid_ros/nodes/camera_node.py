@@ -203,12 +203,11 @@ class CameraNode(Node):
         response.success, response.status_message = self.info_store.store(
             cam, request.camera_info, (camera.width, camera.height), lambda values: self.set_parameters(
                 [Parameter(name, value=value) for name, value in values.items()]))
-        (self.get_logger().info if response.success else self._reject_service)(
-            f"{cam}/set_camera_info: {response.status_message}")
+        if response.success:
+            self.get_logger().info(f"{cam}/set_camera_info: {response.status_message}")
+        else:
+            self._reject(f"{cam}/set_camera_info request", response.status_message)
         return response
-
-    def _reject_service(self, text):
-        self._reject("set_camera_info request", text)
 
     def _stream(self):
         while self.context.ok() and not self._closing.is_set():
