@@ -133,12 +133,13 @@ def test_settings_are_applied_and_read_back(fake_gv, device):
     (CameraSettings(trigger="hardware", trigger_line="Line7"), "(Line0, Software)"),
     (CameraSettings(trigger="hardware", trigger_activation="FallingEdge"), "(RisingEdge)"),
     (CameraSettings(packet_size=100), "packet_size 100 is outside the camera's [220, 16404] bytes"),
+    (CameraSettings(ptp=True), "no IEEE 1588 control (PtpEnable / GevIEEE1588)"),
 ])
 def test_bad_settings_are_refused_with_the_cameras_limits(fake_gv, settings, limit):
     camera = AravisCamera(GV_ID)
     try:
         assert limit in camera.check(settings)
-        with pytest.raises(AravisError, match="outside|exceeds|offers|no automatic|Line0|RisingEdge"):
+        with pytest.raises(AravisError, match="outside|exceeds|offers|no automatic|Line0|RisingEdge|1588"):
             camera.apply(settings)
     finally:
         camera.close()

@@ -48,6 +48,7 @@ TRIGGER_ACTIVATIONS = ("RisingEdge", "FallingEdge", "AnyEdge", "LevelHigh", "Lev
 LIVE_SETTINGS = ("frame_rate", "exposure_auto", "exposure_us", "gain_auto", "gain_db", "trigger",
                  "trigger_line", "trigger_activation")
 FAKE_PREFIX = "Fake_"  # Aravis's in-process simulated camera ("Fake_1"), enabled on demand
+PTP_FEATURES = ("PtpEnable", "GevIEEE1588")  # SFNC name first, GigE Vision 1.x (e.g. the Mako) second
 
 
 class AravisError(SourceError):
@@ -72,6 +73,7 @@ class CameraSettings:
     trigger: str = "free_run"
     trigger_line: str = "Line0"
     trigger_activation: str = "RisingEdge"
+    ptp: bool = False         # IEEE 1588 clock synchronisation on the camera
 
     def restart_needed(self, other: CameraSettings) -> bool:
         return any(getattr(self, f.name) != getattr(other, f.name)
@@ -243,6 +245,8 @@ class AravisCamera:
                 return f"gain_db {s.gain_db} is outside the camera's [{low}, {high}] dB"
         elif s.gain_db:
             return "gain_db: the camera has no gain control"
+        if s.ptp and self._ptp_feature() is None:
+            return f"ptp: the camera has no IEEE 1588 control ({' / '.join(PTP_FEATURES)})"
         if s.packet_size:
             if not cam.is_gv_device():
                 return "packet_size applies to GigE Vision cameras only"
@@ -250,6 +254,9 @@ class AravisCamera:
             if not low <= s.packet_size <= high:
                 return f"packet_size {s.packet_size} is outside the camera's [{low}, {high}] bytes"
         return None
+
+    def _ptp_feature(self) -> str | None:
+        return next((f for f in PTP_FEATURES if self.camera.is_feature_available(f)), None)
 
     def apply(self, s: CameraSettings) -> None:
         """Check and apply ``s``; settings outside LIVE_SETTINGS restart the acquisition."""
@@ -279,6 +286,9 @@ class AravisCamera:
                     cam.gv_set_packet_size(s.packet_size)
                 else:
                     cam.gv_auto_packet_size()
+            ptp = self._ptp_feature()
+            if ptp is not None:
+                cam.set_boolean(ptp, s.ptp)
         # Aravis's set_frame_rate switches the frame trigger off, so the trigger comes after it.
         if s.trigger == "free_run":
             cam.set_frame_rate(s.frame_rate)

@@ -105,7 +105,10 @@ class AravisPair:
         self._wanted = dict(settings)  # as configured; a follower's exposure and gain are overridden
         self.follow_error = ""
         self.names = tuple(device_ids)
-        self.offsets = {cam: ClockOffset() for cam in self.names}
+        # Cameras on PTP share one clock: one offset keeps the true difference of their stamps
+        # (separate offsets would each absorb that camera's own minimum transfer delay).
+        shared = ClockOffset() if all(settings[cam].ptp for cam in self.names) else None
+        self.offsets = {cam: shared or ClockOffset() for cam in self.names}
         self.matcher = PairMatcher(self.names, int(slop_s * 1e9))
         self.singles = 0
         self.overflow = 0  # pairs dropped because the consumer did not take them in time
@@ -169,9 +172,9 @@ class AravisPair:
                     camera.trigger()
 
     def _on_frame(self, cam: str, frame) -> None:
-        stamp = self.offsets[cam].update(frame.device_ns, frame.host_ns)
         other = self.names[1] if cam == self.names[0] else self.names[0]
-        with self._lock:
+        with self._lock:  # both camera threads come here, and PTP cameras share one offset
+            stamp = self.offsets[cam].update(frame.device_ns, frame.host_ns)
             if not self.require_both and self.cameras[other].state != "streaming":
                 self.matcher.flush(cam)
                 self.singles += 1

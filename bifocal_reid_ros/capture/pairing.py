@@ -4,9 +4,10 @@
 ``host arrival - device timestamp`` = true offset + transfer delay; the delay is positive
 and often near its minimum, so the lower envelope (minimum over a sliding window) tracks
 the offset, follows drift within the window, and ignores late frames. The minimum delay
-stays in the estimate (the start of the transfer right after exposure on GigE Vision;
-PTP or a timestamp latch would remove it). A jump larger than ``reset_ns`` (camera
-restarted, clock reset) restarts the estimate.
+stays in the estimate (the start of the transfer right after exposure on GigE Vision; a
+timestamp latch would remove it; cameras on one PTP clock share one estimate, so at least
+their difference is exact). A jump larger than ``reset_ns`` (camera restarted, clock reset)
+restarts the estimate.
 
 ``PairMatcher`` pairs frames whose stamps lie within ``slop_ns``. Both streams are in time
 order, so a waiting frame older than the other camera's newest stamp minus the slop can

@@ -63,6 +63,9 @@ def settings_params(cam: str) -> list[Param]:
         Param(c + "trigger_line", "Line0", "aravis: hardware trigger input line"),
         Param(c + "trigger_activation", "RisingEdge", "aravis: hardware trigger activation",
               choices=TRIGGER_ACTIVATIONS),
+        Param(c + "ptp", False, "aravis: IEEE 1588 (PTP) clock synchronisation on the camera (needs a PTP master "
+              "on its network, e.g. ptp4l); with both cameras on PTP one clock offset serves both, so "
+              "their stamps keep their true difference (changing it restarts the stream)"),
         Param(c + "fourcc", "", "UVC/V4L2 devices: pixel format asked of the device (e.g. MJPG, YUYV); "
               "empty = its own", check=_fourcc_reason),
         Param(c + "camera_info_url", "", f"{_FILE_URL} camera_calibration_parsers YAML of this camera; "
@@ -82,7 +85,7 @@ def aravis_settings(values, cam: str) -> CameraSettings:
         gain_auto=values[c + "gain_auto"], gain_db=values[c + "gain_db"],
         packet_size=values[c + "packet_size"], packet_resend=values[c + "packet_resend"],
         buffers=values[c + "buffers"], trigger=values[c + "trigger"], trigger_line=values[c + "trigger_line"],
-        trigger_activation=values[c + "trigger_activation"])
+        trigger_activation=values[c + "trigger_activation"], ptp=values[c + "ptp"])
 
 
 def device_settings(values, cam: str) -> DeviceSettings:
