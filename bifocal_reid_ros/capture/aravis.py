@@ -193,11 +193,14 @@ class AravisCamera:
     def check(self, s: CameraSettings) -> str | None:
         """Why the device cannot take ``s`` (quoting its own limits), or None."""
         cam = self.camera
-        sensor = cam.get_sensor_size()
+        sensor, region = cam.get_sensor_size(), cam.get_region()
         width, height = s.width or sensor[0], s.height or sensor[1]
+        # A camera's Width maximum shrinks by its current OffsetX (likewise for height): the
+        # bound that matters is the one at offset 0; the offset is checked against the sensor below.
+        (w_low, w_high), (h_low, h_high) = _bounds(cam.get_width_bounds()), _bounds(cam.get_height_bounds())
         for name, value, (low, high), inc in (
-                ("width", width, _bounds(cam.get_width_bounds()), cam.get_width_increment()),
-                ("height", height, _bounds(cam.get_height_bounds()), cam.get_height_increment())):
+                ("width", width, (w_low, min(sensor[0], w_high + region.x)), cam.get_width_increment()),
+                ("height", height, (h_low, min(sensor[1], h_high + region.y)), cam.get_height_increment())):
             if not low <= value <= high:
                 return f"{name} {value} is outside the camera's [{low}, {high}]"
             if inc > 1 and (value - low) % inc:
