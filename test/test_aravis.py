@@ -50,6 +50,19 @@ def test_clock_offset_follows_drift_ignores_late_frames_and_resets_on_a_jump():
     assert offset.resets == 1 and stamp == 10_000_000_000
 
 
+def test_a_latched_device_clock_removes_the_transfer_delay_until_the_clock_jumps():
+    offset = ClockOffset(window=20)
+    true_offset = 7_000_000_000
+    for i in range(50):
+        offset.update(i * 100_000_000, i * 100_000_000 + true_offset + 4_000_000)  # 4 ms transfer
+    assert offset.offset_ns == true_offset + 4_000_000
+    # Latched at device time 5.0 s between host times 200 us apart.
+    offset.latch(5_000_000_000, 5_000_000_000 + true_offset - 100_000, 5_000_000_000 + true_offset + 100_000)
+    assert offset.update(5_100_000_000, 5_100_000_000 + true_offset + 4_000_000) == 5_100_000_000 + true_offset
+    offset.update(0, 3_000_000_000)  # the camera restarted: the latch no longer holds
+    assert offset.latched_ns is None and offset.offset_ns == 3_000_000_000
+
+
 def test_pair_matcher_pairs_within_the_slop_and_counts_what_it_drops():
     matcher = PairMatcher(("a", "b"), slop_ns=2)
     assert matcher.add("a", 100, "a100") is None

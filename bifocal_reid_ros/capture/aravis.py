@@ -48,6 +48,8 @@ TRIGGER_ACTIVATIONS = ("RisingEdge", "FallingEdge", "AnyEdge", "LevelHigh", "Lev
 LIVE_SETTINGS = ("frame_rate", "exposure_auto", "exposure_us", "gain_auto", "gain_db", "trigger",
                  "trigger_line", "trigger_activation")
 FAKE_PREFIX = "Fake_"  # Aravis's in-process simulated camera ("Fake_1"), enabled on demand
+# GigE Vision's clock latch: a command, the latched value in ticks, the tick frequency.
+LATCH_FEATURES = ("GevTimestampControlLatch", "GevTimestampValue", "GevTimestampTickFrequency")
 PTP_FEATURES = ("PtpEnable", "GevIEEE1588")  # SFNC name first, GigE Vision 1.x (e.g. the Mako) second
 
 
@@ -354,6 +356,17 @@ class AravisCamera:
     def trigger(self) -> None:
         self.camera.software_trigger()
 
+    def latch(self) -> tuple[int, int, int] | None:
+        """(device time [ns], host time before, after) of a clock latch, or None when the camera has none."""
+        if not all(self.camera.is_feature_available(f) for f in LATCH_FEATURES):
+            return None
+        frequency = self.camera.get_integer(LATCH_FEATURES[2])
+        before = time.time_ns()
+        self.camera.execute_command(LATCH_FEATURES[0])
+        ticks = self.camera.get_integer(LATCH_FEATURES[1])
+        after = time.time_ns()
+        return ticks * 1_000_000_000 // frequency, before, after
+
     def read(self, timeout_s: float) -> Frame | None:
         """The next complete frame, or None after ``timeout_s`` (incomplete ones are counted)."""
         buffer = self.stream.timeout_pop_buffer(int(timeout_s * 1e6))
@@ -386,8 +399,11 @@ class StreamingCamera:
     """
 
     def __init__(self, device_id: str, settings: CameraSettings, on_frame, lost_after_s: float = 2.0,
-                 retry_s: float = 1.0):
-        self.device_id, self.on_frame = device_id, on_frame
+                 retry_s: float = 1.0, on_latch=None, latch_period_s: float = 10.0):
+        self.device_id, self.on_frame, self.on_latch = device_id, on_frame, on_latch
+        self.latch_period_s, self._latched_at = latch_period_s, None
+        self.clock = "frame arrival"  # how device time maps to host time: frame arrival or clock latch
+        self._can_latch = on_latch is not None
         self.lost_after_s, self.retry_s = lost_after_s, retry_s
         self._settings, self._pending = settings, None
         self._lock = threading.Lock()
@@ -476,7 +492,8 @@ class StreamingCamera:
             with self._lock:
                 self.camera = camera
             self.reconnects += 1
-            self._last_frame = time.monotonic()
+            self._last_frame, self._latched_at = time.monotonic(), None
+        self._latch_when_due()
         with self._lock:
             pending, self._pending = self._pending, None
         if pending is not None:
@@ -500,6 +517,21 @@ class StreamingCamera:
             self._lose("the camera's control channel was lost")
         elif now - silent_since > self.lost_after_s:
             self._lose(f"no frame for {self.lost_after_s:.1f} s")
+
+    def _latch_when_due(self) -> None:
+        now = time.monotonic()
+        if not self._can_latch or (self._latched_at is not None and now - self._latched_at < self.latch_period_s):
+            return
+        self._latched_at = now
+        try:
+            sample = self.camera.latch()
+        except Exception as err:  # noqa: BLE001 - a latch that fails must not cost the camera
+            sample, self.error = None, f"clock latch failed ({err}); stamps from frame arrival"
+        if sample is None:
+            self._can_latch, self.clock = False, "frame arrival"
+            return
+        self.clock = "clock latch"
+        self.on_latch(*sample)
 
     def close(self) -> None:
         self._stop.set()

@@ -89,7 +89,7 @@ class AravisPair:
     """Two GenICam cameras, each streaming in its own thread, paired by exposure time.
 
     Frames are stamped with their device timestamps mapped to host time (one ClockOffset
-    per camera) and paired within ``slop_s``; unmatched frames are dropped and counted.
+    per camera, latched where the camera can latch its clock) and paired within ``slop_s``; unmatched frames are dropped and counted.
     Cameras in software trigger mode are triggered together at ``trigger_rate_hz``. With
     ``require_both`` false, the remaining camera's frames are delivered alone while the
     other one is lost. With ``exposure_leader`` set, the other camera takes the leader's
@@ -117,7 +117,8 @@ class AravisPair:
         self.cameras = {}
         try:
             for cam, device_id in device_ids.items():
-                self.cameras[cam] = StreamingCamera(device_id, settings[cam], partial(self._on_frame, cam))
+                self.cameras[cam] = StreamingCamera(device_id, settings[cam], partial(self._on_frame, cam),
+                                                    on_latch=partial(self._on_latch, cam))
         except SourceError as err:
             self.close()
             raise SourceError(f"{cam}.source: {err}") from None
@@ -170,6 +171,10 @@ class AravisPair:
             for camera in self.cameras.values():
                 if camera.settings.trigger == "software":
                     camera.trigger()
+
+    def _on_latch(self, cam: str, device_ns: int, host_before_ns: int, host_after_ns: int) -> None:
+        with self._lock:
+            self.offsets[cam].latch(device_ns, host_before_ns, host_after_ns)
 
     def _on_frame(self, cam: str, frame) -> None:
         other = self.names[1] if cam == self.names[0] else self.names[0]

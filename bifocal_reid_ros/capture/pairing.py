@@ -4,10 +4,12 @@
 ``host arrival - device timestamp`` = true offset + transfer delay; the delay is positive
 and often near its minimum, so the lower envelope (minimum over a sliding window) tracks
 the offset, follows drift within the window, and ignores late frames. The minimum delay
-stays in the estimate (the start of the transfer right after exposure on GigE Vision; a
-timestamp latch would remove it; cameras on one PTP clock share one estimate, so at least
-their difference is exact). A jump larger than ``reset_ns`` (camera restarted, clock reset)
-restarts the estimate.
+stays in the estimate. A camera that can latch its clock on command (GigE Vision's
+GevTimestampControlLatch) gives ``latch`` samples instead: host time around the latch
+command minus the latched device time, exact to half the command's round trip; the latched
+offset then serves until the next latch. Cameras on one PTP clock share one estimate, so at
+least their difference is exact. A jump larger than ``reset_ns`` (camera restarted, clock
+reset) restarts the estimate and drops the latched offset until the next latch.
 
 ``PairMatcher`` pairs frames whose stamps lie within ``slop_ns``. Both streams are in time
 order, so a waiting frame older than the other camera's newest stamp minus the slop can
@@ -22,18 +24,26 @@ class ClockOffset:
     def __init__(self, window: int = 100, reset_ns: int = 1_000_000_000):
         self.window, self.reset_ns = window, reset_ns
         self._samples: deque[int] = deque(maxlen=window)
+        self.latched_ns: int | None = None
         self.resets = 0
 
     @property
     def offset_ns(self) -> int | None:
+        if self.latched_ns is not None:
+            return self.latched_ns
         return min(self._samples) if self._samples else None
+
+    def latch(self, device_ns: int, host_before_ns: int, host_after_ns: int) -> None:
+        """The device clock read at ``device_ns`` between two host times."""
+        self.latched_ns = (host_before_ns + host_after_ns) // 2 - device_ns
 
     def update(self, device_ns: int, host_ns: int) -> int:
         """Add one frame's timestamps; return the frame's exposure time in host time [ns]."""
         sample = host_ns - device_ns
-        current = self.offset_ns
-        if current is not None and abs(sample - current) > self.reset_ns:
+        envelope = min(self._samples) if self._samples else None
+        if envelope is not None and abs(sample - envelope) > self.reset_ns:
             self._samples.clear()
+            self.latched_ns = None
             self.resets += 1
         self._samples.append(sample)
         return device_ns + self.offset_ns

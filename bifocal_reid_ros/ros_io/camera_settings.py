@@ -113,7 +113,8 @@ class CameraStatus:
                   "incomplete buffers": camera.incomplete + (device.incomplete if device is not None else 0),
                   "pairs": pair.matcher.pairs, "published alone": pair.singles,
                   "pairs dropped (publisher behind)": pair.overflow,
-                  "clock offset [s]": "" if offset is None else f"{offset / 1e9:.6f}"}
+                  "clock offset [s]": "" if offset is None else f"{offset / 1e9:.6f}",
+                  "clock offset from": camera.clock}
         follows = pair.leader and pair.leader != self.cam
         if follows:
             values["exposure and gain follow"] = pair.leader
