@@ -23,7 +23,8 @@ from bifocal_reid_ros.rig.rig import CAMERAS
 from bifocal_reid_ros.ros_io.camera_info import CameraInfoError, camera_info_from_model, camera_info_key, \
     camera_info_msg, model_from_camera_info, stereo_from_camera_infos
 from bifocal_reid_ros.ros_io.diagnostics import DIAGNOSTICS_PARAMS, InputMonitor, sync_params
-from bifocal_reid_ros.ros_io.image import ImageConversionError, ReusableImage, convert_encoding, image_to_array
+from bifocal_reid_ros.ros_io.image import ImageConversionError, ReusableImage, convert_encoding, decoded, \
+    image_to_array
 from bifocal_reid_ros.ros_io.parameters import Param, ParameterSchema
 from bifocal_reid_ros.ros_io.rejections import RejectionLog
 from bifocal_reid_ros.ros_io.qos import PUBLISHER, SENSOR_SUBSCRIBER
@@ -147,27 +148,27 @@ class DewarpNode(Node):
             return self._reject(f"{cam}/image_raw", f"size {msg.width}x{msg.height} differs from {cam}/camera_info "
                                                     f"{info.width}x{info.height}")
         try:
-            self._process(cam, msg, image_to_array(msg))
+            self._process(cam, msg, *decoded(image_to_array(msg), msg.encoding))
         except ImageConversionError as err:
             self._reject(f"{cam}/image_raw", str(err))
 
-    def _process(self, cam: str, msg: Image, pixels):
+    def _process(self, cam: str, msg: Image, pixels, encoding: str):
         if cam == "fisheye" and self.dewarped_pub.get_subscription_count():
-            self.dewarped_pub.publish(self.dewarp(pixels, msg.encoding, msg.header))
+            self.dewarped_pub.publish(self.dewarp(pixels, encoding, msg.header))
         if cam == "fisheye" and (self.dewarped_pub.get_subscription_count()
                                  or self.dewarped_info_pub.get_subscription_count()):  # fusion_node reads its size
             self.dewarped_info_pub.publish(camera_info_from_model(self._dewarper().camera, msg.header))
-        pair = self.sync.add(cam, stamp_key(msg.header), (msg, pixels))
+        pair = self.sync.add(cam, stamp_key(msg.header), (msg.header, pixels, encoding))
         if pair is None or not any(p.get_subscription_count() for p in self.rect_pubs.values()):
             return
         try:
             self._rectifier()
         except CameraInfoError as err:
             return self._reject("stereo pair", str(err))
-        stamp = pair["rectilinear"][0].header.stamp
-        for side, (raw, image) in pair.items():
-            header = Header(stamp=stamp, frame_id=raw.header.frame_id)
-            self.rect_pubs[side].publish(self.rectify(side, image, raw.encoding, header))
+        stamp = pair["rectilinear"][0].stamp
+        for side, (raw_header, image, encoding) in pair.items():
+            header = Header(stamp=stamp, frame_id=raw_header.frame_id)
+            self.rect_pubs[side].publish(self.rectify(side, image, encoding, header))
             self.rect_info_pubs[side].publish(camera_info_msg(self.rect_fields[side], header))
 
     def _buffer(self, output: str, encoding: str) -> ReusableImage:
