@@ -125,6 +125,14 @@ class RosTest:
             time.sleep(poll)
         return bool(predicate())
 
+    def send_until(self, process: NodeProcess, send, done, timeout: float = 20.0) -> bool:
+        """Call ``send()`` every 0.1 s until done() is true; fail early if ``process`` died."""
+        for _ in range(int(timeout / 0.1)):
+            send()
+            if self.wait_for(done, 0.1, process=process):
+                return True
+        return False
+
     def close(self):
         for process in self.processes:
             process.stop()

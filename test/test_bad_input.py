@@ -116,14 +116,6 @@ def finish(missing, gaps):
         pytest.xfail(f"not rejected yet (node change needed): {', '.join(missing)}")
 
 
-def until(ros, node, send, done, timeout=20.0):
-    for _ in range(int(timeout / 0.1)):
-        send()
-        if ros.wait_for(done, 0.1, process=node):
-            return True
-    return False
-
-
 # -- camera_node ----------------------------------------------------------------------------
 
 def test_camera_node_unreadable_frames(ros, tmp_path):
@@ -148,7 +140,7 @@ def test_dewarp_node(ros, tmp_path):
     player = dewarp_t.RawPublisher(ros, rig)
     dewarped = ros.collect(Image, "fisheye/dewarped/image")
     good, stamps = dewarp_t.scene(), Stamps()
-    assert until(ros, node, lambda: player.publish(stamps(), good), lambda: len(dewarped)), node.output()
+    assert ros.send_until(node, lambda: player.publish(stamps(), good), lambda: len(dewarped)), node.output()
     before = image_to_array(dewarped.messages[-1]).copy()
     fish_pub = player.pubs["fisheye"][0]
 
@@ -178,7 +170,7 @@ def test_dewarp_node(ros, tmp_path):
     missing = run_cases(ros, node, "/dewarp_node", cases, gaps)
     n = len(dewarped)
     sec = stamps.sec
-    assert until(ros, node, lambda: player.publish(stamps(), good),
+    assert ros.send_until(node, lambda: player.publish(stamps(), good),
                  lambda: any(m.header.stamp.sec > sec for m in dewarped.messages[n:])), node.output()
     np.testing.assert_array_equal(image_to_array(dewarped.messages[-1]), before)
     finish(missing, gaps)
@@ -191,7 +183,7 @@ def test_disparity_node(ros):
     disparities = ros.collect(DisparityImage, "stereo/disparity")
     player = disparity_t.PairPublisher(ros)
     good = disparity_t.pair()
-    assert until(ros, node, lambda: player.publish(good), lambda: len(disparities)), node.output()
+    assert ros.send_until(node, lambda: player.publish(good), lambda: len(disparities)), node.output()
     before = image_to_array(disparities.messages[-1].image).copy()
     left_pub, right_pub = player.pubs["rectilinear"][0], player.pubs["fisheye"][0]
 
@@ -241,7 +233,7 @@ def test_disparity_node(ros):
     gaps = ()
     missing = run_cases(ros, node, "/disparity_node", cases, gaps)
     n = len(disparities)
-    assert until(ros, node, lambda: player.publish(good), lambda: len(disparities) > n), node.output()
+    assert ros.send_until(node, lambda: player.publish(good), lambda: len(disparities) > n), node.output()
     np.testing.assert_array_equal(image_to_array(disparities.messages[-1].image), before)
     finish(missing, gaps)
 
@@ -261,7 +253,7 @@ def test_detector_node(ros, tmp_path):
         h = header(stamps())
         info_pub.publish(camera_info_from_model(rig_for_size(W, H).rectilinear, h))
         pub.publish(array_to_image(good, "rgb8", h))
-    assert until(ros, node, send_good, lambda: len(detections)), node.output()
+    assert ros.send_until(node, send_good, lambda: len(detections)), node.output()
     before = [(d.roi.x_offset, d.roi.y_offset, d.roi.width, d.roi.height) for d in detections.messages[-1].detections]
 
     def image(msg, sec=None):
@@ -282,7 +274,7 @@ def test_detector_node(ros, tmp_path):
     gaps = ()
     missing = run_cases(ros, node, "/detector_node", cases, gaps)
     n = len(detections)
-    assert until(ros, node, send_good, lambda: len(detections) > n), node.output()
+    assert ros.send_until(node, send_good, lambda: len(detections) > n), node.output()
     after = [(d.roi.x_offset, d.roi.y_offset, d.roi.width, d.roi.height) for d in detections.messages[-1].detections]
     assert len(after) == len(before)
     finish(missing, gaps)
@@ -368,7 +360,7 @@ def test_height_node(ros, tmp_path, truth_scene):  # noqa: F811
     play = height_t.Player(ros, truth_scene)
     stamps = Stamps()
     rig, info, ideal, mask, truth = truth_scene
-    assert until(ros, node, lambda: play.publish(stamps()), lambda: any(m.heights for m in heights.messages)), \
+    assert ros.send_until(node, lambda: play.publish(stamps()), lambda: any(m.heights for m in heights.messages)), \
         node.output()
 
     def send(**kwargs):
@@ -410,7 +402,7 @@ def test_height_node(ros, tmp_path, truth_scene):  # noqa: F811
     ]
     assert not run_cases(ros, node, "/height_node", cases)
     n = len(heights)
-    assert until(ros, node, lambda: play.publish(stamps()),
+    assert ros.send_until(node, lambda: play.publish(stamps()),
                  lambda: any(m.heights for m in heights.messages[n:])), node.output()
     p = next(m for m in heights.messages[n:] if m.heights).heights[0]
     assert p.track_id == height_t.TRACK and abs(p.height - truth.height_m) < 3 * p.sigma * math.sqrt(p.num_measurements)
@@ -431,7 +423,7 @@ def test_fusion_node(ros, tmp_path):
 
     def long_ids(start=0):
         return [i for m in identities.messages[start:] for i in m.identities if i.path == "long"]
-    assert until(ros, node, send_good, long_ids), node.output()
+    assert ros.send_until(node, send_good, long_ids), node.output()
     before = long_ids()[-1]
 
     def fisheye(make):
@@ -455,6 +447,6 @@ def test_fusion_node(ros, tmp_path):
     ]
     assert not run_cases(ros, node, "/fusion_node", cases)
     n = len(identities)
-    assert until(ros, node, send_good, lambda: long_ids(n)), node.output()
+    assert ros.send_until(node, send_good, lambda: long_ids(n)), node.output()
     after = long_ids(n)[-1]
     assert (after.person_id, after.path) == (before.person_id, before.path) == ("bob", "long")

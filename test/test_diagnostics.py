@@ -234,7 +234,7 @@ def test_dewarp_rectified_pair_of_independent_cameras_takes_the_rectilinear_stam
             info.header = header
             info_pub.publish(info)
             image_pub.publish(array_to_image(images[cam], "rgb8", header))
-    assert until(ros, node, play, lambda: all(len(c) >= 2 for c in out.values())), node.output()
+    assert ros.send_until(node, play, lambda: all(len(c) >= 2 for c in out.values())), node.output()
     left, right = (out[f"stereo/{cam}/image_rect"].messages[-1] for cam in ("rectilinear", "fisheye"))
     assert left.header.stamp == right.header.stamp and left.header.stamp.nanosec == 0
     assert right.header.frame_id == player.rig.fisheye.frame_id
@@ -265,21 +265,13 @@ def test_lazy_detector_reports_idle_not_a_pairing_failure(ros, tmp_path):
 
     def pairing():
         return [s for _, s in statuses(diagnostics, "/detector_node", ": pairing")]
-    assert until(ros, node, play, lambda: len(pairing()) >= 6), node.output()
+    assert ros.send_until(node, play, lambda: len(pairing()) >= 6), node.output()
     inputs = [s for _, s in statuses(diagnostics, "/detector_node", "/external/detections")]
     assert inputs[-1].level == OK  # inputs flow although nobody reads the output
     assert pairing()[-1].level == OK and pairing()[-1].message == "idle: no subscribers"
     # With a subscriber the same input is paired.
     detections = ros.collect(PersonDetectionArray, "rectilinear/detections")
-    assert until(ros, node, play, lambda: len(detections) >= 3), node.output()
-
-
-def until(ros, node, send, done, timeout=20.0):
-    for _ in range(int(timeout / 0.1)):
-        send()
-        if ros.wait_for(done, 0.1, process=node):
-            return True
-    return False
+    assert ros.send_until(node, play, lambda: len(detections) >= 3), node.output()
 
 
 def camera_frames(ros, tmp_path, corrupt_index=None):

@@ -75,16 +75,16 @@ class Camera:
         return False
 
 
-class Streaming:
-    """Publishes one frame every ``period`` s in a thread (a live camera for track enrolment)."""
+class Periodic:
+    """Calls ``fn()`` every ``period`` s in a thread."""
 
-    def __init__(self, camera, image, detections, period=0.1):
+    def __init__(self, fn, period=0.1):
         self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, args=(camera, image, detections, period), daemon=True)
+        self._thread = threading.Thread(target=self._run, args=(fn, period), daemon=True)
 
-    def _run(self, camera, image, detections, period):
+    def _run(self, fn, period):
         while not self._stop.wait(period):
-            camera.publish(image, detections)
+            fn()
 
     def __enter__(self):
         self._thread.start()
@@ -93,6 +93,11 @@ class Streaming:
     def __exit__(self, *exc):
         self._stop.set()
         self._thread.join()
+
+
+def streaming(camera, image, detections, period=0.1) -> Periodic:
+    """Publishes one frame every ``period`` s in a thread (a live camera for track enrolment)."""
+    return Periodic(lambda: camera.publish(image, detections), period)
 
 
 class GalleryClient:
@@ -222,7 +227,7 @@ def test_live_track_enrolment_collects_samples_while_frames_are_processed(ros, t
     boxes = {7: ("alice", (30, 40, 50, 170)), 8: ("bob", (200, 30, 60, 180))}
     image = scene(list(boxes.values()), seed=2)
     detections = [(track, box, 0.9) for track, (_, box) in boxes.items()]
-    with Streaming(camera, image, detections):
+    with streaming(camera, image, detections):
         # Nobody subscribes to the results yet: the node must still collect for the enrolment.
         deadline = time.monotonic() + 20
         while True:
@@ -297,26 +302,6 @@ def test_enroll_with_a_given_height_stores_it_and_refuses_bad_heights(ros, tmp_p
     assert node.returncode is None
 
 
-class Periodic:
-    """Calls ``fn()`` every ``period`` s in a thread."""
-
-    def __init__(self, fn, period=0.1):
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, args=(fn, period), daemon=True)
-
-    def _run(self, fn, period):
-        while not self._stop.wait(period):
-            fn()
-
-    def __enter__(self):
-        self._thread.start()
-        return self
-
-    def __exit__(self, *exc):
-        self._stop.set()
-        self._thread.join()
-
-
 def test_live_track_enrolment_stores_the_tracks_filtered_height(ros, tmp_path):
     path = tmp_path / "gallery.sqlite"
     node, gallery, camera = start(ros, path)
@@ -332,7 +317,7 @@ def test_live_track_enrolment_stores_the_tracks_filtered_height(ros, tmp_path):
         msg.heights = [PersonHeight(track_id=t, height=h, sigma=s, num_measurements=n)
                        for t, (h, s, n) in estimates.items()]
         heights_pub.publish(msg)
-    with Streaming(camera, image, [(t, box, 0.9) for t, (_, box) in boxes.items()]), Periodic(publish_heights):
+    with streaming(camera, image, [(t, box, 0.9) for t, (_, box) in boxes.items()]), Periodic(publish_heights):
         gallery.wait_for_frames()
         response = gallery.call(Enroll, person_id="alice", track_id=7, num_samples=4, timeout_s=10.0)
         assert response.success and response.num_samples == 4, response.message
@@ -343,7 +328,7 @@ def test_live_track_enrolment_stores_the_tracks_filtered_height(ros, tmp_path):
             in response.message, response.message
         assert math.isnan(response.height)
     # Without height messages the samples are stored and the reply says no height came.
-    with Streaming(camera, image, [(7, boxes[7][1], 0.9)]):
+    with streaming(camera, image, [(7, boxes[7][1], 0.9)]):
         response = gallery.call(Enroll, person_id="carol", track_id=7, num_samples=2, timeout_s=10.0)
         assert response.success and "no stereo height of the track received" in response.message
     assert set(stored_heights(path)) == {"alice"}
@@ -357,7 +342,7 @@ def test_forget_during_a_live_track_enrolment_cancels_it(ros, tmp_path):
     box = (30, 40, 50, 170)
     image = scene([("alice", box)], seed=2)
     # 2 frames/s: 8 samples take 4 s, time enough for the forget to arrive while collecting.
-    with Streaming(camera, image, [(7, box, 0.9)], period=0.5):
+    with streaming(camera, image, [(7, box, 0.9)], period=0.5):
         gallery.wait_for_frames()
         enrolment = gallery.enroll_track_later("alice", 7)
         time.sleep(1.2)
@@ -371,7 +356,7 @@ def test_forget_during_a_live_track_enrolment_cancels_it(ros, tmp_path):
         time.sleep(1.0)  # later frames of the track must not bring alice back
     assert gallery.listing() == {}
     # A pending enrolment alone (nothing stored yet) is cancelled too; the id is then unknown.
-    with Streaming(camera, image, [(7, box, 0.9)], period=0.5):
+    with streaming(camera, image, [(7, box, 0.9)], period=0.5):
         enrolment = gallery.enroll_track_later("carol", 7)
         time.sleep(1.2)
         response = gallery.call(Forget, person_id="carol")
@@ -389,7 +374,7 @@ def test_forget_on_one_node_cancels_the_enrolment_another_node_is_collecting(ros
     camera = Camera(ros)
     assert forgetting.enroll_images("alice", enrolment_crops("alice", (1, 2))).success
     box = (30, 40, 50, 170)
-    with Streaming(camera, scene([("alice", box)], seed=2), [(7, box, 0.9)], period=0.5):
+    with streaming(camera, scene([("alice", box)], seed=2), [(7, box, 0.9)], period=0.5):
         collecting.wait_for_frames()
         enrolment = collecting.enroll_track_later("alice", 7)
         time.sleep(1.2)
@@ -440,7 +425,7 @@ def test_live_track_samples_expire_after_retention_and_thumbnails_are_kept_on_re
     crop = person("alice", 150, 60, 1)
     assert gallery.enroll_images("alice", [crop]).success
     box = (200, 30, 60, 180)
-    with Streaming(camera, scene([("bob", box)]), [(8, box, 0.9)]):
+    with streaming(camera, scene([("bob", box)]), [(8, box, 0.9)]):
         deadline = time.monotonic() + 20
         while True:
             response = gallery.call(Enroll, person_id="bob", track_id=8, num_samples=2, timeout_s=5.0)
