@@ -27,6 +27,8 @@
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
+  <!-- GObject introspection for Aravis (GenICam cameras); Aravis itself is Debian's gir1.2-aravis-0.8 -->
+  <exec_depend>python3-gi</exec_depend>
   <!-- Not declared, installed with pip (requirements.lock) because no rosdep key fits:
        OpenCV with the contrib modules (cv2.omnidir for the Mei fisheye, cv2.ximgproc):
        opencv-contrib-python-headless; Debian's python3-opencv is a build without them.

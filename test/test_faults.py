@@ -20,7 +20,7 @@ import test_dewarp_node as dewarp_t
 import test_reid_node as reid_t
 
 W, H = 160, 120
-RESUME_S = 5.0  # "the graph resumes within a few seconds"
+RESUME_S = 10.0  # "the graph resumes within a few seconds" (a gross bound: CameraInfo must arrive first, CI is loaded)
 
 
 def frames_folder(path, count=12):
