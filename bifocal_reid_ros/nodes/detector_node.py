@@ -1,6 +1,11 @@
 """detector_node: people detected and tracked per view, one track id per person across views.
 
-Subscribes per view in ``views`` either the image (``backend: hog``) -
+``backend: stereo`` (perception/stereo_detection.py) subscribes the rectified overlap pair
+(``stereo/{rectilinear,fisheye}/image_rect`` + ``camera_info``), ``rectilinear/image_raw`` (appearance
+verification, far people) and, for the fisheye view, ``fisheye/dewarped/image`` (its header: the
+dewarped boxes come from the stereo candidates); all of one stamp are processed together.
+Otherwise it subscribes per view in ``views`` either the image (``backend: appearance``, the
+multi-scale HOG of perception/appearance.py, or ``hog``, the plain OpenCV detector) -
 ``rectilinear/image_raw`` and, for the fisheye, the near-path view ``fisheye/dewarped/image``
 (``fisheye.view: dewarped``) or ``fisheye/image_raw`` (``fisheye.view: raw``) - or another
 detector's boxes on ``<view>/external/detections`` (``backend: external``: PersonDetectionArray,
@@ -23,14 +28,17 @@ with ``approximate_sync``; each view's detections keep that view's stamp); a sta
 partner never arrives is counted as unpaired on ``/diagnostics``.
 """
 
+import numpy as np
 from rclpy.node import Node
 from sensor_msgs.msg import CameraInfo, Image
 
 from bifocal_reid_msgs.msg import PersonDetectionArray
 
+from bifocal_reid_ros.perception.appearance import AppearanceDetector, AppearanceSettings
 from bifocal_reid_ros.perception.cross_view import VIEWS, BifocalTracker, CrossViewMatcher
 from bifocal_reid_ros.perception.detection import (BACKENDS, HogDetector, HogSettings, detections_in_view,
                                                    external_detections)
+from bifocal_reid_ros.perception.stereo_detection import StereoDetectionSettings, StereoPersonDetector, StereoRig
 from bifocal_reid_ros.perception.tracking import TrackerSettings
 from bifocal_reid_ros.ros_io.camera_info import CameraInfoError, camera_info_key, model_from_camera_info, \
     stereo_from_camera_infos
@@ -56,6 +64,8 @@ def _stride_reason(stride) -> str | None:
 
 
 def _cross_reason(values) -> str | None:
+    if values["backend"] == "stereo" and ("rectilinear" not in values["views"] or values["fisheye.view"] == "raw"):
+        return "backend stereo needs the rectilinear view (verification, far people) and fisheye.view = dewarped"
     if values["external.fisheye_image"] == "dewarped" and values["fisheye.view"] == "raw":
         return "external.fisheye_image = dewarped needs fisheye.view = dewarped (boxes are not mapped back " \
                "into the raw fisheye image)"
@@ -63,9 +73,11 @@ def _cross_reason(values) -> str | None:
 
 
 PARAMS = [
-    Param("backend", "hog", "detector: hog (OpenCV HOG people detector on the images) or external "
-          "(another detector's boxes on <view>/external/detections, e.g. the simulator's ground truth, "
-          "tracked like detections)", choices=BACKENDS, read_only=True),
+    Param("backend", "stereo", "detector: stereo (upright clusters of person size in a coarse disparity of "
+          "the rectified pair, verified by HOG at the scale their distance implies; HOG alone beyond stereo "
+          "range), appearance (multi-scale HOG over a person-height range, one image per view), hog (plain "
+          "OpenCV HOG) or external (another detector's boxes on <view>/external/detections, e.g. the "
+          "simulator's ground truth, tracked like detections)", choices=BACKENDS, read_only=True),
     Param("views", ["fisheye", "rectilinear"], "views to detect in", read_only=True, check=_views_reason),
     Param("fisheye.view", "dewarped", "fisheye image the boxes refer to: dewarped (fisheye/dewarped/image, "
           "the near path) or raw (fisheye/image_raw)", choices=("dewarped", "raw"), read_only=True),
@@ -78,6 +90,18 @@ PARAMS = [
     Param("hog.scale", 1.05, "HOG pyramid step between detection scales", min=1.01, max=2.0),
     Param("hog.hit_threshold", 0.0, "minimum SVM margin of a HOG window hit", min=-5.0, max=10.0),
     Param("hog.nms_iou", 0.4, "overlap (IoU) above which the weaker of two boxes is suppressed", min=0.0, max=1.0),
+    Param("appearance.min_height_px", 48.0, "smallest person searched by HOG (appearance backend and "
+          "the stereo backend's far people) [px]", min=16.0, max=2000.0),
+    Param("appearance.max_height_px", 600.0, "largest person searched by the appearance backend [px]",
+          min=16.0, max=4000.0),
+    Param("appearance.scale_step", 1.2, "ratio between HOG pyramid levels", min=1.01, max=2.0),
+    Param("appearance.hit_threshold", 0.3, "minimum SVM margin of a HOG window hit", min=-5.0, max=10.0),
+    Param("stereo.scale", 0.5, "resolution of the coarse disparity, relative to the rectified pair",
+          min=0.1, max=1.0),
+    Param("stereo.max_distance_m", 15.0, "stereo candidates up to this distance; beyond, HOG alone [m]",
+          min=1.0, max=100.0),
+    Param("stereo.verify_threshold", 0.0, "lowest HOG score (0..1) at which a stereo candidate is kept "
+          "(0: person-sized shape alone)", min=0.0, max=1.0),
     Param("tracker.min_hits", 3, "consecutive detections before a track is published with an id", min=1, max=100),
     Param("tracker.max_misses", 5, "consecutive missed frames a track survives", min=0, max=1000),
     Param("tracker.max_distance", 1.0, "largest centre jump of a match [predicted box heights]", min=0.01, max=10.0),
@@ -91,13 +115,16 @@ PARAMS = [
 ]
 
 INFO_TOPICS = {"rectilinear": "rectilinear/camera_info", "fisheye": "fisheye/camera_info",
-               "dewarped": "fisheye/dewarped/camera_info"}
+               "dewarped": "fisheye/dewarped/camera_info", "left": "stereo/rectilinear/camera_info",
+               "right": "stereo/fisheye/camera_info"}
+RECTIFIED = {"left": "stereo/rectilinear/image_rect", "right": "stereo/fisheye/image_rect"}
 
 
-def needed_infos(views, dewarped: bool, raw_fisheye_input: bool) -> list[str]:
+def needed_infos(views, dewarped: bool, raw_fisheye_input: bool, stereo: bool = False) -> list[str]:
     """Keys of INFO_TOPICS the configuration needs: each view's image camera, the raw fisheye
-    to map raw-image boxes into the dewarped view, both raw infos for the pose between views."""
-    needed = set()
+    to map raw-image boxes into the dewarped view, both raw infos for the pose between views,
+    the rectified pair's for the stereo backend."""
+    needed = {"left", "right", "rectilinear", "fisheye"} if stereo else set()
     if "rectilinear" in views:
         needed.add("rectilinear")
     if "fisheye" in views:
@@ -121,7 +148,9 @@ class DetectorNode(Node):
         self._reject = RejectionLog(self)
         self.tracker = BifocalTracker(self.views)
         self.inputs = InputMonitor(self._reject, self.schema)
-        self.infos = {key: None for key in needed_infos(self.views, self.dewarped, self.raw_fisheye_input)}
+        self.stereo = self.backend == "stereo"
+        self.infos = {key: None for key in needed_infos(self.views, self.dewarped, self.raw_fisheye_input,
+                                                        self.stereo)}
         self.info_keys = dict.fromkeys(self.infos)
         self.cameras = None  # built from the infos on demand
         for key in self.infos:
@@ -129,17 +158,24 @@ class DetectorNode(Node):
                                   SENSOR_SUBSCRIBER)
         self._build(values)
         # Each view's detections keep that view's stamp: reid_node pairs them with its image.
-        self.sync = self.inputs.pairing(self.views, idle=lambda: not self._wanted(),
+        keys = self.views + tuple(RECTIFIED) if self.stereo else self.views
+        self.sync = self.inputs.pairing(keys, primary=self.views[0], idle=lambda: not self._wanted(),
                                         on_reject=lambda view, why: self._reject(f"{view} image", why))
         self.pubs = {v: self.create_publisher(PersonDetectionArray, f"{v}/detections", PUBLISHER) for v in VIEWS}
         for view in self.views:
             if self.backend == "external":
                 self.inputs.subscribe(PersonDetectionArray, f"{view}/external/detections",
                                       lambda m, v=view: self._on_external(v, m), SENSOR_SUBSCRIBER)
+            elif self.stereo:
+                topic = "fisheye/dewarped/image" if view == "fisheye" else "rectilinear/image_raw"
+                self.inputs.subscribe(Image, topic, lambda m, v=view: self._on_stereo_input(v, m), SENSOR_SUBSCRIBER)
             else:
                 topic = ("fisheye/dewarped/image" if values["fisheye.view"] == "dewarped" else "fisheye/image_raw") \
                     if view == "fisheye" else "rectilinear/image_raw"
                 self.inputs.subscribe(Image, topic, lambda m, v=view: self._on_image(v, m), SENSOR_SUBSCRIBER)
+        if self.stereo:
+            for key, topic in RECTIFIED.items():
+                self.inputs.subscribe(Image, topic, lambda m, k=key: self._on_stereo_input(k, m), SENSOR_SUBSCRIBER)
         self.add_post_set_parameters_callback(lambda _: self._build(self.schema.values))
         source = f", external fisheye boxes from the {values['external.fisheye_image']} view" \
             if self.backend == "external" else ""
@@ -147,9 +183,14 @@ class DetectorNode(Node):
                                f" (fisheye boxes in the {values['fisheye.view']} view{source})")
 
     def _build(self, values):
-        self.hog = HogDetector(HogSettings(values["hog.resize"], values["hog.win_stride"], values["hog.scale"],
-                                           values["hog.hit_threshold"], values["hog.nms_iou"])) \
-            if self.backend == "hog" else None
+        if self.backend == "hog":
+            self.detector = HogDetector(HogSettings(values["hog.resize"], values["hog.win_stride"], values["hog.scale"],
+                                                    values["hog.hit_threshold"], values["hog.nms_iou"]))
+        elif self.backend in ("appearance", "stereo"):
+            self.detector = AppearanceDetector(AppearanceSettings(
+                values["appearance.min_height_px"], max(values["appearance.min_height_px"],
+                                                        values["appearance.max_height_px"]),
+                values["appearance.scale_step"], hit_threshold=values["appearance.hit_threshold"]))
         self.cameras = None  # the matcher takes min_iou and the mounting: rebuilt with the cameras
 
     def _on_info(self, key: str, msg: CameraInfo):
@@ -183,8 +224,50 @@ class DetectorNode(Node):
             matcher = CrossViewMatcher(stereo.rectilinear, cameras["fisheye"], stereo.rotation, stereo.translation,
                                        mounting_from_values(values), values["cross_view.min_iou"])
         self.tracker.reconfigure(settings, matcher, values["cross_view.link_frames"])
+        if self.stereo:
+            cameras["stereo"] = self._stereo_detector(models, values)
         self.cameras = cameras
         return cameras
+
+    def _stereo_detector(self, models: dict, values) -> StereoPersonDetector:
+        left, right = self.infos["left"], self.infos["right"]
+        if right.p[0] <= 0 or right.p[3] >= 0:
+            raise CameraInfoError(f"{INFO_TOPICS['right']}: P[0,3] = {right.p[3]} carries no baseline "
+                                  "(a rectified right P holds -fx * baseline)")
+        pose = stereo_from_camera_infos(self.infos["rectilinear"], self.infos["fisheye"])
+        rig = StereoRig(models["left"], -right.p[3] / right.p[0], np.asarray(left.r, dtype=np.float64).reshape(3, 3),
+                        models["rectilinear"], models.get("dewarped"), pose.rotation, pose.translation)
+        try:
+            settings = StereoDetectionSettings(scale=values["stereo.scale"], max_distance_m=values["stereo.max_distance_m"],
+                                               verify_threshold=values["stereo.verify_threshold"])
+        except ValueError as err:
+            raise CameraInfoError(str(err)) from None
+        return StereoPersonDetector(rig, mounting_from_values(values), settings, self.detector)
+
+    def _on_stereo_input(self, key: str, msg: Image):
+        """One image of the stereo backend's set; the set is detected once all four arrived."""
+        if not self._wanted():
+            return
+        frame = self.sync.add(key, stamp_key(msg.header), msg)
+        if frame is None:
+            return
+        try:
+            cameras = self._cameras()
+        except CameraInfoError as err:
+            return self._reject("stereo set", str(err))
+        expected = {"rectilinear": cameras["rectilinear"], "fisheye": cameras["fisheye"],
+                    "left": cameras["stereo"].rig.rectified, "right": cameras["stereo"].rig.rectified}
+        for key, m in frame.items():
+            cam = expected[key]
+            if (m.width, m.height) != (cam.width, cam.height):
+                return self._reject(f"{key} image", f"size {m.width}x{m.height} differs from its camera_info's "
+                                                    f"{cam.width}x{cam.height}")
+        try:
+            images = {k: image_to_array(frame[k]) for k in ("left", "right", "rectilinear")}
+            found = cameras["stereo"].detect(images["left"], images["right"], images["rectilinear"])
+        except (ImageConversionError, ValueError) as err:
+            return self._reject("stereo set", str(err))
+        self._track({v: (frame[v].header, found[v]) for v in self.views})
 
     def _wanted(self) -> bool:
         return any(self.pubs[v].get_subscription_count() for v in self.views)
@@ -201,7 +284,7 @@ class DetectorNode(Node):
             return self._reject(what, f"size {msg.width}x{msg.height} differs from the {view} camera "
                                       f"{camera.width}x{camera.height} (its camera_info)")
         try:
-            detections = self.hog.detect(image_to_array(msg))
+            detections = self.detector.detect(image_to_array(msg))
         except (ImageConversionError, ValueError) as err:
             return self._reject(what, str(err))
         self._add(view, msg.header, detections)
@@ -226,8 +309,11 @@ class DetectorNode(Node):
 
     def _add(self, view: str, header, detections):
         frame = self.sync.add(view, stamp_key(header), (header, detections))
-        if frame is None:
-            return
+        if frame is not None:
+            self._track(frame)
+
+    def _track(self, frame: dict):
+        """Track one set {view: (header, detections)} and publish each view's tracked boxes."""
         stamp = frame[self.views[0]][0].stamp  # the set's time: its primary view's stamp
         t = stamp.sec + 1e-9 * stamp.nanosec
         try:

@@ -1,0 +1,301 @@
+"""Stereo-guided people detection on the bifocal rig.
+
+1. **Coarse disparity** of the rectified overlap pair at low resolution (``scale``, default
+   0.5: SGM over 32 disparities reaches down to ~1.4 m at the default rectified focal length).
+2. **Above-ground points**: every valid pixel is back-projected; its height above the ground
+   plane known from the mounting (``perception/height.py mounting_ground``) keeps points
+   between ``MIN_POINT_HEIGHT_M`` and ``MAX_POINT_HEIGHT_M``.
+3. **Upright clusters**: those points are accumulated in a u-disparity grid, each weighted by
+   the vertical extent of its pixel [m], so an upright object is a connected blob whatever
+   its distance; blobs become clusters with a distance (median disparity), a 3D width and a
+   top height. A cluster of person size (``min_height_m``..``max_height_m`` tall,
+   ``min_width_m``..``max_width_m`` wide) is a candidate; a wider one of person height is cut
+   into person-wide pieces (people side by side).
+4. **Appearance verification** at the scale the distance implies: the candidate's box in the
+   raw rectilinear image (the person as an upright cylinder on the ground, projected through
+   the raw camera model) is scored by HOG at exactly that scale (``AppearanceDetector.verify``);
+   ``verify_threshold`` is the lowest accepted score (0: shape alone decides).
+5. **Boxes in both views**: the same cylinder projected into the raw rectilinear image and into
+   the fisheye-side image (the dewarped near-path view, through the rig pose).
+
+Beyond stereo range (people smaller than the disparity resolution can cluster), the
+rectilinear image is searched by appearance alone, in the image band where a person of
+1.0-2.2 m standing beyond the stereo range (``max_distance_m``) can appear (``far_detections``).
+
+Limits: flat ground (the mounting's plane); a person must be separated in depth or laterally
+from other above-ground objects by about a body width; people closer than the shortest
+matched distance (~1.4 m at scale 0.5) or outside the rectified overlap are not seen by the
+stereo stage.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from ..rig.camera_model import CameraModel
+from ..rig.rig import Mounting
+from ..stereo.sgm import SgmMatcher, SgmParameters
+from .appearance import AppearanceDetector
+from .detection import Detection, non_max_suppression
+from .height import mounting_ground
+
+MIN_POINT_HEIGHT_M = 0.25   # below: ground (and its disparity noise)
+MAX_POINT_HEIGHT_M = 2.6    # above: nothing a person could be part of
+CELL_MIN_M = 0.5            # vertical extent a u-disparity cell needs to count as upright structure
+PERSON_RADIUS_M = 0.25      # boxes: a person as a 0.5 m wide cylinder (width is not measured finely enough)
+_RING = 16                  # cylinder samples around the axis, for boxes
+_LEVELS = 5                 # and along it
+
+
+@dataclass(frozen=True)
+class StereoDetectionSettings:
+    scale: float = 0.5               # rectified pair resolution for the coarse disparity
+    disparity_range: int = 32        # at that resolution (multiple of 16)
+    min_height_m: float = 1.0
+    max_height_m: float = 2.2
+    min_width_m: float = 0.2
+    max_width_m: float = 1.4         # coarse disparity fattens objects by ~0.3 m
+    max_distance_m: float = 15.0     # stereo candidates only this near (coarse disparity noise beyond)
+    verify_threshold: float = 0.0    # lowest HOG verification score (0..1) accepted
+    nms_iou: float = 0.4
+
+    def __post_init__(self):
+        if not 0.1 <= self.scale <= 1.0:
+            raise ValueError(f"scale: must be within [0.1, 1], got {self.scale!r}")
+        if self.disparity_range < 16 or self.disparity_range % 16:
+            raise ValueError(f"disparity_range: must be a positive multiple of 16, got {self.disparity_range!r}")
+        if not 0 < self.min_height_m < self.max_height_m:
+            raise ValueError(f"min_height_m, max_height_m: need 0 < min < max, got {self.min_height_m!r}, "
+                             f"{self.max_height_m!r}")
+        if not 0 < self.min_width_m < self.max_width_m:
+            raise ValueError(f"min_width_m, max_width_m: need 0 < min < max, got {self.min_width_m!r}, "
+                             f"{self.max_width_m!r}")
+        if not 0.0 <= self.verify_threshold <= 1.0:
+            raise ValueError(f"verify_threshold: must be within [0, 1], got {self.verify_threshold!r}")
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """An upright cluster of person size: ground point (rectified frame) [m], height, width [m]."""
+
+    ground: np.ndarray
+    height_m: float
+    width_m: float
+    distance_m: float
+
+
+@dataclass(frozen=True)
+class StereoRig:
+    """What the detector needs of the rig, all from CameraInfos: the rectified left pinhole
+    (fx, fy, cx, cy, size), the baseline, R of the rectified left info (rectified-from-raw
+    rectilinear), the raw rectilinear camera, the fisheye-side image camera and the pose of
+    the fisheye in the rectilinear frame (``X_rect = rotation @ X_fish + translation``)."""
+
+    rectified: CameraModel
+    baseline_m: float
+    rectified_from_rectilinear: np.ndarray
+    rectilinear: CameraModel
+    fisheye: CameraModel | None
+    rotation: np.ndarray
+    translation: np.ndarray
+
+
+def cylinder_box(camera: CameraModel, points_of, axis_foot: np.ndarray, up: np.ndarray, height_m: float,
+                 radius_m: float):
+    """(x, y, w, h) bounding the upright cylinder (foot, up, height, radius) in ``camera``'s
+    image, clipped to it; ``points_of`` maps points of the axis' frame into the camera's.
+    None when it is behind the camera or outside the image."""
+    side = np.cross(up, [0.0, 0.0, 1.0])
+    side = side / (np.linalg.norm(side) or 1.0)
+    ahead = np.cross(side, up)
+    a = np.linspace(0.0, 2.0 * math.pi, _RING, endpoint=False)
+    z = np.linspace(0.0, height_m, _LEVELS)
+    ring = radius_m * (np.cos(a)[:, None] * side + np.sin(a)[:, None] * ahead)
+    points = (axis_foot + ring[None, :, :] + z[:, None, None] * up).reshape(-1, 3)
+    points = points_of(points)
+    if np.any(points[:, 2] <= 0.05):
+        return None
+    pix = camera.project(points)
+    pix = pix[np.isfinite(pix).all(axis=1)]
+    if len(pix) < len(points):
+        return None
+    x0, y0 = np.maximum(pix.min(axis=0), -0.5)
+    x1, y1 = np.minimum(pix.max(axis=0), [camera.width - 0.5, camera.height - 0.5])
+    if x1 <= x0 or y1 <= y0:
+        return None
+    return (float(x0), float(y0), float(x1 - x0), float(y1 - y0))
+
+
+class StereoPersonDetector:
+    """See the module doc. ``detect`` takes the rectified pair (grey or RGB) and the raw
+    rectilinear image (for verification) and returns detections per view."""
+
+    def __init__(self, rig: StereoRig, mounting: Mounting,
+                 settings: StereoDetectionSettings = StereoDetectionSettings(),
+                 appearance: AppearanceDetector | None = None):
+        self.rig, self.settings = rig, settings
+        self.appearance = appearance or AppearanceDetector()
+        s = settings.scale
+        cam = rig.rectified
+        self.fx, self.fy = cam.fx * s, cam.fy * s
+        self.cx, self.cy = (cam.cx + 0.5) * s - 0.5, (cam.cy + 0.5) * s - 0.5
+        self.size = (max(16, round(cam.width * s)), max(16, round(cam.height * s)))
+        self.ground = mounting_ground(mounting, rig.rectified_from_rectilinear)
+        self.matcher = SgmMatcher(SgmParameters().replace(
+            disparity_range=settings.disparity_range, median_radius=2, speckle_size=20, fill_holes=False))
+        u, v = np.meshgrid(np.arange(self.size[0], dtype=np.float32), np.arange(self.size[1], dtype=np.float32))
+        self._rays = np.stack([(u - self.cx) / self.fx, (v - self.cy) / self.fy, np.ones_like(u)], axis=-1)
+        self._u = u.astype(np.int32)
+        self.stereo_range_m = settings.max_distance_m
+
+    def disparity(self, left: np.ndarray, right: np.ndarray) -> np.ndarray:
+        """Coarse disparity [px at ``scale``] of the rectified pair, NaN where invalid."""
+        small = [cv2.resize(_grey(im), self.size, interpolation=cv2.INTER_AREA) for im in (left, right)]
+        d = self.matcher.compute(*small)
+        return np.where(d > 0.5, d, np.nan).astype(np.float32)
+
+    def candidates(self, disparity: np.ndarray) -> list[Candidate]:
+        """Upright clusters of person size (see the module doc, steps 2-3)."""
+        s = self.settings
+        valid = np.isfinite(disparity)
+        d = np.where(valid, disparity, 1.0)
+        z = self.fx * self.rig.baseline_m / d
+        points = self._rays * z[..., None]
+        height = points @ self.ground.normal + self.ground.offset
+        upright = valid & (height > MIN_POINT_HEIGHT_M) & (height < MAX_POINT_HEIGHT_M) & (z < s.max_distance_m)
+        rows = s.disparity_range + 1
+        bins = np.clip(np.round(d).astype(np.int32), 0, rows - 1)
+        extent = z / self.fy  # metres of vertical extent per pixel
+        grid = np.zeros((rows, self.size[0]), np.float64)
+        np.add.at(grid, (bins[upright], self._u[upright]), extent[upright])
+        grid = cv2.blur(grid, (1, 3)) * 3.0  # a person's surface spreads over neighbouring disparities
+        mask = (grid > CELL_MIN_M).astype(np.uint8)
+        count, labels = cv2.connectedComponents(mask, connectivity=8)
+        out = []
+        for k in range(1, count):
+            ds, us = np.nonzero(labels == k)
+            members = upright & (self._u >= us.min()) & (self._u <= us.max()) & \
+                (bins >= ds.min()) & (bins <= ds.max())
+            out += self._cluster(points[members], height[members], z[members])
+        return out
+
+    def _cluster(self, pts: np.ndarray, heights: np.ndarray, depths: np.ndarray) -> list[Candidate]:
+        s = self.settings
+        if len(pts) < 20:
+            return []
+        top = float(np.percentile(heights, 98))
+        if not s.min_height_m <= top <= s.max_height_m:
+            return []
+        ground = pts - np.outer(pts @ self.ground.normal + self.ground.offset, self.ground.normal)
+        lateral = np.cross(self.ground.normal, [0.0, 0.0, 1.0])
+        lateral /= np.linalg.norm(lateral)
+        x = ground @ lateral
+        lo, hi = np.percentile(x, [3, 97])
+        width = float(hi - lo)
+        if width < s.min_width_m:
+            return []
+        pieces = 1 if width <= s.max_width_m else int(round(width / (0.5 * s.max_width_m)))
+        if pieces > 4:
+            return []  # a wall or a vehicle, not a group of people
+        out = []
+        edges = np.linspace(lo, hi, pieces + 1)
+        for a, b in zip(edges[:-1], edges[1:]):
+            sel = (x >= a) & (x <= b)
+            if sel.sum() < 10:
+                continue
+            top_k = float(np.percentile(heights[sel], 98))
+            if not s.min_height_m <= top_k <= s.max_height_m:
+                continue
+            foot = np.median(ground[sel], axis=0)
+            out.append(Candidate(foot, top_k, float(b - a), float(np.median(depths[sel]))))
+        return out
+
+    def boxes(self, candidate: Candidate) -> dict:
+        """The candidate as a box per view (``rectilinear``; ``fisheye`` when the rig has a
+        fisheye-side camera and the person is inside it)."""
+        r = self.rig
+        to_raw = r.rectified_from_rectilinear.T  # raw rectilinear from rectified
+        foot = to_raw @ candidate.ground
+        up = to_raw @ self.ground.normal
+        out = {"rectilinear": cylinder_box(r.rectilinear, lambda p: p, foot, up, candidate.height_m, PERSON_RADIUS_M)}
+        if r.fisheye is not None:
+            out["fisheye"] = cylinder_box(r.fisheye, lambda p: (p - r.translation) @ r.rotation, foot, up,
+                                          candidate.height_m, PERSON_RADIUS_M)
+        return {k: v for k, v in out.items() if v is not None}
+
+    def detect(self, left: np.ndarray, right: np.ndarray, rectilinear: np.ndarray) -> dict:
+        """Detections per view from the rectified pair and the raw rectilinear image: verified
+        stereo candidates in both views, appearance-only far people in the rectilinear view."""
+        s = self.settings
+        found = {"rectilinear": [], "fisheye": []}
+        for c in self.candidates(self.disparity(left, right)):
+            boxes = self.boxes(c)
+            rect = boxes.get("rectilinear")
+            score = 1.0
+            if rect is not None and rect[3] >= 24:
+                check = self.appearance.verify(rectilinear, rect)
+                score = 0.0 if check is None else check.score
+                if score < s.verify_threshold:
+                    continue
+            score = max(score, 1e-3)
+            for view, box in boxes.items():
+                found[view].append(Detection(box, score))
+        found["rectilinear"] += [d for d in self.far_detections(rectilinear)
+                                 if not _covered(d, found["rectilinear"])]
+        for view in found:
+            dets = found[view]
+            kept = non_max_suppression([d.box for d in dets], [d.score for d in dets], s.nms_iou)
+            found[view] = [dets[i] for i in kept]
+        return found
+
+    def far_band(self):
+        """(roi (x, y, w, h), (min, max) person height [px]) of the rectilinear image where a
+        person standing beyond the stereo range can appear; None when nowhere."""
+        cam = self.rig.rectilinear
+        near = self.stereo_range_m
+        far = 40.0
+        h_cam = self.ground.offset
+        # Ground and head points straight ahead at the two distances, in the raw rectilinear frame.
+        to_raw = self.rig.rectified_from_rectilinear.T
+        up = to_raw @ self.ground.normal
+        ahead = np.cross(to_raw @ np.cross(self.ground.normal, [0.0, 0.0, 1.0]), up)
+        ahead = ahead / np.linalg.norm(ahead)
+        rows, heights = [], []
+        for dist in (near, far):
+            foot = -h_cam * up + dist * ahead
+            for hm in (0.0, self.settings.max_height_m):
+                p = cam.project((foot + hm * up)[None])[0]
+                if np.all(np.isfinite(p)):
+                    rows.append(p[1])
+            heights.append(cam.fy * np.array([self.settings.min_height_m, self.settings.max_height_m]) / dist)
+        if not rows:
+            return None
+        margin = 0.3 * max(heights[0])
+        y0, y1 = max(0.0, min(rows) - margin), min(cam.height, max(rows) + margin)
+        if y1 <= y0:
+            return None
+        lo = max(self.appearance.settings.min_height_px, float(min(heights[1])))
+        hi = float(max(heights[0]))
+        return (0.0, y0, float(cam.width), y1 - y0), (lo, max(lo, hi))
+
+    def far_detections(self, rectilinear: np.ndarray) -> list[Detection]:
+        band = self.far_band()
+        if band is None:
+            return []
+        roi, heights = band
+        return self.appearance.detect(rectilinear, roi=roi, heights=heights)
+
+
+def _covered(d: Detection, others) -> bool:
+    x, y, w, h = d.box
+    cx, cy = x + w / 2, y + h / 2
+    return any(o.box[0] <= cx <= o.box[0] + o.box[2] and o.box[1] <= cy <= o.box[1] + o.box[3] for o in others)
+
+
+def _grey(image: np.ndarray) -> np.ndarray:
+    if image.ndim == 3:
+        return cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
+    return image
