@@ -141,7 +141,7 @@ def test_hog_finds_people_in_video_frames_and_rejects_a_wrong_size(ros, tmp_path
     assert ok
     save_rig(rig_for_size(frame.shape[1], frame.shape[0]), tmp_path / "rig.yaml")
     detector = ros.start("detector_node", params_file=tmp_path / "rig.yaml",
-                         params={"views": ["rectilinear"], "hog.resize": 1.0, "tracker.min_hits": 1})
+                         params={"backend": "hog", "views": ["rectilinear"], "hog.resize": 1.0, "tracker.min_hits": 1})
     pub = ros.node.create_publisher(Image, "rectilinear/image_raw", PUBLISHER)
     info_pub = ros.node.create_publisher(CameraInfo, "rectilinear/camera_info", PUBLISHER)
     info = camera_info_from_model(rig_for_size(frame.shape[1], frame.shape[0]).rectilinear)

@@ -58,7 +58,7 @@ class StereoDetectionSettings:
     max_height_m: float = 2.2
     min_width_m: float = 0.2
     max_width_m: float = 1.4         # coarse disparity fattens objects by ~0.3 m
-    max_distance_m: float = 15.0     # stereo candidates only this near (coarse disparity noise beyond)
+    max_distance_m: float = 12.0     # stereo candidates only this near (coarse disparity noise beyond)
     verify_threshold: float = 0.0    # lowest HOG verification score (0..1) accepted
     nms_iou: float = 0.4
 
