@@ -1,5 +1,5 @@
 """detector_node over DDS: another detector's boxes tracked (the simulator's ground truth wired in
-by a remap), dewarped boxes, bad external boxes, HOG on video."""
+by a remap), dewarped boxes, bad external boxes, HOG on video, the stereo backend on a rendered set."""
 import dataclasses
 import math
 
@@ -12,9 +12,11 @@ from sensor_msgs.msg import CameraInfo, Image
 from bifocal_reid_msgs.msg import PersonDetectionArray
 
 from bifocal_reid_ros.bench.graph import GROUNDTRUTH_DETECTIONS
+from bifocal_reid_ros.perception.detection import iou_matrix
 from bifocal_reid_ros.rectify.dewarp import PerspectiveDewarper
+from bifocal_reid_ros.rectify.stereo_rectify import StereoRectifier
 from bifocal_reid_ros.rig.rig import Mounting, default_rig, save_rig
-from bifocal_reid_ros.ros_io.camera_info import camera_info_from_model, raw_camera_infos
+from bifocal_reid_ros.ros_io.camera_info import camera_info_from_model, camera_info_msg, raw_camera_infos
 from bifocal_reid_ros.ros_io.detections import detection_array, detections_from_array
 from bifocal_reid_ros.ros_io.image import array_to_image
 from bifocal_reid_ros.ros_io.qos import PUBLISHER
@@ -205,3 +207,50 @@ def test_dewarped_external_boxes_need_the_dewarped_fisheye_view(ros, tmp_path):
                          params={"backend": "external", "fisheye.view": "raw", "external.fisheye_image": "dewarped"})
     assert detector.wait(30) != 0
     assert "external.fisheye_image = dewarped needs fisheye.view = dewarped" in detector.output()
+
+
+def test_stereo_backend_detects_a_rendered_person_in_both_views_and_refuses_a_wrong_rectified_size(ros, tmp_path):
+    rig = scaled_rig(dataclasses.replace(default_rig(), mounting=SECURITY), 0.5)
+    save_rig(rig, tmp_path / "rig.yaml")
+    detector = ros.start("detector_node", params_file=tmp_path / "rig.yaml",
+                         params={"backend": "stereo", "stereo.scale": 1.0, "tracker.min_hits": 1})
+    person = Person("p", 6.0, 0.5, math.pi, 1.75, procedural_appearance(np.random.default_rng(3)))
+    frame = renderer_for(rig).render(WorldState((person,)), 500.0, np.random.default_rng(0))
+    rect = StereoRectifier(rig)
+    dewarp = PerspectiveDewarper(rig.fisheye, 640, 480, hfov_deg=120)
+    left, right = rect.apply(frame.rectilinear, frame.fisheye)
+    infos = {**{f"{c}/camera_info": m for c, m in raw_camera_infos(rig).items()},
+             "fisheye/dewarped/camera_info": camera_info_from_model(dewarp.camera),
+             "stereo/rectilinear/camera_info": camera_info_msg(rect.camera_info("left")),
+             "stereo/fisheye/camera_info": camera_info_msg(rect.camera_info("right"))}
+    images = {"rectilinear/image_raw": (frame.rectilinear, "rgb8"),
+              "fisheye/dewarped/image": (dewarp.apply(frame.fisheye), "rgb8"),
+              "stereo/rectilinear/image_rect": (left, "rgb8" if left.ndim == 3 else "mono8"),
+              "stereo/fisheye/image_rect": (right, "rgb8" if right.ndim == 3 else "mono8")}
+    pubs = {t: ros.node.create_publisher(CameraInfo if t.endswith("camera_info") else Image, t, PUBLISHER)
+            for t in [*infos, *images]}
+    out = {v: ros.collect(PersonDetectionArray, f"{v}/detections") for v in ("fisheye", "rectilinear")}
+
+    def publish_until(done, bad_rectified=False):
+        for sec in range(1, 40):
+            header = Header()
+            header.stamp.sec = sec
+            for topic, info in infos.items():
+                info.header = header
+                pubs[topic].publish(info)
+            for topic, (image, encoding) in images.items():
+                if bad_rectified and topic == "stereo/fisheye/image_rect":
+                    image = image[:100, :100].copy()
+                pubs[topic].publish(array_to_image(image, encoding, header))
+            if ros.wait_for(done, 1.0, process=detector):
+                return True
+        return False
+
+    assert publish_until(lambda: "differs from its camera_info" in detector.output(), bad_rectified=True), \
+        detector.output()
+    assert publish_until(lambda: len(out["rectilinear"]) and out["rectilinear"].messages[-1].detections
+                         and len(out["fisheye"])), detector.output()
+    boxes = [b for _, b, _ in detections_from_array(out["rectilinear"].messages[-1])]
+    assert iou_matrix(boxes, [frame.people["rectilinear"][0].box]).max() >= 0.5
+    assert out["fisheye"].messages[-1].detections
+    assert detector.returncode is None
