@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from bifocal_reid_ros.rig.rig import Mounting, default_rig, save_rig
+from bifocal_reid_ros.sim.clutter import Obstacle
 from bifocal_reid_ros.sim.render import NO_PERSON, render_pair, scaled_rig
 from bifocal_reid_ros.sim.scenario import ScenarioError, iter_frames, load_scenario, with_dataset
 from bifocal_reid_ros.sim.textures import (Appearance, dataset_appearance, gallery_images, orientation_for,
@@ -253,6 +254,9 @@ people:
     ("rate_hz: 4.0", "rate_hz: 0", "rate_hz"),
     ("pitch_deg: 10.0", "pitch_deg: 120.0", "rig.pitch_deg"),
     ("seed: 3", "seed: 3\ncolour: red", "colour"),
+    ("seed: 3", "seed: 3\nclutter: [{kind: tree, position: [1.0, 1.0]}]", "clutter[0].kind"),
+    ("seed: 3", "seed: 3\nclutter: [{kind: bin, position: [1.0, 1.0], size: [1.0]}]", "clutter[0]"),
+    ("seed: 3", "seed: 3\nclutter: [{kind: wall}]", "clutter[0].position"),
 ])
 def test_scenario_errors_name_file_and_key(tmp_path, old, new, key):
     path = tmp_path / "bad.yaml"
@@ -309,3 +313,26 @@ def test_shipped_scenarios_and_frames():
     assert (t, t2) == (0.0, pytest.approx(0.1))
     assert {p.id for p in frame.people["rectilinear"]} == {"short", "tall"}
     assert frame.rectilinear.shape == (304, 484, 3) and frame.rectilinear.dtype == np.uint8
+    street = load_scenario(SCENARIOS / "clutter.yaml")
+    kinds = {o.kind for o in street.obstacles}
+    assert {"pole", "bin", "box", "wall", "bush", "sign", "car"} <= kinds and len(street.people) >= 5
+    ranges = [float(np.hypot(*p.waypoints.T)[0]) for p in street.people]
+    assert min(ranges) < 5.0 and max(ranges) > 20.0
+
+
+def test_clutter_is_drawn_at_its_depth_occludes_people_and_is_never_a_person(robot):
+    wall = Obstacle("wall", 6.0, 0.0, 0.0, (3.0, 0.2, 1.0))  # 1 m high, across the view
+    behind = person("p", 9.0, 0.0, 1.75)
+    frame = render_pair(robot, WorldState((behind,), 0.0, (wall,)), 500.0, np.random.default_rng(0))
+    alone = render_pair(robot, WorldState((behind,)), 500.0, np.random.default_rng(0))
+    cam = robot.rectilinear
+    # The wall's near face is 5.9 m ahead; the pixel straight ahead 0.5 m below the camera sees it.
+    u, v = round(cam.cx), round(cam.cy + cam.fy * 0.5 / 5.9)
+    assert frame.depth["rectilinear"][v, u] == pytest.approx(5.9, abs=0.02)
+    assert frame.labels["rectilinear"][v, u] == NO_PERSON
+    truth, free = frame.people["rectilinear"][0], alone.people["rectilinear"][0]
+    # The wall hides the lower part (about 1.0 of 1.75 m seen from 1.2 m up): partial occlusion.
+    assert 0.2 < truth.visible_fraction < 0.8 and free.visible_fraction == pytest.approx(1.0)
+    assert truth.box[3] < free.box[3]
+    empty = render_pair(robot, WorldState((), 0.0, (wall,)), 500.0, np.random.default_rng(0))
+    assert empty.people["rectilinear"] == () and (empty.labels["rectilinear"] == NO_PERSON).all()

@@ -5,7 +5,8 @@ ground (static relative to the rig) intersected, textured (mip-mapped against al
 and cached with its depth. Per frame: each person's cylinder is intersected analytically
 with only the rays inside its projected bounding box, nearest hit wins (z-buffer on depth),
 the texture is looked up with ``cv2.remap``, and the sensor model adds light-level
-dependent noise. Depth is Z along each camera's optical axis, inf where a ray hits nothing
+dependent noise. Static clutter (sim/clutter.py) is rendered into the cached background once
+per set of obstacles, so it occludes people through the same z-buffer and costs nothing per frame. Depth is Z along each camera's optical axis, inf where a ray hits nothing
 (sky, or outside the fisheye's 180 deg image circle).
 """
 from __future__ import annotations
@@ -19,6 +20,7 @@ import numpy as np
 
 from ..rig.camera_model import CameraModel
 from ..rig.rig import Rig
+from . import clutter
 from .sensor import SensorModel
 from .textures import GROUND_TEXELS, GROUND_TILE_M, ground_texture
 from .world import (PERSON_RADIUS_M, CameraPose, Person, WorldState, camera_poses, facing_direction,
@@ -113,12 +115,52 @@ class _View:
         self.rays_world = world.astype(np.float32)
         self.ray_z = rays[..., 2].astype(np.float32)
         self.ground_radiance, self.ground_depth = self._ground(world, rays[..., 2], pyramid)
-        self._ground_sigma = (None, None)  # ((sensor, lux), noise sigma of the ground)
+        self._pixel_angle = _pixel_angle(world).astype(np.float32)
+        self._background = ((), self.ground_radiance, self.ground_depth)  # (obstacles, radiance, depth)
+        self._ground_sigma = (None, None)  # ((sensor, lux, obstacles), noise sigma of the background)
+
+    def background(self, obstacles: tuple):
+        """(radiance, depth) of the ground with ``obstacles`` on it (kept until they change)."""
+        if self._background[0] != obstacles:
+            radiance, depth = self.ground_radiance.copy(), self.ground_depth.copy()
+            for ob in obstacles:
+                self._draw_obstacle(ob, radiance, depth)
+            self._background = (obstacles, radiance, depth)
+        return self._background[1], self._background[2]
+
+    def _draw_obstacle(self, ob, radiance, depth):
+        points = self.pose.to_camera(ob.corners())
+        if np.all(points[:, 2] <= 0):
+            return
+        h, w = depth.shape
+        if np.any(points[:, 2] <= 0):
+            u0, v0, u1, v1 = 0, 0, w, h
+        else:
+            pix = self.camera.project(points)
+            pix = pix[np.isfinite(pix).all(axis=1)]
+            if not len(pix):
+                return
+            lo, hi = np.floor(pix.min(axis=0)) - 2, np.ceil(pix.max(axis=0)) + 2
+            u0, v0 = max(int(lo[0]), 0), max(int(lo[1]), 0)
+            u1, v1 = min(int(hi[0]), w), min(int(hi[1]), h)
+            if u0 >= u1 or v0 >= v1:
+                return
+        box = np.s_[v0:v1, u0:u1]
+        t, s, z = clutter.intersect(ob, self.pose.centre, self.rays_world[box], self.valid[box])
+        zc = t * self.ray_z[box]
+        front = np.isfinite(t) & (zc < depth[box])
+        if not front.any():
+            return
+        sample = clutter.shade(ob, s, z, np.where(front, t, 0.0) * self._pixel_angle[box])
+        radiance[box][front] = sample[front]
+        depth[box][front] = zc[front]
 
     def ground_sigma(self, sensor: SensorModel, lux: float) -> np.ndarray:
-        """The sensor's noise sigma of the ground radiance at ``lux`` (kept: it only changes with the light)."""
-        if self._ground_sigma[0] != (sensor, lux):
-            self._ground_sigma = ((sensor, lux), sensor.noise_sigma(self.ground_radiance, lux))
+        """The sensor's noise sigma of the background radiance at ``lux`` (kept: it only changes with
+        the light and the obstacles)."""
+        key = (sensor, lux, self._background[0])
+        if self._ground_sigma[0] != key:
+            self._ground_sigma = (key, sensor.noise_sigma(self._background[1], lux))
         return self._ground_sigma[1]
 
     def _ground(self, world: np.ndarray, ray_z: np.ndarray, pyramid: list):
@@ -226,8 +268,9 @@ class RigRenderer:
         return SimFrame(images["fisheye"], images["rectilinear"], depths, labels, truths, world.t)
 
     def _render_view(self, view: _View, world: WorldState, lux: float, rng: np.random.Generator):
-        radiance = view.ground_radiance.copy()
-        depth = view.ground_depth.copy()
+        background, background_depth = view.background(tuple(world.obstacles))
+        radiance = background.copy()
+        depth = background_depth.copy()
         labels = np.full(depth.shape, NO_PERSON, dtype=np.int16)
         drawn = []
         for k, person in enumerate(world.people):

@@ -14,6 +14,12 @@ YAML fields (paths relative to the scenario file)::
         speed_mps: <m/s>
         mode: once | loop | back_and_forth
         heading_deg: <deg>         # optional, a single waypoint only (default: facing the rig)
+    clutter:                       # optional static objects (sim/clutter.py)
+      - kind: pole | bin | box | wall | bush | sign | car
+        position: [x, y]           # metres on the ground
+        yaw_deg: <deg>             # optional, boxes' rotation about the vertical
+        size: [...]                # optional: [width, depth, height] (box, wall, car),
+                                   # [radius, height] (pole, bin, bush), [height] (sign)
 
 People move at constant speed along the piecewise-linear path, heading along the segment.
 """
@@ -29,6 +35,7 @@ import numpy as np
 import yaml
 
 from ..rig.rig import Mounting, Rig, default_rig, load_rig
+from .clutter import KINDS, Obstacle
 from .render import SimFrame, renderer_for
 from .textures import dataset_appearance, dataset_identities, procedural_appearance
 from .world import Person, WorldState
@@ -36,7 +43,8 @@ from .world import Person, WorldState
 MODES = ("once", "loop", "back_and_forth")
 PROCEDURAL = "procedural"
 # (required keys, optional keys) per mapping
-_TOP_KEYS = ({"rig", "duration_s", "rate_hz", "lux", "seed", "people"}, {"dataset"})
+_TOP_KEYS = ({"rig", "duration_s", "rate_hz", "lux", "seed", "people"}, {"dataset", "clutter"})
+_CLUTTER_KEYS = ({"kind", "position"}, {"yaw_deg", "size"})
 _RIG_KEYS = ({"file"}, {"height_m", "pitch_deg"})
 _PERSON_KEYS = ({"id", "texture", "height_m", "waypoints", "speed_mps", "mode"}, {"clothing", "heading_deg"})
 _CLOTHING_KEYS = ({"shirt", "trousers"}, set())
@@ -99,6 +107,7 @@ class Scenario:
     dataset: Path | None
     people: tuple
     appearances: tuple
+    obstacles: tuple = ()
 
     def times(self) -> np.ndarray:
         """Frame times [s]: 0, 1/rate, ... up to (not including) duration."""
@@ -112,7 +121,7 @@ class Scenario:
         for path, appearance in zip(self.people, self.appearances):
             x, y, heading = path.pose_at(t)
             people.append(Person(path.id, x, y, heading, path.height_m, appearance))
-        return WorldState(tuple(people), float(t))
+        return WorldState(tuple(people), float(t), self.obstacles)
 
 
 class _Checker:
@@ -217,6 +226,25 @@ def _person(check: _Checker, doc, index: int) -> tuple[PersonPath, tuple | None]
     return path, clothing
 
 
+def _obstacle(check: _Checker, doc, index: int) -> Obstacle:
+    key = f"clutter[{index}]"
+    spec = check.mapping(doc, key, _CLUTTER_KEYS)
+    if spec["kind"] not in KINDS:
+        check.fail(f"{key}.kind", f"expected one of {', '.join(KINDS)}", spec["kind"])
+    position = check.waypoints([spec["position"]], f"{key}.position")[0] \
+        if isinstance(spec["position"], list) else check.fail(f"{key}.position", "expected [x, y]", spec["position"])
+    size = None
+    if "size" in spec:
+        if not isinstance(spec["size"], list):
+            check.fail(f"{key}.size", "expected a list of numbers", spec["size"])
+        size = tuple(check.number(v, f"{key}.size", 0.0, strict=True) for v in spec["size"])
+    yaw = math.radians(check.number(spec.get("yaw_deg", 0.0), f"{key}.yaw_deg"))
+    try:
+        return Obstacle(spec["kind"], float(position[0]), float(position[1]), yaw, size, seed=index)
+    except ValueError as exc:
+        check.fail(key, str(exc), doc)
+
+
 def _appearances(check: _Checker, people, clothing, seed: int, dataset: Path | None) -> tuple:
     out = []
     for i, (path, colours) in enumerate(zip(people, clothing)):
@@ -261,8 +289,12 @@ def load_scenario(path, dataset_dir=None) -> Scenario:
     ids = [p.id for p in people]
     if len(set(ids)) != len(ids):
         check.fail("people", "person ids must be unique", ids)
+    clutter = doc.get("clutter") or []
+    if not isinstance(clutter, list):
+        check.fail("clutter", "expected a list of objects", clutter)
+    obstacles = tuple(_obstacle(check, c, i) for i, c in enumerate(clutter))
     return Scenario(
-        path=path, rig=rig,
+        path=path, rig=rig, obstacles=obstacles,
         duration_s=check.number(doc["duration_s"], "duration_s", 0.0, strict=True),
         rate_hz=check.number(doc["rate_hz"], "rate_hz", 0.0, strict=True),
         lux=check.number(doc["lux"], "lux", 0.0, strict=True),

@@ -50,10 +50,11 @@ class Person:
 
 @dataclass(frozen=True, eq=False)
 class WorldState:
-    """Everything that moves, at time ``t`` [s]."""
+    """Everything that moves, at time ``t`` [s], and the static clutter (sim/clutter.py Obstacle)."""
 
     people: tuple
     t: float = 0.0
+    obstacles: tuple = ()
 
 
 @dataclass(frozen=True, eq=False)
