@@ -18,6 +18,8 @@ TOOLS = {
     "bifocal_bag": "bag",
     "bifocal_graph": "graph",
     "bifocal_experiment": "experiment",
+    "bifocal_detect": "detect",
+    "bifocal_detect_eval": "detect_eval",
 }
 
 setup(

@@ -8,9 +8,12 @@
 3. **Upright clusters**: those points are accumulated in a u-disparity grid, each weighted by
    the vertical extent of its pixel [m], so an upright object is a connected blob whatever
    its distance; blobs become clusters with a distance (median disparity), a 3D width and a
-   top height. A cluster of person size (``min_height_m``..``max_height_m`` tall,
-   ``min_width_m``..``max_width_m`` wide) is a candidate; a wider one of person height is cut
-   into person-wide pieces (people side by side).
+   top height; its width counts the columns with at least half the tallest column's extent
+   (the coarse disparity bleeds past an object's sides). A cluster of person size
+   (``min_height_m``..``max_height_m`` tall, ``min_width_m``..``max_width_m`` wide, at least
+   ``MIN_ASPECT`` x as tall as wide) is a candidate. People side by side are separate when a
+   column between them is lower than half the taller one (a gap or a head-to-shoulder dip);
+   two people pressed together are one too-wide cluster and missed.
 4. **Appearance verification** at the scale the distance implies: the candidate's box in the
    raw rectilinear image (the person as an upright cylinder on the ground, projected through
    the raw camera model) is scored by HOG at exactly that scale (``AppearanceDetector.verify``);
@@ -42,8 +45,11 @@ from .appearance import AppearanceDetector
 from .detection import Detection, non_max_suppression
 from .height import mounting_ground
 
+MIN_TEXTURE_STD = 2.0      # grey-level spread (5x5, after a 1 px blur) a matched pixel needs
 MIN_POINT_HEIGHT_M = 0.25   # below: ground (and its disparity noise)
 MAX_POINT_HEIGHT_M = 2.6    # above: nothing a person could be part of
+CORE_SHARE = 0.5            # columns of an object: at least this share of its tallest column's extent
+MIN_ASPECT = 1.5            # a person is at least 1.5 x as tall as wide (bushes, bins, cars are not)
 CELL_MIN_M = 0.5            # vertical extent a u-disparity cell needs to count as upright structure
 PERSON_RADIUS_M = 0.25      # boxes: a person as a 0.5 m wide cylinder (width is not measured finely enough)
 _RING = 16                  # cylinder samples around the axis, for boxes
@@ -54,10 +60,10 @@ _LEVELS = 5                 # and along it
 class StereoDetectionSettings:
     scale: float = 0.5               # rectified pair resolution for the coarse disparity
     disparity_range: int = 32        # at that resolution (multiple of 16)
-    min_height_m: float = 1.0
-    max_height_m: float = 2.2
+    min_height_m: float = 1.3        # bushes and bins measure up to ~1.2 m (children below are missed)
+    max_height_m: float = 2.3        # the coarse disparity bleeds a few pixels above the head
     min_width_m: float = 0.2
-    max_width_m: float = 1.4         # coarse disparity fattens objects by ~0.3 m
+    max_width_m: float = 1.0
     max_distance_m: float = 12.0     # stereo candidates only this near (coarse disparity noise beyond)
     verify_threshold: float = 0.0    # lowest HOG verification score (0..1) accepted
     nms_iou: float = 0.4
@@ -155,7 +161,12 @@ class StereoPersonDetector:
         """Coarse disparity [px at ``scale``] of the rectified pair, NaN where invalid."""
         small = [cv2.resize(_grey(im), self.size, interpolation=cv2.INTER_AREA) for im in (left, right)]
         d = self.matcher.compute(*small)
-        return np.where(d > 0.5, d, np.nan).astype(np.float32)
+        # Textureless areas (sky, plain walls) get the disparity of their surroundings smeared
+        # into them; a person's head would grow into the sky. Keep only textured pixels.
+        grey = cv2.GaussianBlur(small[0].astype(np.float32), (0, 0), 1.0)
+        mean = cv2.blur(grey, (5, 5))
+        std = np.sqrt(np.maximum(cv2.blur(grey * grey, (5, 5)) - mean * mean, 0.0))
+        return np.where((d > 0.5) & (std >= MIN_TEXTURE_STD), d, np.nan).astype(np.float32)
 
     def candidates(self, disparity: np.ndarray) -> list[Candidate]:
         """Upright clusters of person size (see the module doc, steps 2-3)."""
@@ -171,47 +182,35 @@ class StereoPersonDetector:
         extent = z / self.fy  # metres of vertical extent per pixel
         grid = np.zeros((rows, self.size[0]), np.float64)
         np.add.at(grid, (bins[upright], self._u[upright]), extent[upright])
-        grid = cv2.blur(grid, (1, 3)) * 3.0  # a person's surface spreads over neighbouring disparities
-        mask = (grid > CELL_MIN_M).astype(np.uint8)
+        # A person's surface spreads over neighbouring disparities.
+        mask = (cv2.blur(grid, (1, 3)) * 3.0 > CELL_MIN_M).astype(np.uint8)
         count, labels = cv2.connectedComponents(mask, connectivity=8)
         out = []
         for k in range(1, count):
             ds, us = np.nonzero(labels == k)
-            members = upright & (self._u >= us.min()) & (self._u <= us.max()) & \
-                (bins >= ds.min()) & (bins <= ds.max())
-            out += self._cluster(points[members], height[members], z[members])
+            d0, d1, u0, u1 = ds.min(), ds.max(), us.min(), us.max()
+            # The object's columns: those with at least half the tallest column's extent (the
+            # coarse disparity bleeds past its sides); separate runs are separate objects.
+            profile = grid[d0:d1 + 1, u0:u1 + 1].sum(axis=0)
+            core = np.flatnonzero(profile >= CORE_SHARE * profile.max())
+            for run in np.split(core, np.flatnonzero(np.diff(core) > 1) + 1):
+                ua, ub = u0 + run[0], u0 + run[-1]
+                members = upright & (self._u >= ua) & (self._u <= ub) & (bins >= d0) & (bins <= d1)
+                out += self._cluster(points[members], height[members], z[members], ub - ua + 1)
         return out
 
-    def _cluster(self, pts: np.ndarray, heights: np.ndarray, depths: np.ndarray) -> list[Candidate]:
+    def _cluster(self, pts: np.ndarray, heights: np.ndarray, depths: np.ndarray, columns: int) -> list[Candidate]:
         s = self.settings
         if len(pts) < 20:
             return []
+        distance = float(np.median(depths))
+        width = columns * distance / self.fx
         top = float(np.percentile(heights, 98))
-        if not s.min_height_m <= top <= s.max_height_m:
+        if not (s.min_height_m <= top <= s.max_height_m and s.min_width_m <= width <= s.max_width_m
+                and top >= MIN_ASPECT * width):
             return []
         ground = pts - np.outer(pts @ self.ground.normal + self.ground.offset, self.ground.normal)
-        lateral = np.cross(self.ground.normal, [0.0, 0.0, 1.0])
-        lateral /= np.linalg.norm(lateral)
-        x = ground @ lateral
-        lo, hi = np.percentile(x, [3, 97])
-        width = float(hi - lo)
-        if width < s.min_width_m:
-            return []
-        pieces = 1 if width <= s.max_width_m else int(round(width / (0.5 * s.max_width_m)))
-        if pieces > 4:
-            return []  # a wall or a vehicle, not a group of people
-        out = []
-        edges = np.linspace(lo, hi, pieces + 1)
-        for a, b in zip(edges[:-1], edges[1:]):
-            sel = (x >= a) & (x <= b)
-            if sel.sum() < 10:
-                continue
-            top_k = float(np.percentile(heights[sel], 98))
-            if not s.min_height_m <= top_k <= s.max_height_m:
-                continue
-            foot = np.median(ground[sel], axis=0)
-            out.append(Candidate(foot, top_k, float(b - a), float(np.median(depths[sel]))))
-        return out
+        return [Candidate(np.median(ground, axis=0), top, width, distance)]
 
     def boxes(self, candidate: Candidate) -> dict:
         """The candidate as a box per view (``rectilinear``; ``fisheye`` when the rig has a
