@@ -11,8 +11,8 @@
    top height; its width counts the columns with at least half the tallest column's extent
    (the coarse disparity bleeds past an object's sides). A cluster of person size
    (``min_height_m``..``max_height_m`` tall, ``min_width_m``..``max_width_m`` wide, at least
-   ``MIN_ASPECT`` x as tall as wide) is a candidate. People side by side are separate when a
-   column between them is lower than half the taller one (a gap or a head-to-shoulder dip);
+   ``MIN_ASPECT`` x as tall as wide) is a candidate. People side by side are separate when more
+   than ``MAX_COLUMN_GAP`` columns between them are lower than half the taller one;
    two people pressed together are one too-wide cluster and missed.
 4. **Appearance verification** at the scale the distance implies: the candidate's box in the
    raw rectilinear image (the person as an upright cylinder on the ground, projected through
@@ -46,11 +46,13 @@ from .detection import Detection, non_max_suppression
 from .height import mounting_ground
 
 MIN_TEXTURE_STD = 2.0      # grey-level spread (5x5, after a 1 px blur) a matched pixel needs
+FLAT_AREA_PX = 15           # textureless areas at least this wide (coarse pixels) are not matched
 MIN_POINT_HEIGHT_M = 0.25   # below: ground (and its disparity noise)
 MAX_POINT_HEIGHT_M = 2.6    # above: nothing a person could be part of
 CORE_SHARE = 0.5            # columns of an object: at least this share of its tallest column's extent
+MAX_COLUMN_GAP = 3          # columns below the core share that still join two runs into one object
 MIN_ASPECT = 1.5            # a person is at least 1.5 x as tall as wide (bushes, bins, cars are not)
-CELL_MIN_M = 0.5            # vertical extent a u-disparity cell needs to count as upright structure
+CELL_MIN_M = 0.4            # vertical extent a u-disparity cell needs to count as upright structure
 PERSON_RADIUS_M = 0.25      # boxes: a person as a 0.5 m wide cylinder (width is not measured finely enough)
 _RING = 16                  # cylinder samples around the axis, for boxes
 _LEVELS = 5                 # and along it
@@ -161,12 +163,15 @@ class StereoPersonDetector:
         """Coarse disparity [px at ``scale``] of the rectified pair, NaN where invalid."""
         small = [cv2.resize(_grey(im), self.size, interpolation=cv2.INTER_AREA) for im in (left, right)]
         d = self.matcher.compute(*small)
-        # Textureless areas (sky, plain walls) get the disparity of their surroundings smeared
-        # into them; a person's head would grow into the sky. Keep only textured pixels.
+        # Large textureless areas (sky, plain walls) get the disparity of their surroundings
+        # smeared into them; a person's head would grow into the sky. Small ones (a plain shirt)
+        # are kept: dropping them would cut people in two.
         grey = cv2.GaussianBlur(small[0].astype(np.float32), (0, 0), 1.0)
         mean = cv2.blur(grey, (5, 5))
         std = np.sqrt(np.maximum(cv2.blur(grey * grey, (5, 5)) - mean * mean, 0.0))
-        return np.where((d > 0.5) & (std >= MIN_TEXTURE_STD), d, np.nan).astype(np.float32)
+        flat = cv2.morphologyEx((std < MIN_TEXTURE_STD).astype(np.uint8), cv2.MORPH_OPEN,
+                                np.ones((FLAT_AREA_PX, FLAT_AREA_PX), np.uint8)).astype(bool)
+        return np.where((d > 0.5) & ~flat, d, np.nan).astype(np.float32)
 
     def candidates(self, disparity: np.ndarray) -> list[Candidate]:
         """Upright clusters of person size (see the module doc, steps 2-3)."""
@@ -182,9 +187,9 @@ class StereoPersonDetector:
         extent = z / self.fy  # metres of vertical extent per pixel
         grid = np.zeros((rows, self.size[0]), np.float64)
         np.add.at(grid, (bins[upright], self._u[upright]), extent[upright])
-        # A person's surface spreads over neighbouring disparities.
-        mask = (cv2.blur(grid, (1, 3)) * 3.0 > CELL_MIN_M).astype(np.uint8)
-        count, labels = cv2.connectedComponents(mask, connectivity=8)
+        # 4-connected: the few pixels of intermediate disparity at a person's edge (the matcher's
+        # fattening) must not bridge a person to whatever stands behind.
+        count, labels = cv2.connectedComponents((grid > CELL_MIN_M).astype(np.uint8), connectivity=4)
         out = []
         for k in range(1, count):
             ds, us = np.nonzero(labels == k)
@@ -193,7 +198,7 @@ class StereoPersonDetector:
             # coarse disparity bleeds past its sides); separate runs are separate objects.
             profile = grid[d0:d1 + 1, u0:u1 + 1].sum(axis=0)
             core = np.flatnonzero(profile >= CORE_SHARE * profile.max())
-            for run in np.split(core, np.flatnonzero(np.diff(core) > 1) + 1):
+            for run in np.split(core, np.flatnonzero(np.diff(core) > MAX_COLUMN_GAP) + 1):
                 ua, ub = u0 + run[0], u0 + run[-1]
                 members = upright & (self._u >= ua) & (self._u <= ub) & (bins >= d0) & (bins <= d1)
                 out += self._cluster(points[members], height[members], z[members], ub - ua + 1)
