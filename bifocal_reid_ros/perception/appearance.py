@@ -26,6 +26,7 @@ clutter (signs, tree trunks) at margins comparable to real people.
 from __future__ import annotations
 
 import math
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import cv2
@@ -95,10 +96,13 @@ def _check_image(image: np.ndarray) -> np.ndarray:
 class AppearanceDetector:
     """Multi-scale HOG over a person-height range (see the module doc)."""
 
-    def __init__(self, settings: AppearanceSettings = AppearanceSettings()):
+    def __init__(self, settings: AppearanceSettings = AppearanceSettings(), threads: int = 2):
         self.settings = settings
         self._hog = cv2.HOGDescriptor()
         self._hog.setSVMDetector(cv2.HOGDescriptor.getDefaultPeopleDetector())
+        # One HOGDescriptor.detect runs on one core (OpenCV parallelises only its own pyramid);
+        # the levels run in threads (OpenCV releases the GIL), the largest first.
+        self._pool = ThreadPoolExecutor(max_workers=threads) if threads > 1 else None
 
     def _windows(self, grey: np.ndarray, factor: float, threshold: float):
         """Window boxes (x, y, w, h) in ``grey``'s pixels and margins, at one scale ``factor``."""
@@ -134,15 +138,10 @@ class AppearanceDetector:
             grey, ox, oy = grey[y0:y1, x0:x1], x0, y0
         s = self.settings
         lo, hi = (s.min_height_px, s.max_height_px) if heights is None else heights
-        boxes, margins = [], []
-        for factor in s.levels():
-            person = WINDOW_PERSON_PX / factor
-            if person < lo / s.scale_step or person > hi * s.scale_step:
-                continue
-            b, m = self._windows(grey, factor, s.hit_threshold)
-            boxes.append(b)
-            margins.append(m)
-        return self._finish(boxes, margins, ox, oy)
+        factors = [f for f in s.levels() if lo / s.scale_step <= WINDOW_PERSON_PX / f <= hi * s.scale_step]
+        run = (lambda f: self._windows(grey, f, s.hit_threshold))
+        found = list(self._pool.map(run, factors)) if self._pool is not None else [run(f) for f in factors]
+        return self._finish([b for b, _ in found], [m for _, m in found], ox, oy)
 
     def _finish(self, boxes, margins, ox, oy) -> list[Detection]:
         if not boxes:

@@ -1,0 +1,149 @@
+"""bifocal_detect: run a monocular people detector on a video, an image folder or a bag.
+
+SOURCE is a video file, an image folder or glob, or a rosbag2 folder/file (``--topic`` names its
+sensor_msgs/Image topic). Backends: ``appearance`` (multi-scale HOG over a person-height range
+with calibrated boxes, perception/appearance.py) or ``hog`` (plain OpenCV HOG). The stereo
+backend needs the rig's rectified pair: it runs in detector_node (``backend: stereo``).
+
+Output: ``--format json`` prints one JSON document, per frame ``{"frame", "stamp_ns"?, "boxes":
+[[x, y, w, h], ...] (pixels), "scores": [...]}``; ``text`` (default) one line per frame.
+``--draw DIR`` writes each processed frame with its boxes as PNG.
+"""
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from bifocal_reid_ros.cli.parser import ArgumentParser, positive_float, positive_int
+from bifocal_reid_ros.perception.appearance import AppearanceDetector, AppearanceSettings
+from bifocal_reid_ros.perception.detection import HogDetector, HogSettings
+
+BACKENDS = ("appearance", "hog")
+
+
+def _bag_frames(path: Path, topic: str | None):
+    from bifocal_reid_ros.bags.storage import BagError, BagReader, deserialize
+    from bifocal_reid_ros.ros_io.image import ImageConversionError, convert_encoding, image_to_array
+    with BagReader(path) as bag:
+        images = [t.name for t in bag.topics() if t.msgtype == "sensor_msgs/msg/Image"]
+        if topic is None:
+            if len(images) != 1:
+                raise ValueError(f"{path}: {len(images)} image topics ({', '.join(images) or 'none'}): "
+                                 "name one with --topic")
+            topic = images[0]
+        elif topic not in images:
+            raise ValueError(f"{path}: no sensor_msgs/Image topic {topic} (image topics: {', '.join(images) or 'none'})")
+        for _, msgtype, stamp, raw in bag.messages([topic]):
+            try:
+                msg = deserialize(raw, msgtype)
+                pixels = image_to_array(msg)
+                if msg.encoding not in ("rgb8", "mono8"):
+                    pixels = convert_encoding(pixels, msg.encoding, "rgb8")
+            except (BagError, ImageConversionError, ValueError) as err:
+                print(f"warning: {topic} at {stamp} ns skipped: {err}", file=sys.stderr)
+                continue
+            yield stamp, np.ascontiguousarray(pixels)
+
+
+def frames(source: str, topic: str | None):
+    """(stamp_ns or None, RGB/grey uint8 image) of every frame of ``source``."""
+    path = Path(source)
+    is_bag = path.suffix in (".mcap", ".db3") or \
+        (path.is_dir() and (any(path.glob("*.mcap")) or any(path.glob("*.db3"))))
+    if is_bag:
+        yield from _bag_frames(path, topic)
+        return
+    from bifocal_reid_ros.capture.sources import EndOfStream, FrameReadError, SourceError, open_source
+    try:
+        src = open_source(source, loop=False)
+    except SourceError as err:
+        raise ValueError(str(err)) from None
+    try:
+        while True:
+            try:
+                yield None, src.read()
+            except FrameReadError as err:
+                print(f"warning: {err}", file=sys.stderr)
+            except EndOfStream:
+                return
+    finally:
+        src.close()
+
+
+def draw(image: np.ndarray, detections) -> np.ndarray:
+    """BGR copy of ``image`` with the boxes and scores drawn."""
+    out = cv2.cvtColor(image, cv2.COLOR_GRAY2BGR if image.ndim == 2 else cv2.COLOR_RGB2BGR)
+    for d in detections:
+        x, y, w, h = (int(round(v)) for v in d.box)
+        cv2.rectangle(out, (x, y), (x + w, y + h), (0, 255, 0), 2)
+        cv2.putText(out, f"{d.score:.2f}", (x, max(10, y - 3)), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 255, 0), 1)
+    return out
+
+
+def build_parser() -> ArgumentParser:
+    p = ArgumentParser(prog="bifocal_detect", description=__doc__)
+    p.add_argument("source", help="video file, image folder or glob, or rosbag2 folder/file")
+    p.add_argument("--topic", help="image topic of a bag (default: its only sensor_msgs/Image topic)")
+    p.add_argument("--backend", choices=BACKENDS, default="appearance")
+    p.add_argument("--min-height", type=positive_float, default=48.0, help="smallest person [px] (appearance)")
+    p.add_argument("--max-height", type=positive_float, default=600.0, help="largest person [px] (appearance)")
+    p.add_argument("--threshold", type=float, default=0.3, help="minimum SVM margin of a window hit")
+    p.add_argument("--every", type=positive_int, default=1, help="process every N-th frame")
+    p.add_argument("--max-frames", type=positive_int, help="stop after this many processed frames")
+    p.add_argument("--format", choices=("text", "json"), default="text")
+    p.add_argument("--draw", type=Path, metavar="DIR", help="write annotated frames (PNG) here")
+    return p
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        detector = AppearanceDetector(AppearanceSettings(args.min_height, max(args.min_height, args.max_height),
+                                                         hit_threshold=args.threshold)) \
+            if args.backend == "appearance" else HogDetector(HogSettings(resize=1.0, hit_threshold=args.threshold))
+    except ValueError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    if args.draw:
+        args.draw.mkdir(parents=True, exist_ok=True)
+    results, times = [], []
+    try:
+        for index, (stamp, image) in enumerate(frames(args.source, args.topic)):
+            if index % args.every:
+                continue
+            start = time.perf_counter()
+            found = detector.detect(image)
+            times.append(time.perf_counter() - start)
+            entry = {"frame": index, **({} if stamp is None else {"stamp_ns": int(stamp)}),
+                     "boxes": [[round(float(v), 1) for v in d.box] for d in found],
+                     "scores": [round(float(d.score), 4) for d in found]}
+            results.append(entry)
+            if args.format == "text":
+                print(f"frame {index}: {len(found)} people " +
+                      " ".join(f"[{', '.join(f'{v:.0f}' for v in b)}]" for b in entry["boxes"]), flush=True)
+            if args.draw:
+                cv2.imwrite(str(args.draw / f"frame_{index:06d}.png"), draw(image, found))
+            if args.max_frames and len(results) >= args.max_frames:
+                break
+    except ValueError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 1
+    if not results:
+        print(f"error: {args.source}: no frames read", file=sys.stderr)
+        return 1
+    if args.format == "json":
+        json.dump({"source": str(args.source), "backend": args.backend, "frames": results,
+                   "ms_per_frame_median": round(1e3 * float(np.median(times)), 1)}, sys.stdout, indent=1)
+        print()
+    else:
+        print(f"{len(results)} frames, median {1e3 * np.median(times):.0f} ms per frame", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
