@@ -28,6 +28,12 @@ def test_nms_keeps_the_best_of_each_overlapping_group():
     assert non_max_suppression([], [], 0.4) == []
 
 
+def test_nms_drops_a_weaker_box_around_a_stronger_nested_one():
+    boxes = [(100, 100, 40, 100), (110, 130, 20, 50)]  # a whole-person window around a body-part hit
+    assert non_max_suppression(boxes, [0.6, 0.8], iou_threshold=0.4) == [1]
+    assert non_max_suppression(boxes, [0.6, 0.8], iou_threshold=0.4, inside_fraction=1.0) == [1, 0]
+
+
 def test_groundtruth_backend_passes_boxes_through():
     boxes = [(10, 20, 30, 80), (100, 5, 12, 40)]
     assert groundtruth_detections(boxes) == [Detection((10.0, 20.0, 30.0, 80.0), 1.0),

@@ -53,9 +53,10 @@ def iou_matrix(a: Sequence[Sequence[float]], b: Sequence[Sequence[float]]) -> np
 def non_max_suppression(boxes: Sequence[Sequence[float]], scores: Sequence[float],
                         iou_threshold: float, inside_fraction: float = 0.8) -> list[int]:
     """Indices of the kept boxes, best score first. A box is dropped when a kept,
-    higher-scoring box overlaps it by more than ``iou_threshold`` IoU or covers more than
-    ``inside_fraction`` of its area: HOG also fires on the upper body of a person it found
-    whole, and such a nested box has a low IoU with the whole one."""
+    higher-scoring box overlaps it by more than ``iou_threshold`` IoU or when one of the two
+    lies inside the other (their intersection covers more than ``inside_fraction`` of the
+    smaller): HOG also fires on the upper body of a person it found whole, or on a whole
+    person around a body part it scored higher, and nested boxes have a low IoU."""
     order = list(np.argsort(-np.asarray(scores, dtype=np.float64), kind="stable"))
     if not order:
         return []
@@ -66,7 +67,7 @@ def non_max_suppression(boxes: Sequence[Sequence[float]], scores: Sequence[float
     inter = iou * union / (1.0 + iou)  # from IoU = I / (A + B - I)
     kept: list[int] = []
     for i in order:
-        if all(iou[i, k] <= iou_threshold and inter[i, k] <= inside_fraction * area[i] for k in kept):
+        if all(iou[i, k] <= iou_threshold and inter[i, k] <= inside_fraction * min(area[i], area[k]) for k in kept):
             kept.append(int(i))
     return kept
 
