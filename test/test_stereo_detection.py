@@ -1,6 +1,7 @@
 """Stereo-guided and appearance people detection on rendered scenes; box calibration; settings refused."""
 import dataclasses
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,6 +15,7 @@ from bifocal_reid_ros.rectify.dewarp import PerspectiveDewarper
 from bifocal_reid_ros.rectify.stereo_rectify import StereoRectifier
 from bifocal_reid_ros.rig.rig import Mounting, default_rig
 from bifocal_reid_ros.sim.render import renderer_for, scaled_rig
+from bifocal_reid_ros.sim.scenario import load_scenario
 from bifocal_reid_ros.sim.textures import procedural_appearance
 from bifocal_reid_ros.sim.world import Person, WorldState
 
@@ -70,3 +72,14 @@ def test_stereo_finds_a_rendered_person_at_its_box_and_nothing_on_empty_ground()
     found = detector.detect(*rect.apply(frame.rectilinear, frame.fisheye), frame.rectilinear)
     assert found["rectilinear"] and iou_matrix([d.box for d in found["rectilinear"]], [truth.box]).max() >= 0.5
     assert found["fisheye"]  # the same person in the dewarped view
+
+
+def test_clutter_is_never_reported_as_a_person_in_a_scene_without_people():
+    street = load_scenario(Path(__file__).resolve().parents[1] / "config" / "scenarios" / "clutter.yaml")
+    rig = scaled_rig(street.rig, 0.5)
+    rect, detector = stereo_setup(rig)
+    frame = renderer_for(rig).render(WorldState((), 0.0, street.obstacles), 500.0, np.random.default_rng(0))
+    found = detector.detect(*rect.apply(frame.rectilinear, frame.fisheye), frame.rectilinear)
+    assert found == {"rectilinear": [], "fisheye": []}
+    appearance = AppearanceDetector().detect(frame.rectilinear)
+    assert appearance == []

@@ -89,6 +89,7 @@ def evaluate(scenarios, backends, every: int, dataset=None, calibrate: bool = Fa
     """{backend: {"views": {view: [band summaries]}, "ms_per_frame": median}} (+ calibration)."""
     counts = {b: {v: [BandCounts() for _ in BANDS[v]] for v in BANDS} for b in backends}
     times = {b: [] for b in backends}
+    cpu = {b: [] for b in backends}
     windows = []
     for path in scenarios:
         scenario = load_scenario(path)
@@ -113,9 +114,10 @@ def evaluate(scenarios, backends, every: int, dataset=None, calibrate: bool = Fa
             images["dewarped truth"] = truths["fisheye"]
             focal = {"rectilinear": rect_cam.fy, "fisheye": setup.dewarp.camera.fy}
             for b, run in runners.items():
-                start = time.perf_counter()
+                start, start_cpu = time.perf_counter(), time.process_time()
                 found = run(frame, images)
                 times[b].append(time.perf_counter() - start)
+                cpu[b].append(time.process_time() - start_cpu)
                 for view in BANDS:
                     for acc, new in zip(counts[b][view], match_frame(found.get(view, []), truths[view], BANDS[view],
                                                                      focal[view])):
@@ -126,7 +128,8 @@ def evaluate(scenarios, backends, every: int, dataset=None, calibrate: bool = Fa
                 progress(k + 1, len(ts), Path(path).stem)
     out = {b: {"views": {v: [dict(band=list(BANDS[v][i]), **c.summary()) for i, c in enumerate(counts[b][v])]
                          for v in BANDS},
-               "ms_per_frame": 1e3 * float(np.median(times[b])) if times[b] else None} for b in backends}
+               "ms_per_frame": 1e3 * float(np.median(times[b])) if times[b] else None,
+               "cpu_ms_per_frame": 1e3 * float(np.median(cpu[b])) if cpu[b] else None} for b in backends}
     if calibrate:
         out["calibration"] = {"samples": len(windows),
                               "median": np.median(windows, axis=0).round(3).tolist() if windows else None}
@@ -158,11 +161,11 @@ def markdown(results: dict, scenarios, every: int, dataset) -> str:
              f"Scenarios: {', '.join(Path(s).name for s in scenarios)}; every {every}th frame at full resolution; "
              f"textures: {'PKU-Reid (' + str(Path(dataset).name) + ')' if dataset else 'procedural'}. "
              "IoU 0.5; counted people: ≥ 70 % visible, whole in the view, ≥ 24 px tall "
-             "(perception/detection_eval.py). Time: median per frame, both views, this machine (2 cores, shared).", ""]
+             "(perception/detection_eval.py). Time: median per frame, both views, wall clock and CPU (all threads) on this machine (2 cores shared with other work: wall time is inflated by the load).", ""]
     for b, r in results.items():
         if b == "calibration":
             continue
-        lines += [f"## {b}  ({r['ms_per_frame']:.0f} ms per frame)", "",
+        lines += [f"## {b}  ({r['ms_per_frame']:.0f} ms per frame, {r['cpu_ms_per_frame']:.0f} ms CPU)", "",
                   "| view | band [m] | people | detections | recall | precision | AP |", "|---|---|---|---|---|---|---|"]
         for v, bands in r["views"].items():
             for s in bands:

@@ -10,7 +10,8 @@
    its distance; blobs become clusters with a distance (median disparity), a 3D width and a
    top height; its width counts the columns with at least half the tallest column's extent
    (the coarse disparity bleeds past an object's sides). A cluster of person size
-   (``min_height_m``..``max_height_m`` tall, ``min_width_m``..``max_width_m`` wide, at least
+   (``min_height_m``..``max_height_m`` tall, filling ``MIN_FILL`` of its silhouette: far ground
+   noise is sparse), ``min_width_m``..``max_width_m`` wide, at least
    ``MIN_ASPECT`` x as tall as wide) is a candidate. People side by side are separate when more
    than ``MAX_COLUMN_GAP`` columns between them are lower than half the taller one;
    two people pressed together are one too-wide cluster and missed.
@@ -45,6 +46,7 @@ from .appearance import AppearanceDetector
 from .detection import Detection, non_max_suppression
 from .height import mounting_ground
 
+UNIQUENESS = 20.0           # SGM uniqueness ratio: the periodic paving otherwise gives false matches
 MIN_TEXTURE_STD = 2.0      # grey-level spread (5x5, after a 1 px blur) a matched pixel needs
 FLAT_AREA_PX = 15           # textureless areas at least this wide (coarse pixels) are not matched
 MIN_POINT_HEIGHT_M = 0.25   # below: ground (and its disparity noise)
@@ -52,6 +54,7 @@ MAX_POINT_HEIGHT_M = 2.6    # above: nothing a person could be part of
 CORE_SHARE = 0.5            # columns of an object: at least this share of its tallest column's extent
 MAX_COLUMN_GAP = 3          # columns below the core share that still join two runs into one object
 MIN_ASPECT = 1.5            # a person is at least 1.5 x as tall as wide (bushes, bins, cars are not)
+MIN_FILL = 0.6              # share of a candidate's height x width (in pixels) its points must fill
 CELL_MIN_M = 0.4            # vertical extent a u-disparity cell needs to count as upright structure
 PERSON_RADIUS_M = 0.25      # boxes: a person as a 0.5 m wide cylinder (width is not measured finely enough)
 _RING = 16                  # cylinder samples around the axis, for boxes
@@ -64,7 +67,7 @@ class StereoDetectionSettings:
     disparity_range: int = 32        # at that resolution (multiple of 16)
     min_height_m: float = 1.3        # bushes and bins measure up to ~1.2 m (children below are missed)
     max_height_m: float = 2.3        # the coarse disparity bleeds a few pixels above the head
-    min_width_m: float = 0.2
+    min_width_m: float = 0.3
     max_width_m: float = 1.0
     max_distance_m: float = 12.0     # stereo candidates only this near (coarse disparity noise beyond)
     verify_threshold: float = 0.0    # lowest HOG verification score (0..1) accepted
@@ -153,7 +156,8 @@ class StereoPersonDetector:
         self.size = (max(16, round(cam.width * s)), max(16, round(cam.height * s)))
         self.ground = mounting_ground(mounting, rig.rectified_from_rectilinear)
         self.matcher = SgmMatcher(SgmParameters().replace(
-            disparity_range=settings.disparity_range, median_radius=2, speckle_size=20, fill_holes=False))
+            disparity_range=settings.disparity_range, median_radius=2, speckle_size=20, fill_holes=False,
+            uniqueness_ratio=UNIQUENESS))
         u, v = np.meshgrid(np.arange(self.size[0], dtype=np.float32), np.arange(self.size[1], dtype=np.float32))
         self._rays = np.stack([(u - self.cx) / self.fx, (v - self.cy) / self.fy, np.ones_like(u)], axis=-1)
         self._u = u.astype(np.int32)
@@ -213,6 +217,9 @@ class StereoPersonDetector:
         top = float(np.percentile(heights, 98))
         if not (s.min_height_m <= top <= s.max_height_m and s.min_width_m <= width <= s.max_width_m
                 and top >= MIN_ASPECT * width):
+            return []
+        # A solid object fills its silhouette; far ground noise above the threshold height is sparse.
+        if len(pts) < MIN_FILL * top * width * (self.fx / distance) * (self.fy / distance):
             return []
         ground = pts - np.outer(pts @ self.ground.normal + self.ground.offset, self.ground.normal)
         return [Candidate(np.median(ground, axis=0), top, width, distance)]
