@@ -12,7 +12,9 @@ range (not the full pyramid OpenCV would run) is what keeps the detector fast.
 The window's box is larger than the person (margins around the body). ``BOX_CALIBRATION``
 maps a window to the box of the person's extent; it was measured on rendered people of
 known boxes (``bifocal_detect_eval --calibrate``: median offsets and size ratios of the
-true box relative to the matched window, simulator scenarios with PKU textures).
+true box relative to the matched window; 85 people in every 15th frame of the clutter,
+security_4m and robot_walk scenarios with PKU-Reid textures). The simulator's true box bounds
+the 0.5 m wide body cylinder, so the calibrated box is that wide.
 
 ``verify`` scores one candidate box (from stereo) at exactly the scale it implies: the
 image around it is resized so the candidate is 96 px tall and a handful of windows around
@@ -38,7 +40,7 @@ WINDOW = (64, 128)          # HOG detection window (w, h) [px]
 WINDOW_PERSON_PX = 96.0     # person height inside the window the default people SVM was trained on
 # True person box relative to a HOG window (x offset, y offset as fractions of the window size,
 # width and height as fractions): measured, see the module doc.
-BOX_CALIBRATION = (0.21, 0.05, 0.56, 0.79)
+BOX_CALIBRATION = (0.287, 0.096, 0.443, 0.769)
 
 
 def calibrate_box(window_box, calibration=BOX_CALIBRATION) -> tuple:
