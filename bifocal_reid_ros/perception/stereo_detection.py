@@ -13,7 +13,8 @@
    (``min_height_m``..``max_height_m`` tall, filling ``MIN_FILL`` of its silhouette: far ground
    noise is sparse), ``min_width_m``..``max_width_m`` wide, at least
    ``MIN_ASPECT`` x as tall as wide) is a candidate. People side by side are separate when more
-   than ``MAX_COLUMN_GAP`` columns between them are lower than half the taller one;
+   than ``MAX_COLUMN_GAP`` columns between them are lower than half the taller one, and a
+   person beside a pole, sign or wall where the columns' top height jumps (``TOP_JUMP_M``);
    two people pressed together are one too-wide cluster and missed.
 4. **Appearance verification** at the scale the distance implies: the candidate's box in the
    raw rectilinear image (the person as an upright cylinder on the ground, projected through
@@ -53,6 +54,7 @@ MIN_POINT_HEIGHT_M = 0.25   # below: ground (and its disparity noise)
 MAX_POINT_HEIGHT_M = 2.6    # above: nothing a person could be part of
 CORE_SHARE = 0.5            # columns of an object: at least this share of its tallest column's extent
 MAX_COLUMN_GAP = 3          # columns below the core share that still join two runs into one object
+TOP_JUMP_M = 0.3            # a step in the columns' top height this large separates two objects
 MIN_ASPECT = 1.5            # a person is at least 1.5 x as tall as wide (bushes, bins, cars are not)
 MIN_FILL = 0.6              # share of a candidate's height x width (in pixels) its points must fill
 CELL_MIN_M = 0.4            # vertical extent a u-disparity cell needs to count as upright structure
@@ -202,9 +204,16 @@ class StereoPersonDetector:
             # coarse disparity bleeds past its sides); separate runs are separate objects.
             profile = grid[d0:d1 + 1, u0:u1 + 1].sum(axis=0)
             core = np.flatnonzero(profile >= CORE_SHARE * profile.max())
-            for run in np.split(core, np.flatnonzero(np.diff(core) > MAX_COLUMN_GAP) + 1):
+            inside = upright & (bins >= d0) & (bins <= d1) & (self._u >= u0) & (self._u <= u1)
+            # Each column's top height (median of 3 against single-pixel spikes): a person beside
+            # a taller pole, sign or wall at a similar distance is where the top jumps.
+            tops = np.zeros(u1 - u0 + 1)
+            np.maximum.at(tops, self._u[inside] - u0, height[inside])
+            tops = cv2.medianBlur(tops.astype(np.float32)[None, :], 3)[0] if len(tops) >= 3 else tops
+            cuts = (np.diff(core) > MAX_COLUMN_GAP) | (np.abs(np.diff(tops[core])) > TOP_JUMP_M)
+            for run in np.split(core, np.flatnonzero(cuts) + 1):
                 ua, ub = u0 + run[0], u0 + run[-1]
-                members = upright & (self._u >= ua) & (self._u <= ub) & (bins >= d0) & (bins <= d1)
+                members = inside & (self._u >= ua) & (self._u <= ub)
                 out += self._cluster(points[members], height[members], z[members], ub - ua + 1)
         return out
 
