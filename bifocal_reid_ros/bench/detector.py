@@ -1,7 +1,9 @@
-"""HOG detection time per frame at the reference resolution (1936x1216).
+"""Detection time per frame at the reference resolution (1936x1216): plain HOG, and the stereo
+backend (the rig's default) per full-resolution pair, split into its stereo part (coarse
+disparity, candidates, verification) and the far-people HOG search; wall and CPU time.
 
-``python -m bifocal_reid_ros.bench.detector`` prints the result for the default settings
-and for a coarser pyramid. The frame is rendered by the simulator (three people, default
+``python -m bifocal_reid_ros.bench.detector`` prints the results for the default settings
+and for a coarser HOG pyramid. The frame is rendered by the simulator (three people, default
 rig) so the benchmark needs no data; HOG's cost depends on the image size and settings, not
 on the content (its SVM does not take the simulated people, textured cylinders, for people).
 """
@@ -18,6 +20,9 @@ from bifocal_reid_ros.sim.render import renderer_for
 from bifocal_reid_ros.sim.textures import procedural_appearance
 from bifocal_reid_ros.sim.world import Person, WorldState
 from bifocal_reid_ros.perception.detection import HogDetector, HogSettings
+from bifocal_reid_ros.perception.stereo_detection import StereoPersonDetector, StereoRig
+from bifocal_reid_ros.rectify.dewarp import DEFAULT_HFOV_DEG, DEFAULT_SIZE, dewarped_camera
+from bifocal_reid_ros.rectify.stereo_rectify import StereoRectifier
 
 _PEOPLE = ((3.0, 0.5, 1.75), (6.0, -1.5, 1.60), (12.0, 1.0, 1.90))
 
@@ -39,6 +44,37 @@ def bench_detector(repeats: int = 5, settings: HogSettings = HogSettings()) -> d
             "win_stride": settings.win_stride, "detections": found}
 
 
+def bench_stereo_detector(repeats: int = 5) -> dict:
+    """Median wall / CPU time [ms] of ``StereoPersonDetector.detect`` on one full-resolution pair
+    (the rectified pair at dewarp_node's default scale), and of its parts."""
+    rig = default_rig()
+    people = tuple(Person(f"p{i}", x, y, math.pi, h, procedural_appearance(np.random.default_rng(i)))
+                   for i, (x, y, h) in enumerate(_PEOPLE))
+    frame = renderer_for(rig).render(WorldState(people), 500.0, np.random.default_rng(0))
+    rect = StereoRectifier(rig)
+    left, right = (np.ascontiguousarray(im.mean(axis=2).astype(np.uint8)) for im in rect.apply(frame.rectilinear,
+                                                                                               frame.fisheye))
+    fisheye = dewarped_camera(rig.fisheye, *DEFAULT_SIZE, hfov_deg=DEFAULT_HFOV_DEG)
+    detector = StereoPersonDetector(StereoRig(rect.left_camera, rect.baseline_m, rect.rotation_left, rig.rectilinear,
+                                              fisheye, rig.rotation, rig.translation), rig.mounting)
+    parts = {"pair": lambda: detector.detect(left, right, frame.rectilinear),
+             "stereo": lambda: [detector.boxes(c) for c in detector.candidates(detector.disparity(left, right))],
+             "far": lambda: detector.far_detections(frame.rectilinear)}
+    out = {"size": (frame.rectilinear.shape[1], frame.rectilinear.shape[0]), "repeats": repeats}
+    for name, run in parts.items():
+        run()
+        wall, cpu = [], []
+        for _ in range(repeats):
+            start, start_cpu = time.perf_counter(), time.process_time()
+            run()
+            wall.append(1000.0 * (time.perf_counter() - start))
+            cpu.append(1000.0 * (time.process_time() - start_cpu))
+        out[name] = {"median_ms": statistics.median(wall), "cpu_ms": statistics.median(cpu)}
+    out["found"] = {v: len(d) for v, d in detector.detect(left, right, frame.rectilinear).items()}
+    return out
+
+
 if __name__ == "__main__":
+    print(bench_stereo_detector())
     print(bench_detector())
     print(bench_detector(settings=HogSettings(resize=0.5, scale=1.1)))

@@ -49,6 +49,8 @@ def _targets(r) -> list[tuple[str, str, object, bool | None]]:
         _get(r, "graph", "identities_fps"), lambda v: v >= 5, " Hz")
     add("whole graph: capture-to-identity latency p50 <= 300 ms",
         _get(r, "graph", "latency_ms", "p50"), lambda v: v <= 300, " ms")
+    add("stereo detector (the rig's default backend), one full-resolution pair <= 60 ms",
+        _get(r, "detector", "stereo", "pair", "median_ms"), lambda v: v <= 60, " ms")
     add("render one full-resolution pair well under 1 s", _get(r, "render", "median_ms"), lambda v: v < 500, " ms")
     return rows
 
