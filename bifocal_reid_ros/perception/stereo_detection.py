@@ -25,7 +25,8 @@
 
 Beyond stereo range (people smaller than the disparity resolution can cluster), the
 rectilinear image is searched by appearance alone, in the image band where a person of
-1.0-2.2 m standing beyond the stereo range (``max_distance_m``) can appear (``far_detections``).
+1.0-2.2 m standing beyond the stereo range (``max_distance_m``); a hit whose body the coarse
+disparity places well inside stereo range (the legs of a near person) is dropped can appear (``far_detections``).
 
 Limits: flat ground (the mounting's plane); a person must be separated in depth or laterally
 from other above-ground objects by about a body width; people closer than the shortest
@@ -40,6 +41,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from ..rectify.boxes import rectified_boxes
 from ..rig.camera_model import CameraModel
 from ..rig.rig import Mounting
 from ..stereo.sgm import SgmMatcher, SgmParameters
@@ -59,6 +61,7 @@ MIN_ASPECT = 1.5            # a person is at least 1.5 x as tall as wide (bushes
 MIN_FILL = 0.6              # share of a candidate's height x width (in pixels) its points must fill
 CELL_MIN_M = 0.4            # vertical extent a u-disparity cell needs to count as upright structure
 PERSON_RADIUS_M = 0.25      # boxes: a person as a 0.5 m wide cylinder (width is not measured finely enough)
+FAR_NEAR_SHARE = 1.15       # a far hit whose body disparity exceeds 1.15 x that at the stereo range is near
 _RING = 16                  # cylinder samples around the axis, for boxes
 _LEVELS = 5                 # and along it
 
@@ -164,6 +167,7 @@ class StereoPersonDetector:
         self._rays = np.stack([(u - self.cx) / self.fx, (v - self.cy) / self.fy, np.ones_like(u)], axis=-1)
         self._u = u.astype(np.int32)
         self.stereo_range_m = settings.max_distance_m
+        self._projection = np.array([[self.fx, 0.0, self.cx, 0.0], [0.0, self.fy, self.cy, 0.0], [0.0, 0.0, 1.0, 0.0]])
 
     def disparity(self, left: np.ndarray, right: np.ndarray) -> np.ndarray:
         """Coarse disparity [px at ``scale``] of the rectified pair, NaN where invalid."""
@@ -251,7 +255,8 @@ class StereoPersonDetector:
         stereo candidates in both views, appearance-only far people in the rectilinear view."""
         s = self.settings
         found = {"rectilinear": [], "fisheye": []}
-        for c in self.candidates(self.disparity(left, right)):
+        disparity = self.disparity(left, right)
+        for c in self.candidates(disparity):
             boxes = self.boxes(c)
             rect = boxes.get("rectilinear")
             score = 1.0
@@ -264,7 +269,7 @@ class StereoPersonDetector:
             for view, box in boxes.items():
                 found[view].append(Detection(box, score))
         found["rectilinear"] += [d for d in self.far_detections(rectilinear)
-                                 if not _covered(d, found["rectilinear"])]
+                                 if not _covered(d, found["rectilinear"]) and self._far_in_disparity(d, disparity)]
         for view in found:
             dets = found[view]
             kept = non_max_suppression([d.box for d in dets], [d.score for d in dets], s.nms_iou)
@@ -300,6 +305,22 @@ class StereoPersonDetector:
         lo = max(self.appearance.settings.min_height_px, float(min(heights[1])))
         hi = float(max(heights[0]))
         return (0.0, y0, float(cam.width), y1 - y0), (lo, max(lo, hi))
+
+    def _far_in_disparity(self, detection: Detection, disparity: np.ndarray) -> bool:
+        """False when the coarse disparity says the box's body is nearer than the stereo range
+        (HOG firing on the legs or a part of a near person or object); True when far or unknown."""
+        x, y, w, h = detection.box
+        body = (x + 0.25 * w, y + 0.2 * h, x + 0.75 * w, y + 0.8 * h)
+        mapped = rectified_boxes([body], self.rig.rectilinear, self.rig.rectified_from_rectilinear,
+                                 self._projection, self.size[0], self.size[1])
+        if not mapped:
+            return True
+        u0, v0, u1, v1 = (int(round(c)) for c in mapped[0])
+        values = disparity[v0:max(v1, v0 + 1), u0:max(u1, u0 + 1)]
+        values = values[np.isfinite(values)]
+        if values.size < 3:
+            return True
+        return float(np.median(values)) < FAR_NEAR_SHARE * self.fx * self.rig.baseline_m / self.stereo_range_m
 
     def far_detections(self, rectilinear: np.ndarray) -> list[Detection]:
         band = self.far_band()
