@@ -9,7 +9,7 @@ launch_arguments:
   rectilinear_source: {default: "1", description: "rectilinear camera source"}
   gallery: {default: $DATA/gallery.db, description: "the gallery file (SQLite) shared by both reid nodes"}
   owner_id: {default: owner, description: "gallery person id followed on owner/pose"}
-  detector: {default: hog, description: "detector_node backend: stereo (stereo-guided, the rig), appearance (multi-scale HOG per image), hog (plain HOG), external (another detector's PersonDetectionArray per view)"}
+  detector: {default: stereo, description: "detector_node backend: stereo (stereo-guided, the rig), appearance (multi-scale HOG per image), hog (plain HOG), external (another detector's PersonDetectionArray per view)"}
   fisheye_external_detections: {default: fisheye/external/detections, description: "where the external backend reads the fisheye boxes"}
   rectilinear_external_detections: {default: rectilinear/external/detections, description: "where the external backend reads the rectilinear boxes"}
   namespace: {default: "", description: "namespace pushed onto every node and topic"}

@@ -118,7 +118,7 @@ def test_bad_launch_argument_declarations_are_refused(tmp_path, text, reason):
 
 def test_shipped_graph_defaults_to_the_cameras_with_an_absolute_per_user_gallery():
     nodes = {s.label: s for s in load_graph(Path(__file__).resolve().parents[1] / "config" / "graph.yaml")}
-    assert nodes["camera_node"].params["sim.scenario"] == "" and nodes["detector_node"].params["backend"] == "hog"
+    assert nodes["camera_node"].params["sim.scenario"] == "" and nodes["detector_node"].params["backend"] == "stereo"
     assert nodes["detector_node"].remaps["fisheye/external/detections"] == "fisheye/external/detections"
     galleries = {nodes[n].params["gallery"] for n in ("reid_fisheye", "reid_rectilinear")}
     assert len(galleries) == 1 and Path(galleries.pop()).is_absolute()
