@@ -224,11 +224,14 @@ def main(argv=None) -> int:
     parser.add_argument("--seconds", type=float, default=150.0, help="how long to run after enrolment")
     parser.add_argument("--out", type=Path, default=Path("demo_output"))
     parser.add_argument("--procedural", action="store_true", help="procedural people even if PKU data exists")
+    parser.add_argument("--detector", choices=("external", "stereo", "appearance"), default="external",
+                        help="detector_node backend: external = the simulator's true boxes (default), or a "
+                             "backend that finds people in the images")
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     work = Path(tempfile.mkdtemp(prefix="bifocal_demo_"))
     dataset = PKU if PKU.is_dir() and not args.procedural else None
-    nodes = load_graph(args.graph, simulator_arguments(args.scenario))
+    nodes = load_graph(args.graph, simulator_arguments(args.scenario, args.detector))
     camera = next(s for s in nodes if s.executable == "camera_node")
     gallery_people = {}
     if dataset:

@@ -207,9 +207,12 @@ def user_data_dir() -> Path:
     return Path(base) / "bifocal_reid_ros"
 
 
-def simulator_arguments(scenario) -> dict[str, str]:
+def simulator_arguments(scenario, detector: str = "external") -> dict[str, str]:
     """The launch arguments that run config/graph.yaml on the rig simulator: camera_node
-    renders ``scenario`` and its true boxes stand in for a detector (external backend)."""
+    renders ``scenario``; with ``detector`` external (the default, an ablation of detection)
+    its true boxes stand in for a detector, otherwise that detector_node backend finds people."""
+    if detector != "external":
+        return {"scenario": str(scenario), "detector": detector}
     return {"scenario": str(scenario), "detector": "external",
             **{f"{view}_external_detections": f"{view}/groundtruth/detections" for view in ("fisheye", "rectilinear")}}
 
