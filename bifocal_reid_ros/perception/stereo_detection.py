@@ -58,6 +58,7 @@ CORE_SHARE = 0.5            # columns of an object: at least this share of its t
 MAX_COLUMN_GAP = 3          # columns below the core share that still join two runs into one object
 TOP_JUMP_M = 0.3            # a step in the columns' top height this large separates two objects
 MIN_ASPECT = 1.5            # a person is at least 1.5 x as tall as wide (bushes, bins, cars are not)
+TOP_BLEED_PX = 2.5          # coarse pixels the disparity bleeds above an object's top
 MIN_FILL = 0.6              # share of a candidate's height x width (in pixels) its points must fill
 CELL_MIN_M = 0.4            # vertical extent a u-disparity cell needs to count as upright structure
 PERSON_RADIUS_M = 0.25      # boxes: a person as a 0.5 m wide cylinder (width is not measured finely enough)
@@ -71,7 +72,7 @@ class StereoDetectionSettings:
     scale: float = 0.5               # rectified pair resolution for the coarse disparity
     disparity_range: int = 32        # at that resolution (multiple of 16)
     min_height_m: float = 1.3        # bushes and bins measure up to ~1.2 m (children below are missed)
-    max_height_m: float = 2.3        # the coarse disparity bleeds a few pixels above the head
+    max_height_m: float = 2.3
     min_width_m: float = 0.3
     max_width_m: float = 1.0
     max_distance_m: float = 12.0     # stereo candidates only this near (coarse disparity noise beyond)
@@ -227,7 +228,9 @@ class StereoPersonDetector:
             return []
         distance = float(np.median(depths))
         width = columns * distance / self.fx
-        top = float(np.percentile(heights, 98))
+        # The coarse disparity bleeds ~2.5 of its pixels above the head (measured on the
+        # simulator: +0.03 m at 4 m, +0.15 m at 11 m before this correction).
+        top = float(np.percentile(heights, 98)) - TOP_BLEED_PX * distance / self.fy
         if not (s.min_height_m <= top <= s.max_height_m and s.min_width_m <= width <= s.max_width_m
                 and top >= MIN_ASPECT * width):
             return []
