@@ -136,14 +136,15 @@ def test_external_raw_boxes_are_tracked_and_mapped_into_the_dewarped_view(ros, t
     assert "fisheye/dewarped/camera_info: calibration 160x120" in detector.output()
 
 
-def test_hog_finds_people_in_video_frames_and_rejects_a_wrong_size(ros, tmp_path, shared_data):
+@pytest.mark.parametrize("backend", ["hog", "appearance"])
+def test_image_backends_find_people_in_video_frames_and_reject_a_wrong_size(ros, tmp_path, shared_data, backend):
     capture = cv2.VideoCapture(str(shared_data / "video" / "vtest.avi"))
     ok, frame = capture.read()
     capture.release()
     assert ok
     save_rig(rig_for_size(frame.shape[1], frame.shape[0]), tmp_path / "rig.yaml")
     detector = ros.start("detector_node", params_file=tmp_path / "rig.yaml",
-                         params={"backend": "hog", "views": ["rectilinear"], "hog.resize": 1.0, "tracker.min_hits": 1})
+                         params={"backend": backend, "views": ["rectilinear"], "hog.resize": 1.0, "tracker.min_hits": 1})
     pub = ros.node.create_publisher(Image, "rectilinear/image_raw", PUBLISHER)
     info_pub = ros.node.create_publisher(CameraInfo, "rectilinear/camera_info", PUBLISHER)
     info = camera_info_from_model(rig_for_size(frame.shape[1], frame.shape[0]).rectilinear)
@@ -166,8 +167,9 @@ def test_hog_finds_people_in_video_frames_and_rejects_a_wrong_size(ros, tmp_path
     assert publish_until(frame, lambda: len(out) and out.messages[-1].detections), detector.output()
     msg = out.messages[-1]
     assert msg.header.frame_id == "rectilinear_optical" and msg.header.stamp.sec >= 1
-    # vtest.avi shows several walking people; HOG finds some, and not dozens.
-    assert 1 <= len(msg.detections) <= 15
+    # vtest.avi's first frame shows three walking people: HOG finds some, and not dozens; the
+    # appearance backend finds the three (checked by eye), a little slack either side.
+    assert (1 <= len(msg.detections) <= 15) if backend == "hog" else (2 <= len(msg.detections) <= 5)
     assert all(d.track_id >= 1 and 0.5 <= d.score <= 1.0 for d in msg.detections)
     assert detector.returncode is None
 
