@@ -123,7 +123,7 @@ def test_shipped_graph_defaults_to_the_cameras_with_an_absolute_per_user_gallery
     folder = tmp_path / "share" / "bifocal_reid_ros"
     assert nodes["reid_fisheye"].params["gallery"] == str(folder / "gallery.db")
     assert folder.is_dir() and stat.S_IMODE(folder.stat().st_mode) == 0o700  # made for a fresh account
-    assert nodes["camera_node"].params["sim.scenario"] == "" and nodes["detector_node"].params["backend"] == "hog"
+    assert nodes["camera_node"].params["sim.scenario"] == "" and nodes["detector_node"].params["backend"] == "stereo"
     assert nodes["detector_node"].remaps["fisheye/external/detections"] == "fisheye/external/detections"
     galleries = {nodes[n].params["gallery"] for n in ("reid_fisheye", "reid_rectilinear")}
     assert len(galleries) == 1 and Path(galleries.pop()).is_absolute()

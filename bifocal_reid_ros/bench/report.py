@@ -54,6 +54,8 @@ def _targets(r) -> list[tuple[str, str, object, bool | None]]:
         runs.get(10.0, {}).get("pairs_lost"), lambda v: v == 0)
     add("the same, software-triggered by camera_node: no pair lost",
         _get(r, "aravis", "software_trigger_10hz", "pairs_lost"), lambda v: v == 0)
+    add("stereo detector (the rig's default backend), one full-resolution pair <= 60 ms",
+        _get(r, "detector", "stereo", "pair", "median_ms"), lambda v: v <= 60, " ms")
     add("render one full-resolution pair well under 1 s", _get(r, "render", "median_ms"), lambda v: v < 500, " ms")
     return rows
 
