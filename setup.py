@@ -18,6 +18,7 @@ TOOLS = {
     "bifocal_bag": "bag",
     "bifocal_graph": "graph",
     "bifocal_experiment": "experiment",
+    "bifocal_container": "container",
 }
 
 setup(

@@ -138,7 +138,11 @@ class NodeSpec:
         path = shutil.which(self.executable)
         if path is None:
             raise FileNotFoundError(f"executable '{self.executable}' is not on PATH (source env.sh)")
-        argv = [path, *map(str, self.arguments), "--ros-args"]
+        return [path, *map(str, self.arguments), *self.ros_args()]
+
+    def ros_args(self) -> list[str]:
+        """``--ros-args ...`` of this node: name, namespace, remaps, params files and params."""
+        argv = ["--ros-args"]
         if self.name:
             argv += ["-r", f"__node:={self.name}"]
         if self.namespace:
@@ -150,6 +154,44 @@ class NodeSpec:
         for key, value in self.params.items():
             argv += ["-p", f"{key}:={ros_value(value)}"]
         return argv
+
+
+# Node classes that run inside bifocal_container (their __init__ takes rclpy Node options).
+# camera_node is not among them yet: its class takes no options, so it keeps its own process.
+COMPOSABLE = {
+    "dewarp_node": "bifocal_reid_ros.nodes.dewarp_node:DewarpNode",
+    "disparity_node": "bifocal_reid_ros.nodes.disparity_node:DisparityNode",
+    "detector_node": "bifocal_reid_ros.nodes.detector_node:DetectorNode",
+    "reid_node": "bifocal_reid_ros.nodes.reid_node:ReidNode",
+    "height_node": "bifocal_reid_ros.nodes.height_node:HeightNode",
+    "fusion_node": "bifocal_reid_ros.nodes.fusion_node:FusionNode",
+}
+CONTAINER = "bifocal_container"
+
+
+def composable_error(spec: "NodeSpec") -> str | None:
+    """Why ``spec`` cannot run inside bifocal_container, or None when it can."""
+    if spec.executable not in COMPOSABLE:
+        return (f"executable '{spec.executable}' is no composable node class "
+                f"(composable: {', '.join(sorted(COMPOSABLE))})")
+    if spec.arguments:
+        return f"arguments {spec.arguments} before --ros-args cannot be given to a node class"
+    return None
+
+
+def composed(nodes: list["NodeSpec"], graph_path, arguments: dict[str, str] | None = None) -> list["NodeSpec"]:
+    """``nodes`` (resolved from ``graph_path`` with ``arguments``) as one bifocal_container
+    process for the composable ones plus a process for each other entry (camera_node, a bag
+    player). The container reads the same graph file; it respawns if any of its nodes does."""
+    inside = [s for s in nodes if composable_error(s) is None]
+    if not inside:
+        return list(nodes)
+    container = NodeSpec(CONTAINER, arguments=[str(Path(graph_path).resolve()),
+                                               *(f"{k}:={v}" for k, v in (arguments or {}).items()),
+                                               "--nodes", *(s.label for s in inside)],
+                         respawn=any(s.respawn for s in inside),
+                         respawn_delay_s=max(s.respawn_delay_s for s in inside))
+    return [container] + [s for s in nodes if composable_error(s) is not None]
 
 
 @dataclass

@@ -4,7 +4,9 @@ Launch arguments are set as ``name:=value`` after the graph file, as with ``ros2
 Logs are forwarded with a ``[node]`` prefix and kept in --log-dir. A node that dies is
 restarted after its ``respawn_delay_s`` when it respawns (``respawn``, config/graph.yaml's
 default); otherwise the whole graph stops (reported with the node's exit reason; exit code 1).
-Ctrl-C stops all nodes cleanly.
+Ctrl-C stops all nodes cleanly. ``--composed`` runs the composable nodes in one
+bifocal_container process instead (same names, topics and parameters) and every other entry
+(camera_node, a bag player) as its own process.
 """
 import argparse
 import signal
@@ -13,7 +15,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from bifocal_reid_ros.graph import GraphError, GraphRunner, exit_reason, read_graph
+from bifocal_reid_ros.graph import GraphError, GraphRunner, composed, exit_reason, read_graph
 
 
 def launch_argument(text: str) -> tuple[str, str]:
@@ -31,6 +33,8 @@ def main(argv=None) -> int:
                         help="launch arguments of the graph file")
     parser.add_argument("--log-dir", type=Path, help="where node logs go (default: a new temp dir)")
     parser.add_argument("--quiet", action="store_true", help="do not forward node output")
+    parser.add_argument("--composed", action="store_true",
+                        help="the composable nodes in one bifocal_container process")
     parser.add_argument("--show-arguments", action="store_true", help="list the launch arguments and exit")
     args = parser.parse_args(argv)
     try:
@@ -40,13 +44,16 @@ def main(argv=None) -> int:
                 print(f"{arg.name}:={arg.default_text!r}  ({arg.type.__name__}) {arg.description}")
             return 0
         nodes = graph.resolve(dict(args.arguments))
+        if args.composed:
+            nodes = composed(nodes, args.graph, dict(args.arguments))
     except GraphError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     log_dir = args.log_dir or Path(tempfile.mkdtemp(prefix="bifocal_graph_"))
     runner = GraphRunner(nodes, log_dir, echo=not args.quiet)
     signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt))
-    print(f"bifocal_graph: {len(nodes)} nodes, logs in {log_dir}", flush=True)
+    print(f"bifocal_graph: {len(nodes)} processes ({', '.join(s.label for s in nodes)}), logs in {log_dir}",
+          flush=True)
     code = 0
     try:
         runner.start()

@@ -110,8 +110,8 @@ def needed_infos(views, dewarped: bool, raw_fisheye_input: bool) -> list[str]:
 
 
 class DetectorNode(Node):
-    def __init__(self):
-        super().__init__("detector_node")
+    def __init__(self, **options):  # rclpy Node options (bifocal_container: cli_args)
+        super().__init__("detector_node", **options)
         self.schema = ParameterSchema(PARAMS, cross_check=_cross_reason)
         values = self.schema.declare(self)
         self.backend, self.views = values["backend"], tuple(values["views"])

@@ -58,8 +58,8 @@ def dewarp_settings(values) -> dict:
 
 
 class DewarpNode(Node):
-    def __init__(self):
-        super().__init__("dewarp_node")
+    def __init__(self, **options):  # rclpy Node options (bifocal_container: cli_args)
+        super().__init__("dewarp_node", **options)
         self.schema = ParameterSchema(PARAMS)
         self.schema.declare(self)
         self._reject = RejectionLog(self)

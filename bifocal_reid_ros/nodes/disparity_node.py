@@ -148,8 +148,8 @@ def _seconds(stamp) -> float:
 
 
 class DisparityNode(Node):
-    def __init__(self):
-        super().__init__("disparity_node")
+    def __init__(self, **options):  # rclpy Node options (bifocal_container: cli_args)
+        super().__init__("disparity_node", **options)
         self.schema = ParameterSchema(PARAMS, cross_check=sgm_error)
         values = self.schema.declare(self)
         self.matcher = SgmMatcher(sgm_parameters(values))

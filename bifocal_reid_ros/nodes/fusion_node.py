@@ -105,8 +105,8 @@ def _seconds(header) -> float:
 
 
 class FusionNode(Node):
-    def __init__(self):
-        super().__init__("fusion_node")
+    def __init__(self, **options):  # rclpy Node options (bifocal_container: cli_args)
+        super().__init__("fusion_node", **options)
         self.schema = ParameterSchema(PARAMS)
         self.view_sizes = {view: None for view in VIEWS}  # (width, height) from each view's CameraInfo
         values = self.schema.declare(self)

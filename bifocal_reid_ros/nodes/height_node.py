@@ -56,8 +56,8 @@ def geometry_from_info(info: CameraInfo, baseline_m: float) -> StereoGeometry:
 
 
 class HeightNode(Node):
-    def __init__(self):
-        super().__init__("height_node")
+    def __init__(self, **options):  # rclpy Node options (bifocal_container: cli_args)
+        super().__init__("height_node", **options)
         self.schema = ParameterSchema(PARAMS)
         self.schema.declare(self)
         self._reject = RejectionLog(self)

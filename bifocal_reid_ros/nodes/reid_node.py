@@ -112,8 +112,8 @@ def result_array(header, view: str, crops: list[Crop], rankings) -> ReIdResultAr
 
 
 class ReidNode(Node):
-    def __init__(self):
-        super().__init__("reid_node")
+    def __init__(self, **options):  # rclpy Node options (bifocal_container: cli_args)
+        super().__init__("reid_node", **options)
         self.schema = ParameterSchema(PARAMS)
         values = self.schema.declare(self)
         self.view = values["view"]

@@ -542,8 +542,10 @@ class HeightReader:
         try:
             if (st.st_dev, st.st_ino) != self._file_id:
                 self._drop()
+                # Not thread-bound: one caller at a time, but on any of an executor's threads.
                 self._conn = sqlite3.connect(self.path.absolute().as_uri() + "?mode=ro", uri=True,
-                                             isolation_level=None, timeout=_BUSY_TIMEOUT_MS / 1000)
+                                             isolation_level=None, timeout=_BUSY_TIMEOUT_MS / 1000,
+                                             check_same_thread=False)
                 self._file_id = (st.st_dev, st.st_ino)
             version = self._conn.execute("PRAGMA data_version").fetchone()[0]
             if version != self._data_version:
