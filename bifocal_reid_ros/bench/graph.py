@@ -1,27 +1,33 @@
-"""Whole-graph benchmark: config/graph.yaml's nodes live on a simulated scene with 3 people.
+"""Whole-graph benchmark from a replayed bag: config/graph.yaml's nodes on 3 people, no rendering.
 
-``bench_graph(seconds, rate_hz, scale)`` writes a rig file (the default rig, both cameras
-scaled by ``scale``; 1.0 = the reference 1936x1216 hardware), a scenario with three people
-walking at 4-10 m, and a graph file, starts every node (camera_node rendering the scenario
-at ``rate_hz``, dewarp, ROI disparity, ground-truth detector, reid per view with a gallery,
-height, fusion) on a domain of its own, and measures for ``seconds``:
+``bench_graph`` renders (once) a bag of a scenario with three people walking at 4-10 m on the
+default rig scaled by ``scale`` (1.0 = the reference 1936x1216 hardware, rgb8), then, for each
+run, each mode and each input rate, starts the graph of config/graph.yaml without camera_node
+(dewarp, ROI disparity, detector on the simulator's true boxes through ``backend: external``,
+reid per view with a gallery, height with the gate on, fusion) on a domain of its own, enrols
+the people, and replays the bag with ``bifocal_bag play --loop --restamp --rate`` so the pairs
+arrive at that rate. Modes: ``processes`` (one process per node, as bifocal_graph) and
+``composed`` (the same nodes in one bifocal_container, as bifocal_graph --composed). Measured
+over ``seconds`` after a warm-up:
 
-* frames per second of ``persons/identities`` (arrival rate at an observer),
-* latency from the capture stamp (camera_node stamps with its clock, i.e. wall time) to the
-  identity array's arrival, p50 / p95,
-* per node: CPU % (utime + stime from /proc/<pid>/stat over the window) and max RSS
-  (VmHWM from /proc/<pid>/status),
-* the bottleneck: the node with the highest CPU share, and whether it saturates one core.
+* identities/s: distinct stamps of ``persons/identities`` arriving at an observer,
+* latency from a frame's publication (its ``rectilinear/camera_info``, published with the
+  image, arriving at the observer) to its identities' arrival, p50 / p95,
+* dropped share: input pairs (camera_info stamps) without identities within 1 s,
+* per process: CPU % (utime + stime, reliability/procstats.py, over the window) and
+  resident memory at the end (VmRSS); the bag player is reported apart (it is the cameras).
 
-The graph's stereo settings are graph.yaml's (rectified at half resolution, 64 disparities,
-ROI mode) scaled with the rig, so ``scale`` 1.0 is exactly the shipped configuration.
-``graph_nodes`` / ``write_rig_files`` are shared with test/test_graph_replay.py.
+A rate is sustainable when the graph drops at most ``SUSTAINED_DROP`` of the pairs; the
+highest sustainable rate of each mode is reported with medians over the runs and the ratios
+composed / processes. ``graph_nodes`` / ``write_rig_files`` are shared with
+test/test_graph_replay.py.
 """
 from __future__ import annotations
 
 import dataclasses
 import os
 import shutil
+import subprocess
 import tempfile
 import threading
 import time
@@ -30,7 +36,8 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from bifocal_reid_ros.graph import GraphRunner, NodeSpec, acquire_domain_id, exit_reason
+from bifocal_reid_ros.graph import GraphRunner, NodeSpec, acquire_domain_id, composed, exit_reason
+from bifocal_reid_ros.reliability.procstats import cpu_s, rss_kib
 from bifocal_reid_ros.rectify.stereo_rectify import default_rectified_size, native_focal_px
 from bifocal_reid_ros.rig.rig import Mounting, default_rig, load_rig, save_rig
 from bifocal_reid_ros.sim.render import scaled_rig
@@ -109,6 +116,25 @@ people:
      mode: back_and_forth}}
 """
 GALLERY_VISITORS = 20
+MODES = ("processes", "composed")
+# The cameras' topics in the bag (groundtruth/identities is the test's, nobody subscribes it).
+PLAYED = [f"/{cam}/{topic}" for cam in ("fisheye", "rectilinear")
+          for topic in ("image_raw", "camera_info", "groundtruth/detections")] + ["/tf_static"]
+SUSTAINED_DROP = 0.02   # a rate is sustained when at most this share of the pairs has no identities
+LATE_S = 1.0            # identities later than this after their frame count as dropped
+TARGETS = {"identities_hz": 10.0, "latency_p50_ms": 100.0, "latency_p95_ms": 200.0}
+
+
+def render_bag(folder: Path, rate_hz: float, seconds: float) -> tuple[Path, Path]:
+    """(bag, scenario): the 3-person scenario on ``folder``'s rig.yaml rendered for ``seconds``."""
+    scenario = folder / "three_people.yaml"
+    scenario.write_text(BENCH_SCENARIO.format(rate=float(rate_hz)))
+    bag = folder / "three_people_bag"
+    subprocess.run([shutil.which("bifocal_sim"), "bag", str(scenario), "-o", str(bag),
+                    "--frames", str(round(seconds * rate_hz))], check=True, capture_output=True, text=True)
+    return bag, scenario
+
+
 def _group_pids(pgid: int) -> list[int]:
     """Processes of the process group ``pgid`` (a node and anything it started)."""
     pids = []
@@ -123,40 +149,26 @@ def _group_pids(pgid: int) -> list[int]:
     return pids
 
 
-def _cpu_ticks(pids) -> int:
-    total = 0
+def _total(function, pids) -> float:
+    total = 0.0
     for pid in pids:
         try:
-            fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-        except OSError:
-            continue
-        total += int(fields[11]) + int(fields[12])  # utime, stime
+            total += function(pid)
+        except (OSError, ValueError):  # ended meanwhile
+            pass
     return total
 
 
-def _max_rss_mb(pids) -> float:
-    best = 0
-    for pid in pids:
-        try:
-            for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-                if line.startswith("VmHWM:"):
-                    best = max(best, int(line.split()[1]))
-        except OSError:
-            continue
-    return best / 1024.0
-
-
 class _Observer:
-    """Arrival times and capture stamps of the graph's outputs, on its own context."""
+    """Arrival times and stamps of the graph's small outputs and of the input pairs (their
+    camera_info), on its own context; no image is subscribed, so it adds little load."""
 
     TOPICS = {"persons/identities": "IdentityArray", "persons/heights": "PersonHeightArray",
               "fisheye/reid": "ReIdResultArray", "rectilinear/reid": "ReIdResultArray",
-              "rectilinear/detections": "PersonDetectionArray", "rectilinear/camera_info": None,
-              "stereo/disparity": "DisparityImage"}
+              "rectilinear/detections": "PersonDetectionArray", "rectilinear/camera_info": None}
 
     def __init__(self, domain_id: int):
         from sensor_msgs.msg import CameraInfo
-        from stereo_msgs.msg import DisparityImage
 
         import bifocal_reid_msgs.msg as msgs
         from bifocal_reid_ros.ros_io.background import BackgroundNode
@@ -165,15 +177,14 @@ class _Observer:
         self._background = BackgroundNode("bench_graph_observer", domain_id)
         self.node = self._background.node
         self.lock = threading.Lock()
-        self.arrivals = {topic: [] for topic in self.TOPICS}  # (arrival wall time, stamp [s])
+        self.arrivals = {topic: [] for topic in self.TOPICS}  # (arrival wall time, stamp [ns])
         for topic, type_name in self.TOPICS.items():
-            msg_type = CameraInfo if type_name is None else \
-                DisparityImage if type_name == "DisparityImage" else getattr(msgs, type_name)
+            msg_type = CameraInfo if type_name is None else getattr(msgs, type_name)
             self.node.create_subscription(msg_type, topic, lambda m, t=topic: self._on(t, m), SENSOR_SUBSCRIBER)
 
     def _on(self, topic, msg):
         now = time.time()
-        stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+        stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
         with self.lock:
             self.arrivals[topic].append((now, stamp))
 
@@ -198,7 +209,8 @@ class _Observer:
 
 
 def _enroll(observer: _Observer, scenario_path: Path) -> int:
-    """The scenario's people (their textures) plus procedural visitors, into the shared gallery."""
+    """The scenario's people (their textures and true heights: fusion's height gate is on)
+    plus procedural visitors without a height, into the shared gallery."""
     from bifocal_reid_msgs.srv import Enroll
 
     from bifocal_reid_ros.ros_io.image import array_to_image
@@ -206,11 +218,12 @@ def _enroll(observer: _Observer, scenario_path: Path) -> int:
     from bifocal_reid_ros.sim.textures import procedural_appearance
 
     scenario = load_scenario(scenario_path)
-    people = {p.id: a.images for p, a in zip(scenario.people, scenario.appearances)}
-    people.update({f"visitor{k}": procedural_appearance(np.random.default_rng(1000 + k)).images
+    people = {p.id: (a.images, p.height_m) for p, a in zip(scenario.people, scenario.appearances)}
+    people.update({f"visitor{k}": (procedural_appearance(np.random.default_rng(1000 + k)).images, 0.0)
                    for k in range(GALLERY_VISITORS)})
-    for person, images in people.items():
-        request = Enroll.Request(person_id=person, track_id=-1,
+    for person, (images, height) in people.items():
+        request = Enroll.Request(person_id=person, track_id=-1, height=float(height),
+                                 height_sigma=0.02 if height else 0.0,
                                  images=[array_to_image(np.ascontiguousarray(i), "rgb8") for i in images])
         result = observer.call(Enroll, "reid_rectilinear/gallery/enroll", request)
         if not result.success:
@@ -218,95 +231,153 @@ def _enroll(observer: _Observer, scenario_path: Path) -> int:
     return len(people)
 
 
-def _rate(arrivals, seconds) -> float:
-    return len(arrivals) / seconds
+def _player(bag: Path, rate_hz: float, bag_rate_hz: float) -> NodeSpec:
+    return NodeSpec("bifocal_bag", name="bag_player", arguments=[
+        "play", str(bag), "--loop", "--restamp", "--rate", f"{rate_hz / bag_rate_hz:g}", "--wait-for-subscribers",
+        "--topics", *PLAYED])
 
 
-def bench_graph(seconds: float = 60.0, rate_hz: float = 5.0, scale: float = 1.0, warmup_s: float = 8.0,
-                echo: bool = False) -> dict:
-    """Run the whole graph live on the 3-person scenario and measure it (module docstring)."""
-    work = Path(tempfile.mkdtemp(prefix="bifocal_bench_graph_"))
+def measure_once(mode: str, nodes: list[NodeSpec], graph_file: Path, bag: Path, scenario: Path, rate_hz: float,
+                 bag_rate_hz: float, work: Path, seconds: float, warmup_s: float, echo: bool = False) -> dict:
+    """One graph (``mode``) fed by the bag at ``rate_hz`` pairs/s, measured (module docstring)."""
     domain_id, lock = acquire_domain_id()
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain_id), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                ROS_LOG_DIR=str(work / "ros_log"), RCUTILS_LOGGING_BUFFERED_STREAM="0")
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # the observer in this process too
-    rig_file, view_file = write_rig_files(work, scale)
-    rig = load_rig(rig_file)
-    rectified = default_rectified_size(rig, native_focal_px(rig))
-    scenario = work / "three_people.yaml"
-    scenario.write_text(BENCH_SCENARIO.format(rate=float(rate_hz)))
-    nodes = graph_nodes(rig_file, view_file, work / "gallery.db",
-                        camera={"sim.scenario": str(scenario), "rate_hz": float(rate_hz)})
-    write_graph_file(work / "graph.yaml", nodes)
-    runner = GraphRunner(nodes, work / "logs", env=env, echo=echo)
+    (work / "gallery.db").unlink(missing_ok=True)
+    logs = work / f"logs_{mode}_{rate_hz:g}"
+    runner = GraphRunner(composed(nodes, graph_file) if mode == "composed" else nodes, logs, env=env, echo=echo)
+    player = GraphRunner([_player(bag, rate_hz, bag_rate_hz)], logs, env=env, echo=echo)
     observer = None
     try:
         runner.start()
         observer = _Observer(domain_id)
-        gallery = _enroll(observer, scenario)
+        _enroll(observer, scenario)
+        player.start()
         deadline = time.monotonic() + 120.0
         while not observer.arrivals["persons/identities"] and time.monotonic() < deadline:
-            if runner.poll():
+            if runner.poll() or player.poll():
                 break
             time.sleep(0.2)
-        dead = runner.poll()
+        dead = {**runner.poll(), **player.poll()}
         if dead or not observer.arrivals["persons/identities"]:
-            raise RuntimeError("graph produced no identities: " + "; ".join(
-                f"{n} {exit_reason(c)}: {runner.log_tail(n, 5)}" for n, c in dead.items()))
+            raise RuntimeError(f"{mode} graph produced no identities: " + "; ".join(
+                f"{n} {exit_reason(c)}" for n, c in dead.items()))
         time.sleep(warmup_s)
-        groups = {name: _group_pids(p.pid) for name, p in runner.processes.items()}
-        tick = os.sysconf("SC_CLK_TCK")
-        cpu0 = {name: _cpu_ticks(pids) for name, pids in groups.items()}
+        groups = {name: _group_pids(p.pid) for name, p in {**runner.processes, **player.processes}.items()}
+        cpu0 = {name: _total(cpu_s, pids) for name, pids in groups.items()}
         start_wall, start_mono = time.time(), time.monotonic()
         time.sleep(seconds)
         elapsed = time.monotonic() - start_mono
         end_wall = start_wall + elapsed
-        cpu = {name: 100.0 * (_cpu_ticks(pids) - cpu0[name]) / tick / elapsed for name, pids in groups.items()}
-        rss = {name: _max_rss_mb(pids) for name, pids in groups.items()}
-        dead = runner.poll()
-        windows = {t: observer.window(t, start_wall, end_wall) for t in observer.TOPICS}
+        cpu = {name: 100.0 * (_total(cpu_s, pids) - cpu0[name]) / elapsed for name, pids in groups.items()}
+        rss = {name: _total(rss_kib, pids) / 1024.0 for name, pids in groups.items()}
+        dead = {**runner.poll(), **player.poll()}
+        windows = {t: observer.window(t, start_wall, end_wall + LATE_S) for t in observer.TOPICS}
     finally:
         if observer is not None:
             observer.close()
+        player.stop()
         runner.stop()
         lock.close()
-        shutil.rmtree(work, ignore_errors=True)
-    latency = np.array([a - s for a, s in windows["persons/identities"]]) * 1000.0
-    per_node = {name: {"cpu_percent": round(cpu[name], 1), "max_rss_mb": round(rss[name], 1)} for name in cpu}
-    bottleneck = max(cpu, key=cpu.get)
-    fps = _rate(windows["persons/identities"], elapsed)
-    result = {
-        "scale": scale, "image": f"{round(1936 * scale)}x{round(1216 * scale)}", "people": 3,
-        "gallery_people": gallery, "rate_hz_requested": rate_hz, "seconds": round(elapsed, 1),
-        "disparity": f"ROI mode, rectified {rectified[0]}x{rectified[1]}, {DISPARITY_RANGE} disparities",
-        "identities_fps": round(fps, 2),
-        "stage_fps": {t: round(_rate(w, elapsed), 2) for t, w in windows.items()},
-        "stage_latency_p50_ms": {t: round(float(np.median([1000.0 * (a - s) for a, s in w])), 1) if w else None
-                                 for t, w in windows.items()},
-        "latency_ms": {"p50": round(float(np.percentile(latency, 50)), 1) if latency.size else None,
-                       "p95": round(float(np.percentile(latency, 95)), 1) if latency.size else None,
-                       "samples": int(latency.size)},
-        "nodes": per_node,
-        "bottleneck": {"node": bottleneck, "cpu_percent": round(cpu[bottleneck], 1),
-                       "total_cpu_percent": round(sum(cpu.values()), 1), "cores": os.cpu_count()},
-        "nodes_died": {n: exit_reason(c) for n, c in dead.items()},
-        "targets": {"fps": 5.0, "latency_p50_ms": 300.0},
+    if dead:
+        raise RuntimeError(f"{mode} graph: died during the measurement: {dead}")
+    inputs = {s: a for a, s in windows["rectilinear/camera_info"] if a < end_wall - LATE_S}
+    done = {}
+    for a, s in windows["persons/identities"]:
+        done.setdefault(s, a)  # the first identities of a stamp
+    latency = np.array([done[s] - a for s, a in inputs.items() if s in done and done[s] - a <= LATE_S]) * 1000.0
+    in_window = [s for a, s in windows["persons/identities"] if a < end_wall]
+    graph_cpu = {n: c for n, c in cpu.items() if n != "bag_player"}
+    return {
+        "identities_hz": len(set(in_window)) / elapsed,
+        "input_hz": len(inputs) / (elapsed - LATE_S),
+        "dropped_share": 1.0 - latency.size / len(inputs) if inputs else 1.0,
+        "latency_p50_ms": float(np.percentile(latency, 50)) if latency.size else None,
+        "latency_p95_ms": float(np.percentile(latency, 95)) if latency.size else None,
+        "stage_hz": {t: len({s for a, s in w if a < end_wall}) / elapsed for t, w in windows.items()},
+        "cpu_percent": graph_cpu, "rss_mb": {n: r for n, r in rss.items() if n != "bag_player"},
+        "graph_cpu_percent": sum(graph_cpu.values()), "graph_rss_mb": sum(r for n, r in rss.items() if n != "bag_player"),
+        "player_cpu_percent": cpu["bag_player"],
     }
-    result["meets_targets"] = bool(fps >= 0.95 * 5.0 and latency.size and np.percentile(latency, 50) <= 300.0)
+
+
+def _median(values):
+    values = [v for v in values if v is not None]
+    return round(float(np.median(values)), 3) if values else None
+
+
+def _median_of(runs: list[dict]) -> dict:
+    """Per key the median over the runs (nested dicts key by key)."""
+    out = {}
+    for key, value in runs[0].items():
+        if isinstance(value, dict):
+            out[key] = _median_of([r[key] for r in runs])
+        else:
+            out[key] = _median([r.get(key) for r in runs])
+    return out
+
+
+def bench_graph(seconds: float = 20.0, rates=(5.0, 10.0, 15.0), runs: int = 3, modes=MODES, scale: float = 1.0,
+                bag_rate_hz: float = 10.0, bag_seconds: float = 6.0, warmup_s: float = 6.0,
+                echo: bool = False) -> dict:
+    """The graph from a replayed bag, both modes at each rate, ``runs`` times (module docstring)."""
+    work = Path(tempfile.mkdtemp(prefix="bifocal_bench_graph_"))
+    try:
+        rig_file, view_file = write_rig_files(work, scale)
+        rig = load_rig(rig_file)
+        rectified = default_rectified_size(rig, native_focal_px(rig))
+        bag, scenario = render_bag(work, bag_rate_hz, bag_seconds)
+        nodes = graph_nodes(rig_file, view_file, work / "gallery.db")
+        graph_file = write_graph_file(work / "graph.yaml", nodes)
+        measured = {mode: {rate: [] for rate in rates} for mode in modes}
+        for _ in range(runs):  # modes alternate within a run: both see the same machine load
+            for rate in rates:
+                for mode in modes:
+                    measured[mode][rate].append(measure_once(mode, nodes, graph_file, bag, scenario, rate, bag_rate_hz,
+                                                             work, seconds, warmup_s, echo))
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+    result = {
+        "scale": scale, "image": f"{round(1936 * scale)}x{round(1216 * scale)} rgb8", "people": 3,
+        "gallery_people": 3 + GALLERY_VISITORS, "detector": "external backend on the bag's true boxes",
+        "disparity": f"ROI mode, rectified {rectified[0]}x{rectified[1]}, {DISPARITY_RANGE} disparities",
+        "bag": f"{bag_seconds:g} s at {bag_rate_hz:g} Hz, looped with restamped stamps", "runs": runs,
+        "seconds": seconds, "modes": {mode: {f"{rate:g}_hz": _median_of(measured[mode][rate]) for rate in rates}
+                                      for mode in modes},
+    }
+    sustained = {}
+    for mode in modes:
+        ok = [rate for rate in rates if result["modes"][mode][f"{rate:g}_hz"]["dropped_share"] <= SUSTAINED_DROP]
+        sustained[mode] = max(ok) if ok else None
+    result["highest_sustained_input_hz"] = sustained
+    if set(MODES) <= set(modes):
+        result["composed_over_processes"] = {
+            f"{rate:g}_hz": {key: _ratio(result["modes"]["composed"][f"{rate:g}_hz"][key],
+                                         result["modes"]["processes"][f"{rate:g}_hz"][key])
+                             for key in ("identities_hz", "latency_p50_ms", "latency_p95_ms", "graph_cpu_percent",
+                                         "graph_rss_mb")} for rate in rates}
+    result["targets"] = TARGETS
     return result
+
+
+def _ratio(a, b):
+    return round(a / b, 3) if a is not None and b else None
 
 
 def main(argv=None) -> int:
     import argparse
     import json
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seconds", type=float, default=60.0, help="measurement window [s]")
-    parser.add_argument("--rate", type=float, nargs="+", default=[5.0], help="camera pair rate(s) to try [Hz]")
+    parser.add_argument("--seconds", type=float, default=20.0, help="measurement window [s]")
+    parser.add_argument("--rate", type=float, nargs="+", default=[5.0, 10.0, 15.0], help="input pair rates [Hz]")
+    parser.add_argument("--runs", type=int, default=3, help="runs (medians are reported)")
+    parser.add_argument("--modes", nargs="+", choices=MODES, default=list(MODES))
     parser.add_argument("--scale", type=float, default=1.0, help="rig scale (1.0 = 1936x1216)")
     parser.add_argument("--echo", action="store_true", help="forward the nodes' output")
     args = parser.parse_args(argv)
-    results = [bench_graph(args.seconds, rate, args.scale, echo=args.echo) for rate in args.rate]
-    print(json.dumps(results if len(results) > 1 else results[0], indent=2))
+    print(json.dumps(bench_graph(args.seconds, args.rate, args.runs, args.modes, args.scale, echo=args.echo),
+                     indent=2))
     return 0
 
 

@@ -23,6 +23,7 @@ import importlib
 import signal
 import sys
 
+import bifocal_reid_ros.nodes  # noqa: F401  (its BLAS setting must precede numpy)
 from bifocal_reid_ros.cli.graph import launch_argument
 from bifocal_reid_ros.graph import COMPOSABLE, GraphError, NodeSpec, composable_error, read_graph
 
