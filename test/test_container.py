@@ -1,0 +1,149 @@
+"""bifocal_container: the graph's nodes in one process, against the same nodes as processes.
+
+The walk bag of test_graph_replay (half scale, 4 Hz, an enrolled owner and a stranger) is
+played through the graph of config/graph.yaml twice, first as one process per node and then
+composed (``composed()``: every node in one bifocal_container), each with a fresh gallery and
+the same enrolment. Every node works on header stamps only, so with no frame dropped both
+graphs decide the same: the test requires the same (person, path) for every (stamp, track)
+that both graphs decided, and that each graph decided at least 80 % of the bag's frames (a
+frame a loaded machine drops in one of the runs is the only timing-dependent difference).
+"""
+import os
+import shutil
+import subprocess
+
+import pytest
+import yaml
+
+from bifocal_reid_msgs.msg import IdentityArray
+
+from bifocal_reid_ros.bench.graph import graph_nodes, write_graph_file
+from bifocal_reid_ros.graph import CONTAINER, GraphRunner, acquire_domain_id, composed, exit_reason, load_graph
+from ros_harness import RosTest
+from test_graph_replay import Replay, stamp_ns
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+GRAPH = os.path.join(REPO, "config", "graph.yaml")
+
+
+def container(*args, env=None, timeout=60):
+    return subprocess.run([shutil.which("bifocal_container"), *map(str, args)], capture_output=True, text=True,
+                          timeout=timeout, env=env)
+
+
+def test_refuses_an_entry_that_is_no_node_class():
+    result = container(GRAPH, "--nodes", "camera_node")
+    assert result.returncode == 2
+    assert "node camera_node cannot run in bifocal_container" in result.stderr, result.stderr
+    assert "dewarp_node" in result.stderr  # the composable executables are named
+
+
+def test_refuses_an_unknown_node_name():
+    result = container(GRAPH, "--nodes", "dewarp_node", "reid_nowhere")
+    assert result.returncode == 2
+    assert "no node(s) named ['reid_nowhere']" in result.stderr, result.stderr
+
+
+def test_refuses_command_arguments_and_unknown_launch_arguments(tmp_path):
+    graph = tmp_path / "graph.yaml"
+    graph.write_text(yaml.safe_dump({"nodes": [{"executable": "dewarp_node", "arguments": ["--fast"]}]}))
+    result = container(graph)
+    assert result.returncode == 2
+    assert "node dewarp_node cannot run in bifocal_container: arguments ['--fast']" in result.stderr, result.stderr
+    result = container(GRAPH, "colour:=red")
+    assert result.returncode == 2 and "unknown launch argument(s) ['colour']" in result.stderr, result.stderr
+
+
+def test_a_node_that_cannot_start_is_named_and_the_container_exits_1(ros, tmp_path):
+    graph = tmp_path / "graph.yaml"
+    graph.write_text(yaml.safe_dump({"nodes": [
+        {"executable": "height_node"},
+        {"executable": "dewarp_node", "name": "wide_dewarp", "params": {"dewarp.width": 4}}]}))
+    result = container(graph, env=ros.env)
+    assert result.returncode == 1, result.stderr + result.stdout
+    output = result.stderr + result.stdout
+    assert "[wide_dewarp]" in output and "cannot start" in output and "dewarp.width" in output, output
+
+
+def test_composed_keeps_other_entries_as_processes(tmp_path):
+    graph = tmp_path / "graph.yaml"
+    graph.write_text(yaml.safe_dump({"respawn": True, "nodes": [
+        {"executable": "camera_node"},
+        {"executable": "dewarp_node"},
+        {"executable": "reid_node", "name": "reid_fisheye", "params": {"gallery": "g.db"}},
+        {"executable": "bifocal_bag", "name": "player", "arguments": ["play", "bag"]}]}))
+    nodes = load_graph(graph, {})
+    specs = composed(nodes, graph, {})
+    assert [s.label for s in specs] == [CONTAINER, "camera_node", "player"]
+    box = specs[0]
+    assert box.arguments == [str(graph.resolve()), "--nodes", "dewarp_node", "reid_fisheye"]
+    assert box.respawn and not box.params and not box.remaps
+
+
+@pytest.fixture(scope="module")
+def decisions(tmp_path_factory):
+    """{mode: {(stamp, track id): (person id, path)}} of the walk, and the bag's stamps."""
+    folder = tmp_path_factory.mktemp("container")
+    domain_id, lock = acquire_domain_id()
+    ros = RosTest(domain_id, folder)
+    replay = Replay(ros, folder, bags=("walk",))
+    out, runners = {}, []
+    try:
+        for mode in ("processes", "composed"):
+            nodes = graph_nodes(folder / "rig.yaml", folder / "views.yaml", folder / f"gallery_{mode}.db")
+            graph = write_graph_file(folder / f"graph_{mode}.yaml", nodes)
+            nodes = load_graph(graph)
+            specs = composed(nodes, graph) if mode == "composed" else nodes
+            replay.runner = runner = GraphRunner(specs, folder / f"logs_{mode}", env=ros.env)
+            runners.append(runner)
+            replay.identities = ros.collect(IdentityArray, "persons/identities")
+            runner.start()
+            names = {s.label for s in nodes}
+            assert ros.wait_for(lambda: names <= set(ros.node.get_node_names()) or runner.poll(), 60), \
+                replay._logs()
+            assert not runner.poll(), replay._logs()
+            replay.enroll()
+            replay.play("walk")
+            out[mode] = {(stamp_ns(m.header), i.track_id): (i.person_id, i.path)
+                         for m in replay.identities.messages for i in m.identities}
+            out[mode + "_frames"] = {stamp_ns(m.header) for m in replay.identities.messages}
+            processes = dict(runner.processes)
+            codes = runner.stop()
+            out[mode + "_exit"] = codes
+            out[mode + "_processes"] = processes
+        out["stamps"] = set(replay.truth["walk"].stamps)
+        yield out
+    finally:
+        for runner in runners:
+            runner.stop()
+        ros.close()
+        lock.close()
+
+
+def test_composed_graph_is_one_process_with_every_node(decisions):
+    assert set(decisions["composed_processes"]) == {CONTAINER}
+    assert len(decisions["processes_processes"]) == 7
+
+
+def test_composed_graph_decides_as_the_processes_do(decisions):
+    stamps = decisions["stamps"]
+    for mode in ("processes", "composed"):
+        got = decisions[mode + "_frames"] & stamps
+        assert len(got) >= 0.8 * len(stamps), f"{mode}: {len(got)} of {len(stamps)} frames decided"
+    common = decisions["processes"].keys() & decisions["composed"].keys()
+    assert len(common) >= 0.8 * len(decisions["processes"]), (len(common), len(decisions["processes"]))
+    differ = {k: (decisions["processes"][k], decisions["composed"][k]) for k in sorted(common)
+              if decisions["processes"][k] != decisions["composed"][k]}
+    print(f"{len(common)} decisions in both graphs, of {len(decisions['processes'])} / {len(decisions['composed'])}")
+    assert not differ, differ
+    assert any(person == "owner" for person, _ in decisions["composed"].values())
+
+
+def test_every_process_ends_cleanly(decisions):
+    for mode in ("processes", "composed"):
+        codes = decisions[mode + "_exit"]
+        assert all(code == 0 for code in codes.values()), {n: exit_reason(c) for n, c in codes.items()}
+        for process in decisions[mode + "_processes"].values():
+            assert process.poll() is not None
+            with pytest.raises(ProcessLookupError):  # nothing is left in its process group
+                os.killpg(process.pid, 0)
