@@ -97,7 +97,7 @@ def _bags():
 
 def _graph():
     from bifocal_reid_ros.bench.graph import bench_graph
-    return bench_graph(seconds=20.0, rates=(5.0, 10.0, 15.0), runs=3)
+    return bench_graph(seconds=15.0, rates=(5.0, 8.0, 10.0, 12.0), runs=3)
 
 
 SECTIONS = {

@@ -15,7 +15,9 @@ over ``seconds`` after a warm-up:
   image, arriving at the observer) to its identities' arrival, p50 / p95,
 * dropped share: input pairs (camera_info stamps) without identities within 1 s,
 * per process: CPU % (utime + stime, reliability/procstats.py, over the window) and
-  resident memory at the end (VmRSS); the bag player is reported apart (it is the cameras).
+  resident memory at the end (VmRSS); the bag player is reported apart (it is the cameras),
+* what rclpy's serialisation and copies cost per frame on the image hops (bench/transport.py
+  ``hop_costs`` with the running graph's subscriber counts).
 
 A rate is sustainable when the graph drops at most ``SUSTAINED_DROP`` of the pairs; the
 highest sustainable rate of each mode is reported with medians over the runs and the ratios
@@ -36,6 +38,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from bifocal_reid_ros.bench.transport import GRAPH_IMAGE_HOPS, hop_costs
 from bifocal_reid_ros.graph import GraphRunner, NodeSpec, acquire_domain_id, composed, exit_reason
 from bifocal_reid_ros.reliability.procstats import cpu_s, rss_kib
 from bifocal_reid_ros.rectify.stereo_rectify import default_rectified_size, native_focal_px
@@ -264,6 +267,7 @@ def measure_once(mode: str, nodes: list[NodeSpec], graph_file: Path, bag: Path, 
             raise RuntimeError(f"{mode} graph produced no identities: " + "; ".join(
                 f"{n} {exit_reason(c)}" for n, c in dead.items()))
         time.sleep(warmup_s)
+        image_subscribers = {t: observer.node.count_subscribers(t) for t in GRAPH_IMAGE_HOPS}
         groups = {name: _group_pids(p.pid) for name, p in {**runner.processes, **player.processes}.items()}
         cpu0 = {name: _total(cpu_s, pids) for name, pids in groups.items()}
         start_wall, start_mono = time.time(), time.monotonic()
@@ -298,7 +302,7 @@ def measure_once(mode: str, nodes: list[NodeSpec], graph_file: Path, bag: Path, 
         "stage_hz": {t: len({s for a, s in w if a < end_wall}) / elapsed for t, w in windows.items()},
         "cpu_percent": graph_cpu, "rss_mb": {n: r for n, r in rss.items() if n != "bag_player"},
         "graph_cpu_percent": sum(graph_cpu.values()), "graph_rss_mb": sum(r for n, r in rss.items() if n != "bag_player"),
-        "player_cpu_percent": cpu["bag_player"],
+        "player_cpu_percent": cpu["bag_player"], "image_subscribers": image_subscribers,
     }
 
 
@@ -349,7 +353,7 @@ def bench_graph(seconds: float = 20.0, rates=(5.0, 10.0, 15.0), runs: int = 3, m
     sustained = {}
     for mode in modes:
         ok = [rate for rate in rates if result["modes"][mode][f"{rate:g}_hz"]["dropped_share"] <= SUSTAINED_DROP]
-        sustained[mode] = max(ok) if ok else None
+        sustained[mode] = max(ok) if ok else 0.0  # 0: none of the rates tried
     result["highest_sustained_input_hz"] = sustained
     if set(MODES) <= set(modes):
         result["composed_over_processes"] = {
@@ -357,6 +361,9 @@ def bench_graph(seconds: float = 20.0, rates=(5.0, 10.0, 15.0), runs: int = 3, m
                                          result["modes"]["processes"][f"{rate:g}_hz"][key])
                              for key in ("identities_hz", "latency_p50_ms", "latency_p95_ms", "graph_cpu_percent",
                                          "graph_rss_mb")} for rate in rates}
+    # What serialisation and copies cost per frame on the image hops, with the subscriber
+    # counts of the running graph (the same in both modes).
+    result["image_hops"] = hop_costs(measured[modes[0]][rates[0]][0]["image_subscribers"])
     result["targets"] = TARGETS
     return result
 

@@ -141,6 +141,40 @@ def conversion_costs(repeats: int = 15) -> dict:
     return costs
 
 
+# The graph's image hops at the reference resolution (config/graph.yaml): topic -> (width,
+# height, encoding). Their subscriber counts come from the running graph (bench/graph.py).
+GRAPH_IMAGE_HOPS = {
+    "fisheye/image_raw": (1936, 1216, "rgb8"), "rectilinear/image_raw": (1936, 1216, "rgb8"),
+    "fisheye/dewarped/image": (1280, 960, "rgb8"),
+    "stereo/fisheye/image_rect": (968, 608, "mono8"), "stereo/rectilinear/image_rect": (968, 608, "mono8"),
+}
+
+
+def hop_costs(subscribers: dict[str, int], repeats: int = 9) -> dict:
+    """Median ms of what rclpy does per image message on each hop, in any process layout (rclpy
+    has no intra-process path: a composed graph serialises and deserialises the same way):
+    publish = array -> Image + serialise (rclpy's publish converts to C and to CDR), take =
+    deserialise into a Python Image (its data copied into an array.array) + the array view.
+    ``per_frame_ms``: one publish plus one take per subscriber, over every hop."""
+    from rclpy.serialization import deserialize_message, serialize_message
+    from sensor_msgs.msg import Image
+
+    from bifocal_reid_ros.bench.timing import median_ms
+    rng = np.random.default_rng(2)
+    hops, total = {}, 0.0
+    for topic, (width, height, encoding) in GRAPH_IMAGE_HOPS.items():
+        channels = ENCODINGS[encoding][1]
+        pixels = rng.integers(0, 256, (height, width, channels) if channels > 1 else (height, width), dtype=np.uint8)
+        wire = serialize_message(array_to_image(pixels, encoding))
+        publish_ms = median_ms(lambda: serialize_message(array_to_image(pixels, encoding)), repeats)
+        take_ms = median_ms(lambda: image_to_array(deserialize_message(wire, Image)), repeats)
+        count = subscribers.get(topic, 0)
+        hops[topic] = {"image": f"{width}x{height} {encoding}", "mb": round(len(wire) / 1e6, 2),
+                       "subscribers": count, "publish_ms": publish_ms, "take_ms": take_ms}
+        total += publish_ms + count * take_ms
+    return {"hops": hops, "per_frame_ms": total}
+
+
 def run(runs: int = 3, seconds: float = 8.0) -> dict:
     """Median over ``runs`` of each configuration, plus conversion costs."""
     results = {}
