@@ -327,6 +327,7 @@ def bench_graph(seconds: float = 20.0, rates=(5.0, 10.0, 15.0), runs: int = 3, m
                 echo: bool = False) -> dict:
     """The graph from a replayed bag, both modes at each rate, ``runs`` times (module docstring)."""
     work = Path(tempfile.mkdtemp(prefix="bifocal_bench_graph_"))
+    load = [os.getloadavg()[0]]  # the machine is shared: its load says how far to trust the numbers
     try:
         rig_file, view_file = write_rig_files(work, scale)
         rig = load_rig(rig_file)
@@ -340,6 +341,7 @@ def bench_graph(seconds: float = 20.0, rates=(5.0, 10.0, 15.0), runs: int = 3, m
                 for mode in modes:
                     measured[mode][rate].append(measure_once(mode, nodes, graph_file, bag, scenario, rate, bag_rate_hz,
                                                              work, seconds, warmup_s, echo))
+                    load.append(os.getloadavg()[0])
     finally:
         shutil.rmtree(work, ignore_errors=True)
     result = {
@@ -347,7 +349,7 @@ def bench_graph(seconds: float = 20.0, rates=(5.0, 10.0, 15.0), runs: int = 3, m
         "gallery_people": 3 + GALLERY_VISITORS, "detector": "external backend on the bag's true boxes",
         "disparity": f"ROI mode, rectified {rectified[0]}x{rectified[1]}, {DISPARITY_RANGE} disparities",
         "bag": f"{bag_seconds:g} s at {bag_rate_hz:g} Hz, looped with restamped stamps", "runs": runs,
-        "seconds": seconds, "modes": {mode: {f"{rate:g}_hz": _median_of(measured[mode][rate]) for rate in rates}
+        "seconds": seconds, "load_avg_1min": {"min": round(min(load), 2), "max": round(max(load), 2)}, "modes": {mode: {f"{rate:g}_hz": _median_of(measured[mode][rate]) for rate in rates}
                                       for mode in modes},
     }
     sustained = {}
