@@ -10,9 +10,10 @@ process for each other one (camera_node, a bag player).
 Executor: a MultiThreadedExecutor with one thread per node (``--threads``). Each node keeps
 its default mutually exclusive callback group, so a node sees its callbacks one at a time as
 in its own process, while different nodes run in parallel wherever the GIL is released
-(OpenCV remap/SGBM, numpy, the DDS layer's C code). Topics between the nodes still go
-through DDS (rclpy has no intra-process transport): each message is serialised once per
-publish and delivered through Fast DDS's intra-process path.
+(OpenCV remap/SGBM, numpy, the DDS layer's C code); a SingleThreadedExecutor thread per
+node measured slower. Topics between the nodes still go through DDS (rclpy has no
+intra-process transport): each message is serialised on publish and deserialised by each
+subscriber, as between processes.
 
 Exit codes: 0 normal end, 1 a node could not start (logged with its name), 2 a bad graph
 file or entry, or a node stopped itself on a runtime error (that ends the whole container:
