@@ -20,6 +20,7 @@ TOOLS = {
     "bifocal_experiment": "experiment",
     "bifocal_detect": "detect",
     "bifocal_detect_eval": "detect_eval",
+    "bifocal_container": "container",
 }
 
 setup(

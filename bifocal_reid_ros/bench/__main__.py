@@ -102,7 +102,7 @@ def _aravis():
 
 def _graph():
     from bifocal_reid_ros.bench.graph import bench_graph
-    return bench_graph(seconds=45.0, rate_hz=5.0)
+    return bench_graph(seconds=15.0, rates=(5.0, 8.0, 10.0, 12.0), runs=3)
 
 
 SECTIONS = {
