@@ -26,6 +26,7 @@ import sys
 
 import bifocal_reid_ros.nodes  # noqa: F401  (its BLAS setting must precede numpy)
 from bifocal_reid_ros.cli.graph import launch_argument
+from bifocal_reid_ros.cli.parser import split_ros_args
 from bifocal_reid_ros.graph import COMPOSABLE, GraphError, NodeSpec, composable_error, read_graph
 
 
@@ -84,11 +85,7 @@ def run(nodes: list[NodeSpec], threads: int | None = None, ros_args: list[str] |
 
 
 def main(argv=None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
-    ros_args = []
-    if "--ros-args" in argv:
-        split = argv.index("--ros-args")
-        argv, ros_args = argv[:split], argv[split:]
+    argv, ros_args = split_ros_args(list(sys.argv[1:] if argv is None else argv))
     parser = argparse.ArgumentParser(prog="bifocal_container", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("graph", help="graph YAML (e.g. config/graph.yaml)")

@@ -14,6 +14,14 @@ class ArgumentParser(argparse.ArgumentParser):
         sys.exit(2)
 
 
+def split_ros_args(argv: list[str]) -> tuple[list[str], list[str]]:
+    """(the command's own arguments, ``--ros-args ...``): ROS arguments go to rclpy untouched."""
+    if "--ros-args" not in argv:
+        return list(argv), []
+    split = argv.index("--ros-args")
+    return argv[:split], argv[split:]
+
+
 def positive_float(text: str) -> float:
     """argparse type: a finite number > 0 (argparse reports the bad value)."""
     value = float(text)

@@ -22,7 +22,7 @@ from rclpy.serialization import serialize_message  # CDR from the generated type
 from bifocal_reid_ros.bags.live import qos_to_bag
 from bifocal_reid_ros.bags.storage import STORAGES, BagError, BagWriter
 from bifocal_reid_ros.capture.pair_source import simulated_scenario
-from bifocal_reid_ros.cli.parser import ArgumentParser, positive_float, positive_int
+from bifocal_reid_ros.cli.parser import ArgumentParser, positive_float, positive_int, split_ros_args
 from bifocal_reid_ros.cli.progress import progress_bar
 from bifocal_reid_ros.graph import NodeSpec
 from bifocal_reid_ros.rig.frames import rig_links
@@ -179,11 +179,7 @@ def _preview(args, scenario) -> int:
 
 
 def main(argv=None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
-    ros_args = []
-    if "--ros-args" in argv:
-        split = argv.index("--ros-args")
-        argv, ros_args = argv[:split], argv[split:]
+    argv, ros_args = split_ros_args(list(sys.argv[1:] if argv is None else argv))
     args = build_parser().parse_args(argv)
     if ros_args and args.command != "live":
         print("error: --ros-args only with 'live'", file=sys.stderr)
