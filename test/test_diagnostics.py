@@ -146,7 +146,9 @@ def test_input_that_stops_turns_warn_within_the_timeout(ros, tmp_path):
               and s.level == WARN]
     assert warned, statuses(diagnostics, "/fusion_node", "/fisheye/reid")[-3:]
     assert warned[0][0] - stopped <= timeout + PERIOD_S + 2.0  # 2 s slack for transport and a busy machine
-    assert "silent for" in warned[0][1].message
+    # The window's rate may fall below the expected rate before the silence passes the timeout:
+    # either is the WARN of a stopped input.
+    assert "silent for" in warned[0][1].message or "below the expected" in warned[0][1].message, warned[0][1]
     later = [s for m in diagnostics.messages[n:] for s in m.status if s.name.endswith("/rectilinear/reid")]
     assert later and all(s.level == OK for s in later)
 
