@@ -203,8 +203,12 @@ class Replay:
             self.distractors = [i for i in dataset_identities(dataset) if i not in rendered][:VISITORS]
             self.model = train_model(dataset, rendered | set(self.distractors), folder)
             reid["model"] = str(self.model)
-        graph = write_graph_file(folder / "graph.yaml",
-                                 graph_nodes(rig_file, view_file, folder / "gallery.db", reid=reid))
+        nodes = graph_nodes(rig_file, view_file, folder / "gallery.db", reid=reid)
+        for spec in nodes:
+            # The bags play at 4 Hz; on a loaded 2-core machine a busy reid node takes about one
+            # frame a second of the crossing: judged against half that, not the default 1 Hz.
+            spec.params["diagnostics.min_rate_hz"] = 0.5
+        graph = write_graph_file(folder / "graph.yaml", nodes)
         self.runner = GraphRunner(load_graph(graph), folder / "logs", env=ros.env)
         self.truth = {name: Truth(bag, self.rig, self.dewarped) for name, bag in self.bags.items()}
         self.identities = ros.collect(IdentityArray, "persons/identities")
