@@ -43,7 +43,7 @@ from bifocal_reid_ros.perception.positions import STEREO, Headings, Position, Po
     ground_plane_in, transformed, yaw_quaternion
 from bifocal_reid_ros.reid.gallery import GalleryError, HeightReader
 from bifocal_reid_ros.rig.frames import StaticTransforms
-from bifocal_reid_ros.ros_io.camera_info import CameraInfoError, model_from_camera_info
+from bifocal_reid_ros.ros_io.camera_info import CameraInfoError, camera_info_key, model_from_camera_info
 from bifocal_reid_ros.ros_io.detections import point
 from bifocal_reid_ros.ros_io.diagnostics import DIAGNOSTICS_PARAMS, OK, WARN, InputMonitor, sync_params
 from bifocal_reid_ros.ros_io.parameters import Param, ParameterSchema
@@ -125,6 +125,7 @@ class FusionNode(Node):
         self.height_frames = {}                       # track id -> frame id of its stereo points
         self.tree = StaticTransforms()
         self.dewarped, self.rect_frame = None, None   # from the views' CameraInfos
+        self.dewarped_key = None                      # the dewarped CameraInfo's content
         self.identities_pub = self.create_publisher(IdentityArray, "persons/identities", PUBLISHER)
         self.markers_pub = self.create_publisher(MarkerArray, "persons/markers", PUBLISHER)
         self.owner_pub = self.create_publisher(PoseStamped, "owner/pose", PUBLISHER)
@@ -170,11 +171,12 @@ class FusionNode(Node):
             if not msg.header.frame_id:
                 return self._reject(INFO_TOPICS[view], "no header.frame_id: the ground plane needs the camera's frame")
             self.rect_frame = msg.header.frame_id  # the mounting's ground plane hangs from it
-        elif size != self.view_sizes[view] or self.dewarped is None:
+        elif camera_info_key(msg) != self.dewarped_key:  # a calibration change, not only a new size
             try:
                 self.dewarped = model_from_camera_info(msg)  # the near path's foot rays
             except CameraInfoError as err:
                 return self._reject(INFO_TOPICS[view], str(err))
+            self.dewarped_key = camera_info_key(msg)
         if size != self.view_sizes[view]:
             self.view_sizes[view] = size
             self.get_logger().info(f"{INFO_TOPICS[view]}: {view} view {size[0]}x{size[1]}")
