@@ -5,7 +5,8 @@
 verification, far people) and, for the fisheye view, ``fisheye/dewarped/image`` (its header: the
 dewarped boxes come from the stereo candidates); all of one stamp are processed together.
 Otherwise it subscribes per view in ``views`` either the image (``backend: appearance``, the
-multi-scale HOG of perception/appearance.py, or ``hog``, the plain OpenCV detector) -
+multi-scale HOG of perception/appearance.py, ``hog``, the plain OpenCV detector, or ``onnx``,
+a YOLO-family ONNX file ``onnx.model`` run by onnxruntime, perception/onnx_detection.py) -
 ``rectilinear/image_raw`` and, for the fisheye, the near-path view ``fisheye/dewarped/image``
 (``fisheye.view: dewarped``) or ``fisheye/image_raw`` (``fisheye.view: raw``) - or another
 detector's boxes on ``<view>/external/detections`` (``backend: external``: PersonDetectionArray,
@@ -38,18 +39,20 @@ from bifocal_reid_ros.perception.appearance import AppearanceDetector, Appearanc
 from bifocal_reid_ros.perception.cross_view import VIEWS, BifocalTracker, CrossViewMatcher
 from bifocal_reid_ros.perception.detection import (BACKENDS, HogDetector, HogSettings, detections_in_view,
                                                    external_detections)
+from bifocal_reid_ros.perception.onnx_detection import (LAYOUTS, OnnxDetectionModel, OnnxDetectorSettings,
+                                                        OnnxPersonDetector)
 from bifocal_reid_ros.perception.stereo_detection import StereoDetectionSettings, StereoPersonDetector, StereoRig
 from bifocal_reid_ros.perception.tracking import TrackerSettings
 from bifocal_reid_ros.ros_io.camera_info import CameraInfoError, camera_info_key, model_from_camera_info, \
     stereo_from_camera_infos
 from bifocal_reid_ros.ros_io.detections import detection_array, detections_from_array
-from bifocal_reid_ros.ros_io.image import ImageConversionError, decoded, image_to_array
+from bifocal_reid_ros.ros_io.image import ImageConversionError, convert_encoding, decoded, image_to_array
 from bifocal_reid_ros.ros_io.diagnostics import DIAGNOSTICS_PARAMS, InputMonitor, sync_params
 from bifocal_reid_ros.ros_io.parameters import Param, ParameterSchema
 from bifocal_reid_ros.ros_io.rejections import RejectionLog
 from bifocal_reid_ros.ros_io.qos import PUBLISHER, SENSOR_SUBSCRIBER
 from bifocal_reid_ros.ros_io.rig_parameters import mounting_from_values, mounting_params
-from bifocal_reid_ros.ros_io.spin import main_for
+from bifocal_reid_ros.ros_io.spin import StartupError, main_for
 from bifocal_reid_ros.ros_io.sync import stamp_key
 
 
@@ -76,8 +79,9 @@ PARAMS = [
     Param("backend", "stereo", "detector: stereo (upright clusters of person size in a coarse disparity of "
           "the rectified pair, verified by HOG at the scale their distance implies; HOG alone beyond stereo "
           "range), appearance (multi-scale HOG over a person-height range, one image per view), hog (plain "
-          "OpenCV HOG) or external (another detector's boxes on <view>/external/detections, e.g. the "
-          "simulator's ground truth, tracked like detections)", choices=BACKENDS, read_only=True),
+          "OpenCV HOG), onnx (a YOLO-family ONNX export, onnx.model) or external (another detector's boxes "
+          "on <view>/external/detections, e.g. the simulator's ground truth, tracked like detections)",
+          choices=BACKENDS, read_only=True),
     Param("views", ["fisheye", "rectilinear"], "views to detect in", read_only=True, check=_views_reason),
     Param("fisheye.view", "dewarped", "fisheye image the boxes refer to: dewarped (fisheye/dewarped/image, "
           "the near path) or raw (fisheye/image_raw)", choices=("dewarped", "raw"), read_only=True),
@@ -102,6 +106,19 @@ PARAMS = [
           min=1.0, max=100.0),
     Param("stereo.verify_threshold", 0.0, "lowest HOG score (0..1) at which a stereo candidate is kept "
           "(0: person-sized shape alone)", min=0.0, max=1.0),
+    Param("onnx.model", "", "ONNX detector file for backend onnx (YOLOv5, YOLOv8/v11 or end-to-end export)",
+          read_only=True),
+    Param("onnx.layout", "auto", "output layout of onnx.model: auto (from its output shape), yolov5 "
+          "(1 x N x (5 + C)), yolov8 (1 x (4 + C) x N) or end2end (1 x N x 6, NMS applied)", choices=LAYOUTS,
+          read_only=True),
+    Param("onnx.class_id", 0, "class of a person in onnx.model (0 in COCO)", min=0, max=100000, read_only=True),
+    Param("onnx.score_threshold", 0.25, "lowest score of a kept ONNX detection", min=0.0, max=1.0),
+    Param("onnx.nms_iou", 0.45, "overlap (IoU) above which the weaker of two ONNX detections is suppressed",
+          min=0.0, max=1.0),
+    Param("onnx.input_height", 0, "network input height for a model with dynamic dims; 0 = the model's [px]",
+          min=0, max=8192, read_only=True),
+    Param("onnx.input_width", 0, "network input width for a model with dynamic dims; 0 = the model's [px]",
+          min=0, max=8192, read_only=True),
     Param("tracker.min_hits", 3, "consecutive detections before a track is published with an id", min=1, max=100),
     Param("tracker.max_misses", 5, "consecutive missed frames a track survives", min=0, max=1000),
     Param("tracker.max_distance", 1.0, "largest centre jump of a match [predicted box heights]", min=0.01, max=10.0),
@@ -156,6 +173,7 @@ class DetectorNode(Node):
         for key in self.infos:
             self.inputs.subscribe(CameraInfo, INFO_TOPICS[key], lambda m, k=key: self._on_info(k, m),
                                   SENSOR_SUBSCRIBER)
+        self.onnx_model = self._load_onnx(values) if self.backend == "onnx" else None
         self._build(values)
         # Each view's detections keep that view's stamp: reid_node pairs them with its image.
         keys = self.views + tuple(RECTIFIED) if self.stereo else self.views
@@ -186,12 +204,26 @@ class DetectorNode(Node):
         if self.backend == "hog":
             self.detector = HogDetector(HogSettings(values["hog.resize"], values["hog.win_stride"], values["hog.scale"],
                                                     values["hog.hit_threshold"], values["hog.nms_iou"]))
+        elif self.backend == "onnx":
+            self.detector = OnnxPersonDetector(self.onnx_model, OnnxDetectorSettings(
+                values["onnx.class_id"], values["onnx.score_threshold"], values["onnx.nms_iou"]))
         elif self.backend in ("appearance", "stereo"):
             self.detector = AppearanceDetector(AppearanceSettings(
                 values["appearance.min_height_px"], max(values["appearance.min_height_px"],
                                                         values["appearance.max_height_px"]),
                 values["appearance.scale_step"], hit_threshold=values["appearance.hit_threshold"]))
         self.cameras = None  # the matcher takes min_iou and the mounting: rebuilt with the cameras
+
+    def _load_onnx(self, values) -> OnnxDetectionModel:
+        size = (values["onnx.input_height"], values["onnx.input_width"])
+        try:
+            model = OnnxDetectionModel(values["onnx.model"], values["onnx.layout"], size if any(size) else None)
+            OnnxPersonDetector(model, OnnxDetectorSettings(values["onnx.class_id"]))  # the class exists
+        except ValueError as err:  # OnnxModelError names the file and the problem
+            raise StartupError(f"backend onnx: onnx.model: {err}") from None
+        self.get_logger().info(f"onnx.model {model.image_model.path}: {model.layout} layout, output "
+                               f"{list(model.output_shape)}, input {model.input_size[0]}x{model.input_size[1]}")
+        return model
 
     def _on_info(self, key: str, msg: CameraInfo):
         content = camera_info_key(msg)
@@ -284,7 +316,10 @@ class DetectorNode(Node):
             return self._reject(what, f"size {msg.width}x{msg.height} differs from the {view} camera "
                                       f"{camera.width}x{camera.height} (its camera_info)")
         try:
-            detections = self.detector.detect(decoded(image_to_array(msg), msg.encoding)[0])
+            pixels, encoding = decoded(image_to_array(msg), msg.encoding)
+            if self.backend == "onnx" and encoding != "mono8":  # the network takes RGB; HOG any colour order
+                pixels = convert_encoding(pixels, encoding, "rgb8")
+            detections = self.detector.detect(pixels)
         except (ImageConversionError, ValueError) as err:
             return self._reject(what, str(err))
         self._add(view, msg.header, detections)

@@ -10,7 +10,9 @@ default is ``rectilinear/image_raw``.
 
 ``model``: a model file from ``bifocal_train`` (its feature and XQDA metric); empty means no
 trained metric: the raw ``feature`` (lomo or gog, default settings) compared by Euclidean
-distance. The gallery file remembers which of these filled it and refuses any other.
+distance, or (``feature: onnx``) the embeddings of the ONNX file ``onnx.model`` compared by
+cosine distance (reid/onnx_embedding.py). The gallery file remembers which of these filled it
+(for ONNX: the file's hash) and refuses any other.
 
 Services, in the node's private namespace (``/<node>/gallery/...``: a graph runs one reid_node
 per view, and two servers of one name would answer at random; both may share one gallery
@@ -45,6 +47,7 @@ from bifocal_reid_ros.reid.gallery import Gallery, GalleryError, UnknownPersonEr
 from bifocal_reid_ros.reid.matching import (TRACK_NONE, Crop, CropError, Matcher, Rejection, TrackCollection,
                                             crop_box, crop_detections, enroll_height, enroll_request_error,
                                             thumbnail_png, to_rgb)
+from bifocal_reid_ros.reid.onnx_embedding import IMAGENET_MEAN, IMAGENET_STD
 from bifocal_reid_ros.ros_io.detections import detections_from_array
 from bifocal_reid_ros.ros_io.diagnostics import DIAGNOSTICS_PARAMS, InputMonitor, sync_params
 from bifocal_reid_ros.ros_io.image import ImageConversionError, decoded, image_to_array
@@ -56,6 +59,32 @@ from bifocal_reid_ros.ros_io.sync import stamp_key
 
 IMAGE_TOPICS = {"fisheye": "fisheye/dewarped/image", "rectilinear": "rectilinear/image_raw"}
 
+
+def _three_reason(name: str):
+    return lambda v: None if len(v) == 3 else f"{name} = {v!r} must have one value per RGB channel (3)"
+
+
+ONNX_EMBEDDING_PARAMS = [
+    Param("onnx.model", "", "ONNX re-id embedding file (N x 3 x H x W in, N x D out): for `feature` onnx, "
+          "and for a `model` file trained on ONNX embeddings (its hash must match)", read_only=True),
+    Param("onnx.input_height", 0, "crop height the ONNX model takes; 0 = its static input size [px]",
+          min=0, max=4096, read_only=True),
+    Param("onnx.input_width", 0, "crop width the ONNX model takes; 0 = its static input size [px]",
+          min=0, max=4096, read_only=True),
+    Param("onnx.mean", list(IMAGENET_MEAN), "per-channel RGB mean subtracted from pixel / 255 (a model file "
+          "keeps its own)", read_only=True, check=_three_reason("onnx.mean")),
+    Param("onnx.std", list(IMAGENET_STD), "per-channel RGB divisor after the mean (a model file keeps its own)",
+          read_only=True, check=_three_reason("onnx.std")),
+]
+
+
+def onnx_options(values) -> dict:
+    """The ONNX embedding's file and settings from the parameters (``make_extractor("onnx", ...)``)."""
+    size = (values["onnx.input_height"], values["onnx.input_width"])
+    return {"model": values["onnx.model"], "input_size": size if any(size) else None,
+            "mean": values["onnx.mean"], "std": values["onnx.std"]}
+
+
 PARAMS = [
     Param("view", "fisheye", "camera view whose detections are re-identified", choices=tuple(IMAGE_TOPICS),
           read_only=True),
@@ -65,6 +94,7 @@ PARAMS = [
           "the raw `feature` with Euclidean distance", read_only=True),
     Param("feature", "lomo", "feature used when `model` is empty (a model names its own)", choices=FEATURES,
           read_only=True),
+    *ONNX_EMBEDDING_PARAMS,
     Param("gallery", "", "SQLite gallery file, created if absent (required: where biometric data is kept)",
           read_only=True, check=lambda v: None if v.strip() else "gallery: a file path is required"),
     Param("top_k", 5, "gallery persons ranked per detection", min=1, max=1000),
@@ -118,7 +148,7 @@ class ReidNode(Node):
         values = self.schema.declare(self)
         self.view = values["view"]
         try:
-            self.matcher = Matcher.load(values["model"], values["feature"])
+            self.matcher = Matcher.load(values["model"], values["feature"], onnx_options(values))
             self.gallery = Gallery.open(Path(values["gallery"]).expanduser(), self.matcher.model_id,
                                         self.matcher.dim, values["store_thumbnails"])
         except (ValueError, OSError) as err:  # GalleryError is a ValueError

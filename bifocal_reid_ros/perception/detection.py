@@ -22,7 +22,7 @@ import numpy as np
 from ..rectify.boxes import rectified_boxes
 from ..rig.camera_model import CameraModel
 
-BACKENDS = ("stereo", "appearance", "hog", "external")
+BACKENDS = ("stereo", "appearance", "hog", "onnx", "external")
 
 
 @dataclass(frozen=True)

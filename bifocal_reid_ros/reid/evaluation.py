@@ -29,7 +29,7 @@ from bifocal_reid_ros.reid.xqda import XqdaModel, cosine_distance, euclidean_dis
 
 RANKS = (1, 5, 10, 20)
 SWEEP_LEVELS = (100, 95, 90, 75, 50, 25)
-FEATURES = ("lomo", "gog")
+FEATURES = ("lomo", "gog", "onnx")
 METRICS = ("xqda", "euclidean", "cosine")
 DEFAULT_METHODS = ("lomo+xqda", "gog+xqda", "lomo+euclidean", "gog+euclidean")
 CMC_LENGTH = 50  # ranks kept in the reported mean CMC curve

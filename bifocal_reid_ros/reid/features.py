@@ -1,4 +1,4 @@
-"""Common interface of the re-id feature extractors (LOMO, GOG).
+"""Common interface of the re-id feature extractors (LOMO, GOG, an ONNX embedding model).
 
 An extractor maps a batch of RGB crops at its ``input_size`` to one float32 row per crop.
 ``settings`` holds every parameter that changes the output, as JSON-native values (lists,
@@ -17,7 +17,7 @@ GALLERY_SIZE = (128, 48)  # (height, width), VIPeR convention
 
 
 class FeatureExtractor(Protocol):
-    name: str  # "lomo" | "gog"
+    name: str  # "lomo" | "gog" | "onnx"
     settings: dict  # everything that changes the output, JSON-native
     dim: int  # output dimension for input_size
     input_size: tuple  # (height, width)
@@ -117,11 +117,14 @@ def resample_crop(image: np.ndarray, size=GALLERY_SIZE) -> np.ndarray:
 _EXTRACTORS = {
     "lomo": ("bifocal_reid_ros.reid.lomo", "LomoExtractor"),
     "gog": ("bifocal_reid_ros.reid.gog", "GogExtractor"),
+    "onnx": ("bifocal_reid_ros.reid.onnx_embedding", "OnnxEmbeddingExtractor"),
 }
 
 
 def make_extractor(name: str, **settings) -> FeatureExtractor:
-    """Build the extractor ``name`` ("lomo" or "gog") with ``settings`` over its defaults."""
+    """Build the extractor ``name`` ("lomo", "gog" or "onnx") with ``settings`` over its defaults.
+
+    "onnx" also takes ``model``, the ONNX file's path (reid/onnx_embedding.py)."""
     if name not in _EXTRACTORS:
         raise ValueError(f"name must be one of {sorted(_EXTRACTORS)}, got {name!r}")
     # Imported on use: the extractor modules import the checks above.

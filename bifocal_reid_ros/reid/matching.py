@@ -3,8 +3,10 @@
 ``Matcher`` binds a feature extractor to a distance. With a trained model file (from
 ``bifocal_train``) descriptors are XQDA embeddings compared by squared Euclidean distance
 (the XQDA distance); without one they are the raw features (``lomo`` or ``gog``) compared by
-plain Euclidean distance. The gallery's model id names exactly that choice, so a gallery
-filled with one matcher is never matched with another.
+plain Euclidean distance, or the unit-length embeddings of an ONNX model (``onnx``) compared
+by cosine distance. The gallery's model id names exactly that choice (for ONNX: the file's
+hash, input size and normalisation), so a gallery filled with one matcher is never matched
+with another.
 
 Crops: a detection box is clipped to the image; a box that is empty, lies wholly outside or
 is lower than the minimum height after clipping is rejected with a reason. The probe height
@@ -25,7 +27,7 @@ import numpy as np
 from bifocal_reid_ros.reid.features import extract, make_extractor, resample_crop
 from bifocal_reid_ros.reid.gallery import height_error
 from bifocal_reid_ros.reid.model_file import load_model
-from bifocal_reid_ros.reid.xqda import euclidean_distance
+from bifocal_reid_ros.reid.xqda import cosine_distance, euclidean_distance
 
 # Image encodings a crop can come in; everything else is refused rather than guessed.
 _TO_RGB = {"rgb8": None, "bgr8": cv2.COLOR_BGR2RGB}
@@ -107,17 +109,29 @@ class Matcher:
     extractor: object
     model: object = None  # ReidModel or None for plain features
     model_id: str = field(default="")
+    metric: str = "euclidean"  # without a model: euclidean, or cosine for ONNX embeddings
 
     @classmethod
-    def load(cls, model_path: str = "", feature: str = "lomo") -> Matcher:
-        """From a model file, or (empty path) the plain ``feature`` with its default settings."""
+    def load(cls, model_path: str = "", feature: str = "lomo", onnx: dict | None = None) -> Matcher:
+        """From a model file, or (empty path) the plain ``feature`` with its default settings.
+
+        ``onnx``: the ONNX embedding's file and settings (``make_extractor("onnx", **onnx)``);
+        with a model file of an ONNX feature only its ``model`` (the file) is taken."""
+        onnx = onnx or {}
         if not model_path:
-            extractor = make_extractor(feature)
+            extractor = make_extractor(feature, **(onnx if feature == "onnx" else {}))
             settings = json.dumps(extractor.settings, sort_keys=True)
-            return cls(extractor, None, f"{extractor.name}+euclidean:{settings}")
+            metric = "cosine" if feature == "onnx" else "euclidean"
+            return cls(extractor, None, f"{extractor.name}+{metric}:{settings}", metric)
         path = Path(model_path).expanduser()
         model = load_model(path)
-        extractor = make_extractor(model.feature_name, **model.feature_settings)
+        located = {}
+        if model.feature_name == "onnx":
+            if not onnx.get("model"):
+                raise ValueError(f"model file {str(path)!r} was trained on an ONNX embedding: give that ONNX file "
+                                 "(onnx.model)")
+            located = {"model": onnx["model"]}
+        extractor = make_extractor(model.feature_name, **model.feature_settings, **located)
         model.check_extractor(extractor)
         # The file's content names the metric: a retrained file at the same path is another model.
         return cls(extractor, model, f"{model.feature_name}+xqda:sha256:{_file_digest(path)}")
@@ -136,7 +150,9 @@ class Matcher:
         return features.astype(np.float32) if self.model is None else self.model.embed(features)
 
     def distance(self, probes, samples) -> np.ndarray:
-        return euclidean_distance(probes, samples) if self.model is None else self.model.distance(probes, samples)
+        if self.model is not None:
+            return self.model.distance(probes, samples)
+        return (cosine_distance if self.metric == "cosine" else euclidean_distance)(probes, samples)
 
     def rank(self, gallery, descriptors, top_k: int):
         """Per descriptor row, up to ``top_k`` (person_id, distance) nearest first."""

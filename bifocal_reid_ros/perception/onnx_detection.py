@@ -1,0 +1,196 @@
+"""Person detector from a YOLO-family ONNX export the user supplies (onnxruntime, CPU).
+
+Pre-processing is the Ultralytics letterbox: the image is scaled by ``r = min(H / h, W / w)``
+to ``round(w r) x round(h r)`` (INTER_LINEAR), centred on an H x W canvas of grey 114, taken as
+RGB / 255 in NCHW. A grey image is repeated into three channels. Output boxes are in pixels of
+the network input and are mapped back through the exact per-axis scale and offset of that
+letterbox, then clipped to the image.
+
+Output layouts (the model's first output; ``layout: auto`` decides from its shape, found by
+running the model once at load, A x B after the batch dimension of 1):
+
+* ``yolov5``: 1 x N x (5 + C) rows ``cx, cy, w, h, objectness, C class scores``; score =
+  objectness x class score;
+* ``yolov8`` (also YOLOv11): 1 x (4 + C) x N, columns ``cx, cy, w, h, C class scores``, no
+  objectness;
+* ``end2end``: 1 x N x 6 rows ``x1, y1, x2, y2, score, class`` with NMS already applied
+  (Ultralytics ``nms=True``, YOLOv10).
+
+``auto``: A < B is yolov8 (few channels, many anchors); otherwise B = 6 is end2end and B >= 7
+yolov5. A one-class YOLOv5 export (B = 6) needs ``layout: yolov5``. Anything else is refused
+with the shape and the layouts it was compared with.
+
+As in Ultralytics (single label per box), a box's class is its best-scoring class: a box is a
+person when that class is ``class_id`` and its score reaches ``score_threshold``; class-free
+IoU NMS (``nms_iou``) follows, except for end2end. At most ``MAX_CANDIDATES`` best candidates
+enter NMS.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from ..onnx_session import OnnxImageModel, OnnxModelError
+from .detection import Detection, non_max_suppression
+
+LAYOUTS = ("auto", "yolov5", "yolov8", "end2end")
+PAD_VALUE = 114          # letterbox border grey (Ultralytics)
+MAX_CANDIDATES = 1000    # bounds NMS's pairwise IoU matrix when the threshold is low
+_KNOWN = "YOLOv5 1 x N x (5 + C), YOLOv8/v11 1 x (4 + C) x N, end-to-end 1 x N x 6 (x1, y1, x2, y2, score, class)"
+
+
+@dataclass(frozen=True)
+class Letterbox:
+    """Where the image lies in the network input: per-axis scale and the top-left offset."""
+
+    scale_x: float
+    scale_y: float
+    left: int
+    top: int
+
+    def to_image(self, xyxy: np.ndarray) -> np.ndarray:
+        """(N, 4) x0, y0, x1, y1 in network-input pixels -> the same box in image pixels."""
+        out = np.asarray(xyxy, dtype=np.float64).copy()
+        out[:, 0::2] = (out[:, 0::2] - self.left) / self.scale_x
+        out[:, 1::2] = (out[:, 1::2] - self.top) / self.scale_y
+        return out
+
+
+def letterbox(image: np.ndarray, size) -> tuple[np.ndarray, Letterbox]:
+    """Letterbox an RGB (or grey) uint8 image into ``size`` = (H, W).
+
+    Returns the 1 x 3 x H x W float32 tensor in 0..1 and the Letterbox to map boxes back.
+    """
+    if not isinstance(image, np.ndarray) or image.dtype != np.uint8 or image.ndim not in (2, 3) \
+            or (image.ndim == 3 and image.shape[2] not in (1, 3)) or 0 in image.shape[:2]:
+        raise ValueError(f"image: expected uint8 (H, W) or (H, W, 3), got "
+                         f"{getattr(image, 'dtype', type(image).__name__)} {getattr(image, 'shape', '')}")
+    if image.ndim == 2 or image.shape[2] == 1:
+        image = cv2.cvtColor(image.reshape(image.shape[:2]), cv2.COLOR_GRAY2RGB)
+    height, width = size
+    h, w = image.shape[:2]
+    r = min(height / h, width / w)
+    new_w, new_h = max(1, round(w * r)), max(1, round(h * r))
+    left, top = (width - new_w) // 2, (height - new_h) // 2
+    canvas = np.full((height, width, 3), PAD_VALUE, np.uint8)
+    canvas[top:top + new_h, left:left + new_w] = image if (new_w, new_h) == (w, h) else \
+        cv2.resize(image, (new_w, new_h), interpolation=cv2.INTER_LINEAR)
+    tensor = canvas.transpose(2, 0, 1)[None].astype(np.float32) / 255.0
+    return tensor, Letterbox(new_w / w, new_h / h, left, top)
+
+
+def decide_layout(shape, layout: str = "auto") -> str:
+    """Decide the layout of an output of ``shape`` (``layout`` checked against it unless auto).
+
+    Raises OnnxModelError when the shape fits no known layout (or not the one asked for).
+    """
+    shape = tuple(int(v) for v in shape)
+    if layout not in LAYOUTS:
+        raise OnnxModelError(f"layout {layout!r} is not one of {', '.join(LAYOUTS)}")
+    if len(shape) != 3 or shape[0] != 1:
+        raise OnnxModelError(f"output shape {list(shape)} matches no known detection layout ({_KNOWN})")
+    rows, cols = shape[1:]
+    if layout == "auto":
+        layout = "yolov8" if rows < cols else "end2end" if cols == 6 else "yolov5" if cols >= 7 else None
+    fits = {"yolov5": cols >= 6, "yolov8": rows >= 5, "end2end": cols == 6}
+    if layout is None or not fits[layout]:
+        what = "matches no known detection layout" if layout is None else f"does not fit layout {layout}"
+        raise OnnxModelError(f"output shape {list(shape)} {what} ({_KNOWN})")
+    return layout
+
+
+def num_classes(shape, layout: str) -> int | None:
+    """Class count of a YOLOv5/v8 output; None for end2end (classes are ids, not columns)."""
+    return {"yolov5": shape[2] - 5, "yolov8": shape[1] - 4}.get(layout)
+
+
+class OnnxDetectionModel:
+    """A YOLO-family ONNX file loaded and its output layout decided (one run at load).
+
+    Raises OnnxModelError naming the file and the problem (see OnnxImageModel and ``decide_layout``).
+    """
+
+    def __init__(self, path, layout: str = "auto", input_size=None):
+        self.image_model = OnnxImageModel(path, input_size)
+        height, width = self.image_model.input_size
+        outputs = self.image_model.run(np.full((self.image_model.batch or 1, 3, height, width), PAD_VALUE / 255.0,
+                                               np.float32))
+        self.output_shape = tuple(outputs[0].shape)
+        try:
+            self.layout = decide_layout(self.output_shape, layout)
+        except OnnxModelError as err:
+            raise OnnxModelError(f"ONNX model {str(self.image_model.path)!r}: {err}") from None
+        self.num_classes = num_classes(self.output_shape, self.layout)
+
+    @property
+    def input_size(self) -> tuple[int, int]:
+        """Network input (height, width)."""
+        return self.image_model.input_size
+
+    def candidates(self, tensor: np.ndarray):
+        """(N, 4) x0, y0, x1, y1 boxes in network-input pixels, (N,) scores, (N,) class ids."""
+        out = self.image_model.run(tensor)[0]
+        if tuple(out.shape) != self.output_shape:
+            raise ValueError(f"output shape {list(out.shape)} differs from the {list(self.output_shape)} at load")
+        out = out[0].astype(np.float64)
+        if self.layout == "end2end":
+            return out[:, :4], out[:, 4], np.rint(out[:, 5]).astype(np.int64)
+        if self.layout == "yolov8":
+            out = out.T
+            classes = out[:, 4:]
+        else:
+            classes = out[:, 5:] * out[:, 4:5]
+        best = np.argmax(classes, axis=1)
+        cx, cy, w, h = out[:, 0], out[:, 1], out[:, 2], out[:, 3]
+        xyxy = np.column_stack([cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2])
+        return xyxy, classes[np.arange(len(best)), best], best
+
+
+@dataclass(frozen=True)
+class OnnxDetectorSettings:
+    """What the detector keeps of the model's output."""
+
+    class_id: int = 0                # COCO person
+    score_threshold: float = 0.25    # lowest kept score, 0..1
+    nms_iou: float = 0.45            # IoU above which the weaker of two boxes is dropped
+
+    def __post_init__(self):
+        if self.class_id < 0:
+            raise ValueError(f"class_id: must be >= 0, got {self.class_id!r}")
+        if not 0.0 <= self.score_threshold <= 1.0:
+            raise ValueError(f"score_threshold: must be within [0, 1], got {self.score_threshold!r}")
+        if not 0.0 <= self.nms_iou <= 1.0:
+            raise ValueError(f"nms_iou: must be within [0, 1], got {self.nms_iou!r}")
+
+
+class OnnxPersonDetector:
+    """People (``settings.class_id``) found by an OnnxDetectionModel in RGB or grey uint8 images."""
+
+    def __init__(self, model: OnnxDetectionModel, settings: OnnxDetectorSettings = OnnxDetectorSettings()):
+        if model.num_classes is not None and settings.class_id >= model.num_classes:
+            raise OnnxModelError(f"class_id {settings.class_id} is not among the {model.num_classes} classes of "
+                                 f"ONNX model {str(model.image_model.path)!r}")
+        self.model, self.settings = model, settings
+
+    def detect(self, image: np.ndarray) -> list[Detection]:
+        """People in an RGB (not BGR) or grey uint8 image; boxes (x, y, w, h) in its pixels."""
+        tensor, box = letterbox(image, self.model.input_size)
+        xyxy, scores, classes = self.model.candidates(tensor)
+        s = self.settings
+        keep = np.flatnonzero((classes == s.class_id) & (scores >= s.score_threshold))
+        keep = keep[np.argsort(-scores[keep], kind="stable")][:MAX_CANDIDATES]
+        h, w = image.shape[:2]
+        boxes = box.to_image(xyxy[keep])
+        boxes[:, 0::2] = np.clip(boxes[:, 0::2], 0.0, w)
+        boxes[:, 1::2] = np.clip(boxes[:, 1::2], 0.0, h)
+        xywh = np.column_stack([boxes[:, :2], boxes[:, 2:] - boxes[:, :2]])
+        valid = (xywh[:, 2] > 0) & (xywh[:, 3] > 0)
+        xywh, scores = xywh[valid], scores[keep][valid]
+        # The exports emit probabilities; the clip only guards the 0..1 score contract.
+        scores = np.clip(scores, 0.0, 1.0)
+        order = range(len(xywh)) if self.model.layout == "end2end" else \
+            non_max_suppression(xywh, scores, s.nms_iou, inside_fraction=math.inf)  # IoU alone
+        return [Detection(tuple(float(v) for v in xywh[i]), float(scores[i])) for i in order]
