@@ -31,11 +31,12 @@ def constant_output_model(path, output: np.ndarray, input_shape=(1, 3, 64, 64)) 
     return _save(path, nodes, [image_input(input_shape)], [out], inits)
 
 
-def bright_box_model(path, size=(320, 320), rows=20, classes=(0.95, 0.01)) -> str:
+def bright_box_model(path, size=(320, 320), rows=20, classes=(0.95, 0.01), red_only=False) -> str:
     """Write a model finding the bright pixels: YOLOv5 layout 1 x rows x (5 + C).
 
     Row 0 is the box of the input pixels brighter than 0.5 in every channel (the letterbox grey
-    114/255 is not), objectness 0.9, class scores ``classes``; the other rows are zero.
+    114/255 is not), or in the red channel alone (``red_only``: the channel order matters),
+    objectness 0.9, class scores ``classes``; the other rows are zero.
     """
     height, width = size
     nodes, inits = [], []
@@ -48,7 +49,11 @@ def bright_box_model(path, size=(320, 320), rows=20, classes=(0.95, 0.01)) -> st
         nodes.append(helper.make_node(kind, ins, [out], **attrs))
         return out
 
-    op("ReduceMin", ["images"], "darkest", axes=[1], keepdims=0)             # (1, H, W)
+    if red_only:
+        inits.append(numpy_helper.from_array(np.array(0, np.int64), "red"))
+        op("Gather", ["images", "red"], "darkest", axis=1)                     # (1, H, W)
+    else:
+        op("ReduceMin", ["images"], "darkest", axes=[1], keepdims=0)         # (1, H, W)
     op("Greater", ["darkest", const("half", 0.5)], "bright")
     op("Cast", ["bright"], "mask", to=TensorProto.FLOAT)
     op("ReduceMax", ["mask"], "cols", axes=[1], keepdims=0)                   # (1, W)
