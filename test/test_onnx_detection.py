@@ -1,13 +1,17 @@
 """ONNX person detector: generated models run in onnxruntime for each output layout, letterbox
 boxes mapped back to the image, NMS, the person class filter, bad model files refused."""
+import json
+
+import cv2
 import numpy as np
 import pytest
+from onnx import TensorProto, helper
 
+from bifocal_reid_ros.cli import detect
 from bifocal_reid_ros.onnx_session import OnnxModelError
 from bifocal_reid_ros.perception.onnx_detection import (OnnxDetectionModel, OnnxDetectorSettings, OnnxPersonDetector,
                                                         decide_layout)
-from onnx_models import bright_box_model, constant_output_model, image_input, _save
-from onnx import TensorProto, helper
+from onnx_models import _save, bright_box_model, constant_output_model, image_input
 
 
 def detector(path, layout="auto", input_size=None, **settings):
@@ -168,3 +172,18 @@ def test_a_model_with_two_inputs_is_refused(tmp_path):
                  [helper.make_tensor_value_info("output0", TensorProto.FLOAT, [1, 3, 64, 64])])
     with pytest.raises(OnnxModelError, match="has 2 inputs"):
         OnnxDetectionModel(path)
+
+
+def test_bifocal_detect_runs_the_onnx_backend_on_an_image_folder(tmp_path, capsys):
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    box = (100, 60, 200, 140)
+    cv2.imwrite(str(folder / "0001.png"), rectangle_image(640, 320, box))
+    model = bright_box_model(tmp_path / "box.onnx")
+    assert detect.main([str(folder), "--backend", "onnx", "--model", model, "--format", "json"]) == 0
+    (frame,) = json.loads(capsys.readouterr().out)["frames"]
+    assert frame["boxes"] == [list(box)] and frame["scores"] == [pytest.approx(0.855)]
+    assert detect.main([str(folder), "--backend", "onnx"]) == 2
+    assert "--backend onnx needs --model" in capsys.readouterr().err
+    assert detect.main([str(folder), "--backend", "onnx", "--model", str(tmp_path / "absent.onnx")]) == 2
+    assert "does not exist" in capsys.readouterr().err

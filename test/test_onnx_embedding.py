@@ -1,10 +1,13 @@
 """ONNX re-id embedding as a feature type: generated models run in onnxruntime, pre-processing,
 unit-length embeddings, cosine matching and XQDA on top, the model's identity checked by the
 model file and the gallery, bad files refused."""
+import json
+
 import numpy as np
 import pytest
 from onnx import TensorProto, helper
 
+from bifocal_reid_ros.cli import evaluate, train
 from bifocal_reid_ros.onnx_session import OnnxModelError
 from bifocal_reid_ros.reid.evaluation import parse_methods
 from bifocal_reid_ros.reid.features import extract, make_extractor
@@ -13,6 +16,7 @@ from bifocal_reid_ros.reid.matching import Matcher
 from bifocal_reid_ros.reid.model_file import ReidModel, load_model, save_model
 from bifocal_reid_ros.reid.xqda import XqdaModel
 from onnx_models import _save, embedding_model, image_input
+from test_reid_cli import fake_pku  # noqa: F401 (the fixture: a tiny PKU-layout data set)
 
 
 def channel_mean_model(path, size=(8, 4), batch="N"):
@@ -97,8 +101,8 @@ def test_xqda_on_onnx_embeddings_is_stored_with_the_model_identity_and_checked(t
     matcher = Matcher.load(str(tmp_path / "model.npz"), "lomo", {"model": onnx_path})
     assert matcher.model_id.startswith("onnx+xqda:sha256:") and matcher.describe([base[0]]).shape[0] == 1
     with pytest.raises(OnnxModelError, match="another ONNX file"):
-        Matcher.load(str(tmp_path / "model.npz"), "lomo", {"model": embedding_model(tmp_path / "x.onnx", dim=6,
-                                                                                     seed=5)})
+        other = embedding_model(tmp_path / "x.onnx", dim=6, seed=5)
+        Matcher.load(str(tmp_path / "model.npz"), "lomo", {"model": other})
     with pytest.raises(ValueError, match="trained on an ONNX embedding: give that ONNX file"):
         Matcher.load(str(tmp_path / "model.npz"))
 
@@ -129,3 +133,20 @@ def test_bad_embedding_models_are_refused_with_the_problem_named(tmp_path):
     assert make_extractor("onnx", model=str(tmp_path / "dyn.onnx"), input_size=[16, 8]).input_size == (16, 8)
     with pytest.raises(ValueError, match="mean must have 3 entries"):
         make_extractor("onnx", model=str(tmp_path / "dyn.onnx"), input_size=[16, 8], mean=[0.5, 0.5])
+
+
+def test_train_and_eval_clis_take_the_onnx_feature(fake_pku, tmp_path, capsys):  # noqa: F811 (the fixture)
+    net = embedding_model(tmp_path / "net.onnx", dim=6)
+    assert train.main([str(fake_pku), "--feature", "onnx", "--onnx-model", net, "-o", str(tmp_path / "m.npz")]) == 0
+    stored = load_model(tmp_path / "m.npz")
+    assert stored.feature_name == "onnx" and stored.feature_dim == 6
+    assert stored.feature_settings == make_extractor("onnx", model=net).settings
+    capsys.readouterr()
+    assert evaluate.main([str(fake_pku), "--model", str(tmp_path / "m.npz"), "--onnx-model", net,
+                          "--format", "json"]) == 0
+    assert set(json.loads(capsys.readouterr().out)["methods"]) == {"onnx+xqda", "onnx+euclidean"}
+    assert evaluate.main([str(fake_pku), "--methods", "onnx+cosine", "--onnx-model", net, "--trials", "1"]) == 0
+    assert "| onnx+cosine |" in capsys.readouterr().out
+    other = embedding_model(tmp_path / "other.onnx", dim=6, seed=9)
+    assert evaluate.main([str(fake_pku), "--model", str(tmp_path / "m.npz"), "--onnx-model", other]) == 1
+    assert "another ONNX file" in capsys.readouterr().err

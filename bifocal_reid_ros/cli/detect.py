@@ -2,7 +2,8 @@
 
 SOURCE is a video file, an image folder or glob, or a rosbag2 folder/file (``--topic`` names its
 sensor_msgs/Image topic). Backends: ``appearance`` (multi-scale HOG over a person-height range
-with calibrated boxes, perception/appearance.py) or ``hog`` (plain OpenCV HOG). The stereo
+with calibrated boxes, perception/appearance.py), ``hog`` (plain OpenCV HOG) or ``onnx`` (a
+YOLO-family ONNX export given with ``--model``, perception/onnx_detection.py). The stereo
 backend needs the rig's rectified pair: it runs in detector_node (``backend: stereo``).
 
 Output: ``--format json`` prints one JSON document, per frame ``{"frame", "stamp_ns"?, "boxes":
@@ -22,8 +23,10 @@ import numpy as np
 from bifocal_reid_ros.cli.parser import ArgumentParser, positive_float, positive_int
 from bifocal_reid_ros.perception.appearance import AppearanceDetector, AppearanceSettings
 from bifocal_reid_ros.perception.detection import HogDetector, HogSettings
+from bifocal_reid_ros.perception.onnx_detection import LAYOUTS, OnnxDetectionModel, OnnxDetectorSettings, \
+    OnnxPersonDetector
 
-BACKENDS = ("appearance", "hog")
+BACKENDS = ("appearance", "hog", "onnx")
 
 
 def _bag_frames(path: Path, topic: str | None):
@@ -93,6 +96,13 @@ def build_parser() -> ArgumentParser:
     p.add_argument("--min-height", type=positive_float, default=48.0, help="smallest person [px] (appearance)")
     p.add_argument("--max-height", type=positive_float, default=600.0, help="largest person [px] (appearance)")
     p.add_argument("--threshold", type=float, default=0.3, help="minimum SVM margin of a window hit")
+    p.add_argument("--model", help="ONNX detector file (onnx)")
+    p.add_argument("--layout", choices=LAYOUTS, default="auto", help="output layout of --model (onnx)")
+    p.add_argument("--class-id", type=int, default=0, help="class of a person in --model (onnx; COCO: 0)")
+    p.add_argument("--score-threshold", type=float, default=0.25, help="lowest kept score (onnx)")
+    p.add_argument("--nms-iou", type=float, default=0.45, help="NMS overlap (onnx)")
+    p.add_argument("--input-size", type=positive_int, nargs=2, metavar=("H", "W"),
+                   help="network input for a model with dynamic dims (onnx)")
     p.add_argument("--every", type=positive_int, default=1, help="process every N-th frame")
     p.add_argument("--max-frames", type=positive_int, help="stop after this many processed frames")
     p.add_argument("--format", choices=("text", "json"), default="text")
@@ -100,12 +110,23 @@ def build_parser() -> ArgumentParser:
     return p
 
 
+def make_detector(args):
+    """Build the detector the arguments choose; ValueError (OnnxModelError for the model file) when bad."""
+    if args.backend == "onnx":
+        if not args.model:
+            raise ValueError("--backend onnx needs --model (the ONNX file)")
+        return OnnxPersonDetector(OnnxDetectionModel(args.model, args.layout, args.input_size),
+                                  OnnxDetectorSettings(args.class_id, args.score_threshold, args.nms_iou))
+    if args.backend == "appearance":
+        return AppearanceDetector(AppearanceSettings(args.min_height, max(args.min_height, args.max_height),
+                                                     hit_threshold=args.threshold))
+    return HogDetector(HogSettings(resize=1.0, hit_threshold=args.threshold))
+
+
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        detector = AppearanceDetector(AppearanceSettings(args.min_height, max(args.min_height, args.max_height),
-                                                         hit_threshold=args.threshold)) \
-            if args.backend == "appearance" else HogDetector(HogSettings(resize=1.0, hit_threshold=args.threshold))
+        detector = make_detector(args)
     except ValueError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

@@ -7,7 +7,9 @@ view (rectilinear: raw image; fisheye: the dewarped near-path view, whose true b
 person's rendered pixels mapped into it), and the detector's time per frame (both views).
 Counting rules: perception/detection_eval.py. Writes ``evaluation.md``, ``evaluation.json`` and
 ``recall.png`` into ``--out``. ``--calibrate`` prints the HOG window -> person box calibration
-measured on the matched detections (needs people HOG recognises: ``--dataset``).
+measured on the matched detections (needs people HOG recognises: ``--dataset``). Backend
+``onnx`` runs the YOLO-family ONNX file ``--onnx-model`` on both views (default settings of
+perception/onnx_detection.py).
 """
 from __future__ import annotations
 
@@ -23,6 +25,7 @@ from bifocal_reid_ros.cli.parser import ArgumentParser, positive_int
 from bifocal_reid_ros.perception.appearance import AppearanceDetector, AppearanceSettings, window_for
 from bifocal_reid_ros.perception.detection import HogDetector, groundtruth_detections, iou_matrix
 from bifocal_reid_ros.perception.detection_eval import BandCounts, match_frame, truth_box
+from bifocal_reid_ros.perception.onnx_detection import OnnxDetectionModel, OnnxPersonDetector
 from bifocal_reid_ros.perception.stereo_detection import StereoPersonDetector, StereoRig
 from bifocal_reid_ros.rectify.dewarp import DEFAULT_HFOV_DEG, DEFAULT_SIZE, PerspectiveDewarper
 from bifocal_reid_ros.rectify.remap import Remap
@@ -32,7 +35,7 @@ from bifocal_reid_ros.sim.scenario import ScenarioError, load_scenario, with_dat
 
 BANDS = {"rectilinear": [(2.0, 5.0), (5.0, 10.0), (10.0, 15.0), (15.0, 25.0)],
          "fisheye": [(1.0, 3.0), (3.0, 6.0), (6.0, 10.0)]}
-BACKENDS = ("stereo", "appearance", "hog", "groundtruth")
+BACKENDS = ("stereo", "appearance", "hog", "onnx", "groundtruth")
 
 
 class RigSetup:
@@ -68,16 +71,16 @@ def _distance(state, person_id: str) -> float:
     return float(np.hypot(p.x, p.y))
 
 
-def make_backend(name: str, setup: RigSetup):
-    """A callable (frame, images) -> {view: detections} for one backend."""
+def make_backend(name: str, setup: RigSetup, onnx_model=None):
+    """Build a callable (frame, images) -> {view: detections} for one backend (onnx: the file ``onnx_model``)."""
     if name == "stereo":
         detector = StereoPersonDetector(setup.stereo_rig, setup.rig.mounting)
         return lambda f, im: detector.detect(im["left"], im["right"], f.rectilinear)
     if name == "appearance":
         detector = AppearanceDetector(AppearanceSettings())
         return lambda f, im: {"rectilinear": detector.detect(f.rectilinear), "fisheye": detector.detect(im["dewarped"])}
-    if name == "hog":
-        detector = HogDetector()
+    if name in ("hog", "onnx"):
+        detector = HogDetector() if name == "hog" else OnnxPersonDetector(OnnxDetectionModel(onnx_model or ""))
         return lambda f, im: {"rectilinear": detector.detect(f.rectilinear), "fisheye": detector.detect(im["dewarped"])}
     if name == "groundtruth":  # sanity check of the evaluation itself
         return lambda f, im: {"rectilinear": groundtruth_detections([p.box for p in f.people["rectilinear"]]),
@@ -85,7 +88,8 @@ def make_backend(name: str, setup: RigSetup):
     raise ValueError(f"backend: expected one of {', '.join(BACKENDS)}, got {name!r}")
 
 
-def evaluate(scenarios, backends, every: int, dataset=None, calibrate: bool = False, progress=None) -> dict:
+def evaluate(scenarios, backends, every: int, dataset=None, calibrate: bool = False, progress=None,
+             onnx_model=None) -> dict:
     """{backend: {"views": {view: [band summaries]}, "ms_per_frame": median}} (+ calibration)."""
     counts = {b: {v: [BandCounts() for _ in BANDS[v]] for v in BANDS} for b in backends}
     times = {b: [] for b in backends}
@@ -96,7 +100,7 @@ def evaluate(scenarios, backends, every: int, dataset=None, calibrate: bool = Fa
         if dataset is not None:
             scenario = with_dataset(scenario, dataset)
         setup = RigSetup(scenario.rig)
-        runners = {b: make_backend(b, setup) for b in backends}
+        runners = {b: make_backend(b, setup, onnx_model) for b in backends}
         renderer = renderer_for(scenario.rig)
         rng = np.random.default_rng(scenario.seed)
         ts = scenario.times()[::every]
@@ -213,6 +217,7 @@ def build_parser() -> ArgumentParser:
                    help="backend to evaluate (repeatable; default stereo and appearance)")
     p.add_argument("--every", type=positive_int, default=5, help="evaluate every N-th frame (default 5)")
     p.add_argument("--dataset", type=Path, help="PKU-layout folder: people wear its textures")
+    p.add_argument("--onnx-model", help="ONNX detector file for --backend onnx")
     p.add_argument("--calibrate", action="store_true", help="also measure the HOG box calibration")
     p.add_argument("--out", type=Path, default=Path("docs/results/detection"), help="output folder")
     return p
@@ -229,7 +234,8 @@ def main(argv=None) -> int:
         backends.append("appearance")
     try:
         results = evaluate(scenarios, backends, args.every, args.dataset, args.calibrate,
-                           progress=lambda d, n, s: print(f"{s}: frame {d}/{n}", file=sys.stderr, end="\r"))
+                           progress=lambda d, n, s: print(f"{s}: frame {d}/{n}", file=sys.stderr, end="\r"),
+                           onnx_model=args.onnx_model)
     except (ScenarioError, ValueError, FileNotFoundError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 1

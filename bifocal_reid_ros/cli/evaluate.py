@@ -2,6 +2,7 @@
 
 Trains XQDA on the train half of every split (or applies ``--model`` to all identities),
 prints a markdown table or JSON, and with ``--plots`` writes ``cmc.png`` (and ``sweep.png``).
+Methods of feature ``onnx`` (e.g. ``onnx+cosine``) take the ONNX embedding file ``--onnx-model``.
 """
 from __future__ import annotations
 
@@ -34,6 +35,7 @@ def build_parser() -> ArgumentParser:
     p.add_argument("--sweep", action="store_true",
                    help=f"also score at {'/'.join(map(str, SWEEP_LEVELS))} %% of the gallery resolution")
     p.add_argument("--model", help="trained model file: no training, every identity is tested")
+    p.add_argument("--onnx-model", help="ONNX embedding file for the onnx feature")
     p.add_argument("--plots", help="directory for cmc.png and sweep.png")
     p.add_argument("--format", choices=("markdown", "json"), default="markdown")
     p.add_argument("--progress", action="store_true", help="progress bar even when stderr is no terminal")
@@ -107,11 +109,12 @@ def run(args) -> dict:
     features = {feature for _, feature, _ in parse_methods(methods)}
     extractors = {}
     for feature in sorted(features):
+        located = {"model": args.onnx_model or ""} if feature == "onnx" else {}
         if model is not None and feature == model.feature_name:
-            extractors[feature] = make_extractor(feature, **model.feature_settings)
+            extractors[feature] = make_extractor(feature, **model.feature_settings, **located)
             model.check_extractor(extractors[feature])
         else:
-            extractors[feature] = make_extractor(feature)
+            extractors[feature] = make_extractor(feature, **located)
     if dataset.subsets is not None:
         trials = [fixed_trial(dataset)]
         description = (f"Fixed split of the data set: {trials[0].probe.size} queries, "

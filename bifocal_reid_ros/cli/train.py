@@ -1,4 +1,8 @@
-"""bifocal_train: learn an XQDA re-id model on a data set and write the model file."""
+"""bifocal_train: learn an XQDA re-id model on a data set and write the model file.
+
+``--feature onnx`` trains on the embeddings of the ONNX file ``--onnx-model``; the model file
+keeps that file's hash, input size and normalisation (reid/onnx_embedding.py).
+"""
 from __future__ import annotations
 
 import sys
@@ -19,6 +23,7 @@ def build_parser() -> ArgumentParser:
     p = ArgumentParser(prog="bifocal_train", description=__doc__)
     p.add_argument("dataset", help="data set directory")
     p.add_argument("--feature", choices=FEATURES, required=True, help="feature extractor")
+    p.add_argument("--onnx-model", help="ONNX embedding file (--feature onnx)")
     p.add_argument("-o", "--output", required=True, help="model file to write (.npz)")
     p.add_argument("--layout", choices=LAYOUTS, help="data set layout (default: detected)")
     p.add_argument("--seed", type=int, default=0, help="seed of the identity subset (with --ids)")
@@ -48,7 +53,7 @@ def main(argv=None) -> int:
     try:
         dataset = load_dataset(args.dataset, args.layout)
         indices = training_indices(dataset, args.ids, args.seed)
-        extractor = make_extractor(args.feature)
+        extractor = make_extractor(args.feature, **({"model": args.onnx_model or ""} if args.feature == "onnx" else {}))
         features = FeatureCache(dataset, extractor, progress_bar(args.progress)).get(indices)
         labels = dataset.person_ids[indices]
         metric = XqdaModel(max_dim=args.max_dim).fit(features, labels)

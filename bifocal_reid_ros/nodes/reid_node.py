@@ -79,7 +79,7 @@ ONNX_EMBEDDING_PARAMS = [
 
 
 def onnx_options(values) -> dict:
-    """The ONNX embedding's file and settings from the parameters (``make_extractor("onnx", ...)``)."""
+    """Collect the ONNX embedding's file and settings from the parameters (``make_extractor("onnx", ...)``)."""
     size = (values["onnx.input_height"], values["onnx.input_width"])
     return {"model": values["onnx.model"], "input_size": size if any(size) else None,
             "mean": values["onnx.mean"], "std": values["onnx.std"]}

@@ -124,7 +124,8 @@ _EXTRACTORS = {
 def make_extractor(name: str, **settings) -> FeatureExtractor:
     """Build the extractor ``name`` ("lomo", "gog" or "onnx") with ``settings`` over its defaults.
 
-    "onnx" also takes ``model``, the ONNX file's path (reid/onnx_embedding.py)."""
+    "onnx" also takes ``model``, the ONNX file's path (reid/onnx_embedding.py).
+    """
     if name not in _EXTRACTORS:
         raise ValueError(f"name must be one of {sorted(_EXTRACTORS)}, got {name!r}")
     # Imported on use: the extractor modules import the checks above.

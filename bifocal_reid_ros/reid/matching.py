@@ -116,7 +116,8 @@ class Matcher:
         """From a model file, or (empty path) the plain ``feature`` with its default settings.
 
         ``onnx``: the ONNX embedding's file and settings (``make_extractor("onnx", **onnx)``);
-        with a model file of an ONNX feature only its ``model`` (the file) is taken."""
+        with a model file of an ONNX feature only its ``model`` (the file) is taken.
+        """
         onnx = onnx or {}
         if not model_path:
             extractor = make_extractor(feature, **(onnx if feature == "onnx" else {}))

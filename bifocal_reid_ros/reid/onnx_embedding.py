@@ -1,7 +1,7 @@
 """Re-id embedding from an ONNX file the user supplies (e.g. an OSNet export).
 
-A feature type beside LOMO and GOG. The model takes N x 3 x H x W float RGB crops and returns one embedding per crop (N x D, or
-N x D x 1 x 1). Crops are resampled to the input size (``features.extract``), taken as
+A feature type beside LOMO and GOG. The model takes N x 3 x H x W float RGB crops and returns
+one embedding per crop (N x D, or N x D x 1 x 1). Crops are resampled to the input size (``features.extract``), taken as
 ``(pixel / 255 - mean) / std`` per channel (ImageNet statistics by default, as torchreid
 trains) and the embeddings are L2-normalised, so cosine distance and Euclidean distance rank
 alike and XQDA can be trained on top (``bifocal_train --feature onnx``).
