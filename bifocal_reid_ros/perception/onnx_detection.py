@@ -135,18 +135,16 @@ class OnnxDetectionModel:
         out = self.image_model.run(tensor)[0]
         if tuple(out.shape) != self.output_shape:
             raise ValueError(f"output shape {list(out.shape)} differs from the {list(self.output_shape)} at load")
-        out = out[0].astype(np.float64)
+        out = out[0].astype(np.float32, copy=False)
         if self.layout == "end2end":
             return out[:, :4], out[:, 4], np.rint(out[:, 5]).astype(np.int64)
-        if self.layout == "yolov8":
-            out = out.T
-            classes = out[:, 4:]
-        else:
-            classes = out[:, 5:] * out[:, 4:5]
-        best = np.argmax(classes, axis=1)
-        cx, cy, w, h = out[:, 0], out[:, 1], out[:, 2], out[:, 3]
-        xyxy = np.column_stack([cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2])
-        return xyxy, classes[np.arange(len(best)), best], best
+        # Class scores with one row per class, so the best class is a reduction over contiguous rows.
+        centre_size, classes = (out[:4].T, out[4:]) if self.layout == "yolov8" else \
+            (out[:, :4], (out[:, 5:] * out[:, 4:5]).T)
+        best = np.argmax(classes, axis=0)
+        half = centre_size[:, 2:] / 2
+        xyxy = np.hstack([centre_size[:, :2] - half, centre_size[:, :2] + half])
+        return xyxy, classes[best, np.arange(len(best))], best
 
 
 @dataclass(frozen=True)
