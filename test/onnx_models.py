@@ -98,3 +98,22 @@ def embedding_model(path, size=(64, 32), dim=8, seed=0, batch="N") -> str:
     inits = [numpy_helper.from_array(weights, "w"), numpy_helper.from_array(bias, "b")]
     out = helper.make_tensor_value_info("embedding", TensorProto.FLOAT, [batch, dim])
     return _save(path, nodes, [image_input((batch, 3, *size))], [out], inits)
+
+
+def brightness_count_model(path, table: np.ndarray, input_shape=(1, 3, 64, 64)) -> str:
+    """Write an end-to-end model whose count varies: the first int(10 x brightest input) rows of ``table``.
+
+    10 x the letterbox grey 114/255 gives 4 rows, a black image none, a white one 10.
+    """
+    table = np.asarray(table, np.float32)
+    nodes = [helper.make_node("ReduceMax", ["images"], ["peak"], keepdims=0),
+             helper.make_node("Mul", ["peak", "ten"], ["scaled"]),
+             helper.make_node("Cast", ["scaled"], ["count"], to=TensorProto.INT64),
+             helper.make_node("Reshape", ["count", "one"], ["end"]),
+             helper.make_node("Slice", ["table", "start", "end", "axis"], ["output0"])]
+    inits = [numpy_helper.from_array(table, "table"), numpy_helper.from_array(np.float32(10.0), "ten"),
+             numpy_helper.from_array(np.array([1], np.int64), "one"),
+             numpy_helper.from_array(np.array([0], np.int64), "start"),
+             numpy_helper.from_array(np.array([1], np.int64), "axis")]
+    out = helper.make_tensor_value_info("output0", TensorProto.FLOAT, [1, "count", table.shape[2]])
+    return _save(path, nodes, [image_input(input_shape)], [out], inits)

@@ -11,7 +11,7 @@ from bifocal_reid_ros.cli import detect
 from bifocal_reid_ros.onnx_session import OnnxModelError
 from bifocal_reid_ros.perception.onnx_detection import (OnnxDetectionModel, OnnxDetectorSettings, OnnxPersonDetector,
                                                         decide_layout)
-from onnx_models import _save, bright_box_model, constant_output_model, image_input
+from onnx_models import _save, bright_box_model, brightness_count_model, constant_output_model, image_input
 
 
 def detector(path, layout="auto", input_size=None, **settings):
@@ -115,6 +115,16 @@ def test_end_to_end_layout_filters_the_class_and_the_threshold_without_nms(tmp_p
     assert as_tuples(found) == pytest.approx(flat([(10, 10, 20, 40, 0.9), (11, 11, 20, 40, 0.8)]))
 
 
+def test_an_end_to_end_output_may_change_its_count_of_detections(tmp_path):
+    rows = np.zeros((1, 10, 6), np.float32)
+    rows[0, :, :4] = (10, 10, 30, 50)
+    rows[0, :, 4] = np.linspace(0.9, 0.5, 10)
+    det = detector(brightness_count_model(tmp_path / "count.onnx", rows))
+    assert det.model.layout == "end2end" and det.model.output_shape == (1, 4, 6)
+    assert det.detect(np.zeros((64, 64, 3), np.uint8)) == []
+    assert len(det.detect(np.full((64, 64, 3), 255, np.uint8))) == 10
+
+
 def test_boxes_are_clipped_to_the_image(tmp_path):
     rows = np.zeros((10, 6), np.float32)
     rows[0] = (-5, 50, 20, 80, 0.9, 0)
@@ -128,6 +138,7 @@ def test_layout_is_decided_from_the_output_shape():
     assert decide_layout((1, 25200, 85)) == "yolov5"
     assert decide_layout((1, 300, 6)) == "end2end"
     assert decide_layout((1, 300, 6), "yolov5") == "yolov5"  # a one-class YOLOv5 export
+    assert decide_layout((1, 0, 6)) == "end2end"  # a dynamic count, nothing found
     for shape in [(1, 10, 4), (1, 8400), (2, 84, 8400), (1, 4, 4)]:
         with pytest.raises(OnnxModelError, match="matches no known detection layout"):
             decide_layout(shape)
@@ -164,6 +175,12 @@ def test_bad_model_files_are_refused_with_the_problem_named(tmp_path):
         OnnxDetectionModel(constant_output_model(tmp_path / "layout.onnx", np.zeros((1, 10, 4), np.float32)))
     with pytest.raises(OnnxModelError, match="class_id 5 is not among the 3 classes"):
         detector(constant_output_model(tmp_path / "v8.onnx", yolov8_output(ROWS)), class_id=5)
+
+
+def test_a_detector_with_a_fixed_batch_of_several_images_is_refused(tmp_path):
+    rows = np.zeros((1, 10, 6), np.float32)
+    with pytest.raises(OnnxModelError, match="fixed batch of 4"):
+        OnnxDetectionModel(constant_output_model(tmp_path / "b4.onnx", rows, input_shape=(4, 3, 64, 64)))
 
 
 def test_a_model_with_two_inputs_is_refused(tmp_path):

@@ -16,8 +16,10 @@ running the model once at load, A x B after the batch dimension of 1):
 * ``end2end``: 1 x N x 6 rows ``x1, y1, x2, y2, score, class`` with NMS already applied
   (Ultralytics ``nms=True``, YOLOv10).
 
-``auto``: A < B is yolov8 (few channels, many anchors); otherwise B = 6 is end2end and B >= 7
-yolov5. A one-class YOLOv5 export (B = 6) needs ``layout: yolov5``. Anything else is refused
+``auto``: 5 <= A < B is yolov8 (few channels, many anchors); otherwise B = 6 is end2end and
+B >= 7 yolov5. A one-class YOLOv5 export (B = 6) needs ``layout: yolov5``, an end-to-end export
+whose count of detections varies and gave 5 or more rows for the blank image at load
+``layout: end2end``. Anything else is refused
 with the shape and the layouts it was compared with.
 
 As in Ultralytics (single label per box), a box's class is its best-scoring class: a box is a
@@ -93,13 +95,16 @@ def decide_layout(shape, layout: str = "auto") -> str:
     if len(shape) != 3 or shape[0] != 1:
         raise OnnxModelError(f"output shape {list(shape)} matches no known detection layout ({_KNOWN})")
     rows, cols = shape[1:]
-    if layout == "auto":
-        layout = "yolov8" if rows < cols else "end2end" if cols == 6 else "yolov5" if cols >= 7 else None
-    fits = {"yolov5": cols >= 6, "yolov8": rows >= 5, "end2end": cols == 6}
-    if layout is None or not fits[layout]:
-        what = "matches no known detection layout" if layout is None else f"does not fit layout {layout}"
-        raise OnnxModelError(f"output shape {list(shape)} {what} ({_KNOWN})")
-    return layout
+    fits = {"yolov5": rows > 0 and cols >= 6, "yolov8": rows >= 5 and cols > 0, "end2end": cols == 6}
+    if layout != "auto":
+        if not fits[layout]:
+            raise OnnxModelError(f"output shape {list(shape)} does not fit layout {layout} ({_KNOWN})")
+        return layout
+    # rows >= 5: an end-to-end export with a varying count may return few rows for the blank image at load.
+    found = "yolov8" if 5 <= rows < cols else "end2end" if cols == 6 else "yolov5" if cols >= 7 else None
+    if found is None or not fits[found]:
+        raise OnnxModelError(f"output shape {list(shape)} matches no known detection layout ({_KNOWN})")
+    return found
 
 
 def num_classes(shape, layout: str) -> int | None:
@@ -115,9 +120,11 @@ class OnnxDetectionModel:
 
     def __init__(self, path, layout: str = "auto", input_size=None):
         self.image_model = OnnxImageModel(path, input_size)
+        if self.image_model.batch not in (None, 1):
+            raise OnnxModelError(f"ONNX model {str(self.image_model.path)!r} has a fixed batch of "
+                                 f"{self.image_model.batch}; a detector takes one image (batch 1 or dynamic)")
         height, width = self.image_model.input_size
-        outputs = self.image_model.run(np.full((self.image_model.batch or 1, 3, height, width), PAD_VALUE / 255.0,
-                                               np.float32))
+        outputs = self.image_model.run(np.full((1, 3, height, width), PAD_VALUE / 255.0, np.float32))
         self.output_shape = tuple(outputs[0].shape)
         try:
             self.layout = decide_layout(self.output_shape, layout)
@@ -133,7 +140,9 @@ class OnnxDetectionModel:
     def candidates(self, tensor: np.ndarray):
         """(N, 4) x0, y0, x1, y1 boxes in network-input pixels, (N,) scores, (N,) class ids."""
         out = self.image_model.run(tensor)[0]
-        if tuple(out.shape) != self.output_shape:
+        # The end-to-end count of detections may vary; anchors and classes may not.
+        if tuple(out.shape) != self.output_shape and not (self.layout == "end2end" and out.ndim == 3
+                                                          and out.shape[0] == 1 and out.shape[2] == 6):
             raise ValueError(f"output shape {list(out.shape)} differs from the {list(self.output_shape)} at load")
         out = out[0].astype(np.float32, copy=False)
         if self.layout == "end2end":
