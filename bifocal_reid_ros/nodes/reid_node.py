@@ -91,7 +91,7 @@ PARAMS = [
     Param("image_topic", "", "image the detections refer to; empty = fisheye/dewarped/image for the fisheye "
           "(its detections are in the dewarped view), rectilinear/image_raw for the rectilinear", read_only=True),
     Param("model", "", "model file from bifocal_train (feature + XQDA metric); empty = no trained metric: "
-          "the raw `feature` with Euclidean distance", read_only=True),
+          "the raw `feature` with Euclidean distance (cosine for onnx embeddings)", read_only=True),
     Param("feature", "lomo", "feature used when `model` is empty (a model names its own)", choices=FEATURES,
           read_only=True),
     *ONNX_EMBEDDING_PARAMS,
