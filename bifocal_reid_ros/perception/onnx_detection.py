@@ -137,8 +137,11 @@ class OnnxDetectionModel:
         """Network input (height, width)."""
         return self.image_model.input_size
 
-    def candidates(self, tensor: np.ndarray):
-        """(N, 4) x0, y0, x1, y1 boxes in network-input pixels, (N,) scores, (N,) class ids."""
+    def candidates(self, tensor: np.ndarray, class_id: int, score_threshold: float):
+        """Run the model; boxes whose best class is ``class_id`` with a score >= ``score_threshold``.
+
+        Returns (N, 4) x0, y0, x1, y1 in network-input pixels and (N,) scores.
+        """
         out = self.image_model.run(tensor)[0]
         # The end-to-end count of detections may vary; anchors and classes may not.
         if tuple(out.shape) != self.output_shape and not (self.layout == "end2end" and out.ndim == 3
@@ -146,14 +149,19 @@ class OnnxDetectionModel:
             raise ValueError(f"output shape {list(out.shape)} differs from the {list(self.output_shape)} at load")
         out = out[0].astype(np.float32, copy=False)
         if self.layout == "end2end":
-            return out[:, :4], out[:, 4], np.rint(out[:, 5]).astype(np.int64)
-        # Class scores with one row per class, so the best class is a reduction over contiguous rows.
-        centre_size, classes = (out[:4].T, out[4:]) if self.layout == "yolov8" else \
-            (out[:, :4], (out[:, 5:] * out[:, 4:5]).T)
-        best = np.argmax(classes, axis=0)
-        half = centre_size[:, 2:] / 2
-        xyxy = np.hstack([centre_size[:, :2] - half, centre_size[:, :2] + half])
-        return xyxy, classes[best, np.arange(len(best))], best
+            keep = (np.rint(out[:, 5]) == class_id) & (out[:, 4] >= score_threshold)
+            return out[keep, :4], out[keep, 4]
+        # The wanted class first, so the best class is only looked for among the few that pass.
+        if self.layout == "yolov8":  # rows: one per anchor, cx, cy, w, h, [objectness,] class scores
+            rows, first, objectness = out.T, 4, np.ones(out.shape[1], np.float32)
+        else:
+            rows, first, objectness = out, 5, out[:, 4]
+        score = rows[:, first + class_id] * objectness
+        passed = np.flatnonzero(score >= score_threshold)
+        classes = rows[passed, first:] * objectness[passed, None]
+        keep = passed[np.argmax(classes, axis=1) == class_id] if len(passed) else passed
+        centre, half = rows[keep, :2], rows[keep, 2:4] / 2
+        return np.hstack([centre - half, centre + half]), score[keep]
 
 
 @dataclass(frozen=True)
@@ -185,10 +193,9 @@ class OnnxPersonDetector:
     def detect(self, image: np.ndarray) -> list[Detection]:
         """People in an RGB (not BGR) or grey uint8 image; boxes (x, y, w, h) in its pixels."""
         tensor, box = letterbox(image, self.model.input_size)
-        xyxy, scores, classes = self.model.candidates(tensor)
         s = self.settings
-        keep = np.flatnonzero((classes == s.class_id) & (scores >= s.score_threshold))
-        keep = keep[np.argsort(-scores[keep], kind="stable")][:MAX_CANDIDATES]
+        xyxy, scores = self.model.candidates(tensor, s.class_id, s.score_threshold)
+        keep = np.argsort(-scores, kind="stable")[:MAX_CANDIDATES]
         h, w = image.shape[:2]
         boxes = box.to_image(xyxy[keep])
         boxes[:, 0::2] = np.clip(boxes[:, 0::2], 0.0, w)
