@@ -1,6 +1,7 @@
 """ONNX person detector: generated models run in onnxruntime for each output layout, letterbox
 boxes mapped back to the image, NMS, the person class filter, bad model files refused."""
 import json
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -12,6 +13,7 @@ from bifocal_reid_ros.onnx_session import OnnxModelError
 from bifocal_reid_ros.perception.onnx_detection import (OnnxDetectionModel, OnnxDetectorSettings, OnnxPersonDetector,
                                                         decide_layout)
 from onnx_models import _save, bright_box_model, brightness_count_model, constant_output_model, image_input
+from test_detection_eval import run
 
 
 def detector(path, layout="auto", input_size=None, **settings):
@@ -204,3 +206,16 @@ def test_bifocal_detect_runs_the_onnx_backend_on_an_image_folder(tmp_path, capsy
     assert "--backend onnx needs --model" in capsys.readouterr().err
     assert detect.main([str(folder), "--backend", "onnx", "--model", str(tmp_path / "absent.onnx")]) == 2
     assert "does not exist" in capsys.readouterr().err
+
+
+def test_bifocal_detect_eval_runs_the_onnx_backend_and_needs_its_file(tmp_path):
+    scenario = Path(__file__).resolve().parents[1] / "config" / "scenarios" / "security_4m.yaml"
+    silent = constant_output_model(tmp_path / "none.onnx", np.zeros((1, 10, 6), np.float32))  # finds nobody
+    out = run("bifocal_reid_ros.cli.detect_eval", str(scenario), "--backend", "onnx", "--onnx-model", silent,
+              "--every", "60", "--out", str(tmp_path / "o"))
+    assert out.returncode == 0, out.stderr
+    result = json.loads((tmp_path / "o" / "evaluation.json").read_text())["results"]["onnx"]
+    bands = [b for view in result["views"].values() for b in view]
+    assert sum(b["truths"] for b in bands) >= 8 and all(b["detections"] == 0 for b in bands)
+    out = run("bifocal_reid_ros.cli.detect_eval", str(scenario), "--backend", "onnx", "--out", str(tmp_path / "p"))
+    assert out.returncode == 1 and "no ONNX model file given" in out.stderr
