@@ -100,7 +100,7 @@ def decide_layout(shape, layout: str = "auto") -> str:
         if not fits[layout]:
             raise OnnxModelError(f"output shape {list(shape)} does not fit layout {layout} ({_KNOWN})")
         return layout
-    # rows >= 5: an end-to-end export with a varying count may return few rows for the blank image at load.
+    # YOLOv8 has 4 box rows and at least one class; fewer rows are a short end-to-end output.
     found = "yolov8" if 5 <= rows < cols else "end2end" if cols == 6 else "yolov5" if cols >= 7 else None
     if found is None or not fits[found]:
         raise OnnxModelError(f"output shape {list(shape)} matches no known detection layout ({_KNOWN})")
