@@ -18,6 +18,7 @@ from bifocal_reid_ros.graph import NodeSpec
 from bifocal_reid_ros.ros_io.background import BackgroundNode
 from bifocal_reid_ros.ros_io.qos import SENSOR_SUBSCRIBER
 
+
 class NodeProcess:
     """One executable started in its own process group; output goes to a log file."""
 

@@ -171,7 +171,7 @@ def test_dewarp_node(ros, tmp_path):
     n = len(dewarped)
     sec = stamps.sec
     assert ros.send_until(node, lambda: player.publish(stamps(), good),
-                 lambda: any(m.header.stamp.sec > sec for m in dewarped.messages[n:])), node.output()
+                          lambda: any(m.header.stamp.sec > sec for m in dewarped.messages[n:])), node.output()
     np.testing.assert_array_equal(image_to_array(dewarped.messages[-1]), before)
     finish(missing, gaps)
 
@@ -403,7 +403,7 @@ def test_height_node(ros, tmp_path, truth_scene):  # noqa: F811
     assert not run_cases(ros, node, "/height_node", cases)
     n = len(heights)
     assert ros.send_until(node, lambda: play.publish(stamps()),
-                 lambda: any(m.heights for m in heights.messages[n:])), node.output()
+                          lambda: any(m.heights for m in heights.messages[n:])), node.output()
     p = next(m for m in heights.messages[n:] if m.heights).heights[0]
     assert p.track_id == height_t.TRACK and abs(p.height - truth.height_m) < 3 * p.sigma * math.sqrt(p.num_measurements)
 
@@ -433,8 +433,8 @@ def test_fusion_node(ros, tmp_path):
         pubs["persons/heights"].publish(fusion_t.heights_array(stamps(), 1.8, 0.05))
         pubs["persons/heights"].publish(fusion_t.heights_array(1, 1.8, 0.05))
     cases = [
-        Case("result without track id", fisheye(lambda s: fusion_t.reid_array("fisheye", s, fusion_t.FISHEYE,
-                                                                                fish_box, track=-1)),
+        Case("result without track id",
+             fisheye(lambda s: fusion_t.reid_array("fisheye", s, fusion_t.FISHEYE, fish_box, track=-1)),
              "result without track id", "fisheye/reid"),
         Case("NaN distance", fisheye(lambda s: fusion_t.reid_array("fisheye", s, [("alice", math.nan)], fish_box)),
              "must be finite", "track 3"),

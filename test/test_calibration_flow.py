@@ -41,7 +41,8 @@ def test_a_recalibration_in_camera_info_reaches_dewarp_disparity_and_height(ros)
     nodes = [ros.start("dewarp_node", params={"rectify.focal_px": FOCAL}),
              ros.start("disparity_node", params={"disparity_range": 48}),
              ros.start("height_node", params={"filter_max_age_s": 1000.0})]
-    images = {cam: ros.node.create_publisher(Image, f"{cam}/image_raw", PUBLISHER) for cam in ("fisheye", "rectilinear")}
+    images = {cam: ros.node.create_publisher(Image, f"{cam}/image_raw", PUBLISHER)
+              for cam in ("fisheye", "rectilinear")}
     infos = {cam: ros.node.create_publisher(CameraInfo, f"{cam}/camera_info", PUBLISHER) for cam in images}
     detections = ros.node.create_publisher(PersonDetectionArray, "rectilinear/detections", PUBLISHER)
     right_info = ros.collect(CameraInfo, "stereo/fisheye/camera_info")

@@ -68,6 +68,7 @@ def test_video_pairs_share_stamps_and_match_the_rig(ros, video, video_rig):
     received = image_to_array(got["fisheye/image_raw"].messages[0])
     assert any(np.array_equal(received, frame) for frame in clip)
 
+
 def test_image_folder_frames_arrive_in_order_then_the_node_ends(ros, tmp_path):
     folder, frames = image_folder(tmp_path, 24)
     rig_path = tmp_path / "rig.yaml"

@@ -72,7 +72,10 @@ def test_dewarped_view_predictions_match_boxes_seen_there():
     truth = render(rig, [person("a", 5.0, -1.0)])
     (p,) = truth["rectilinear"].values()
     # Independent of the matcher: the true head and foot points projected by the dewarped pinhole.
-    to_fisheye = lambda X: rig.rotation.T @ (np.asarray(X) - rig.translation)
+
+    def to_fisheye(X):
+        return rig.rotation.T @ (np.asarray(X) - rig.translation)
+
     head, foot = (dewarper.camera.project(to_fisheye(X)) for X in (p.head, p.foot))
     x, y, w, h = CrossViewMatcher.from_rig(rig, dewarper.camera).predict(p.box)
     assert y - 2 <= head[1] <= y + 0.1 * h and y + 0.9 * h <= foot[1] <= y + h + 2
@@ -125,7 +128,10 @@ def test_tracks_with_different_ids_merge_after_link_frames_associations_to_the_o
     rect_box = (200.0, 120.0, 20.0, 60.0)
     x, y, w, h = matcher.predict(rect_box)
     # The fisheye box starts one box width off (no association), then slides into place.
-    offset = lambda k: w * max(0.0, min(1.0, (8 - k) / 4))
+
+    def offset(k):
+        return w * max(0.0, min(1.0, (8 - k) / 4))
+
     tracker = BifocalTracker(("fisheye", "rectilinear"), TrackerSettings(min_hits=1), matcher, link_frames=3)
     history = []
     for k in range(16):
@@ -134,7 +140,8 @@ def test_tracks_with_different_ids_merge_after_link_frames_associations_to_the_o
         rect = groundtruth_detections([rect_box] if k else [])
         out = tracker.update({"fisheye": fisheye, "rectilinear": rect}, 0.1 * k)
         history.append((out["fisheye"][0].track_id, out["rectilinear"][0].track_id if k else None))
-    aligned = next(k for k in range(16) if iou_matrix([matcher.predict(rect_box)], [(x + offset(k), y, w, h)])[0, 0] >= 0.3)
+    aligned = next(k for k in range(16)
+                   if iou_matrix([matcher.predict(rect_box)], [(x + offset(k), y, w, h)])[0, 0] >= 0.3)
     assert 1 < aligned < 10
     fish_id, rect_id = history[1]
     assert fish_id != rect_id and all(f == fish_id for f, _ in history)

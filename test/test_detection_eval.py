@@ -86,4 +86,5 @@ def test_bifocal_detect_eval_gives_the_true_boxes_full_marks(tmp_path):
     bands = [b for view in result["views"].values() for b in view if b["truths"]]
     assert sum(b["truths"] for b in bands) >= 8
     assert all(b["recall"] == 1.0 and b["precision"] == 1.0 and b["ap"] == pytest.approx(1.0) for b in bands)
-    assert (tmp_path / "recall.png").stat().st_size > 0 and "| rectilinear |" in (tmp_path / "evaluation.md").read_text()
+    assert (tmp_path / "recall.png").stat().st_size > 0
+    assert "| rectilinear |" in (tmp_path / "evaluation.md").read_text()

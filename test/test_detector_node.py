@@ -35,8 +35,10 @@ rate_hz: 10.0
 lux: 500.0
 seed: 4
 people:
-  - {id: near, texture: procedural, height_m: 1.70, waypoints: [[5.0, 2.5], [5.0, -2.5]], speed_mps: 1.4, mode: back_and_forth}
-  - {id: far, texture: procedural, height_m: 1.85, waypoints: [[9.0, -3.0], [9.0, 3.0]], speed_mps: 1.4, mode: back_and_forth}
+  - {id: near, texture: procedural, height_m: 1.70, waypoints: [[5.0, 2.5], [5.0, -2.5]], speed_mps: 1.4,
+     mode: back_and_forth}
+  - {id: far, texture: procedural, height_m: 1.85, waypoints: [[9.0, -3.0], [9.0, 3.0]], speed_mps: 1.4,
+     mode: back_and_forth}
 """
 
 
@@ -144,7 +146,8 @@ def test_image_backends_find_people_in_video_frames_and_reject_a_wrong_size(ros,
     assert ok
     save_rig(rig_for_size(frame.shape[1], frame.shape[0]), tmp_path / "rig.yaml")
     detector = ros.start("detector_node", params_file=tmp_path / "rig.yaml",
-                         params={"backend": backend, "views": ["rectilinear"], "hog.resize": 1.0, "tracker.min_hits": 1})
+                         params={"backend": backend, "views": ["rectilinear"], "hog.resize": 1.0,
+                                 "tracker.min_hits": 1})
     pub = ros.node.create_publisher(Image, "rectilinear/image_raw", PUBLISHER)
     info_pub = ros.node.create_publisher(CameraInfo, "rectilinear/camera_info", PUBLISHER)
     info = camera_info_from_model(rig_for_size(frame.shape[1], frame.shape[0]).rectilinear)
@@ -161,8 +164,8 @@ def test_image_backends_find_people_in_video_frames_and_reject_a_wrong_size(ros,
                 return True
         return False
 
-    assert publish_until(frame[:100, :100].copy(), lambda: "differs from the rectilinear camera" in detector.output()), \
-        detector.output()
+    assert publish_until(frame[:100, :100].copy(),
+                         lambda: "differs from the rectilinear camera" in detector.output()), detector.output()
     assert len(out) == 0
     assert publish_until(frame, lambda: len(out) and out.messages[-1].detections), detector.output()
     msg = out.messages[-1]

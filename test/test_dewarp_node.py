@@ -67,7 +67,8 @@ def test_outputs_equal_the_core_remaps_with_copied_headers(ros, dewarp):
              ("fisheye/dewarped/camera_info", "stereo/rectilinear/camera_info", "stereo/fisheye/camera_info")}
     images = scene()
     assert publish_until(ros, node, publisher, images,
-                         lambda: all(len(c) for c in out.values()) and all(len(c) for c in infos.values())), node.output()
+                         lambda: all(len(c) for c in out.values()) and all(len(c) for c in infos.values())), \
+        node.output()
     rig = rig_for_size(W, H)
     expected_dewarp = PerspectiveDewarper(rig.fisheye, 200, 150, hfov_deg=100.0).apply(images["fisheye"])
     rectifier = StereoRectifier(rig)

@@ -208,7 +208,7 @@ def test_views_1_ms_apart_pair_only_in_approximate_mode(ros, tmp_path, approxima
     else:
         # Only the very first array, while the other view was never heard of, is decided (alone).
         assert len(identities) <= 1 and not any(i.path == "overlap" for m in identities.messages
-                                                 for i in m.identities)
+                                                for i in m.identities)
         warned = [s for s in pairing() if s.level == WARN]
         assert warned, pairing()[-2:]
         values = {v.key: v.value for v in warned[-1].values}

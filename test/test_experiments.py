@@ -2,7 +2,6 @@
 import json
 import math
 
-import numpy as np
 import pytest
 
 from bifocal_reid_ros.cli import experiment as cli

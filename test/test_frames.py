@@ -88,8 +88,8 @@ def test_tree_links_siblings_replaces_and_refuses_loops_and_unknown_frames():
 def test_rig_links_need_distinct_frame_ids():
     rig = default_rig()
     links = rig_links(rig, "base_link")
-    assert [(l.parent, l.child) for l in links] == [("base_link", "rectilinear_optical_frame"),
-                                                    ("rectilinear_optical_frame", "fisheye_optical_frame")]
+    assert [(link.parent, link.child) for link in links] == [("base_link", "rectilinear_optical_frame"),
+                                                             ("rectilinear_optical_frame", "fisheye_optical_frame")]
     with pytest.raises(ValueError, match="distinct"):
         rig_links(rig, "rectilinear_optical_frame")
 

@@ -37,6 +37,8 @@ def write_gallery(path, heights=GALLERY_HEIGHTS):
             gallery.enroll(person, [float(k == i) for i in range(4)],
                            height=(heights[person], 0.001) if person in heights else None)
     return path
+
+
 FOOT_IN_BASE = (4.0, -0.1, 0.0)
 FOOT_COVARIANCE = (0.01, 0.0, 0.0, 0.0, 0.0004, 0.0, 0.0, 0.0, 0.09)  # rectilinear frame: x, y, depth
 
@@ -88,8 +90,8 @@ def start_fusion(ros, tmp_path, gallery=None, view_infos=None, params=None, tf=T
                              "view_max_age_s": 30.0, **(params or {})})
     pubs = {"/tf_static": publish_tf(ros)} if tf else {}
     pubs |= {topic: ros.node.create_publisher(kind, topic, PUBLISHER) for topic, kind in
-            (("fisheye/reid", ReIdResultArray), ("rectilinear/reid", ReIdResultArray),
-             ("persons/heights", PersonHeightArray))}
+             (("fisheye/reid", ReIdResultArray), ("rectilinear/reid", ReIdResultArray),
+              ("persons/heights", PersonHeightArray))}
     sizes = dict(VIEW_INFOS) if view_infos is None else view_infos
     info_pubs = {topic: ros.node.create_publisher(CameraInfo, topic, PUBLISHER) for topic in VIEW_INFOS}
 

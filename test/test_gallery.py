@@ -272,7 +272,8 @@ def test_gallery_and_side_files_are_owner_only(tmp_path):
 def test_refuses_other_model_or_dim(tmp_path):
     path = tmp_path / "g.db"
     Gallery.open(path, "lomo-xqda-v1", 64).close()
-    with pytest.raises(GalleryError, match="made for model_id 'lomo-xqda-v1' dim 64, expected model_id 'gog-v2' dim 64"):
+    with pytest.raises(GalleryError,
+                       match="made for model_id 'lomo-xqda-v1' dim 64, expected model_id 'gog-v2' dim 64"):
         Gallery.open(path, "gog-v2", 64)
     with pytest.raises(GalleryError, match="dim 64, expected model_id 'lomo-xqda-v1' dim 128"):
         Gallery.open(path, "lomo-xqda-v1", 128)
@@ -334,7 +335,8 @@ def test_open_rejects_missing_directory_and_missing_read_only_file(tmp_path):
     (lambda g: g.match(np.ones(DIM + 1), sq_dist, 1), "query: expected shape"),
     (lambda g: g.match(np.full(DIM, np.nan), sq_dist, 1), "query: contains NaN"),
     (lambda g: g.match(unit(0), sq_dist, 0), "top_k"),
-    (lambda g: g.match(unit(0), lambda q, s: np.zeros((1, 1)), 1), r"distance_fn returned shape \(1, 1\), expected \(1, 3\)"),
+    (lambda g: g.match(unit(0), lambda q, s: np.zeros((1, 1)), 1),
+     r"distance_fn returned shape \(1, 1\), expected \(1, 3\)"),
     (lambda g: g.match(unit(0), lambda q, s: np.full((len(q), len(s)), np.nan), 1), "distance_fn returned NaN"),
     (lambda g: g.expire(-1), "older_than_s"),
     (lambda g: g.expire(float("nan")), "older_than_s"),

@@ -410,7 +410,7 @@ def test_paths_follow_the_true_boxes(replay):
 def test_heights_within_three_sigma_and_sigma_from_eq4(replay):
     info = replay.rect_info.messages[-1]
     p = np.asarray(info.p).reshape(3, 4)
-    fx, fy, cy = p[0, 0], p[1, 1], p[1, 2]
+    fx, fy = p[0, 0], p[1, 1]
     rotation = np.asarray(info.r).reshape(3, 3)
     baseline = replay.rig.baseline_m
     people = replay.track_people("walk")

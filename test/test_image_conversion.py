@@ -7,7 +7,7 @@ from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import Image
 
 from bifocal_reid_ros.ros_io.image import (ENCODINGS, ImageConversionError, ReusableImage, array_to_image,
-                                         convert_encoding, decoded, image_to_array)
+                                           convert_encoding, decoded, image_to_array)
 
 RNG = np.random.default_rng(7)
 

@@ -123,8 +123,8 @@ def test_every_argument_value_reaches_the_nodes_with_the_declared_type(launch_st
     defaults = {a.args[0]: a.kwargs["default_value"] for a in of_type(actions, "DeclareLaunchArgument")}
     nodes = nodes_of(actions)
     assert {n.kwargs["executable"] for n in nodes} >= {"camera_node", "dewarp_node", "disparity_node",
-                                                        "detector_node", "reid_node", "height_node",
-                                                        "fusion_node"}
+                                                       "detector_node", "reid_node", "height_node",
+                                                       "fusion_node"}
     assert type_errors(nodes, defaults) == []
     graph = read_graph(REPO / "config" / "graph.yaml")
     for name, argument in graph.arguments.items():

@@ -30,7 +30,7 @@ def test_pydocstyle_finds_nothing():
 
 def test_flake8_applies_the_house_style():
     # A gate that silently lost its configuration (or the quotes plugin) would pass anything.
-    probe = "x = 'single'\ny = \"" + "a" * 120 + "\"\n"
+    probe = "x = 'single'\ny = " + "1" * 120 + "\n"
     result = subprocess.run([sys.executable, "-m", "flake8", f"--config={CONFIG}", "-"], cwd=REPO, input=probe,
                             capture_output=True, text=True, timeout=120)
     codes = {line.split()[1] for line in result.stdout.splitlines()}

@@ -157,7 +157,8 @@ def test_dewarped_view_shows_points_where_the_virtual_pinhole_projects_them():
     u, v = np.meshgrid(np.linspace(40, 600, 6), np.linspace(40, 440, 5))
     expected = np.stack([u.ravel(), v.ravel()], axis=-1)
     # Rays through those virtual pixels, by hand: ((u - cx) / f, (v - cy) / f, 1).
-    points = np.stack([(expected[:, 0] - 319.5) / f, (expected[:, 1] - 239.5) / f, np.ones(len(expected))], axis=-1) * 3.0
+    points = np.stack([(expected[:, 0] - 319.5) / f, (expected[:, 1] - 239.5) / f, np.ones(len(expected))],
+                      axis=-1) * 3.0
     image = dewarper.apply(_render_dots(fisheye, fisheye.project(points)))
     found = _centroids(image, expected, r=5)
     assert np.abs(found - expected).max() < 0.1

@@ -157,7 +157,8 @@ def test_kalibr_import_fisheye_is_cam0(tmp_path):
     path.write_text(CAMCHAIN)
     rig = load_kalibr(path, mounting=Mounting(4.0, 30.0))
     f, r = rig.fisheye, rig.rectilinear
-    assert (f.model, f.xi, f.fx, f.fy, f.cx, f.cy, f.width, f.height) == ("mei", 1.1, 760.0, 762.0, 640.0, 480.0, 1280, 960)
+    assert (f.model, f.xi, f.fx, f.fy, f.cx, f.cy, f.width, f.height) == \
+        ("mei", 1.1, 760.0, 762.0, 640.0, 480.0, 1280, 960)
     assert f.distortion == (-0.3, 0.1, 0.001, -0.002)
     assert (r.model, r.fx, r.fy, r.cx, r.cy, r.width, r.height) == ("pinhole", 850.0, 851.0, 968.0, 608.0, 1936, 1216)
     # cam1 = rectilinear, so T_cn_cnm1 maps fisheye points to rectilinear ones directly.

@@ -68,7 +68,8 @@ def test_defaults_valid_and_every_field_has_a_range():
 
 def test_block_matching_runs():
     left, right = synthetic_pair(200, 80, 12)
-    d = SgmMatcher(SgmParameters(stereo_algorithm=0, correlation_window_size=9, disparity_range=32)).compute(left, right)
+    matcher = SgmMatcher(SgmParameters(stereo_algorithm=0, correlation_window_size=9, disparity_range=32))
+    d = matcher.compute(left, right)
     inner = d[10:-10, 50:-10]
     assert np.median(inner[inner >= 0]) == pytest.approx(12, abs=0.25)
 

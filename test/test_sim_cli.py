@@ -165,7 +165,8 @@ def test_replayed_bag_reaches_a_subscriber(ros, scenario_bag):
     _, bag, _ = scenario_bag
     topic = "/rectilinear/groundtruth/detections"
     # Reliable and deep enough for the whole bag: a loaded machine must not drop what we compare.
-    received = ros.collect(PersonDetectionArray, topic, qos=QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+    received = ros.collect(PersonDetectionArray, topic,
+                           qos=QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
     player = NodeProcess([shutil.which("bifocal_bag"), "play", str(bag), "--topics", topic,
                           "--wait-for-subscribers"], ros.env, ros.tmp_path / "play.log")
     ros.processes.append(player)

@@ -42,7 +42,10 @@ def test_ids_stay_with_their_person_through_a_crossing():
 
 def test_crossing_with_different_sizes_and_a_miss_at_the_crossing():
     people = {"near": walk(0, 80, 12, w=50, h=130), "far": walk(240, 120, -12, w=32, h=80)}
-    missing = lambda name, k: name == "near" and k in (9, 10, 11)
+
+    def missing(name, k):
+        return name == "near" and k in (9, 10, 11)
+
     seen = run(Tracker(TrackerSettings(min_hits=2, max_misses=3)), people, range(22), missing)
     near, far = ids_of(seen, "near"), ids_of(seen, "far")
     assert len(set(near)) == 1 and len(set(far)) == 1 and near[0] != far[0]

@@ -68,7 +68,8 @@ def _run_rate(rate_hz: float, seconds: float, work: Path, domain_id: int, observ
         while not observer.pairs() and time.monotonic() < deadline:
             time.sleep(0.1)
         if not observer.pairs():
-            raise RuntimeError(f"no pair from camera_node: {(work / f'camera_node_{rate_hz:g}.log').read_text()[-2000:]}")
+            log = (work / f"camera_node_{rate_hz:g}.log").read_text()
+            raise RuntimeError(f"no pair from camera_node: {log[-2000:]}")
         time.sleep(2.0)  # warm-up
         pids = _group_pids(node.pid)
         ticks0, start = _cpu_ticks(pids), time.time()

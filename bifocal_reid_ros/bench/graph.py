@@ -301,7 +301,8 @@ def measure_once(mode: str, nodes: list[NodeSpec], graph_file: Path, bag: Path, 
         "latency_p95_ms": float(np.percentile(latency, 95)) if latency.size else None,
         "stage_hz": {t: len({s for a, s in w if a < end_wall}) / elapsed for t, w in windows.items()},
         "cpu_percent": graph_cpu, "rss_mb": {n: r for n, r in rss.items() if n != "bag_player"},
-        "graph_cpu_percent": sum(graph_cpu.values()), "graph_rss_mb": sum(r for n, r in rss.items() if n != "bag_player"),
+        "graph_cpu_percent": sum(graph_cpu.values()),
+        "graph_rss_mb": sum(r for n, r in rss.items() if n != "bag_player"),
         "player_cpu_percent": cpu["bag_player"], "image_subscribers": image_subscribers,
     }
 
@@ -349,8 +350,8 @@ def bench_graph(seconds: float = 20.0, rates=(5.0, 10.0, 15.0), runs: int = 3, m
         "gallery_people": 3 + GALLERY_VISITORS, "detector": "external backend on the bag's true boxes",
         "disparity": f"ROI mode, rectified {rectified[0]}x{rectified[1]}, {DISPARITY_RANGE} disparities",
         "bag": f"{bag_seconds:g} s at {bag_rate_hz:g} Hz, looped with restamped stamps", "runs": runs,
-        "seconds": seconds, "load_avg_1min": {"min": round(min(load), 2), "max": round(max(load), 2)}, "modes": {mode: {f"{rate:g}_hz": _median_of(measured[mode][rate]) for rate in rates}
-                                      for mode in modes},
+        "seconds": seconds, "load_avg_1min": {"min": round(min(load), 2), "max": round(max(load), 2)},
+        "modes": {mode: {f"{rate:g}_hz": _median_of(measured[mode][rate]) for rate in rates} for mode in modes},
     }
     sustained = {}
     for mode in modes:

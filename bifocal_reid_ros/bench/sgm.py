@@ -40,7 +40,6 @@ def bench_sgm(repeats: int = 5, disparity_range: int = 128, shift: int = 40) -> 
     return result
 
 
-
 if __name__ == "__main__":
     print(json.dumps({"sgm": bench_sgm(),
                       "depth_noise": [depth_noise_check(z) for z in (2.0, 5.0, 10.0, 20.0)]}, indent=2))

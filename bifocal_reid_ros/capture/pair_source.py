@@ -89,7 +89,8 @@ class AravisPair:
     """Two GenICam cameras, each streaming in its own thread, paired by exposure time.
 
     Frames are stamped with their device timestamps mapped to host time (one ClockOffset
-    per camera, latched where the camera can latch its clock) and paired within ``slop_s``; unmatched frames are dropped and counted.
+    per camera, latched where the camera can latch its clock) and paired within ``slop_s``;
+    unmatched frames are dropped and counted.
     Cameras in software trigger mode are triggered together at ``trigger_rate_hz``. With
     ``require_both`` false, the remaining camera's frames are delivered alone while the
     other one is lost. With ``exposure_leader`` set, the other camera takes the leader's

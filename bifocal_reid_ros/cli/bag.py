@@ -19,8 +19,6 @@ def _remap(text: str) -> tuple[str, str]:
     return old, new
 
 
-
-
 def build_parser() -> ArgumentParser:
     p = ArgumentParser(prog="bifocal_bag", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True, parser_class=ArgumentParser)
@@ -103,7 +101,7 @@ def main(argv=None) -> int:
             print(f"recorded {sum(counts.values())} messages on {len(counts)} topics into {args.out_dir}")
             return 0
         count, seconds = live.play(args.bag, args.topics, dict(args.remap), args.rate, args.loop, args.clock,
-                          args.wait_for_subscribers, ros_args, on_open=_warn_damage, restamp=args.restamp)
+                                   args.wait_for_subscribers, ros_args, on_open=_warn_damage, restamp=args.restamp)
         print(f"played {count} messages from {args.bag} in {seconds:.3f} s")
         return 0
     except BagError as err:

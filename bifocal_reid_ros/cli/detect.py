@@ -37,7 +37,8 @@ def _bag_frames(path: Path, topic: str | None):
                                  "name one with --topic")
             topic = images[0]
         elif topic not in images:
-            raise ValueError(f"{path}: no sensor_msgs/Image topic {topic} (image topics: {', '.join(images) or 'none'})")
+            raise ValueError(f"{path}: no sensor_msgs/Image topic {topic} "
+                             f"(image topics: {', '.join(images) or 'none'})")
         for _, msgtype, stamp, raw in bag.messages([topic]):
             try:
                 msg = deserialize(raw, msgtype)

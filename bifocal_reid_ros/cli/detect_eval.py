@@ -161,12 +161,14 @@ def markdown(results: dict, scenarios, every: int, dataset) -> str:
              f"Scenarios: {', '.join(Path(s).name for s in scenarios)}; every {every}th frame at full resolution; "
              f"textures: {'PKU-Reid (' + str(Path(dataset).name) + ')' if dataset else 'procedural'}. "
              "IoU 0.5; counted people: ≥ 70 % visible, whole in the view, ≥ 24 px tall "
-             "(perception/detection_eval.py). Time: median per frame, both views, wall clock and CPU (all threads) on this machine (2 cores shared with other work: wall time is inflated by the load).", ""]
+             "(perception/detection_eval.py). Time: median per frame, both views, wall clock and CPU (all threads) "
+             "on this machine (2 cores shared with other work: wall time is inflated by the load).", ""]
     for b, r in results.items():
         if b == "calibration":
             continue
         lines += [f"## {b}  ({r['ms_per_frame']:.0f} ms per frame, {r['cpu_ms_per_frame']:.0f} ms CPU)", "",
-                  "| view | band [m] | people | detections | recall | precision | AP |", "|---|---|---|---|---|---|---|"]
+                  "| view | band [m] | people | detections | recall | precision | AP |",
+                  "|---|---|---|---|---|---|---|"]
         for v, bands in r["views"].items():
             for s in bands:
                 lines.append(f"| {v} | {s['band'][0]:g}–{s['band'][1]:g} | {s['truths']} | {s['detections']} | "
@@ -222,7 +224,8 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     if not args.scenarios:
         from ament_index_python.packages import get_package_share_directory
-        args.scenarios = [Path(get_package_share_directory("bifocal_reid_ros")) / "config" / "scenarios" / "clutter.yaml"]
+        share = Path(get_package_share_directory("bifocal_reid_ros"))
+        args.scenarios = [share / "config" / "scenarios" / "clutter.yaml"]
     scenarios = args.scenarios
     backends = args.backend or ["stereo", "appearance"]
     if args.calibrate and "appearance" not in backends:

@@ -60,7 +60,8 @@ def build_parser() -> ArgumentParser:
     a("--rejection-distances", type=_floats, default=[3, 5, 8],
       help="rejection: distances of the distance experiment whose heights gate (the middle one also "
       "for the assumed errors)")
-    a("--threshold", type=float, default=0.5, help="working range: rank-1 level as a fraction of the better single view's best")
+    a("--threshold", type=float, default=0.5,
+      help="working range: rank-1 level as a fraction of the better single view's best")
     a("--progress", action="store_true", help="progress bar even when stderr is no terminal")
     return p
 

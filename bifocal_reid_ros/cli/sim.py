@@ -3,8 +3,9 @@
 ``bag`` writes what camera_node publishes in simulator mode (both images, CameraInfo, the
 ground truth, and once at the start the rig's ``/tf_static`` from ``base_link``, recorded as
 transient local so that a replay serves late subscribers too) without DDS, stamped with
-scenario time: message stamps and bag timestamps are ``--start-time`` + t. ``live`` runs the installed camera_node on the scenario; ROS
-arguments follow ``--ros-args`` as for any node, e.g. ``--ros-args -r __ns:=/robot``.
+scenario time: message stamps and bag timestamps are ``--start-time`` + t. ``live`` runs the
+installed camera_node on the scenario; ROS arguments follow ``--ros-args`` as for any node,
+e.g. ``--ros-args -r __ns:=/robot``.
 """
 from __future__ import annotations
 
@@ -33,8 +34,6 @@ from bifocal_reid_ros.sim.render import renderer_for, scaled_rig
 from bifocal_reid_ros.sim.scenario import iter_frames
 
 ENCODINGS = ("rgb8", "mono8")
-
-
 
 
 def _time(text: str) -> float:

@@ -104,9 +104,9 @@ def _row(distance, method, per_track, failed) -> HeightRow:
 
     def stat(values, fn):
         return float(fn(values)) if values.size > 1 else nan
-    return HeightRow(distance, method, int(e.size), int(fe.size), stat(e, np.mean), stat(e, lambda v: np.std(v, ddof=1)),
-                     stat(s, np.mean), stat(fe, np.mean), stat(fe, lambda v: np.std(v, ddof=1)), stat(fs, np.mean),
-                     failed)
+    return HeightRow(distance, method, int(e.size), int(fe.size), stat(e, np.mean),
+                     stat(e, lambda v: np.std(v, ddof=1)), stat(s, np.mean), stat(fe, np.mean),
+                     stat(fe, lambda v: np.std(v, ddof=1)), stat(fs, np.mean), failed)
 
 
 def run_height(scene: Scene, identities, distances, tracks: int, frames: int, seed: int,

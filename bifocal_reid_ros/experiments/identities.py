@@ -48,7 +48,7 @@ def load_identities(dataset_dir, seed: int) -> list[Identity]:
         rng = np.random.default_rng([seed, i])
         look = procedural_appearance(rng)
         people.append(Identity(f"p{i:03d}", look, tuple(_second_camera(look.images[0], rng)
-                                                      for _ in range(_PROCEDURAL_GALLERY_IMAGES))))
+                                                        for _ in range(_PROCEDURAL_GALLERY_IMAGES))))
     return people
 
 
@@ -88,4 +88,3 @@ class ReidSetup:
         per_person = np.minimum.reduceat(dist, self._starts, axis=1)
         ids = [p.person_id for p in self.test]
         return [tuple(sorted(zip(ids, row.tolist()), key=lambda item: (item[1], item[0]))) for row in per_person]
-

@@ -99,5 +99,6 @@ def rerank(results, gates, sizes=GALLERY_SIZES, draws: int = 20, seed: int = 0) 
                     after += a
             total = len(at) * draws
             rows.append({"gate": g.label, "distance": g.distance, "e": g.e, "gallery_size": size,
-                         "probes": len(at), "rank1_before": 100.0 * before / total, "rank1_after": 100.0 * after / total})
+                         "probes": len(at), "rank1_before": 100.0 * before / total,
+                         "rank1_after": 100.0 * after / total})
     return rows

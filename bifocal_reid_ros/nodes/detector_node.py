@@ -20,8 +20,9 @@ Fisheye boxes are always in the coordinates of the fisheye image the near path u
 ``fisheye.view: dewarped`` raw-image boxes (external input from ``fisheye/image_raw``) are
 mapped into the dewarped view. The cameras come from the CameraInfos received, never from
 parameters: each view's image camera from its sibling (``rectilinear/camera_info``,
-``fisheye/dewarped/camera_info`` or ``fisheye/camera_info``), the pose between the views (cross-view association) from the raw
-pair's R and P, the ground plane from ``rig.mounting.*``; a changed CameraInfo is followed.
+``fisheye/dewarped/camera_info`` or ``fisheye/camera_info``), the pose between the views
+(cross-view association) from the raw pair's R and P, the ground plane from ``rig.mounting.*``;
+a changed CameraInfo is followed.
 Input arriving before the CameraInfos it needs is rejected with the reason. With both views,
 the two inputs of one stamp are tracked together (exact stamp match, or within the tolerance
 with ``approximate_sync``; each view's detections keep that view's stamp); a stamp whose
@@ -214,7 +215,8 @@ class DetectorNode(Node):
             except CameraInfoError as err:
                 raise CameraInfoError(f"{INFO_TOPICS[key]}: {err}") from None
         cameras = {"rectilinear": models.get("rectilinear"),
-                   "fisheye": models.get("dewarped" if self.dewarped else "fisheye"), "raw fisheye": models.get("fisheye")}
+                   "fisheye": models.get("dewarped" if self.dewarped else "fisheye"),
+                   "raw fisheye": models.get("fisheye")}
         values = self.schema.values
         settings = TrackerSettings(values["tracker.min_hits"], values["tracker.max_misses"],
                                    values["tracker.max_distance"], values["tracker.max_size_ratio"])
@@ -238,7 +240,8 @@ class DetectorNode(Node):
         rig = StereoRig(models["left"], -right.p[3] / right.p[0], np.asarray(left.r, dtype=np.float64).reshape(3, 3),
                         models["rectilinear"], models.get("dewarped"), pose.rotation, pose.translation)
         try:
-            settings = StereoDetectionSettings(scale=values["stereo.scale"], max_distance_m=values["stereo.max_distance_m"],
+            settings = StereoDetectionSettings(scale=values["stereo.scale"],
+                                               max_distance_m=values["stereo.max_distance_m"],
                                                verify_threshold=values["stereo.verify_threshold"])
         except ValueError as err:
             raise CameraInfoError(str(err)) from None
@@ -263,7 +266,8 @@ class DetectorNode(Node):
                 return self._reject(f"{key} image", f"size {m.width}x{m.height} differs from its camera_info's "
                                                     f"{cam.width}x{cam.height}")
         try:
-            images = {k: decoded(image_to_array(frame[k]), frame[k].encoding)[0] for k in ("left", "right", "rectilinear")}
+            images = {k: decoded(image_to_array(frame[k]), frame[k].encoding)[0]
+                      for k in ("left", "right", "rectilinear")}
             found = cameras["stereo"].detect(images["left"], images["right"], images["rectilinear"])
         except (ImageConversionError, ValueError) as err:
             return self._reject("stereo set", str(err))

@@ -136,8 +136,9 @@ class DewarpNode(Node):
     def _on_image(self, cam: str, msg: Image):
         stamp = stamp_key(msg.header)
         if stamp <= self.last_stamp[cam]:  # the dewarped view is published before pairing
-            return self._reject(f"{cam}/image_raw", f"stamp {stamp[0]}.{stamp[1]:09d} is not after the last "
-                                                   f"frame ({self.last_stamp[cam][0]}.{self.last_stamp[cam][1]:09d})")
+            return self._reject(f"{cam}/image_raw",
+                                f"stamp {stamp[0]}.{stamp[1]:09d} is not after the last "
+                                f"frame ({self.last_stamp[cam][0]}.{self.last_stamp[cam][1]:09d})")
         self.last_stamp[cam] = stamp
         info = self.infos[cam]
         if info is None:
@@ -192,5 +193,6 @@ class DewarpNode(Node):
         remap = self.rectifier.apply_left if side == "rectilinear" else self.rectifier.apply_right
         remap(convert_encoding(pixels, encoding, target), out.pixels(camera.height, camera.width))
         return out.message(header)
+
 
 main = main_for(DewarpNode, "dewarp_node")

@@ -28,7 +28,7 @@ from bifocal_reid_msgs.msg import PersonDetectionArray
 from bifocal_reid_ros.rectify.boxes import rectified_boxes
 from bifocal_reid_ros.ros_io.camera_info import CameraInfoError, model_from_camera_info
 from bifocal_reid_ros.ros_io.diagnostics import DIAGNOSTICS_PARAMS, InputMonitor, sync_params
-from bifocal_reid_ros.ros_io.image import ImageConversionError, array_to_image, convert_encoding, image_to_array
+from bifocal_reid_ros.ros_io.image import array_to_image, convert_encoding, image_to_array
 from bifocal_reid_ros.ros_io.parameters import Param, ParameterSchema
 from bifocal_reid_ros.ros_io.rejections import RejectionLog
 from bifocal_reid_ros.ros_io.qos import LATEST_ONLY, PUBLISHER, SENSOR_SUBSCRIBER
@@ -235,5 +235,6 @@ class DisparityNode(Node):
         rois = [d.roi for d in det.detections]
         return rectified_boxes([(r.x_offset, r.y_offset, r.x_offset + r.width, r.y_offset + r.height) for r in rois],
                                self.raw_camera, left_info.r, left_info.p, left.width, left.height)
+
 
 main = main_for(DisparityNode, "disparity_node")

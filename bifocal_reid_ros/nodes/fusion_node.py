@@ -208,7 +208,8 @@ class FusionNode(Node):
         if self.view_sizes[view] is None:
             return self._reject(f"{view}/reid", f"no {INFO_TOPICS[view]} received yet (the view's image size)")
         if stamp < self.last_stamp[view]:
-            return self._reject(f"{view}/reid", f"stamp {stamp:.9f} s is older than the last {self.last_stamp[view]:.9f} s")
+            return self._reject(f"{view}/reid",
+                                f"stamp {stamp:.9f} s is older than the last {self.last_stamp[view]:.9f} s")
         self.last_stamp[view] = stamp
         self.first_stamp = stamp if self.first_stamp is None else self.first_stamp
         other = VIEWS[1 - VIEWS.index(view)]

@@ -5,8 +5,9 @@ A true person counts (must be found) when at least ``MIN_VISIBLE`` of it is visi
 its box does not touch the image border (the whole person is in the view) and it is at least
 ``MIN_HEIGHT_PX`` tall; other true people are *ignored*: a detection on them is neither a hit
 nor a false alarm. Detections are matched greedily by score to the unmatched truth of highest
-IoU (>= ``iou``), as in PASCAL VOC (a second box on a counted person is a false alarm). A matched detection belongs to its person's band; a false
-alarm to the band of the distance its box implies for a person of 1.75 m (``f * 1.75 / h``).
+IoU (>= ``iou``), as in PASCAL VOC (a second box on a counted person is a false alarm). A
+matched detection belongs to its person's band; a false alarm to the band of the distance its
+box implies for a person of 1.75 m (``f * 1.75 / h``).
 AP is VOC's all-point interpolated area under the precision-recall curve.
 """
 from __future__ import annotations

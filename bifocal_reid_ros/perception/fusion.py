@@ -145,5 +145,3 @@ def decide(track_id: int, fisheye: ViewObservation | None, rectilinear: ViewObse
     confidence = 1.0 if second is None else ((second - best) / second if second > 0 else 0.0)
     known = best <= settings.unknown_distance and confidence >= settings.min_confidence
     return Decision(track_id, path, ranking[0][0] if known else "", confidence, ranking, rejected, height)
-
-

@@ -265,4 +265,3 @@ class LomoExtractor:
             ]
             out.append(_log_l2(parts))
         return out
-

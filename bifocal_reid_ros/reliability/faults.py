@@ -168,7 +168,8 @@ def main(argv=None) -> int:
     shm_before = len(shm_segments())
     crash = crash_cycles(args.cycles, args.domain_id)
     print(f"crash cycles: {crash}", flush=True)
-    kill = {"nodes": [], "graph": args.graph.name} if args.skip_kill_each else kill_each_node(args.graph, args.domain_id)
+    kill = ({"nodes": [], "graph": args.graph.name} if args.skip_kill_each
+            else kill_each_node(args.graph, args.domain_id))
     clean_shared_memory()
     result = {"crash_cycles": crash, "kill_each": kill, "shm_before": shm_before, "shm_after": len(shm_segments())}
     write_results("faults", result, markdown(result))

@@ -202,7 +202,7 @@ def main(argv=None) -> int:
     left = [n for n in (ns.a, ns.b) if n in ip("netns", "list").stdout]
     path = work / "result.json"
     result = json.loads(path.read_text()) if path.is_file() else {"error": "the observer wrote no result",
-                                                                   "addresses": [ns.addr_a, ns.addr_b]}
+                                                                  "addresses": [ns.addr_a, ns.addr_b]}
     result["namespaces_left"] = left
     result["sysctls"] = {"asked": NAMESPACE_SYSCTLS, "in_effect": ns.sysctls}
     write_results("netns", result, markdown(result))

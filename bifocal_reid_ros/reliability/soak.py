@@ -12,8 +12,8 @@ segments in /dev/shm and the latency of ``persons/identities`` (its arrival minu
 arrival of ``rectilinear/camera_info`` with the same stamp, the frame's input).
 Memory is judged after a warm-up (the longest of 60 s, 10 % of the run and one loop of the
 simulated scenario: allocator arenas, caches and DDS pools grow until every input size, e.g.
-the crops and stereo ROIs of a person walking near and far, has been seen) on the median RSS of the first and of the last
-quarter of the remaining samples: a single sample may catch a frame in flight (a 7 MB image
+the crops and stereo ROIs of a person walking near and far, has been seen) on the median RSS
+of the first and of the last quarter of the remaining samples: a single sample may catch a frame in flight (a 7 MB image
 and its copies, freed right after), which a median ignores and a leak does not escape.
 Fails (exit 1) when a node's or the graph's RSS grows more than 5 % so, when the latency of
 the last quarter exceeds the first quarter's by more than 20 % + 50 ms, when a node's fd
@@ -206,7 +206,8 @@ def main(argv=None) -> int:
                     pass
             shm_during = max(shm_during, len(shm_segments()))
             samples.append(row)
-            print(f"soak {row['t']:7.0f} s: graph RSS {sum(v['rss_kib'] for v in row['nodes'].values()) / 1024:.0f} MiB,"
+            rss_mib = sum(v["rss_kib"] for v in row["nodes"].values()) / 1024
+            print(f"soak {row['t']:7.0f} s: graph RSS {rss_mib:.0f} MiB,"
                   f" identities {len(monitor.records['persons/identities'])}", flush=True)
     finally:
         codes = runner.stop()

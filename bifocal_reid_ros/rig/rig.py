@@ -81,7 +81,8 @@ class StereoCameras:
             raise RigError(f"rig.fisheye_in_rectilinear.rotation: not a rotation matrix: {rot.tolist()}")
         trans = np.array(self.translation, dtype=np.float64).reshape(-1)
         if trans.shape != (3,) or not np.all(np.isfinite(trans)):
-            raise RigError(f"rig.fisheye_in_rectilinear.translation: expected 3 finite numbers, got {self.translation!r}")
+            raise RigError("rig.fisheye_in_rectilinear.translation: expected 3 finite numbers, "
+                           f"got {self.translation!r}")
         rot.setflags(write=False)
         trans.setflags(write=False)
         object.__setattr__(self, "rotation", rot)

@@ -270,5 +270,5 @@ class FrameRate:
         return _status(self.node, self.name, level, message, {
             "rate [Hz]": "n/a" if rate is None else f"{rate:.2f}", "target rate [Hz]": f"{target:g}",
             "frames": self.frames.count, "missed frames (window)": "n/a" if missed is None else missed,
-            "failed reads": self.failures, "age [s]": _seconds(None if self.frames.last is None
-                                                              else now - self.frames.last)})
+            "failed reads": self.failures,
+            "age [s]": _seconds(None if self.frames.last is None else now - self.frames.last)})

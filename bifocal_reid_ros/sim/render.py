@@ -6,8 +6,9 @@ and cached with its depth. Per frame: each person's cylinder is intersected anal
 with only the rays inside its projected bounding box, nearest hit wins (z-buffer on depth),
 the texture is looked up with ``cv2.remap``, and the sensor model adds light-level
 dependent noise. Static clutter (sim/clutter.py) is rendered into the cached background once
-per set of obstacles, so it occludes people through the same z-buffer and costs nothing per frame. Depth is Z along each camera's optical axis, inf where a ray hits nothing
-(sky, or outside the fisheye's 180 deg image circle).
+per set of obstacles, so it occludes people through the same z-buffer and costs nothing per
+frame. Depth is Z along each camera's optical axis, inf where a ray hits nothing (sky, or
+outside the fisheye's 180 deg image circle).
 """
 from __future__ import annotations
 

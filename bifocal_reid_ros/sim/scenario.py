@@ -214,7 +214,8 @@ def _person(check: _Checker, doc, index: int) -> tuple[PersonPath, tuple | None]
         if texture != PROCEDURAL:
             check.fail(f"{key}.clothing", "only for texture 'procedural'", spec["clothing"])
         c = check.mapping(spec["clothing"], f"{key}.clothing", _CLOTHING_KEYS)
-        clothing = (check.rgb(c["shirt"], f"{key}.clothing.shirt"), check.rgb(c["trousers"], f"{key}.clothing.trousers"))
+        clothing = (check.rgb(c["shirt"], f"{key}.clothing.shirt"),
+                    check.rgb(c["trousers"], f"{key}.clothing.trousers"))
     path = PersonPath(
         id=check.string(spec["id"], f"{key}.id", " (quote numeric ids)"),
         texture=texture,

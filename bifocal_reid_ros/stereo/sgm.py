@@ -61,29 +61,43 @@ class ParameterRange(NamedTuple):
 
 
 PARAMETER_RANGES: dict[str, ParameterRange] = {
-    "stereo_algorithm": ParameterRange(0, 1, 1, "Stereo algorithm: Block Matching (0) or Semi-Global Block Matching (1)"),
-    "sgbm_mode": ParameterRange(0, 3, 1, "SGBM variant: 0 SGBM (5 paths), 1 HH (8 paths), 2 SGBM_3WAY, 3 HH4 (4 paths)"),
+    "stereo_algorithm": ParameterRange(
+        0, 1, 1, "Stereo algorithm: Block Matching (0) or Semi-Global Block Matching (1)"),
+    "sgbm_mode": ParameterRange(
+        0, 3, 1, "SGBM variant: 0 SGBM (5 paths), 1 HH (8 paths), 2 SGBM_3WAY, 3 HH4 (4 paths)"),
     "min_disparity": ParameterRange(-2048, 2048, 1, "Disparity to begin search at in pixels"),
-    "disparity_range": ParameterRange(32, 4096, 16, "Number of disparities to search in pixels (must be a multiple of 16)"),
+    "disparity_range": ParameterRange(
+        32, 4096, 16, "Number of disparities to search in pixels (must be a multiple of 16)"),
     # stereo_image_proc allows 5..255; SGBM also works with 1 and 3 (block matching needs >= 5).
-    "correlation_window_size": ParameterRange(1, 255, 2, "SAD correlation window width in pixels (must be odd; >= 5 for block matching)"),
-    "prefilter_size": ParameterRange(5, 255, 2, "Normalization window size in pixels (must be odd; block matching only)"),
+    "correlation_window_size": ParameterRange(
+        1, 255, 2, "SAD correlation window width in pixels (must be odd; >= 5 for block matching)"),
+    "prefilter_size": ParameterRange(
+        5, 255, 2, "Normalization window size in pixels (must be odd; block matching only)"),
     "prefilter_cap": ParameterRange(1, 63, 1, "Bound on normalized pixel values"),
-    "texture_threshold": ParameterRange(0, 10000, 1, "Filter out if SAD window response does not exceed texture threshold (block matching only)"),
-    "uniqueness_ratio": ParameterRange(0.0, 100.0, 0.0, "Filter out if best match does not sufficiently exceed the next-best match"),
+    "texture_threshold": ParameterRange(
+        0, 10000, 1, "Filter out if SAD window response does not exceed texture threshold (block matching only)"),
+    "uniqueness_ratio": ParameterRange(
+        0.0, 100.0, 0.0, "Filter out if best match does not sufficiently exceed the next-best match"),
     "speckle_size": ParameterRange(0, 1000, 1, "Reject regions smaller than this size in pixels"),
     "speckle_range": ParameterRange(0, 31, 1, "Maximum allowed difference between detected disparities"),
-    "disp12_max_diff": ParameterRange(-1, 128, 1, "Maximum allowed difference in the left-right disparity check in pixels (negative: no check)"),
-    "P1": ParameterRange(0.0, 4000.0, 0.0, "Penalty for disparity changes of 1 between neighbours (Semi-Global Block Matching only)"),
-    "P2": ParameterRange(0.0, 4000.0, 0.0, "Penalty for larger disparity changes, > P1 (Semi-Global Block Matching only)"),
-    "left_right_check": ParameterRange(None, None, None, "Reject disparities the right-reference matcher disagrees with"),
-    "fill_holes": ParameterRange(None, None, None, "Fill invalid pixels from the farther valid neighbour on the same row"),
+    "disp12_max_diff": ParameterRange(
+        -1, 128, 1, "Maximum allowed difference in the left-right disparity check in pixels (negative: no check)"),
+    "P1": ParameterRange(
+        0.0, 4000.0, 0.0, "Penalty for disparity changes of 1 between neighbours (Semi-Global Block Matching only)"),
+    "P2": ParameterRange(
+        0.0, 4000.0, 0.0, "Penalty for larger disparity changes, > P1 (Semi-Global Block Matching only)"),
+    "left_right_check": ParameterRange(
+        None, None, None, "Reject disparities the right-reference matcher disagrees with"),
+    "fill_holes": ParameterRange(
+        None, None, None, "Fill invalid pixels from the farther valid neighbour on the same row"),
     "median_radius": ParameterRange(0, 15, 1, "Radius of the image-guided weighted median filter in pixels (0: off)"),
     "subpixel": ParameterRange(None, None, None, "Keep sub-pixel disparities (off: round to whole pixels)"),
-    "wls_filter": ParameterRange(None, None, None, "Use OpenCV's WLS disparity filter instead of hole filling and median"),
+    "wls_filter": ParameterRange(
+        None, None, None, "Use OpenCV's WLS disparity filter instead of hole filling and median"),
     "wls_lambda": ParameterRange(0.0, 100000.0, 0.0, "WLS filter smoothness weight"),
     "wls_sigma": ParameterRange(0.1, 10.0, 0.0, "WLS filter sensitivity to image edges"),
-    "match_left_border": ParameterRange(None, None, None, "Match the left border whose search range leaves the image (OpenCV leaves it invalid)"),
+    "match_left_border": ParameterRange(
+        None, None, None, "Match the left border whose search range leaves the image (OpenCV leaves it invalid)"),
     "roi_margin": ParameterRange(0, 256, 1, "Context in pixels matched around each region of interest"),
 }
 

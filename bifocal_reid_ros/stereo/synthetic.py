@@ -49,5 +49,3 @@ def depth_noise_check(depth_m: float = 5.0, sigma_m: float = 0.25, focal_px: flo
         "sigma_z_measured_m": measured, "sigma_z_predicted_m": predicted,
         "mean_z_m": float(np.mean(z)), "relative_error": abs(measured / predicted - 1.0),
     }
-
-
