@@ -46,7 +46,8 @@ def bench_detector(repeats: int = 5, settings: HogSettings = HogSettings()) -> d
 
 def bench_stereo_detector(repeats: int = 5) -> dict:
     """Median wall / CPU time [ms] of ``StereoPersonDetector.detect`` on one full-resolution pair
-    (the rectified pair at dewarp_node's default scale), and of its parts."""
+    (the rectified pair at dewarp_node's default scale), and of its parts.
+    """
     rig = default_rig()
     people = tuple(Person(f"p{i}", x, y, math.pi, h, procedural_appearance(np.random.default_rng(i)))
                    for i, (x, y, h) in enumerate(_PEOPLE))

@@ -64,7 +64,8 @@ def _measure(node: DewarpNode, raw: dict, received: dict, repeats: int) -> dict:
 
 def bench_dewarp_node(repeats: int = 15) -> dict:
     """The node's defaults (rectified pair at the fisheye's scale) at the top level, and under
-    ``full_scale`` the pair rectified at the rectilinear's own focal length and size."""
+    ``full_scale`` the pair rectified at the rectilinear's own focal length and size.
+    """
     rclpy.init()
     node = DewarpNode()
     rig = default_rig()

@@ -55,7 +55,8 @@ ROBOT_MOUNTING = Mounting(1.2, 0.0)
 def write_rig_files(folder: Path, scale: float, mounting: Mounting = ROBOT_MOUNTING) -> tuple[Path, Path]:
     """(rig file, view file) in ``folder``: the default rig scaled by ``scale`` with ``mounting``,
     and the dewarped view size scaled alike (dewarp_node's dewarp.*; the nodes downstream read
-    the view from its CameraInfo). The rectified pair follows the rig by default."""
+    the view from its CameraInfo). The rectified pair follows the rig by default.
+    """
     rig = dataclasses.replace(default_rig() if scale == 1.0 else scaled_rig(default_rig(), scale), mounting=mounting)
     rig_file = folder / "rig.yaml"
     save_rig(rig, rig_file)
@@ -72,7 +73,8 @@ GROUNDTRUTH_DETECTIONS = {f"{v}/external/detections": f"{v}/groundtruth/detectio
 def graph_nodes(rig_file: Path, view_file: Path, gallery: Path, camera: dict | None = None,
                 owner_id: str = "owner", reid: dict | None = None) -> list[NodeSpec]:
     """The nodes of config/graph.yaml with the given rig and view files (every node gets both).
-    ``camera``: camera_node parameters, or None for no camera (a bag feeds the graph)."""
+    ``camera``: camera_node parameters, or None for no camera (a bag feeds the graph).
+    """
     files = [rig_file, view_file]
     reid = dict(reid or {}, gallery=str(gallery))
     nodes = [NodeSpec("camera_node", dict(camera), files)] if camera is not None else []
@@ -164,7 +166,8 @@ def _total(function, pids) -> float:
 
 class _Observer:
     """Arrival times and stamps of the graph's small outputs and of the input pairs (their
-    camera_info), on its own context; no image is subscribed, so it adds little load."""
+    camera_info), on its own context; no image is subscribed, so it adds little load.
+    """
 
     TOPICS = {"persons/identities": "IdentityArray", "persons/heights": "PersonHeightArray",
               "fisheye/reid": "ReIdResultArray", "rectilinear/reid": "ReIdResultArray",
@@ -213,7 +216,8 @@ class _Observer:
 
 def _enroll(observer: _Observer, scenario_path: Path) -> int:
     """The scenario's people (their textures and true heights: fusion's height gate is on)
-    plus procedural visitors without a height, into the shared gallery."""
+    plus procedural visitors without a height, into the shared gallery.
+    """
     from bifocal_reid_msgs.srv import Enroll
 
     from bifocal_reid_ros.ros_io.image import array_to_image

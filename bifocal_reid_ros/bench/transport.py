@@ -155,7 +155,8 @@ def hop_costs(subscribers: dict[str, int], repeats: int = 9) -> dict:
     has no intra-process path: a composed graph serialises and deserialises the same way):
     publish = array -> Image + serialise (rclpy's publish converts to C and to CDR), take =
     deserialise into a Python Image (its data copied into an array.array) + the array view.
-    ``per_frame_ms``: one publish plus one take per subscriber, over every hop."""
+    ``per_frame_ms``: one publish plus one take per subscriber, over every hop.
+    """
     from rclpy.serialization import deserialize_message, serialize_message
     from sensor_msgs.msg import Image
 
