@@ -59,7 +59,8 @@ class PairMatcher:
     def add(self, name: str, stamp_ns: int, item):
         """Offer one frame; return ``(stamp_ns, {name: item})`` when it completes a pair, else None.
 
-        The pair's stamp is the mean of the two frames' stamps."""
+        The pair's stamp is the mean of the two frames' stamps.
+        """
         other = self.names[1] if name == self.names[0] else self.names[0]
         waiting = self._waiting[other]
         while waiting and waiting[0][0] < stamp_ns - self.slop_ns:

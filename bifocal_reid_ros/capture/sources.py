@@ -40,6 +40,7 @@ def _to_rgb(frame: np.ndarray) -> np.ndarray:
 @dataclass(frozen=True)
 class DeviceSettings:
     """What a UVC / V4L2 device is asked for; 0 or "" leaves the device's own choice."""
+
     width: int = 0
     height: int = 0
     frame_rate: float = 0.0
@@ -56,7 +57,8 @@ class CaptureSource:
 
     ``settings`` are requested from the device (OpenCV's V4L2 backend); a device may deliver
     something else (a video file delivers what it holds), so the caller compares the frames
-    with what it needs and names ``requested`` in its message."""
+    with what it needs and names ``requested`` in its message.
+    """
 
     def __init__(self, spec: str, kind: str, loop: bool, settings: DeviceSettings | None = None):
         self.spec, self.kind, self.loop = spec, kind, loop
@@ -137,7 +139,8 @@ def source_kind(spec: str) -> str:
 
 def open_source(spec: str, kind: str = "auto", loop: bool = True, settings: DeviceSettings | None = None):
     """Open ``spec`` as a frame source of ``kind`` (one of SOURCE_TYPES); ``settings`` go to
-    devices and video files (a file ignores them, like a device that cannot comply)."""
+    devices and video files (a file ignores them, like a device that cannot comply).
+    """
     if not spec:
         raise SourceError("source is empty: give a device index, a video file or an image folder/glob")
     if kind not in SOURCE_TYPES:
