@@ -32,7 +32,8 @@ from bifocal_reid_ros.graph import COMPOSABLE, GraphError, NodeSpec, composable_
 
 def select(nodes: list[NodeSpec], labels: list[str], path) -> list[NodeSpec]:
     """The entries named ``labels`` (all when empty); GraphError for an unknown name or an
-    entry that cannot be composed."""
+    entry that cannot be composed.
+    """
     by_label = {s.label: s for s in nodes}
     unknown = [label for label in labels if label not in by_label]
     if unknown:
