@@ -128,7 +128,8 @@ def rank1_table(results: list[TrialResult]) -> list[dict]:
 
 def working_range(distances, rank1, level: float) -> dict:
     """Distances around the best rank-1 where rank-1 >= ``level`` [%] (linear interpolation at
-    the crossings); ``open_low`` / ``open_high``: still above at the first / last distance."""
+    the crossings); ``open_low`` / ``open_high``: still above at the first / last distance.
+    """
     d, r = np.asarray(distances, float), np.asarray(rank1, float)
     best = int(np.argmax(r))
 
@@ -149,7 +150,8 @@ def working_range(distances, rank1, level: float) -> dict:
 def working_ranges(rows: list[dict], fraction: float) -> dict:
     """Per system, the working range at one level for all: ``fraction`` of the better single
     view's best rank-1 (a level per system's own best would favour the system whose best
-    is inflated, e.g. by the idealised height rejection)."""
+    is inflated, e.g. by the idealised height rejection).
+    """
     level = fraction * max(r[f"rank1_{v}"] for r in rows for v in (FISHEYE, RECTILINEAR))
     return {s: working_range([r["distance"] for r in rows], [r[f"rank1_{s}"] for r in rows], level)
             for s in SYSTEMS}

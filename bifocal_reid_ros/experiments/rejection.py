@@ -30,7 +30,8 @@ _TRUE = "true"
 @dataclass(frozen=True)
 class Gate:
     """A gate of half-width 2 e [m] at one distance of (a); ``measured``: the probes' real stereo
-    errors, else N(0, e) draws."""
+    errors, else N(0, e) draws.
+    """
 
     label: str
     distance: float
@@ -40,7 +41,8 @@ class Gate:
 
 def gates_from_trials(results, distances, reference: float) -> list[Gate]:
     """A measured gate per distance in ``distances`` with measured trials, then the assumed
-    errors at the ``reference`` distance."""
+    errors at the ``reference`` distance.
+    """
     gates = []
     for d in distances:
         sigmas = [r.height_sigma for r in results if r.distance == d and r.measured_height is not None]
@@ -72,7 +74,8 @@ def _rank1(true_score, impostors, impostor_heights, true_height, measured, e) ->
 
 def rerank(results, gates, sizes=GALLERY_SIZES, draws: int = 20, seed: int = 0) -> list[dict]:
     """Per gate and gallery size: rank-1 [%] before and after rejection over the overlap
-    trials of (a) at the gate's distance (with a measured height for measured gates)."""
+    trials of (a) at the gate's distance (with a measured height for measured gates).
+    """
     rows = []
     for g in gates:
         at = [r for r in results if r.fused and r.distance == g.distance
