@@ -180,7 +180,8 @@ class CameraNode(Node):
 
     def _parameters_error(self, values) -> str | None:
         """Why these parameter values are refused: an invalid rig, or CameraInfo that would
-        contradict the frames a polled source delivers (GenICam sizes: _check_settings)."""
+        contradict the frames a polled source delivers (GenICam sizes: _check_settings).
+        """
         reason = rig_frames_error(values)
         if reason:
             return reason

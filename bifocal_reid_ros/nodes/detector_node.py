@@ -124,7 +124,8 @@ RECTIFIED = {"left": "stereo/rectilinear/image_rect", "right": "stereo/fisheye/i
 def needed_infos(views, dewarped: bool, raw_fisheye_input: bool, stereo: bool = False) -> list[str]:
     """Keys of INFO_TOPICS the configuration needs: each view's image camera, the raw fisheye
     to map raw-image boxes into the dewarped view, both raw infos for the pose between views,
-    the rectified pair's for the stereo backend."""
+    the rectified pair's for the stereo backend.
+    """
     needed = {"left", "right", "rectilinear", "fisheye"} if stereo else set()
     if "rectilinear" in views:
         needed.add("rectilinear")

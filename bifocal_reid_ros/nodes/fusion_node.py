@@ -261,7 +261,8 @@ class FusionNode(Node):
 
     def _position(self, d, fisheye: ViewObservation | None, fisheye_frame: str | None) -> Position | None:
         """The track's foot point in the base frame: stereo unless near (or without a height), else the
-        fisheye foot point on the ground; None (with the reason on /diagnostics) when there is none."""
+        fisheye foot point on the ground; None (with the reason on /diagnostics) when there is none.
+        """
         base = self.schema.values["base_frame"]
         try:
             h = d.height

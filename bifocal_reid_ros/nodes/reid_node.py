@@ -93,7 +93,8 @@ def describe_frame(matcher: Matcher, image_msg: Image, detections_msg: PersonDet
                    min_height_px: int, tracks=None) -> FrameDescription:
     """Crops and descriptors of the detections (only ``tracks`` unless None) in the image.
 
-    Raises ImageConversionError or CropError for an image that cannot be used at all."""
+    Raises ImageConversionError or CropError for an image that cannot be used at all.
+    """
     image = to_rgb(*decoded(image_to_array(image_msg), image_msg.encoding))
     crops, rejected = crop_detections(image, detections_from_array(detections_msg), min_height_px, tracks)
     descriptors = matcher.describe([c.pixels for c in crops]) if crops else np.empty((0, matcher.dim), np.float32)
@@ -307,7 +308,8 @@ class ReidNode(Node):
 
     def _cancel_enrolments(self, person_id: str) -> int:
         """Cancel the live-track enrolments of ``person_id`` still collecting (they would store
-        the person again when they end); returns how many."""
+        the person again when they end); returns how many.
+        """
         pending = [(c, f) for c, f in self.collections if c.person_id == person_id and not f.done()]
         for collection, future in pending:
             collection.cancel()
