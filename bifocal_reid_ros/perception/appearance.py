@@ -128,7 +128,8 @@ class AppearanceDetector:
         """People in an 8-bit grey or RGB image, boxes calibrated to the person's extent.
 
         ``roi`` (x, y, w, h): search only there (boxes stay in image pixels); ``heights``
-        (min, max) [px]: a narrower person-height range than the settings'."""
+        (min, max) [px]: a narrower person-height range than the settings'.
+        """
         grey = _check_image(image)
         ox = oy = 0
         if roi is not None:
@@ -160,7 +161,8 @@ class AppearanceDetector:
     def verify(self, image: np.ndarray, person_box, min_iou: float = 0.5) -> Detection | None:
         """The best HOG window at the scale ``person_box`` implies (its height is the person's),
         calibrated, overlapping the candidate by ``min_iou``; None when no window fits. The
-        score is the logistic of the SVM margin (no hit threshold: the caller decides)."""
+        score is the logistic of the SVM margin (no hit threshold: the caller decides).
+        """
         grey = _check_image(image)
         wx, wy, ww, wh = window_for(person_box)
         factor = WINDOW[1] / wh
@@ -188,7 +190,8 @@ class AppearanceDetector:
 
     def _windows_padded(self, crop: np.ndarray, factor: float):
         """As :meth:`_windows` with every margin returned (threshold far below any margin) on a
-        crop padded by replication so that a window at its border still fits."""
+        crop padded by replication so that a window at its border still fits.
+        """
         pad = 16
         padded = cv2.copyMakeBorder(crop, pad, pad, pad, pad, cv2.BORDER_REPLICATE)
         b, m = self._windows(padded, factor, -10.0)

@@ -37,7 +37,8 @@ _EDGE_SAMPLES = 7
 
 def ground_up(mounting: Mounting) -> np.ndarray:
     """Unit 'up' vector of the world in the rectilinear optical frame (x right, y down,
-    z forward) for a rig pitched down by ``pitch_deg``."""
+    z forward) for a rig pitched down by ``pitch_deg``.
+    """
     b = math.radians(mounting.pitch_deg)
     return np.array([0.0, -math.cos(b), -math.sin(b)])
 
@@ -66,12 +67,14 @@ class CrossViewMatcher:
     @classmethod
     def from_rig(cls, rig: Rig, fisheye: CameraModel | None = None, min_iou: float = 0.3) -> "CrossViewMatcher":
         """``fisheye``: the camera of the fisheye-side images (e.g. the dewarped view, same
-        optical frame as the raw fisheye); default the raw fisheye."""
+        optical frame as the raw fisheye); default the raw fisheye.
+        """
         return cls(rig.rectilinear, fisheye or rig.fisheye, rig.rotation, rig.translation, rig.mounting, min_iou)
 
     def depth(self, box: Sequence[float]) -> float | None:
         """Depth Z [m] of the ground point under the box's bottom centre, None if its ray
-        does not go down to the ground."""
+        does not go down to the ground.
+        """
         x, y, w, h = box
         ray = self.rectilinear.unproject(np.array([[x + w / 2, y + h]]))[0]
         down = float(ray @ self.up)
@@ -82,7 +85,8 @@ class CrossViewMatcher:
 
     def predict(self, box: Sequence[float]) -> tuple | None:
         """Where the person of rectilinear ``box`` appears in the fisheye-side image, as
-        (x, y, w, h) clipped to it; None when unknown or outside it."""
+        (x, y, w, h) clipped to it; None when unknown or outside it.
+        """
         z = self.depth(box)
         if z is None:
             return None

@@ -56,7 +56,8 @@ def non_max_suppression(boxes: Sequence[Sequence[float]], scores: Sequence[float
     higher-scoring box overlaps it by more than ``iou_threshold`` IoU or when one of the two
     lies inside the other (their intersection covers more than ``inside_fraction`` of the
     smaller): HOG also fires on the upper body of a person it found whole, or on a whole
-    person around a body part it scored higher, and nested boxes have a low IoU."""
+    person around a body part it scored higher, and nested boxes have a low IoU.
+    """
     order = list(np.argsort(-np.asarray(scores, dtype=np.float64), kind="stable"))
     if not order:
         return []
@@ -128,7 +129,8 @@ def groundtruth_detections(boxes: Iterable[Sequence[float]], scores: Iterable[fl
     """Ground-truth boxes (e.g. from the simulator) as detections; score 1 unless given.
 
     The true labels are deliberately not passed on: tracks are formed by the tracker as for
-    a real detector, so ground truth isolates the tracker from detection errors."""
+    a real detector, so ground truth isolates the tracker from detection errors.
+    """
     boxes = [tuple(float(v) for v in box) for box in boxes]
     scores = [1.0] * len(boxes) if scores is None else [float(s) for s in scores]
     return [Detection(box, score) for box, score in zip(boxes, scores, strict=True)]
@@ -137,7 +139,8 @@ def groundtruth_detections(boxes: Iterable[Sequence[float]], scores: Iterable[fl
 def detections_in_view(detections: Iterable[Detection], source: CameraModel, target: CameraModel) -> list[Detection]:
     """Detections of ``source`` images as boxes of ``target`` images, a camera with the same
     optical frame (e.g. raw fisheye -> its dewarped pinhole view); boxes that leave nothing
-    inside ``target`` are dropped."""
+    inside ``target`` are dropped.
+    """
     projection = np.hstack([target.K, np.zeros((3, 1))])
     out = []
     for d in detections:
@@ -150,7 +153,8 @@ def detections_in_view(detections: Iterable[Detection], source: CameraModel, tar
 def external_detections(boxes_scores: Iterable, width: int, height: int) -> tuple[list[Detection], list[str]]:
     """Boxes ``(x, y, w, h)`` with scores from another detector, checked against the image they
     refer to (``width`` x ``height``): (kept detections, reasons for the others). A box must have
-    a size, overlap the image and carry a score in 0..1."""
+    a size, overlap the image and carry a score in 0..1.
+    """
     kept, reasons = [], []
     for (x, y, w, h), score in boxes_scores:
         what = f"box ({x}, {y}, {w}, {h})"

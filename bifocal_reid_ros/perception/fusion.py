@@ -42,7 +42,8 @@ PATH_NEAR, PATH_OVERLAP, PATH_LONG = "near", "overlap", "long"
 @dataclass(frozen=True)
 class ViewObservation:
     """One view's re-id of a track: box (x, y, w, h) in that view, probe height [px], ranking
-    [(person_id, distance)] best first."""
+    [(person_id, distance)] best first.
+    """
 
     box: tuple
     probe_height_px: float
@@ -119,7 +120,8 @@ def fuse_rankings(rankings: Sequence[Sequence]) -> list:
 def reject_by_height(ranking: Sequence, gallery_heights: Mapping, height: float, sigma: float):
     """(kept ranking, rejected person ids) by eq. (5); unknown heights are always kept.
 
-    ``gallery_heights``: person_id -> height [m] (known exactly) or (height, sigma) [m]."""
+    ``gallery_heights``: person_id -> height [m] (known exactly) or (height, sigma) [m].
+    """
     known = [pid for pid, _ in ranking if pid in gallery_heights]
     stored = np.array([gallery_heights[p] if np.ndim(gallery_heights[p]) else (gallery_heights[p], 0.0)
                        for p in known], dtype=np.float64).reshape(-1, 2)

@@ -58,7 +58,8 @@ class HeightError(ValueError):
 class GroundPlane:
     """Points X (rectified frame) at height ``normal . X + offset`` above the ground.
 
-    ``covariance``: of the (u, v, d) plane coefficients when fitted, else None (exact)."""
+    ``covariance``: of the (u, v, d) plane coefficients when fitted, else None (exact).
+    """
 
     normal: np.ndarray
     offset: float
@@ -95,7 +96,8 @@ def fit_ground(window: np.ndarray, origin: tuple[int, int], geometry: StereoGeom
                sigma_m: float, min_pixels: int, rng: np.random.Generator) -> GroundPlane:
     """Ground plane from the valid pixels of a disparity ``window`` whose top-left pixel is
     ``origin`` (u, v) in the image: RANSAC for d = a u + b v + c with inliers within 3 sigma_m,
-    then least squares. The covariance assumes independent pixel errors of sigma_m."""
+    then least squares. The covariance assumes independent pixel errors of sigma_m.
+    """
     v, u = np.nonzero(np.isfinite(window) & (window >= min_disparity))
     if len(u) < min_pixels:
         raise HeightError(f"{len(u)} valid ground pixels below the box, need {min_pixels}")
@@ -142,7 +144,8 @@ def _plane_height_variance(plane: GroundPlane, geometry: StereoGeometry, point: 
 @dataclass(frozen=True)
 class HeightMeasurement:
     """One frame's height [m] and sigma [m]; head, foot and torso points in the rectilinear frame,
-    the foot's covariance [m^2] there too."""
+    the foot's covariance [m^2] there too.
+    """
 
     height: float
     sigma: float
@@ -156,7 +159,8 @@ class HeightMeasurement:
 def robust_disparity(disparity: np.ndarray, box, min_disparity: float, min_pixels: int) -> tuple[float, int]:
     """(median disparity of the torso band after MAD outlier rejection, pixels used).
 
-    ``box``: (x0, y0, x1, y1) edges in the disparity image."""
+    ``box``: (x0, y0, x1, y1) edges in the disparity image.
+    """
     x0, y0, x1, y1 = box
     w, h = x1 - x0, y1 - y0
     rows = slice(max(0, round(y0 + TORSO_ROWS[0] * h)), round(y0 + TORSO_ROWS[1] * h))
@@ -247,7 +251,8 @@ class HeightEstimator:
 @dataclass(frozen=True)
 class TrackHeight:
     """Filtered height of one track; head, foot (and its covariance) and distance are the latest
-    measurement's."""
+    measurement's.
+    """
 
     track_id: int
     height: float

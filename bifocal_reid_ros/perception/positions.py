@@ -76,7 +76,8 @@ def ground_foot_point(box, camera: CameraModel, camera_in_base: Transform, groun
     """Foot point in the base frame of the person in ``box`` (x, y, w, h) of ``camera``'s image.
 
     ``camera_in_base`` maps the camera's optical frame into the base frame; the ground is the
-    base-frame plane ``ground_normal . X + ground_offset = 0`` (normal up, unit length)."""
+    base-frame plane ``ground_normal . X + ground_offset = 0`` (normal up, unit length).
+    """
     x, y, w, h = (float(v) for v in box)
     if w <= 0 or h <= 0:
         raise PositionError(f"box {tuple(box)} is empty")
@@ -100,7 +101,8 @@ def ground_foot_point(box, camera: CameraModel, camera_in_base: Transform, groun
 
 def ground_plane_in(camera_in_base: Transform, up_in_camera, height_m: float) -> tuple[np.ndarray, float]:
     """(normal, offset) in the base frame of the ground lying ``height_m`` below a camera whose
-    frame sees world up as ``up_in_camera`` (the mounting: perception/height.py mounting_ground)."""
+    frame sees world up as ``up_in_camera`` (the mounting: perception/height.py mounting_ground).
+    """
     normal = camera_in_base.rotation @ np.asarray(up_in_camera, dtype=np.float64)
     normal /= np.linalg.norm(normal)
     return normal, float(height_m - normal @ camera_in_base.translation)
@@ -130,7 +132,8 @@ class Headings:
     def update(self, track_id: int, stamp: float, point, rig_position, source: str = "") -> tuple[float, float | None]:
         """(yaw [rad], distance travelled over the window [m] or None when not moving) of ``track_id``
         standing at ``point`` (base frame, measured by ``source``) at ``stamp`` [s]; ``rig_position``:
-        the rig in the base frame."""
+        the rig in the base frame.
+        """
         history = self._history.setdefault(track_id, deque())
         # Time going back (a bag loop) or another source: the old positions say nothing now.
         if history and (stamp < history[-1][0] or source != self._source.get(track_id)):

@@ -109,7 +109,8 @@ class StereoRig:
     """What the detector needs of the rig, all from CameraInfos: the rectified left pinhole
     (fx, fy, cx, cy, size), the baseline, R of the rectified left info (rectified-from-raw
     rectilinear), the raw rectilinear camera, the fisheye-side image camera and the pose of
-    the fisheye in the rectilinear frame (``X_rect = rotation @ X_fish + translation``)."""
+    the fisheye in the rectilinear frame (``X_rect = rotation @ X_fish + translation``).
+    """
 
     rectified: CameraModel
     baseline_m: float
@@ -124,7 +125,8 @@ def cylinder_box(camera: CameraModel, points_of, axis_foot: np.ndarray, up: np.n
                  radius_m: float):
     """(x, y, w, h) bounding the upright cylinder (foot, up, height, radius) in ``camera``'s
     image, clipped to it; ``points_of`` maps points of the axis' frame into the camera's.
-    None when it is behind the camera or outside the image."""
+    None when it is behind the camera or outside the image.
+    """
     side = np.cross(up, [0.0, 0.0, 1.0])
     side = side / (np.linalg.norm(side) or 1.0)
     ahead = np.cross(side, up)
@@ -148,7 +150,8 @@ def cylinder_box(camera: CameraModel, points_of, axis_foot: np.ndarray, up: np.n
 
 class StereoPersonDetector:
     """See the module doc. ``detect`` takes the rectified pair (grey or RGB) and the raw
-    rectilinear image (for verification) and returns detections per view."""
+    rectilinear image (for verification) and returns detections per view.
+    """
 
     def __init__(self, rig: StereoRig, mounting: Mounting,
                  settings: StereoDetectionSettings = StereoDetectionSettings(),
@@ -242,7 +245,8 @@ class StereoPersonDetector:
 
     def boxes(self, candidate: Candidate) -> dict:
         """The candidate as a box per view (``rectilinear``; ``fisheye`` when the rig has a
-        fisheye-side camera and the person is inside it)."""
+        fisheye-side camera and the person is inside it).
+        """
         r = self.rig
         to_raw = r.rectified_from_rectilinear.T  # raw rectilinear from rectified
         foot = to_raw @ candidate.ground
@@ -255,7 +259,8 @@ class StereoPersonDetector:
 
     def detect(self, left: np.ndarray, right: np.ndarray, rectilinear: np.ndarray) -> dict:
         """Detections per view from the rectified pair and the raw rectilinear image: verified
-        stereo candidates in both views, appearance-only far people in the rectilinear view."""
+        stereo candidates in both views, appearance-only far people in the rectilinear view.
+        """
         s = self.settings
         found = {"rectilinear": [], "fisheye": []}
         disparity = self.disparity(left, right)
@@ -281,7 +286,8 @@ class StereoPersonDetector:
 
     def far_band(self):
         """(roi (x, y, w, h), (min, max) person height [px]) of the rectilinear image where a
-        person standing beyond the stereo range can appear; None when nowhere."""
+        person standing beyond the stereo range can appear; None when nowhere.
+        """
         cam = self.rig.rectilinear
         near = self.stereo_range_m
         far = 40.0
@@ -311,7 +317,8 @@ class StereoPersonDetector:
 
     def _far_in_disparity(self, detection: Detection, disparity: np.ndarray) -> bool:
         """False when the coarse disparity says the box's body is nearer than the stereo range
-        (HOG firing on the legs or a part of a near person or object); True when far or unknown."""
+        (HOG firing on the legs or a part of a near person or object); True when far or unknown.
+        """
         x, y, w, h = detection.box
         body = (x + 0.25 * w, y + 0.2 * h, x + 0.75 * w, y + 0.8 * h)
         mapped = rectified_boxes([body], self.rig.rectilinear, self.rig.rectified_from_rectilinear,
