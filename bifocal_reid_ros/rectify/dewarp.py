@@ -25,7 +25,8 @@ def virtual_pinhole(width: int, height: int, focal_px: float, frame_id: str = ""
 def dewarped_camera(camera: CameraModel, width: int, height: int, focal_px: float | None = None,
                     hfov_deg: float | None = None) -> CameraModel:
     """The virtual pinhole of the dewarped view: focal length ``focal_px``, or from the horizontal
-    opening angle ``hfov_deg``, or by default the source's focal length at the image centre."""
+    opening angle ``hfov_deg``, or by default the source's focal length at the image centre.
+    """
     if focal_px is not None and hfov_deg is not None:
         raise ValueError(f"focal_px and hfov_deg are exclusive, got {focal_px!r} and {hfov_deg!r}")
     if hfov_deg is not None:

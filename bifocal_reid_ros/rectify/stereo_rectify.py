@@ -102,7 +102,8 @@ def raw_camera_info_fields(rig: StereoCameras) -> dict:
 
 def pose_from_rectification(r_left, p_left, r_right, p_right) -> tuple[np.ndarray, np.ndarray]:
     """(rotation, translation) with ``X_left = rotation @ X_right + translation`` from a stereo
-    pair's CameraInfo R and P; ValueError (naming R or P) when they describe no stereo pair."""
+    pair's CameraInfo R and P; ValueError (naming R or P) when they describe no stereo pair.
+    """
     rots = []
     for name, r in (("left R", r_left), ("right R", r_right)):
         r = np.asarray(r, dtype=np.float64).reshape(3, 3)
