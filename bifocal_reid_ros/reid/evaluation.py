@@ -70,6 +70,7 @@ def cmc_and_ap(dist, probe_ids, gallery_ids, probe_cams=None, gallery_cams=None)
 @dataclass(frozen=True)
 class Trial:
     """Data set indices of one evaluation trial."""
+
     train: np.ndarray
     probe: np.ndarray
     gallery: np.ndarray

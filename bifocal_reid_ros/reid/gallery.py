@@ -155,7 +155,8 @@ def _check_thumbnails(thumbnails, count: int) -> list[bytes | None]:
 
 def _create_private(path: Path) -> None:
     """Create ``path`` empty and owner-only (0600) unless it exists; SQLite fills an empty file
-    as a new database and gives its WAL and -shm files the database file's permissions."""
+    as a new database and gives its WAL and -shm files the database file's permissions.
+    """
     try:
         os.close(os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600))
     except FileExistsError:
@@ -353,7 +354,8 @@ class Gallery:
 
     def set_height(self, person_id: str, height: float, sigma: float) -> tuple[float, float]:
         """Combine (height, sigma) [m] with the stored height of an enrolled person; returns the
-        stored (height, sigma) afterwards."""
+        stored (height, sigma) afterwards.
+        """
         person_id = _check_person_id(person_id)
         self._check_height((height, sigma))
         with self._write() as conn:
@@ -392,7 +394,8 @@ class Gallery:
 
     def expire(self, older_than_s: float, now: float | None = None) -> int:
         """Remove unconfirmed samples older than ``older_than_s`` seconds (and persons left
-        without samples); returns samples removed."""
+        without samples); returns samples removed.
+        """
         if isinstance(older_than_s, bool) or not isinstance(older_than_s, (int, float, np.number)) \
                 or not math.isfinite(older_than_s) or older_than_s < 0:
             raise GalleryError(f"older_than_s must be a finite number >= 0, got {older_than_s!r}")
@@ -522,7 +525,8 @@ class HeightReader:
     """The persons' heights of a gallery file, for a process that reads nothing else
     (fusion_node; no model id needed). :meth:`refresh` is cheap when nothing changed: one
     ``stat`` and one ``PRAGMA data_version`` on a kept read-only connection; the heights are
-    read again only after another connection committed or the file was replaced."""
+    read again only after another connection committed or the file was replaced.
+    """
 
     def __init__(self, path):
         self.path = Path(path)
@@ -533,7 +537,8 @@ class HeightReader:
 
     def refresh(self) -> dict[str, tuple[float, float]]:
         """The current heights. Raises GalleryError naming the problem (no file yet, not a
-        gallery, ...); the heights are then empty until the file is usable again."""
+        gallery, ...); the heights are then empty until the file is usable again.
+        """
         try:
             st = os.stat(self.path)
         except OSError as exc:
