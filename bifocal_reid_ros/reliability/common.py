@@ -1,5 +1,6 @@
 """Shared pieces of the reliability commands (no ROS import): an isolated environment for a
-graph, the graph's processes, Fast DDS shared-memory clean-up, result files."""
+graph, the graph's processes, Fast DDS shared-memory clean-up, result files.
+"""
 import json
 import os
 import shutil

@@ -1,5 +1,6 @@
 """Per-process resource samples from /proc (Linux; no ROS import): RSS, open file
-descriptors, CPU time, and the Fast DDS shared-memory files in /dev/shm."""
+descriptors, CPU time, and the Fast DDS shared-memory files in /dev/shm.
+"""
 import os
 import re
 from pathlib import Path
@@ -38,7 +39,8 @@ _PORT_SEGMENT = re.compile(r"^(?:sem\.)?fast(?:rtps|dds)_port(\d+)(?:_.*)?$")
 
 def shm_domain(name: str) -> int | None:
     """ROS domain of a Fast DDS port segment (its name carries the RTPS port), None for other
-    entries and for ports outside the domain mapping (such as Fast DDS's own port 7000)."""
+    entries and for ports outside the domain mapping (such as Fast DDS's own port 7000).
+    """
     match = _PORT_SEGMENT.match(name)
     if match is None or int(match.group(1)) < _PORT_BASE:
         return None
@@ -47,7 +49,8 @@ def shm_domain(name: str) -> int | None:
 
 def shm_in_use() -> set[str]:
     """Names of /dev/shm entries some live process has open or mapped (Fast DDS maps its
-    segments and keeps its port lock files open)."""
+    segments and keeps its port lock files open).
+    """
     used = set()
     for proc in Path("/proc").iterdir():
         if not proc.name.isdigit():
