@@ -78,7 +78,8 @@ def _matrix(rows: int, cols: int, data) -> dict:
 
 def camera_info_yaml(camera: CameraModel, camera_name: str, stereo: dict | None = None) -> dict:
     """The camera_calibration_parsers YAML document for one camera; ``stereo`` (fields r and p)
-    the rectification of a stereo pair, as camera_calibration writes it."""
+    the rectification of a stereo pair, as camera_calibration writes it.
+    """
     f = {**camera_info_fields(camera), **(stereo or {})}
     return {"image_width": f["width"], "image_height": f["height"], "camera_name": camera_name,
             "camera_matrix": _matrix(3, 3, f["k"]), "distortion_model": f["distortion_model"],

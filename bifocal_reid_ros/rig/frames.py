@@ -113,7 +113,8 @@ def rig_links(rig: Rig, base_frame: str) -> list[Link]:
 class StaticTransforms:
     """A tree of static transforms, as tf2 keeps /tf_static (without time): each frame has one
     parent; a later transform of the same child replaces the earlier one. ``lookup`` composes the
-    links along the path between two frames."""
+    links along the path between two frames.
+    """
 
     def __init__(self):
         self._parent: dict[str, tuple[str, Transform]] = {}

@@ -73,7 +73,8 @@ def point_covariance(x, y, depth, focal_px, baseline, sigma_m, ppx, ppy, sigma_x
     """3x3 covariance of the stereo point of image point (x, y) at depth Z = f B / d (one focal
     length for both axes, as after rectification): J diag(sigma_m^2, sigma_x^2, sigma_y^2) J^T with
     J the Jacobian of (X, Y, Z) by (d, x, y). Its diagonal is eqs. (1)-(3) squared; the
-    off-diagonal terms say that X, Y and Z err together along the viewing ray."""
+    off-diagonal terms say that X, Y and Z err together along the viewing ray.
+    """
     f, z = _positive("focal_px", focal_px), _positive("depth", depth)
     dz_dd = -z * z / (f * _positive("baseline", baseline))  # dZ/dd = -Z / d
     jacobian = np.array([[(x - ppx) / f * dz_dd, z / f, 0.0],
