@@ -34,7 +34,8 @@ def _fourcc_reason(fourcc: str) -> str | None:
 
 def settings_params(cam: str) -> list[Param]:
     """Per-camera device settings; ``aravis:`` means GenICam cameras only, UVC devices take
-    width, height, frame_rate and fourcc."""
+    width, height, frame_rate and fourcc.
+    """
     c = f"{cam}."
     return [
         Param(c + "width", 0, f"image width asked of the device (aravis, UVC) [px]; 0 = rig.{cam}.width",
@@ -97,7 +98,8 @@ def device_settings(values, cam: str) -> DeviceSettings:
 
 class CameraStatus:
     """``/diagnostics`` status of one camera of an AravisPair: ERROR while it is lost, WARN
-    while its frames find no partner, OK while it streams."""
+    while its frames find no partner, OK while it streams.
+    """
 
     def __init__(self, node_name: str, cam: str, pair):
         self.name, self.cam, self.pair = f"{node_name}: {cam} camera", cam, pair
@@ -152,7 +154,8 @@ class CameraInfoStore:
 
     def store(self, cam: str, msg, image_size, set_values) -> tuple[bool, str]:
         """Apply the calibration ``msg`` of the camera delivering ``image_size`` (width, height)
-        through ``set_values(rig values) -> results``, then write it."""
+        through ``set_values(rig values) -> results``, then write it.
+        """
         if (msg.width, msg.height) != tuple(image_size):
             return False, (f"CameraInfo size {msg.width}x{msg.height} differs from the {cam} images "
                            f"({image_size[0]}x{image_size[1]}); calibration not stored")

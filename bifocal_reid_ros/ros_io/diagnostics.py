@@ -165,7 +165,8 @@ class InputMonitor:
     """Subscriptions whose flow is reported, and stamp pairings whose share is reported.
 
     ``log`` is the node's RejectionLog (it publishes the statuses), ``schema`` its
-    ParameterSchema (holding DIAGNOSTICS_PARAMS and, for pairing, ``sync_params()``)."""
+    ParameterSchema (holding DIAGNOSTICS_PARAMS and, for pairing, ``sync_params()``).
+    """
 
     def __init__(self, log, schema):
         self.log, self.node, self.schema = log, log.node, schema
@@ -173,7 +174,8 @@ class InputMonitor:
     def subscribe(self, msg_type, topic: str, callback, qos, needed: int = ERROR, expected=None, **kwargs):
         """create_subscription whose input is reported; ``needed``: ERROR (the node cannot work
         without it), WARN (it works degraded) or OK (optional); ``expected()``, if given, says
-        whether the input is needed at the moment."""
+        whether the input is needed at the moment.
+        """
         flow = Flow()
 
         def received(msg):
@@ -205,7 +207,8 @@ class InputMonitor:
 
     def pairing(self, keys, on_reject=None, primary: str | None = None, idle=None):
         """The node's time sync from its parameters, with a pairing status; ``idle()``, if
-        given, is true while the node skips pairing for want of subscribers."""
+        given, is true while the node skips pairing for want of subscribers.
+        """
         v = self.schema.values
         sync = time_sync(keys, v["approximate_sync"], v["queue_size"], v["approximate_sync_tolerance_seconds"],
                          on_reject, primary)
@@ -242,7 +245,8 @@ class InputMonitor:
 
 class FrameRate:
     """A node's own frame production against its target rate (camera_node): rate, missed
-    frames (target x time minus frames made) and failed reads over the window."""
+    frames (target x time minus frames made) and failed reads over the window.
+    """
 
     def __init__(self, log, schema, target_hz, name: str = "frames"):
         self.node, self.schema, self.target_hz, self.name = log.node, schema, target_hz, name

@@ -168,7 +168,8 @@ def convert_encoding(pixels: np.ndarray, source: str, target: str) -> np.ndarray
 
 def decoded(pixels: np.ndarray, encoding: str) -> tuple[np.ndarray, str]:
     """Pixels a consumer can process: raw camera encodings (Bayer, YUV 4:2:2) become rgb8,
-    everything else is returned as is."""
+    everything else is returned as is.
+    """
     if encoding in RAW_ENCODINGS:
         return convert_encoding(pixels, encoding, "rgb8"), "rgb8"
     return pixels, encoding

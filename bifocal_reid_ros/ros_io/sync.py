@@ -132,7 +132,8 @@ class ApproximateTimeSync(_Counts):
 
         A partner is known when its input has a message at or after the primary stamp: later
         messages can only be farther away. One set per call: a second set that became
-        complete is returned by the next call."""
+        complete is returned by the next call.
+        """
         primary = self._queues[self.primary]
         while primary:
             t, chosen = primary[0][0], {}
@@ -163,7 +164,8 @@ class ApproximateTimeSync(_Counts):
 def time_sync(keys, approximate: bool, queue_size: int, tolerance_s: float, on_reject=None,
               primary: str | None = None):
     """The policy the parameters ask for (``approximate_sync``, ``queue_size``,
-    ``approximate_sync_tolerance_seconds``)."""
+    ``approximate_sync_tolerance_seconds``).
+    """
     if approximate:
         return ApproximateTimeSync(keys, tolerance_s, queue_size, on_reject, primary)
     return ExactTimeSync(keys, queue_size, on_reject)
