@@ -158,7 +158,8 @@ class _View:
 
     def ground_sigma(self, sensor: SensorModel, lux: float) -> np.ndarray:
         """The sensor's noise sigma of the background radiance at ``lux`` (kept: it only changes with
-        the light and the obstacles)."""
+        the light and the obstacles).
+        """
         key = (sensor, lux, self._background[0])
         if self._ground_sigma[0] != key:
             self._ground_sigma = (key, sensor.noise_sigma(self._background[1], lux))
