@@ -38,7 +38,8 @@ def _range_for(gt: np.ndarray) -> int:
 
 def load_files(left: Path, right: Path, gt: Path, gt_scale: float = 1.0) -> StereoSample:
     """A pair and its ground truth from image files; ``gt`` pixel values / ``gt_scale`` are
-    disparities, 0 means unknown (Middlebury v2 convention)."""
+    disparities, 0 means unknown (Middlebury v2 convention).
+    """
     if not gt_scale > 0:
         raise ValueError(f"gt_scale must be > 0, got {gt_scale}")
     left_img, right_img = _read_grey(Path(left), "left"), _read_grey(Path(right), "right")

@@ -57,7 +57,8 @@ def evaluate(disparity, gt, min_disparity: float = 0.0) -> dict[str, float]:
 def textbook_sgbm(left: np.ndarray, right: np.ndarray, min_disparity: int,
                   disparity_range: int) -> np.ndarray:
     """Plain cv2.StereoSGBM with the usual settings (5x5 block, P1 = 8*w^2, P2 = 32*w^2, full
-    SGBM mode, uniqueness 10, speckle 100/2, disp12 1), for comparison; invalid = min - 1."""
+    SGBM mode, uniqueness 10, speckle 100/2, disp12 1), for comparison; invalid = min - 1.
+    """
     w = 5
     sgbm = cv2.StereoSGBM.create(min_disparity, disparity_range, w, 8 * w * w, 32 * w * w,
                                  1, 63, 10, 100, 2, cv2.STEREO_SGBM_MODE_SGBM)

@@ -11,7 +11,8 @@ import numpy as np
 class StereoGeometry:
     """Left rectified intrinsics (P), baseline (from the right P), the left R
     (rectified-from-rectilinear; identity by default) and the right principal point column
-    (the left one by default: both rectified cameras share it)."""
+    (the left one by default: both rectified cameras share it).
+    """
 
     fx: float
     fy: float

@@ -33,7 +33,8 @@ def _check_intrinsics(fx: float, fy: float, baseline_m: float) -> None:
 def reprojection_matrix(fx: float, fy: float, cx: float, cy: float, baseline_m: float,
                         cx_right: float | None = None) -> np.ndarray:
     """4x4 Q with ``[X, Y, Z, W]^T = Q [x, y, d, 1]^T`` (divide by W), usable with
-    ``cv2.reprojectImageTo3D``; allows fx != fy."""
+    ``cv2.reprojectImageTo3D``; allows fx != fy.
+    """
     _check_intrinsics(fx, fy, baseline_m)
     doffs = 0.0 if cx_right is None else cx - cx_right
     return np.array([
@@ -48,7 +49,8 @@ def disparity_to_points(disparity: np.ndarray, fx: float, fy: float, cx: float, 
                         baseline_m: float, min_disparity: float = 0.0,
                         cx_right: float | None = None) -> np.ndarray:
     """(H, W, 3) float32 XYZ [m]; NaN where the disparity is invalid (< ``min_disparity`` or not
-    finite) or does not lie in front of the camera."""
+    finite) or does not lie in front of the camera.
+    """
     _check_intrinsics(fx, fy, baseline_m)
     d = np.asarray(disparity, dtype=np.float32)
     if d.ndim != 2:
@@ -81,7 +83,8 @@ def points_to_xyzrgb(points: np.ndarray, image: np.ndarray, organized: bool = Fa
     """Structured ``XYZRGB_DTYPE`` array for a PointCloud2 (fields x, y, z, rgb; 16 bytes a point).
 
     ``organized``: keep the (H, W) grid with NaN points (PointCloud2 height H, is_dense False);
-    otherwise a 1-D array of the finite points only (height 1, is_dense True)."""
+    otherwise a 1-D array of the finite points only (height 1, is_dense True).
+    """
     pts = np.asarray(points, dtype=np.float32)
     if pts.ndim != 3 or pts.shape[2] != 3:
         raise ValueError(f"points: expected HxWx3, got shape {pts.shape}")

@@ -229,7 +229,8 @@ def _as_grey(name: str, image) -> np.ndarray:
 
 def fill_from_background(disparity: np.ndarray, invalid: np.ndarray) -> np.ndarray:
     """Fill ``invalid`` pixels with the smaller of the nearest valid values left and right on
-    their row (occlusions belong to the background); rows without valid pixels stay as given."""
+    their row (occlusions belong to the background); rows without valid pixels stay as given.
+    """
     h, w = disparity.shape
     cols = np.arange(w)
     rows = np.arange(h)[:, None]
@@ -286,7 +287,8 @@ class SgmMatcher:
     def valid_window(self, width: int, height: int) -> tuple[int, int, int, int]:
         """(x, y, w, h) of the potentially valid disparities, as stereo_image_proc computes it
         (its right edge and off-by-one included); the left search border only when it is
-        not matched (``match_left_border`` off)."""
+        not matched (``match_left_border`` off).
+        """
         p = self.params
         border = p.correlation_window_size // 2
         if p.match_left_border:
@@ -349,7 +351,8 @@ class SgmMatcher:
 
     def _left_right_mismatch(self, disp: np.ndarray, raw_right: np.ndarray) -> np.ndarray:
         """Pixels whose right-view disparity (where the right view has one) differs by more than
-        ``disp12_max_diff``; the right matcher reports negated disparities."""
+        ``disp12_max_diff``; the right matcher reports negated disparities.
+        """
         p = self.params
         if p.disp12_max_diff < 0:
             return np.zeros(disp.shape, bool)
@@ -364,7 +367,8 @@ class SgmMatcher:
     def match_windows(self, boxes: Sequence[Sequence[float]], width: int, height: int) -> list[list[int]]:
         """Image windows (x0, y0, x1, y1) that are matched for the boxes: each box plus
         ``roi_margin`` context on every side plus, to its left, the disparity search reach
-        (and to its right for negative disparities); overlapping windows are merged."""
+        (and to its right for negative disparities); overlapping windows are merged.
+        """
         p = self.params
         reach_left = max(0, p.min_disparity + p.disparity_range - 1)
         reach_right = max(0, -p.min_disparity)
@@ -385,7 +389,8 @@ class SgmMatcher:
         """Full-size disparity computed only for the boxes (x0, y0, x1, y1), invalid elsewhere.
 
         Inside the boxes the result equals full-frame matching up to the influence of image
-        content beyond ``roi_margin`` (SGM paths run across the whole image)."""
+        content beyond ``roi_margin`` (SGM paths run across the whole image).
+        """
         left_g, right_g = _as_grey("left", left), _as_grey("right", right)
         if left_g.shape != right_g.shape:
             raise ValueError(f"right: shape {right_g.shape} differs from left {left_g.shape}")

@@ -11,7 +11,8 @@ WIDTH, HEIGHT = 1936, 1216
 
 def synthetic_pair(width: int, height: int, shift: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """Random texture (blurred noise) and the same texture shifted so that d = shift everywhere
-    except the leftmost ``shift`` columns, which the right view does not see."""
+    except the leftmost ``shift`` columns, which the right view does not see.
+    """
     rng = np.random.default_rng(seed)
     noise = rng.random((height, width + shift)).astype(np.float32) * 255
     texture = cv2.GaussianBlur(noise, (0, 0), 1.0).astype(np.uint8)
@@ -33,7 +34,8 @@ def depth_noise_check(depth_m: float = 5.0, sigma_m: float = 0.25, focal_px: flo
     """Fronto-parallel plane at ``depth_m``: disparity f*B/Z plus Gaussian noise sigma_m, turned
     back into points; the measured spread of Z against sigma_Z = Z^2 / (f B) * sigma_m (eq. 1).
     ``relative_error`` = |measured / predicted - 1| (first-order model, so it grows with
-    sigma_m / d)."""
+    sigma_m / d).
+    """
     if depth_m <= 0 or sigma_m <= 0:
         raise ValueError(f"depth_m and sigma_m must be > 0, got {depth_m}, {sigma_m}")
     width, height = size
