@@ -80,6 +80,7 @@ _VAR = re.compile(r"\$\(var ([A-Za-z_][A-Za-z0-9_]*)\)")
 @dataclass(frozen=True)
 class ArgRef:
     """A value that is the launch argument ``name`` (``$(var name)`` in a graph file)."""
+
     name: str
 
 
@@ -100,7 +101,8 @@ class LaunchArgument:
 
     def typed(self, text: str):
         """``text`` given on a command line as this argument's type (launch_ros's
-        ``ParameterValue(..., value_type=...)`` rule: no YAML guessing for strings)."""
+        ``ParameterValue(..., value_type=...)`` rule: no YAML guessing for strings).
+        """
         if self.type is str:
             return text
         if self.type is bool:
@@ -182,7 +184,8 @@ def composable_error(spec: "NodeSpec") -> str | None:
 def composed(nodes: list["NodeSpec"], graph_path, arguments: dict[str, str] | None = None) -> list["NodeSpec"]:
     """``nodes`` (resolved from ``graph_path`` with ``arguments``) as one bifocal_container
     process for the composable ones plus a process for each other entry (camera_node, a bag
-    player). The container reads the same graph file; it respawns if any of its nodes does."""
+    player). The container reads the same graph file; it respawns if any of its nodes does.
+    """
     inside = [s for s in nodes if composable_error(s) is None]
     if not inside:
         return list(nodes)
@@ -197,7 +200,9 @@ def composed(nodes: list["NodeSpec"], graph_path, arguments: dict[str, str] | No
 @dataclass
 class GraphFile:
     """A graph file as written: values may still be ``ArgRef``s (the launch file maps them to
-    LaunchConfigurations, ``resolve`` to the values given on the command line)."""
+    LaunchConfigurations, ``resolve`` to the values given on the command line).
+    """
+
     path: Path
     arguments: dict[str, LaunchArgument]
     namespace: "str | ArgRef"
@@ -252,7 +257,8 @@ def user_data_dir() -> Path:
 def simulator_arguments(scenario, detector: str = "external") -> dict[str, str]:
     """The launch arguments that run config/graph.yaml on the rig simulator: camera_node
     renders ``scenario``; with ``detector`` external (the default, an ablation of detection)
-    its true boxes stand in for a detector, otherwise that detector_node backend finds people."""
+    its true boxes stand in for a detector, otherwise that detector_node backend finds people.
+    """
     if detector != "external":
         return {"scenario": str(scenario), "detector": detector}
     return {"scenario": str(scenario), "detector": "external",
@@ -261,7 +267,8 @@ def simulator_arguments(scenario, detector: str = "external") -> dict[str, str]:
 
 def _expand(value, path: Path):
     """``$CONFIG`` and ``$DATA`` in a string value; the user's data folder is made (owner-only)
-    when a value uses it, since a fresh account has none and the gallery refuses a missing folder."""
+    when a value uses it, since a fresh account has none and the gallery refuses a missing folder.
+    """
     if not isinstance(value, str):
         return value
     if "$DATA" in value:
@@ -381,7 +388,8 @@ def read_graph(path) -> GraphFile:
 
 def load_graph(path, arguments: dict[str, str] | None = None) -> list[NodeSpec]:
     """The nodes of a graph file, launch arguments set from ``arguments`` (strings, as typed
-    on a command line) or their defaults."""
+    on a command line) or their defaults.
+    """
     return read_graph(path).resolve(arguments)
 
 
@@ -425,7 +433,8 @@ class GraphRunner:
 
     def supervise(self) -> dict[str, int]:
         """Restart each dead node that respawns once its ``respawn_delay_s`` has passed (counted
-        in ``respawns``); return the dead nodes that do not respawn, with their exit codes."""
+        in ``respawns``); return the dead nodes that do not respawn, with their exit codes.
+        """
         now = time.monotonic()
         final = {}
         for spec in self.nodes:
