@@ -25,13 +25,13 @@ def _layout(raw) -> str:
 
 
 def header_stamp_ns(raw) -> int:
-    """The header stamp of a serialised message, in nanoseconds."""
+    """Return the header stamp of a serialised message, in nanoseconds."""
     sec, nanosec = struct.unpack_from(_layout(raw), raw, _STAMP_OFFSET)
     return sec * _NS + nanosec
 
 
 def shift_header_stamp(raw, offset_ns: int) -> bytes:
-    """A copy of the serialised message with its header stamp moved by ``offset_ns``."""
+    """Return a copy of the serialised message with its header stamp moved by ``offset_ns``."""
     sec, nanosec = divmod(header_stamp_ns(raw) + offset_ns, _NS)
     stamp = struct.pack(_layout(raw), sec, nanosec)
     view = memoryview(raw)

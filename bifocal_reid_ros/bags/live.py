@@ -36,7 +36,7 @@ SUBSCRIBER_SETTLE_S = 0.5
 
 
 def message_class(msgtype: str, topic: str):
-    """The generated Python class of ``pkg/msg/Name`` (rclpy needs it even for raw CDR)."""
+    """Return the generated Python class of ``pkg/msg/Name`` (rclpy needs it even for raw CDR)."""
     package, _, name = msgtype.partition("/msg/")
     try:
         return getattr(importlib.import_module(f"{package}.msg"), name)
@@ -50,7 +50,7 @@ def _bag_time(duration: Duration) -> QosTime:
 
 
 def qos_to_bag(profile: QoSProfile) -> Qos:
-    """rosbags Qos (stored in metadata.yaml and the MCAP channel) of an rclpy profile."""
+    """Return the rosbags Qos (stored in metadata.yaml and the MCAP channel) of an rclpy profile."""
     return Qos(QosHistory[profile.history.name], profile.depth, QosReliability[profile.reliability.name],
                QosDurability[profile.durability.name], _bag_time(profile.deadline),
                _bag_time(profile.lifespan), QosLiveliness[profile.liveliness.name],
@@ -274,7 +274,7 @@ def _absolute(topic: str) -> str:
 
 @contextlib.contextmanager
 def _stop_on_signals():
-    """An Event set by SIGINT/SIGTERM; the previous handlers come back afterwards."""
+    """Return an Event set by SIGINT/SIGTERM; the previous handlers come back afterwards."""
     # Own handlers instead of rclpy's: a KeyboardInterrupt raised in the middle of a bag
     # write would leave a half-written record; a flag is checked between callbacks.
     stop = threading.Event()

@@ -126,7 +126,7 @@ def _chunk(buf: memoryview, base: int, scan: McapScan) -> None:
 
 
 def _partial_chunk(buf: memoryview, base: int, scan: McapScan) -> None:
-    """An uncompressed chunk cut off by the damage still holds whole records before it."""
+    """Index the whole records an uncompressed chunk cut off by the damage still holds before it."""
     try:
         size, compression, start, _ = _chunk_layout(buf)
     except (struct.error, _Truncated):

@@ -49,7 +49,7 @@ def _package_types(package: str, folder: Path) -> dict:
 
 @functools.cache
 def typestore():
-    """rosbags' ROS 2 Jazzy type store with bifocal_reid_msgs registered."""
+    """Return rosbags' ROS 2 Jazzy type store with bifocal_reid_msgs registered."""
     store = get_typestore(Stores.ROS2_JAZZY)
     # The installed share directory is what the running nodes were built from; the source
     # tree serves checkouts without an ament index.
