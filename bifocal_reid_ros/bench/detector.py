@@ -1,4 +1,6 @@
-"""Detection time per frame at the reference resolution (1936x1216): plain HOG, and the stereo
+"""Benchmark of the people detectors' time per frame.
+
+Detection time per frame at the reference resolution (1936x1216): plain HOG, and the stereo
 backend (the rig's default) per full-resolution pair, split into its stereo part (coarse
 disparity, candidates, verification) and the far-people HOG search; wall and CPU time.
 
@@ -45,7 +47,9 @@ def bench_detector(repeats: int = 5, settings: HogSettings = HogSettings()) -> d
 
 
 def bench_stereo_detector(repeats: int = 5) -> dict:
-    """Median wall / CPU time [ms] of ``StereoPersonDetector.detect`` on one full-resolution pair
+    """Time the stereo detector on one full-resolution pair.
+
+    Median wall / CPU time [ms] of ``StereoPersonDetector.detect`` on one full-resolution pair
     (the rectified pair at dewarp_node's default scale), and of its parts.
     """
     rig = default_rig()

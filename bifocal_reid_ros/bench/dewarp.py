@@ -1,4 +1,6 @@
-"""dewarp_node per 1936x1216 frame pair: the node's conversion + remap path vs bare OpenCV,
+"""Benchmark of dewarp_node's time per frame pair.
+
+dewarp_node per 1936x1216 frame pair: the node's conversion + remap path vs bare OpenCV,
 with the node's default outputs and with the rectified pair at the rectilinear's full scale.
 
 Baseline: the same cv2.cvtColor and cv2.remap calls on numpy arrays, same maps. Node path:
@@ -63,7 +65,9 @@ def _measure(node: DewarpNode, raw: dict, received: dict, repeats: int) -> dict:
 
 
 def bench_dewarp_node(repeats: int = 15) -> dict:
-    """The node's defaults (rectified pair at the fisheye's scale) at the top level, and under
+    """Time dewarp_node's conversion and remap path against bare OpenCV.
+
+    The node's defaults (rectified pair at the fisheye's scale) at the top level, and under
     ``full_scale`` the pair rectified at the rectilinear's own focal length and size.
     """
     rclpy.init()

@@ -15,7 +15,7 @@ from bifocal_reid_ros.stereo.sgm import SgmMatcher, SgmParameters, create_opencv
 
 
 def bench_node_overhead(repeats: int = 5, disparity_range: int = 128, shift: int = 40) -> dict:
-    """Median milliseconds on a synthetic 1936x1216 pair, measured alternately in one run:
+    """Return median milliseconds on a synthetic 1936x1216 pair, measured alternately in one run.
 
     * ``opencv_ms``: ``cv2.StereoSGBM.compute`` on the grey arrays;
     * ``node_mono8_ms`` / ``node_rgb8_ms``: the node's path from two Image messages (mono8 or

@@ -53,7 +53,9 @@ ROBOT_MOUNTING = Mounting(1.2, 0.0)
 
 
 def write_rig_files(folder: Path, scale: float, mounting: Mounting = ROBOT_MOUNTING) -> tuple[Path, Path]:
-    """(rig file, view file) in ``folder``: the default rig scaled by ``scale`` with ``mounting``,
+    """Write the rig and view files of a scaled rig.
+
+    (rig file, view file) in ``folder``: the default rig scaled by ``scale`` with ``mounting``,
     and the dewarped view size scaled alike (dewarp_node's dewarp.*; the nodes downstream read
     the view from its CameraInfo). The rectified pair follows the rig by default.
     """
@@ -72,7 +74,9 @@ GROUNDTRUTH_DETECTIONS = {f"{v}/external/detections": f"{v}/groundtruth/detectio
 
 def graph_nodes(rig_file: Path, view_file: Path, gallery: Path, camera: dict | None = None,
                 owner_id: str = "owner", reid: dict | None = None) -> list[NodeSpec]:
-    """The nodes of config/graph.yaml with the given rig and view files (every node gets both).
+    """Return the nodes of config/graph.yaml with the given rig and view files.
+
+    The nodes of config/graph.yaml with the given rig and view files (every node gets both).
     ``camera``: camera_node parameters, or None for no camera (a bag feeds the graph).
     """
     files = [rig_file, view_file]
@@ -91,7 +95,7 @@ def graph_nodes(rig_file: Path, view_file: Path, gallery: Path, camera: dict | N
 
 
 def write_graph_file(path: Path, nodes: list[NodeSpec]) -> Path:
-    """The nodes as a graph file (load_graph format) next to their params files."""
+    """Write the nodes as a graph file (load_graph format) next to their params files."""
     entries = []
     for spec in nodes:
         entry = {"executable": spec.executable, "params": spec.params,
@@ -141,7 +145,7 @@ def render_bag(folder: Path, rate_hz: float, seconds: float) -> tuple[Path, Path
 
 
 def _group_pids(pgid: int) -> list[int]:
-    """Processes of the process group ``pgid`` (a node and anything it started)."""
+    """Return the processes of the process group ``pgid`` (a node and anything it started)."""
     pids = []
     for entry in os.listdir("/proc"):
         if entry.isdigit():
@@ -165,7 +169,9 @@ def _total(function, pids) -> float:
 
 
 class _Observer:
-    """Arrival times and stamps of the graph's small outputs and of the input pairs (their
+    """Record the graph's small outputs and input pairs as they arrive.
+
+    Arrival times and stamps of the graph's small outputs and of the input pairs (their
     camera_info), on its own context; no image is subscribed, so it adds little load.
     """
 
@@ -215,7 +221,9 @@ class _Observer:
 
 
 def _enroll(observer: _Observer, scenario_path: Path) -> int:
-    """The scenario's people (their textures and true heights: fusion's height gate is on)
+    """Enrol the scenario's people and procedural visitors into the shared gallery.
+
+    The scenario's people (their textures and true heights: fusion's height gate is on)
     plus procedural visitors without a height, into the shared gallery.
     """
     from bifocal_reid_msgs.srv import Enroll
@@ -330,7 +338,7 @@ def _median_of(runs: list[dict]) -> dict:
 def bench_graph(seconds: float = 20.0, rates=(5.0, 10.0, 15.0), runs: int = 3, modes=MODES, scale: float = 1.0,
                 bag_rate_hz: float = 10.0, bag_seconds: float = 6.0, warmup_s: float = 6.0,
                 echo: bool = False) -> dict:
-    """The graph from a replayed bag, both modes at each rate, ``runs`` times (module docstring)."""
+    """Measure the graph from a replayed bag, both modes at each rate, ``runs`` times (module docstring)."""
     work = Path(tempfile.mkdtemp(prefix="bifocal_bench_graph_"))
     load = [os.getloadavg()[0]]  # the machine is shared: its load says how far to trust the numbers
     try:

@@ -1,4 +1,6 @@
-"""SGM speed at the reference sensor size: wrapper overhead over bare OpenCV, ROI speed-up,
+"""Benchmark of the SGM matcher at the reference sensor size.
+
+SGM speed at the reference sensor size: wrapper overhead over bare OpenCV, ROI speed-up,
 and the depth-noise model check (eq. 1). ``python -m bifocal_reid_ros.bench.sgm`` prints JSON.
 """
 import json
@@ -9,7 +11,7 @@ from bifocal_reid_ros.stereo.synthetic import HEIGHT, WIDTH, depth_noise_check, 
 
 
 def bench_sgm(repeats: int = 5, disparity_range: int = 128, shift: int = 40) -> dict:
-    """Median milliseconds on a synthetic 1936x1216 pair:
+    """Return median milliseconds on a synthetic 1936x1216 pair.
 
     * ``opencv_ms``: bare cv2 matcher; ``wrapper_ms``: SgmMatcher with the same OpenCV settings
       and all extra steps off; ``overhead_ratio`` = wrapper / opencv.

@@ -30,7 +30,7 @@ def _cpu_seconds(pid: int) -> float:
 
 
 def publish(rate_hz: float, seconds: float) -> None:
-    """Publisher process: both streams at ``rate_hz`` with one stamp per tick."""
+    """Publish both streams at ``rate_hz`` with one stamp per tick (the publisher process)."""
     import rclpy
     from rclpy.executors import ExternalShutdownException
     from sensor_msgs.msg import Image
@@ -151,7 +151,9 @@ GRAPH_IMAGE_HOPS = {
 
 
 def hop_costs(subscribers: dict[str, int], repeats: int = 9) -> dict:
-    """Median ms of what rclpy does per image message on each hop, in any process layout (rclpy
+    """Measure what rclpy costs per image message on each hop.
+
+    Median ms of what rclpy does per image message on each hop, in any process layout (rclpy
     has no intra-process path: a composed graph serialises and deserialises the same way):
     publish = array -> Image + serialise (rclpy's publish converts to C and to CDR), take =
     deserialise into a Python Image (its data copied into an array.array) + the array view.
