@@ -108,7 +108,7 @@ _aravis = None
 
 
 def load_aravis():
-    """The ``Aravis`` introspection module; AravisError says what to install when it is missing."""
+    """Return the ``Aravis`` introspection module; AravisError says what to install when it is missing."""
     global _aravis
     if _aravis is not None:
         return _aravis
@@ -312,7 +312,7 @@ class AravisCamera:
             cam.set_gain(s.gain_db)
 
     def readback(self) -> dict:
-        """What the camera reports now (for logs and tests)."""
+        """Return what the camera reports now (for logs and tests)."""
         cam = self.camera
         region = cam.get_region()
         return {"width": region.width, "height": region.height, "offset_x": region.x, "offset_y": region.y,
@@ -368,7 +368,7 @@ class AravisCamera:
         return ticks * 1_000_000_000 // frequency, before, after
 
     def read(self, timeout_s: float) -> Frame | None:
-        """The next complete frame, or None after ``timeout_s`` (incomplete ones are counted)."""
+        """Return the next complete frame, or None after ``timeout_s`` (incomplete ones are counted)."""
         buffer = self.stream.timeout_pop_buffer(int(timeout_s * 1e6))
         if buffer is None:
             return None
@@ -437,7 +437,7 @@ class StreamingCamera:
             return camera.check(settings) if camera is not None else None
 
     def exposure_gain(self) -> tuple[float, float] | None:
-        """The exposure [us] and gain [dB] the camera uses now (its auto loops' choice), or None."""
+        """Return the exposure [us] and gain [dB] the camera uses now (its auto loops' choice), or None."""
         with self._lock:
             if self.camera is None or self.state != "streaming":
                 return None

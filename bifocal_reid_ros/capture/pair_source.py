@@ -42,7 +42,9 @@ class CameraPair:
 
 
 def simulated_scenario(scenario_path, dataset=None):
-    """The scenario as camera_node renders it: with ``dataset``, its procedural people wear
+    """Return the scenario as camera_node renders it.
+
+    The scenario as camera_node renders it: with ``dataset``, its procedural people wear
     distinct data-set identities (camera-02 images), chosen by the scenario seed.
     """
     scenario = load_scenario(scenario_path, dataset or None)

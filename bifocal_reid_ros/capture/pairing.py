@@ -34,7 +34,7 @@ class ClockOffset:
         return min(self._samples) if self._samples else None
 
     def latch(self, device_ns: int, host_before_ns: int, host_after_ns: int) -> None:
-        """The device clock read at ``device_ns`` between two host times."""
+        """Latch the clock offset from the device clock read at ``device_ns`` between two host times."""
         self.latched_ns = (host_before_ns + host_after_ns) // 2 - device_ns
 
     def update(self, device_ns: int, host_ns: int) -> int:

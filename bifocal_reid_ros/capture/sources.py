@@ -138,7 +138,9 @@ def source_kind(spec: str) -> str:
 
 
 def open_source(spec: str, kind: str = "auto", loop: bool = True, settings: DeviceSettings | None = None):
-    """Open ``spec`` as a frame source of ``kind`` (one of SOURCE_TYPES); ``settings`` go to
+    """Open ``spec`` as a frame source of ``kind``.
+
+    Open ``spec`` as a frame source of ``kind`` (one of SOURCE_TYPES); ``settings`` go to
     devices and video files (a file ignores them, like a device that cannot comply).
     """
     if not spec:
