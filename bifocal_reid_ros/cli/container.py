@@ -31,7 +31,9 @@ from bifocal_reid_ros.graph import COMPOSABLE, GraphError, NodeSpec, composable_
 
 
 def select(nodes: list[NodeSpec], labels: list[str], path) -> list[NodeSpec]:
-    """The entries named ``labels`` (all when empty); GraphError for an unknown name or an
+    """Return the graph entries named ``labels``.
+
+    The entries named ``labels`` (all when empty); GraphError for an unknown name or an
     entry that cannot be composed.
     """
     by_label = {s.label: s for s in nodes}

@@ -47,7 +47,7 @@ class RigSetup:
                                     rig.rectilinear, self.dewarp.camera, rig.rotation, rig.translation)
 
     def dewarped_truth(self, frame, state) -> list:
-        """True boxes in the dewarped view: the rendered person pixels mapped into it."""
+        """Return the true boxes in the dewarped view: the rendered person pixels mapped into it."""
         labels = cv2.remap(frame.labels["fisheye"], self._labels.map1, self._labels.map2, cv2.INTER_NEAREST,
                            borderMode=cv2.BORDER_CONSTANT, borderValue=NO_PERSON)
         cam = self.dewarp.camera
@@ -69,7 +69,7 @@ def _distance(state, person_id: str) -> float:
 
 
 def make_backend(name: str, setup: RigSetup):
-    """A callable (frame, images) -> {view: detections} for one backend."""
+    """Return a callable (frame, images) -> {view: detections} for one backend."""
     if name == "stereo":
         detector = StereoPersonDetector(setup.stereo_rig, setup.rig.mounting)
         return lambda f, im: detector.detect(im["left"], im["right"], f.rectilinear)
@@ -137,7 +137,7 @@ def evaluate(scenarios, backends, every: int, dataset=None, calibrate: bool = Fa
 
 
 def _calibration_samples(detections, truths) -> list:
-    """True box relative to the matched raw HOG window: (dx / w, dy / h, w ratio, h ratio)."""
+    """Return each true box relative to its matched raw HOG window: (dx / w, dy / h, w ratio, h ratio)."""
     counted = [t for t in truths if t.counted]
     if not detections or not counted:
         return []

@@ -15,7 +15,7 @@ class ArgumentParser(argparse.ArgumentParser):
 
 
 def split_ros_args(argv: list[str]) -> tuple[list[str], list[str]]:
-    """(the command's own arguments, ``--ros-args ...``): ROS arguments go to rclpy untouched."""
+    """Split off ``--ros-args ...`` from the command's own arguments; ROS arguments go to rclpy untouched."""
     if "--ros-args" not in argv:
         return list(argv), []
     split = argv.index("--ros-args")
@@ -23,7 +23,7 @@ def split_ros_args(argv: list[str]) -> tuple[list[str], list[str]]:
 
 
 def positive_float(text: str) -> float:
-    """argparse type: a finite number > 0 (argparse reports the bad value)."""
+    """Parse a finite number > 0 (an argparse type: argparse reports the bad value)."""
     value = float(text)
     if not (value > 0 and math.isfinite(value)):
         raise ValueError(text)
@@ -31,7 +31,7 @@ def positive_float(text: str) -> float:
 
 
 def positive_int(text: str) -> int:
-    """argparse type: an integer >= 1."""
+    """Parse an integer >= 1 (an argparse type)."""
     value = int(text)
     if value < 1:
         raise ValueError(text)

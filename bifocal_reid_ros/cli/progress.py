@@ -20,5 +20,5 @@ class ProgressBar:
 
 
 def progress_bar(requested: bool) -> ProgressBar | None:
-    """A bar when ``requested`` or stderr is a terminal, else None (quiet logs and pipes)."""
+    """Return a bar when ``requested`` or stderr is a terminal, else None (quiet logs and pipes)."""
     return ProgressBar() if requested or sys.stderr.isatty() else None
