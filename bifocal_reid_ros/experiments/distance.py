@@ -127,7 +127,9 @@ def rank1_table(results: list[TrialResult]) -> list[dict]:
 
 
 def working_range(distances, rank1, level: float) -> dict:
-    """Distances around the best rank-1 where rank-1 >= ``level`` [%] (linear interpolation at
+    """Return the distances around the best rank-1 where rank-1 stays above ``level``.
+
+    Distances around the best rank-1 where rank-1 >= ``level`` [%] (linear interpolation at
     the crossings); ``open_low`` / ``open_high``: still above at the first / last distance.
     """
     d, r = np.asarray(distances, float), np.asarray(rank1, float)
@@ -148,7 +150,9 @@ def working_range(distances, rank1, level: float) -> dict:
 
 
 def working_ranges(rows: list[dict], fraction: float) -> dict:
-    """Per system, the working range at one level for all: ``fraction`` of the better single
+    """Return each system's working range at one common level.
+
+    Per system, the working range at one level for all: ``fraction`` of the better single
     view's best rank-1 (a level per system's own best would favour the system whose best
     is inflated, e.g. by the idealised height rejection).
     """

@@ -29,7 +29,9 @@ _TRUE = "true"
 
 @dataclass(frozen=True)
 class Gate:
-    """A gate of half-width 2 e [m] at one distance of (a); ``measured``: the probes' real stereo
+    """Height gate of experiment (a) at one distance.
+
+    A gate of half-width 2 e [m] at one distance of (a); ``measured``: the probes' real stereo
     errors, else N(0, e) draws.
     """
 
@@ -40,7 +42,9 @@ class Gate:
 
 
 def gates_from_trials(results, distances, reference: float) -> list[Gate]:
-    """A measured gate per distance in ``distances`` with measured trials, then the assumed
+    """Return the height gates of the trials.
+
+    A measured gate per distance in ``distances`` with measured trials, then the assumed
     errors at the ``reference`` distance.
     """
     gates = []
@@ -73,7 +77,9 @@ def _rank1(true_score, impostors, impostor_heights, true_height, measured, e) ->
 
 
 def rerank(results, gates, sizes=GALLERY_SIZES, draws: int = 20, seed: int = 0) -> list[dict]:
-    """Per gate and gallery size: rank-1 [%] before and after rejection over the overlap
+    """Return rank-1 before and after height rejection, per gate and gallery size.
+
+    Per gate and gallery size: rank-1 [%] before and after rejection over the overlap
     trials of (a) at the gate's distance (with a measured height for measured gates).
     """
     rows = []
