@@ -179,7 +179,9 @@ class CameraNode(Node):
         self.frame_sizes = {cam: frame.shape[1::-1] for cam, frame in self._pending[0].items()}
 
     def _parameters_error(self, values) -> str | None:
-        """Why these parameter values are refused: an invalid rig, or CameraInfo that would
+        """Return why these parameter values are refused, or None.
+
+        Why these parameter values are refused: an invalid rig, or CameraInfo that would
         contradict the frames a polled source delivers (GenICam sizes: _check_settings).
         """
         reason = rig_frames_error(values)

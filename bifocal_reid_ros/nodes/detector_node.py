@@ -122,7 +122,9 @@ RECTIFIED = {"left": "stereo/rectilinear/image_rect", "right": "stereo/fisheye/i
 
 
 def needed_infos(views, dewarped: bool, raw_fisheye_input: bool, stereo: bool = False) -> list[str]:
-    """Keys of INFO_TOPICS the configuration needs: each view's image camera, the raw fisheye
+    """Return the keys of INFO_TOPICS the configuration needs.
+
+    Keys of INFO_TOPICS the configuration needs: each view's image camera, the raw fisheye
     to map raw-image boxes into the dewarped view, both raw infos for the pose between views,
     the rectified pair's for the stereo backend.
     """

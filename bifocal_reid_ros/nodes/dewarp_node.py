@@ -87,7 +87,7 @@ class DewarpNode(Node):
         self.add_post_set_parameters_callback(lambda _: self._invalidate(*CAMERAS))
 
     def _invalidate(self, *cams):
-        """Maps that depend on ``cams`` are rebuilt before their next use."""
+        """Mark the maps that depend on ``cams`` for a rebuild before their next use."""
         if "fisheye" in cams:
             self.dewarper = None
         self.rectifier = None
@@ -101,7 +101,7 @@ class DewarpNode(Node):
         return self.dewarper
 
     def _rectifier(self) -> StereoRectifier:
-        """The rectifier of the latest infos; CameraInfoError when they describe no stereo pair."""
+        """Return the rectifier of the latest infos; CameraInfoError when they describe no stereo pair."""
         if self.rectifier is None:
             values = self.schema.values
             stereo = stereo_from_camera_infos(self.infos["rectilinear"], self.infos["fisheye"])
@@ -179,7 +179,7 @@ class DewarpNode(Node):
         return self._buffers[key]
 
     def dewarp(self, pixels, encoding: str, header) -> Image:
-        """The dewarped view as a message, remapped straight into the outgoing buffer."""
+        """Return the dewarped view as a message, remapped straight into the outgoing buffer."""
         out = self._buffer("dewarped", encoding)
         dewarper = self._dewarper()
         camera = dewarper.camera

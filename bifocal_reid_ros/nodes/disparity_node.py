@@ -105,7 +105,7 @@ def rgb_from_image(msg: Image) -> np.ndarray:
 
 
 def disparity_image(disparity: np.ndarray, matcher: SgmMatcher, geometry: StereoGeometry, header) -> DisparityImage:
-    """DisparityImage with stereo_image_proc's fields for a matcher result."""
+    """Return a DisparityImage with stereo_image_proc's fields for a matcher result."""
     p = matcher.params
     msg = DisparityImage(header=header, f=float(geometry.fx), t=float(geometry.baseline_m),
                          min_disparity=float(p.min_disparity),

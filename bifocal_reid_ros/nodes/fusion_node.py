@@ -260,7 +260,9 @@ class FusionNode(Node):
             self.markers_pub.publish(markers)
 
     def _position(self, d, fisheye: ViewObservation | None, fisheye_frame: str | None) -> Position | None:
-        """The track's foot point in the base frame: stereo unless near (or without a height), else the
+        """Return the track's foot point in the base frame, or None.
+
+        The track's foot point in the base frame: stereo unless near (or without a height), else the
         fisheye foot point on the ground; None (with the reason on /diagnostics) when there is none.
         """
         base = self.schema.values["base_frame"]
@@ -320,7 +322,7 @@ class FusionNode(Node):
                         position=point(None if position is None else position.point))
 
     def _markers(self, header, d, foot) -> list:
-        """An upright cylinder (base z is up) from the foot point, as tall as the person, and a text above."""
+        """Return an upright cylinder (base z is up) from the foot point, as tall as the person, and a text above."""
         measured = d.height is not None and math.isfinite(d.height.height)
         length = d.height.height if measured else REFERENCE_HEIGHT_M
         lifetime = Duration(seconds=self.schema.values["marker_lifetime_s"]).to_msg()

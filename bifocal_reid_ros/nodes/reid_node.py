@@ -307,7 +307,9 @@ class ReidNode(Node):
         return True, f"stored {stored} samples of {person_id!r} {source}", stored
 
     def _cancel_enrolments(self, person_id: str) -> int:
-        """Cancel the live-track enrolments of ``person_id`` still collecting (they would store
+        """Cancel the live-track enrolments of ``person_id`` still collecting.
+
+        Cancel the live-track enrolments of ``person_id`` still collecting (they would store
         the person again when they end); returns how many.
         """
         pending = [(c, f) for c, f in self.collections if c.person_id == person_id and not f.done()]
