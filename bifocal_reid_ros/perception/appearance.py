@@ -1,4 +1,6 @@
-"""Appearance people detector: OpenCV's HOG + linear SVM (Dalal-Triggs) used over a chosen
+"""Appearance people detector built on OpenCV's HOG.
+
+Appearance people detector: OpenCV's HOG + linear SVM (Dalal-Triggs) used over a chosen
 range of person heights, with up-sampling for small people, boxes calibrated to the
 person's extent, and non-maximum suppression.
 
@@ -44,7 +46,7 @@ BOX_CALIBRATION = (0.287, 0.096, 0.443, 0.769)
 
 
 def calibrate_box(window_box, calibration=BOX_CALIBRATION) -> tuple:
-    """A HOG window box (x, y, w, h) -> the box of the person inside it."""
+    """Return the box of the person inside a HOG window box (x, y, w, h)."""
     x, y, w, h = window_box
     ox, oy, sw, sh = calibration
     return (x + ox * w, y + oy * h, sw * w, sh * h)
@@ -159,7 +161,9 @@ class AppearanceDetector:
         return [Detection(tuple(float(v) for v in person[i]), margin_score(float(margins[i]))) for i in kept]
 
     def verify(self, image: np.ndarray, person_box, min_iou: float = 0.5) -> Detection | None:
-        """The best HOG window at the scale ``person_box`` implies (its height is the person's),
+        """Verify a candidate person box with HOG at the scale it implies.
+
+        The best HOG window at the scale ``person_box`` implies (its height is the person's),
         calibrated, overlapping the candidate by ``min_iou``; None when no window fits. The
         score is the logistic of the SVM margin (no hit threshold: the caller decides).
         """
@@ -189,7 +193,9 @@ class AppearanceDetector:
         return None if best is None else Detection(best[0], margin_score(best[1]))
 
     def _windows_padded(self, crop: np.ndarray, factor: float):
-        """As :meth:`_windows` with every margin returned (threshold far below any margin) on a
+        """Return every HOG window of a crop padded at its borders.
+
+        As :meth:`_windows` with every margin returned (threshold far below any margin) on a
         crop padded by replication so that a window at its border still fits.
         """
         pad = 16

@@ -36,7 +36,9 @@ _EDGE_SAMPLES = 7
 
 
 def ground_up(mounting: Mounting) -> np.ndarray:
-    """Unit 'up' vector of the world in the rectilinear optical frame (x right, y down,
+    """Return the world's up vector in the rectilinear optical frame.
+
+    Unit 'up' vector of the world in the rectilinear optical frame (x right, y down,
     z forward) for a rig pitched down by ``pitch_deg``.
     """
     b = math.radians(mounting.pitch_deg)
@@ -66,13 +68,17 @@ class CrossViewMatcher:
 
     @classmethod
     def from_rig(cls, rig: Rig, fisheye: CameraModel | None = None, min_iou: float = 0.3) -> "CrossViewMatcher":
-        """``fisheye``: the camera of the fisheye-side images (e.g. the dewarped view, same
+        """Build the matcher from a rig.
+
+        ``fisheye``: the camera of the fisheye-side images (e.g. the dewarped view, same
         optical frame as the raw fisheye); default the raw fisheye.
         """
         return cls(rig.rectilinear, fisheye or rig.fisheye, rig.rotation, rig.translation, rig.mounting, min_iou)
 
     def depth(self, box: Sequence[float]) -> float | None:
-        """Depth Z [m] of the ground point under the box's bottom centre, None if its ray
+        """Return the depth of the ground point under a box, or None.
+
+        Depth Z [m] of the ground point under the box's bottom centre, None if its ray
         does not go down to the ground.
         """
         x, y, w, h = box
@@ -84,7 +90,9 @@ class CrossViewMatcher:
         return z if z > 0 else None
 
     def predict(self, box: Sequence[float]) -> tuple | None:
-        """Where the person of rectilinear ``box`` appears in the fisheye-side image, as
+        """Predict where a rectilinear box's person appears in the fisheye-side image.
+
+        Where the person of rectilinear ``box`` appears in the fisheye-side image, as
         (x, y, w, h) clipped to it; None when unknown or outside it.
         """
         z = self.depth(box)
@@ -140,7 +148,7 @@ class BifocalTracker:
         self._next_id = 1
 
     def reconfigure(self, settings: TrackerSettings, matcher: CrossViewMatcher | None, link_frames: int) -> None:
-        """New settings for the running tracks (ids and tracks are kept)."""
+        """Apply new settings to the running tracks (ids and tracks are kept)."""
         if link_frames < 1:
             raise ValueError(f"link_frames: must be >= 1, got {link_frames!r}")
         for tracker in self.trackers.values():
@@ -156,7 +164,7 @@ class BifocalTracker:
         return all(g != shared or loc == local for loc, g in self._ids[view].items())
 
     def update(self, detections: Mapping[str, Sequence[Detection]], t: float) -> dict[str, list[TrackedBox]]:
-        """Detections of one frame time per view -> tracked boxes with shared ids per view."""
+        """Track the detections of one frame time per view; return tracked boxes with shared ids per view."""
         seen = {v: self.trackers[v].update(detections.get(v, ()), t) for v in self.views}
         for v in self.views:
             live = self.trackers[v].live_ids()

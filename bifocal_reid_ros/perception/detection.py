@@ -1,4 +1,6 @@
-"""Person detectors: OpenCV's HOG + linear SVM people detector, and boxes from elsewhere (another
+"""Person detectors and checks of external detections.
+
+Person detectors: OpenCV's HOG + linear SVM people detector, and boxes from elsewhere (another
 detector, the simulator's ground truth) checked as detections.
 
 A detection is ``Detection(box, score)`` with ``box = (x, y, w, h)`` in pixels of the image
@@ -52,7 +54,9 @@ def iou_matrix(a: Sequence[Sequence[float]], b: Sequence[Sequence[float]]) -> np
 
 def non_max_suppression(boxes: Sequence[Sequence[float]], scores: Sequence[float],
                         iou_threshold: float, inside_fraction: float = 0.8) -> list[int]:
-    """Indices of the kept boxes, best score first. A box is dropped when a kept,
+    """Suppress overlapping and nested boxes; return the indices of the kept ones.
+
+    Indices of the kept boxes, best score first. A box is dropped when a kept,
     higher-scoring box overlaps it by more than ``iou_threshold`` IoU or when one of the two
     lies inside the other (their intersection covers more than ``inside_fraction`` of the
     smaller): HOG also fires on the upper body of a person it found whole, or on a whole
@@ -137,7 +141,9 @@ def groundtruth_detections(boxes: Iterable[Sequence[float]], scores: Iterable[fl
 
 
 def detections_in_view(detections: Iterable[Detection], source: CameraModel, target: CameraModel) -> list[Detection]:
-    """Detections of ``source`` images as boxes of ``target`` images, a camera with the same
+    """Map the detections of ``source`` images into ``target`` images.
+
+    Detections of ``source`` images as boxes of ``target`` images, a camera with the same
     optical frame (e.g. raw fisheye -> its dewarped pinhole view); boxes that leave nothing
     inside ``target`` are dropped.
     """
@@ -151,7 +157,9 @@ def detections_in_view(detections: Iterable[Detection], source: CameraModel, tar
 
 
 def external_detections(boxes_scores: Iterable, width: int, height: int) -> tuple[list[Detection], list[str]]:
-    """Boxes ``(x, y, w, h)`` with scores from another detector, checked against the image they
+    """Check boxes from another detector against their image.
+
+    Boxes ``(x, y, w, h)`` with scores from another detector, checked against the image they
     refer to (``width`` x ``height``): (kept detections, reasons for the others). A box must have
     a size, overlap the image and carry a score in 0..1.
     """

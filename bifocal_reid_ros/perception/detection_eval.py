@@ -1,4 +1,6 @@
-"""Detector evaluation against the simulator's true boxes: matching, precision, recall and AP at
+"""Detector evaluation against the simulator's true boxes.
+
+Detector evaluation against the simulator's true boxes: matching, precision, recall and AP at
 IoU 0.5, per distance band and per view (evaluation only; no detector reads the truth).
 
 A true person counts (must be found) when at least ``MIN_VISIBLE`` of it is visible (occlusion),
@@ -31,7 +33,7 @@ class TruthBox:
 
 
 def truth_box(box, distance_m: float, visible_fraction: float, width: int, height: int) -> TruthBox:
-    """A true box with the counting rule of the module doc."""
+    """Return a true box with the counting rule of the module doc."""
     x, y, w, h = box
     inside = x > 0 and y > 0 and x + w < width and y + h < height
     return TruthBox(tuple(float(v) for v in box), float(distance_m),

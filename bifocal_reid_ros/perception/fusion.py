@@ -41,7 +41,9 @@ PATH_NEAR, PATH_OVERLAP, PATH_LONG = "near", "overlap", "long"
 
 @dataclass(frozen=True)
 class ViewObservation:
-    """One view's re-id of a track: box (x, y, w, h) in that view, probe height [px], ranking
+    """One view's re-id of a track.
+
+    One view's re-id of a track: box (x, y, w, h) in that view, probe height [px], ranking
     [(person_id, distance)] best first.
     """
 
@@ -73,7 +75,7 @@ class Decision:
 
 
 def usable(obs: ViewObservation | None, size: tuple, settings: FusionSettings) -> bool:
-    """The view shows the whole person, large enough to compare with the gallery."""
+    """Tell whether the view shows the whole person, large enough to compare with the gallery."""
     if obs is None:
         return False
     x, y, w, h = obs.box
@@ -85,7 +87,7 @@ def usable(obs: ViewObservation | None, size: tuple, settings: FusionSettings) -
 
 def choose_path(fisheye: ViewObservation | None, rectilinear: ViewObservation | None,
                 settings: FusionSettings) -> str:
-    """near / overlap / long by the rule in the module docstring."""
+    """Choose near / overlap / long by the rule in the module docstring."""
     if fisheye is None and rectilinear is None:
         raise ValueError("choose_path: the track is in neither view")
     near_ok = usable(fisheye, settings.fisheye_size, settings)
@@ -133,7 +135,7 @@ def reject_by_height(ranking: Sequence, gallery_heights: Mapping, height: float,
 
 def decide(track_id: int, fisheye: ViewObservation | None, rectilinear: ViewObservation | None,
            height: TrackHeight | None, gallery_heights: Mapping, settings: FusionSettings) -> Decision:
-    """The identity of one track from its views' re-id and its height (see the module docstring)."""
+    """Decide the identity of one track from its views' re-id and its height (see the module docstring)."""
     path = choose_path(fisheye, rectilinear, settings)
     views = {PATH_NEAR: [fisheye], PATH_LONG: [rectilinear], PATH_OVERLAP: [fisheye, rectilinear]}[path]
     ranking = fuse_rankings([v.ranking for v in views])

@@ -94,7 +94,9 @@ def _plane_from_coefficients(coefficients: np.ndarray, geometry: StereoGeometry)
 
 def fit_ground(window: np.ndarray, origin: tuple[int, int], geometry: StereoGeometry, min_disparity: float,
                sigma_m: float, min_pixels: int, rng: np.random.Generator) -> GroundPlane:
-    """Ground plane from the valid pixels of a disparity ``window`` whose top-left pixel is
+    """Fit the ground plane to a disparity window.
+
+    Ground plane from the valid pixels of a disparity ``window`` whose top-left pixel is
     ``origin`` (u, v) in the image: RANSAC for d = a u + b v + c with inliers within 3 sigma_m,
     then least squares. The covariance assumes independent pixel errors of sigma_m.
     """
@@ -143,7 +145,9 @@ def _plane_height_variance(plane: GroundPlane, geometry: StereoGeometry, point: 
 
 @dataclass(frozen=True)
 class HeightMeasurement:
-    """One frame's height [m] and sigma [m]; head, foot and torso points in the rectilinear frame,
+    """One frame's height measurement of a person.
+
+    One frame's height [m] and sigma [m]; head, foot and torso points in the rectilinear frame,
     the foot's covariance [m^2] there too.
     """
 
@@ -250,7 +254,9 @@ class HeightEstimator:
 
 @dataclass(frozen=True)
 class TrackHeight:
-    """Filtered height of one track; head, foot (and its covariance) and distance are the latest
+    """Filtered height of one track.
+
+    Filtered height of one track; head, foot (and its covariance) and distance are the latest
     measurement's.
     """
 

@@ -100,7 +100,9 @@ def ground_foot_point(box, camera: CameraModel, camera_in_base: Transform, groun
 
 
 def ground_plane_in(camera_in_base: Transform, up_in_camera, height_m: float) -> tuple[np.ndarray, float]:
-    """(normal, offset) in the base frame of the ground lying ``height_m`` below a camera whose
+    """Return the ground plane in the base frame as (normal, offset).
+
+    (normal, offset) in the base frame of the ground lying ``height_m`` below a camera whose
     frame sees world up as ``up_in_camera`` (the mounting: perception/height.py mounting_ground).
     """
     normal = camera_in_base.rotation @ np.asarray(up_in_camera, dtype=np.float64)
@@ -130,7 +132,9 @@ class Headings:
         self._source: dict[int, str] = {}
 
     def update(self, track_id: int, stamp: float, point, rig_position, source: str = "") -> tuple[float, float | None]:
-        """(yaw [rad], distance travelled over the window [m] or None when not moving) of ``track_id``
+        """Add a position of ``track_id``; return its heading and the distance it travelled.
+
+        (yaw [rad], distance travelled over the window [m] or None when not moving) of ``track_id``
         standing at ``point`` (base frame, measured by ``source``) at ``stamp`` [s]; ``rig_position``:
         the rig in the base frame.
         """

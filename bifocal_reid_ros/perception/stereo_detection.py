@@ -106,7 +106,9 @@ class Candidate:
 
 @dataclass(frozen=True)
 class StereoRig:
-    """What the detector needs of the rig, all from CameraInfos: the rectified left pinhole
+    """What the stereo detector needs of the rig.
+
+    What the detector needs of the rig, all from CameraInfos: the rectified left pinhole
     (fx, fy, cx, cy, size), the baseline, R of the rectified left info (rectified-from-raw
     rectilinear), the raw rectilinear camera, the fisheye-side image camera and the pose of
     the fisheye in the rectilinear frame (``X_rect = rotation @ X_fish + translation``).
@@ -123,7 +125,9 @@ class StereoRig:
 
 def cylinder_box(camera: CameraModel, points_of, axis_foot: np.ndarray, up: np.ndarray, height_m: float,
                  radius_m: float):
-    """(x, y, w, h) bounding the upright cylinder (foot, up, height, radius) in ``camera``'s
+    """Return the image box of an upright cylinder, or None.
+
+    (x, y, w, h) bounding the upright cylinder (foot, up, height, radius) in ``camera``'s
     image, clipped to it; ``points_of`` maps points of the axis' frame into the camera's.
     None when it is behind the camera or outside the image.
     """
@@ -149,7 +153,9 @@ def cylinder_box(camera: CameraModel, points_of, axis_foot: np.ndarray, up: np.n
 
 
 class StereoPersonDetector:
-    """See the module doc. ``detect`` takes the rectified pair (grey or RGB) and the raw
+    """People detector on the rectified pair, verified by appearance.
+
+    See the module doc. ``detect`` takes the rectified pair (grey or RGB) and the raw
     rectilinear image (for verification) and returns detections per view.
     """
 
@@ -244,7 +250,9 @@ class StereoPersonDetector:
         return [Candidate(np.median(ground, axis=0), top, width, distance)]
 
     def boxes(self, candidate: Candidate) -> dict:
-        """The candidate as a box per view (``rectilinear``; ``fisheye`` when the rig has a
+        """Return the candidate as a box per view.
+
+        The candidate as a box per view (``rectilinear``; ``fisheye`` when the rig has a
         fisheye-side camera and the person is inside it).
         """
         r = self.rig
@@ -258,7 +266,9 @@ class StereoPersonDetector:
         return {k: v for k, v in out.items() if v is not None}
 
     def detect(self, left: np.ndarray, right: np.ndarray, rectilinear: np.ndarray) -> dict:
-        """Detections per view from the rectified pair and the raw rectilinear image: verified
+        """Detect people in the rectified pair and the raw rectilinear image.
+
+        Detections per view from the rectified pair and the raw rectilinear image: verified
         stereo candidates in both views, appearance-only far people in the rectilinear view.
         """
         s = self.settings
@@ -285,7 +295,9 @@ class StereoPersonDetector:
         return found
 
     def far_band(self):
-        """(roi (x, y, w, h), (min, max) person height [px]) of the rectilinear image where a
+        """Return where in the rectilinear image people beyond the stereo range can appear.
+
+        (roi (x, y, w, h), (min, max) person height [px]) of the rectilinear image where a
         person standing beyond the stereo range can appear; None when nowhere.
         """
         cam = self.rig.rectilinear
@@ -316,7 +328,9 @@ class StereoPersonDetector:
         return (0.0, y0, float(cam.width), y1 - y0), (lo, max(lo, hi))
 
     def _far_in_disparity(self, detection: Detection, disparity: np.ndarray) -> bool:
-        """False when the coarse disparity says the box's body is nearer than the stereo range
+        """Tell whether the coarse disparity allows the box's body to be beyond the stereo range.
+
+        False when the coarse disparity says the box's body is nearer than the stereo range
         (HOG firing on the legs or a part of a near person or object); True when far or unknown.
         """
         x, y, w, h = detection.box

@@ -109,7 +109,9 @@ class Track:
 
 def assignment_cost(predicted: Sequence[Sequence[float]], detected: Sequence[Sequence[float]],
                     max_distance: float, max_size_ratio: float) -> np.ndarray:
-    """Cost of matching each predicted box (rows) to each detected box (columns); not
+    """Return the cost of matching predicted to detected boxes.
+
+    Cost of matching each predicted box (rows) to each detected box (columns); not
     allowed pairs cost more than any allowed one (``_FORBIDDEN``).
     """
     p = np.asarray(predicted, dtype=np.float64).reshape(-1, 4)
