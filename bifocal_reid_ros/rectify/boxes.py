@@ -25,7 +25,9 @@ def _edge_points(box: Sequence[float], samples: int) -> np.ndarray:
 
 def rectified_boxes(boxes: Sequence[Sequence[float]], source: CameraModel, rotation, projection,
                     width: int, height: int, samples: int = 9) -> list[tuple[float, float, float, float]]:
-    """Boxes ``(x0, y0, x1, y1)`` of ``source`` images as boxes of the rectified image
+    """Map boxes of ``source`` images into the rectified image.
+
+    Boxes ``(x0, y0, x1, y1)`` of ``source`` images as boxes of the rectified image
     (``width`` x ``height``), clipped to it; boxes that leave nothing inside it are dropped.
     """
     rot = np.asarray(rotation, dtype=np.float64).reshape(3, 3)

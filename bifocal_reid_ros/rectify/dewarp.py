@@ -24,7 +24,9 @@ def virtual_pinhole(width: int, height: int, focal_px: float, frame_id: str = ""
 
 def dewarped_camera(camera: CameraModel, width: int, height: int, focal_px: float | None = None,
                     hfov_deg: float | None = None) -> CameraModel:
-    """The virtual pinhole of the dewarped view: focal length ``focal_px``, or from the horizontal
+    """Return the virtual pinhole camera of the dewarped view.
+
+    The virtual pinhole of the dewarped view: focal length ``focal_px``, or from the horizontal
     opening angle ``hfov_deg``, or by default the source's focal length at the image centre.
     """
     if focal_px is not None and hfov_deg is not None:

@@ -33,7 +33,7 @@ def rectifying_rotation(rotation: np.ndarray, translation: np.ndarray) -> np.nda
 
 
 def native_focal_px(rig: StereoCameras) -> float:
-    """Default focal length of the rectified pair: the coarser camera's central focal length.
+    """Return the default focal length of the rectified pair: the coarser camera's central focal length.
 
     A finer pair only interpolates the coarser image (the fisheye, by half on the reference
     rig) while each halving of the pixel size costs 4x the remap and SGM work.
@@ -60,7 +60,7 @@ class Rectification:
     baseline_m: float
 
     def camera_info(self, side: str) -> dict:
-        """CameraInfo fields of the rectified ``left`` or ``right`` image (r and p as stereo_image_proc expects)."""
+        """Return the CameraInfo fields of the rectified ``left`` or ``right`` image (r, p as stereo_image_proc has)."""
         if side not in ("left", "right"):
             raise ValueError(f"side: must be left or right, got {side!r}")
         fields = camera_info_fields(getattr(self, f"{side}_camera"))
@@ -71,7 +71,7 @@ class Rectification:
 
 def rectification(rig: StereoCameras, width: int | None = None, height: int | None = None,
                   focal_px: float | None = None) -> Rectification:
-    """The rectified pair of ``rig`` (defaults as :class:`StereoRectifier`), without maps."""
+    """Return the rectified pair of ``rig`` (defaults as :class:`StereoRectifier`), without maps."""
     if rig.translation[0] <= 0:
         raise ValueError("rig.fisheye_in_rectilinear.translation: the fisheye must lie to the right "
                          f"(+x) of the rectilinear camera, got {rig.translation.tolist()}")
@@ -89,7 +89,7 @@ def rectification(rig: StereoCameras, width: int | None = None, height: int | No
 
 
 def raw_camera_info_fields(rig: StereoCameras) -> dict:
-    """CameraInfo fields of both raw cameras, R and P of the default rectification carrying the pose."""
+    """Return the CameraInfo fields of both raw cameras, R and P of the default rectification carrying the pose."""
     rect = rectification(rig)
     out = {}
     for cam, side in zip(CAMERAS, ("right", "left")):
@@ -101,7 +101,9 @@ def raw_camera_info_fields(rig: StereoCameras) -> dict:
 
 
 def pose_from_rectification(r_left, p_left, r_right, p_right) -> tuple[np.ndarray, np.ndarray]:
-    """(rotation, translation) with ``X_left = rotation @ X_right + translation`` from a stereo
+    """Return the pose between the cameras of a stereo pair's CameraInfo R and P.
+
+    (rotation, translation) with ``X_left = rotation @ X_right + translation`` from a stereo
     pair's CameraInfo R and P; ValueError (naming R or P) when they describe no stereo pair.
     """
     rots = []
@@ -146,7 +148,7 @@ class StereoRectifier:
         self._right = Remap(rig.fisheye, self.right_camera, self.rotation_right)
 
     def camera_info(self, side: str) -> dict:
-        """CameraInfo fields of the rectified ``left`` or ``right`` image (r and p as stereo_image_proc expects)."""
+        """Return the CameraInfo fields of the rectified ``left`` or ``right`` image (r, p as stereo_image_proc has)."""
         return self.rectification.camera_info(side)
 
     def apply_left(self, rectilinear_image: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
