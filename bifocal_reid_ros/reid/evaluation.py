@@ -122,7 +122,7 @@ def random_trials(person_ids, camera_ids, n_trials: int = 10, seed: int = 0,
 
 
 def fixed_trial(dataset: ReidDataset) -> Trial:
-    """The data set's own train/query/gallery split (Market-1501 protocol)."""
+    """Return the data set's own train/query/gallery split (Market-1501 protocol)."""
     if dataset.subsets is None:
         raise ValueError(f"dataset: layout {dataset.layout!r} has no fixed split")
     train = (dataset.subsets == "train") & (dataset.person_ids > 0)

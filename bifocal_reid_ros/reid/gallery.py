@@ -154,7 +154,9 @@ def _check_thumbnails(thumbnails, count: int) -> list[bytes | None]:
 
 
 def _create_private(path: Path) -> None:
-    """Create ``path`` empty and owner-only (0600) unless it exists; SQLite fills an empty file
+    """Create the gallery file owner-only.
+
+    Create ``path`` empty and owner-only (0600) unless it exists; SQLite fills an empty file
     as a new database and gives its WAL and -shm files the database file's permissions.
     """
     try:
@@ -353,7 +355,9 @@ class Gallery:
         return len(rows)
 
     def set_height(self, person_id: str, height: float, sigma: float) -> tuple[float, float]:
-        """Combine (height, sigma) [m] with the stored height of an enrolled person; returns the
+        """Combine a height with the stored height of an enrolled person.
+
+        Combine (height, sigma) [m] with the stored height of an enrolled person; returns the
         stored (height, sigma) afterwards.
         """
         person_id = _check_person_id(person_id)
@@ -393,7 +397,9 @@ class Gallery:
         return removed
 
     def expire(self, older_than_s: float, now: float | None = None) -> int:
-        """Remove unconfirmed samples older than ``older_than_s`` seconds (and persons left
+        """Remove unconfirmed samples older than ``older_than_s`` seconds.
+
+        Remove unconfirmed samples older than ``older_than_s`` seconds (and persons left
         without samples); returns samples removed.
         """
         if isinstance(older_than_s, bool) or not isinstance(older_than_s, (int, float, np.number)) \
@@ -522,7 +528,9 @@ class Gallery:
 
 
 class HeightReader:
-    """The persons' heights of a gallery file, for a process that reads nothing else
+    """Reader of the persons' heights of a gallery file.
+
+    The persons' heights of a gallery file, for a process that reads nothing else
     (fusion_node; no model id needed). :meth:`refresh` is cheap when nothing changed: one
     ``stat`` and one ``PRAGMA data_version`` on a kept read-only connection; the heights are
     read again only after another connection committed or the file was replaced.
@@ -536,7 +544,9 @@ class HeightReader:
         self._data_version = None
 
     def refresh(self) -> dict[str, tuple[float, float]]:
-        """The current heights. Raises GalleryError naming the problem (no file yet, not a
+        """Return the current heights.
+
+        The current heights. Raises GalleryError naming the problem (no file yet, not a
         gallery, ...); the heights are then empty until the file is usable again.
         """
         try:

@@ -1,4 +1,6 @@
-"""GOG: Gaussian of Gaussian descriptor (Matsukawa et al., CVPR 2016, "Hierarchical
+"""GOG person descriptor.
+
+GOG: Gaussian of Gaussian descriptor (Matsukawa et al., CVPR 2016, "Hierarchical
 Gaussian Descriptor for Person Re-Identification").
 
 Per colour space, as the paper describes it:

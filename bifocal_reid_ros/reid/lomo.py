@@ -104,7 +104,7 @@ def siltp(grey: np.ndarray, tau: float, radius: int) -> np.ndarray:
 
 
 def _window_grid(length: int, block: int, step: int) -> int:
-    """Number of block-sized windows at the given step along one axis."""
+    """Return the number of block-sized windows at the given step along one axis."""
     return 0 if length < block else (length - block) // step + 1
 
 

@@ -77,7 +77,9 @@ def crop_box(image: np.ndarray, box, min_height_px: int) -> tuple[int, int, int,
 
 
 def crop_detections(image: np.ndarray, detections, min_height_px: int, tracks=None):
-    """Crops of ``detections`` [(track_id, box, score)] (only ``tracks`` unless None) and the
+    """Crop the detections for re-identification.
+
+    Crops of ``detections`` [(track_id, box, score)] (only ``tracks`` unless None) and the
     rejected ones: (list[Crop], list[Rejection]).
     """
     crops, rejected = [], []
@@ -156,7 +158,9 @@ TRACK_NONE = -1
 
 
 def enroll_height(height: float, sigma: float) -> tuple[tuple[float, float] | None, str | None]:
-    """An enrolment request's (height, height_sigma) -> ((height, sigma) or None when not given,
+    """Check the height of an enrolment request.
+
+    An enrolment request's (height, height_sigma) -> ((height, sigma) or None when not given,
     reason it is refused or None). A height of 0 or NaN means not given.
     """
     if height == 0 or math.isnan(height):
@@ -169,7 +173,9 @@ def enroll_height(height: float, sigma: float) -> tuple[tuple[float, float] | No
 
 def enroll_request_error(person_id: str, track_id: int, num_samples: int, timeout_s: float,
                          num_images: int, max_images: int, height_given: bool = False) -> str | None:
-    """Why an enrolment request is malformed, or None. Images and a live track exclude each other;
+    """Return why an enrolment request is malformed, or None.
+
+    Why an enrolment request is malformed, or None. Images and a live track exclude each other;
     neither, with a height, sets the height of an enrolled person.
     """
     if not person_id.strip():
@@ -211,7 +217,9 @@ class TrackCollection:
         self.height = None
 
     def add_height(self, height: float, sigma: float, measurements: int) -> None:
-        """The track's filtered height as height_node publishes it; the latest one is kept, as the
+        """Keep the track's latest filtered height.
+
+        The track's filtered height as height_node publishes it; the latest one is kept, as the
         per-track filter has combined every earlier measurement into it.
         """
         if not self.cancelled:
