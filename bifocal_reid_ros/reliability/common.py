@@ -1,4 +1,6 @@
-"""Shared pieces of the reliability commands (no ROS import): an isolated environment for a
+"""Shared pieces of the reliability commands.
+
+Shared pieces of the reliability commands (no ROS import): an isolated environment for a
 graph, the graph's processes, Fast DDS shared-memory clean-up, result files.
 """
 import json
@@ -18,7 +20,7 @@ SIMULATED_WALK = simulator_arguments(REPO / "config" / "scenarios" / "robot_walk
 
 
 def graph_env(domain_id: int, log_dir: Path, discovery: str = "LOCALHOST") -> dict:
-    """The caller's environment on its own ROS domain, logs in ``log_dir``."""
+    """Return the caller's environment on its own ROS domain, logs in ``log_dir``."""
     return dict(os.environ, ROS_DOMAIN_ID=str(domain_id), ROS_AUTOMATIC_DISCOVERY_RANGE=discovery,
                 ROS_LOG_DIR=str(log_dir), PYTHONUNBUFFERED="1", RCUTILS_LOGGING_BUFFERED_STREAM="0")
 

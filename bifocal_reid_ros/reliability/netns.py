@@ -63,7 +63,7 @@ class Namespaces:
 
     @staticmethod
     def tune(ns: str) -> dict:
-        """Applies NAMESPACE_SYSCTLS in ``ns`` where allowed; {key: value in effect}."""
+        """Apply NAMESPACE_SYSCTLS in ``ns`` where allowed; return {key: value in effect}."""
         out = {}
         for key, value in NAMESPACE_SYSCTLS.items():
             subprocess.run(["ip", "netns", "exec", ns, "sysctl", "-q", "-w", f"{key}={value}"], capture_output=True)
@@ -97,7 +97,7 @@ def run_half(half: str, graph: Path, work: Path, domain_id: int) -> int:
 
 
 def observe(args, ns: Namespaces, work: Path) -> dict:
-    """Runs in namespace B: starts both halves, measures, cuts and restores the link."""
+    """Run in namespace B: start both halves, measure, cut and restore the link."""
     from bifocal_reid_ros.reliability.monitor import Monitor
 
     os.environ.update(graph_env(args.domain_id, work / "ros_log_monitor", "SUBNET"))

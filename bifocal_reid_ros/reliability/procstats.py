@@ -1,4 +1,6 @@
-"""Per-process resource samples from /proc (Linux; no ROS import): RSS, open file
+"""Per-process resource samples from /proc.
+
+Per-process resource samples from /proc (Linux; no ROS import): RSS, open file
 descriptors, CPU time, and the Fast DDS shared-memory files in /dev/shm.
 """
 import os
@@ -38,7 +40,9 @@ _PORT_SEGMENT = re.compile(r"^(?:sem\.)?fast(?:rtps|dds)_port(\d+)(?:_.*)?$")
 
 
 def shm_domain(name: str) -> int | None:
-    """ROS domain of a Fast DDS port segment (its name carries the RTPS port), None for other
+    """Return the ROS domain of a Fast DDS port segment, or None.
+
+    ROS domain of a Fast DDS port segment (its name carries the RTPS port), None for other
     entries and for ports outside the domain mapping (such as Fast DDS's own port 7000).
     """
     match = _PORT_SEGMENT.match(name)
@@ -48,7 +52,9 @@ def shm_domain(name: str) -> int | None:
 
 
 def shm_in_use() -> set[str]:
-    """Names of /dev/shm entries some live process has open or mapped (Fast DDS maps its
+    """Return the names of /dev/shm entries some live process uses.
+
+    Names of /dev/shm entries some live process has open or mapped (Fast DDS maps its
     segments and keeps its port lock files open).
     """
     used = set()

@@ -58,7 +58,9 @@ def scenario_loop_s(nodes) -> float:
 
 
 def replay_instead_of_camera(nodes, work: Path, env: dict, bag: Path | None) -> tuple[list, Path | None]:
-    """The nodes with camera_node replaced by a looping, restamped player of its scenario's
+    """Replace camera_node by a player of its scenario's bag.
+
+    The nodes with camera_node replaced by a looping, restamped player of its scenario's
     bag (rendered into ``work`` unless ``bag`` is given), and the rendered bag to delete.
     """
     camera = simulated_camera(nodes)
@@ -82,7 +84,9 @@ def replay_instead_of_camera(nodes, work: Path, env: dict, bag: Path | None) -> 
 
 
 def input_latencies(inputs: list[tuple], outputs: list[tuple], t0: float) -> list[tuple]:
-    """[(t, latency)] of each output record (arrival, stamp, size): its arrival minus the
+    """Return the latency of each output record after its input.
+
+    [(t, latency)] of each output record (arrival, stamp, size): its arrival minus the
     arrival of the input record with the same stamp (outputs without one are skipped).
     """
     arrived = {stamp: arrival for arrival, stamp, _ in inputs}
@@ -94,7 +98,9 @@ def _median_rss(samples: list[dict], name: str) -> float:
 
 
 def judge(samples: list[dict], latencies: list[tuple], warmup_s: float, shm_left: list[str]) -> dict:
-    """Checks of a soak from its samples [{t, nodes: {name: {rss_kib, fds}}}], latencies [(t, s)]
+    """Judge a soak run.
+
+    Checks of a soak from its samples [{t, nodes: {name: {rss_kib, fds}}}], latencies [(t, s)]
     and the Fast DDS entries the graph left in /dev/shm.
     """
     steady = [s for s in samples if s["t"] >= warmup_s] or samples[-1:]
