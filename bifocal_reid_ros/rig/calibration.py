@@ -46,7 +46,7 @@ class BoardViews:
     image_size: dict  # camera -> (width, height)
 
     def found(self, *cameras: str) -> list[int]:
-        """Indices of the views whose board was found in all given cameras."""
+        """Return the indices of the views whose board was found in all given cameras."""
         return [i for i in range(len(self.names))
                 if all(self.image_points[c][i] is not None for c in cameras)]
 
@@ -85,7 +85,7 @@ def board_points(cols: int, rows: int, square_size: float) -> np.ndarray:
 
 
 def parse_pattern(text: str) -> tuple[int, int]:
-    """'COLSxROWS' -> (cols, rows)."""
+    """Parse 'COLSxROWS' into (cols, rows)."""
     match = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", text)
     if not match:
         raise ValueError(f"pattern: expected COLSxROWS inner corners such as 9x6, got {text!r}")

@@ -77,7 +77,9 @@ def _matrix(rows: int, cols: int, data) -> dict:
 
 
 def camera_info_yaml(camera: CameraModel, camera_name: str, stereo: dict | None = None) -> dict:
-    """The camera_calibration_parsers YAML document for one camera; ``stereo`` (fields r and p)
+    """Return the camera_calibration_parsers YAML document for one camera.
+
+    The camera_calibration_parsers YAML document for one camera; ``stereo`` (fields r and p)
     the rectification of a stereo pair, as camera_calibration writes it.
     """
     f = {**camera_info_fields(camera), **(stereo or {})}

@@ -1,4 +1,6 @@
-"""The rig's frames: its static transforms (base -> rectilinear optical -> fisheye optical) and a
+"""The rig's frames and a static transform tree.
+
+The rig's frames: its static transforms (base -> rectilinear optical -> fisheye optical) and a
 static transform tree that composes them.
 
 Base frame (``base_link`` by default): REP-103 body axes, x forward (the rig's heading), y left,
@@ -71,7 +73,7 @@ class Transform:
         return Transform(self.rotation.T, -self.rotation.T @ self.translation)
 
     def rotate_covariance(self, covariance) -> np.ndarray:
-        """A 3x3 position covariance of the child frame expressed in the parent frame."""
+        """Express a 3x3 position covariance of the child frame in the parent frame."""
         c = np.asarray(covariance, dtype=np.float64).reshape(3, 3)
         return self.rotation @ c @ self.rotation.T
 
@@ -80,7 +82,7 @@ IDENTITY = Transform(np.eye(3), np.zeros(3))
 
 
 def rectilinear_in_base(mounting: Mounting) -> Transform:
-    """The rectilinear optical frame in the base frame (module docstring)."""
+    """Return the rectilinear optical frame in the base frame (module docstring)."""
     b = math.radians(mounting.pitch_deg)
     # A positive angle about y turns x (forward) toward -z (down).
     pitch = np.array([[math.cos(b), 0.0, math.sin(b)], [0.0, 1.0, 0.0], [-math.sin(b), 0.0, math.cos(b)]])
@@ -101,7 +103,7 @@ class Link:
 
 
 def rig_links(rig: Rig, base_frame: str) -> list[Link]:
-    """base -> rectilinear optical -> fisheye optical, with the frame ids the images carry."""
+    """Return the links base -> rectilinear optical -> fisheye optical, with the frame ids the images carry."""
     frames = [base_frame, rig.rectilinear.frame_id, rig.fisheye.frame_id]
     if not all(frames) or len(set(frames)) != 3:
         raise ValueError(f"frames: base, rectilinear and fisheye frame ids must be distinct and non-empty, "
@@ -111,7 +113,9 @@ def rig_links(rig: Rig, base_frame: str) -> list[Link]:
 
 
 class StaticTransforms:
-    """A tree of static transforms, as tf2 keeps /tf_static (without time): each frame has one
+    """Tree of static transforms, as tf2 keeps /tf_static.
+
+    A tree of static transforms, as tf2 keeps /tf_static (without time): each frame has one
     parent; a later transform of the same child replaces the earlier one. ``lookup`` composes the
     links along the path between two frames.
     """
@@ -144,7 +148,7 @@ class StaticTransforms:
         return frame, to_root
 
     def lookup(self, target: str, source: str) -> Transform:
-        """The transform mapping ``source`` coordinates into ``target``'s; LookupError says why not."""
+        """Return the transform mapping ``source`` coordinates into ``target``'s; LookupError says why not."""
         if source == target:
             return IDENTITY
         known = self.frames

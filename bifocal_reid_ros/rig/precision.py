@@ -70,7 +70,9 @@ def point_sigmas(x, y, depth, focal_px, baseline, sigma_m, ppx, ppy, sigma_x=1.0
 
 
 def point_covariance(x, y, depth, focal_px, baseline, sigma_m, ppx, ppy, sigma_x=1.0, sigma_y=1.0) -> np.ndarray:
-    """3x3 covariance of the stereo point of image point (x, y) at depth Z = f B / d (one focal
+    """Return the 3x3 covariance of a stereo point.
+
+    3x3 covariance of the stereo point of image point (x, y) at depth Z = f B / d (one focal
     length for both axes, as after rectification): J diag(sigma_m^2, sigma_x^2, sigma_y^2) J^T with
     J the Jacobian of (X, Y, Z) by (d, x, y). Its diagonal is eqs. (1)-(3) squared; the
     off-diagonal terms say that X, Y and Z err together along the viewing ray.

@@ -94,7 +94,7 @@ class StereoCameras:
         return float(np.linalg.norm(self.translation))
 
     def camera(self, name: str) -> CameraModel:
-        """The camera called ``fisheye`` or ``rectilinear``."""
+        """Return the camera called ``fisheye`` or ``rectilinear``."""
         if name not in CAMERAS:
             raise ValueError(f"camera: must be one of {', '.join(CAMERAS)}, got {name!r}")
         return getattr(self, name)
@@ -108,7 +108,7 @@ class Rig(StereoCameras):
 
 
 def default_rig() -> Rig:
-    """Reference hardware of DESIGN.md section 2 (robot mounting: 1.2 m, pitch 0)."""
+    """Return the reference hardware of DESIGN.md section 2 (robot mounting: 1.2 m, pitch 0)."""
     width, height = 1936, 1216
     cx, cy = (width - 1) / 2.0, (height - 1) / 2.0
     f_rect = 5.0 * 1000.0 / PIXEL_PITCH_UM  # 853.24 px
@@ -140,7 +140,7 @@ _PARAMETER_KINDS.update({
 
 
 def camera_to_parameters(cam: str, c: CameraModel) -> dict:
-    """The intrinsics of camera ``cam`` as flat ROS parameters (``rig.<cam>.fx`` ...), frame id aside."""
+    """Return the intrinsics of camera ``cam`` as flat ROS parameters (``rig.<cam>.fx`` ...), frame id aside."""
     return {f"rig.{cam}.model": c.model, f"rig.{cam}.width": c.width, f"rig.{cam}.height": c.height,
             f"rig.{cam}.fx": c.fx, f"rig.{cam}.fy": c.fy, f"rig.{cam}.cx": c.cx, f"rig.{cam}.cy": c.cy,
             f"rig.{cam}.distortion": [float(d) for d in c.distortion], f"rig.{cam}.xi": c.xi}
