@@ -17,7 +17,7 @@ class CameraInfoError(ValueError):
 
 
 def camera_info_msg(fields: dict, header=None) -> CameraInfo:
-    """CameraInfo from plain fields (width, height, distortion_model, d, k, r, p)."""
+    """Build a CameraInfo from plain fields (width, height, distortion_model, d, k, r, p)."""
     msg = CameraInfo(**fields)
     if header is not None:
         msg.header = header
@@ -29,7 +29,7 @@ def camera_info_from_model(camera: CameraModel, header=None) -> CameraInfo:
 
 
 def model_from_camera_info(msg: CameraInfo) -> CameraModel:
-    """CameraModel described by ``msg`` (K and distortion; R and P are ignored)."""
+    """Return the CameraModel described by ``msg`` (K and distortion; R and P are ignored)."""
     try:
         return camera_from_camera_info(msg.width, msg.height, msg.distortion_model, msg.d, msg.k,
                                        msg.header.frame_id)
@@ -38,13 +38,13 @@ def model_from_camera_info(msg: CameraInfo) -> CameraModel:
 
 
 def camera_info_key(msg: CameraInfo) -> tuple:
-    """The calibration content of ``msg`` (no header): equal keys, equal calibration. Cheap enough per frame."""
+    """Return the calibration content of ``msg`` (no header): equal keys, equal calibration. Cheap enough per frame."""
     return (msg.width, msg.height, msg.distortion_model, tuple(msg.d), tuple(msg.k), tuple(msg.r), tuple(msg.p),
             msg.header.frame_id)
 
 
 def raw_camera_infos(rig: StereoCameras) -> dict:
-    """CameraInfo per raw camera; R and P carry the stereo pose as in a calibrated ROS stereo pair."""
+    """Return a CameraInfo per raw camera; R and P carry the stereo pose as in a calibrated ROS stereo pair."""
     return {cam: camera_info_msg(fields) for cam, fields in raw_camera_info_fields(rig).items()}
 
 

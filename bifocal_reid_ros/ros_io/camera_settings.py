@@ -33,7 +33,9 @@ def _fourcc_reason(fourcc: str) -> str | None:
 
 
 def settings_params(cam: str) -> list[Param]:
-    """Per-camera device settings; ``aravis:`` means GenICam cameras only, UVC devices take
+    """Return the device settings parameters of camera ``cam``.
+
+    Per-camera device settings; ``aravis:`` means GenICam cameras only, UVC devices take
     width, height, frame_rate and fourcc.
     """
     c = f"{cam}."
@@ -97,7 +99,9 @@ def device_settings(values, cam: str) -> DeviceSettings:
 
 
 class CameraStatus:
-    """``/diagnostics`` status of one camera of an AravisPair: ERROR while it is lost, WARN
+    """Diagnostics status of one camera of an AravisPair.
+
+    ``/diagnostics`` status of one camera of an AravisPair: ERROR while it is lost, WARN
     while its frames find no partner, OK while it streams.
     """
 
@@ -153,7 +157,9 @@ class CameraInfoStore:
         return values
 
     def store(self, cam: str, msg, image_size, set_values) -> tuple[bool, str]:
-        """Apply the calibration ``msg`` of the camera delivering ``image_size`` (width, height)
+        """Apply and write the calibration of a camera.
+
+        Apply the calibration ``msg`` of the camera delivering ``image_size`` (width, height)
         through ``set_values(rig values) -> results``, then write it.
         """
         if (msg.width, msg.height) != tuple(image_size):

@@ -7,7 +7,7 @@ from sensor_msgs.msg import RegionOfInterest
 
 
 def detection_array(header, detections) -> PersonDetectionArray:
-    """``detections``: iterable of (track_id, (x, y, w, h), score)."""
+    """Build a detection array; ``detections``: iterable of (track_id, (x, y, w, h), score)."""
     msg = PersonDetectionArray(header=header)
     for track_id, (x, y, w, h), score in detections:
         roi = RegionOfInterest(x_offset=int(x), y_offset=int(y), width=int(w), height=int(h))
@@ -26,7 +26,7 @@ def point(xyz) -> Point:
 
 
 def ground_truth_identities(header, people) -> IdentityArray:
-    """True identities of simulated people (track id = person label, position = foot point)."""
+    """Return the true identities of simulated people (track id = person label, position = foot point)."""
     msg = IdentityArray(header=header)
     for person in people:
         msg.identities.append(Identity(track_id=int(person.label), person_id=person.id, confidence=1.0,

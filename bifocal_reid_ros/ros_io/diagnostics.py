@@ -153,7 +153,7 @@ def _status(node, name: str, level: int, message: str, values: dict) -> Diagnost
 
 
 def node_time(node) -> float:
-    """The node's clock (ROS time: follows /clock with use_sim_time) [s]."""
+    """Return the node's clock (ROS time: follows /clock with use_sim_time) [s]."""
     return node.get_clock().now().nanoseconds * 1e-9
 
 
@@ -172,7 +172,9 @@ class InputMonitor:
         self.log, self.node, self.schema = log, log.node, schema
 
     def subscribe(self, msg_type, topic: str, callback, qos, needed: int = ERROR, expected=None, **kwargs):
-        """create_subscription whose input is reported; ``needed``: ERROR (the node cannot work
+        """Create a subscription whose input is reported on /diagnostics.
+
+        create_subscription whose input is reported; ``needed``: ERROR (the node cannot work
         without it), WARN (it works degraded) or OK (optional); ``expected()``, if given, says
         whether the input is needed at the moment.
         """
@@ -206,7 +208,9 @@ class InputMonitor:
         return subscription
 
     def pairing(self, keys, on_reject=None, primary: str | None = None, idle=None):
-        """The node's time sync from its parameters, with a pairing status; ``idle()``, if
+        """Return the node's time sync with a pairing status.
+
+        The node's time sync from its parameters, with a pairing status; ``idle()``, if
         given, is true while the node skips pairing for want of subscribers.
         """
         v = self.schema.values
@@ -244,7 +248,9 @@ class InputMonitor:
 
 
 class FrameRate:
-    """A node's own frame production against its target rate (camera_node): rate, missed
+    """Status of a node's own frame production against its target rate.
+
+    A node's own frame production against its target rate (camera_node): rate, missed
     frames (target x time minus frames made) and failed reads over the window.
     """
 

@@ -167,7 +167,9 @@ def convert_encoding(pixels: np.ndarray, source: str, target: str) -> np.ndarray
 
 
 def decoded(pixels: np.ndarray, encoding: str) -> tuple[np.ndarray, str]:
-    """Pixels a consumer can process: raw camera encodings (Bayer, YUV 4:2:2) become rgb8,
+    """Return pixels a consumer can process.
+
+    Pixels a consumer can process: raw camera encodings (Bayer, YUV 4:2:2) become rgb8,
     everything else is returned as is.
     """
     if encoding in RAW_ENCODINGS:

@@ -128,7 +128,7 @@ class ApproximateTimeSync(_Counts):
         return self._match()
 
     def _match(self):
-        """The set of the oldest primary message, once every partner is known, else None.
+        """Return the set of the oldest primary message, once every partner is known, else None.
 
         A partner is known when its input has a message at or after the primary stamp: later
         messages can only be farther away. One set per call: a second set that became
@@ -163,7 +163,9 @@ class ApproximateTimeSync(_Counts):
 
 def time_sync(keys, approximate: bool, queue_size: int, tolerance_s: float, on_reject=None,
               primary: str | None = None):
-    """The policy the parameters ask for (``approximate_sync``, ``queue_size``,
+    """Return the time sync policy the parameters ask for.
+
+    The policy the parameters ask for (``approximate_sync``, ``queue_size``,
     ``approximate_sync_tolerance_seconds``).
     """
     if approximate:

@@ -58,7 +58,7 @@ def tf_message(links, stamp) -> TFMessage:
 
 
 def links_from_message(msg: TFMessage) -> list[Link]:
-    """The links of a TFMessage; ValueError names the bad transform."""
+    """Return the links of a TFMessage; ValueError names the bad transform."""
     links = []
     for t in msg.transforms:
         tr, q = t.transform.translation, t.transform.rotation
