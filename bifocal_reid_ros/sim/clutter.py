@@ -1,4 +1,6 @@
-"""Static non-person objects of the simulated world (clutter): poles, bins, boxes, walls, bushes,
+"""Static clutter of the simulated world.
+
+Static non-person objects of the simulated world (clutter): poles, bins, boxes, walls, bushes,
 signs and parked vehicles, textured, so that detectors can be wrong and people can be occluded.
 
 Every object is a union of parts, each an upright cylinder or an upright box (rotated by the

@@ -78,7 +78,7 @@ class SimFrame:
 
 
 def scaled_rig(rig: Rig, factor: float) -> Rig:
-    """The rig with both images resampled by ``factor`` (e.g. 0.25 for quick previews/tests)."""
+    """Return the rig with both images resampled by ``factor`` (e.g. 0.25 for quick previews/tests)."""
     def scale(cam: CameraModel) -> CameraModel:
         # Pixel centres sit at integer coordinates: the image edge is at -0.5.
         return dataclasses.replace(
@@ -157,7 +157,9 @@ class _View:
         depth[box][front] = zc[front]
 
     def ground_sigma(self, sensor: SensorModel, lux: float) -> np.ndarray:
-        """The sensor's noise sigma of the background radiance at ``lux`` (kept: it only changes with
+        """Return the noise sigma of the background radiance at ``lux``.
+
+        The sensor's noise sigma of the background radiance at ``lux`` (kept: it only changes with
         the light and the obstacles).
         """
         key = (sensor, lux, self._background[0])
@@ -335,7 +337,7 @@ _RENDERERS: dict = {}
 
 
 def renderer_for(rig: Rig) -> RigRenderer:
-    """The cached renderer of ``rig`` (built on first use: rays and ground for both views)."""
+    """Return the cached renderer of ``rig`` (built on first use: rays and ground for both views)."""
     key = _rig_key(rig)
     if key not in _RENDERERS:
         while len(_RENDERERS) >= _MAX_CACHED_RIGS:

@@ -304,7 +304,7 @@ def load_scenario(path, dataset_dir=None) -> Scenario:
 
 
 def with_dataset(scenario: Scenario, dataset_dir) -> Scenario:
-    """The scenario with its procedural people wearing distinct data-set identities (by seed)."""
+    """Return the scenario with its procedural people wearing distinct data-set identities (by seed)."""
     dataset = Path(dataset_dir)
     procedural = [i for i, p in enumerate(scenario.people) if p.texture == PROCEDURAL]
     identities = dataset_identities(dataset)

@@ -42,7 +42,7 @@ class SensorModel:
         return s / math.sqrt(s + self.read_noise_e ** 2)
 
     def noise_sigma(self, radiance: np.ndarray, lux: float) -> np.ndarray:
-        """Standard deviation [electrons] of the shot plus read noise of float32 ``radiance`` (H, W, 3)."""
+        """Return the standard deviation [electrons] of the shot plus read noise of float32 ``radiance`` (H, W, 3)."""
         electrons = cv2.multiply(radiance.reshape(radiance.shape[0], -1), self.signal_scale(lux))
         return cv2.sqrt(cv2.add(electrons, self.read_noise_e ** 2)).reshape(radiance.shape)
 

@@ -93,7 +93,7 @@ def rig_centre(rig: Rig) -> np.ndarray:
 
 
 def facing_direction(person: Person, rig: Rig) -> np.ndarray:
-    """Unit ground vector from the person's axis toward the rig (the textured side)."""
+    """Return the unit ground vector from the person's axis toward the rig (the textured side)."""
     d = rig_centre(rig)[:2] - np.array([person.x, person.y])
     n = np.linalg.norm(d)
     return d / n if n > 1e-9 else np.array([-1.0, 0.0])
