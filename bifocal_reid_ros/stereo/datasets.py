@@ -37,7 +37,9 @@ def _range_for(gt: np.ndarray) -> int:
 
 
 def load_files(left: Path, right: Path, gt: Path, gt_scale: float = 1.0) -> StereoSample:
-    """A pair and its ground truth from image files; ``gt`` pixel values / ``gt_scale`` are
+    """Load a stereo pair and its ground truth from image files.
+
+    A pair and its ground truth from image files; ``gt`` pixel values / ``gt_scale`` are
     disparities, 0 means unknown (Middlebury v2 convention).
     """
     if not gt_scale > 0:

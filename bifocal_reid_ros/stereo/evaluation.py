@@ -56,7 +56,9 @@ def evaluate(disparity, gt, min_disparity: float = 0.0) -> dict[str, float]:
 
 def textbook_sgbm(left: np.ndarray, right: np.ndarray, min_disparity: int,
                   disparity_range: int) -> np.ndarray:
-    """Plain cv2.StereoSGBM with the usual settings (5x5 block, P1 = 8*w^2, P2 = 32*w^2, full
+    """Return a textbook cv2.StereoSGBM for comparison.
+
+    Plain cv2.StereoSGBM with the usual settings (5x5 block, P1 = 8*w^2, P2 = 32*w^2, full
     SGBM mode, uniqueness 10, speckle 100/2, disp12 1), for comparison; invalid = min - 1.
     """
     w = 5

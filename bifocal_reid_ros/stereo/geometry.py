@@ -9,7 +9,9 @@ import numpy as np
 
 @dataclass(frozen=True)
 class StereoGeometry:
-    """Left rectified intrinsics (P), baseline (from the right P), the left R
+    """Geometry of a rectified stereo pair.
+
+    Left rectified intrinsics (P), baseline (from the right P), the left R
     (rectified-from-rectilinear; identity by default) and the right principal point column
     (the left one by default: both rectified cameras share it).
     """

@@ -32,7 +32,9 @@ def _check_intrinsics(fx: float, fy: float, baseline_m: float) -> None:
 
 def reprojection_matrix(fx: float, fy: float, cx: float, cy: float, baseline_m: float,
                         cx_right: float | None = None) -> np.ndarray:
-    """4x4 Q with ``[X, Y, Z, W]^T = Q [x, y, d, 1]^T`` (divide by W), usable with
+    """Return the reprojection matrix Q of the rectified pair.
+
+    4x4 Q with ``[X, Y, Z, W]^T = Q [x, y, d, 1]^T`` (divide by W), usable with
     ``cv2.reprojectImageTo3D``; allows fx != fy.
     """
     _check_intrinsics(fx, fy, baseline_m)
@@ -48,7 +50,9 @@ def reprojection_matrix(fx: float, fy: float, cx: float, cy: float, baseline_m: 
 def disparity_to_points(disparity: np.ndarray, fx: float, fy: float, cx: float, cy: float,
                         baseline_m: float, min_disparity: float = 0.0,
                         cx_right: float | None = None) -> np.ndarray:
-    """(H, W, 3) float32 XYZ [m]; NaN where the disparity is invalid (< ``min_disparity`` or not
+    """Turn a disparity image into 3D points.
+
+    (H, W, 3) float32 XYZ [m]; NaN where the disparity is invalid (< ``min_disparity`` or not
     finite) or does not lie in front of the camera.
     """
     _check_intrinsics(fx, fy, baseline_m)
@@ -67,7 +71,7 @@ def disparity_to_points(disparity: np.ndarray, fx: float, fy: float, cx: float, 
 
 
 def pack_rgb(image: np.ndarray) -> np.ndarray:
-    """PCL's packed colour: 0x00RRGGBB as uint32 reinterpreted as float32. Grey images give grey."""
+    """Pack colours as PCL does: 0x00RRGGBB as uint32 reinterpreted as float32. Grey images give grey."""
     img = np.asarray(image)
     if img.dtype != np.uint8:
         raise ValueError(f"image: expected uint8 pixels, got {img.dtype}")

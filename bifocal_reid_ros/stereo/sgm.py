@@ -141,7 +141,7 @@ class SgmParameters:
             raise ValueError(reason)
 
     def replace(self, **changes) -> "SgmParameters":
-        """A validated copy with some fields changed."""
+        """Return a validated copy with some fields changed."""
         unknown = sorted(set(changes) - set(PARAMETER_RANGES))
         if unknown:
             raise ValueError(f"unknown SGM parameter(s): {', '.join(unknown)}")
@@ -188,7 +188,7 @@ def validation_error(params: SgmParameters) -> str | None:
 
 
 def create_opencv_matcher(params: SgmParameters) -> cv2.StereoMatcher:
-    """The bare OpenCV matcher for ``params`` (validated), without any of the extra steps."""
+    """Return the bare OpenCV matcher for ``params`` (validated), without any of the extra steps."""
     params.validate()
     if params.stereo_algorithm == BLOCK_MATCHING:
         m = cv2.StereoBM.create(params.disparity_range, params.correlation_window_size)
@@ -228,7 +228,9 @@ def _as_grey(name: str, image) -> np.ndarray:
 
 
 def fill_from_background(disparity: np.ndarray, invalid: np.ndarray) -> np.ndarray:
-    """Fill ``invalid`` pixels with the smaller of the nearest valid values left and right on
+    """Fill invalid pixels from the background along their row.
+
+    Fill ``invalid`` pixels with the smaller of the nearest valid values left and right on
     their row (occlusions belong to the background); rows without valid pixels stay as given.
     """
     h, w = disparity.shape
@@ -285,7 +287,9 @@ class SgmMatcher:
         return max(0, p.min_disparity + p.disparity_range), max(0, -p.min_disparity)
 
     def valid_window(self, width: int, height: int) -> tuple[int, int, int, int]:
-        """(x, y, w, h) of the potentially valid disparities, as stereo_image_proc computes it
+        """Return the window of potentially valid disparities, as stereo_image_proc computes it.
+
+        (x, y, w, h) of the potentially valid disparities, as stereo_image_proc computes it
         (its right edge and off-by-one included); the left search border only when it is
         not matched (``match_left_border`` off).
         """
@@ -350,7 +354,9 @@ class SgmMatcher:
         return disp.astype(np.float32, copy=False)
 
     def _left_right_mismatch(self, disp: np.ndarray, raw_right: np.ndarray) -> np.ndarray:
-        """Pixels whose right-view disparity (where the right view has one) differs by more than
+        """Return the pixels that fail the left-right check.
+
+        Pixels whose right-view disparity (where the right view has one) differs by more than
         ``disp12_max_diff``; the right matcher reports negated disparities.
         """
         p = self.params
@@ -365,7 +371,9 @@ class SgmMatcher:
         return inside & back_valid & (np.abs(disp - back) > p.disp12_max_diff)
 
     def match_windows(self, boxes: Sequence[Sequence[float]], width: int, height: int) -> list[list[int]]:
-        """Image windows (x0, y0, x1, y1) that are matched for the boxes: each box plus
+        """Return the image windows that are matched for the boxes.
+
+        Image windows (x0, y0, x1, y1) that are matched for the boxes: each box plus
         ``roi_margin`` context on every side plus, to its left, the disparity search reach
         (and to its right for negative disparities); overlapping windows are merged.
         """

@@ -10,7 +10,9 @@ WIDTH, HEIGHT = 1936, 1216
 
 
 def synthetic_pair(width: int, height: int, shift: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
-    """Random texture (blurred noise) and the same texture shifted so that d = shift everywhere
+    """Return a synthetic stereo pair of known disparity.
+
+    Random texture (blurred noise) and the same texture shifted so that d = shift everywhere
     except the leftmost ``shift`` columns, which the right view does not see.
     """
     rng = np.random.default_rng(seed)
@@ -31,7 +33,9 @@ def person_boxes(width: int, height: int, count: int = 3, box_height: int = 300,
 
 def depth_noise_check(depth_m: float = 5.0, sigma_m: float = 0.25, focal_px: float = 853.0,
                       baseline_m: float = 0.21, size: tuple[int, int] = (400, 300), seed: int = 0) -> dict:
-    """Fronto-parallel plane at ``depth_m``: disparity f*B/Z plus Gaussian noise sigma_m, turned
+    """Check the depth-noise model (eq. 1) on a fronto-parallel plane.
+
+    Fronto-parallel plane at ``depth_m``: disparity f*B/Z plus Gaussian noise sigma_m, turned
     back into points; the measured spread of Z against sigma_Z = Z^2 / (f B) * sigma_m (eq. 1).
     ``relative_error`` = |measured / predicted - 1| (first-order model, so it grows with
     sigma_m / d).
