@@ -81,7 +81,7 @@ class Observer:
                 self.measured[h.track_id] = (h.height, h.sigma, h.num_measurements)
 
     def measured_height(self, track_id: int, timeout_s: float, min_measurements: int = 5):
-        """The track's filtered stereo height once it combines ``min_measurements``, else None."""
+        """Return the track's filtered stereo height once it combines ``min_measurements``, else None."""
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             with self.lock:
@@ -112,7 +112,7 @@ class Observer:
                 self.tracks[track_id]["truth"][self.names.get(truth[best][0], "?")] += 1
 
     def first_track(self, timeout_s: float) -> int:
-        """The first track id the detector publishes (the scenario starts with the owner alone)."""
+        """Return the first track id the detector publishes (the scenario starts with the owner alone)."""
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             with self.lock:

@@ -100,7 +100,9 @@ class LaunchArgument:
         return ros_value(self.default) if isinstance(self.default, bool) else str(self.default)
 
     def typed(self, text: str):
-        """``text`` given on a command line as this argument's type (launch_ros's
+        """Convert a command-line ``text`` to this argument's type.
+
+        ``text`` given on a command line as this argument's type (launch_ros's
         ``ParameterValue(..., value_type=...)`` rule: no YAML guessing for strings).
         """
         if self.type is str:
@@ -182,7 +184,9 @@ def composable_error(spec: "NodeSpec") -> str | None:
 
 
 def composed(nodes: list["NodeSpec"], graph_path, arguments: dict[str, str] | None = None) -> list["NodeSpec"]:
-    """``nodes`` (resolved from ``graph_path`` with ``arguments``) as one bifocal_container
+    """Return the processes that run ``nodes`` with composition.
+
+    ``nodes`` (resolved from ``graph_path`` with ``arguments``) as one bifocal_container
     process for the composable ones plus a process for each other entry (camera_node, a bag
     player). The container reads the same graph file; it respawns if any of its nodes does.
     """
@@ -199,7 +203,9 @@ def composed(nodes: list["NodeSpec"], graph_path, arguments: dict[str, str] | No
 
 @dataclass
 class GraphFile:
-    """A graph file as written: values may still be ``ArgRef``s (the launch file maps them to
+    """Graph file as written, before its launch arguments are resolved.
+
+    A graph file as written: values may still be ``ArgRef``s (the launch file maps them to
     LaunchConfigurations, ``resolve`` to the values given on the command line).
     """
 
@@ -209,7 +215,7 @@ class GraphFile:
     nodes: list[NodeSpec]
 
     def resolve(self, values: dict[str, str] | None = None) -> list[NodeSpec]:
-        """The nodes with every ``$(var ...)`` replaced by its typed value (given or default)."""
+        """Return the nodes with every ``$(var ...)`` replaced by its typed value (given or default)."""
         values = dict(values or {})
         unknown = set(values) - set(self.arguments)
         if unknown:
@@ -233,7 +239,7 @@ class GraphFile:
 
 
 def ros_value(value) -> str:
-    """A parameter value in ``-p name:=value`` syntax (YAML)."""
+    """Return a parameter value in ``-p name:=value`` syntax (YAML)."""
     if isinstance(value, bool):
         return "true" if value else "false"
     if isinstance(value, (list, tuple)):
@@ -255,7 +261,9 @@ def user_data_dir() -> Path:
 
 
 def simulator_arguments(scenario, detector: str = "external") -> dict[str, str]:
-    """The launch arguments that run config/graph.yaml on the rig simulator: camera_node
+    """Return the launch arguments that run config/graph.yaml on the rig simulator.
+
+    The launch arguments that run config/graph.yaml on the rig simulator: camera_node
     renders ``scenario``; with ``detector`` external (the default, an ablation of detection)
     its true boxes stand in for a detector, otherwise that detector_node backend finds people.
     """
@@ -266,7 +274,9 @@ def simulator_arguments(scenario, detector: str = "external") -> dict[str, str]:
 
 
 def _expand(value, path: Path):
-    """``$CONFIG`` and ``$DATA`` in a string value; the user's data folder is made (owner-only)
+    """Expand ``$CONFIG`` and ``$DATA`` in a string value.
+
+    ``$CONFIG`` and ``$DATA`` in a string value; the user's data folder is made (owner-only)
     when a value uses it, since a fresh account has none and the gallery refuses a missing folder.
     """
     if not isinstance(value, str):
@@ -277,7 +287,7 @@ def _expand(value, path: Path):
 
 
 def _value(raw, path: Path, where: str, arguments: dict, types=ARGUMENT_TYPES + (list,)):
-    """A literal (with $CONFIG/$DATA expanded) or an ArgRef for a whole-value ``$(var name)``."""
+    """Return a literal (with $CONFIG/$DATA expanded) or an ArgRef for a whole-value ``$(var name)``."""
     if isinstance(raw, str) and _VAR.search(raw):
         match = _VAR.fullmatch(raw)
         if match is None:
@@ -387,7 +397,9 @@ def read_graph(path) -> GraphFile:
 
 
 def load_graph(path, arguments: dict[str, str] | None = None) -> list[NodeSpec]:
-    """The nodes of a graph file, launch arguments set from ``arguments`` (strings, as typed
+    """Return the nodes of a graph file.
+
+    The nodes of a graph file, launch arguments set from ``arguments`` (strings, as typed
     on a command line) or their defaults.
     """
     return read_graph(path).resolve(arguments)
@@ -432,7 +444,9 @@ class GraphRunner:
             sys.stdout.flush()
 
     def supervise(self) -> dict[str, int]:
-        """Restart each dead node that respawns once its ``respawn_delay_s`` has passed (counted
+        """Restart the dead nodes that respawn; return the others.
+
+        Restart each dead node that respawns once its ``respawn_delay_s`` has passed (counted
         in ``respawns``); return the dead nodes that do not respawn, with their exit codes.
         """
         now = time.monotonic()
