@@ -11,6 +11,8 @@ from rclpy.executors import SingleThreadedExecutor
 
 
 class BackgroundNode:
+    """An rclpy node spun in a daemon thread on a context of its own (optionally on ``domain_id``)."""
+
     def __init__(self, name: str, domain_id: int | None = None):
         self.context = Context()
         rclpy.init(context=self.context, domain_id=domain_id)
@@ -27,6 +29,7 @@ class BackgroundNode:
             pass
 
     def close(self):
+        """Stop spinning, destroy the node and shut its context down."""
         self.executor.shutdown(timeout_sec=1.0)
         self._thread.join(timeout=2.0)
         self.node.destroy_node()

@@ -25,6 +25,7 @@ def camera_info_msg(fields: dict, header=None) -> CameraInfo:
 
 
 def camera_info_from_model(camera: CameraModel, header=None) -> CameraInfo:
+    """Return the CameraInfo message of ``camera``, with ``header`` if given."""
     return camera_info_msg(camera_info_fields(camera), header)
 
 

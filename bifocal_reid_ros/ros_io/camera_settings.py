@@ -78,6 +78,7 @@ def settings_params(cam: str) -> list[Param]:
 
 
 def aravis_settings(values, cam: str) -> CameraSettings:
+    """Return the GenICam settings of camera ``cam`` from parameter values (sizes and rate default to the rig's)."""
     c = f"{cam}."
     return CameraSettings(
         width=values[c + "width"] or values[f"rig.{cam}.width"],
@@ -92,6 +93,7 @@ def aravis_settings(values, cam: str) -> CameraSettings:
 
 
 def device_settings(values, cam: str) -> DeviceSettings:
+    """Return the UVC device settings of camera ``cam`` from parameter values (sizes default to the rig's)."""
     c = f"{cam}."
     return DeviceSettings(width=values[c + "width"] or values[f"rig.{cam}.width"],
                           height=values[c + "height"] or values[f"rig.{cam}.height"],
@@ -110,6 +112,7 @@ class CameraStatus:
         self._dropped = 0
 
     def __call__(self) -> DiagnosticStatus:
+        """Return the camera's current DiagnosticStatus."""
         camera, pair = self.pair.cameras[self.cam], self.pair
         device = camera.camera  # None while the camera is lost
         dropped = pair.matcher.dropped[self.cam]
@@ -141,6 +144,8 @@ class CameraStatus:
 
 
 class CameraInfoStore:
+    """Calibration files of the cameras, from their ``<cam>.camera_info_url`` (file:// only)."""
+
     def __init__(self, values):
         self.paths = {cam: Path(url[len(_FILE_URL):]) if url else None
                       for cam in CAMERAS for url in [values[f"{cam}.camera_info_url"]]}

@@ -16,11 +16,13 @@ def detection_array(header, detections) -> PersonDetectionArray:
 
 
 def detections_from_array(msg: PersonDetectionArray) -> list[tuple[int, tuple[int, int, int, int], float]]:
+    """Return the detections of a message as (track_id, (x, y, w, h), score)."""
     return [(d.track_id, (d.roi.x_offset, d.roi.y_offset, d.roi.width, d.roi.height), d.score)
             for d in msg.detections]
 
 
 def point(xyz) -> Point:
+    """Return a Point of ``xyz``; None gives NaN coordinates."""
     x, y, z = (float(v) for v in xyz) if xyz is not None else (math.nan,) * 3
     return Point(x=x, y=y, z=z)
 

@@ -101,11 +101,13 @@ class Flow:
         self.window = Window()
 
     def arrived(self, now: float, stamp_s: float | None = None) -> None:
+        """Count one arrival at ``now``; ``stamp_s``, the message's header stamp, gives its delay."""
         self.count += 1
         self.last = now
         self.delay = None if stamp_s is None else now - stamp_s
 
     def sample(self, now: float) -> None:
+        """Add the arrival count at ``now`` to the rate window; a clock jump restarts the silence."""
         if self.started is None:
             self.started = self.since = now
         if not self.window.add(now, (self.count,)):
@@ -113,13 +115,16 @@ class Flow:
             self.last = None if self.last is None else min(self.last, now)
 
     def rate(self) -> float | None:
+        """Return the arrival rate [Hz] over the window, or None before two samples."""
         d = self.window.delta()
         return None if d is None else d[1][0] / d[0]
 
     def silence(self, now: float) -> float:
+        """Return the seconds since the last arrival (or since silence started to count)."""
         return now - max(self.since, -math.inf if self.last is None else self.last)
 
     def never_received(self) -> bool:
+        """Return True while nothing has arrived since the node started."""
         return self.last is None and self.since == self.started
 
 
@@ -261,12 +266,15 @@ class FrameRate:
         log.add_status_source(self.status)
 
     def produced(self) -> None:
+        """Count one frame the node made."""
         self.frames.arrived(node_time(self.node))
 
     def failed(self) -> None:
+        """Count one failed read."""
         self.failures += 1
 
     def status(self) -> DiagnosticStatus:
+        """Return the frame production status: rate, missed frames and failed reads over the window."""
         now, target = node_time(self.node), self.target_hz()
         self.frames.sample(now)
         self._failures.add(now, (self.failures,))

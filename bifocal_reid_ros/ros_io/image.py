@@ -131,6 +131,7 @@ class ReusableImage:
         return self._view
 
     def message(self, header) -> Image:
+        """Return the buffer's message with ``header`` set."""
         self._msg.header = header
         return self._msg
 

@@ -29,6 +29,8 @@ def plain(value):
 
 @dataclass(frozen=True)
 class Param:
+    """One declared ROS parameter: default, description, optional range, choices and extra check."""
+
     name: str
     default: Any
     description: str
@@ -40,6 +42,7 @@ class Param:
     check: Check | None = None       # extra per-value rule returning a reason or None
 
     def descriptor(self) -> ParameterDescriptor:
+        """Return the ParameterDescriptor: description (with the choices), read-only flag and range."""
         extra = f" One of: {', '.join(map(str, self.choices))}." if self.choices else ""
         desc = ParameterDescriptor(description=self.description + extra, read_only=self.read_only)
         if self.min is not None and isinstance(self.default, bool) is False:

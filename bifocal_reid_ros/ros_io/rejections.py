@@ -23,6 +23,11 @@ _MAX_TEXTS = 256  # texts name boxes, tracks and stamps: keep the memory bounded
 
 
 class RejectionLog:
+    """Counted, throttled warnings for rejected input and the node's ``/diagnostics`` publisher.
+
+    Calling it rejects one input; every ``DIAGNOSTICS_PERIOD_S`` the node's statuses are published.
+    """
+
     def __init__(self, node, period_s: float = LOG_PERIOD_S):
         self.node, self.logger, self.period_s = node, node.get_logger(), period_s
         self.counts = Counter()
@@ -34,6 +39,7 @@ class RejectionLog:
         node.create_timer(DIAGNOSTICS_PERIOD_S, self.publish_status)
 
     def __call__(self, what: str, reason: str) -> None:
+        """Count one rejected ``what`` and log ``reason``, each distinct text at most once per period."""
         self.counts[what] += 1
         self._last_reason[what] = reason
         now = time.monotonic()
@@ -45,6 +51,7 @@ class RejectionLog:
             self.logger.warning(f"{text} ({self.counts[what]} so far)")
 
     def status(self) -> DiagnosticStatus:
+        """Return the rejection status: WARN naming what was rejected since the last status, else OK."""
         recent = {what: n - self._reported[what] for what, n in self.counts.items() if n > self._reported[what]}
         self._reported = Counter(self.counts)
         if recent:
@@ -63,6 +70,7 @@ class RejectionLog:
         self._sources.append(fn)
 
     def publish_status(self) -> None:
+        """Publish the rejection status and every added status source on ``/diagnostics``."""
         # Diagnostics report the node's own time (the one place now() is right).
         header = Header(stamp=self.node.get_clock().now().to_msg())
         statuses = [self.status()] + [fn() for fn in self._sources]

@@ -36,6 +36,7 @@ def mounting_params() -> list[Param]:
 
 
 def mounting_from_values(values) -> Mounting:
+    """Return the rig mounting from the ``rig.mounting.*`` parameter values."""
     return Mounting(values["rig.mounting.height_m"], values["rig.mounting.pitch_deg"])
 
 
@@ -49,6 +50,7 @@ def rig_error(values) -> str | None:
 
 
 def rig_from_values(values) -> Rig:
+    """Return the rig from the ``rig.*`` parameter values (RigError when they describe no valid rig)."""
     return rig_from_parameters({k: v for k, v in values.items() if k.startswith("rig.")})
 
 

@@ -22,6 +22,11 @@ def request_exit(node, code: int) -> None:
 
 
 def run(node_class, name: str, args=None) -> int:
+    """Spin a ``node_class`` node until shutdown; return the process exit code.
+
+    A StartupError or ValueError while the node is built is logged as "cannot start" and gives 1;
+    SIGTERM shuts down like SIGINT.
+    """
     # SIGTERM ends the process like SIGINT (rclpy only handles SIGINT by default).
     signal.signal(signal.SIGTERM, lambda *_: rclpy.try_shutdown())
     rclpy.init(args=args)

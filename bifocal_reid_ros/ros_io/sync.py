@@ -18,6 +18,7 @@ from collections import Counter, OrderedDict, deque
 
 
 def stamp_key(header) -> tuple[int, int]:
+    """Return a header's stamp as (sec, nanosec), ordered as time."""
     return header.stamp.sec, header.stamp.nanosec
 
 
@@ -55,6 +56,11 @@ class _Counts:
 
 
 class ExactTimeSync(_Counts):
+    """Time sync that pairs the inputs whose header stamps are equal.
+
+    At most ``max_pending`` incomplete sets are kept; older ones are dropped (counted in ``dropped``).
+    """
+
     def __init__(self, keys, max_pending: int = 4, on_reject=None):
         super().__init__(keys, on_reject)
         self.max_pending = max_pending
