@@ -59,6 +59,8 @@ class AravisError(SourceError):
 
 @dataclass(frozen=True)
 class CameraSettings:
+    """Settings of one GenICam camera; those in LIVE_SETTINGS change without restarting the acquisition."""
+
     width: int = 0            # 0 = the whole sensor width
     height: int = 0           # 0 = the whole sensor height
     offset_x: int = 0
@@ -78,12 +80,15 @@ class CameraSettings:
     ptp: bool = False         # IEEE 1588 clock synchronisation on the camera
 
     def restart_needed(self, other: CameraSettings) -> bool:
+        """Return True when going from ``other`` to these settings needs an acquisition restart."""
         return any(getattr(self, f.name) != getattr(other, f.name)
                    for f in fields(self) if f.name not in LIVE_SETTINGS)
 
 
 @dataclass(frozen=True)
 class DeviceInfo:
+    """One camera Aravis found."""
+
     id: str
     protocol: str
     address: str
@@ -97,6 +102,8 @@ class DeviceInfo:
 
 @dataclass(frozen=True)
 class Frame:
+    """One complete frame of a camera, with the camera's and the host's timestamps."""
+
     pixels: np.ndarray
     encoding: str
     device_ns: int   # the camera's timestamp of the exposure, in its own clock
@@ -324,12 +331,14 @@ class AravisCamera:
 
     @property
     def encoding(self) -> str:
+        """Return the ROS encoding of the camera's current pixel format."""
         entry = self.camera.get_pixel_format_as_string()
         return _ENCODING_OF_ENTRY.get(entry) or next(
             enc for name, (entries, enc) in PIXEL_FORMATS.items() if entry in entries)
 
     # --- streaming ----------------------------------------------------------------------
     def start(self) -> None:
+        """Create the stream with ``settings.buffers`` buffers and start the acquisition."""
         self.stream = self.camera.create_stream(None, None)
         if self.camera.is_gv_device():
             resend = self._aravis.GvStreamPacketResend
@@ -345,6 +354,7 @@ class AravisCamera:
         self.camera.start_acquisition()
 
     def stop(self) -> None:
+        """Stop the acquisition and drop the stream (also when the device is gone)."""
         if self.stream is None:
             return
         try:
@@ -354,6 +364,7 @@ class AravisCamera:
         self.stream = None
 
     def trigger(self) -> None:
+        """Send a software trigger to the camera."""
         self.camera.software_trigger()
 
     def latch(self) -> tuple[int, int, int] | None:
@@ -385,6 +396,7 @@ class AravisCamera:
             self.stream.push_buffer(buffer)
 
     def close(self) -> None:
+        """Stop and release the camera."""
         self.stop()
         self.camera = self.device = None
 
@@ -429,9 +441,11 @@ class StreamingCamera:
 
     @property
     def settings(self) -> CameraSettings:
+        """Return the settings the camera is asked for."""
         return self._settings
 
     def check(self, settings: CameraSettings) -> str | None:
+        """Return why the open camera cannot take ``settings``, or None (also while it is lost)."""
         with self._lock:
             camera = self.camera
             return camera.check(settings) if camera is not None else None
@@ -454,6 +468,7 @@ class StreamingCamera:
                 self._pending = settings
 
     def trigger(self) -> None:
+        """Trigger the camera while it streams; a failure is kept in ``error``."""
         with self._lock:
             if self.camera is not None and self.state == "streaming":
                 if self._waiting_since is None:
@@ -534,6 +549,7 @@ class StreamingCamera:
         self.on_latch(*sample)
 
     def close(self) -> None:
+        """Stop the camera thread and close the camera."""
         self._stop.set()
         self._thread.join(timeout=5)
         with self._lock:

@@ -24,6 +24,8 @@ from bifocal_reid_ros.sim.scenario import ScenarioError, load_scenario, with_dat
 
 
 class CameraPair:
+    """Two frame sources (devices, videos or image folders) read one after the other, without stamps of their own."""
+
     def __init__(self, specs: dict, kinds: dict, loop: bool, device_settings: dict | None = None):
         self.sources = {}
         for cam, spec in specs.items():
@@ -34,9 +36,11 @@ class CameraPair:
                 raise SourceError(f"{cam}.source: {err}") from None
 
     def read_pair(self):
+        """Return ({camera: frame}, None): no ground truth."""
         return {cam: source.read() for cam, source in self.sources.items()}, None
 
     def close(self):
+        """Close both sources."""
         for source in self.sources.values():
             source.close()
 
@@ -66,9 +70,14 @@ class SimulatedPair:
 
     @property
     def rig(self):
+        """Return the scenario's rig."""
         return self.scenario.rig
 
     def read_pair(self):
+        """Render the next scenario time; return ({camera: image}, the rendered frame with its ground truth).
+
+        Raises EndOfStream after the last time when not looping.
+        """
         if self._index >= len(self.times):
             if not self.loop or not len(self.times):
                 raise EndOfStream(str(self.scenario.path))
@@ -79,11 +88,14 @@ class SimulatedPair:
         return {"fisheye": frame.fisheye, "rectilinear": frame.rectilinear}, frame
 
     def close(self):
+        """Do nothing: nothing stays open."""
         pass
 
 
 @dataclass(frozen=True)
 class StampedPair:
+    """A pair (or a single frame while the other camera is lost) with its exposure time in host time."""
+
     stamp_ns: int   # exposure time in host (ROS system) time
     frames: dict    # camera name -> (pixels, encoding); one camera only while the other is lost
 
@@ -142,12 +154,15 @@ class AravisPair:
         return sizes
 
     def set_trigger_rate(self, rate_hz: float) -> None:
+        """Trigger the cameras together at ``rate_hz`` from now on."""
         self._trigger_period = 1.0 / rate_hz
 
     def check(self, cam: str, settings: CameraSettings) -> str | None:
+        """Return why camera ``cam`` cannot take ``settings``, or None."""
         return self.cameras[cam].check(settings)
 
     def update(self, cam: str, settings: CameraSettings) -> None:
+        """Ask camera ``cam`` for ``settings``; a follower keeps its exposure and gain from the leader."""
         self._wanted[cam] = settings
         if not self.leader or cam == self.leader:
             self.cameras[cam].update(settings)
@@ -207,12 +222,14 @@ class AravisPair:
                     pass
 
     def next_pair(self, timeout_s: float) -> StampedPair | None:
+        """Return the next pair, or None after ``timeout_s``."""
         try:
             return self._ready.get(timeout=timeout_s)
         except queue.Empty:
             return None
 
     def close(self):
+        """Stop the pairing thread and close both cameras."""
         if hasattr(self, "_stop"):
             self._stop.set()
         for camera in self.cameras.values():

@@ -21,6 +21,8 @@ from collections import deque
 
 
 class ClockOffset:
+    """Offset from a camera's device clock to host time (module docstring)."""
+
     def __init__(self, window: int = 100, reset_ns: int = 1_000_000_000):
         self.window, self.reset_ns = window, reset_ns
         self._samples: deque[int] = deque(maxlen=window)
@@ -29,6 +31,7 @@ class ClockOffset:
 
     @property
     def offset_ns(self) -> int | None:
+        """Return the offset host minus device time [ns]: the latched one, else the samples' lower envelope, or None."""
         if self.latched_ns is not None:
             return self.latched_ns
         return min(self._samples) if self._samples else None
@@ -50,6 +53,8 @@ class ClockOffset:
 
 
 class PairMatcher:
+    """Pairing of two time-ordered frame streams by stamps within ``slop_ns`` (module docstring)."""
+
     def __init__(self, names: tuple[str, str], slop_ns: int, max_waiting: int = 16):
         self.names, self.slop_ns, self.max_waiting = names, slop_ns, max_waiting
         self._waiting = {name: deque() for name in names}

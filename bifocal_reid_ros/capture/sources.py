@@ -47,6 +47,7 @@ class DeviceSettings:
     fourcc: str = ""
 
     def requested(self) -> str:
+        """Return the requested size, rate and fourcc as text, for messages."""
         parts = [f"{self.width}x{self.height}" if self.width and self.height else "",
                  f"{self.frame_rate:g} Hz" if self.frame_rate else "", self.fourcc]
         return ", ".join(p for p in parts if p)
@@ -84,6 +85,10 @@ class CaptureSource:
         self.requested = s.requested()
 
     def read(self) -> np.ndarray:
+        """Return the next frame as RGB; a video restarts when ``loop`` is set.
+
+        Raises EndOfStream at the end of a video that does not loop, FrameReadError when no frame could be read.
+        """
         ok, frame = self._capture.read()
         if not ok and self.kind == "video":
             if not self.loop:
@@ -95,6 +100,7 @@ class CaptureSource:
         return _to_rgb(frame)
 
     def close(self):
+        """Release the capture."""
         self._capture.release()
 
 
@@ -113,6 +119,10 @@ class ImageSource:
         self._index = 0
 
     def read(self) -> np.ndarray:
+        """Return the next image file's pixels; the files restart when ``loop`` is set.
+
+        Raises EndOfStream after the last file when not looping, FrameReadError for an unreadable or non-8-bit file.
+        """
         if self._index >= len(self.files):
             if not self.loop:
                 raise EndOfStream(self.spec)
@@ -125,6 +135,7 @@ class ImageSource:
         return _to_rgb(frame)
 
     def close(self):
+        """Do nothing: no file stays open."""
         pass
 
 
