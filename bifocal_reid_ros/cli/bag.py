@@ -20,6 +20,7 @@ def _remap(text: str) -> tuple[str, str]:
 
 
 def build_parser() -> ArgumentParser:
+    """Return the argument parser of bifocal_bag."""
     p = ArgumentParser(prog="bifocal_bag", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True, parser_class=ArgumentParser)
 
@@ -75,6 +76,7 @@ def _warn_damage(bag) -> None:
 
 
 def main(argv=None) -> int:
+    """Run the bifocal_bag command; return its exit code (0 on success)."""
     argv = list(sys.argv[1:] if argv is None else argv)
     ros_args = None
     if "--ros-args" in argv:

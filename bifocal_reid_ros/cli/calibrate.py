@@ -20,6 +20,7 @@ from bifocal_reid_ros.rig.rig import Rig, default_rig, load_rig, save_rig
 
 
 def build_parser() -> ArgumentParser:
+    """Return the argument parser of bifocal_calibrate."""
     p = ArgumentParser(prog="bifocal_calibrate", description=__doc__)
     src = p.add_argument_group("input (one of)")
     src.add_argument("--images", metavar="DIR", help="folder of fisheye_<s>.png / rectilinear_<s>.png pairs")
@@ -130,6 +131,7 @@ def run(args) -> str:
 
 
 def main(argv=None) -> int:
+    """Run the bifocal_calibrate command; return its exit code (0 on success, 2 when calibration fails)."""
     args = build_parser().parse_args(argv)
     try:
         print(run(args))

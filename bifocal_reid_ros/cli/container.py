@@ -49,11 +49,16 @@ def select(nodes: list[NodeSpec], labels: list[str], path) -> list[NodeSpec]:
 
 
 def node_class(executable: str):
+    """Return the node class of a composable ``executable`` (KeyError for one that is not composable)."""
     module, _, name = COMPOSABLE[executable].partition(":")
     return getattr(importlib.import_module(module), name)
 
 
 def run(nodes: list[NodeSpec], threads: int | None = None, ros_args: list[str] | None = None) -> int:
+    """Run ``nodes`` in one process on a multi-threaded executor until shutdown; return the exit code.
+
+    A node that cannot start is logged and gives 1; otherwise the highest exit code a node asked for.
+    """
     import rclpy
     import rclpy.logging
     from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
@@ -88,6 +93,7 @@ def run(nodes: list[NodeSpec], threads: int | None = None, ros_args: list[str] |
 
 
 def main(argv=None) -> int:
+    """Run the bifocal_container command; return its exit code (2 for a bad graph or node selection)."""
     argv, ros_args = split_ros_args(list(sys.argv[1:] if argv is None else argv))
     parser = argparse.ArgumentParser(prog="bifocal_container", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)

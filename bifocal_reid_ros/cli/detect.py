@@ -87,6 +87,7 @@ def draw(image: np.ndarray, detections) -> np.ndarray:
 
 
 def build_parser() -> ArgumentParser:
+    """Return the argument parser of bifocal_detect."""
     p = ArgumentParser(prog="bifocal_detect", description=__doc__)
     p.add_argument("source", help="video file, image folder or glob, or rosbag2 folder/file")
     p.add_argument("--topic", help="image topic of a bag (default: its only sensor_msgs/Image topic)")
@@ -102,6 +103,7 @@ def build_parser() -> ArgumentParser:
 
 
 def main(argv=None) -> int:
+    """Run the bifocal_detect command; return its exit code (0 on success, 2 for bad detector settings, 1 for bad input)."""
     args = build_parser().parse_args(argv)
     try:
         detector = AppearanceDetector(AppearanceSettings(args.min_height, max(args.min_height, args.max_height),

@@ -157,6 +157,7 @@ def _fmt(v, pct=True) -> str:
 
 
 def markdown(results: dict, scenarios, every: int, dataset) -> str:
+    """Return the detection evaluation ``results`` as a markdown report."""
     lines = ["# People detection on the simulator", "",
              f"Scenarios: {', '.join(Path(s).name for s in scenarios)}; every {every}th frame at full resolution; "
              f"textures: {'PKU-Reid (' + str(Path(dataset).name) + ')' if dataset else 'procedural'}. "
@@ -181,6 +182,7 @@ def markdown(results: dict, scenarios, every: int, dataset) -> str:
 
 
 def plot(results: dict, path: Path) -> None:
+    """Plot recall and precision per distance band and backend, one panel per view, into ``path``."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -208,6 +210,7 @@ def plot(results: dict, path: Path) -> None:
 
 
 def build_parser() -> ArgumentParser:
+    """Return the argument parser of bifocal_detect_eval."""
     p = ArgumentParser(prog="bifocal_detect_eval", description=__doc__)
     p.add_argument("scenarios", nargs="*", type=Path,
                    help="scenario files (default: the package's config/scenarios/clutter.yaml)")
@@ -221,6 +224,7 @@ def build_parser() -> ArgumentParser:
 
 
 def main(argv=None) -> int:
+    """Run the bifocal_detect_eval command; return its exit code (0 on success)."""
     args = build_parser().parse_args(argv)
     if not args.scenarios:
         from ament_index_python.packages import get_package_share_directory

@@ -22,6 +22,7 @@ _SCORES = tuple(f"rank{r}" for r in RANKS) + ("mAP",)
 
 
 def build_parser() -> ArgumentParser:
+    """Return the argument parser of bifocal_eval."""
     p = ArgumentParser(prog="bifocal_eval", description=__doc__)
     p.add_argument("dataset", help="data set directory")
     p.add_argument("--layout", choices=LAYOUTS, help="data set layout (default: detected)")
@@ -45,6 +46,7 @@ def _cell(score: dict) -> str:
 
 
 def markdown(report: dict) -> str:
+    """Return the evaluation ``report`` as markdown: a table of scores per method, and the sweep if any."""
     proto = report["protocol"]
     lines = [f"## Re-id evaluation: {report['dataset']['name']} ({report['dataset']['layout']})", "",
              proto["description"], "",
@@ -66,6 +68,7 @@ def markdown(report: dict) -> str:
 
 
 def plot(report: dict, directory: Path) -> None:
+    """Plot the CMC curves of ``report`` into ``directory``."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -99,6 +102,10 @@ def plot(report: dict, directory: Path) -> None:
 
 
 def run(args) -> dict:
+    """Evaluate the methods of ``args`` on the data set; return the report.
+
+    Raises ValueError or OSError for an unusable data set, model or method.
+    """
     start = time.perf_counter()
     dataset = load_dataset(args.dataset, args.layout)
     model = load_model(args.model) if args.model else None
@@ -142,6 +149,7 @@ def run(args) -> dict:
 
 
 def main(argv=None) -> int:
+    """Run the bifocal_eval command; return its exit code (0 on success, 1 on a bad data set or model)."""
     args = build_parser().parse_args(argv)
     try:
         report = run(args)

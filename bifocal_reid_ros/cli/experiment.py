@@ -38,6 +38,7 @@ def _floats(text: str) -> list[float]:
 
 
 def build_parser() -> ArgumentParser:
+    """Return the argument parser of bifocal_experiment."""
     p = ArgumentParser(prog="bifocal_experiment", description=__doc__)
     a = p.add_argument
     a("experiment", choices=EXPERIMENTS)
@@ -79,6 +80,7 @@ def _write(out: Path, name: str, title: str, command: str, seconds: float, notes
 
 
 def main(argv=None) -> int:
+    """Run the bifocal_experiment command; return its exit code (0 on success, 1 for bad arguments or data)."""
     argv = sys.argv[1:] if argv is None else list(argv)
     args = build_parser().parse_args(argv)
     command = "python -m bifocal_reid_ros.cli.experiment " + shlex.join(argv)

@@ -19,6 +19,7 @@ from bifocal_reid_ros.graph import GraphError, GraphRunner, composed, exit_reaso
 
 
 def launch_argument(text: str) -> tuple[str, str]:
+    """Parse a ``name:=value`` launch argument into (name, value)."""
     name, sep, value = text.partition(":=")
     if not sep or not name:
         raise argparse.ArgumentTypeError(f"expected name:=value, got {text!r}")
@@ -26,6 +27,7 @@ def launch_argument(text: str) -> tuple[str, str]:
 
 
 def main(argv=None) -> int:
+    """Run the bifocal_graph command; return its exit code (2 for a bad graph file)."""
     parser = argparse.ArgumentParser(prog="bifocal_graph", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("graph", type=Path, help="graph YAML (e.g. config/graph.yaml)")

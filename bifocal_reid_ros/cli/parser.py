@@ -10,6 +10,7 @@ class ArgumentParser(argparse.ArgumentParser):
     """argparse.ArgumentParser without the usage dump on bad arguments."""
 
     def error(self, message):
+        """Print ``message`` with a pointer to ``--help`` and exit with status 2."""
         print(f"error: {message} (see {self.prog} --help)", file=sys.stderr)
         sys.exit(2)
 

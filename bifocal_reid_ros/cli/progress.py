@@ -13,6 +13,7 @@ class ProgressBar:
         self.stream = stream if stream is not None else sys.stderr
 
     def __call__(self, done: int, total: int, label: str) -> None:
+        """Redraw the bar for ``done`` of ``total``; the last step ends the line."""
         filled = _WIDTH * done // max(total, 1)
         end = "\n" if done >= total else ""
         self.stream.write(f"\r{label} [{'#' * filled}{'-' * (_WIDTH - filled)}] {done}/{total}{end}")

@@ -66,6 +66,7 @@ def _export_camera_info(args) -> int:
 
 
 def build_parser() -> ArgumentParser:
+    """Return the argument parser of bifocal_rig."""
     p = ArgumentParser(prog="bifocal_rig", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True, parser_class=ArgumentParser)
     s = sub.add_parser("show", help="print a summary of the rig file")
@@ -92,6 +93,7 @@ def build_parser() -> ArgumentParser:
 
 
 def main(argv=None) -> int:
+    """Run the bifocal_rig command; return its exit code (1 for an invalid or unreadable rig)."""
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)

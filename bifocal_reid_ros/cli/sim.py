@@ -44,6 +44,7 @@ def _time(text: str) -> float:
 
 
 def build_parser() -> ArgumentParser:
+    """Return the argument parser of bifocal_sim."""
     p = ArgumentParser(prog="bifocal_sim", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True, parser_class=ArgumentParser)
 
@@ -178,6 +179,7 @@ def _preview(args, scenario) -> int:
 
 
 def main(argv=None) -> int:
+    """Run the bifocal_sim command; return its exit code (0 on success)."""
     argv, ros_args = split_ros_args(list(sys.argv[1:] if argv is None else argv))
     args = build_parser().parse_args(argv)
     if ros_args and args.command != "live":

@@ -32,6 +32,7 @@ def _sgbm_mode(text: str) -> int:
 
 
 def build_parser() -> ArgumentParser:
+    """Return the argument parser of bifocal_stereo_eval."""
     p = ArgumentParser(prog="bifocal_stereo_eval", description=__doc__)
     p.add_argument("images", nargs="*", type=Path, metavar="LEFT RIGHT GT",
                    help="left image, right image, ground-truth disparity image")
@@ -90,6 +91,7 @@ def _markdown(rows: dict[str, dict[str, float]]) -> str:
 
 
 def main(argv=None) -> int:
+    """Run the bifocal_stereo_eval command; return its exit code (0 on success)."""
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.repeats < 1:

@@ -23,6 +23,7 @@ def _float_list(text: str) -> list[float]:
 
 
 def build_parser() -> ArgumentParser:
+    """Return the argument parser of bifocal_tables."""
     p = ArgumentParser(prog="bifocal_tables", description=__doc__)
     a = p.add_argument
     a("--focal-px", type=float, default=853.0, help="focal length after rectification [px] (5 mm / 5.86 um)")
@@ -191,6 +192,7 @@ def _validate(args) -> None:
 
 
 def main(argv=None) -> int:
+    """Run the bifocal_tables command; return its exit code (0 on success, 2 for bad arguments or files)."""
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

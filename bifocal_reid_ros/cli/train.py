@@ -16,6 +16,7 @@ from bifocal_reid_ros.reid.xqda import XqdaModel
 
 
 def build_parser() -> ArgumentParser:
+    """Return the argument parser of bifocal_train."""
     p = ArgumentParser(prog="bifocal_train", description=__doc__)
     p.add_argument("dataset", help="data set directory")
     p.add_argument("--feature", choices=FEATURES, required=True, help="feature extractor")
@@ -43,6 +44,7 @@ def training_indices(dataset: ReidDataset, fraction: float, seed: int) -> np.nda
 
 
 def main(argv=None) -> int:
+    """Run the bifocal_train command; return its exit code (0 on success, 1 on a bad data set or output)."""
     args = build_parser().parse_args(argv)
     start = time.perf_counter()
     try:
