@@ -103,7 +103,7 @@ def build_parser() -> ArgumentParser:
 
 
 def main(argv=None) -> int:
-    """Run the bifocal_detect command; return its exit code (0 on success, 2 for bad detector settings, 1 for bad input)."""
+    """Run the bifocal_detect command; return its exit code (0 on success, 2 for bad settings, 1 for bad input)."""
     args = build_parser().parse_args(argv)
     try:
         detector = AppearanceDetector(AppearanceSettings(args.min_height, max(args.min_height, args.max_height),
