@@ -26,6 +26,7 @@ def graph_env(domain_id: int, log_dir: Path, discovery: str = "LOCALHOST") -> di
 
 
 def work_dir(prefix: str) -> Path:
+    """Create and return a new temporary directory whose name starts with ``prefix``."""
     return Path(tempfile.mkdtemp(prefix=prefix))
 
 
@@ -44,6 +45,7 @@ def clean_shared_memory(env=None) -> None:
 
 
 def write_results(name: str, data: dict, markdown: str, out_dir: Path = RESULTS) -> None:
+    """Write ``<name>.json`` and ``<name>.md`` into ``out_dir``."""
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / f"{name}.json").write_text(json.dumps(data, indent=2) + "\n")
     (out_dir / f"{name}.md").write_text(markdown)

@@ -32,6 +32,11 @@ RESUME_LIMIT_S = 10.0
 
 
 def crash_cycles(cycles: int, domain_id: int, seed: int = 0) -> dict:
+    """Kill reid_node with SIGKILL at a random moment of enrolment, ``cycles`` times; return the counts.
+
+    The result counts requests sent, samples acknowledged and stored, and lists failures (a lost
+    acknowledged sample, a corrupt gallery file).
+    """
     from bifocal_reid_msgs.srv import Enroll
     from bifocal_reid_ros.reid.gallery import Gallery
     from bifocal_reid_ros.reid.matching import Matcher
@@ -95,6 +100,7 @@ def crash_cycles(cycles: int, domain_id: int, seed: int = 0) -> dict:
 
 
 def kill_each_node(graph, domain_id: int) -> dict:
+    """Kill each node of ``graph`` with SIGKILL and restart it; return how long the outputs took to resume."""
     from bifocal_reid_ros.reliability.monitor import NODE_OUTPUT, Monitor
 
     work = work_dir("bifocal_kill_each_")
@@ -137,6 +143,7 @@ def kill_each_node(graph, domain_id: int) -> dict:
 
 
 def markdown(result: dict) -> str:
+    """Return the fault results as a markdown report."""
     c, k = result["crash_cycles"], result["kill_each"]
     lines = ["# Faults", "", "`python -m bifocal_reid_ros.reliability.faults` (this machine: 2 cores).", "",
              "## Crash cycles during enrolment (reid_node, kill -9 at a random moment)", "",
@@ -159,6 +166,7 @@ def markdown(result: dict) -> str:
 
 
 def main(argv=None) -> int:
+    """Run the fault experiments and write their results; return 0 when they pass, else 1."""
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--cycles", type=int, default=100)
     parser.add_argument("--graph", type=lambda p: __import__("pathlib").Path(p), default=DEFAULT_GRAPH)

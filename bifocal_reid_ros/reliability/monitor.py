@@ -39,11 +39,14 @@ NODE_OUTPUT = {
 
 
 def message_type(name: str):
+    """Return the message class of a ``package/Type`` name."""
     package, kind = name.split("/")
     return getattr(importlib.import_module(f"{package}.msg"), kind)
 
 
 class Monitor:
+    """Records (arrival, stamp, bytes) of every message on ``topics``, from a background node."""
+
     def __init__(self, topics, domain_id: int | None = None, name: str = "reliability_monitor"):
         self._background = BackgroundNode(name, domain_id)
         self.node = self._background.node
@@ -59,6 +62,7 @@ class Monitor:
             self.records[topic].append((time.time(), stamp, len(raw)))
 
     def since(self, topic: str, t: float) -> list[tuple]:
+        """Return the records of ``topic`` that arrived at or after ``t``."""
         with self._lock:
             return [r for r in self.records[topic] if r[0] >= t]
 
@@ -84,4 +88,5 @@ class Monitor:
                 "latency_p95_s": float(np.percentile(latency, 95)) if rows else None}
 
     def close(self):
+        """Stop the background node."""
         self._background.close()

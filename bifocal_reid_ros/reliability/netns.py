@@ -34,10 +34,13 @@ NAMESPACE_SYSCTLS = {"net.core.rmem_max": 16777216, "net.core.wmem_max": 1677721
 
 
 def ip(*args, check=True):
+    """Run ``ip`` with ``args``; return the completed process (CalledProcessError on failure with ``check``)."""
     return subprocess.run(["ip", *args], check=check, capture_output=True, text=True)
 
 
 class Namespaces:
+    """Two network namespaces joined by a veth pair, created on entering and deleted on leaving."""
+
     def __init__(self, tag: int):
         self.a, self.b = f"bifocal_a_{tag}", f"bifocal_b_{tag}"
         self.veth_a, self.veth_b = f"bfa{tag % 100000}", f"bfb{tag % 100000}"
@@ -72,6 +75,7 @@ class Namespaces:
         return out
 
     def link(self, up: bool):
+        """Bring the veth link up or down (from namespace A's end)."""
         ip("-n", self.a, "link", "set", self.veth_a, "up" if up else "down")
 
     def __exit__(self, *exc):
@@ -80,6 +84,7 @@ class Namespaces:
 
 
 def run_half(half: str, graph: Path, work: Path, domain_id: int) -> int:
+    """Run half ``a`` or ``b`` of the graph until SIGTERM or SIGINT; return 0."""
     nodes = [s for s in load_graph(graph, SIMULATED_WALK) if (s.label in HALF_A) == (half == "a")]
     use_gallery(nodes, work / "gallery.sqlite")
     runner = GraphRunner(nodes, work / f"logs_{half}", graph_env(domain_id, work / f"ros_log_{half}", "SUBNET"))
@@ -146,6 +151,7 @@ def observe(args, ns: Namespaces, work: Path) -> dict:
 
 
 def markdown(r: dict) -> str:
+    """Return the namespace results as a markdown report."""
     lines = ["# Graph across two network namespaces", "",
              "`python -m bifocal_reid_ros.reliability.netns` (this machine: 2 cores): camera_node + dewarp_node in "
              f"namespace A ({r['addresses'][0]}), the rest of config/graph.yaml and the observer in B "
@@ -172,6 +178,10 @@ def markdown(r: dict) -> str:
 
 
 def main(argv=None) -> int:
+    """Run the namespace experiment (or one half of it, or its observer); return the exit code.
+
+    The experiment needs root (2 without); 0 when it passes, else 1.
+    """
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--graph", type=Path, default=DEFAULT_GRAPH)
     parser.add_argument("--seconds", type=float, default=30.0, help="throughput window before the cut")

@@ -13,6 +13,7 @@ SHM_PREFIXES = ("fastrtps", "fastdds", "sem.fastrtps", "sem.fastdds")
 
 
 def rss_kib(pid: int) -> int:
+    """Return the resident set size of process ``pid`` [KiB]; ValueError when /proc has none for it."""
     for line in Path(f"/proc/{pid}/status").read_text().splitlines():
         if line.startswith("VmRSS:"):
             return int(line.split()[1])
@@ -20,15 +21,18 @@ def rss_kib(pid: int) -> int:
 
 
 def open_fds(pid: int) -> int:
+    """Return the number of open file descriptors of process ``pid``."""
     return len(os.listdir(f"/proc/{pid}/fd"))
 
 
 def cpu_s(pid: int) -> float:
+    """Return the CPU time (user + system) of process ``pid`` [s]."""
     fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def shm_segments() -> list[str]:
+    """Return the sorted names of the Fast DDS files in /dev/shm (none when /dev/shm is missing)."""
     try:
         return sorted(p.name for p in SHM_DIR.iterdir() if p.name.startswith(SHM_PREFIXES))
     except FileNotFoundError:

@@ -45,6 +45,7 @@ CAMERA_RATE_HZ = 10.0  # camera_node's rate_hz default
 
 
 def simulated_camera(nodes) -> NodeSpec | None:
+    """Return the camera_node entry of ``nodes`` that renders a scenario, or None."""
     return next((s for s in nodes if s.executable == "camera_node" and s.params.get("sim.scenario")), None)
 
 
@@ -140,6 +141,7 @@ def judge(samples: list[dict], latencies: list[tuple], warmup_s: float, shm_left
 
 
 def markdown(args, verdict, samples, shm_during, shm_counts) -> str:
+    """Return the soak results as a markdown report."""
     source = ("fed by its scenario's bag, replayed in a loop with new stamps each pass" if args.source == "bag"
               else "camera_node rendering its scenario live")
     lines = ["# Soak", "", f"`python -m bifocal_reid_ros.reliability.soak --minutes {args.minutes:g} --source "
@@ -169,6 +171,7 @@ def markdown(args, verdict, samples, shm_during, shm_counts) -> str:
 
 
 def main(argv=None) -> int:
+    """Run the soak and write its results; return 0 when it passes, else 1."""
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--minutes", type=float, default=30.0)
     parser.add_argument("--every", type=float, default=10.0, help="sampling period [s]")
