@@ -62,6 +62,8 @@ def window_for(person_box, calibration=BOX_CALIBRATION) -> tuple:
 
 @dataclass(frozen=True)
 class AppearanceSettings:
+    """Settings of the appearance detector; out-of-range values raise ValueError."""
+
     min_height_px: float = 48.0     # smallest person searched [px of the input image]
     max_height_px: float = 600.0    # largest person searched [px]
     scale_step: float = 1.2         # ratio between successive pyramid levels

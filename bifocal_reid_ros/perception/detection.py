@@ -29,6 +29,8 @@ BACKENDS = ("stereo", "appearance", "hog", "external")
 
 @dataclass(frozen=True)
 class Detection:
+    """One detected person: box (x, y, w, h) [px] and score in 0..1."""
+
     box: tuple          # (x, y, w, h) [px]
     score: float        # 0..1
 
@@ -84,6 +86,8 @@ def margin_score(margin: float) -> float:
 
 @dataclass(frozen=True)
 class HogSettings:
+    """Settings of the plain HOG people detector; out-of-range values raise ValueError."""
+
     resize: float = 0.5          # image scale factor before detection
     win_stride: int = 8          # window step [px of the resized image], multiple of the 8 px cell
     scale: float = 1.05          # pyramid step between detection scales

@@ -27,6 +27,8 @@ REFERENCE_HEIGHT_M = 1.75
 
 @dataclass(frozen=True)
 class TruthBox:
+    """One true person's box, its ground distance and whether it counts (module docstring)."""
+
     box: tuple              # (x, y, w, h) [px]
     distance_m: float       # ground distance from the rig
     counted: bool           # False: ignored (occluded, cut by the border, tiny)
@@ -49,11 +51,13 @@ class BandCounts:
     truths: int = 0
 
     def add(self, other: "BandCounts") -> None:
+        """Add the counts of ``other`` to these."""
         self.scores += other.scores
         self.hits += other.hits
         self.truths += other.truths
 
     def summary(self) -> dict:
+        """Return truths, detections, hits, recall, precision and AP of the band (None where undefined)."""
         tp = int(sum(self.hits))
         n = len(self.hits)
         return {"truths": self.truths, "detections": n, "hits": tp,

@@ -54,6 +54,8 @@ class ViewObservation:
 
 @dataclass(frozen=True)
 class FusionSettings:
+    """Settings of the path rule and the decision (module docstring); view sizes in px."""
+
     fisheye_size: tuple = (1280, 960)       # dewarped fisheye view (width, height) [px]
     rectilinear_size: tuple = (1936, 1216)  # raw rectilinear image (width, height) [px]
     gallery_height_px: float = 128.0
@@ -65,6 +67,8 @@ class FusionSettings:
 
 @dataclass(frozen=True)
 class Decision:
+    """Identity decision of one track: path, person (empty when unknown), confidence, fused ranking."""
+
     track_id: int
     path: str
     person_id: str                  # "" when unknown

@@ -67,6 +67,7 @@ class GroundPlane:
     covariance: np.ndarray | None = None
 
     def height(self, point: np.ndarray) -> float:
+        """Return the signed height [m] of ``point`` above the plane."""
         return float(self.normal @ point + self.offset)
 
     @property
@@ -181,6 +182,8 @@ def robust_disparity(disparity: np.ndarray, box, min_disparity: float, min_pixel
 
 @dataclass(frozen=True)
 class HeightSettings:
+    """Settings of the height estimator: matching and row sigmas, ground model, minimum valid pixels."""
+
     sigma_m_px: float = 0.5      # matching sigma of the box's disparity [px]
     sigma_row_px: float = 1.0    # localisation sigma of the head row [px] (eq. 3's sigma_y)
     ground: str = "mounting"     # "mounting" or "plane"
@@ -217,6 +220,10 @@ class HeightEstimator:
         return mapped[0]
 
     def ground(self, disparity: np.ndarray, geometry: StereoGeometry, box, min_disparity: float) -> GroundPlane:
+        """Return the ground plane under ``box``: from the mounting, or fitted to the disparity below the box.
+
+        HeightError when the ground cannot be fitted (too few valid or inlier pixels, a plane not below the camera).
+        """
         if self.settings.ground == "mounting":
             return mounting_ground(self.mounting, geometry.rotation)
         x0, y0, x1, y1 = box
@@ -307,6 +314,7 @@ class HeightFilter:
         return track
 
     def forget(self, track_id: int) -> None:
+        """Drop the filtered height of ``track_id``."""
         self._sums.pop(track_id, None)
         self._tracks.pop(track_id, None)
 
@@ -318,4 +326,5 @@ class HeightFilter:
         return old
 
     def tracks(self) -> list[TrackHeight]:
+        """Return the filtered heights of every kept track."""
         return list(self._tracks.values())

@@ -69,6 +69,8 @@ _LEVELS = 5                 # and along it
 
 @dataclass(frozen=True)
 class StereoDetectionSettings:
+    """Settings of the stereo detector (coarse disparity, person size, range, verification); bad values raise ValueError."""
+
     scale: float = 0.5               # rectified pair resolution for the coarse disparity
     disparity_range: int = 32        # at that resolution (multiple of 16)
     min_height_m: float = 1.3        # bushes and bins measure up to ~1.2 m (children below are missed)
@@ -347,6 +349,7 @@ class StereoPersonDetector:
         return float(np.median(values)) < FAR_NEAR_SHARE * self.fx * self.rig.baseline_m / self.stereo_range_m
 
     def far_detections(self, rectilinear: np.ndarray) -> list[Detection]:
+        """Return the appearance detections of people beyond the stereo range in the rectilinear image."""
         band = self.far_band()
         if band is None:
             return []

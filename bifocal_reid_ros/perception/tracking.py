@@ -37,6 +37,8 @@ _FORBIDDEN = 1e6
 
 @dataclass(frozen=True)
 class TrackerSettings:
+    """Settings of the tracker; out-of-range values raise ValueError."""
+
     min_hits: int = 3             # consecutive hits before a track is confirmed and gets an id
     max_misses: int = 5           # consecutive misses a confirmed track survives
     max_distance: float = 1.0     # largest centre distance of a match [predicted box heights]
@@ -55,6 +57,8 @@ class TrackerSettings:
 
 @dataclass(frozen=True)
 class TrackedBox:
+    """One tracked detection of a frame: confirmed track id, the detection's box and score."""
+
     track_id: int
     box: tuple      # the detection's (x, y, w, h) [px]
     score: float
@@ -71,10 +75,12 @@ class BoxFilter:
 
     @property
     def box(self) -> tuple:
+        """Return the filtered box (x, y, w, h)."""
         cx, cy, w, h = self.x[:4]
         return (cx - w / 2, cy - h / 2, w, h)
 
     def predict(self, dt: float) -> None:
+        """Advance the filter by ``dt`` seconds (nothing for ``dt`` <= 0)."""
         if dt <= 0:
             return
         F = np.eye(8)
@@ -85,6 +91,7 @@ class BoxFilter:
         self.P = F @ self.P @ F.T + Q
 
     def update(self, box: Sequence[float]) -> None:
+        """Correct the filter with a measured box (x, y, w, h)."""
         x, y, w, h = (float(v) for v in box)
         z = np.array([x + w / 2, y + h / 2, w, h])
         R = np.eye(4) * (_MEASUREMENT_STD * max(h, 1.0)) ** 2
@@ -96,6 +103,8 @@ class BoxFilter:
 
 @dataclass(eq=False)
 class Track:
+    """One track: its box filter, consecutive hits and misses, id once confirmed and last detection."""
+
     filter: BoxFilter
     hits: int = 1
     misses: int = 0
@@ -104,6 +113,7 @@ class Track:
 
     @property
     def confirmed(self) -> bool:
+        """Return True once the track has an id."""
         return self.track_id is not None
 
 
