@@ -69,7 +69,7 @@ _LEVELS = 5                 # and along it
 
 @dataclass(frozen=True)
 class StereoDetectionSettings:
-    """Settings of the stereo detector (coarse disparity, person size, range, verification); bad values raise ValueError."""
+    """Settings of the stereo detector (disparity, person size, range, verification); bad values raise ValueError."""
 
     scale: float = 0.5               # rectified pair resolution for the coarse disparity
     disparity_range: int = 32        # at that resolution (multiple of 16)

@@ -75,7 +75,7 @@ class BoxFilter:
 
     @property
     def box(self) -> tuple:
-        """Return the filtered box (x, y, w, h)."""
+        """Return the filtered (x, y, w, h) box."""
         cx, cy, w, h = self.x[:4]
         return (cx - w / 2, cy - h / 2, w, h)
 
