@@ -36,6 +36,8 @@ _MARKET_SUBSETS = {"bounding_box_train": "train", "query": "query", "bounding_bo
 
 @dataclass(frozen=True)
 class ReidDataset:
+    """A re-id data set: image paths with person and camera ids (and the layout's own split, if any)."""
+
     name: str
     layout: str
     paths: tuple

@@ -169,6 +169,7 @@ class FeatureCache:
         return rows
 
     def get(self, indices, level: float = 100) -> np.ndarray:
+        """Return the features of images ``indices`` degraded to ``level`` %, extracting only those not cached yet."""
         indices = np.asarray(indices, dtype=np.int64)
         known, rows = self._store.get(level, (np.empty(0, np.int64),
                                               np.empty((0, self.extractor.dim), np.float32)))
@@ -197,6 +198,7 @@ def parse_methods(methods) -> list:
 
 
 def summarise(values) -> dict:
+    """Return the mean and standard deviation of ``values``."""
     values = np.asarray(values, dtype=np.float64)
     return {"mean": float(values.mean()), "std": float(values.std())}
 

@@ -17,6 +17,8 @@ GALLERY_SIZE = (128, 48)  # (height, width), VIPeR convention
 
 
 class FeatureExtractor(Protocol):
+    """What every feature extractor offers: a name, its settings, output dimension and input size."""
+
     name: str  # "lomo" | "gog"
     settings: dict  # everything that changes the output, JSON-native
     dim: int  # output dimension for input_size

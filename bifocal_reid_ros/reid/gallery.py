@@ -75,6 +75,8 @@ class UnknownPersonError(GalleryError):
 
 @dataclass(frozen=True)
 class Sample:
+    """One stored descriptor of a person, with its thumbnail, time, source track and confirmation."""
+
     id: int
     person_id: str
     vector: np.ndarray
@@ -514,6 +516,7 @@ class Gallery:
         return self._conn
 
     def close(self) -> None:
+        """Close the database connection."""
         with self._lock:
             if self._conn is not None:
                 self._conn.close()
@@ -592,4 +595,5 @@ class HeightReader:
         self.heights = {}
 
     def close(self) -> None:
+        """Close the read-only connection and forget the heights."""
         self._drop()

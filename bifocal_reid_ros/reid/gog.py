@@ -254,6 +254,7 @@ class GogExtractor:
         return strips
 
     def __call__(self, images: np.ndarray) -> np.ndarray:
+        """Return the GOG descriptors (N, dim) float32 of a batch of (N, H, W, 3) uint8 RGB images."""
         check_batch(images, self.input_size)
         chunks = [images[start:start + _CHUNK] for start in range(0, images.shape[0], _CHUNK)]
         workers = min(_WORKERS, len(chunks))

@@ -220,6 +220,7 @@ class LomoExtractor:
         return levels
 
     def __call__(self, images: np.ndarray) -> np.ndarray:
+        """Return the LOMO descriptors (N, dim) float32 of a batch of (N, H, W, 3) uint8 RGB images."""
         check_batch(images, self.input_size)
         chunks = range(0, len(images), _CHUNK)
         return np.concatenate([self._describe(images[start:start + _CHUNK]) for start in chunks])

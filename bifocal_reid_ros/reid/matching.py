@@ -46,17 +46,22 @@ def to_rgb(pixels: np.ndarray, encoding: str) -> np.ndarray:
 
 @dataclass(frozen=True)
 class Crop:
+    """One detection cropped from the image for re-identification."""
+
     track_id: int
     box: tuple[int, int, int, int]  # (x, y, w, h) clipped to the image
     pixels: np.ndarray  # view into the image
 
     @property
     def probe_height_px(self) -> int:
+        """Return the probe's height in the image [px]."""
         return self.box[3]
 
 
 @dataclass(frozen=True)
 class Rejection:
+    """A detection that was not cropped, with the reason."""
+
     track_id: int
     box: tuple[int, int, int, int]  # as detected
     reason: str
@@ -127,10 +132,12 @@ class Matcher:
 
     @property
     def dim(self) -> int:
+        """Return the dimension of the descriptors the gallery stores."""
         return self.extractor.dim if self.model is None else self.model.embedding_dim
 
     @property
     def input_size(self) -> tuple:
+        """Return the (height, width) crops are resized to."""
         return tuple(self.extractor.input_size)
 
     def describe(self, crops) -> np.ndarray:
@@ -139,6 +146,7 @@ class Matcher:
         return features.astype(np.float32) if self.model is None else self.model.embed(features)
 
     def distance(self, probes, samples) -> np.ndarray:
+        """Return the distances (probes x samples): Euclidean without a model, else the model's metric."""
         return euclidean_distance(probes, samples) if self.model is None else self.model.distance(probes, samples)
 
     def rank(self, gallery, descriptors, top_k: int):
@@ -227,6 +235,7 @@ class TrackCollection:
 
     @property
     def done(self) -> bool:
+        """Return True once the collection holds ``num_samples`` descriptors."""
         return len(self.descriptors) >= self.num_samples
 
     def add(self, frame_key, descriptor: np.ndarray, thumbnail: bytes | None = None) -> bool:

@@ -40,10 +40,12 @@ class ReidModel:
 
     @property
     def feature_dim(self) -> int:
+        """Return the feature dimension the metric takes."""
         return self.metric.dim
 
     @property
     def embedding_dim(self) -> int:
+        """Return the dimension of the metric's subspace (the stored descriptors)."""
         return self.metric.subspace_dim
 
     def embed(self, features) -> np.ndarray:
@@ -80,6 +82,7 @@ def _json_scalar(value):
 
 
 def save_model(path, model: ReidModel) -> None:
+    """Write ``model`` as an .npz model file at ``path``."""
     path = Path(path)
     with path.open("wb") as stream:  # a file object keeps numpy from appending ".npz"
         np.savez(stream,

@@ -146,15 +146,21 @@ class XqdaModel:
 
     @property
     def dim(self) -> int:
+        """Return the input feature dimension (ValueError before ``fit``)."""
         self._check_fitted()
         return int(self.W.shape[0])
 
     @property
     def subspace_dim(self) -> int:
+        """Return the dimension of the learned subspace (ValueError before ``fit``)."""
         self._check_fitted()
         return int(self.W.shape[1])
 
     def fit(self, X, labels) -> "XqdaModel":
+        """Learn the XQDA subspace and metric from features ``X`` (N, d) and their person ``labels``; return self.
+
+        ValueError when the features are unusable or no direction separates the persons.
+        """
         X = _as_features("X", X)
         self.mean = X.mean(axis=0)
         Xn = normalise_features(X, self.mean)
