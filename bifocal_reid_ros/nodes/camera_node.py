@@ -90,6 +90,8 @@ PARAMS = [
 
 
 class CameraNode(Node):
+    """The camera_node (module docstring): both cameras captured as stamped pairs."""
+
     def __init__(self):
         super().__init__("camera_node")
         self._closing = threading.Event()
@@ -307,6 +309,7 @@ class CameraNode(Node):
             self.truth_pubs[topic].publish(msg)
 
     def destroy_node(self):
+        """Stop the streaming thread, close the pair source and destroy the node."""
         self._closing.set()
         if getattr(self, "_stream_thread", None) is not None:
             self._stream_thread.join(timeout=2)

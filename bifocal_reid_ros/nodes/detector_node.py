@@ -141,6 +141,8 @@ def needed_infos(views, dewarped: bool, raw_fisheye_input: bool, stereo: bool = 
 
 
 class DetectorNode(Node):
+    """The detector_node (module docstring): people detected and tracked per view."""
+
     def __init__(self, **options):  # rclpy Node options (bifocal_container: cli_args)
         super().__init__("detector_node", **options)
         self.schema = ParameterSchema(PARAMS, cross_check=_cross_reason)

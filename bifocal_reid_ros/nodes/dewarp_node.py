@@ -59,6 +59,8 @@ def dewarp_settings(values) -> dict:
 
 
 class DewarpNode(Node):
+    """The dewarp_node (module docstring): the fisheye's perspective view and the rectified pair."""
+
     def __init__(self, **options):  # rclpy Node options (bifocal_container: cli_args)
         super().__init__("dewarp_node", **options)
         self.schema = ParameterSchema(PARAMS)
@@ -187,6 +189,7 @@ class DewarpNode(Node):
         return out.message(header)
 
     def rectify(self, side: str, pixels, encoding: str, header) -> Image:
+        """Return the rectified ``side`` image as a message (the input encoding, or mono8 by parameter)."""
         target = encoding if self.schema.values["rectify.encoding"] == "same" else "mono8"
         out = self._buffer(side, target)
         camera = self.rectifier.left_camera

@@ -67,6 +67,7 @@ PARAMS = [
 
 
 def sgm_parameters(values) -> SgmParameters:
+    """Return the SGM parameters from the node's parameter values."""
     return SgmParameters(**{f.name: values[f.name] for f in fields(SgmParameters)})
 
 
@@ -148,6 +149,8 @@ def _seconds(stamp) -> float:
 
 
 class DisparityNode(Node):
+    """The disparity_node (module docstring): SGM disparity of the rectified pair."""
+
     def __init__(self, **options):  # rclpy Node options (bifocal_container: cli_args)
         super().__init__("disparity_node", **options)
         self.schema = ParameterSchema(PARAMS, cross_check=sgm_error)

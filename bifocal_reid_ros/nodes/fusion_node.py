@@ -105,6 +105,8 @@ def _seconds(header) -> float:
 
 
 class FusionNode(Node):
+    """The fusion_node (module docstring): an identity per track from both views' re-id and the height."""
+
     def __init__(self, **options):  # rclpy Node options (bifocal_container: cli_args)
         super().__init__("fusion_node", **options)
         self.schema = ParameterSchema(PARAMS)
@@ -341,6 +343,7 @@ class FusionNode(Node):
         return [body, text]
 
     def destroy_node(self):
+        """Close the gallery's height reader and destroy the node."""
         self.gallery.close()
         return super().destroy_node()
 

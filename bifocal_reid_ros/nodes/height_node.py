@@ -51,11 +51,14 @@ def _seconds(header) -> float:
 
 
 def geometry_from_info(info: CameraInfo, baseline_m: float) -> StereoGeometry:
+    """Return the rectified stereo geometry of a rectified left CameraInfo with ``baseline_m``."""
     p = np.asarray(info.p, dtype=np.float64).reshape(3, 4)
     return StereoGeometry(p[0, 0], p[1, 1], p[0, 2], p[1, 2], baseline_m, np.asarray(info.r).reshape(3, 3))
 
 
 class HeightNode(Node):
+    """The height_node (module docstring): the stereo height of every tracked person, filtered per track."""
+
     def __init__(self, **options):  # rclpy Node options (bifocal_container: cli_args)
         super().__init__("height_node", **options)
         self.schema = ParameterSchema(PARAMS)

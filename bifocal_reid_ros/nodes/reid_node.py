@@ -84,6 +84,8 @@ _EXPIRY_FRACTION, _EXPIRY_MIN_S, _EXPIRY_MAX_S = 0.25, 0.5, 60.0
 
 @dataclass
 class FrameDescription:
+    """One frame's crops, the detections that could not be cropped, and the crops' descriptors."""
+
     crops: list[Crop]
     rejected: list[Rejection]
     descriptors: np.ndarray  # (len(crops), dim)
@@ -102,6 +104,7 @@ def describe_frame(matcher: Matcher, image_msg: Image, detections_msg: PersonDet
 
 
 def result_array(header, view: str, crops: list[Crop], rankings) -> ReIdResultArray:
+    """Return the ReIdResultArray of ``view``: one result per crop with its gallery ranking."""
     msg = ReIdResultArray(header=header, view=view)
     for crop, ranking in zip(crops, rankings):
         x, y, w, h = crop.box
@@ -113,6 +116,8 @@ def result_array(header, view: str, crops: list[Crop], rankings) -> ReIdResultAr
 
 
 class ReidNode(Node):
+    """The reid_node (module docstring): re-identifies one view's detections against the gallery."""
+
     def __init__(self, **options):  # rclpy Node options (bifocal_container: cli_args)
         super().__init__("reid_node", **options)
         self.schema = ParameterSchema(PARAMS)
@@ -353,6 +358,7 @@ class ReidNode(Node):
         return response
 
     def destroy_node(self):
+        """Close the gallery and destroy the node."""
         self.gallery.close()
         return super().destroy_node()
 
