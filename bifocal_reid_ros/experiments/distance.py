@@ -46,6 +46,8 @@ def _rank(ranking, person_id: str):
 
 @dataclass
 class TrialResult:
+    """One trial of the distance experiment: probe heights, the true identity's rank per system, path, heights."""
+
     distance: float
     person_id: str
     orientation: int
@@ -59,11 +61,13 @@ class TrialResult:
     fused: list = field(default_factory=list)  # overlap: fused ranking before rejection
 
     def as_dict(self) -> dict:
+        """Return the trial as a dict."""
         return dict(self.__dict__)
 
 
 def run_trial(scene: Scene, reid: ReidSetup, person, orientation: int, distance: float,
               rng: np.random.Generator, matcher: SgmMatcher, estimator, settings: FusionSettings) -> TrialResult:
+    """Render one person at ``distance`` and rank the true identity by every system; return the trial."""
     truth = reid.heights[person.person_id]
     frame = scene.render(scene.person(person.person_id, person.appearance, distance, heading_for(orientation),
                                       truth), rng)

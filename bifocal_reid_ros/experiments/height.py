@@ -34,6 +34,7 @@ METHODS = ("sgm", "true_depth")
 
 
 def estimator_for(scene: Scene, sigma_m_px: float = SIGMA_M_PX) -> HeightEstimator:
+    """Return a height estimator for the scene's rig with the experiments' sigmas."""
     return HeightEstimator(scene.rig.rectilinear, scene.rig.mounting,
                            HeightSettings(sigma_m_px=sigma_m_px, sigma_row_px=SIGMA_ROW_PX))
 
@@ -85,6 +86,7 @@ class HeightRow:
     failed: int                  # frames without a measurement
 
     def as_dict(self) -> dict:
+        """Return the row as a dict."""
         return dict(self.__dict__)
 
 

@@ -27,6 +27,8 @@ _PROCEDURAL_GALLERY_IMAGES = 4
 
 @dataclass(frozen=True)
 class Identity:
+    """One identity of the experiments: id, what is rendered, and its gallery images."""
+
     person_id: str
     appearance: Appearance       # what is rendered
     enrolled: tuple              # gallery images (RGB uint8)
@@ -79,6 +81,7 @@ class ReidSetup:
 
     @property
     def feature(self) -> str:
+        """Return the name of the feature extractor."""
         return self.extractor.name
 
     def rankings(self, crops) -> list[tuple]:

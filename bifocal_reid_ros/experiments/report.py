@@ -20,6 +20,7 @@ def _table(header, rows) -> str:
 
 
 def distance_markdown(rows, ranges, gains) -> str:
+    """Return the distance experiment's markdown: rank-1 per system and distance, working ranges and gains."""
     out = ["Rank-1 [%] per system; probe height = mean true box height [px] per view; "
            "paths = multipath path counts.", "",
            _table(["distance [m]", "probe px fisheye", "probe px rect.", "paths"] + [_LABELS[s] for s in SYSTEMS],
@@ -44,6 +45,7 @@ def distance_markdown(rows, ranges, gains) -> str:
 
 
 def height_markdown(rows) -> str:
+    """Return the markdown table of the height errors per distance and method."""
     return _table(["distance [m]", "method", "frames", "mean error [mm]", "std [mm]", "eq. (4) sigma [mm]",
                    "tracks", "filtered mean [mm]", "filtered std [mm]", "filtered sigma [mm]", "failed"],
                   [[_f(r["distance"]), r["method"], r["frames"], _f(r["mean_error"], 1, 1e3),
@@ -53,6 +55,7 @@ def height_markdown(rows) -> str:
 
 
 def rejection_markdown(counts, reranked) -> str:
+    """Return the rejection experiment's markdown: candidates rejected, rank-1 before and after rejection."""
     return "\n".join([
         "Candidates rejected by eq. (5) (gate 2e), mean over simulated galleries.", "",
         _table(["gate", "e [mm]", "gallery size", "rejected", "kept", "true person kept [%]"],
@@ -72,6 +75,7 @@ def _pyplot():
 
 
 def distance_plot(rows, path) -> None:
+    """Plot rank-1 against distance per system into ``path``."""
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(8, 4.5))
     d = [r["distance"] for r in rows]
@@ -116,6 +120,7 @@ def height_plot(rows, path) -> None:
 
 
 def rejection_plot(counts, reranked, path) -> None:
+    """Plot the kept candidates and rank-1 before and after rejection against gallery size into ``path``."""
     plt = _pyplot()
     fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4.5))
     for gate in dict.fromkeys(c["gate"] for c in counts):

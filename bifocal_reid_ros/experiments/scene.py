@@ -38,6 +38,7 @@ class ViewCrop:
 
     @property
     def height_px(self) -> float:
+        """Return the box height [px]."""
         return float(self.box[3])
 
 
@@ -81,6 +82,7 @@ class Scene:
         return Person(person_id, distance, self._lateral + lateral, heading_rad, height_m, appearance)
 
     def render(self, person: Person, rng: np.random.Generator) -> SimFrame:
+        """Return the rendered frame of ``person`` alone at the experiments' light level."""
         return self.renderer.render(WorldState((person,)), LUX, rng)
 
     def views(self, frame: SimFrame) -> dict:
