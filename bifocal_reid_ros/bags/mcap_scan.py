@@ -27,6 +27,8 @@ class _Truncated(Exception):
 
 @dataclass
 class ScannedMessage:
+    """Where one message of an MCAP file is: log time, channel, chunk, offset and size."""
+
     timestamp: int
     channel_id: int
     chunk: int | None    # index into McapScan.chunks, None for a record outside chunks
@@ -46,6 +48,7 @@ class McapScan:
     damage: str | None = None
 
     def read(self, message: ScannedMessage, file, cache: dict) -> bytes:
+        """Return the serialised bytes of ``message`` from ``file``; ``cache`` keeps the last decompressed chunk."""
         if message.chunk is None:
             file.seek(message.offset)
             return file.read(message.size)

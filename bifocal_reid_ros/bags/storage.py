@@ -133,6 +133,7 @@ class BagWriter:
         self.counts[topic] += 1
 
     def close(self) -> None:
+        """Close the bag (nothing when already closed)."""
         if self._writer.storage is not None:
             self._writer.close()
 
@@ -154,6 +155,8 @@ def write_bag(path, messages: Iterable, storage: str = "mcap") -> dict[str, int]
 
 @dataclass(frozen=True)
 class TopicInfo:
+    """One topic of a bag: name, type, message count, type hash and the offered QoS profiles."""
+
     name: str
     msgtype: str
     count: int
@@ -230,6 +233,7 @@ class BagReader:
                 raise BagError(f"{self.path}: definition of {msgtype} cannot be parsed: {err}") from None
 
     def topics(self) -> list[TopicInfo]:
+        """Return the bag's topics sorted by name, counts summed over their connections."""
         merged: dict[str, TopicInfo] = {}
         for topic, msgtype, _, _, digest, qos, count in self._connections():
             if topic in merged:
@@ -268,6 +272,7 @@ class BagReader:
                         yield topic, scan.schemas.get(sid, ("",))[0], m.timestamp, scan.read(m, file, cache)
 
     def close(self) -> None:
+        """Close the bag."""
         if self._reader is not None:
             self._reader.close()
             self._reader = None
