@@ -113,6 +113,7 @@ SECTIONS = {
 
 
 def machine() -> dict:
+    """Return the machine's description: CPU, cores, Python, date and load average."""
     cpu = next((line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo") if line.startswith("model name")),
                platform.processor())
     return {"cpu": cpu, "cores": os.cpu_count(), "python": platform.python_version(),
@@ -120,6 +121,7 @@ def machine() -> dict:
 
 
 def main(argv=None) -> int:
+    """Run the benchmark sections and write their results; return 1 if a section failed, else 0."""
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--only", nargs="+", choices=sorted(SECTIONS), help="run these sections only")
     args = parser.parse_args(argv)

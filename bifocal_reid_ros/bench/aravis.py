@@ -135,6 +135,10 @@ class _PairObserver:
 
 
 def bench_aravis(rates=(10.0, 20.0, 30.0), seconds: float = 10.0) -> dict:
+    """Measure camera_node on Aravis's simulated GigE camera at each rate; return the pairs lost and the ceiling.
+
+    ``{"skipped": reason}`` when Aravis or its tools are missing.
+    """
     from bifocal_reid_ros.capture.aravis import aravis_available
     reason = aravis_available() or (None if shutil.which("arv-fake-gv-camera-0.8") else "aravis-tools missing")
     if reason:

@@ -66,6 +66,7 @@ def bench_node_overhead(repeats: int = 5, disparity_range: int = 128, shift: int
 
 
 def main() -> int:
+    """Print the node overhead benchmark as JSON; return 0."""
     print(json.dumps(bench_node_overhead(), indent=2))
     return 0
 

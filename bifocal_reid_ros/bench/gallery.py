@@ -68,6 +68,7 @@ def bench_match(n: int = 100_000, dims=(64, 128), repeats: int = 7, samples_per_
 
 
 def main(argv=None) -> None:
+    """Print the gallery match benchmark for the number of samples given (default 100 000) as JSON."""
     argv = sys.argv[1:] if argv is None else argv
     n = int(argv[0]) if argv else 100_000
     print(json.dumps(bench_match(n=n), indent=2))

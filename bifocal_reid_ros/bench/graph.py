@@ -388,6 +388,7 @@ def _ratio(a, b):
 
 
 def main(argv=None) -> int:
+    """Run the graph benchmark and print its result as JSON; return 0."""
     import argparse
     import json
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])

@@ -18,6 +18,7 @@ from bifocal_reid_ros.reid.matching import Matcher
 def bench_reid_node(width: int = 1936, height: int = 1216, detections: int = 3, box_height: int = 360,
                     persons: int = 50, samples_per_person: int = 5, top_k: int = 5, model: str = "",
                     feature: str = "lomo", repeats: int = 10) -> dict:
+    """Time reid_node's per-frame work (describe and match) on a synthetic frame; return the medians [ms]."""
     from rclpy.serialization import deserialize_message, serialize_message
     from sensor_msgs.msg import Image
     from std_msgs.msg import Header

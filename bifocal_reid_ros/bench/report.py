@@ -84,6 +84,7 @@ def _format(value) -> str:
 
 
 def write_markdown(results: dict, path: Path) -> None:
+    """Write the benchmark ``results`` as a markdown report to ``path``."""
     m = results.get("machine", {})
     lines = ["# Benchmarks", "",
              f"`make bench` on {m.get('date')}: {m.get('cpu')}, {m.get('cores')} cores, Python {m.get('python')}, "

@@ -74,6 +74,7 @@ def measure(profile: bool, rate_hz: float = 30.0, seconds: float = 8.0, warmup: 
 
 
 def subscribe(rate_hz: float, seconds: float, warmup: float) -> dict:
+    """Receive the publisher's streams for ``seconds`` after ``warmup``; return CPU use, rates and latencies."""
     import rclpy
     from sensor_msgs.msg import Image
 
@@ -194,6 +195,7 @@ def run(runs: int = 3, seconds: float = 8.0) -> dict:
 
 
 def main(argv=None) -> int:
+    """Run the transport benchmark, or its publisher or subscriber half; return 0."""
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--publish", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--subscribe", action="store_true", help=argparse.SUPPRESS)
