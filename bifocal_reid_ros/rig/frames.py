@@ -70,6 +70,7 @@ class Transform:
         return Transform(self.rotation @ inner.rotation, self.rotation @ inner.translation + self.translation)
 
     def inverse(self) -> Transform:
+        """Return the inverse transform."""
         return Transform(self.rotation.T, -self.rotation.T @ self.translation)
 
     def rotate_covariance(self, covariance) -> np.ndarray:
@@ -90,6 +91,7 @@ def rectilinear_in_base(mounting: Mounting) -> Transform:
 
 
 def fisheye_in_rectilinear(rig: Rig) -> Transform:
+    """Return the fisheye optical frame in the rectilinear optical frame."""
     return Transform(rig.rotation, rig.translation)
 
 
@@ -136,6 +138,7 @@ class StaticTransforms:
 
     @property
     def frames(self) -> set:
+        """Return every frame id of the tree."""
         return set(self._parent) | {parent for parent, _ in self._parent.values()}
 
     def _to_root(self, frame: str) -> tuple[str, Transform]:
