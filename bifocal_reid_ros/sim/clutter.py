@@ -38,6 +38,8 @@ TEXTURE_TEXELS = 128
 
 @dataclass(frozen=True)
 class Part:
+    """One solid part of a clutter object: cylinder or box, its size and bottom height."""
+
     shape: str            # "cylinder" | "box"
     size: tuple           # cylinder (radius, height); box (width, depth, height)
     z0: float = 0.0       # bottom above the ground [m]
@@ -86,6 +88,7 @@ class Obstacle:
 
     @property
     def parts(self) -> tuple:
+        """Return the parts the object is made of."""
         return _parts(self.kind, self.size)
 
     def texture(self) -> np.ndarray:
