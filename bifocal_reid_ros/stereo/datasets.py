@@ -16,6 +16,8 @@ TSUKUBA_FOLDER = Path("stereo") / "middlebury_tsukuba"
 
 @dataclass(frozen=True)
 class StereoSample:
+    """A stereo pair with its ground-truth disparity and a search range that covers it."""
+
     left: np.ndarray
     right: np.ndarray
     gt: np.ndarray

@@ -38,6 +38,7 @@ class StereoGeometry:
 
     @property
     def projection(self) -> np.ndarray:
+        """Return the left rectified projection matrix P (3x4, no baseline term)."""
         return np.array([[self.fx, 0.0, self.cx, 0.0], [0.0, self.fy, self.cy, 0.0], [0.0, 0.0, 1.0, 0.0]])
 
     def point(self, u: float, v: float, depth: float) -> np.ndarray:

@@ -278,6 +278,7 @@ class SgmMatcher:
 
     @property
     def invalid_value(self) -> float:
+        """Return the value that marks invalid disparities: ``min_disparity - 1``."""
         return float(self.params.min_disparity - 1)
 
     def _padding(self) -> tuple[int, int]:
