@@ -136,6 +136,10 @@ class Observer:
 
     def enroll(self, service: str, person_id: str, images=None, track_id: int = -1, timeout_s: float = 60.0,
                height=(0.0, 0.0)):
+        """Enrol ``person_id`` through ``service`` from ``images`` or a live track; return the outcome as text.
+
+        The text says "ok" or "failed" with the service's message, or why no answer came.
+        """
         client = self.node.create_client(Enroll, service)
         if not client.wait_for_service(timeout_sec=timeout_s):
             return f"{service} not available"
@@ -154,6 +158,7 @@ class Observer:
         return f"{'ok' if result.success else 'failed'}: {result.message}{stored}"
 
     def line(self) -> str:
+        """Return a one-line summary of the latest identities."""
         with self.lock:
             if self.latest is None:
                 return "waiting for persons/identities ..."
@@ -164,6 +169,7 @@ class Observer:
             return f"identities #{self.frames}: {people}"
 
     def table(self) -> str:
+        """Return the markdown table of every track: true id, decisions, paths, height and true height."""
         rows = ["| track | true id | decided (share of frames) | paths over time | last height ± sigma | true height |",
                 "|---|---|---|---|---|---|"]
         with self.lock:
@@ -178,6 +184,7 @@ class Observer:
         return "\n".join(rows)
 
     def plot(self, path: Path):
+        """Plot each track's stereo height against distance, with the true heights dashed, into ``path``."""
         import matplotlib
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
@@ -199,6 +206,7 @@ class Observer:
         plt.close(fig)
 
     def close(self):
+        """Stop the observer's background node."""
         self._background.close()
 
 
@@ -216,6 +224,7 @@ def train_model(dataset: Path, exclude: set, work: Path) -> Path:
 
 
 def main(argv=None) -> int:
+    """Run the demo: the graph on the simulated walk, enrolment, a report; return the exit code (1 if a node died)."""
     share = Path(get_package_share_directory("bifocal_reid_ros"))
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--graph", type=Path, default=share / "config" / "graph.yaml")

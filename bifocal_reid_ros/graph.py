@@ -86,12 +86,15 @@ class ArgRef:
 
 @dataclass(frozen=True)
 class LaunchArgument:
+    """One launch argument of a graph file: name, default (whose type is the argument's) and description."""
+
     name: str
     default: str | bool | int | float
     description: str = ""
 
     @property
     def type(self) -> type:
+        """Return the argument's type: that of its default."""
         return type(self.default)
 
     @property
@@ -124,6 +127,8 @@ class LaunchArgument:
 
 @dataclass
 class NodeSpec:
+    """One node of a graph: executable, parameters, params files, name, remaps, namespace and arguments."""
+
     executable: str
     params: dict = field(default_factory=dict)
     params_files: list = field(default_factory=list)
@@ -136,9 +141,11 @@ class NodeSpec:
 
     @property
     def label(self) -> str:
+        """Return the node's name, or its executable when unnamed."""
         return self.name or self.executable
 
     def argv(self) -> list[str]:
+        """Return the command line that starts the node; FileNotFoundError when the executable is not on PATH."""
         path = shutil.which(self.executable)
         if path is None:
             raise FileNotFoundError(f"executable '{self.executable}' is not on PATH (source env.sh)")
@@ -406,6 +413,8 @@ def load_graph(path, arguments: dict[str, str] | None = None) -> list[NodeSpec]:
 
 
 class GraphRunner:
+    """Processes of a graph's nodes, each in its own process group with its output in ``log_dir``."""
+
     def __init__(self, nodes: list[NodeSpec], log_dir: Path, env: dict | None = None, echo: bool = False):
         self.nodes, self.log_dir, self.echo = nodes, Path(log_dir), echo
         self.env = dict(os.environ if env is None else env, PYTHONUNBUFFERED="1")
@@ -416,6 +425,7 @@ class GraphRunner:
         self.respawns: Counter = Counter()
 
     def start(self) -> None:
+        """Start every node."""
         self.log_dir.mkdir(parents=True, exist_ok=True)
         for spec in self.nodes:
             self._spawn(spec)
@@ -472,10 +482,12 @@ class GraphRunner:
         return {name: p.returncode for name, p in self.processes.items() if p.poll() is not None}
 
     def log_tail(self, name: str, lines: int = 15) -> str:
+        """Return the last ``lines`` lines of node ``name``'s log."""
         text = (self.log_dir / f"{name}.log").read_text(errors="replace")
         return "\n".join(text.splitlines()[-lines:])
 
     def stop(self, grace_s: float = 5.0) -> dict[str, int]:
+        """Stop every node with SIGINT, SIGKILL after ``grace_s``; return their exit codes by name."""
         for process in self.processes.values():
             if process.poll() is None:
                 os.killpg(process.pid, signal.SIGINT)
@@ -499,6 +511,7 @@ class GraphRunner:
 
 
 def exit_reason(code: int) -> str:
+    """Return what a node's exit ``code`` means, in words."""
     if code < 0:
         return f"killed by {signal.Signals(-code).name}"
     return {0: "ended normally", 1: "start-up error", 2: "stopped on a runtime error"}.get(code, f"exit code {code}")

@@ -23,6 +23,7 @@ PROFILE_VARIABLES = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES
 
 
 def generate_launch_description():
+    """Return the launch description of config/graph.yaml, its arguments as launch arguments."""
     share = get_package_share_directory("bifocal_reid_ros")
     graph = read_graph(os.path.join(share, "config", "graph.yaml"))
 

@@ -13,6 +13,7 @@ BUILD_PURELIB = "/opt/python/cp311-cp311/lib/python3.11/site-packages"
 
 
 def main() -> int:
+    """Rewrite the build-machine Python paths in the ROS wheels' CMake exports; return 0."""
     share = pathlib.Path(sys.prefix) / "share"
     include = sysconfig.get_paths()["include"]
     purelib = sysconfig.get_paths()["purelib"]

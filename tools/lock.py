@@ -12,6 +12,7 @@ SKIP = {"pip"}  # the venv's own installer is not part of the lock
 
 
 def main() -> int:
+    """Write requirements.lock (or the path given as argument) from the venv's distributions; return 0."""
     pins = {}
     for dist in importlib.metadata.distributions():
         path = pathlib.Path(str(dist._path))  # noqa: SLF001 - only way to tell dist-info from egg-info

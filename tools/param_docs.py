@@ -47,6 +47,7 @@ DOC = pathlib.Path(__file__).resolve().parents[1] / "docs" / "parameters.md"
 
 
 def main() -> int:
+    """Write the parameter documentation; return 0."""
     DOC.write_text(render())
     print(f"wrote {DOC}")
     return 0
