@@ -60,7 +60,7 @@ class Rectification:
     baseline_m: float
 
     def camera_info(self, side: str) -> dict:
-        """Return the CameraInfo fields of the rectified ``left`` or ``right`` image (r, p as stereo_image_proc has)."""
+        """Return the rectified ``left`` or ``right`` image's CameraInfo fields (r, p as stereo_image_proc expects)."""
         if side not in ("left", "right"):
             raise ValueError(f"side: must be left or right, got {side!r}")
         fields = camera_info_fields(getattr(self, f"{side}_camera"))
@@ -148,7 +148,7 @@ class StereoRectifier:
         self._right = Remap(rig.fisheye, self.right_camera, self.rotation_right)
 
     def camera_info(self, side: str) -> dict:
-        """Return the CameraInfo fields of the rectified ``left`` or ``right`` image (r, p as stereo_image_proc has)."""
+        """Return the rectified ``left`` or ``right`` image's CameraInfo fields (r, p as stereo_image_proc expects)."""
         return self.rectification.camera_info(side)
 
     def apply_left(self, rectilinear_image: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
