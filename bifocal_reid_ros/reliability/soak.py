@@ -59,7 +59,7 @@ def scenario_loop_s(nodes) -> float:
 
 
 def replay_instead_of_camera(nodes, work: Path, env: dict, bag: Path | None) -> tuple[list, Path | None]:
-    """Replace camera_node by a player of its scenario's bag.
+    """Return the nodes with camera_node replaced by a player of its scenario's bag.
 
     The nodes with camera_node replaced by a looping, restamped player of its scenario's
     bag (rendered into ``work`` unless ``bag`` is given), and the rendered bag to delete.
