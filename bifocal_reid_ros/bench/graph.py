@@ -169,7 +169,7 @@ def _total(function, pids) -> float:
 
 
 class _Observer:
-    """Record the graph's small outputs and input pairs as they arrive.
+    """Observer that records the arrivals of the graph's small outputs and input pairs.
 
     Arrival times and stamps of the graph's small outputs and of the input pairs (their
     camera_info), on its own context; no image is subscribed, so it adds little load.
