@@ -107,7 +107,7 @@ class Flow:
         self.delay = None if stamp_s is None else now - stamp_s
 
     def sample(self, now: float) -> None:
-        """Add the arrival count at ``now`` to the rate window; a clock jump restarts the silence."""
+        """Add the arrival count at ``now`` to the rate window; a clock going back restarts the silence."""
         if self.started is None:
             self.started = self.since = now
         if not self.window.add(now, (self.count,)):
