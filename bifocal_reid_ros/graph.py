@@ -80,17 +80,21 @@ _VAR = re.compile(r"\$\(var ([A-Za-z_][A-Za-z0-9_]*)\)")
 @dataclass(frozen=True)
 class ArgRef:
     """A value that is the launch argument ``name`` (``$(var name)`` in a graph file)."""
+
     name: str
 
 
 @dataclass(frozen=True)
 class LaunchArgument:
+    """One launch argument of a graph file: name, default (whose type is the argument's) and description."""
+
     name: str
     default: str | bool | int | float
     description: str = ""
 
     @property
     def type(self) -> type:
+        """Return the argument's type: that of its default."""
         return type(self.default)
 
     @property
@@ -99,8 +103,11 @@ class LaunchArgument:
         return ros_value(self.default) if isinstance(self.default, bool) else str(self.default)
 
     def typed(self, text: str):
-        """``text`` given on a command line as this argument's type (launch_ros's
-        ``ParameterValue(..., value_type=...)`` rule: no YAML guessing for strings)."""
+        """Convert a command-line ``text`` to this argument's type.
+
+        ``text`` given on a command line as this argument's type (launch_ros's
+        ``ParameterValue(..., value_type=...)`` rule: no YAML guessing for strings).
+        """
         if self.type is str:
             return text
         if self.type is bool:
@@ -120,6 +127,8 @@ class LaunchArgument:
 
 @dataclass
 class NodeSpec:
+    """One node of a graph: executable, parameters, params files, name, remaps, namespace and arguments."""
+
     executable: str
     params: dict = field(default_factory=dict)
     params_files: list = field(default_factory=list)
@@ -132,9 +141,11 @@ class NodeSpec:
 
     @property
     def label(self) -> str:
+        """Return the node's name, or its executable when unnamed."""
         return self.name or self.executable
 
     def argv(self) -> list[str]:
+        """Return the command line that starts the node; FileNotFoundError when the executable is not on PATH."""
         path = shutil.which(self.executable)
         if path is None:
             raise FileNotFoundError(f"executable '{self.executable}' is not on PATH (source env.sh)")
@@ -180,9 +191,12 @@ def composable_error(spec: "NodeSpec") -> str | None:
 
 
 def composed(nodes: list["NodeSpec"], graph_path, arguments: dict[str, str] | None = None) -> list["NodeSpec"]:
-    """``nodes`` (resolved from ``graph_path`` with ``arguments``) as one bifocal_container
+    """Return the processes that run ``nodes`` with composition.
+
+    ``nodes`` (resolved from ``graph_path`` with ``arguments``) as one bifocal_container
     process for the composable ones plus a process for each other entry (camera_node, a bag
-    player). The container reads the same graph file; it respawns if any of its nodes does."""
+    player). The container reads the same graph file; it respawns if any of its nodes does.
+    """
     inside = [s for s in nodes if composable_error(s) is None]
     if not inside:
         return list(nodes)
@@ -196,15 +210,19 @@ def composed(nodes: list["NodeSpec"], graph_path, arguments: dict[str, str] | No
 
 @dataclass
 class GraphFile:
-    """A graph file as written: values may still be ``ArgRef``s (the launch file maps them to
-    LaunchConfigurations, ``resolve`` to the values given on the command line)."""
+    """Graph file as written, before its launch arguments are resolved.
+
+    A graph file as written: values may still be ``ArgRef``s (the launch file maps them to
+    LaunchConfigurations, ``resolve`` to the values given on the command line).
+    """
+
     path: Path
     arguments: dict[str, LaunchArgument]
     namespace: "str | ArgRef"
     nodes: list[NodeSpec]
 
     def resolve(self, values: dict[str, str] | None = None) -> list[NodeSpec]:
-        """The nodes with every ``$(var ...)`` replaced by its typed value (given or default)."""
+        """Return the nodes with every ``$(var ...)`` replaced by its typed value (given or default)."""
         values = dict(values or {})
         unknown = set(values) - set(self.arguments)
         if unknown:
@@ -228,7 +246,7 @@ class GraphFile:
 
 
 def ros_value(value) -> str:
-    """A parameter value in ``-p name:=value`` syntax (YAML)."""
+    """Return a parameter value in ``-p name:=value`` syntax (YAML)."""
     if isinstance(value, bool):
         return "true" if value else "false"
     if isinstance(value, (list, tuple)):
@@ -250,9 +268,12 @@ def user_data_dir() -> Path:
 
 
 def simulator_arguments(scenario, detector: str = "external") -> dict[str, str]:
-    """The launch arguments that run config/graph.yaml on the rig simulator: camera_node
+    """Return the launch arguments that run config/graph.yaml on the rig simulator.
+
+    The launch arguments that run config/graph.yaml on the rig simulator: camera_node
     renders ``scenario``; with ``detector`` external (the default, an ablation of detection)
-    its true boxes stand in for a detector, otherwise that detector_node backend finds people."""
+    its true boxes stand in for a detector, otherwise that detector_node backend finds people.
+    """
     if detector != "external":
         return {"scenario": str(scenario), "detector": detector}
     return {"scenario": str(scenario), "detector": "external",
@@ -260,8 +281,11 @@ def simulator_arguments(scenario, detector: str = "external") -> dict[str, str]:
 
 
 def _expand(value, path: Path):
-    """``$CONFIG`` and ``$DATA`` in a string value; the user's data folder is made (owner-only)
-    when a value uses it, since a fresh account has none and the gallery refuses a missing folder."""
+    """Expand ``$CONFIG`` and ``$DATA`` in a string value.
+
+    ``$CONFIG`` and ``$DATA`` in a string value; the user's data folder is made (owner-only)
+    when a value uses it, since a fresh account has none and the gallery refuses a missing folder.
+    """
     if not isinstance(value, str):
         return value
     if "$DATA" in value:
@@ -270,7 +294,7 @@ def _expand(value, path: Path):
 
 
 def _value(raw, path: Path, where: str, arguments: dict, types=ARGUMENT_TYPES + (list,)):
-    """A literal (with $CONFIG/$DATA expanded) or an ArgRef for a whole-value ``$(var name)``."""
+    """Return a literal (with $CONFIG/$DATA expanded) or an ArgRef for a whole-value ``$(var name)``."""
     if isinstance(raw, str) and _VAR.search(raw):
         match = _VAR.fullmatch(raw)
         if match is None:
@@ -380,12 +404,17 @@ def read_graph(path) -> GraphFile:
 
 
 def load_graph(path, arguments: dict[str, str] | None = None) -> list[NodeSpec]:
-    """The nodes of a graph file, launch arguments set from ``arguments`` (strings, as typed
-    on a command line) or their defaults."""
+    """Return the nodes of a graph file.
+
+    The nodes of a graph file, launch arguments set from ``arguments`` (strings, as typed
+    on a command line) or their defaults.
+    """
     return read_graph(path).resolve(arguments)
 
 
 class GraphRunner:
+    """Processes of a graph's nodes, each in its own process group with its output in ``log_dir``."""
+
     def __init__(self, nodes: list[NodeSpec], log_dir: Path, env: dict | None = None, echo: bool = False):
         self.nodes, self.log_dir, self.echo = nodes, Path(log_dir), echo
         self.env = dict(os.environ if env is None else env, PYTHONUNBUFFERED="1")
@@ -396,6 +425,7 @@ class GraphRunner:
         self.respawns: Counter = Counter()
 
     def start(self) -> None:
+        """Start every node."""
         self.log_dir.mkdir(parents=True, exist_ok=True)
         for spec in self.nodes:
             self._spawn(spec)
@@ -424,8 +454,11 @@ class GraphRunner:
             sys.stdout.flush()
 
     def supervise(self) -> dict[str, int]:
-        """Restart each dead node that respawns once its ``respawn_delay_s`` has passed (counted
-        in ``respawns``); return the dead nodes that do not respawn, with their exit codes."""
+        """Restart the dead nodes that respawn; return the others.
+
+        Restart each dead node that respawns once its ``respawn_delay_s`` has passed (counted
+        in ``respawns``); return the dead nodes that do not respawn, with their exit codes.
+        """
         now = time.monotonic()
         final = {}
         for spec in self.nodes:
@@ -449,10 +482,12 @@ class GraphRunner:
         return {name: p.returncode for name, p in self.processes.items() if p.poll() is not None}
 
     def log_tail(self, name: str, lines: int = 15) -> str:
+        """Return the last ``lines`` lines of node ``name``'s log."""
         text = (self.log_dir / f"{name}.log").read_text(errors="replace")
         return "\n".join(text.splitlines()[-lines:])
 
     def stop(self, grace_s: float = 5.0) -> dict[str, int]:
+        """Stop every node with SIGINT, SIGKILL after ``grace_s``; return their exit codes by name."""
         for process in self.processes.values():
             if process.poll() is None:
                 os.killpg(process.pid, signal.SIGINT)
@@ -476,6 +511,7 @@ class GraphRunner:
 
 
 def exit_reason(code: int) -> str:
+    """Return what a node's exit ``code`` means, in words."""
     if code < 0:
         return f"killed by {signal.Signals(-code).name}"
     return {0: "ended normally", 1: "start-up error", 2: "stopped on a runtime error"}.get(code, f"exit code {code}")

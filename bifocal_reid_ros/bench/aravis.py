@@ -68,7 +68,8 @@ def _run_rate(rate_hz: float, seconds: float, work: Path, domain_id: int, observ
         while not observer.pairs() and time.monotonic() < deadline:
             time.sleep(0.1)
         if not observer.pairs():
-            raise RuntimeError(f"no pair from camera_node: {(work / f'camera_node_{rate_hz:g}.log').read_text()[-2000:]}")
+            log = (work / f"camera_node_{rate_hz:g}.log").read_text()
+            raise RuntimeError(f"no pair from camera_node: {log[-2000:]}")
         time.sleep(2.0)  # warm-up
         pids = _group_pids(node.pid)
         ticks0, start = _cpu_ticks(pids), time.time()
@@ -134,6 +135,10 @@ class _PairObserver:
 
 
 def bench_aravis(rates=(10.0, 20.0, 30.0), seconds: float = 10.0) -> dict:
+    """Measure camera_node on Aravis's simulated GigE camera at each rate; return the pairs lost and the ceiling.
+
+    ``{"skipped": reason}`` when Aravis or its tools are missing.
+    """
     from bifocal_reid_ros.capture.aravis import aravis_available
     reason = aravis_available() or (None if shutil.which("arv-fake-gv-camera-0.8") else "aravis-tools missing")
     if reason:

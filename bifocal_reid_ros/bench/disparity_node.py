@@ -15,7 +15,7 @@ from bifocal_reid_ros.stereo.sgm import SgmMatcher, SgmParameters, create_opencv
 
 
 def bench_node_overhead(repeats: int = 5, disparity_range: int = 128, shift: int = 40) -> dict:
-    """Median milliseconds on a synthetic 1936x1216 pair, measured alternately in one run:
+    """Return median milliseconds on a synthetic 1936x1216 pair, measured alternately in one run.
 
     * ``opencv_ms``: ``cv2.StereoSGBM.compute`` on the grey arrays;
     * ``node_mono8_ms`` / ``node_rgb8_ms``: the node's path from two Image messages (mono8 or
@@ -66,6 +66,7 @@ def bench_node_overhead(repeats: int = 5, disparity_range: int = 128, shift: int
 
 
 def main() -> int:
+    """Print the node overhead benchmark as JSON; return 0."""
     print(json.dumps(bench_node_overhead(), indent=2))
     return 0
 

@@ -53,9 +53,12 @@ ROBOT_MOUNTING = Mounting(1.2, 0.0)
 
 
 def write_rig_files(folder: Path, scale: float, mounting: Mounting = ROBOT_MOUNTING) -> tuple[Path, Path]:
-    """(rig file, view file) in ``folder``: the default rig scaled by ``scale`` with ``mounting``,
+    """Write the rig and view files of a scaled rig.
+
+    (rig file, view file) in ``folder``: the default rig scaled by ``scale`` with ``mounting``,
     and the dewarped view size scaled alike (dewarp_node's dewarp.*; the nodes downstream read
-    the view from its CameraInfo). The rectified pair follows the rig by default."""
+    the view from its CameraInfo). The rectified pair follows the rig by default.
+    """
     rig = dataclasses.replace(default_rig() if scale == 1.0 else scaled_rig(default_rig(), scale), mounting=mounting)
     rig_file = folder / "rig.yaml"
     save_rig(rig, rig_file)
@@ -71,8 +74,11 @@ GROUNDTRUTH_DETECTIONS = {f"{v}/external/detections": f"{v}/groundtruth/detectio
 
 def graph_nodes(rig_file: Path, view_file: Path, gallery: Path, camera: dict | None = None,
                 owner_id: str = "owner", reid: dict | None = None) -> list[NodeSpec]:
-    """The nodes of config/graph.yaml with the given rig and view files (every node gets both).
-    ``camera``: camera_node parameters, or None for no camera (a bag feeds the graph)."""
+    """Return the nodes of config/graph.yaml with the given rig and view files.
+
+    The nodes of config/graph.yaml with the given rig and view files (every node gets both).
+    ``camera``: camera_node parameters, or None for no camera (a bag feeds the graph).
+    """
     files = [rig_file, view_file]
     reid = dict(reid or {}, gallery=str(gallery))
     nodes = [NodeSpec("camera_node", dict(camera), files)] if camera is not None else []
@@ -89,7 +95,7 @@ def graph_nodes(rig_file: Path, view_file: Path, gallery: Path, camera: dict | N
 
 
 def write_graph_file(path: Path, nodes: list[NodeSpec]) -> Path:
-    """The nodes as a graph file (load_graph format) next to their params files."""
+    """Write the nodes as a graph file (load_graph format) next to their params files."""
     entries = []
     for spec in nodes:
         entry = {"executable": spec.executable, "params": spec.params,
@@ -139,7 +145,7 @@ def render_bag(folder: Path, rate_hz: float, seconds: float) -> tuple[Path, Path
 
 
 def _group_pids(pgid: int) -> list[int]:
-    """Processes of the process group ``pgid`` (a node and anything it started)."""
+    """Return the processes of the process group ``pgid`` (a node and anything it started)."""
     pids = []
     for entry in os.listdir("/proc"):
         if entry.isdigit():
@@ -163,8 +169,11 @@ def _total(function, pids) -> float:
 
 
 class _Observer:
-    """Arrival times and stamps of the graph's small outputs and of the input pairs (their
-    camera_info), on its own context; no image is subscribed, so it adds little load."""
+    """Observer that records the arrivals of the graph's small outputs and input pairs.
+
+    Arrival times and stamps of the graph's small outputs and of the input pairs (their
+    camera_info), on its own context; no image is subscribed, so it adds little load.
+    """
 
     TOPICS = {"persons/identities": "IdentityArray", "persons/heights": "PersonHeightArray",
               "fisheye/reid": "ReIdResultArray", "rectilinear/reid": "ReIdResultArray",
@@ -212,8 +221,11 @@ class _Observer:
 
 
 def _enroll(observer: _Observer, scenario_path: Path) -> int:
-    """The scenario's people (their textures and true heights: fusion's height gate is on)
-    plus procedural visitors without a height, into the shared gallery."""
+    """Enrol the scenario's people and procedural visitors into the shared gallery.
+
+    The scenario's people (their textures and true heights: fusion's height gate is on)
+    plus procedural visitors without a height, into the shared gallery.
+    """
     from bifocal_reid_msgs.srv import Enroll
 
     from bifocal_reid_ros.ros_io.image import array_to_image
@@ -301,7 +313,8 @@ def measure_once(mode: str, nodes: list[NodeSpec], graph_file: Path, bag: Path, 
         "latency_p95_ms": float(np.percentile(latency, 95)) if latency.size else None,
         "stage_hz": {t: len({s for a, s in w if a < end_wall}) / elapsed for t, w in windows.items()},
         "cpu_percent": graph_cpu, "rss_mb": {n: r for n, r in rss.items() if n != "bag_player"},
-        "graph_cpu_percent": sum(graph_cpu.values()), "graph_rss_mb": sum(r for n, r in rss.items() if n != "bag_player"),
+        "graph_cpu_percent": sum(graph_cpu.values()),
+        "graph_rss_mb": sum(r for n, r in rss.items() if n != "bag_player"),
         "player_cpu_percent": cpu["bag_player"], "image_subscribers": image_subscribers,
     }
 
@@ -325,7 +338,7 @@ def _median_of(runs: list[dict]) -> dict:
 def bench_graph(seconds: float = 20.0, rates=(5.0, 10.0, 15.0), runs: int = 3, modes=MODES, scale: float = 1.0,
                 bag_rate_hz: float = 10.0, bag_seconds: float = 6.0, warmup_s: float = 6.0,
                 echo: bool = False) -> dict:
-    """The graph from a replayed bag, both modes at each rate, ``runs`` times (module docstring)."""
+    """Measure the graph from a replayed bag, both modes at each rate, ``runs`` times (module docstring)."""
     work = Path(tempfile.mkdtemp(prefix="bifocal_bench_graph_"))
     load = [os.getloadavg()[0]]  # the machine is shared: its load says how far to trust the numbers
     try:
@@ -349,8 +362,8 @@ def bench_graph(seconds: float = 20.0, rates=(5.0, 10.0, 15.0), runs: int = 3, m
         "gallery_people": 3 + GALLERY_VISITORS, "detector": "external backend on the bag's true boxes",
         "disparity": f"ROI mode, rectified {rectified[0]}x{rectified[1]}, {DISPARITY_RANGE} disparities",
         "bag": f"{bag_seconds:g} s at {bag_rate_hz:g} Hz, looped with restamped stamps", "runs": runs,
-        "seconds": seconds, "load_avg_1min": {"min": round(min(load), 2), "max": round(max(load), 2)}, "modes": {mode: {f"{rate:g}_hz": _median_of(measured[mode][rate]) for rate in rates}
-                                      for mode in modes},
+        "seconds": seconds, "load_avg_1min": {"min": round(min(load), 2), "max": round(max(load), 2)},
+        "modes": {mode: {f"{rate:g}_hz": _median_of(measured[mode][rate]) for rate in rates} for mode in modes},
     }
     sustained = {}
     for mode in modes:
@@ -375,6 +388,7 @@ def _ratio(a, b):
 
 
 def main(argv=None) -> int:
+    """Run the graph benchmark and print its result as JSON; return 0."""
     import argparse
     import json
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])

@@ -30,7 +30,7 @@ def _cpu_seconds(pid: int) -> float:
 
 
 def publish(rate_hz: float, seconds: float) -> None:
-    """Publisher process: both streams at ``rate_hz`` with one stamp per tick."""
+    """Publish both streams at ``rate_hz`` with one stamp per tick (the publisher process)."""
     import rclpy
     from rclpy.executors import ExternalShutdownException
     from sensor_msgs.msg import Image
@@ -74,6 +74,7 @@ def measure(profile: bool, rate_hz: float = 30.0, seconds: float = 8.0, warmup: 
 
 
 def subscribe(rate_hz: float, seconds: float, warmup: float) -> dict:
+    """Receive the publisher's streams for ``seconds`` after ``warmup``; return CPU use, rates and latencies."""
     import rclpy
     from sensor_msgs.msg import Image
 
@@ -151,11 +152,14 @@ GRAPH_IMAGE_HOPS = {
 
 
 def hop_costs(subscribers: dict[str, int], repeats: int = 9) -> dict:
-    """Median ms of what rclpy does per image message on each hop, in any process layout (rclpy
+    """Measure what rclpy costs per image message on each hop.
+
+    Median ms of what rclpy does per image message on each hop, in any process layout (rclpy
     has no intra-process path: a composed graph serialises and deserialises the same way):
     publish = array -> Image + serialise (rclpy's publish converts to C and to CDR), take =
     deserialise into a Python Image (its data copied into an array.array) + the array view.
-    ``per_frame_ms``: one publish plus one take per subscriber, over every hop."""
+    ``per_frame_ms``: one publish plus one take per subscriber, over every hop.
+    """
     from rclpy.serialization import deserialize_message, serialize_message
     from sensor_msgs.msg import Image
 
@@ -191,6 +195,7 @@ def run(runs: int = 3, seconds: float = 8.0) -> dict:
 
 
 def main(argv=None) -> int:
+    """Run the transport benchmark, or its publisher or subscriber half; return 0."""
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--publish", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--subscribe", action="store_true", help=argparse.SUPPRESS)

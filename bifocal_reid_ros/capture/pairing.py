@@ -21,6 +21,8 @@ from collections import deque
 
 
 class ClockOffset:
+    """Offset from a camera's device clock to host time (module docstring)."""
+
     def __init__(self, window: int = 100, reset_ns: int = 1_000_000_000):
         self.window, self.reset_ns = window, reset_ns
         self._samples: deque[int] = deque(maxlen=window)
@@ -29,12 +31,13 @@ class ClockOffset:
 
     @property
     def offset_ns(self) -> int | None:
+        """Return the offset host minus device time [ns]: the latched one, else the samples' lower envelope, or None."""
         if self.latched_ns is not None:
             return self.latched_ns
         return min(self._samples) if self._samples else None
 
     def latch(self, device_ns: int, host_before_ns: int, host_after_ns: int) -> None:
-        """The device clock read at ``device_ns`` between two host times."""
+        """Latch the clock offset from the device clock read at ``device_ns`` between two host times."""
         self.latched_ns = (host_before_ns + host_after_ns) // 2 - device_ns
 
     def update(self, device_ns: int, host_ns: int) -> int:
@@ -50,6 +53,8 @@ class ClockOffset:
 
 
 class PairMatcher:
+    """Pairing of two time-ordered frame streams by stamps within ``slop_ns`` (module docstring)."""
+
     def __init__(self, names: tuple[str, str], slop_ns: int, max_waiting: int = 16):
         self.names, self.slop_ns, self.max_waiting = names, slop_ns, max_waiting
         self._waiting = {name: deque() for name in names}
@@ -59,7 +64,8 @@ class PairMatcher:
     def add(self, name: str, stamp_ns: int, item):
         """Offer one frame; return ``(stamp_ns, {name: item})`` when it completes a pair, else None.
 
-        The pair's stamp is the mean of the two frames' stamps."""
+        The pair's stamp is the mean of the two frames' stamps.
+        """
         other = self.names[1] if name == self.names[0] else self.names[0]
         waiting = self._waiting[other]
         while waiting and waiting[0][0] < stamp_ns - self.slop_ns:

@@ -40,12 +40,14 @@ def _to_rgb(frame: np.ndarray) -> np.ndarray:
 @dataclass(frozen=True)
 class DeviceSettings:
     """What a UVC / V4L2 device is asked for; 0 or "" leaves the device's own choice."""
+
     width: int = 0
     height: int = 0
     frame_rate: float = 0.0
     fourcc: str = ""
 
     def requested(self) -> str:
+        """Return the requested size, rate and fourcc as text, for messages."""
         parts = [f"{self.width}x{self.height}" if self.width and self.height else "",
                  f"{self.frame_rate:g} Hz" if self.frame_rate else "", self.fourcc]
         return ", ".join(p for p in parts if p)
@@ -56,7 +58,8 @@ class CaptureSource:
 
     ``settings`` are requested from the device (OpenCV's V4L2 backend); a device may deliver
     something else (a video file delivers what it holds), so the caller compares the frames
-    with what it needs and names ``requested`` in its message."""
+    with what it needs and names ``requested`` in its message.
+    """
 
     def __init__(self, spec: str, kind: str, loop: bool, settings: DeviceSettings | None = None):
         self.spec, self.kind, self.loop = spec, kind, loop
@@ -82,6 +85,10 @@ class CaptureSource:
         self.requested = s.requested()
 
     def read(self) -> np.ndarray:
+        """Return the next frame as RGB; a video restarts when ``loop`` is set.
+
+        Raises EndOfStream at the end of a video that does not loop, FrameReadError when no frame could be read.
+        """
         ok, frame = self._capture.read()
         if not ok and self.kind == "video":
             if not self.loop:
@@ -93,6 +100,7 @@ class CaptureSource:
         return _to_rgb(frame)
 
     def close(self):
+        """Release the capture."""
         self._capture.release()
 
 
@@ -111,6 +119,10 @@ class ImageSource:
         self._index = 0
 
     def read(self) -> np.ndarray:
+        """Return the next image file's pixels; the files restart when ``loop`` is set.
+
+        Raises EndOfStream after the last file when not looping, FrameReadError for an unreadable or non-8-bit file.
+        """
         if self._index >= len(self.files):
             if not self.loop:
                 raise EndOfStream(self.spec)
@@ -123,6 +135,7 @@ class ImageSource:
         return _to_rgb(frame)
 
     def close(self):
+        """Do nothing: no file stays open."""
         pass
 
 
@@ -136,8 +149,11 @@ def source_kind(spec: str) -> str:
 
 
 def open_source(spec: str, kind: str = "auto", loop: bool = True, settings: DeviceSettings | None = None):
-    """Open ``spec`` as a frame source of ``kind`` (one of SOURCE_TYPES); ``settings`` go to
-    devices and video files (a file ignores them, like a device that cannot comply)."""
+    """Open ``spec`` as a frame source of ``kind``.
+
+    Open ``spec`` as a frame source of ``kind`` (one of SOURCE_TYPES); ``settings`` go to
+    devices and video files (a file ignores them, like a device that cannot comply).
+    """
     if not spec:
         raise SourceError("source is empty: give a device index, a video file or an image folder/glob")
     if kind not in SOURCE_TYPES:

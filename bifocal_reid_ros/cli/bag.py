@@ -19,9 +19,8 @@ def _remap(text: str) -> tuple[str, str]:
     return old, new
 
 
-
-
 def build_parser() -> ArgumentParser:
+    """Return the argument parser of bifocal_bag."""
     p = ArgumentParser(prog="bifocal_bag", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True, parser_class=ArgumentParser)
 
@@ -77,6 +76,7 @@ def _warn_damage(bag) -> None:
 
 
 def main(argv=None) -> int:
+    """Run the bifocal_bag command; return its exit code (0 on success)."""
     argv = list(sys.argv[1:] if argv is None else argv)
     ros_args = None
     if "--ros-args" in argv:
@@ -103,7 +103,7 @@ def main(argv=None) -> int:
             print(f"recorded {sum(counts.values())} messages on {len(counts)} topics into {args.out_dir}")
             return 0
         count, seconds = live.play(args.bag, args.topics, dict(args.remap), args.rate, args.loop, args.clock,
-                          args.wait_for_subscribers, ros_args, on_open=_warn_damage, restamp=args.restamp)
+                                   args.wait_for_subscribers, ros_args, on_open=_warn_damage, restamp=args.restamp)
         print(f"played {count} messages from {args.bag} in {seconds:.3f} s")
         return 0
     except BagError as err:

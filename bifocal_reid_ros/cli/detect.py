@@ -40,7 +40,8 @@ def _bag_frames(path: Path, topic: str | None):
                                  "name one with --topic")
             topic = images[0]
         elif topic not in images:
-            raise ValueError(f"{path}: no sensor_msgs/Image topic {topic} (image topics: {', '.join(images) or 'none'})")
+            raise ValueError(f"{path}: no sensor_msgs/Image topic {topic} "
+                             f"(image topics: {', '.join(images) or 'none'})")
         for _, msgtype, stamp, raw in bag.messages([topic]):
             try:
                 msg = deserialize(raw, msgtype)
@@ -89,6 +90,7 @@ def draw(image: np.ndarray, detections) -> np.ndarray:
 
 
 def build_parser() -> ArgumentParser:
+    """Return the argument parser of bifocal_detect."""
     p = ArgumentParser(prog="bifocal_detect", description=__doc__)
     p.add_argument("source", help="video file, image folder or glob, or rosbag2 folder/file")
     p.add_argument("--topic", help="image topic of a bag (default: its only sensor_msgs/Image topic)")
@@ -124,6 +126,7 @@ def make_detector(args):
 
 
 def main(argv=None) -> int:
+    """Run the bifocal_detect command; return its exit code (0 on success, 2 for bad settings, 1 for bad input)."""
     args = build_parser().parse_args(argv)
     try:
         detector = make_detector(args)

@@ -50,7 +50,7 @@ class RigSetup:
                                     rig.rectilinear, self.dewarp.camera, rig.rotation, rig.translation)
 
     def dewarped_truth(self, frame, state) -> list:
-        """True boxes in the dewarped view: the rendered person pixels mapped into it."""
+        """Return the true boxes in the dewarped view: the rendered person pixels mapped into it."""
         labels = cv2.remap(frame.labels["fisheye"], self._labels.map1, self._labels.map2, cv2.INTER_NEAREST,
                            borderMode=cv2.BORDER_CONSTANT, borderValue=NO_PERSON)
         cam = self.dewarp.camera
@@ -72,7 +72,7 @@ def _distance(state, person_id: str) -> float:
 
 
 def make_backend(name: str, setup: RigSetup, onnx_model=None):
-    """Build a callable (frame, images) -> {view: detections} for one backend (onnx: the file ``onnx_model``)."""
+    """Return a callable (frame, images) -> {view: detections} for one backend (onnx: the file ``onnx_model``)."""
     if name == "stereo":
         detector = StereoPersonDetector(setup.stereo_rig, setup.rig.mounting)
         return lambda f, im: detector.detect(im["left"], im["right"], f.rectilinear)
@@ -141,7 +141,7 @@ def evaluate(scenarios, backends, every: int, dataset=None, calibrate: bool = Fa
 
 
 def _calibration_samples(detections, truths) -> list:
-    """True box relative to the matched raw HOG window: (dx / w, dy / h, w ratio, h ratio)."""
+    """Return each true box relative to its matched raw HOG window: (dx / w, dy / h, w ratio, h ratio)."""
     counted = [t for t in truths if t.counted]
     if not detections or not counted:
         return []
@@ -161,16 +161,19 @@ def _fmt(v, pct=True) -> str:
 
 
 def markdown(results: dict, scenarios, every: int, dataset) -> str:
+    """Return the detection evaluation ``results`` as a markdown report."""
     lines = ["# People detection on the simulator", "",
              f"Scenarios: {', '.join(Path(s).name for s in scenarios)}; every {every}th frame at full resolution; "
              f"textures: {'PKU-Reid (' + str(Path(dataset).name) + ')' if dataset else 'procedural'}. "
              "IoU 0.5; counted people: ≥ 70 % visible, whole in the view, ≥ 24 px tall "
-             "(perception/detection_eval.py). Time: median per frame, both views, wall clock and CPU (all threads) on this machine (2 cores shared with other work: wall time is inflated by the load).", ""]
+             "(perception/detection_eval.py). Time: median per frame, both views, wall clock and CPU (all threads) "
+             "on this machine (2 cores shared with other work: wall time is inflated by the load).", ""]
     for b, r in results.items():
         if b == "calibration":
             continue
         lines += [f"## {b}  ({r['ms_per_frame']:.0f} ms per frame, {r['cpu_ms_per_frame']:.0f} ms CPU)", "",
-                  "| view | band [m] | people | detections | recall | precision | AP |", "|---|---|---|---|---|---|---|"]
+                  "| view | band [m] | people | detections | recall | precision | AP |",
+                  "|---|---|---|---|---|---|---|"]
         for v, bands in r["views"].items():
             for s in bands:
                 lines.append(f"| {v} | {s['band'][0]:g}–{s['band'][1]:g} | {s['truths']} | {s['detections']} | "
@@ -183,6 +186,7 @@ def markdown(results: dict, scenarios, every: int, dataset) -> str:
 
 
 def plot(results: dict, path: Path) -> None:
+    """Plot recall and precision per distance band and backend, one panel per view, into ``path``."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -210,6 +214,7 @@ def plot(results: dict, path: Path) -> None:
 
 
 def build_parser() -> ArgumentParser:
+    """Return the argument parser of bifocal_detect_eval."""
     p = ArgumentParser(prog="bifocal_detect_eval", description=__doc__)
     p.add_argument("scenarios", nargs="*", type=Path,
                    help="scenario files (default: the package's config/scenarios/clutter.yaml)")
@@ -224,10 +229,12 @@ def build_parser() -> ArgumentParser:
 
 
 def main(argv=None) -> int:
+    """Run the bifocal_detect_eval command; return its exit code (0 on success)."""
     args = build_parser().parse_args(argv)
     if not args.scenarios:
         from ament_index_python.packages import get_package_share_directory
-        args.scenarios = [Path(get_package_share_directory("bifocal_reid_ros")) / "config" / "scenarios" / "clutter.yaml"]
+        share = Path(get_package_share_directory("bifocal_reid_ros"))
+        args.scenarios = [share / "config" / "scenarios" / "clutter.yaml"]
     scenarios = args.scenarios
     backends = args.backend or ["stereo", "appearance"]
     if args.calibrate and "appearance" not in backends:

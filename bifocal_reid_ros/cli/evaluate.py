@@ -23,6 +23,7 @@ _SCORES = tuple(f"rank{r}" for r in RANKS) + ("mAP",)
 
 
 def build_parser() -> ArgumentParser:
+    """Return the argument parser of bifocal_eval."""
     p = ArgumentParser(prog="bifocal_eval", description=__doc__)
     p.add_argument("dataset", help="data set directory")
     p.add_argument("--layout", choices=LAYOUTS, help="data set layout (default: detected)")
@@ -47,6 +48,7 @@ def _cell(score: dict) -> str:
 
 
 def markdown(report: dict) -> str:
+    """Return the evaluation ``report`` as markdown: a table of scores per method, and the sweep if any."""
     proto = report["protocol"]
     lines = [f"## Re-id evaluation: {report['dataset']['name']} ({report['dataset']['layout']})", "",
              proto["description"], "",
@@ -68,6 +70,7 @@ def markdown(report: dict) -> str:
 
 
 def plot(report: dict, directory: Path) -> None:
+    """Plot the CMC curves of ``report`` into ``directory``."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -101,6 +104,10 @@ def plot(report: dict, directory: Path) -> None:
 
 
 def run(args) -> dict:
+    """Evaluate the methods of ``args`` on the data set; return the report.
+
+    Raises ValueError or OSError for an unusable data set, model or method.
+    """
     start = time.perf_counter()
     dataset = load_dataset(args.dataset, args.layout)
     model = load_model(args.model) if args.model else None
@@ -145,6 +152,7 @@ def run(args) -> dict:
 
 
 def main(argv=None) -> int:
+    """Run the bifocal_eval command; return its exit code (0 on success, 1 on a bad data set or model)."""
     args = build_parser().parse_args(argv)
     try:
         report = run(args)

@@ -38,6 +38,7 @@ def _floats(text: str) -> list[float]:
 
 
 def build_parser() -> ArgumentParser:
+    """Return the argument parser of bifocal_experiment."""
     p = ArgumentParser(prog="bifocal_experiment", description=__doc__)
     a = p.add_argument
     a("experiment", choices=EXPERIMENTS)
@@ -60,7 +61,8 @@ def build_parser() -> ArgumentParser:
     a("--rejection-distances", type=_floats, default=[3, 5, 8],
       help="rejection: distances of the distance experiment whose heights gate (the middle one also "
       "for the assumed errors)")
-    a("--threshold", type=float, default=0.5, help="working range: rank-1 level as a fraction of the better single view's best")
+    a("--threshold", type=float, default=0.5,
+      help="working range: rank-1 level as a fraction of the better single view's best")
     a("--progress", action="store_true", help="progress bar even when stderr is no terminal")
     return p
 
@@ -78,6 +80,7 @@ def _write(out: Path, name: str, title: str, command: str, seconds: float, notes
 
 
 def main(argv=None) -> int:
+    """Run the bifocal_experiment command; return its exit code (0 on success, 1 for bad arguments or data)."""
     argv = sys.argv[1:] if argv is None else list(argv)
     args = build_parser().parse_args(argv)
     command = "python -m bifocal_reid_ros.cli.experiment " + shlex.join(argv)

@@ -3,8 +3,9 @@
 ``bag`` writes what camera_node publishes in simulator mode (both images, CameraInfo, the
 ground truth, and once at the start the rig's ``/tf_static`` from ``base_link``, recorded as
 transient local so that a replay serves late subscribers too) without DDS, stamped with
-scenario time: message stamps and bag timestamps are ``--start-time`` + t. ``live`` runs the installed camera_node on the scenario; ROS
-arguments follow ``--ros-args`` as for any node, e.g. ``--ros-args -r __ns:=/robot``.
+scenario time: message stamps and bag timestamps are ``--start-time`` + t. ``live`` runs the
+installed camera_node on the scenario; ROS arguments follow ``--ros-args`` as for any node,
+e.g. ``--ros-args -r __ns:=/robot``.
 """
 from __future__ import annotations
 
@@ -35,8 +36,6 @@ from bifocal_reid_ros.sim.scenario import iter_frames
 ENCODINGS = ("rgb8", "mono8")
 
 
-
-
 def _time(text: str) -> float:
     value = float(text)
     if not (value >= 0 and math.isfinite(value)):
@@ -45,6 +44,7 @@ def _time(text: str) -> float:
 
 
 def build_parser() -> ArgumentParser:
+    """Return the argument parser of bifocal_sim."""
     p = ArgumentParser(prog="bifocal_sim", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True, parser_class=ArgumentParser)
 
@@ -179,6 +179,7 @@ def _preview(args, scenario) -> int:
 
 
 def main(argv=None) -> int:
+    """Run the bifocal_sim command; return its exit code (0 on success)."""
     argv, ros_args = split_ros_args(list(sys.argv[1:] if argv is None else argv))
     args = build_parser().parse_args(argv)
     if ros_args and args.command != "live":

@@ -46,6 +46,8 @@ def _rank(ranking, person_id: str):
 
 @dataclass
 class TrialResult:
+    """One trial of the distance experiment: probe heights, the true identity's rank per system, path, heights."""
+
     distance: float
     person_id: str
     orientation: int
@@ -59,11 +61,13 @@ class TrialResult:
     fused: list = field(default_factory=list)  # overlap: fused ranking before rejection
 
     def as_dict(self) -> dict:
+        """Return the trial as a dict."""
         return dict(self.__dict__)
 
 
 def run_trial(scene: Scene, reid: ReidSetup, person, orientation: int, distance: float,
               rng: np.random.Generator, matcher: SgmMatcher, estimator, settings: FusionSettings) -> TrialResult:
+    """Render one person at ``distance`` and rank the true identity by every system; return the trial."""
     truth = reid.heights[person.person_id]
     frame = scene.render(scene.person(person.person_id, person.appearance, distance, heading_for(orientation),
                                       truth), rng)
@@ -127,8 +131,11 @@ def rank1_table(results: list[TrialResult]) -> list[dict]:
 
 
 def working_range(distances, rank1, level: float) -> dict:
-    """Distances around the best rank-1 where rank-1 >= ``level`` [%] (linear interpolation at
-    the crossings); ``open_low`` / ``open_high``: still above at the first / last distance."""
+    """Return the distances around the best rank-1 where rank-1 stays above ``level``.
+
+    Distances around the best rank-1 where rank-1 >= ``level`` [%] (linear interpolation at
+    the crossings); ``open_low`` / ``open_high``: still above at the first / last distance.
+    """
     d, r = np.asarray(distances, float), np.asarray(rank1, float)
     best = int(np.argmax(r))
 
@@ -147,9 +154,12 @@ def working_range(distances, rank1, level: float) -> dict:
 
 
 def working_ranges(rows: list[dict], fraction: float) -> dict:
-    """Per system, the working range at one level for all: ``fraction`` of the better single
+    """Return each system's working range at one common level.
+
+    Per system, the working range at one level for all: ``fraction`` of the better single
     view's best rank-1 (a level per system's own best would favour the system whose best
-    is inflated, e.g. by the idealised height rejection)."""
+    is inflated, e.g. by the idealised height rejection).
+    """
     level = fraction * max(r[f"rank1_{v}"] for r in rows for v in (FISHEYE, RECTILINEAR))
     return {s: working_range([r["distance"] for r in rows], [r[f"rank1_{s}"] for r in rows], level)
             for s in SYSTEMS}

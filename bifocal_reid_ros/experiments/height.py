@@ -34,6 +34,7 @@ METHODS = ("sgm", "true_depth")
 
 
 def estimator_for(scene: Scene, sigma_m_px: float = SIGMA_M_PX) -> HeightEstimator:
+    """Return a height estimator for the scene's rig with the experiments' sigmas."""
     return HeightEstimator(scene.rig.rectilinear, scene.rig.mounting,
                            HeightSettings(sigma_m_px=sigma_m_px, sigma_row_px=SIGMA_ROW_PX))
 
@@ -85,6 +86,7 @@ class HeightRow:
     failed: int                  # frames without a measurement
 
     def as_dict(self) -> dict:
+        """Return the row as a dict."""
         return dict(self.__dict__)
 
 
@@ -104,9 +106,9 @@ def _row(distance, method, per_track, failed) -> HeightRow:
 
     def stat(values, fn):
         return float(fn(values)) if values.size > 1 else nan
-    return HeightRow(distance, method, int(e.size), int(fe.size), stat(e, np.mean), stat(e, lambda v: np.std(v, ddof=1)),
-                     stat(s, np.mean), stat(fe, np.mean), stat(fe, lambda v: np.std(v, ddof=1)), stat(fs, np.mean),
-                     failed)
+    return HeightRow(distance, method, int(e.size), int(fe.size), stat(e, np.mean),
+                     stat(e, lambda v: np.std(v, ddof=1)), stat(s, np.mean), stat(fe, np.mean),
+                     stat(fe, lambda v: np.std(v, ddof=1)), stat(fs, np.mean), failed)
 
 
 def run_height(scene: Scene, identities, distances, tracks: int, frames: int, seed: int,

@@ -27,6 +27,8 @@ _PROCEDURAL_GALLERY_IMAGES = 4
 
 @dataclass(frozen=True)
 class Identity:
+    """One identity of the experiments: id, what is rendered, and its gallery images."""
+
     person_id: str
     appearance: Appearance       # what is rendered
     enrolled: tuple              # gallery images (RGB uint8)
@@ -48,7 +50,7 @@ def load_identities(dataset_dir, seed: int) -> list[Identity]:
         rng = np.random.default_rng([seed, i])
         look = procedural_appearance(rng)
         people.append(Identity(f"p{i:03d}", look, tuple(_second_camera(look.images[0], rng)
-                                                      for _ in range(_PROCEDURAL_GALLERY_IMAGES))))
+                                                        for _ in range(_PROCEDURAL_GALLERY_IMAGES))))
     return people
 
 
@@ -79,6 +81,7 @@ class ReidSetup:
 
     @property
     def feature(self) -> str:
+        """Return the name of the feature extractor."""
         return self.extractor.name
 
     def rankings(self, crops) -> list[tuple]:
@@ -88,4 +91,3 @@ class ReidSetup:
         per_person = np.minimum.reduceat(dist, self._starts, axis=1)
         ids = [p.person_id for p in self.test]
         return [tuple(sorted(zip(ids, row.tolist()), key=lambda item: (item[1], item[0]))) for row in per_person]
-

@@ -29,8 +29,11 @@ _TRUE = "true"
 
 @dataclass(frozen=True)
 class Gate:
-    """A gate of half-width 2 e [m] at one distance of (a); ``measured``: the probes' real stereo
-    errors, else N(0, e) draws."""
+    """Height gate of experiment (a) at one distance.
+
+    A gate of half-width 2 e [m] at one distance of (a); ``measured``: the probes' real stereo
+    errors, else N(0, e) draws.
+    """
 
     label: str
     distance: float
@@ -39,8 +42,11 @@ class Gate:
 
 
 def gates_from_trials(results, distances, reference: float) -> list[Gate]:
-    """A measured gate per distance in ``distances`` with measured trials, then the assumed
-    errors at the ``reference`` distance."""
+    """Return the height gates of the trials.
+
+    A measured gate per distance in ``distances`` with measured trials, then the assumed
+    errors at the ``reference`` distance.
+    """
     gates = []
     for d in distances:
         sigmas = [r.height_sigma for r in results if r.distance == d and r.measured_height is not None]
@@ -71,8 +77,11 @@ def _rank1(true_score, impostors, impostor_heights, true_height, measured, e) ->
 
 
 def rerank(results, gates, sizes=GALLERY_SIZES, draws: int = 20, seed: int = 0) -> list[dict]:
-    """Per gate and gallery size: rank-1 [%] before and after rejection over the overlap
-    trials of (a) at the gate's distance (with a measured height for measured gates)."""
+    """Return rank-1 before and after height rejection, per gate and gallery size.
+
+    Per gate and gallery size: rank-1 [%] before and after rejection over the overlap
+    trials of (a) at the gate's distance (with a measured height for measured gates).
+    """
     rows = []
     for g in gates:
         at = [r for r in results if r.fused and r.distance == g.distance
@@ -99,5 +108,6 @@ def rerank(results, gates, sizes=GALLERY_SIZES, draws: int = 20, seed: int = 0) 
                     after += a
             total = len(at) * draws
             rows.append({"gate": g.label, "distance": g.distance, "e": g.e, "gallery_size": size,
-                         "probes": len(at), "rank1_before": 100.0 * before / total, "rank1_after": 100.0 * after / total})
+                         "probes": len(at), "rank1_before": 100.0 * before / total,
+                         "rank1_after": 100.0 * after / total})
     return rows

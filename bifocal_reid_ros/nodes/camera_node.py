@@ -90,6 +90,8 @@ PARAMS = [
 
 
 class CameraNode(Node):
+    """The camera_node (module docstring): both cameras captured as stamped pairs."""
+
     def __init__(self):
         super().__init__("camera_node")
         self._closing = threading.Event()
@@ -179,8 +181,11 @@ class CameraNode(Node):
         self.frame_sizes = {cam: frame.shape[1::-1] for cam, frame in self._pending[0].items()}
 
     def _parameters_error(self, values) -> str | None:
-        """Why these parameter values are refused: an invalid rig, or CameraInfo that would
-        contradict the frames a polled source delivers (GenICam sizes: _check_settings)."""
+        """Return why these parameter values are refused, or None.
+
+        Why these parameter values are refused: an invalid rig, or CameraInfo that would
+        contradict the frames a polled source delivers (GenICam sizes: _check_settings).
+        """
         reason = rig_frames_error(values)
         if reason:
             return reason
@@ -304,6 +309,7 @@ class CameraNode(Node):
             self.truth_pubs[topic].publish(msg)
 
     def destroy_node(self):
+        """Stop the streaming thread, close the pair source and destroy the node."""
         self._closing.set()
         if getattr(self, "_stream_thread", None) is not None:
             self._stream_thread.join(timeout=2)

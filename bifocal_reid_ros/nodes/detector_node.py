@@ -21,8 +21,9 @@ Fisheye boxes are always in the coordinates of the fisheye image the near path u
 ``fisheye.view: dewarped`` raw-image boxes (external input from ``fisheye/image_raw``) are
 mapped into the dewarped view. The cameras come from the CameraInfos received, never from
 parameters: each view's image camera from its sibling (``rectilinear/camera_info``,
-``fisheye/dewarped/camera_info`` or ``fisheye/camera_info``), the pose between the views (cross-view association) from the raw
-pair's R and P, the ground plane from ``rig.mounting.*``; a changed CameraInfo is followed.
+``fisheye/dewarped/camera_info`` or ``fisheye/camera_info``), the pose between the views
+(cross-view association) from the raw pair's R and P, the ground plane from ``rig.mounting.*``;
+a changed CameraInfo is followed.
 Input arriving before the CameraInfos it needs is rejected with the reason. With both views,
 the two inputs of one stamp are tracked together (exact stamp match, or within the tolerance
 with ``approximate_sync``; each view's detections keep that view's stamp); a stamp whose
@@ -138,9 +139,12 @@ RECTIFIED = {"left": "stereo/rectilinear/image_rect", "right": "stereo/fisheye/i
 
 
 def needed_infos(views, dewarped: bool, raw_fisheye_input: bool, stereo: bool = False) -> list[str]:
-    """Keys of INFO_TOPICS the configuration needs: each view's image camera, the raw fisheye
+    """Return the keys of INFO_TOPICS the configuration needs.
+
+    Keys of INFO_TOPICS the configuration needs: each view's image camera, the raw fisheye
     to map raw-image boxes into the dewarped view, both raw infos for the pose between views,
-    the rectified pair's for the stereo backend."""
+    the rectified pair's for the stereo backend.
+    """
     needed = {"left", "right", "rectilinear", "fisheye"} if stereo else set()
     if "rectilinear" in views:
         needed.add("rectilinear")
@@ -154,6 +158,8 @@ def needed_infos(views, dewarped: bool, raw_fisheye_input: bool, stereo: bool = 
 
 
 class DetectorNode(Node):
+    """The detector_node (module docstring): people detected and tracked per view."""
+
     def __init__(self, **options):  # rclpy Node options (bifocal_container: cli_args)
         super().__init__("detector_node", **options)
         self.schema = ParameterSchema(PARAMS, cross_check=_cross_reason)
@@ -246,7 +252,8 @@ class DetectorNode(Node):
             except CameraInfoError as err:
                 raise CameraInfoError(f"{INFO_TOPICS[key]}: {err}") from None
         cameras = {"rectilinear": models.get("rectilinear"),
-                   "fisheye": models.get("dewarped" if self.dewarped else "fisheye"), "raw fisheye": models.get("fisheye")}
+                   "fisheye": models.get("dewarped" if self.dewarped else "fisheye"),
+                   "raw fisheye": models.get("fisheye")}
         values = self.schema.values
         settings = TrackerSettings(values["tracker.min_hits"], values["tracker.max_misses"],
                                    values["tracker.max_distance"], values["tracker.max_size_ratio"])
@@ -270,7 +277,8 @@ class DetectorNode(Node):
         rig = StereoRig(models["left"], -right.p[3] / right.p[0], np.asarray(left.r, dtype=np.float64).reshape(3, 3),
                         models["rectilinear"], models.get("dewarped"), pose.rotation, pose.translation)
         try:
-            settings = StereoDetectionSettings(scale=values["stereo.scale"], max_distance_m=values["stereo.max_distance_m"],
+            settings = StereoDetectionSettings(scale=values["stereo.scale"],
+                                               max_distance_m=values["stereo.max_distance_m"],
                                                verify_threshold=values["stereo.verify_threshold"])
         except ValueError as err:
             raise CameraInfoError(str(err)) from None
@@ -295,7 +303,8 @@ class DetectorNode(Node):
                 return self._reject(f"{key} image", f"size {m.width}x{m.height} differs from its camera_info's "
                                                     f"{cam.width}x{cam.height}")
         try:
-            images = {k: decoded(image_to_array(frame[k]), frame[k].encoding)[0] for k in ("left", "right", "rectilinear")}
+            images = {k: decoded(image_to_array(frame[k]), frame[k].encoding)[0]
+                      for k in ("left", "right", "rectilinear")}
             found = cameras["stereo"].detect(images["left"], images["right"], images["rectilinear"])
         except (ImageConversionError, ValueError) as err:
             return self._reject("stereo set", str(err))

@@ -59,6 +59,8 @@ def dewarp_settings(values) -> dict:
 
 
 class DewarpNode(Node):
+    """The dewarp_node (module docstring): the fisheye's perspective view and the rectified pair."""
+
     def __init__(self, **options):  # rclpy Node options (bifocal_container: cli_args)
         super().__init__("dewarp_node", **options)
         self.schema = ParameterSchema(PARAMS)
@@ -87,7 +89,7 @@ class DewarpNode(Node):
         self.add_post_set_parameters_callback(lambda _: self._invalidate(*CAMERAS))
 
     def _invalidate(self, *cams):
-        """Maps that depend on ``cams`` are rebuilt before their next use."""
+        """Mark the maps that depend on ``cams`` for a rebuild before their next use."""
         if "fisheye" in cams:
             self.dewarper = None
         self.rectifier = None
@@ -101,7 +103,7 @@ class DewarpNode(Node):
         return self.dewarper
 
     def _rectifier(self) -> StereoRectifier:
-        """The rectifier of the latest infos; CameraInfoError when they describe no stereo pair."""
+        """Return the rectifier of the latest infos; CameraInfoError when they describe no stereo pair."""
         if self.rectifier is None:
             values = self.schema.values
             stereo = stereo_from_camera_infos(self.infos["rectilinear"], self.infos["fisheye"])
@@ -136,8 +138,9 @@ class DewarpNode(Node):
     def _on_image(self, cam: str, msg: Image):
         stamp = stamp_key(msg.header)
         if stamp <= self.last_stamp[cam]:  # the dewarped view is published before pairing
-            return self._reject(f"{cam}/image_raw", f"stamp {stamp[0]}.{stamp[1]:09d} is not after the last "
-                                                   f"frame ({self.last_stamp[cam][0]}.{self.last_stamp[cam][1]:09d})")
+            return self._reject(f"{cam}/image_raw",
+                                f"stamp {stamp[0]}.{stamp[1]:09d} is not after the last "
+                                f"frame ({self.last_stamp[cam][0]}.{self.last_stamp[cam][1]:09d})")
         self.last_stamp[cam] = stamp
         info = self.infos[cam]
         if info is None:
@@ -178,7 +181,7 @@ class DewarpNode(Node):
         return self._buffers[key]
 
     def dewarp(self, pixels, encoding: str, header) -> Image:
-        """The dewarped view as a message, remapped straight into the outgoing buffer."""
+        """Return the dewarped view as a message, remapped straight into the outgoing buffer."""
         out = self._buffer("dewarped", encoding)
         dewarper = self._dewarper()
         camera = dewarper.camera
@@ -186,11 +189,13 @@ class DewarpNode(Node):
         return out.message(header)
 
     def rectify(self, side: str, pixels, encoding: str, header) -> Image:
+        """Return the rectified ``side`` image as a message (the input encoding, or mono8 by parameter)."""
         target = encoding if self.schema.values["rectify.encoding"] == "same" else "mono8"
         out = self._buffer(side, target)
         camera = self.rectifier.left_camera
         remap = self.rectifier.apply_left if side == "rectilinear" else self.rectifier.apply_right
         remap(convert_encoding(pixels, encoding, target), out.pixels(camera.height, camera.width))
         return out.message(header)
+
 
 main = main_for(DewarpNode, "dewarp_node")

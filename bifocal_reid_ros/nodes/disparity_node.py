@@ -28,7 +28,7 @@ from bifocal_reid_msgs.msg import PersonDetectionArray
 from bifocal_reid_ros.rectify.boxes import rectified_boxes
 from bifocal_reid_ros.ros_io.camera_info import CameraInfoError, model_from_camera_info
 from bifocal_reid_ros.ros_io.diagnostics import DIAGNOSTICS_PARAMS, InputMonitor, sync_params
-from bifocal_reid_ros.ros_io.image import ImageConversionError, array_to_image, convert_encoding, image_to_array
+from bifocal_reid_ros.ros_io.image import array_to_image, convert_encoding, image_to_array
 from bifocal_reid_ros.ros_io.parameters import Param, ParameterSchema
 from bifocal_reid_ros.ros_io.rejections import RejectionLog
 from bifocal_reid_ros.ros_io.qos import LATEST_ONLY, PUBLISHER, SENSOR_SUBSCRIBER
@@ -67,6 +67,7 @@ PARAMS = [
 
 
 def sgm_parameters(values) -> SgmParameters:
+    """Return the SGM parameters from the node's parameter values."""
     return SgmParameters(**{f.name: values[f.name] for f in fields(SgmParameters)})
 
 
@@ -105,7 +106,7 @@ def rgb_from_image(msg: Image) -> np.ndarray:
 
 
 def disparity_image(disparity: np.ndarray, matcher: SgmMatcher, geometry: StereoGeometry, header) -> DisparityImage:
-    """DisparityImage with stereo_image_proc's fields for a matcher result."""
+    """Return a DisparityImage with stereo_image_proc's fields for a matcher result."""
     p = matcher.params
     msg = DisparityImage(header=header, f=float(geometry.fx), t=float(geometry.baseline_m),
                          min_disparity=float(p.min_disparity),
@@ -148,6 +149,8 @@ def _seconds(stamp) -> float:
 
 
 class DisparityNode(Node):
+    """The disparity_node (module docstring): SGM disparity of the rectified pair."""
+
     def __init__(self, **options):  # rclpy Node options (bifocal_container: cli_args)
         super().__init__("disparity_node", **options)
         self.schema = ParameterSchema(PARAMS, cross_check=sgm_error)
@@ -235,5 +238,6 @@ class DisparityNode(Node):
         rois = [d.roi for d in det.detections]
         return rectified_boxes([(r.x_offset, r.y_offset, r.x_offset + r.width, r.y_offset + r.height) for r in rois],
                                self.raw_camera, left_info.r, left_info.p, left.width, left.height)
+
 
 main = main_for(DisparityNode, "disparity_node")

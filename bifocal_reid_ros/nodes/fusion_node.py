@@ -105,6 +105,8 @@ def _seconds(header) -> float:
 
 
 class FusionNode(Node):
+    """The fusion_node (module docstring): an identity per track from both views' re-id and the height."""
+
     def __init__(self, **options):  # rclpy Node options (bifocal_container: cli_args)
         super().__init__("fusion_node", **options)
         self.schema = ParameterSchema(PARAMS)
@@ -208,7 +210,8 @@ class FusionNode(Node):
         if self.view_sizes[view] is None:
             return self._reject(f"{view}/reid", f"no {INFO_TOPICS[view]} received yet (the view's image size)")
         if stamp < self.last_stamp[view]:
-            return self._reject(f"{view}/reid", f"stamp {stamp:.9f} s is older than the last {self.last_stamp[view]:.9f} s")
+            return self._reject(f"{view}/reid",
+                                f"stamp {stamp:.9f} s is older than the last {self.last_stamp[view]:.9f} s")
         self.last_stamp[view] = stamp
         self.first_stamp = stamp if self.first_stamp is None else self.first_stamp
         other = VIEWS[1 - VIEWS.index(view)]
@@ -259,8 +262,11 @@ class FusionNode(Node):
             self.markers_pub.publish(markers)
 
     def _position(self, d, fisheye: ViewObservation | None, fisheye_frame: str | None) -> Position | None:
-        """The track's foot point in the base frame: stereo unless near (or without a height), else the
-        fisheye foot point on the ground; None (with the reason on /diagnostics) when there is none."""
+        """Return the track's foot point in the base frame, or None.
+
+        The track's foot point in the base frame: stereo unless near (or without a height), else the
+        fisheye foot point on the ground; None (with the reason on /diagnostics) when there is none.
+        """
         base = self.schema.values["base_frame"]
         try:
             h = d.height
@@ -318,7 +324,7 @@ class FusionNode(Node):
                         position=point(None if position is None else position.point))
 
     def _markers(self, header, d, foot) -> list:
-        """An upright cylinder (base z is up) from the foot point, as tall as the person, and a text above."""
+        """Return an upright cylinder (base z is up) from the foot point, as tall as the person, and a text above."""
         measured = d.height is not None and math.isfinite(d.height.height)
         length = d.height.height if measured else REFERENCE_HEIGHT_M
         lifetime = Duration(seconds=self.schema.values["marker_lifetime_s"]).to_msg()
@@ -337,6 +343,7 @@ class FusionNode(Node):
         return [body, text]
 
     def destroy_node(self):
+        """Close the gallery's height reader and destroy the node."""
         self.gallery.close()
         return super().destroy_node()
 

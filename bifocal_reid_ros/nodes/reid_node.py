@@ -114,6 +114,8 @@ _EXPIRY_FRACTION, _EXPIRY_MIN_S, _EXPIRY_MAX_S = 0.25, 0.5, 60.0
 
 @dataclass
 class FrameDescription:
+    """One frame's crops, the detections that could not be cropped, and the crops' descriptors."""
+
     crops: list[Crop]
     rejected: list[Rejection]
     descriptors: np.ndarray  # (len(crops), dim)
@@ -123,7 +125,8 @@ def describe_frame(matcher: Matcher, image_msg: Image, detections_msg: PersonDet
                    min_height_px: int, tracks=None) -> FrameDescription:
     """Crops and descriptors of the detections (only ``tracks`` unless None) in the image.
 
-    Raises ImageConversionError or CropError for an image that cannot be used at all."""
+    Raises ImageConversionError or CropError for an image that cannot be used at all.
+    """
     image = to_rgb(*decoded(image_to_array(image_msg), image_msg.encoding))
     crops, rejected = crop_detections(image, detections_from_array(detections_msg), min_height_px, tracks)
     descriptors = matcher.describe([c.pixels for c in crops]) if crops else np.empty((0, matcher.dim), np.float32)
@@ -131,6 +134,7 @@ def describe_frame(matcher: Matcher, image_msg: Image, detections_msg: PersonDet
 
 
 def result_array(header, view: str, crops: list[Crop], rankings) -> ReIdResultArray:
+    """Return the ReIdResultArray of ``view``: one result per crop with its gallery ranking."""
     msg = ReIdResultArray(header=header, view=view)
     for crop, ranking in zip(crops, rankings):
         x, y, w, h = crop.box
@@ -142,6 +146,8 @@ def result_array(header, view: str, crops: list[Crop], rankings) -> ReIdResultAr
 
 
 class ReidNode(Node):
+    """The reid_node (module docstring): re-identifies one view's detections against the gallery."""
+
     def __init__(self, **options):  # rclpy Node options (bifocal_container: cli_args)
         super().__init__("reid_node", **options)
         self.schema = ParameterSchema(PARAMS)
@@ -336,8 +342,11 @@ class ReidNode(Node):
         return True, f"stored {stored} samples of {person_id!r} {source}", stored
 
     def _cancel_enrolments(self, person_id: str) -> int:
-        """Cancel the live-track enrolments of ``person_id`` still collecting (they would store
-        the person again when they end); returns how many."""
+        """Cancel the live-track enrolments of ``person_id`` still collecting.
+
+        Cancel the live-track enrolments of ``person_id`` still collecting (they would store
+        the person again when they end); returns how many.
+        """
         pending = [(c, f) for c, f in self.collections if c.person_id == person_id and not f.done()]
         for collection, future in pending:
             collection.cancel()
@@ -379,6 +388,7 @@ class ReidNode(Node):
         return response
 
     def destroy_node(self):
+        """Close the gallery and destroy the node."""
         self.gallery.close()
         return super().destroy_node()
 

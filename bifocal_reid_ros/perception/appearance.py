@@ -1,4 +1,6 @@
-"""Appearance people detector: OpenCV's HOG + linear SVM (Dalal-Triggs) used over a chosen
+"""Appearance people detector built on OpenCV's HOG.
+
+Appearance people detector: OpenCV's HOG + linear SVM (Dalal-Triggs) used over a chosen
 range of person heights, with up-sampling for small people, boxes calibrated to the
 person's extent, and non-maximum suppression.
 
@@ -44,7 +46,7 @@ BOX_CALIBRATION = (0.287, 0.096, 0.443, 0.769)
 
 
 def calibrate_box(window_box, calibration=BOX_CALIBRATION) -> tuple:
-    """A HOG window box (x, y, w, h) -> the box of the person inside it."""
+    """Return the box of the person inside a HOG window box (x, y, w, h)."""
     x, y, w, h = window_box
     ox, oy, sw, sh = calibration
     return (x + ox * w, y + oy * h, sw * w, sh * h)
@@ -60,6 +62,8 @@ def window_for(person_box, calibration=BOX_CALIBRATION) -> tuple:
 
 @dataclass(frozen=True)
 class AppearanceSettings:
+    """Settings of the appearance detector; out-of-range values raise ValueError."""
+
     min_height_px: float = 48.0     # smallest person searched [px of the input image]
     max_height_px: float = 600.0    # largest person searched [px]
     scale_step: float = 1.2         # ratio between successive pyramid levels
@@ -128,7 +132,8 @@ class AppearanceDetector:
         """People in an 8-bit grey or RGB image, boxes calibrated to the person's extent.
 
         ``roi`` (x, y, w, h): search only there (boxes stay in image pixels); ``heights``
-        (min, max) [px]: a narrower person-height range than the settings'."""
+        (min, max) [px]: a narrower person-height range than the settings'.
+        """
         grey = _check_image(image)
         ox = oy = 0
         if roi is not None:
@@ -158,9 +163,12 @@ class AppearanceDetector:
         return [Detection(tuple(float(v) for v in person[i]), margin_score(float(margins[i]))) for i in kept]
 
     def verify(self, image: np.ndarray, person_box, min_iou: float = 0.5) -> Detection | None:
-        """The best HOG window at the scale ``person_box`` implies (its height is the person's),
+        """Verify a candidate person box with HOG at the scale it implies.
+
+        The best HOG window at the scale ``person_box`` implies (its height is the person's),
         calibrated, overlapping the candidate by ``min_iou``; None when no window fits. The
-        score is the logistic of the SVM margin (no hit threshold: the caller decides)."""
+        score is the logistic of the SVM margin (no hit threshold: the caller decides).
+        """
         grey = _check_image(image)
         wx, wy, ww, wh = window_for(person_box)
         factor = WINDOW[1] / wh
@@ -187,8 +195,11 @@ class AppearanceDetector:
         return None if best is None else Detection(best[0], margin_score(best[1]))
 
     def _windows_padded(self, crop: np.ndarray, factor: float):
-        """As :meth:`_windows` with every margin returned (threshold far below any margin) on a
-        crop padded by replication so that a window at its border still fits."""
+        """Return every HOG window of a crop padded at its borders.
+
+        As :meth:`_windows` with every margin returned (threshold far below any margin) on a
+        crop padded by replication so that a window at its border still fits.
+        """
         pad = 16
         padded = cv2.copyMakeBorder(crop, pad, pad, pad, pad, cv2.BORDER_REPLICATE)
         b, m = self._windows(padded, factor, -10.0)

@@ -1,4 +1,6 @@
-"""Person detectors: OpenCV's HOG + linear SVM people detector, and boxes from elsewhere (another
+"""Person detectors and checks of external detections.
+
+Person detectors: OpenCV's HOG + linear SVM people detector, and boxes from elsewhere (another
 detector, the simulator's ground truth) checked as detections.
 
 A detection is ``Detection(box, score)`` with ``box = (x, y, w, h)`` in pixels of the image
@@ -27,6 +29,8 @@ BACKENDS = ("stereo", "appearance", "hog", "onnx", "external")
 
 @dataclass(frozen=True)
 class Detection:
+    """One detected person: box (x, y, w, h) [px] and score in 0..1."""
+
     box: tuple          # (x, y, w, h) [px]
     score: float        # 0..1
 
@@ -52,11 +56,14 @@ def iou_matrix(a: Sequence[Sequence[float]], b: Sequence[Sequence[float]]) -> np
 
 def non_max_suppression(boxes: Sequence[Sequence[float]], scores: Sequence[float],
                         iou_threshold: float, inside_fraction: float = 0.8) -> list[int]:
-    """Indices of the kept boxes, best score first. A box is dropped when a kept,
+    """Suppress overlapping and nested boxes; return the indices of the kept ones.
+
+    Indices of the kept boxes, best score first. A box is dropped when a kept,
     higher-scoring box overlaps it by more than ``iou_threshold`` IoU or when one of the two
     lies inside the other (their intersection covers more than ``inside_fraction`` of the
     smaller): HOG also fires on the upper body of a person it found whole, or on a whole
-    person around a body part it scored higher, and nested boxes have a low IoU."""
+    person around a body part it scored higher, and nested boxes have a low IoU.
+    """
     order = list(np.argsort(-np.asarray(scores, dtype=np.float64), kind="stable"))
     if not order:
         return []
@@ -79,6 +86,8 @@ def margin_score(margin: float) -> float:
 
 @dataclass(frozen=True)
 class HogSettings:
+    """Settings of the plain HOG people detector; out-of-range values raise ValueError."""
+
     resize: float = 0.5          # image scale factor before detection
     win_stride: int = 8          # window step [px of the resized image], multiple of the 8 px cell
     scale: float = 1.05          # pyramid step between detection scales
@@ -128,16 +137,20 @@ def groundtruth_detections(boxes: Iterable[Sequence[float]], scores: Iterable[fl
     """Ground-truth boxes (e.g. from the simulator) as detections; score 1 unless given.
 
     The true labels are deliberately not passed on: tracks are formed by the tracker as for
-    a real detector, so ground truth isolates the tracker from detection errors."""
+    a real detector, so ground truth isolates the tracker from detection errors.
+    """
     boxes = [tuple(float(v) for v in box) for box in boxes]
     scores = [1.0] * len(boxes) if scores is None else [float(s) for s in scores]
     return [Detection(box, score) for box, score in zip(boxes, scores, strict=True)]
 
 
 def detections_in_view(detections: Iterable[Detection], source: CameraModel, target: CameraModel) -> list[Detection]:
-    """Detections of ``source`` images as boxes of ``target`` images, a camera with the same
+    """Map the detections of ``source`` images into ``target`` images.
+
+    Detections of ``source`` images as boxes of ``target`` images, a camera with the same
     optical frame (e.g. raw fisheye -> its dewarped pinhole view); boxes that leave nothing
-    inside ``target`` are dropped."""
+    inside ``target`` are dropped.
+    """
     projection = np.hstack([target.K, np.zeros((3, 1))])
     out = []
     for d in detections:
@@ -148,9 +161,12 @@ def detections_in_view(detections: Iterable[Detection], source: CameraModel, tar
 
 
 def external_detections(boxes_scores: Iterable, width: int, height: int) -> tuple[list[Detection], list[str]]:
-    """Boxes ``(x, y, w, h)`` with scores from another detector, checked against the image they
+    """Check boxes from another detector against their image.
+
+    Boxes ``(x, y, w, h)`` with scores from another detector, checked against the image they
     refer to (``width`` x ``height``): (kept detections, reasons for the others). A box must have
-    a size, overlap the image and carry a score in 0..1."""
+    a size, overlap the image and carry a score in 0..1.
+    """
     kept, reasons = [], []
     for (x, y, w, h), score in boxes_scores:
         what = f"box ({x}, {y}, {w}, {h})"

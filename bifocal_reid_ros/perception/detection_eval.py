@@ -1,12 +1,15 @@
-"""Detector evaluation against the simulator's true boxes: matching, precision, recall and AP at
+"""Detector evaluation against the simulator's true boxes.
+
+Detector evaluation against the simulator's true boxes: matching, precision, recall and AP at
 IoU 0.5, per distance band and per view (evaluation only; no detector reads the truth).
 
 A true person counts (must be found) when at least ``MIN_VISIBLE`` of it is visible (occlusion),
 its box does not touch the image border (the whole person is in the view) and it is at least
 ``MIN_HEIGHT_PX`` tall; other true people are *ignored*: a detection on them is neither a hit
 nor a false alarm. Detections are matched greedily by score to the unmatched truth of highest
-IoU (>= ``iou``), as in PASCAL VOC (a second box on a counted person is a false alarm). A matched detection belongs to its person's band; a false
-alarm to the band of the distance its box implies for a person of 1.75 m (``f * 1.75 / h``).
+IoU (>= ``iou``), as in PASCAL VOC (a second box on a counted person is a false alarm). A
+matched detection belongs to its person's band; a false alarm to the band of the distance its
+box implies for a person of 1.75 m (``f * 1.75 / h``).
 AP is VOC's all-point interpolated area under the precision-recall curve.
 """
 from __future__ import annotations
@@ -24,13 +27,15 @@ REFERENCE_HEIGHT_M = 1.75
 
 @dataclass(frozen=True)
 class TruthBox:
+    """One true person's box, its ground distance and whether it counts (module docstring)."""
+
     box: tuple              # (x, y, w, h) [px]
     distance_m: float       # ground distance from the rig
     counted: bool           # False: ignored (occluded, cut by the border, tiny)
 
 
 def truth_box(box, distance_m: float, visible_fraction: float, width: int, height: int) -> TruthBox:
-    """A true box with the counting rule of the module doc."""
+    """Return a true box with the counting rule of the module doc."""
     x, y, w, h = box
     inside = x > 0 and y > 0 and x + w < width and y + h < height
     return TruthBox(tuple(float(v) for v in box), float(distance_m),
@@ -46,11 +51,13 @@ class BandCounts:
     truths: int = 0
 
     def add(self, other: "BandCounts") -> None:
+        """Add the counts of ``other`` to these."""
         self.scores += other.scores
         self.hits += other.hits
         self.truths += other.truths
 
     def summary(self) -> dict:
+        """Return truths, detections, hits, recall, precision and AP of the band (None where undefined)."""
         tp = int(sum(self.hits))
         n = len(self.hits)
         return {"truths": self.truths, "detections": n, "hits": tp,

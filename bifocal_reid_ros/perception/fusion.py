@@ -41,8 +41,11 @@ PATH_NEAR, PATH_OVERLAP, PATH_LONG = "near", "overlap", "long"
 
 @dataclass(frozen=True)
 class ViewObservation:
-    """One view's re-id of a track: box (x, y, w, h) in that view, probe height [px], ranking
-    [(person_id, distance)] best first."""
+    """One view's re-id of a track.
+
+    One view's re-id of a track: box (x, y, w, h) in that view, probe height [px], ranking
+    [(person_id, distance)] best first.
+    """
 
     box: tuple
     probe_height_px: float
@@ -51,6 +54,8 @@ class ViewObservation:
 
 @dataclass(frozen=True)
 class FusionSettings:
+    """Settings of the path rule and the decision (module docstring); view sizes in px."""
+
     fisheye_size: tuple = (1280, 960)       # dewarped fisheye view (width, height) [px]
     rectilinear_size: tuple = (1936, 1216)  # raw rectilinear image (width, height) [px]
     gallery_height_px: float = 128.0
@@ -62,6 +67,8 @@ class FusionSettings:
 
 @dataclass(frozen=True)
 class Decision:
+    """Identity decision of one track: path, person (empty when unknown), confidence, fused ranking."""
+
     track_id: int
     path: str
     person_id: str                  # "" when unknown
@@ -72,7 +79,7 @@ class Decision:
 
 
 def usable(obs: ViewObservation | None, size: tuple, settings: FusionSettings) -> bool:
-    """The view shows the whole person, large enough to compare with the gallery."""
+    """Tell whether the view shows the whole person, large enough to compare with the gallery."""
     if obs is None:
         return False
     x, y, w, h = obs.box
@@ -84,7 +91,7 @@ def usable(obs: ViewObservation | None, size: tuple, settings: FusionSettings) -
 
 def choose_path(fisheye: ViewObservation | None, rectilinear: ViewObservation | None,
                 settings: FusionSettings) -> str:
-    """near / overlap / long by the rule in the module docstring."""
+    """Choose near / overlap / long by the rule in the module docstring."""
     if fisheye is None and rectilinear is None:
         raise ValueError("choose_path: the track is in neither view")
     near_ok = usable(fisheye, settings.fisheye_size, settings)
@@ -119,7 +126,8 @@ def fuse_rankings(rankings: Sequence[Sequence]) -> list:
 def reject_by_height(ranking: Sequence, gallery_heights: Mapping, height: float, sigma: float):
     """(kept ranking, rejected person ids) by eq. (5); unknown heights are always kept.
 
-    ``gallery_heights``: person_id -> height [m] (known exactly) or (height, sigma) [m]."""
+    ``gallery_heights``: person_id -> height [m] (known exactly) or (height, sigma) [m].
+    """
     known = [pid for pid, _ in ranking if pid in gallery_heights]
     stored = np.array([gallery_heights[p] if np.ndim(gallery_heights[p]) else (gallery_heights[p], 0.0)
                        for p in known], dtype=np.float64).reshape(-1, 2)
@@ -131,7 +139,7 @@ def reject_by_height(ranking: Sequence, gallery_heights: Mapping, height: float,
 
 def decide(track_id: int, fisheye: ViewObservation | None, rectilinear: ViewObservation | None,
            height: TrackHeight | None, gallery_heights: Mapping, settings: FusionSettings) -> Decision:
-    """The identity of one track from its views' re-id and its height (see the module docstring)."""
+    """Decide the identity of one track from its views' re-id and its height (see the module docstring)."""
     path = choose_path(fisheye, rectilinear, settings)
     views = {PATH_NEAR: [fisheye], PATH_LONG: [rectilinear], PATH_OVERLAP: [fisheye, rectilinear]}[path]
     ranking = fuse_rankings([v.ranking for v in views])
@@ -145,5 +153,3 @@ def decide(track_id: int, fisheye: ViewObservation | None, rectilinear: ViewObse
     confidence = 1.0 if second is None else ((second - best) / second if second > 0 else 0.0)
     known = best <= settings.unknown_distance and confidence >= settings.min_confidence
     return Decision(track_id, path, ranking[0][0] if known else "", confidence, ranking, rejected, height)
-
-

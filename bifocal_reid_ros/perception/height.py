@@ -58,7 +58,8 @@ class HeightError(ValueError):
 class GroundPlane:
     """Points X (rectified frame) at height ``normal . X + offset`` above the ground.
 
-    ``covariance``: of the (u, v, d) plane coefficients when fitted, else None (exact)."""
+    ``covariance``: of the (u, v, d) plane coefficients when fitted, else None (exact).
+    """
 
     normal: np.ndarray
     offset: float
@@ -66,6 +67,7 @@ class GroundPlane:
     covariance: np.ndarray | None = None
 
     def height(self, point: np.ndarray) -> float:
+        """Return the signed height [m] of ``point`` above the plane."""
         return float(self.normal @ point + self.offset)
 
     @property
@@ -93,9 +95,12 @@ def _plane_from_coefficients(coefficients: np.ndarray, geometry: StereoGeometry)
 
 def fit_ground(window: np.ndarray, origin: tuple[int, int], geometry: StereoGeometry, min_disparity: float,
                sigma_m: float, min_pixels: int, rng: np.random.Generator) -> GroundPlane:
-    """Ground plane from the valid pixels of a disparity ``window`` whose top-left pixel is
+    """Fit the ground plane to a disparity window.
+
+    Ground plane from the valid pixels of a disparity ``window`` whose top-left pixel is
     ``origin`` (u, v) in the image: RANSAC for d = a u + b v + c with inliers within 3 sigma_m,
-    then least squares. The covariance assumes independent pixel errors of sigma_m."""
+    then least squares. The covariance assumes independent pixel errors of sigma_m.
+    """
     v, u = np.nonzero(np.isfinite(window) & (window >= min_disparity))
     if len(u) < min_pixels:
         raise HeightError(f"{len(u)} valid ground pixels below the box, need {min_pixels}")
@@ -141,8 +146,11 @@ def _plane_height_variance(plane: GroundPlane, geometry: StereoGeometry, point: 
 
 @dataclass(frozen=True)
 class HeightMeasurement:
-    """One frame's height [m] and sigma [m]; head, foot and torso points in the rectilinear frame,
-    the foot's covariance [m^2] there too."""
+    """One frame's height measurement of a person.
+
+    One frame's height [m] and sigma [m]; head, foot and torso points in the rectilinear frame,
+    the foot's covariance [m^2] there too.
+    """
 
     height: float
     sigma: float
@@ -156,7 +164,8 @@ class HeightMeasurement:
 def robust_disparity(disparity: np.ndarray, box, min_disparity: float, min_pixels: int) -> tuple[float, int]:
     """(median disparity of the torso band after MAD outlier rejection, pixels used).
 
-    ``box``: (x0, y0, x1, y1) edges in the disparity image."""
+    ``box``: (x0, y0, x1, y1) edges in the disparity image.
+    """
     x0, y0, x1, y1 = box
     w, h = x1 - x0, y1 - y0
     rows = slice(max(0, round(y0 + TORSO_ROWS[0] * h)), round(y0 + TORSO_ROWS[1] * h))
@@ -173,6 +182,8 @@ def robust_disparity(disparity: np.ndarray, box, min_disparity: float, min_pixel
 
 @dataclass(frozen=True)
 class HeightSettings:
+    """Settings of the height estimator: matching and row sigmas, ground model, minimum valid pixels."""
+
     sigma_m_px: float = 0.5      # matching sigma of the box's disparity [px]
     sigma_row_px: float = 1.0    # localisation sigma of the head row [px] (eq. 3's sigma_y)
     ground: str = "mounting"     # "mounting" or "plane"
@@ -209,6 +220,10 @@ class HeightEstimator:
         return mapped[0]
 
     def ground(self, disparity: np.ndarray, geometry: StereoGeometry, box, min_disparity: float) -> GroundPlane:
+        """Return the ground plane under ``box``: from the mounting, or fitted to the disparity below the box.
+
+        HeightError when the ground cannot be fitted (too few valid or inlier pixels, a plane not below the camera).
+        """
         if self.settings.ground == "mounting":
             return mounting_ground(self.mounting, geometry.rotation)
         x0, y0, x1, y1 = box
@@ -246,8 +261,11 @@ class HeightEstimator:
 
 @dataclass(frozen=True)
 class TrackHeight:
-    """Filtered height of one track; head, foot (and its covariance) and distance are the latest
-    measurement's."""
+    """Filtered height of one track.
+
+    Filtered height of one track; head, foot (and its covariance) and distance are the latest
+    measurement's.
+    """
 
     track_id: int
     height: float
@@ -296,6 +314,7 @@ class HeightFilter:
         return track
 
     def forget(self, track_id: int) -> None:
+        """Drop the filtered height of ``track_id``."""
         self._sums.pop(track_id, None)
         self._tracks.pop(track_id, None)
 
@@ -307,4 +326,5 @@ class HeightFilter:
         return old
 
     def tracks(self) -> list[TrackHeight]:
+        """Return the filtered heights of every kept track."""
         return list(self._tracks.values())

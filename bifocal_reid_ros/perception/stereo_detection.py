@@ -69,6 +69,8 @@ _LEVELS = 5                 # and along it
 
 @dataclass(frozen=True)
 class StereoDetectionSettings:
+    """Settings of the stereo detector (disparity, person size, range, verification); bad values raise ValueError."""
+
     scale: float = 0.5               # rectified pair resolution for the coarse disparity
     disparity_range: int = 32        # at that resolution (multiple of 16)
     min_height_m: float = 1.3        # bushes and bins measure up to ~1.2 m (children below are missed)
@@ -106,10 +108,13 @@ class Candidate:
 
 @dataclass(frozen=True)
 class StereoRig:
-    """What the detector needs of the rig, all from CameraInfos: the rectified left pinhole
+    """What the stereo detector needs of the rig.
+
+    What the detector needs of the rig, all from CameraInfos: the rectified left pinhole
     (fx, fy, cx, cy, size), the baseline, R of the rectified left info (rectified-from-raw
     rectilinear), the raw rectilinear camera, the fisheye-side image camera and the pose of
-    the fisheye in the rectilinear frame (``X_rect = rotation @ X_fish + translation``)."""
+    the fisheye in the rectilinear frame (``X_rect = rotation @ X_fish + translation``).
+    """
 
     rectified: CameraModel
     baseline_m: float
@@ -122,9 +127,12 @@ class StereoRig:
 
 def cylinder_box(camera: CameraModel, points_of, axis_foot: np.ndarray, up: np.ndarray, height_m: float,
                  radius_m: float):
-    """(x, y, w, h) bounding the upright cylinder (foot, up, height, radius) in ``camera``'s
+    """Return the image box of an upright cylinder, or None.
+
+    (x, y, w, h) bounding the upright cylinder (foot, up, height, radius) in ``camera``'s
     image, clipped to it; ``points_of`` maps points of the axis' frame into the camera's.
-    None when it is behind the camera or outside the image."""
+    None when it is behind the camera or outside the image.
+    """
     side = np.cross(up, [0.0, 0.0, 1.0])
     side = side / (np.linalg.norm(side) or 1.0)
     ahead = np.cross(side, up)
@@ -147,8 +155,11 @@ def cylinder_box(camera: CameraModel, points_of, axis_foot: np.ndarray, up: np.n
 
 
 class StereoPersonDetector:
-    """See the module doc. ``detect`` takes the rectified pair (grey or RGB) and the raw
-    rectilinear image (for verification) and returns detections per view."""
+    """People detector on the rectified pair, verified by appearance.
+
+    See the module doc. ``detect`` takes the rectified pair (grey or RGB) and the raw
+    rectilinear image (for verification) and returns detections per view.
+    """
 
     def __init__(self, rig: StereoRig, mounting: Mounting,
                  settings: StereoDetectionSettings = StereoDetectionSettings(),
@@ -241,8 +252,11 @@ class StereoPersonDetector:
         return [Candidate(np.median(ground, axis=0), top, width, distance)]
 
     def boxes(self, candidate: Candidate) -> dict:
-        """The candidate as a box per view (``rectilinear``; ``fisheye`` when the rig has a
-        fisheye-side camera and the person is inside it)."""
+        """Return the candidate as a box per view.
+
+        The candidate as a box per view (``rectilinear``; ``fisheye`` when the rig has a
+        fisheye-side camera and the person is inside it).
+        """
         r = self.rig
         to_raw = r.rectified_from_rectilinear.T  # raw rectilinear from rectified
         foot = to_raw @ candidate.ground
@@ -254,8 +268,11 @@ class StereoPersonDetector:
         return {k: v for k, v in out.items() if v is not None}
 
     def detect(self, left: np.ndarray, right: np.ndarray, rectilinear: np.ndarray) -> dict:
-        """Detections per view from the rectified pair and the raw rectilinear image: verified
-        stereo candidates in both views, appearance-only far people in the rectilinear view."""
+        """Detect people in the rectified pair and the raw rectilinear image.
+
+        Detections per view from the rectified pair and the raw rectilinear image: verified
+        stereo candidates in both views, appearance-only far people in the rectilinear view.
+        """
         s = self.settings
         found = {"rectilinear": [], "fisheye": []}
         disparity = self.disparity(left, right)
@@ -280,8 +297,11 @@ class StereoPersonDetector:
         return found
 
     def far_band(self):
-        """(roi (x, y, w, h), (min, max) person height [px]) of the rectilinear image where a
-        person standing beyond the stereo range can appear; None when nowhere."""
+        """Return where in the rectilinear image people beyond the stereo range can appear.
+
+        (roi (x, y, w, h), (min, max) person height [px]) of the rectilinear image where a
+        person standing beyond the stereo range can appear; None when nowhere.
+        """
         cam = self.rig.rectilinear
         near = self.stereo_range_m
         far = 40.0
@@ -310,8 +330,11 @@ class StereoPersonDetector:
         return (0.0, y0, float(cam.width), y1 - y0), (lo, max(lo, hi))
 
     def _far_in_disparity(self, detection: Detection, disparity: np.ndarray) -> bool:
-        """False when the coarse disparity says the box's body is nearer than the stereo range
-        (HOG firing on the legs or a part of a near person or object); True when far or unknown."""
+        """Tell whether the coarse disparity allows the box's body to be beyond the stereo range.
+
+        False when the coarse disparity says the box's body is nearer than the stereo range
+        (HOG firing on the legs or a part of a near person or object); True when far or unknown.
+        """
         x, y, w, h = detection.box
         body = (x + 0.25 * w, y + 0.2 * h, x + 0.75 * w, y + 0.8 * h)
         mapped = rectified_boxes([body], self.rig.rectilinear, self.rig.rectified_from_rectilinear,
@@ -326,6 +349,7 @@ class StereoPersonDetector:
         return float(np.median(values)) < FAR_NEAR_SHARE * self.fx * self.rig.baseline_m / self.stereo_range_m
 
     def far_detections(self, rectilinear: np.ndarray) -> list[Detection]:
+        """Return the appearance detections of people beyond the stereo range in the rectilinear image."""
         band = self.far_band()
         if band is None:
             return []

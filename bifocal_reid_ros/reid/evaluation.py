@@ -70,6 +70,7 @@ def cmc_and_ap(dist, probe_ids, gallery_ids, probe_cams=None, gallery_cams=None)
 @dataclass(frozen=True)
 class Trial:
     """Data set indices of one evaluation trial."""
+
     train: np.ndarray
     probe: np.ndarray
     gallery: np.ndarray
@@ -121,7 +122,7 @@ def random_trials(person_ids, camera_ids, n_trials: int = 10, seed: int = 0,
 
 
 def fixed_trial(dataset: ReidDataset) -> Trial:
-    """The data set's own train/query/gallery split (Market-1501 protocol)."""
+    """Return the data set's own train/query/gallery split (Market-1501 protocol)."""
     if dataset.subsets is None:
         raise ValueError(f"dataset: layout {dataset.layout!r} has no fixed split")
     train = (dataset.subsets == "train") & (dataset.person_ids > 0)
@@ -168,6 +169,7 @@ class FeatureCache:
         return rows
 
     def get(self, indices, level: float = 100) -> np.ndarray:
+        """Return the features of images ``indices`` degraded to ``level`` %, extracting only those not cached yet."""
         indices = np.asarray(indices, dtype=np.int64)
         known, rows = self._store.get(level, (np.empty(0, np.int64),
                                               np.empty((0, self.extractor.dim), np.float32)))
@@ -196,6 +198,7 @@ def parse_methods(methods) -> list:
 
 
 def summarise(values) -> dict:
+    """Return the mean and standard deviation of ``values``."""
     values = np.asarray(values, dtype=np.float64)
     return {"mean": float(values.mean()), "std": float(values.std())}
 

@@ -104,7 +104,7 @@ def siltp(grey: np.ndarray, tau: float, radius: int) -> np.ndarray:
 
 
 def _window_grid(length: int, block: int, step: int) -> int:
-    """Number of block-sized windows at the given step along one axis."""
+    """Return the number of block-sized windows at the given step along one axis."""
     return 0 if length < block else (length - block) // step + 1
 
 
@@ -220,6 +220,7 @@ class LomoExtractor:
         return levels
 
     def __call__(self, images: np.ndarray) -> np.ndarray:
+        """Return the LOMO descriptors (N, dim) float32 of a batch of (N, H, W, 3) uint8 RGB images."""
         check_batch(images, self.input_size)
         chunks = range(0, len(images), _CHUNK)
         return np.concatenate([self._describe(images[start:start + _CHUNK]) for start in chunks])
@@ -265,4 +266,3 @@ class LomoExtractor:
             ]
             out.append(_log_l2(parts))
         return out
-

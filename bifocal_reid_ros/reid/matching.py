@@ -48,17 +48,22 @@ def to_rgb(pixels: np.ndarray, encoding: str) -> np.ndarray:
 
 @dataclass(frozen=True)
 class Crop:
+    """One detection cropped from the image for re-identification."""
+
     track_id: int
     box: tuple[int, int, int, int]  # (x, y, w, h) clipped to the image
     pixels: np.ndarray  # view into the image
 
     @property
     def probe_height_px(self) -> int:
+        """Return the probe's height in the image [px]."""
         return self.box[3]
 
 
 @dataclass(frozen=True)
 class Rejection:
+    """A detection that was not cropped, with the reason."""
+
     track_id: int
     box: tuple[int, int, int, int]  # as detected
     reason: str
@@ -79,8 +84,11 @@ def crop_box(image: np.ndarray, box, min_height_px: int) -> tuple[int, int, int,
 
 
 def crop_detections(image: np.ndarray, detections, min_height_px: int, tracks=None):
-    """Crops of ``detections`` [(track_id, box, score)] (only ``tracks`` unless None) and the
-    rejected ones: (list[Crop], list[Rejection])."""
+    """Crop the detections for re-identification.
+
+    Crops of ``detections`` [(track_id, box, score)] (only ``tracks`` unless None) and the
+    rejected ones: (list[Crop], list[Rejection]).
+    """
     crops, rejected = [], []
     for track_id, box, _score in detections:
         if tracks is not None and track_id not in tracks:
@@ -139,10 +147,12 @@ class Matcher:
 
     @property
     def dim(self) -> int:
+        """Return the dimension of the descriptors the gallery stores."""
         return self.extractor.dim if self.model is None else self.model.embedding_dim
 
     @property
     def input_size(self) -> tuple:
+        """Return the (height, width) crops are resized to."""
         return tuple(self.extractor.input_size)
 
     def describe(self, crops) -> np.ndarray:
@@ -151,6 +161,7 @@ class Matcher:
         return features.astype(np.float32) if self.model is None else self.model.embed(features)
 
     def distance(self, probes, samples) -> np.ndarray:
+        """Return the distances (probes x samples): the model's metric, else cosine or Euclidean by ``metric``."""
         if self.model is not None:
             return self.model.distance(probes, samples)
         return (cosine_distance if self.metric == "cosine" else euclidean_distance)(probes, samples)
@@ -172,8 +183,11 @@ TRACK_NONE = -1
 
 
 def enroll_height(height: float, sigma: float) -> tuple[tuple[float, float] | None, str | None]:
-    """An enrolment request's (height, height_sigma) -> ((height, sigma) or None when not given,
-    reason it is refused or None). A height of 0 or NaN means not given."""
+    """Check the height of an enrolment request.
+
+    An enrolment request's (height, height_sigma) -> ((height, sigma) or None when not given,
+    reason it is refused or None). A height of 0 or NaN means not given.
+    """
     if height == 0 or math.isnan(height):
         if sigma == 0 or math.isnan(sigma):
             return None, None
@@ -184,8 +198,11 @@ def enroll_height(height: float, sigma: float) -> tuple[tuple[float, float] | No
 
 def enroll_request_error(person_id: str, track_id: int, num_samples: int, timeout_s: float,
                          num_images: int, max_images: int, height_given: bool = False) -> str | None:
-    """Why an enrolment request is malformed, or None. Images and a live track exclude each other;
-    neither, with a height, sets the height of an enrolled person."""
+    """Return why an enrolment request is malformed, or None.
+
+    Why an enrolment request is malformed, or None. Images and a live track exclude each other;
+    neither, with a height, sets the height of an enrolled person.
+    """
     if not person_id.strip():
         return f"person_id must not be empty, got {person_id!r}"
     if track_id == TRACK_NONE:
@@ -225,13 +242,17 @@ class TrackCollection:
         self.height = None
 
     def add_height(self, height: float, sigma: float, measurements: int) -> None:
-        """The track's filtered height as height_node publishes it; the latest one is kept, as the
-        per-track filter has combined every earlier measurement into it."""
+        """Keep the track's latest filtered height.
+
+        The track's filtered height as height_node publishes it; the latest one is kept, as the
+        per-track filter has combined every earlier measurement into it.
+        """
         if not self.cancelled:
             self.height = (float(height), float(sigma), int(measurements))
 
     @property
     def done(self) -> bool:
+        """Return True once the collection holds ``num_samples`` descriptors."""
         return len(self.descriptors) >= self.num_samples
 
     def add(self, frame_key, descriptor: np.ndarray, thumbnail: bytes | None = None) -> bool:

@@ -1,5 +1,8 @@
-"""Shared pieces of the reliability commands (no ROS import): an isolated environment for a
-graph, the graph's processes, Fast DDS shared-memory clean-up, result files."""
+"""Shared pieces of the reliability commands.
+
+Shared pieces of the reliability commands (no ROS import): an isolated environment for a
+graph, the graph's processes, Fast DDS shared-memory clean-up, result files.
+"""
 import json
 import os
 import shutil
@@ -17,12 +20,13 @@ SIMULATED_WALK = simulator_arguments(REPO / "config" / "scenarios" / "robot_walk
 
 
 def graph_env(domain_id: int, log_dir: Path, discovery: str = "LOCALHOST") -> dict:
-    """The caller's environment on its own ROS domain, logs in ``log_dir``."""
+    """Return the caller's environment on its own ROS domain, logs in ``log_dir``."""
     return dict(os.environ, ROS_DOMAIN_ID=str(domain_id), ROS_AUTOMATIC_DISCOVERY_RANGE=discovery,
                 ROS_LOG_DIR=str(log_dir), PYTHONUNBUFFERED="1", RCUTILS_LOGGING_BUFFERED_STREAM="0")
 
 
 def work_dir(prefix: str) -> Path:
+    """Create and return a new temporary directory whose name starts with ``prefix``."""
     return Path(tempfile.mkdtemp(prefix=prefix))
 
 
@@ -41,6 +45,7 @@ def clean_shared_memory(env=None) -> None:
 
 
 def write_results(name: str, data: dict, markdown: str, out_dir: Path = RESULTS) -> None:
+    """Write ``<name>.json`` and ``<name>.md`` into ``out_dir``."""
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / f"{name}.json").write_text(json.dumps(data, indent=2) + "\n")
     (out_dir / f"{name}.md").write_text(markdown)

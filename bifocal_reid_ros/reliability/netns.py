@@ -34,10 +34,13 @@ NAMESPACE_SYSCTLS = {"net.core.rmem_max": 16777216, "net.core.wmem_max": 1677721
 
 
 def ip(*args, check=True):
+    """Run ``ip`` with ``args``; return the completed process (CalledProcessError on failure with ``check``)."""
     return subprocess.run(["ip", *args], check=check, capture_output=True, text=True)
 
 
 class Namespaces:
+    """Two network namespaces joined by a veth pair, created on entering and deleted on leaving."""
+
     def __init__(self, tag: int):
         self.a, self.b = f"bifocal_a_{tag}", f"bifocal_b_{tag}"
         self.veth_a, self.veth_b = f"bfa{tag % 100000}", f"bfb{tag % 100000}"
@@ -63,7 +66,7 @@ class Namespaces:
 
     @staticmethod
     def tune(ns: str) -> dict:
-        """Applies NAMESPACE_SYSCTLS in ``ns`` where allowed; {key: value in effect}."""
+        """Apply NAMESPACE_SYSCTLS in ``ns`` where allowed; return {key: value in effect}."""
         out = {}
         for key, value in NAMESPACE_SYSCTLS.items():
             subprocess.run(["ip", "netns", "exec", ns, "sysctl", "-q", "-w", f"{key}={value}"], capture_output=True)
@@ -72,6 +75,7 @@ class Namespaces:
         return out
 
     def link(self, up: bool):
+        """Bring the veth link up or down (from namespace A's end)."""
         ip("-n", self.a, "link", "set", self.veth_a, "up" if up else "down")
 
     def __exit__(self, *exc):
@@ -80,6 +84,7 @@ class Namespaces:
 
 
 def run_half(half: str, graph: Path, work: Path, domain_id: int) -> int:
+    """Run half ``a`` or ``b`` of the graph until SIGTERM or SIGINT; return 0."""
     nodes = [s for s in load_graph(graph, SIMULATED_WALK) if (s.label in HALF_A) == (half == "a")]
     use_gallery(nodes, work / "gallery.sqlite")
     runner = GraphRunner(nodes, work / f"logs_{half}", graph_env(domain_id, work / f"ros_log_{half}", "SUBNET"))
@@ -97,7 +102,7 @@ def run_half(half: str, graph: Path, work: Path, domain_id: int) -> int:
 
 
 def observe(args, ns: Namespaces, work: Path) -> dict:
-    """Runs in namespace B: starts both halves, measures, cuts and restores the link."""
+    """Run in namespace B: start both halves, measure, cut and restore the link."""
     from bifocal_reid_ros.reliability.monitor import Monitor
 
     os.environ.update(graph_env(args.domain_id, work / "ros_log_monitor", "SUBNET"))
@@ -146,6 +151,7 @@ def observe(args, ns: Namespaces, work: Path) -> dict:
 
 
 def markdown(r: dict) -> str:
+    """Return the namespace results as a markdown report."""
     lines = ["# Graph across two network namespaces", "",
              "`python -m bifocal_reid_ros.reliability.netns` (this machine: 2 cores): camera_node + dewarp_node in "
              f"namespace A ({r['addresses'][0]}), the rest of config/graph.yaml and the observer in B "
@@ -172,6 +178,10 @@ def markdown(r: dict) -> str:
 
 
 def main(argv=None) -> int:
+    """Run the namespace experiment (or one half of it, or its observer); return the exit code.
+
+    The experiment needs root (2 without); 0 when it passes, else 1.
+    """
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--graph", type=Path, default=DEFAULT_GRAPH)
     parser.add_argument("--seconds", type=float, default=30.0, help="throughput window before the cut")
@@ -202,7 +212,7 @@ def main(argv=None) -> int:
     left = [n for n in (ns.a, ns.b) if n in ip("netns", "list").stdout]
     path = work / "result.json"
     result = json.loads(path.read_text()) if path.is_file() else {"error": "the observer wrote no result",
-                                                                   "addresses": [ns.addr_a, ns.addr_b]}
+                                                                  "addresses": [ns.addr_a, ns.addr_b]}
     result["namespaces_left"] = left
     result["sysctls"] = {"asked": NAMESPACE_SYSCTLS, "in_effect": ns.sysctls}
     write_results("netns", result, markdown(result))

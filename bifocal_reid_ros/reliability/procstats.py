@@ -1,5 +1,8 @@
-"""Per-process resource samples from /proc (Linux; no ROS import): RSS, open file
-descriptors, CPU time, and the Fast DDS shared-memory files in /dev/shm."""
+"""Per-process resource samples from /proc.
+
+Per-process resource samples from /proc (Linux; no ROS import): RSS, open file
+descriptors, CPU time, and the Fast DDS shared-memory files in /dev/shm.
+"""
 import os
 import re
 from pathlib import Path
@@ -10,6 +13,7 @@ SHM_PREFIXES = ("fastrtps", "fastdds", "sem.fastrtps", "sem.fastdds")
 
 
 def rss_kib(pid: int) -> int:
+    """Return the resident set size of process ``pid`` [KiB]; ValueError when /proc has none for it."""
     for line in Path(f"/proc/{pid}/status").read_text().splitlines():
         if line.startswith("VmRSS:"):
             return int(line.split()[1])
@@ -17,15 +21,18 @@ def rss_kib(pid: int) -> int:
 
 
 def open_fds(pid: int) -> int:
+    """Return the number of open file descriptors of process ``pid``."""
     return len(os.listdir(f"/proc/{pid}/fd"))
 
 
 def cpu_s(pid: int) -> float:
+    """Return the CPU time (user + system) of process ``pid`` [s]."""
     fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def shm_segments() -> list[str]:
+    """Return the sorted names of the Fast DDS files in /dev/shm (none when /dev/shm is missing)."""
     try:
         return sorted(p.name for p in SHM_DIR.iterdir() if p.name.startswith(SHM_PREFIXES))
     except FileNotFoundError:
@@ -37,8 +44,11 @@ _PORT_SEGMENT = re.compile(r"^(?:sem\.)?fast(?:rtps|dds)_port(\d+)(?:_.*)?$")
 
 
 def shm_domain(name: str) -> int | None:
-    """ROS domain of a Fast DDS port segment (its name carries the RTPS port), None for other
-    entries and for ports outside the domain mapping (such as Fast DDS's own port 7000)."""
+    """Return the ROS domain of a Fast DDS port segment, or None.
+
+    ROS domain of a Fast DDS port segment (its name carries the RTPS port), None for other
+    entries and for ports outside the domain mapping (such as Fast DDS's own port 7000).
+    """
     match = _PORT_SEGMENT.match(name)
     if match is None or int(match.group(1)) < _PORT_BASE:
         return None
@@ -46,8 +56,11 @@ def shm_domain(name: str) -> int | None:
 
 
 def shm_in_use() -> set[str]:
-    """Names of /dev/shm entries some live process has open or mapped (Fast DDS maps its
-    segments and keeps its port lock files open)."""
+    """Return the names of /dev/shm entries some live process uses.
+
+    Names of /dev/shm entries some live process has open or mapped (Fast DDS maps its
+    segments and keeps its port lock files open).
+    """
     used = set()
     for proc in Path("/proc").iterdir():
         if not proc.name.isdigit():

@@ -12,8 +12,8 @@ segments in /dev/shm and the latency of ``persons/identities`` (its arrival minu
 arrival of ``rectilinear/camera_info`` with the same stamp, the frame's input).
 Memory is judged after a warm-up (the longest of 60 s, 10 % of the run and one loop of the
 simulated scenario: allocator arenas, caches and DDS pools grow until every input size, e.g.
-the crops and stereo ROIs of a person walking near and far, has been seen) on the median RSS of the first and of the last
-quarter of the remaining samples: a single sample may catch a frame in flight (a 7 MB image
+the crops and stereo ROIs of a person walking near and far, has been seen) on the median RSS
+of the first and of the last quarter of the remaining samples: a single sample may catch a frame in flight (a 7 MB image
 and its copies, freed right after), which a median ignores and a leak does not escape.
 Fails (exit 1) when a node's or the graph's RSS grows more than 5 % so, when the latency of
 the last quarter exceeds the first quarter's by more than 20 % + 50 ms, when a node's fd
@@ -45,6 +45,7 @@ CAMERA_RATE_HZ = 10.0  # camera_node's rate_hz default
 
 
 def simulated_camera(nodes) -> NodeSpec | None:
+    """Return the camera_node entry of ``nodes`` that renders a scenario, or None."""
     return next((s for s in nodes if s.executable == "camera_node" and s.params.get("sim.scenario")), None)
 
 
@@ -58,8 +59,11 @@ def scenario_loop_s(nodes) -> float:
 
 
 def replay_instead_of_camera(nodes, work: Path, env: dict, bag: Path | None) -> tuple[list, Path | None]:
-    """The nodes with camera_node replaced by a looping, restamped player of its scenario's
-    bag (rendered into ``work`` unless ``bag`` is given), and the rendered bag to delete."""
+    """Return the nodes with camera_node replaced by a player of its scenario's bag.
+
+    The nodes with camera_node replaced by a looping, restamped player of its scenario's
+    bag (rendered into ``work`` unless ``bag`` is given), and the rendered bag to delete.
+    """
     camera = simulated_camera(nodes)
     if camera is None:
         raise SystemExit("soak --source bag: the graph has no camera_node with sim.scenario to render")
@@ -81,8 +85,11 @@ def replay_instead_of_camera(nodes, work: Path, env: dict, bag: Path | None) -> 
 
 
 def input_latencies(inputs: list[tuple], outputs: list[tuple], t0: float) -> list[tuple]:
-    """[(t, latency)] of each output record (arrival, stamp, size): its arrival minus the
-    arrival of the input record with the same stamp (outputs without one are skipped)."""
+    """Return the latency of each output record after its input.
+
+    [(t, latency)] of each output record (arrival, stamp, size): its arrival minus the
+    arrival of the input record with the same stamp (outputs without one are skipped).
+    """
     arrived = {stamp: arrival for arrival, stamp, _ in inputs}
     return [(a - t0, a - arrived[s]) for a, s, _ in outputs if s in arrived]
 
@@ -92,8 +99,11 @@ def _median_rss(samples: list[dict], name: str) -> float:
 
 
 def judge(samples: list[dict], latencies: list[tuple], warmup_s: float, shm_left: list[str]) -> dict:
-    """Checks of a soak from its samples [{t, nodes: {name: {rss_kib, fds}}}], latencies [(t, s)]
-    and the Fast DDS entries the graph left in /dev/shm."""
+    """Judge a soak run.
+
+    Checks of a soak from its samples [{t, nodes: {name: {rss_kib, fds}}}], latencies [(t, s)]
+    and the Fast DDS entries the graph left in /dev/shm.
+    """
     steady = [s for s in samples if s["t"] >= warmup_s] or samples[-1:]
     window = max(1, len(steady) // 4)
     head, tail = steady[:window], steady[-window:]
@@ -131,6 +141,7 @@ def judge(samples: list[dict], latencies: list[tuple], warmup_s: float, shm_left
 
 
 def markdown(args, verdict, samples, shm_during, shm_counts) -> str:
+    """Return the soak results as a markdown report."""
     source = ("fed by its scenario's bag, replayed in a loop with new stamps each pass" if args.source == "bag"
               else "camera_node rendering its scenario live")
     lines = ["# Soak", "", f"`python -m bifocal_reid_ros.reliability.soak --minutes {args.minutes:g} --source "
@@ -160,6 +171,7 @@ def markdown(args, verdict, samples, shm_during, shm_counts) -> str:
 
 
 def main(argv=None) -> int:
+    """Run the soak and write its results; return 0 when it passes, else 1."""
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--minutes", type=float, default=30.0)
     parser.add_argument("--every", type=float, default=10.0, help="sampling period [s]")
@@ -206,7 +218,8 @@ def main(argv=None) -> int:
                     pass
             shm_during = max(shm_during, len(shm_segments()))
             samples.append(row)
-            print(f"soak {row['t']:7.0f} s: graph RSS {sum(v['rss_kib'] for v in row['nodes'].values()) / 1024:.0f} MiB,"
+            rss_mib = sum(v["rss_kib"] for v in row["nodes"].values()) / 1024
+            print(f"soak {row['t']:7.0f} s: graph RSS {rss_mib:.0f} MiB,"
                   f" identities {len(monitor.records['persons/identities'])}", flush=True)
     finally:
         codes = runner.stop()

@@ -33,8 +33,11 @@ def _fourcc_reason(fourcc: str) -> str | None:
 
 
 def settings_params(cam: str) -> list[Param]:
-    """Per-camera device settings; ``aravis:`` means GenICam cameras only, UVC devices take
-    width, height, frame_rate and fourcc."""
+    """Return the device settings parameters of camera ``cam``.
+
+    Per-camera device settings; ``aravis:`` means GenICam cameras only, UVC devices take
+    width, height, frame_rate and fourcc.
+    """
     c = f"{cam}."
     return [
         Param(c + "width", 0, f"image width asked of the device (aravis, UVC) [px]; 0 = rig.{cam}.width",
@@ -75,6 +78,7 @@ def settings_params(cam: str) -> list[Param]:
 
 
 def aravis_settings(values, cam: str) -> CameraSettings:
+    """Return the GenICam settings of camera ``cam`` from parameter values (sizes and rate default to the rig's)."""
     c = f"{cam}."
     return CameraSettings(
         width=values[c + "width"] or values[f"rig.{cam}.width"],
@@ -89,6 +93,7 @@ def aravis_settings(values, cam: str) -> CameraSettings:
 
 
 def device_settings(values, cam: str) -> DeviceSettings:
+    """Return the UVC device settings of camera ``cam`` from parameter values (sizes default to the rig's)."""
     c = f"{cam}."
     return DeviceSettings(width=values[c + "width"] or values[f"rig.{cam}.width"],
                           height=values[c + "height"] or values[f"rig.{cam}.height"],
@@ -96,14 +101,18 @@ def device_settings(values, cam: str) -> DeviceSettings:
 
 
 class CameraStatus:
-    """``/diagnostics`` status of one camera of an AravisPair: ERROR while it is lost, WARN
-    while its frames find no partner, OK while it streams."""
+    """Diagnostics status of one camera of an AravisPair.
+
+    ``/diagnostics`` status of one camera of an AravisPair: ERROR while it is lost, WARN
+    while its frames find no partner, OK while it streams.
+    """
 
     def __init__(self, node_name: str, cam: str, pair):
         self.name, self.cam, self.pair = f"{node_name}: {cam} camera", cam, pair
         self._dropped = 0
 
     def __call__(self) -> DiagnosticStatus:
+        """Return the camera's current DiagnosticStatus."""
         camera, pair = self.pair.cameras[self.cam], self.pair
         device = camera.camera  # None while the camera is lost
         dropped = pair.matcher.dropped[self.cam]
@@ -135,6 +144,8 @@ class CameraStatus:
 
 
 class CameraInfoStore:
+    """Calibration files of the cameras, from their ``<cam>.camera_info_url`` (file:// only)."""
+
     def __init__(self, values):
         self.paths = {cam: Path(url[len(_FILE_URL):]) if url else None
                       for cam in CAMERAS for url in [values[f"{cam}.camera_info_url"]]}
@@ -151,8 +162,11 @@ class CameraInfoStore:
         return values
 
     def store(self, cam: str, msg, image_size, set_values) -> tuple[bool, str]:
-        """Apply the calibration ``msg`` of the camera delivering ``image_size`` (width, height)
-        through ``set_values(rig values) -> results``, then write it."""
+        """Apply and write the calibration of a camera.
+
+        Apply the calibration ``msg`` of the camera delivering ``image_size`` (width, height)
+        through ``set_values(rig values) -> results``, then write it.
+        """
         if (msg.width, msg.height) != tuple(image_size):
             return False, (f"CameraInfo size {msg.width}x{msg.height} differs from the {cam} images "
                            f"({image_size[0]}x{image_size[1]}); calibration not stored")

@@ -101,11 +101,13 @@ class Flow:
         self.window = Window()
 
     def arrived(self, now: float, stamp_s: float | None = None) -> None:
+        """Count one arrival at ``now``; ``stamp_s``, the message's header stamp, gives its delay."""
         self.count += 1
         self.last = now
         self.delay = None if stamp_s is None else now - stamp_s
 
     def sample(self, now: float) -> None:
+        """Add the arrival count at ``now`` to the rate window; a clock going back restarts the silence."""
         if self.started is None:
             self.started = self.since = now
         if not self.window.add(now, (self.count,)):
@@ -113,13 +115,16 @@ class Flow:
             self.last = None if self.last is None else min(self.last, now)
 
     def rate(self) -> float | None:
+        """Return the arrival rate [Hz] over the window, or None before two samples."""
         d = self.window.delta()
         return None if d is None else d[1][0] / d[0]
 
     def silence(self, now: float) -> float:
+        """Return the seconds since the last arrival (or since silence started to count)."""
         return now - max(self.since, -math.inf if self.last is None else self.last)
 
     def never_received(self) -> bool:
+        """Return True while nothing has arrived since the node started."""
         return self.last is None and self.since == self.started
 
 
@@ -153,7 +158,7 @@ def _status(node, name: str, level: int, message: str, values: dict) -> Diagnost
 
 
 def node_time(node) -> float:
-    """The node's clock (ROS time: follows /clock with use_sim_time) [s]."""
+    """Return the node's clock (ROS time: follows /clock with use_sim_time) [s]."""
     return node.get_clock().now().nanoseconds * 1e-9
 
 
@@ -165,15 +170,19 @@ class InputMonitor:
     """Subscriptions whose flow is reported, and stamp pairings whose share is reported.
 
     ``log`` is the node's RejectionLog (it publishes the statuses), ``schema`` its
-    ParameterSchema (holding DIAGNOSTICS_PARAMS and, for pairing, ``sync_params()``)."""
+    ParameterSchema (holding DIAGNOSTICS_PARAMS and, for pairing, ``sync_params()``).
+    """
 
     def __init__(self, log, schema):
         self.log, self.node, self.schema = log, log.node, schema
 
     def subscribe(self, msg_type, topic: str, callback, qos, needed: int = ERROR, expected=None, **kwargs):
-        """create_subscription whose input is reported; ``needed``: ERROR (the node cannot work
+        """Create a subscription whose input is reported on /diagnostics.
+
+        create_subscription whose input is reported; ``needed``: ERROR (the node cannot work
         without it), WARN (it works degraded) or OK (optional); ``expected()``, if given, says
-        whether the input is needed at the moment."""
+        whether the input is needed at the moment.
+        """
         flow = Flow()
 
         def received(msg):
@@ -204,8 +213,11 @@ class InputMonitor:
         return subscription
 
     def pairing(self, keys, on_reject=None, primary: str | None = None, idle=None):
-        """The node's time sync from its parameters, with a pairing status; ``idle()``, if
-        given, is true while the node skips pairing for want of subscribers."""
+        """Return the node's time sync with a pairing status.
+
+        The node's time sync from its parameters, with a pairing status; ``idle()``, if
+        given, is true while the node skips pairing for want of subscribers.
+        """
         v = self.schema.values
         sync = time_sync(keys, v["approximate_sync"], v["queue_size"], v["approximate_sync_tolerance_seconds"],
                          on_reject, primary)
@@ -241,8 +253,11 @@ class InputMonitor:
 
 
 class FrameRate:
-    """A node's own frame production against its target rate (camera_node): rate, missed
-    frames (target x time minus frames made) and failed reads over the window."""
+    """Status of a node's own frame production against its target rate.
+
+    A node's own frame production against its target rate (camera_node): rate, missed
+    frames (target x time minus frames made) and failed reads over the window.
+    """
 
     def __init__(self, log, schema, target_hz, name: str = "frames"):
         self.node, self.schema, self.target_hz, self.name = log.node, schema, target_hz, name
@@ -251,12 +266,15 @@ class FrameRate:
         log.add_status_source(self.status)
 
     def produced(self) -> None:
+        """Count one frame the node made."""
         self.frames.arrived(node_time(self.node))
 
     def failed(self) -> None:
+        """Count one failed read."""
         self.failures += 1
 
     def status(self) -> DiagnosticStatus:
+        """Return the frame production status: rate, missed frames and failed reads over the window."""
         now, target = node_time(self.node), self.target_hz()
         self.frames.sample(now)
         self._failures.add(now, (self.failures,))
@@ -270,5 +288,5 @@ class FrameRate:
         return _status(self.node, self.name, level, message, {
             "rate [Hz]": "n/a" if rate is None else f"{rate:.2f}", "target rate [Hz]": f"{target:g}",
             "frames": self.frames.count, "missed frames (window)": "n/a" if missed is None else missed,
-            "failed reads": self.failures, "age [s]": _seconds(None if self.frames.last is None
-                                                              else now - self.frames.last)})
+            "failed reads": self.failures,
+            "age [s]": _seconds(None if self.frames.last is None else now - self.frames.last)})

@@ -131,6 +131,7 @@ class ReusableImage:
         return self._view
 
     def message(self, header) -> Image:
+        """Return the buffer's message with ``header`` set."""
         self._msg.header = header
         return self._msg
 
@@ -167,8 +168,11 @@ def convert_encoding(pixels: np.ndarray, source: str, target: str) -> np.ndarray
 
 
 def decoded(pixels: np.ndarray, encoding: str) -> tuple[np.ndarray, str]:
-    """Pixels a consumer can process: raw camera encodings (Bayer, YUV 4:2:2) become rgb8,
-    everything else is returned as is."""
+    """Return pixels a consumer can process.
+
+    Pixels a consumer can process: raw camera encodings (Bayer, YUV 4:2:2) become rgb8,
+    everything else is returned as is.
+    """
     if encoding in RAW_ENCODINGS:
         return convert_encoding(pixels, encoding, "rgb8"), "rgb8"
     return pixels, encoding

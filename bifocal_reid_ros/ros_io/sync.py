@@ -18,6 +18,7 @@ from collections import Counter, OrderedDict, deque
 
 
 def stamp_key(header) -> tuple[int, int]:
+    """Return a header's stamp as (sec, nanosec), ordered as time."""
     return header.stamp.sec, header.stamp.nanosec
 
 
@@ -55,6 +56,11 @@ class _Counts:
 
 
 class ExactTimeSync(_Counts):
+    """Time sync that pairs the inputs whose header stamps are equal.
+
+    At most ``max_pending`` incomplete sets are kept; older ones are dropped (counted in ``dropped``).
+    """
+
     def __init__(self, keys, max_pending: int = 4, on_reject=None):
         super().__init__(keys, on_reject)
         self.max_pending = max_pending
@@ -128,11 +134,12 @@ class ApproximateTimeSync(_Counts):
         return self._match()
 
     def _match(self):
-        """The set of the oldest primary message, once every partner is known, else None.
+        """Return the set of the oldest primary message, once every partner is known, else None.
 
         A partner is known when its input has a message at or after the primary stamp: later
         messages can only be farther away. One set per call: a second set that became
-        complete is returned by the next call."""
+        complete is returned by the next call.
+        """
         primary = self._queues[self.primary]
         while primary:
             t, chosen = primary[0][0], {}
@@ -162,8 +169,11 @@ class ApproximateTimeSync(_Counts):
 
 def time_sync(keys, approximate: bool, queue_size: int, tolerance_s: float, on_reject=None,
               primary: str | None = None):
-    """The policy the parameters ask for (``approximate_sync``, ``queue_size``,
-    ``approximate_sync_tolerance_seconds``)."""
+    """Return the time sync policy the parameters ask for.
+
+    The policy the parameters ask for (``approximate_sync``, ``queue_size``,
+    ``approximate_sync_tolerance_seconds``).
+    """
     if approximate:
         return ApproximateTimeSync(keys, tolerance_s, queue_size, on_reject, primary)
     return ExactTimeSync(keys, queue_size, on_reject)

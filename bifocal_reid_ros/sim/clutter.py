@@ -1,4 +1,6 @@
-"""Static non-person objects of the simulated world (clutter): poles, bins, boxes, walls, bushes,
+"""Static clutter of the simulated world.
+
+Static non-person objects of the simulated world (clutter): poles, bins, boxes, walls, bushes,
 signs and parked vehicles, textured, so that detectors can be wrong and people can be occluded.
 
 Every object is a union of parts, each an upright cylinder or an upright box (rotated by the
@@ -36,6 +38,8 @@ TEXTURE_TEXELS = 128
 
 @dataclass(frozen=True)
 class Part:
+    """One solid part of a clutter object: cylinder or box, its size and bottom height."""
+
     shape: str            # "cylinder" | "box"
     size: tuple           # cylinder (radius, height); box (width, depth, height)
     z0: float = 0.0       # bottom above the ground [m]
@@ -84,6 +88,7 @@ class Obstacle:
 
     @property
     def parts(self) -> tuple:
+        """Return the parts the object is made of."""
         return _parts(self.kind, self.size)
 
     def texture(self) -> np.ndarray:

@@ -6,8 +6,9 @@ and cached with its depth. Per frame: each person's cylinder is intersected anal
 with only the rays inside its projected bounding box, nearest hit wins (z-buffer on depth),
 the texture is looked up with ``cv2.remap``, and the sensor model adds light-level
 dependent noise. Static clutter (sim/clutter.py) is rendered into the cached background once
-per set of obstacles, so it occludes people through the same z-buffer and costs nothing per frame. Depth is Z along each camera's optical axis, inf where a ray hits nothing
-(sky, or outside the fisheye's 180 deg image circle).
+per set of obstacles, so it occludes people through the same z-buffer and costs nothing per
+frame. Depth is Z along each camera's optical axis, inf where a ray hits nothing (sky, or
+outside the fisheye's 180 deg image circle).
 """
 from __future__ import annotations
 
@@ -77,7 +78,7 @@ class SimFrame:
 
 
 def scaled_rig(rig: Rig, factor: float) -> Rig:
-    """The rig with both images resampled by ``factor`` (e.g. 0.25 for quick previews/tests)."""
+    """Return the rig with both images resampled by ``factor`` (e.g. 0.25 for quick previews/tests)."""
     def scale(cam: CameraModel) -> CameraModel:
         # Pixel centres sit at integer coordinates: the image edge is at -0.5.
         return dataclasses.replace(
@@ -156,8 +157,11 @@ class _View:
         depth[box][front] = zc[front]
 
     def ground_sigma(self, sensor: SensorModel, lux: float) -> np.ndarray:
-        """The sensor's noise sigma of the background radiance at ``lux`` (kept: it only changes with
-        the light and the obstacles)."""
+        """Return the noise sigma of the background radiance at ``lux``.
+
+        The sensor's noise sigma of the background radiance at ``lux`` (kept: it only changes with
+        the light and the obstacles).
+        """
         key = (sensor, lux, self._background[0])
         if self._ground_sigma[0] != key:
             self._ground_sigma = (key, sensor.noise_sigma(self._background[1], lux))
@@ -333,7 +337,7 @@ _RENDERERS: dict = {}
 
 
 def renderer_for(rig: Rig) -> RigRenderer:
-    """The cached renderer of ``rig`` (built on first use: rays and ground for both views)."""
+    """Return the cached renderer of ``rig`` (built on first use: rays and ground for both views)."""
     key = _rig_key(rig)
     if key not in _RENDERERS:
         while len(_RENDERERS) >= _MAX_CACHED_RIGS:

@@ -214,7 +214,8 @@ def _person(check: _Checker, doc, index: int) -> tuple[PersonPath, tuple | None]
         if texture != PROCEDURAL:
             check.fail(f"{key}.clothing", "only for texture 'procedural'", spec["clothing"])
         c = check.mapping(spec["clothing"], f"{key}.clothing", _CLOTHING_KEYS)
-        clothing = (check.rgb(c["shirt"], f"{key}.clothing.shirt"), check.rgb(c["trousers"], f"{key}.clothing.trousers"))
+        clothing = (check.rgb(c["shirt"], f"{key}.clothing.shirt"),
+                    check.rgb(c["trousers"], f"{key}.clothing.trousers"))
     path = PersonPath(
         id=check.string(spec["id"], f"{key}.id", " (quote numeric ids)"),
         texture=texture,
@@ -303,7 +304,7 @@ def load_scenario(path, dataset_dir=None) -> Scenario:
 
 
 def with_dataset(scenario: Scenario, dataset_dir) -> Scenario:
-    """The scenario with its procedural people wearing distinct data-set identities (by seed)."""
+    """Return the scenario with its procedural people wearing distinct data-set identities (by seed)."""
     dataset = Path(dataset_dir)
     procedural = [i for i, p in enumerate(scenario.people) if p.texture == PROCEDURAL]
     identities = dataset_identities(dataset)

@@ -9,9 +9,12 @@ import numpy as np
 
 @dataclass(frozen=True)
 class StereoGeometry:
-    """Left rectified intrinsics (P), baseline (from the right P), the left R
+    """Geometry of a rectified stereo pair.
+
+    Left rectified intrinsics (P), baseline (from the right P), the left R
     (rectified-from-rectilinear; identity by default) and the right principal point column
-    (the left one by default: both rectified cameras share it)."""
+    (the left one by default: both rectified cameras share it).
+    """
 
     fx: float
     fy: float
@@ -35,6 +38,7 @@ class StereoGeometry:
 
     @property
     def projection(self) -> np.ndarray:
+        """Return the left rectified projection matrix P (3x4, no baseline term)."""
         return np.array([[self.fx, 0.0, self.cx, 0.0], [0.0, self.fy, self.cy, 0.0], [0.0, 0.0, 1.0, 0.0]])
 
     def point(self, u: float, v: float, depth: float) -> np.ndarray:

@@ -61,29 +61,43 @@ class ParameterRange(NamedTuple):
 
 
 PARAMETER_RANGES: dict[str, ParameterRange] = {
-    "stereo_algorithm": ParameterRange(0, 1, 1, "Stereo algorithm: Block Matching (0) or Semi-Global Block Matching (1)"),
-    "sgbm_mode": ParameterRange(0, 3, 1, "SGBM variant: 0 SGBM (5 paths), 1 HH (8 paths), 2 SGBM_3WAY, 3 HH4 (4 paths)"),
+    "stereo_algorithm": ParameterRange(
+        0, 1, 1, "Stereo algorithm: Block Matching (0) or Semi-Global Block Matching (1)"),
+    "sgbm_mode": ParameterRange(
+        0, 3, 1, "SGBM variant: 0 SGBM (5 paths), 1 HH (8 paths), 2 SGBM_3WAY, 3 HH4 (4 paths)"),
     "min_disparity": ParameterRange(-2048, 2048, 1, "Disparity to begin search at in pixels"),
-    "disparity_range": ParameterRange(32, 4096, 16, "Number of disparities to search in pixels (must be a multiple of 16)"),
+    "disparity_range": ParameterRange(
+        32, 4096, 16, "Number of disparities to search in pixels (must be a multiple of 16)"),
     # stereo_image_proc allows 5..255; SGBM also works with 1 and 3 (block matching needs >= 5).
-    "correlation_window_size": ParameterRange(1, 255, 2, "SAD correlation window width in pixels (must be odd; >= 5 for block matching)"),
-    "prefilter_size": ParameterRange(5, 255, 2, "Normalization window size in pixels (must be odd; block matching only)"),
+    "correlation_window_size": ParameterRange(
+        1, 255, 2, "SAD correlation window width in pixels (must be odd; >= 5 for block matching)"),
+    "prefilter_size": ParameterRange(
+        5, 255, 2, "Normalization window size in pixels (must be odd; block matching only)"),
     "prefilter_cap": ParameterRange(1, 63, 1, "Bound on normalized pixel values"),
-    "texture_threshold": ParameterRange(0, 10000, 1, "Filter out if SAD window response does not exceed texture threshold (block matching only)"),
-    "uniqueness_ratio": ParameterRange(0.0, 100.0, 0.0, "Filter out if best match does not sufficiently exceed the next-best match"),
+    "texture_threshold": ParameterRange(
+        0, 10000, 1, "Filter out if SAD window response does not exceed texture threshold (block matching only)"),
+    "uniqueness_ratio": ParameterRange(
+        0.0, 100.0, 0.0, "Filter out if best match does not sufficiently exceed the next-best match"),
     "speckle_size": ParameterRange(0, 1000, 1, "Reject regions smaller than this size in pixels"),
     "speckle_range": ParameterRange(0, 31, 1, "Maximum allowed difference between detected disparities"),
-    "disp12_max_diff": ParameterRange(-1, 128, 1, "Maximum allowed difference in the left-right disparity check in pixels (negative: no check)"),
-    "P1": ParameterRange(0.0, 4000.0, 0.0, "Penalty for disparity changes of 1 between neighbours (Semi-Global Block Matching only)"),
-    "P2": ParameterRange(0.0, 4000.0, 0.0, "Penalty for larger disparity changes, > P1 (Semi-Global Block Matching only)"),
-    "left_right_check": ParameterRange(None, None, None, "Reject disparities the right-reference matcher disagrees with"),
-    "fill_holes": ParameterRange(None, None, None, "Fill invalid pixels from the farther valid neighbour on the same row"),
+    "disp12_max_diff": ParameterRange(
+        -1, 128, 1, "Maximum allowed difference in the left-right disparity check in pixels (negative: no check)"),
+    "P1": ParameterRange(
+        0.0, 4000.0, 0.0, "Penalty for disparity changes of 1 between neighbours (Semi-Global Block Matching only)"),
+    "P2": ParameterRange(
+        0.0, 4000.0, 0.0, "Penalty for larger disparity changes, > P1 (Semi-Global Block Matching only)"),
+    "left_right_check": ParameterRange(
+        None, None, None, "Reject disparities the right-reference matcher disagrees with"),
+    "fill_holes": ParameterRange(
+        None, None, None, "Fill invalid pixels from the farther valid neighbour on the same row"),
     "median_radius": ParameterRange(0, 15, 1, "Radius of the image-guided weighted median filter in pixels (0: off)"),
     "subpixel": ParameterRange(None, None, None, "Keep sub-pixel disparities (off: round to whole pixels)"),
-    "wls_filter": ParameterRange(None, None, None, "Use OpenCV's WLS disparity filter instead of hole filling and median"),
+    "wls_filter": ParameterRange(
+        None, None, None, "Use OpenCV's WLS disparity filter instead of hole filling and median"),
     "wls_lambda": ParameterRange(0.0, 100000.0, 0.0, "WLS filter smoothness weight"),
     "wls_sigma": ParameterRange(0.1, 10.0, 0.0, "WLS filter sensitivity to image edges"),
-    "match_left_border": ParameterRange(None, None, None, "Match the left border whose search range leaves the image (OpenCV leaves it invalid)"),
+    "match_left_border": ParameterRange(
+        None, None, None, "Match the left border whose search range leaves the image (OpenCV leaves it invalid)"),
     "roi_margin": ParameterRange(0, 256, 1, "Context in pixels matched around each region of interest"),
 }
 
@@ -127,7 +141,7 @@ class SgmParameters:
             raise ValueError(reason)
 
     def replace(self, **changes) -> "SgmParameters":
-        """A validated copy with some fields changed."""
+        """Return a validated copy with some fields changed."""
         unknown = sorted(set(changes) - set(PARAMETER_RANGES))
         if unknown:
             raise ValueError(f"unknown SGM parameter(s): {', '.join(unknown)}")
@@ -174,7 +188,7 @@ def validation_error(params: SgmParameters) -> str | None:
 
 
 def create_opencv_matcher(params: SgmParameters) -> cv2.StereoMatcher:
-    """The bare OpenCV matcher for ``params`` (validated), without any of the extra steps."""
+    """Return the bare OpenCV matcher for ``params`` (validated), without any of the extra steps."""
     params.validate()
     if params.stereo_algorithm == BLOCK_MATCHING:
         m = cv2.StereoBM.create(params.disparity_range, params.correlation_window_size)
@@ -214,8 +228,11 @@ def _as_grey(name: str, image) -> np.ndarray:
 
 
 def fill_from_background(disparity: np.ndarray, invalid: np.ndarray) -> np.ndarray:
-    """Fill ``invalid`` pixels with the smaller of the nearest valid values left and right on
-    their row (occlusions belong to the background); rows without valid pixels stay as given."""
+    """Fill invalid pixels from the background along their row.
+
+    Fill ``invalid`` pixels with the smaller of the nearest valid values left and right on
+    their row (occlusions belong to the background); rows without valid pixels stay as given.
+    """
     h, w = disparity.shape
     cols = np.arange(w)
     rows = np.arange(h)[:, None]
@@ -261,6 +278,7 @@ class SgmMatcher:
 
     @property
     def invalid_value(self) -> float:
+        """Return the value that marks invalid disparities: ``min_disparity - 1``."""
         return float(self.params.min_disparity - 1)
 
     def _padding(self) -> tuple[int, int]:
@@ -270,9 +288,12 @@ class SgmMatcher:
         return max(0, p.min_disparity + p.disparity_range), max(0, -p.min_disparity)
 
     def valid_window(self, width: int, height: int) -> tuple[int, int, int, int]:
-        """(x, y, w, h) of the potentially valid disparities, as stereo_image_proc computes it
+        """Return the window of potentially valid disparities, as stereo_image_proc computes it.
+
+        (x, y, w, h) of the potentially valid disparities, as stereo_image_proc computes it
         (its right edge and off-by-one included); the left search border only when it is
-        not matched (``match_left_border`` off)."""
+        not matched (``match_left_border`` off).
+        """
         p = self.params
         border = p.correlation_window_size // 2
         if p.match_left_border:
@@ -334,8 +355,11 @@ class SgmMatcher:
         return disp.astype(np.float32, copy=False)
 
     def _left_right_mismatch(self, disp: np.ndarray, raw_right: np.ndarray) -> np.ndarray:
-        """Pixels whose right-view disparity (where the right view has one) differs by more than
-        ``disp12_max_diff``; the right matcher reports negated disparities."""
+        """Return the pixels that fail the left-right check.
+
+        Pixels whose right-view disparity (where the right view has one) differs by more than
+        ``disp12_max_diff``; the right matcher reports negated disparities.
+        """
         p = self.params
         if p.disp12_max_diff < 0:
             return np.zeros(disp.shape, bool)
@@ -348,9 +372,12 @@ class SgmMatcher:
         return inside & back_valid & (np.abs(disp - back) > p.disp12_max_diff)
 
     def match_windows(self, boxes: Sequence[Sequence[float]], width: int, height: int) -> list[list[int]]:
-        """Image windows (x0, y0, x1, y1) that are matched for the boxes: each box plus
+        """Return the image windows that are matched for the boxes.
+
+        Image windows (x0, y0, x1, y1) that are matched for the boxes: each box plus
         ``roi_margin`` context on every side plus, to its left, the disparity search reach
-        (and to its right for negative disparities); overlapping windows are merged."""
+        (and to its right for negative disparities); overlapping windows are merged.
+        """
         p = self.params
         reach_left = max(0, p.min_disparity + p.disparity_range - 1)
         reach_right = max(0, -p.min_disparity)
@@ -371,7 +398,8 @@ class SgmMatcher:
         """Full-size disparity computed only for the boxes (x0, y0, x1, y1), invalid elsewhere.
 
         Inside the boxes the result equals full-frame matching up to the influence of image
-        content beyond ``roi_margin`` (SGM paths run across the whole image)."""
+        content beyond ``roi_margin`` (SGM paths run across the whole image).
+        """
         left_g, right_g = _as_grey("left", left), _as_grey("right", right)
         if left_g.shape != right_g.shape:
             raise ValueError(f"right: shape {right_g.shape} differs from left {left_g.shape}")
