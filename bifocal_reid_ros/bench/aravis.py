@@ -31,8 +31,9 @@ from pathlib import Path
 
 import numpy as np
 
-from bifocal_reid_ros.bench.graph import _cpu_ticks, _group_pids
+from bifocal_reid_ros.bench.graph import _group_pids, _total
 from bifocal_reid_ros.graph import NodeSpec, acquire_domain_id
+from bifocal_reid_ros.reliability.procstats import cpu_s
 
 SIZE = (1936, 1216)
 SERIAL = "BENCH1"
@@ -72,15 +73,15 @@ def _run_rate(rate_hz: float, seconds: float, work: Path, domain_id: int, observ
             raise RuntimeError(f"no pair from camera_node: {log[-2000:]}")
         time.sleep(2.0)  # warm-up
         pids = _group_pids(node.pid)
-        ticks0, start = _cpu_ticks(pids), time.time()
+        cpu0, start = _total(cpu_s, pids), time.time()
         time.sleep(seconds)
-        ticks1, end = _cpu_ticks(pids), time.time()
+        cpu1, end = _total(cpu_s, pids), time.time()
         pairs = [(a, s) for a, s in observer.pairs() if start <= a < end]
         latency = np.array([a - s for a, s in pairs]) * 1e3
         due = rate_hz * (end - start)
         return {"trigger": trigger, "rate_hz": rate_hz, "pairs_per_s": len(pairs) / (end - start),
                 "pairs_lost": max(0, round(due) - len(pairs)), "pairs_due": round(due),
-                "cpu_percent": 100.0 * (ticks1 - ticks0) / os.sysconf("SC_CLK_TCK") / (end - start),
+                "cpu_percent": 100.0 * (cpu1 - cpu0) / (end - start),
                 "latency_ms_p50": float(np.percentile(latency, 50)) if len(latency) else None,
                 "latency_ms_p95": float(np.percentile(latency, 95)) if len(latency) else None}
     finally:

@@ -14,6 +14,7 @@ import time
 
 import numpy as np
 
+from bifocal_reid_ros.reliability.procstats import cpu_s
 from bifocal_reid_ros.ros_io.image import ENCODINGS, array_to_image, image_to_array
 
 WIDTH, HEIGHT = 1936, 1216
@@ -21,12 +22,6 @@ WIDTH, HEIGHT = 1936, 1216
 # includes the first one's publish time.
 STREAMS = {"bench/mono8": "mono8", "bench/rgb8": "rgb8"}
 MODULE = "bifocal_reid_ros.bench.transport"
-
-
-def _cpu_seconds(pid: int) -> float:
-    with open(f"/proc/{pid}/stat") as f:
-        fields = f.read().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def publish(rate_hz: float, seconds: float) -> None:
@@ -98,12 +93,12 @@ def subscribe(rate_hz: float, seconds: float, warmup: float) -> dict:
         rclpy.spin_once(node, timeout_sec=0.05)
     for samples in received.values():
         samples.clear()
-    cpu0 = {"publisher": _cpu_seconds(publisher.pid), "subscriber": _cpu_seconds(os.getpid())}
+    cpu0 = {"publisher": cpu_s(publisher.pid), "subscriber": cpu_s(os.getpid())}
     t0 = time.monotonic()
     while time.monotonic() - t0 < seconds:
         rclpy.spin_once(node, timeout_sec=0.05)
     elapsed = time.monotonic() - t0
-    cpu = {"publisher": _cpu_seconds(publisher.pid), "subscriber": _cpu_seconds(os.getpid())}
+    cpu = {"publisher": cpu_s(publisher.pid), "subscriber": cpu_s(os.getpid())}
     publisher.send_signal(signal.SIGINT)
     publisher.wait(timeout=10)
     node.destroy_node()
