@@ -90,6 +90,14 @@ def _detector():
     return {**bench_detector(repeats=5), "stereo": bench_stereo_detector(repeats=5)}
 
 
+def _monocular_detector():
+    from bifocal_reid_ros.bench.monocular import bench_monocular
+    video = SHARED_DATA / "video" / "vtest.avi"
+    if not video.is_file():
+        return {"skipped": f"needs {video} (the shared data folder)"}
+    return bench_monocular(video, repeats=3)
+
+
 def _bags():
     from bifocal_reid_ros.bench.bags import bench_bag
     return bench_bag(pairs=60)
@@ -109,6 +117,7 @@ SECTIONS = {
     "transport": _transport, "dewarp": _dewarp, "sgm": _sgm, "disparity_node": _disparity_node,
     "stereo_accuracy": _stereo_accuracy, "features": _features, "gallery": _gallery, "render": _render,
     "reid_node": _reid_node, "detector": _detector, "bags": _bags, "graph": _graph, "aravis": _aravis,
+    "monocular_detector": _monocular_detector,
 }
 
 

@@ -5,6 +5,11 @@ sensor_msgs/Image topic). Backends: ``appearance`` (multi-scale HOG over a perso
 with calibrated boxes, perception/appearance.py) or ``hog`` (plain OpenCV HOG). The stereo
 backend needs the rig's rectified pair: it runs in detector_node (``backend: stereo``).
 
+The frames are taken as one fixed camera's: the appearance backend learns the scene's
+perspective (person height by foot row) from its own detections and then searches each person
+size only where it can stand, the whole frame every 25th processed frame (``--perspective off``:
+every frame whole, e.g. for a folder of unrelated images).
+
 Output: ``--format json`` prints one JSON document, per frame ``{"frame", "stamp_ns"?, "boxes":
 [[x, y, w, h], ...] (pixels), "scores": [...]}``; ``text`` (default) one line per frame.
 ``--draw DIR`` writes each processed frame with its boxes as PNG.
@@ -20,7 +25,7 @@ import cv2
 import numpy as np
 
 from bifocal_reid_ros.cli.parser import ArgumentParser, positive_float, positive_int
-from bifocal_reid_ros.perception.appearance import AppearanceDetector, AppearanceSettings
+from bifocal_reid_ros.perception.appearance import AppearanceDetector, AppearanceSettings, SequenceDetector
 from bifocal_reid_ros.perception.detection import HogDetector, HogSettings
 
 BACKENDS = ("appearance", "hog")
@@ -93,6 +98,8 @@ def build_parser() -> ArgumentParser:
     p.add_argument("--min-height", type=positive_float, default=48.0, help="smallest person [px] (appearance)")
     p.add_argument("--max-height", type=positive_float, default=600.0, help="largest person [px] (appearance)")
     p.add_argument("--threshold", type=float, default=0.3, help="minimum SVM margin of a window hit")
+    p.add_argument("--perspective", choices=("learn", "off"), default="learn",
+                   help="learn the scene's perspective and narrow the search by it (appearance)")
     p.add_argument("--every", type=positive_int, default=1, help="process every N-th frame")
     p.add_argument("--max-frames", type=positive_int, help="stop after this many processed frames")
     p.add_argument("--format", choices=("text", "json"), default="text")
@@ -103,9 +110,13 @@ def build_parser() -> ArgumentParser:
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        detector = AppearanceDetector(AppearanceSettings(args.min_height, max(args.min_height, args.max_height),
-                                                         hit_threshold=args.threshold)) \
-            if args.backend == "appearance" else HogDetector(HogSettings(resize=1.0, hit_threshold=args.threshold))
+        if args.backend == "appearance":
+            detector = AppearanceDetector(AppearanceSettings(args.min_height, max(args.min_height, args.max_height),
+                                                             hit_threshold=args.threshold))
+            if args.perspective == "learn":
+                detector = SequenceDetector(detector)
+        else:
+            detector = HogDetector(HogSettings(resize=1.0, hit_threshold=args.threshold))
     except ValueError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
@@ -137,8 +148,12 @@ def main(argv=None) -> int:
         print(f"error: {args.source}: no frames read", file=sys.stderr)
         return 1
     if args.format == "json":
+        perspective = getattr(detector, "perspective", None)
         json.dump({"source": str(args.source), "backend": args.backend, "frames": results,
-                   "ms_per_frame_median": round(1e3 * float(np.median(times)), 1)}, sys.stdout, indent=1)
+                   "ms_per_frame_median": round(1e3 * float(np.median(times)), 1),
+                   **({} if perspective is None else {"perspective": {"slope": perspective.slope,
+                                                                      "offset_px": perspective.offset}})},
+                  sys.stdout, indent=1)
         print()
     else:
         print(f"{len(results)} frames, median {1e3 * np.median(times):.0f} ms per frame", file=sys.stderr)

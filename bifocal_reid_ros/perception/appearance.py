@@ -20,14 +20,26 @@ the 0.5 m wide body cylinder, so the calibrated box is that wide.
 image around it is resized so the candidate is 96 px tall and a handful of windows around
 its expected position are evaluated.
 
+On a video from one fixed camera the search is narrowed by the scene's perspective: people
+stand on a ground plane, so a person's height in the image is close to a linear function of
+the row of their feet (``Perspective``; slope and offset fitted to the detector's own
+detections by ``PerspectiveLearner``, nothing given). Each level then runs only on the rows
+where feet of its person heights can be, within ``tolerance``, and a box whose height does
+not fit its foot row is dropped. The small people (the up-sampled levels, most of the cost)
+are then searched only in the image band near the horizon. Every ``refresh_every``-th frame
+is searched whole, so the fit keeps seeing people outside the band.
+
 Limits (monocular): a person must be upright and mostly unoccluded (the HOG template is a
 whole standing body), at least ``min_height_px`` tall; groups of people standing close
 merge or are split at the window width; the linear SVM fires on some upright textured
-clutter (signs, tree trunks) at margins comparable to real people.
+clutter (signs, tree trunks) at margins comparable to real people. With the perspective
+prior, people not standing on the common ground plane (stairs, balconies, a second floor)
+are found only on the whole-frame refreshes.
 """
 from __future__ import annotations
 
 import math
+from collections import deque
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
@@ -41,6 +53,10 @@ WINDOW_PERSON_PX = 96.0     # person height inside the window the default people
 # True person box relative to a HOG window (x offset, y offset as fractions of the window size,
 # width and height as fractions): measured, see the module doc.
 BOX_CALIBRATION = (0.287, 0.096, 0.443, 0.769)
+# Ratio by which a person's height may differ from the perspective's: body heights and detection
+# noise (on vtest.avi 90 % of the people are within 0.77..1.18 of the fitted line; 1.35 cut
+# small people boxed a little short).
+PERSPECTIVE_TOLERANCE = 1.5
 
 
 def calibrate_box(window_box, calibration=BOX_CALIBRATION) -> tuple:
@@ -85,6 +101,61 @@ class AppearanceSettings:
         return [top / self.scale_step ** i for i in range(n)]
 
 
+# Foot row of the person inside a window, as a fraction of the window height from its top.
+_FOOT_IN_WINDOW = BOX_CALIBRATION[1] + BOX_CALIBRATION[3]
+
+
+@dataclass(frozen=True)
+class Perspective:
+    """Person height [px] as a linear function of the foot row ``y`` [px]: ``slope * y + offset``.
+
+    ``tolerance`` (> 1) is the ratio by which a person's height may differ from it (body
+    heights, detection noise).
+    """
+
+    slope: float
+    offset: float
+    tolerance: float = PERSPECTIVE_TOLERANCE
+
+    def height_at(self, foot_row):
+        """Return the expected height [px] of a person whose feet are at ``foot_row``."""
+        return self.slope * np.asarray(foot_row, dtype=np.float64) + self.offset
+
+    def foot_rows(self, lo: float, hi: float) -> tuple[float, float]:
+        """Rows (first, last) where the feet of a person ``lo``..``hi`` px tall can be."""
+        return ((lo / self.tolerance - self.offset) / self.slope, (hi * self.tolerance - self.offset) / self.slope)
+
+    def fits(self, box) -> bool:
+        """Whether a person box (x, y, w, h) has a height its foot row allows."""
+        expected = float(self.height_at(box[1] + box[3]))
+        return expected > 0 and 1.0 / self.tolerance <= box[3] / expected <= self.tolerance
+
+    @classmethod
+    def fit(cls, foot_rows, heights, tolerance: float = PERSPECTIVE_TOLERANCE, min_people: int = 12,
+            min_inliers: float = 0.7) -> Perspective | None:
+        """Fit the line through (foot row, height) of detected people.
+
+        Least squares, refitted on the people within ``tolerance`` of the first line. Returns
+        None when there are fewer than ``min_people``, fewer than ``min_inliers`` of them agree,
+        or height does not grow down the image (a scene the model does not describe).
+        """
+        y, h = np.asarray(foot_rows, dtype=np.float64), np.asarray(heights, dtype=np.float64)
+        if len(y) < min_people or np.ptp(y) <= 0:
+            return None
+        inliers = np.ones(len(y), dtype=bool)
+        for _ in range(2):
+            if inliers.sum() < 2 or np.ptp(y[inliers]) <= 0:
+                return None
+            slope, offset = np.polyfit(y[inliers], h[inliers], 1)
+            expected = slope * y + offset
+            with np.errstate(divide="ignore", invalid="ignore"):
+                ratio = np.where(expected > 0, h / expected, np.inf)
+            inliers = (ratio >= 1.0 / tolerance) & (ratio <= tolerance)
+        if slope <= 0 or inliers.mean() < min_inliers:
+            return None
+        return cls(float(slope), float(offset), tolerance)
+
+
 def _check_image(image: np.ndarray) -> np.ndarray:
     if not isinstance(image, np.ndarray) or image.dtype != np.uint8 or image.ndim not in (2, 3) \
             or (image.ndim == 3 and image.shape[2] not in (1, 3)):
@@ -106,29 +177,44 @@ class AppearanceDetector:
         # the levels run in threads (OpenCV releases the GIL), the largest first.
         self._pool = ThreadPoolExecutor(max_workers=threads) if threads > 1 else None
 
-    def _windows(self, grey: np.ndarray, factor: float, threshold: float):
-        """Window boxes (x, y, w, h) in ``grey``'s pixels and margins, at one scale ``factor``."""
+    def _windows(self, grey: np.ndarray, factor: float, threshold: float, rows=None):
+        """Return window boxes (x, y, w, h) in ``grey``'s pixels and margins at one scale ``factor``.
+
+        Only the rows ``rows`` (first, end) are searched when given.
+        """
         h, w = grey.shape
         size = (max(1, round(w * factor)), max(1, round(h * factor)))
         if size[0] < WINDOW[0] or size[1] < WINDOW[1]:
             return np.zeros((0, 4)), np.zeros(0)
         level = cv2.resize(grey, size, interpolation=cv2.INTER_LINEAR if factor > 1 else cv2.INTER_AREA)
+        sx, sy = size[0] / w, size[1] / h
         stride = self.settings.win_stride
+        top = 0
+        if rows is not None:
+            # The band starts on the window grid of the whole level, so that it holds exactly the
+            # whole search's windows there (resizing costs little next to HOG).
+            top = int(math.floor(rows[0] * sy / stride)) * stride
+            level = level[top:int(math.ceil(rows[1] * sy))]
+            if level.shape[0] < WINDOW[1]:
+                return np.zeros((0, 4)), np.zeros(0)
         points, margins = self._hog.detect(level, hitThreshold=threshold, winStride=(stride, stride),
                                            padding=(0, 0))
         if not len(points):
             return np.zeros((0, 4)), np.zeros(0)
         points = np.asarray(points, dtype=np.float64).reshape(-1, 2)
-        sx, sy = size[0] / w, size[1] / h
-        boxes = np.column_stack([points[:, 0] / sx, points[:, 1] / sy,
+        boxes = np.column_stack([points[:, 0] / sx, (points[:, 1] + top) / sy,
                                  np.full(len(points), WINDOW[0] / sx), np.full(len(points), WINDOW[1] / sy)])
         return boxes, np.ravel(margins).astype(np.float64)
 
-    def detect(self, image: np.ndarray, roi=None, heights=None) -> list[Detection]:
+    def detect(self, image: np.ndarray, roi=None, heights=None, perspective: Perspective | None = None
+               ) -> list[Detection]:
         """People in an 8-bit grey or RGB image, boxes calibrated to the person's extent.
 
         ``roi`` (x, y, w, h): search only there (boxes stay in image pixels); ``heights``
-        (min, max) [px]: a narrower person-height range than the settings'."""
+        (min, max) [px]: a narrower person-height range than the settings'; ``perspective``:
+        search each level only on the rows where its people can stand, and drop boxes whose
+        height does not fit their foot row.
+        """
         grey = _check_image(image)
         ox = oy = 0
         if roi is not None:
@@ -141,9 +227,28 @@ class AppearanceDetector:
         s = self.settings
         lo, hi = (s.min_height_px, s.max_height_px) if heights is None else heights
         factors = [f for f in s.levels() if lo / s.scale_step <= WINDOW_PERSON_PX / f <= hi * s.scale_step]
-        run = (lambda f: self._windows(grey, f, s.hit_threshold))
-        found = list(self._pool.map(run, factors)) if self._pool is not None else [run(f) for f in factors]
-        return self._finish([b for b, _ in found], [m for _, m in found], ox, oy)
+        tasks = [(f, None if perspective is None else self._level_rows(f, perspective, oy, grey.shape[0]))
+                 for f in factors]
+        tasks = [(f, rows) for f, rows in tasks if rows is None or rows[1] - rows[0] >= WINDOW[1] / f]
+        run = (lambda task: self._windows(grey, task[0], s.hit_threshold, task[1]))
+        found = list(self._pool.map(run, tasks)) if self._pool is not None else [run(t) for t in tasks]
+        detections = self._finish([b for b, _ in found], [m for _, m in found], ox, oy)
+        return detections if perspective is None else [d for d in detections if perspective.fits(d.box)]
+
+    def _level_rows(self, factor: float, perspective: Perspective, top: int, height: int) -> tuple[int, int]:
+        """Return the rows (first, end) that hold every plausible window of the level ``factor``.
+
+        Plausible: its person's feet are where ``perspective`` lets a person of its height
+        stand. Rows count from the searched image's top, which is image row ``top``.
+        """
+        window_h = WINDOW[1] / factor
+        person_h = BOX_CALIBRATION[3] * window_h
+        half_step = math.sqrt(self.settings.scale_step)
+        first_foot, last_foot = perspective.foot_rows(person_h / half_step, person_h * half_step)
+        stride = self.settings.win_stride / factor
+        first = math.floor(first_foot - _FOOT_IN_WINDOW * window_h - stride) - top
+        end = math.ceil(last_foot + (1.0 - _FOOT_IN_WINDOW) * window_h + stride) - top
+        return max(0, first), min(height, end)
 
     def _finish(self, boxes, margins, ox, oy) -> list[Detection]:
         if not boxes:
@@ -195,3 +300,37 @@ class AppearanceDetector:
         if len(b):
             b[:, :2] -= pad
         return b, m
+
+
+class SequenceDetector:
+    """The appearance detector over the frames of one fixed camera, narrowed by the perspective.
+
+    The perspective is learnt from the detector's own detections (see the module doc): every
+    ``refresh_every``-th frame, and every frame until a perspective fits, is searched whole;
+    detections with a score of at least ``min_score`` feed the fit (the last ``memory`` of them).
+    """
+
+    def __init__(self, detector: AppearanceDetector, tolerance: float = PERSPECTIVE_TOLERANCE, refresh_every: int = 25,
+                 memory: int = 300, min_score: float = 0.62):
+        if not tolerance > 1.0:
+            raise ValueError(f"tolerance: must be > 1, got {tolerance!r}")
+        if refresh_every < 1:
+            raise ValueError(f"refresh_every: must be >= 1, got {refresh_every!r}")
+        self.detector = detector
+        self.tolerance = tolerance
+        self.refresh_every = refresh_every
+        self.min_score = min_score
+        self.perspective: Perspective | None = None
+        self._people = deque(maxlen=memory)  # (foot row, height) [px]
+        self._frames = 0
+
+    def detect(self, image: np.ndarray) -> list[Detection]:
+        """Return the people in the next frame (as :meth:`AppearanceDetector.detect`)."""
+        prior = self.perspective if self._frames % self.refresh_every else None
+        found = self.detector.detect(image, perspective=prior)
+        self._frames += 1
+        self._people.extend((d.box[1] + d.box[3], d.box[3]) for d in found if d.score >= self.min_score)
+        if self._people:
+            feet, heights = zip(*self._people)
+            self.perspective = Perspective.fit(feet, heights, self.tolerance)
+        return found
