@@ -24,6 +24,8 @@ def test_a_box_fits_when_its_height_suits_its_foot_row_and_the_bands_hold_those_
     p = Perspective(0.2, 20.0, 1.5)                        # 100 px tall at foot row 400
     assert p.fits((10, 300, 40, 100)) and p.fits((10, 330, 40, 70))
     assert not p.fits((10, 200, 40, 200)) and not p.fits((10, 350, 40, 50))
+    with pytest.raises(ValueError, match="slope"):
+        Perspective(0.0, 20.0)
     first, last = p.foot_rows(90, 110)
     assert first < 400 < last
     assert p.fits((0, first + 1 - 90, 10, 90)) and not p.fits((0, first - 20 - 90, 10, 90))

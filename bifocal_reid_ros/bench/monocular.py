@@ -13,6 +13,7 @@ levels in two threads.
 """
 from __future__ import annotations
 
+import datetime
 import os
 import statistics
 import time
@@ -70,7 +71,8 @@ def bench_monocular(video: Path, repeats: int = 3) -> dict:
                 cpu[name].append(1000.0 * (time.process_time() - start_cpu))
                 if repeat == 0:
                     found[name] += len(people)
-    out = {"video": video.name, "size": [frames[0].shape[1], frames[0].shape[0]], "frames": len(frames),
+    out = {"date": datetime.date.today().isoformat(), "video": video.name,
+           "size": [frames[0].shape[1], frames[0].shape[0]], "frames": len(frames),
            "repeats": repeats, "threads": 2, "load_avg_before": load, "load_avg_after": os.getloadavg()[0],
            "perspective": {"slope": perspective.slope, "offset_px": perspective.offset,
                            "tolerance": perspective.tolerance}}

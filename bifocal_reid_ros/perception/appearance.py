@@ -117,6 +117,12 @@ class Perspective:
     offset: float
     tolerance: float = PERSPECTIVE_TOLERANCE
 
+    def __post_init__(self):
+        if not self.slope > 0:
+            raise ValueError(f"slope: must be > 0 (people smaller further up the image), got {self.slope!r}")
+        if not self.tolerance > 1:
+            raise ValueError(f"tolerance: must be > 1, got {self.tolerance!r}")
+
     def height_at(self, foot_row):
         """Return the expected height [px] of a person whose feet are at ``foot_row``."""
         return self.slope * np.asarray(foot_row, dtype=np.float64) + self.offset
