@@ -23,7 +23,7 @@ its expected position are evaluated.
 On a video from one fixed camera the search is narrowed by the scene's perspective: people
 stand on a ground plane, so a person's height in the image is close to a linear function of
 the row of their feet (``Perspective``; slope and offset fitted to the detector's own
-detections by ``PerspectiveLearner``, nothing given). Each level then runs only on the rows
+detections by ``SequenceDetector``, nothing given). Each level then runs only on the rows
 where feet of its person heights can be, within ``tolerance``, and a box whose height does
 not fit its foot row is dropped. The small people (the up-sampled levels, most of the cost)
 are then searched only in the image band near the horizon. Every ``refresh_every``-th frame
