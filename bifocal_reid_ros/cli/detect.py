@@ -6,6 +6,11 @@ with calibrated boxes, perception/appearance.py), ``hog`` (plain OpenCV HOG) or 
 YOLO-family ONNX export given with ``--model``, perception/onnx_detection.py). The stereo
 backend needs the rig's rectified pair: it runs in detector_node (``backend: stereo``).
 
+The frames are taken as one fixed camera's: the appearance backend learns the scene's
+perspective (person height by foot row) from its own detections and then searches each person
+size only where it can stand, the whole frame every 25th processed frame (``--perspective off``:
+every frame whole, e.g. for a folder of unrelated images).
+
 Output: ``--format json`` prints one JSON document, per frame ``{"frame", "stamp_ns"?, "boxes":
 [[x, y, w, h], ...] (pixels), "scores": [...]}``; ``text`` (default) one line per frame.
 ``--draw DIR`` writes each processed frame with its boxes as PNG.
@@ -21,7 +26,7 @@ import cv2
 import numpy as np
 
 from bifocal_reid_ros.cli.parser import ArgumentParser, positive_float, positive_int
-from bifocal_reid_ros.perception.appearance import AppearanceDetector, AppearanceSettings
+from bifocal_reid_ros.perception.appearance import AppearanceDetector, AppearanceSettings, SequenceDetector
 from bifocal_reid_ros.perception.detection import HogDetector, HogSettings
 from bifocal_reid_ros.perception.onnx_detection import LAYOUTS, OnnxDetectionModel, OnnxDetectorSettings, \
     OnnxPersonDetector
@@ -105,6 +110,8 @@ def build_parser() -> ArgumentParser:
     p.add_argument("--nms-iou", type=float, default=0.45, help="NMS overlap (onnx)")
     p.add_argument("--input-size", type=positive_int, nargs=2, metavar=("H", "W"),
                    help="network input for a model with dynamic dims (onnx)")
+    p.add_argument("--perspective", choices=("learn", "off"), default="learn",
+                   help="learn the scene's perspective and narrow the search by it (appearance)")
     p.add_argument("--every", type=positive_int, default=1, help="process every N-th frame")
     p.add_argument("--max-frames", type=positive_int, help="stop after this many processed frames")
     p.add_argument("--format", choices=("text", "json"), default="text")
@@ -120,8 +127,9 @@ def make_detector(args):
         return OnnxPersonDetector(OnnxDetectionModel(args.model, args.layout, args.input_size),
                                   OnnxDetectorSettings(args.class_id, args.score_threshold, args.nms_iou))
     if args.backend == "appearance":
-        return AppearanceDetector(AppearanceSettings(args.min_height, max(args.min_height, args.max_height),
-                                                     hit_threshold=args.threshold))
+        detector = AppearanceDetector(AppearanceSettings(args.min_height, max(args.min_height, args.max_height),
+                                                         hit_threshold=args.threshold))
+        return SequenceDetector(detector) if args.perspective == "learn" else detector
     return HogDetector(HogSettings(resize=1.0, hit_threshold=args.threshold))
 
 
@@ -161,8 +169,12 @@ def main(argv=None) -> int:
         print(f"error: {args.source}: no frames read", file=sys.stderr)
         return 1
     if args.format == "json":
+        perspective = getattr(detector, "perspective", None)
         json.dump({"source": str(args.source), "backend": args.backend, "frames": results,
-                   "ms_per_frame_median": round(1e3 * float(np.median(times)), 1)}, sys.stdout, indent=1)
+                   "ms_per_frame_median": round(1e3 * float(np.median(times)), 1),
+                   **({} if perspective is None else {"perspective": {"slope": perspective.slope,
+                                                                      "offset_px": perspective.offset}})},
+                  sys.stdout, indent=1)
         print()
     else:
         print(f"{len(results)} frames, median {1e3 * np.median(times):.0f} ms per frame", file=sys.stderr)
