@@ -16,6 +16,7 @@ from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValu
 from rclpy.parameter import Parameter
 
 Check = Callable[[Any], "str | None"]
+_INT64_MIN, _INT64_MAX = -2 ** 63, 2 ** 63 - 1
 
 
 class ParameterSchemaError(ValueError):
@@ -42,23 +43,30 @@ class Param:
     def descriptor(self) -> ParameterDescriptor:
         extra = f" One of: {', '.join(map(str, self.choices))}." if self.choices else ""
         desc = ParameterDescriptor(description=self.description + extra, read_only=self.read_only)
-        if self.min is not None and isinstance(self.default, bool) is False:
+        bounded = self.min is not None or self.max is not None
+        if bounded and not isinstance(self.default, bool):
+            # A ROS range has both ends: an open end is the type's extreme.
             if isinstance(self.default, int):
-                desc.integer_range = [IntegerRange(from_value=int(self.min), to_value=int(self.max),
-                                                   step=int(self.step or 0))]
+                low = _INT64_MIN if self.min is None else int(self.min)
+                high = _INT64_MAX if self.max is None else int(self.max)
+                desc.integer_range = [IntegerRange(from_value=low, to_value=high, step=int(self.step or 0))]
             elif isinstance(self.default, float):
-                desc.floating_point_range = [FloatingPointRange(from_value=float(self.min),
-                                                                to_value=float(self.max), step=0.0)]
+                low = -math.inf if self.min is None else float(self.min)
+                high = math.inf if self.max is None else float(self.max)
+                desc.floating_point_range = [FloatingPointRange(from_value=low, to_value=high, step=0.0)]
         return desc
 
     def reason(self, value) -> str | None:
         """Why ``value`` is invalid for this parameter, or None."""
         if isinstance(value, float) and not math.isfinite(value):
             return f"{self.name} = {value} is not finite"
-        if self.min is not None and isinstance(value, (int, float)) and not isinstance(value, bool):
-            if not self.min <= value <= self.max:
-                return f"{self.name} = {value} is outside [{self.min}, {self.max}]"
-            if self.step and isinstance(value, int) and (value - int(self.min)) % int(self.step):
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            if (self.min is not None and value < self.min) or (self.max is not None and value > self.max):
+                low = "-inf" if self.min is None else self.min
+                high = "inf" if self.max is None else self.max
+                return f"{self.name} = {value} is outside [{low}, {high}]"
+            base = 0 if self.min is None else int(self.min)
+            if self.step and isinstance(value, int) and (value - base) % int(self.step):
                 return f"{self.name} = {value} is not {self.min} plus a multiple of {self.step}"
         if self.choices and value not in self.choices:
             return f"{self.name} = {value!r} is not one of {', '.join(map(repr, self.choices))}"
@@ -79,7 +87,7 @@ class ParameterSchema:
     def declare(self, node) -> dict[str, Any]:
         """Declare every parameter on ``node`` and return the validated values."""
         if self.overrides_check:
-            # rclpy has no public accessor for the names given by params files and -p.
+            # rclpy (Jazzy) has no public accessor for the override names, only this attribute.
             reason = self.overrides_check(set(node._parameter_overrides))
             if reason:
                 raise ParameterSchemaError(reason)
