@@ -33,6 +33,7 @@ import numpy as np
 
 from bifocal_reid_ros.bench.graph import _cpu_ticks, _group_pids
 from bifocal_reid_ros.graph import NodeSpec, acquire_domain_id
+from bifocal_reid_ros.ros_io.sync import stamp_seconds
 
 SIZE = (1936, 1216)
 SERIAL = "BENCH1"
@@ -111,7 +112,7 @@ class _PairObserver:
 
     def _on(self, cam, msg):
         now = time.time()
-        stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+        stamp = stamp_seconds(msg.header.stamp)
         with self._lock:
             other = self._seen.pop(stamp, None)
             if other is not None and other != cam:

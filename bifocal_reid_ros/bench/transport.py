@@ -15,6 +15,7 @@ import time
 import numpy as np
 
 from bifocal_reid_ros.ros_io.image import ENCODINGS, array_to_image, image_to_array
+from bifocal_reid_ros.ros_io.sync import stamp_seconds
 
 WIDTH, HEIGHT = 1936, 1216
 # The smaller frame goes out first: both carry the tick's stamp, so the second one's latency
@@ -87,7 +88,7 @@ def subscribe(rate_hz: float, seconds: float, warmup: float) -> dict:
     def callback(topic, msg):
         now = time.time()
         image_to_array(msg)
-        stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        stamp = stamp_seconds(msg.header.stamp)
         received[topic].append((time.monotonic(), now - stamp))
 
     for topic in STREAMS:

@@ -50,7 +50,7 @@ from bifocal_reid_ros.ros_io.rejections import RejectionLog
 from bifocal_reid_ros.ros_io.qos import PUBLISHER, SENSOR_SUBSCRIBER
 from bifocal_reid_ros.ros_io.rig_parameters import mounting_from_values, mounting_params
 from bifocal_reid_ros.ros_io.spin import main_for
-from bifocal_reid_ros.ros_io.sync import stamp_key
+from bifocal_reid_ros.ros_io.sync import stamp_key, stamp_seconds
 
 
 def _views_reason(views) -> str | None:
@@ -315,7 +315,7 @@ class DetectorNode(Node):
     def _track(self, frame: dict):
         """Track one set {view: (header, detections)} and publish each view's tracked boxes."""
         stamp = frame[self.views[0]][0].stamp  # the set's time: its primary view's stamp
-        t = stamp.sec + 1e-9 * stamp.nanosec
+        t = stamp_seconds(stamp)
         try:
             tracked = self.tracker.update({v: d for v, (_, d) in frame.items()}, t)
         except ValueError as err:

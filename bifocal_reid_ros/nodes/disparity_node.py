@@ -33,7 +33,7 @@ from bifocal_reid_ros.ros_io.parameters import Param, ParameterSchema
 from bifocal_reid_ros.ros_io.rejections import RejectionLog
 from bifocal_reid_ros.ros_io.qos import LATEST_ONLY, PUBLISHER, SENSOR_SUBSCRIBER
 from bifocal_reid_ros.ros_io.spin import main_for
-from bifocal_reid_ros.ros_io.sync import stamp_key
+from bifocal_reid_ros.ros_io.sync import stamp_key, stamp_seconds
 from bifocal_reid_ros.stereo.geometry import StereoGeometry
 from bifocal_reid_ros.stereo.points import XYZRGB_DTYPE, baseline_from_projection, disparity_to_points, \
     points_to_xyzrgb
@@ -143,10 +143,6 @@ def point_cloud(disparity: np.ndarray, colours: np.ndarray, geometry: StereoGeom
                        is_dense=not organized)
 
 
-def _seconds(stamp) -> float:
-    return stamp.sec + 1e-9 * stamp.nanosec
-
-
 class DisparityNode(Node):
     def __init__(self, **options):  # rclpy Node options (bifocal_container: cli_args)
         super().__init__("disparity_node", **options)
@@ -228,7 +224,7 @@ class DisparityNode(Node):
         stamp = stamp_key(left.header)
         det = self.detections.get(stamp) or next(reversed(self.detections.values()))
         if not det.detections or \
-                abs(_seconds(det.header.stamp) - _seconds(left.header.stamp)) > self.schema.values["roi_max_age_s"]:
+                abs(stamp_seconds(det.header.stamp) - stamp_seconds(left.header.stamp)) > self.schema.values["roi_max_age_s"]:
             return []
         if self.raw_camera is None:
             raise ValueError("roi_mode needs rectilinear/camera_info to map the detections; none received yet")

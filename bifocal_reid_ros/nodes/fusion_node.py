@@ -51,7 +51,7 @@ from bifocal_reid_ros.ros_io.qos import PUBLISHER, SENSOR_SUBSCRIBER
 from bifocal_reid_ros.ros_io.rejections import RejectionLog
 from bifocal_reid_ros.ros_io.rig_parameters import mounting_from_values, mounting_params
 from bifocal_reid_ros.ros_io.spin import main_for
-from bifocal_reid_ros.ros_io.sync import stamp_key
+from bifocal_reid_ros.ros_io.sync import stamp_key, stamp_seconds
 from bifocal_reid_ros.ros_io.tf import BASE_FRAME_PARAM, TF_STATIC_SUBSCRIBER, TF_STATIC_TOPIC, TFMessage, \
     links_from_message
 
@@ -98,10 +98,6 @@ PARAMS = [
     *sync_params(), *DIAGNOSTICS_PARAMS,
     *mounting_params(),
 ]
-
-
-def _seconds(header) -> float:
-    return header.stamp.sec + 1e-9 * header.stamp.nanosec
 
 
 class FusionNode(Node):
@@ -183,7 +179,7 @@ class FusionNode(Node):
             self._build_settings(self.schema.values)
 
     def _on_heights(self, msg: PersonHeightArray):
-        stamp = _seconds(msg.header)
+        stamp = stamp_seconds(msg.header.stamp)
         for h in msg.heights:
             previous = self.heights.get(h.track_id)
             if previous is not None and stamp < previous.stamp:
@@ -202,7 +198,7 @@ class FusionNode(Node):
             self._reject(TF_STATIC_TOPIC, str(err))
 
     def _on_reid(self, view: str, msg: ReIdResultArray):
-        stamp = _seconds(msg.header)
+        stamp = stamp_seconds(msg.header.stamp)
         if msg.view and msg.view != view:
             return self._reject(f"{view}/reid", f"view is '{msg.view}', expected '{view}'")
         if self.view_sizes[view] is None:
@@ -221,9 +217,9 @@ class FusionNode(Node):
     def _decide(self, arrays: dict, header):
         """Identities of every track in the re-id arrays of one stamp (one or both views)."""
         v = self.schema.values
-        self.heights = {t: h for t, h in self.heights.items() if _seconds(header) - h.stamp <= v["height_max_age_s"]}
+        self.heights = {t: h for t, h in self.heights.items() if stamp_seconds(header.stamp) - h.stamp <= v["height_max_age_s"]}
         self.height_frames = {t: f for t, f in self.height_frames.items() if t in self.heights}
-        self.headings.expire(_seconds(header))
+        self.headings.expire(stamp_seconds(header.stamp))
         frames = {view: msg.header.frame_id for view, msg in arrays.items()}
         seen = {view: {} for view in VIEWS}
         for view, msg in arrays.items():
@@ -249,7 +245,7 @@ class FusionNode(Node):
             out.identities.append(self._identity(d, position))
             if position is None:
                 continue
-            yaw = self._heading(track_id, _seconds(header), position)
+            yaw = self._heading(track_id, stamp_seconds(header.stamp), position)
             if d.person_id:
                 markers.markers.extend(self._markers(header, d, position.point))
             if d.person_id and d.person_id == v["owner_id"]:

@@ -25,7 +25,7 @@ from bifocal_reid_ros.ros_io.qos import PUBLISHER, SENSOR_SUBSCRIBER
 from bifocal_reid_ros.ros_io.rig_parameters import mounting_from_values, mounting_params
 from bifocal_reid_ros.ros_io.rejections import RejectionLog
 from bifocal_reid_ros.ros_io.spin import main_for
-from bifocal_reid_ros.ros_io.sync import stamp_key
+from bifocal_reid_ros.ros_io.sync import stamp_key, stamp_seconds
 from bifocal_reid_ros.stereo.geometry import StereoGeometry
 
 PARAMS = [
@@ -44,10 +44,6 @@ PARAMS = [
     *sync_params(queue_size=16), *DIAGNOSTICS_PARAMS,
     *mounting_params(),
 ]
-
-
-def _seconds(header) -> float:
-    return header.stamp.sec + 1e-9 * header.stamp.nanosec
 
 
 def geometry_from_info(info: CameraInfo, baseline_m: float) -> StereoGeometry:
@@ -127,7 +123,7 @@ class HeightNode(Node):
                 raise ValueError(f"f = {disparity_msg.f} differs from the camera_info P fx = {geometry.fx}")
         except ValueError as err:  # ImageConversionError included
             return self._reject("stereo/disparity", str(err))
-        stamp = _seconds(detections.header)
+        stamp = stamp_seconds(detections.header.stamp)
         self.filter.expire(stamp)
         out = PersonHeightArray(header=detections.header)
         for track_id, box, _ in detections_from_array(detections):

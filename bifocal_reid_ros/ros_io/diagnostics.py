@@ -33,7 +33,7 @@ from collections import deque
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 
 from bifocal_reid_ros.ros_io.parameters import Param
-from bifocal_reid_ros.ros_io.sync import time_sync
+from bifocal_reid_ros.ros_io.sync import stamp_seconds, time_sync
 
 OK, WARN, ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
 WINDOW_PERIODS = 5        # rates over the last 5 diagnostics periods (FrequencyStatus' window)
@@ -178,7 +178,7 @@ class InputMonitor:
 
         def received(msg):
             stamp = getattr(getattr(msg, "header", None), "stamp", None)
-            flow.arrived(node_time(self.node), None if stamp is None else stamp.sec + 1e-9 * stamp.nanosec)
+            flow.arrived(node_time(self.node), None if stamp is None else stamp_seconds(stamp))
             callback(msg)
         subscription = self.node.create_subscription(msg_type, topic, received, qos, **kwargs)
         state = {"expected": True}

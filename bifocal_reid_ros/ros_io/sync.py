@@ -18,7 +18,13 @@ from collections import Counter, OrderedDict, deque
 
 
 def stamp_key(header) -> tuple[int, int]:
+    """The header's stamp as an exact, hashable (sec, nanosec) pair."""
     return header.stamp.sec, header.stamp.nanosec
+
+
+def stamp_seconds(stamp) -> float:
+    """A builtin_interfaces Time (a header's ``stamp``) in seconds."""
+    return stamp.sec + 1e-9 * stamp.nanosec
 
 
 def _ns(stamp: tuple[int, int]) -> int:
