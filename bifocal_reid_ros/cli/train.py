@@ -9,8 +9,8 @@ import numpy as np
 from bifocal_reid_ros.cli.parser import ArgumentParser
 from bifocal_reid_ros.cli.progress import progress_bar
 from bifocal_reid_ros.reid.datasets import LAYOUTS, ReidDataset, load_dataset
-from bifocal_reid_ros.reid.evaluation import FEATURES, FeatureCache, fixed_trial
-from bifocal_reid_ros.reid.features import make_extractor
+from bifocal_reid_ros.reid.evaluation import FeatureCache, fixed_trial
+from bifocal_reid_ros.reid.features import FEATURES, make_extractor
 from bifocal_reid_ros.reid.model_file import ReidModel, save_model
 from bifocal_reid_ros.reid.xqda import XqdaModel
 

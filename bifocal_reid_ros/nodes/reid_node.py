@@ -40,7 +40,7 @@ from std_msgs.msg import String
 
 from bifocal_reid_msgs.msg import GalleryMatch, PersonDetectionArray, PersonHeightArray, ReIdResult, ReIdResultArray
 from bifocal_reid_msgs.srv import Enroll, Forget, ListGallery
-from bifocal_reid_ros.reid.evaluation import FEATURES
+from bifocal_reid_ros.reid.features import FEATURES
 from bifocal_reid_ros.reid.gallery import Gallery, GalleryError, UnknownPersonError, combine_heights, height_error
 from bifocal_reid_ros.reid.matching import (TRACK_NONE, Crop, CropError, Matcher, Rejection, TrackCollection,
                                             crop_box, crop_detections, enroll_height, enroll_request_error,

@@ -24,12 +24,11 @@ import cv2
 import numpy as np
 
 from bifocal_reid_ros.reid.datasets import JUNK_ID, ReidDataset
-from bifocal_reid_ros.reid.features import resample_crop
+from bifocal_reid_ros.reid.features import FEATURES, resample_crop
 from bifocal_reid_ros.reid.xqda import XqdaModel, cosine_distance, euclidean_distance
 
 RANKS = (1, 5, 10, 20)
 SWEEP_LEVELS = (100, 95, 90, 75, 50, 25)
-FEATURES = ("lomo", "gog")
 METRICS = ("xqda", "euclidean", "cosine")
 DEFAULT_METHODS = ("lomo+xqda", "gog+xqda", "lomo+euclidean", "gog+euclidean")
 CMC_LENGTH = 50  # ranks kept in the reported mean CMC curve

@@ -118,6 +118,7 @@ _EXTRACTORS = {
     "lomo": ("bifocal_reid_ros.reid.lomo", "LomoExtractor"),
     "gog": ("bifocal_reid_ros.reid.gog", "GogExtractor"),
 }
+FEATURES = tuple(_EXTRACTORS)  # the feature types, for parameter choices and command lines
 
 
 def make_extractor(name: str, **settings) -> FeatureExtractor:
