@@ -27,12 +27,12 @@ from bifocal_reid_ros.cli.progress import progress_bar
 from bifocal_reid_ros.graph import NodeSpec
 from bifocal_reid_ros.rig.frames import rig_links
 from bifocal_reid_ros.rig.rig import CAMERAS, rig_to_parameters
+from bifocal_reid_ros.ros_io.image import encodings_from
 from bifocal_reid_ros.ros_io.sim_messages import frame_messages
 from bifocal_reid_ros.ros_io.tf import TF_STATIC_PUBLISHER, TF_STATIC_TOPIC, tf_message
 from bifocal_reid_ros.sim.render import renderer_for, scaled_rig
 from bifocal_reid_ros.sim.scenario import iter_frames
 
-ENCODINGS = ("rgb8", "mono8")
 
 
 
@@ -61,7 +61,7 @@ def build_parser() -> ArgumentParser:
     bag.add_argument("--scale", type=positive_float, default=1.0, metavar="F",
                      help="render a rig with both images resampled by F (e.g. 0.25 for small bags)")
     bag.add_argument("--frames", type=positive_int, metavar="N", help="only the first N frames")
-    bag.add_argument("--encoding", choices=ENCODINGS, default="rgb8", help="image encoding")
+    bag.add_argument("--encoding", choices=encodings_from("rgb8"), default="rgb8", help="image encoding")
     bag.add_argument("--start-time", type=_time, metavar="SEC",
                      help="stamp of scenario time 0 [s since the epoch]; default: now")
     bag.add_argument("--progress", action="store_true", help="progress bar even when stderr is no terminal")

@@ -40,7 +40,7 @@ from bifocal_reid_ros.ros_io.camera_info import raw_camera_infos
 from bifocal_reid_ros.ros_io.camera_settings import (ARAVIS_PREFIX, CameraInfoStore, CameraStatus,
                                                      aravis_settings, device_settings, settings_params)
 from bifocal_reid_ros.ros_io.diagnostics import DIAGNOSTICS_PARAMS, FrameRate
-from bifocal_reid_ros.ros_io.image import array_to_image, convert_encoding
+from bifocal_reid_ros.ros_io.image import array_to_image, convert_encoding, encodings_from
 from bifocal_reid_ros.ros_io.parameters import Param, ParameterSchema, plain
 from bifocal_reid_ros.ros_io.qos import PUBLISHER
 from bifocal_reid_ros.ros_io.rejections import RejectionLog
@@ -50,7 +50,6 @@ from bifocal_reid_ros.ros_io.spin import StartupError, main_for, request_exit
 from bifocal_reid_ros.ros_io.tf import BASE_FRAME_PARAM, TF_STATIC_PUBLISHER, TF_STATIC_TOPIC, TFMessage, \
     rig_frames_error, tf_message
 
-ENCODINGS = ("rgb8", "bgr8", "mono8")
 
 
 def _source_params(cam: str) -> list[Param]:
@@ -71,7 +70,7 @@ PARAMS = [
           "people; empty = the scenario's setting", read_only=True),
     Param("rate_hz", 10.0, "pair rate [Hz]", min=0.1, max=120.0),
     Param("loop", True, "restart video files and image folders at their end", read_only=True),
-    Param("encoding", "rgb8", "published image encoding", choices=ENCODINGS),
+    Param("encoding", "rgb8", "published image encoding", choices=encodings_from("rgb8")),
     Param("on_read_error", "retry", "a frame that cannot be read: skip the pair and retry "
           "at the next tick, or stop the node (exit code 2)", choices=("retry", "stop")),
     Param("pair_slop_s", 0.005, "aravis: largest difference of the two exposure times paired [s]; "

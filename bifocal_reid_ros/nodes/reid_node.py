@@ -38,16 +38,17 @@ from rclpy.task import Future
 from sensor_msgs.msg import Image, RegionOfInterest
 from std_msgs.msg import String
 
-from bifocal_reid_msgs.msg import GalleryMatch, PersonDetectionArray, PersonHeightArray, ReIdResult, ReIdResultArray
+from bifocal_reid_msgs.msg import (GalleryMatch, PersonDetection, PersonDetectionArray, PersonHeightArray,
+                                   ReIdResult, ReIdResultArray)
 from bifocal_reid_msgs.srv import Enroll, Forget, ListGallery
 from bifocal_reid_ros.reid.features import FEATURES
 from bifocal_reid_ros.reid.gallery import Gallery, GalleryError, UnknownPersonError, combine_heights, height_error
-from bifocal_reid_ros.reid.matching import (TRACK_NONE, Crop, CropError, Matcher, Rejection, TrackCollection,
+from bifocal_reid_ros.reid.matching import (Crop, CropError, Matcher, Rejection, TrackCollection,
                                             crop_box, crop_detections, enroll_height, enroll_request_error,
-                                            thumbnail_png, to_rgb)
+                                            thumbnail_png)
 from bifocal_reid_ros.ros_io.detections import detections_from_array
 from bifocal_reid_ros.ros_io.diagnostics import DIAGNOSTICS_PARAMS, InputMonitor, sync_params
-from bifocal_reid_ros.ros_io.image import ImageConversionError, decoded, image_to_array
+from bifocal_reid_ros.ros_io.image import ImageConversionError, rgb_pixels
 from bifocal_reid_ros.ros_io.parameters import Param, ParameterSchema
 from bifocal_reid_ros.ros_io.qos import EVENTS, PUBLISHER, SENSOR_SUBSCRIBER
 from bifocal_reid_ros.ros_io.rejections import RejectionLog
@@ -94,7 +95,7 @@ def describe_frame(matcher: Matcher, image_msg: Image, detections_msg: PersonDet
     """Crops and descriptors of the detections (only ``tracks`` unless None) in the image.
 
     Raises ImageConversionError or CropError for an image that cannot be used at all."""
-    image = to_rgb(*decoded(image_to_array(image_msg), image_msg.encoding))
+    image = rgb_pixels(image_msg)
     crops, rejected = crop_detections(image, detections_from_array(detections_msg), min_height_px, tracks)
     descriptors = matcher.describe([c.pixels for c in crops]) if crops else np.empty((0, matcher.dim), np.float32)
     return FrameDescription(crops, rejected, descriptors)
@@ -230,15 +231,16 @@ class ReidNode(Node):
 
     async def _enroll(self, request):
         values = self.schema.values
+        track_id = None if request.track_id == PersonDetection.TRACK_NONE else request.track_id
         height, error = enroll_height(request.height, request.height_sigma)
-        error = error or enroll_request_error(request.person_id, request.track_id, request.num_samples,
+        error = error or enroll_request_error(request.person_id, track_id, request.num_samples,
                                               request.timeout_s, len(request.images), values["max_enroll_images"],
                                               height_given=height is not None)
         if error:
             return self._refuse("gallery/enroll", error)
-        if request.track_id == TRACK_NONE and not request.images:
+        if track_id is None and not request.images:
             return self._set_height(request.person_id, height)
-        if request.track_id == TRACK_NONE:
+        if track_id is None:
             return self._enroll_images(request.person_id, request.images, values["min_crop_height_px"], height)
         return await self._enroll_track(request.person_id, request.track_id, request.num_samples,
                                         request.timeout_s, height)
@@ -254,7 +256,7 @@ class ReidNode(Node):
         crops = []
         for index, image_msg in enumerate(images):
             try:
-                crop = to_rgb(*decoded(image_to_array(image_msg), image_msg.encoding))
+                crop = rgb_pixels(image_msg)
                 crop_box(crop, (0, 0, crop.shape[1], crop.shape[0]), min_height_px)
             except (ImageConversionError, CropError) as err:
                 return self._refuse("gallery/enroll", f"images[{index}]: {err}; nothing stored")

@@ -27,21 +27,8 @@ from bifocal_reid_ros.reid.gallery import height_error
 from bifocal_reid_ros.reid.model_file import load_model
 from bifocal_reid_ros.reid.xqda import euclidean_distance
 
-# Image encodings a crop can come in; everything else is refused rather than guessed.
-_TO_RGB = {"rgb8": None, "bgr8": cv2.COLOR_BGR2RGB}
-ENCODINGS = tuple(_TO_RGB)
-
-
 class CropError(ValueError):
     """A detection or image that cannot be described; the message says why."""
-
-
-def to_rgb(pixels: np.ndarray, encoding: str) -> np.ndarray:
-    """(H, W, 3) uint8 RGB from an image array in ``encoding`` (rgb8 is returned as is)."""
-    if encoding not in _TO_RGB:
-        raise CropError(f"encoding {encoding!r} is not supported (use {' or '.join(ENCODINGS)})")
-    code = _TO_RGB[encoding]
-    return pixels if code is None else cv2.cvtColor(pixels, code)
 
 
 @dataclass(frozen=True)
@@ -151,9 +138,6 @@ def thumbnail_png(crop: np.ndarray, size) -> bytes:
     return data.tobytes()
 
 
-TRACK_NONE = -1
-
-
 def enroll_height(height: float, sigma: float) -> tuple[tuple[float, float] | None, str | None]:
     """An enrolment request's (height, height_sigma) -> ((height, sigma) or None when not given,
     reason it is refused or None). A height of 0 or NaN means not given."""
@@ -165,20 +149,23 @@ def enroll_height(height: float, sigma: float) -> tuple[tuple[float, float] | No
     return (None, reason) if reason else ((float(height), float(sigma)), None)
 
 
-def enroll_request_error(person_id: str, track_id: int, num_samples: int, timeout_s: float,
+def enroll_request_error(person_id: str, track_id: int | None, num_samples: int, timeout_s: float,
                          num_images: int, max_images: int, height_given: bool = False) -> str | None:
-    """Why an enrolment request is malformed, or None. Images and a live track exclude each other;
-    neither, with a height, sets the height of an enrolled person."""
+    """Why an enrolment request is malformed, or None; ``track_id`` None: no live track.
+
+    Images and a live track exclude each other; neither, with a height, sets the height of an
+    enrolled person.
+    """
     if not person_id.strip():
         return f"person_id must not be empty, got {person_id!r}"
-    if track_id == TRACK_NONE:
+    if track_id is None:
         if num_images == 0 and not height_given:
             return "give images or a live track_id (>= 0); got neither"
         if num_images > max_images:
             return f"{num_images} images exceed max_enroll_images {max_images}"
         return None
     if track_id < 0:
-        return f"track_id must be >= 0 or {TRACK_NONE} (use images), got {track_id}"
+        return f"track_id must be >= 0 or TRACK_NONE (use images), got {track_id}"
     if num_images:
         return f"give images or a live track_id, not both (track_id {track_id}, {num_images} images)"
     if not 1 <= num_samples <= max_images:

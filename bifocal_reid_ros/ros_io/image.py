@@ -166,6 +166,26 @@ def convert_encoding(pixels: np.ndarray, source: str, target: str) -> np.ndarray
         raise ImageConversionError(f"Image.encoding '{source}' cannot be converted to '{target}'") from None
 
 
+def encodings_from(source: str) -> tuple[str, ...]:
+    """The encodings ``convert_encoding`` makes from ``source`` (``source`` first)."""
+    return (source, *(target for s, target in _CONVERSIONS if s == source))
+
+
+COLOUR_ENCODINGS = ("rgb8", "bgr8", "rgba8", "bgra8", *RAW_ENCODINGS)
+
+
+def rgb_pixels(msg: Image) -> np.ndarray:
+    """(H, W, 3) uint8 RGB pixels of a colour Image (raw camera encodings decoded).
+
+    Raises ImageConversionError for a malformed image or one without colour (grey, depth):
+    colour is not guessed.
+    """
+    if msg.encoding not in COLOUR_ENCODINGS:
+        raise ImageConversionError(f"Image.encoding '{msg.encoding}' has no colour "
+                                   f"(colour encodings: {', '.join(COLOUR_ENCODINGS)})")
+    return convert_encoding(image_to_array(msg), msg.encoding, "rgb8")
+
+
 def decoded(pixels: np.ndarray, encoding: str) -> tuple[np.ndarray, str]:
     """Pixels a consumer can process: raw camera encodings (Bayer, YUV 4:2:2) become rgb8,
     everything else is returned as is."""
