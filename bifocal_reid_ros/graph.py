@@ -20,7 +20,7 @@ A graph file (YAML) lists the nodes; it is the one description of the graph, rea
         name: reid_rectilinear   # optional node name (also the log prefix)
         params: {view: rectilinear, gallery: $(var gallery)}
         params_files: []
-        remaps: {rectilinear/reid: reid/long}
+        remaps: {image: rectilinear/image_raw, detections: rectilinear/detections, reid: rectilinear/reid}
       - executable: bifocal_bag  # a command with arguments before --ros-args
         name: bag_player
         arguments: [play, $CONFIG/../walk_bag, --loop, --restamp]
@@ -377,6 +377,18 @@ def read_graph(path) -> GraphFile:
     if len(set(names)) != len(names):
         raise GraphError(f"{path}: node names must be unique (give 'name'), got {names}")
     return GraphFile(path, arguments, namespace, specs)
+
+
+def graph_remaps(path) -> dict[str, dict[str, str]]:
+    """Each node's remaps in the graph file ``path`` (launch arguments at their defaults), by node label.
+
+    For tools and tests that start a node of the graph on its own, with the graph's topics.
+    """
+    graph = read_graph(path)
+
+    def value(v):
+        return graph.arguments[v.name].default if isinstance(v, ArgRef) else v
+    return {spec.label: {k: value(v) for k, v in spec.remaps.items()} for spec in graph.nodes}
 
 
 def load_graph(path, arguments: dict[str, str] | None = None) -> list[NodeSpec]:

@@ -28,20 +28,29 @@ nodes:
   # f = 426.6 px): SGM on 2 cores keeps up with the pair rate; disparity_range 64 reaches
   # down to 1.4 m.
   - executable: dewarp_node
+  # disparity_node and reid_node have generic topic names (stereo_image_proc's for disparity_node),
+  # mapped here onto the rig's: left is the rectilinear camera, right the fisheye.
   - executable: disparity_node
     params: {roi_mode: true, disparity_range: 64}
+    remaps: {left/image_rect: stereo/rectilinear/image_rect, left/camera_info: stereo/rectilinear/camera_info,
+             right/image_rect: stereo/fisheye/image_rect, right/camera_info: stereo/fisheye/camera_info,
+             disparity: stereo/disparity, points2: stereo/points2,
+             left/detections: rectilinear/detections, left/raw/camera_info: rectilinear/camera_info}
   # backend external reads another detector's boxes; on the simulator those are its true boxes
   # (simulator_arguments in bifocal_reid_ros/graph.py).
   - executable: detector_node
     params: {backend: $(var detector)}
     remaps: {fisheye/external/detections: $(var fisheye_external_detections),
              rectilinear/external/detections: $(var rectilinear_external_detections)}
+  # One reid_node per view; the fisheye boxes are in the dewarped near view.
   - executable: reid_node
     name: reid_fisheye
     params: {view: fisheye, gallery: $(var gallery)}
+    remaps: {image: fisheye/dewarped/image, detections: fisheye/detections, reid: fisheye/reid}
   - executable: reid_node
     name: reid_rectilinear
     params: {view: rectilinear, gallery: $(var gallery)}
+    remaps: {image: rectilinear/image_raw, detections: rectilinear/detections, reid: rectilinear/reid}
   - executable: height_node
   # Heights for the height rejection come from the reid nodes' gallery.
   - executable: fusion_node

@@ -14,9 +14,13 @@ from pathlib import Path
 from rcl_interfaces.srv import SetParametersAtomically
 from rclpy.parameter import Parameter
 
-from bifocal_reid_ros.graph import NodeSpec
+from bifocal_reid_ros.graph import NodeSpec, graph_remaps
 from bifocal_reid_ros.ros_io.background import BackgroundNode
 from bifocal_reid_ros.ros_io.qos import SENSOR_SUBSCRIBER
+
+# The default graph's remaps by node name: a node with generic topic names (disparity_node,
+# reid_node) started alone gets the graph's topics.
+GRAPH_REMAPS = graph_remaps(Path(__file__).resolve().parents[1] / "config" / "graph.yaml")
 
 class NodeProcess:
     """One executable started in its own process group; output goes to a log file."""

@@ -179,7 +179,7 @@ def test_dewarp_node(ros, tmp_path):
 # -- disparity_node -------------------------------------------------------------------------
 
 def test_disparity_node(ros):
-    node = ros.start("disparity_node", params=disparity_t.SMALL)
+    node = ros.start("disparity_node", params=disparity_t.SMALL, remaps=disparity_t.REMAPS)
     disparities = ros.collect(DisparityImage, "stereo/disparity")
     player = disparity_t.PairPublisher(ros)
     good = disparity_t.pair()

@@ -25,6 +25,7 @@ from bifocal_reid_ros.sim.render import render_pair
 from bifocal_reid_ros.sim.textures import procedural_appearance
 from bifocal_reid_ros.sim.world import Person, WorldState
 from rigs import rig_for_size
+from ros_harness import GRAPH_REMAPS
 
 W, H = 320, 240
 FOCAL = 853.2423208191126  # rectify.focal_px: the rectified pair keeps its focal length, a parameter
@@ -39,7 +40,7 @@ def scene(rig, track):
 
 def test_a_recalibration_in_camera_info_reaches_dewarp_disparity_and_height(ros):
     nodes = [ros.start("dewarp_node", params={"rectify.focal_px": FOCAL}),
-             ros.start("disparity_node", params={"disparity_range": 48}),
+             ros.start("disparity_node", params={"disparity_range": 48}, remaps=GRAPH_REMAPS["disparity_node"]),
              ros.start("height_node", params={"filter_max_age_s": 1000.0})]
     images = {cam: ros.node.create_publisher(Image, f"{cam}/image_raw", PUBLISHER) for cam in ("fisheye", "rectilinear")}
     infos = {cam: ros.node.create_publisher(CameraInfo, f"{cam}/camera_info", PUBLISHER) for cam in images}

@@ -13,6 +13,7 @@ from bifocal_reid_ros.ros_io.image import array_to_image, image_to_array
 from bifocal_reid_ros.ros_io.qos import PUBLISHER
 from bifocal_reid_ros.stereo.synthetic import synthetic_pair
 from bifocal_reid_ros.stereo.sgm import SgmMatcher, SgmParameters
+from ros_harness import GRAPH_REMAPS
 
 W, H = 320, 240
 SHIFT = 8                 # x_right = x_left - SHIFT everywhere: d = 8 px
@@ -20,6 +21,7 @@ FOCAL, BASELINE = 300.0, 0.21
 CX, CY = (W - 1) / 2, (H - 1) / 2
 FRAME = "rectilinear_optical"
 SMALL = {"disparity_range": 32}
+REMAPS = GRAPH_REMAPS["disparity_node"]  # the default graph's topics
 
 
 def rectified_infos():
@@ -81,7 +83,7 @@ def interior(disparity):
 
 
 def test_disparity_image_fields_values_and_points(ros):
-    node = ros.start("disparity_node", params={**SMALL, "points_organized": True})
+    node = ros.start("disparity_node", params={**SMALL, "points_organized": True}, remaps=REMAPS)
     disparities = ros.collect(DisparityImage, "stereo/disparity")
     clouds = ros.collect(PointCloud2, "stereo/points2")
     publisher = PairPublisher(ros)
@@ -121,7 +123,7 @@ def test_disparity_image_fields_values_and_points(ros):
 
 
 def test_roi_mode_matches_only_the_boxes_of_recent_detections(ros):
-    node = ros.start("disparity_node", params={**SMALL, "roi_mode": True, "roi_max_age_s": 1.0})
+    node = ros.start("disparity_node", params={**SMALL, "roi_mode": True, "roi_max_age_s": 1.0}, remaps=REMAPS)
     disparities = ros.collect(DisparityImage, "stereo/disparity")
     publisher = PairPublisher(ros)
     detections = ros.node.create_publisher(PersonDetectionArray, "rectilinear/detections", PUBLISHER)
@@ -161,7 +163,7 @@ def test_roi_mode_matches_only_the_boxes_of_recent_detections(ros):
 
 
 def test_parameters_are_validated_and_bad_input_is_rejected(ros):
-    node = ros.start("disparity_node", params=SMALL)
+    node = ros.start("disparity_node", params=SMALL, remaps=REMAPS)
     disparities = ros.collect(DisparityImage, "stereo/disparity")
     publisher = PairPublisher(ros)
     refused = ros.set_parameters("disparity_node", {"disparity_range": 40})
@@ -176,7 +178,7 @@ def test_parameters_are_validated_and_bad_input_is_rejected(ros):
     # Missing camera_info, unsupported encoding and a left/right size mismatch are logged.
     images = pair()
     assert publish_until(ros, node, publisher, images, infos=False,
-                         done=lambda: "no stereo/rectilinear/camera_info received yet" in node.output())
+                         done=lambda: "no /stereo/rectilinear/camera_info received yet" in node.output())
     mono16 = {cam: img.astype(np.uint16) for cam, img in images.items()}
     assert publish_until(ros, node, publisher, mono16, encoding="mono16",
                          done=lambda: "'mono16' cannot be converted" in node.output()), node.output()
@@ -206,7 +208,7 @@ def _cpu_seconds(pid):
 
 
 def test_no_matching_without_subscribers(ros):
-    node = ros.start("disparity_node", params=SMALL)
+    node = ros.start("disparity_node", params=SMALL, remaps=REMAPS)
     publisher = PairPublisher(ros)
     images = pair()
     assert ros.wait_for(publisher.connected, 20), node.output()

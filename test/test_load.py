@@ -69,7 +69,7 @@ def publish_for(publisher, images, rate_hz, seconds):
 
 
 def test_four_times_overload_keeps_latency_and_memory_bounded_and_newest_frames_win(ros):
-    node = ros.start("disparity_node", params=disparity_t.SMALL)
+    node = ros.start("disparity_node", params=disparity_t.SMALL, remaps=disparity_t.REMAPS)
     latencies = Latencies()
     ros.node.create_subscription(DisparityImage, "stereo/disparity", latencies, SENSOR_SUBSCRIBER)
     publisher = Pairs(ros, (H, W))

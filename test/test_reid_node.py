@@ -21,11 +21,13 @@ from bifocal_reid_ros.reid.xqda import XqdaModel, euclidean_distance
 from bifocal_reid_ros.ros_io.detections import detection_array
 from bifocal_reid_ros.ros_io.image import array_to_image
 from bifocal_reid_ros.ros_io.qos import PUBLISHER
+from ros_harness import GRAPH_REMAPS
 
 W, H = 320, 240
 # Two synthetic people: shirt and trouser colours differ in hue, so any colour feature separates them.
 PEOPLE = {"alice": ((200, 40, 40), (40, 40, 160)), "bob": ((40, 170, 40), (220, 200, 40))}
 PARAMS = {"view": "rectilinear", "feature": "lomo", "min_crop_height_px": 32, "max_enroll_images": 8}
+REMAPS = GRAPH_REMAPS["reid_rectilinear"]  # the default graph's topics of the rectilinear view
 
 
 def person(name, height, width, seed):
@@ -138,7 +140,7 @@ class GalleryClient:
 
 
 def start(ros, gallery_path, **params):
-    node = ros.start("reid_node", params={**PARAMS, "gallery": str(gallery_path), **params})
+    node = ros.start("reid_node", params={**PARAMS, "gallery": str(gallery_path), **params}, remaps=REMAPS)
     return node, GalleryClient(ros, node), Camera(ros)
 
 
@@ -369,7 +371,8 @@ def test_forget_during_a_live_track_enrolment_cancels_it(ros, tmp_path):
 
 def test_forget_on_one_node_cancels_the_enrolment_another_node_is_collecting(ros, tmp_path):
     params = {**PARAMS, "gallery": str(tmp_path / "gallery.sqlite")}
-    first, second = ros.start("reid_node", params, name="reid_a"), ros.start("reid_node", params, name="reid_b")
+    first = ros.start("reid_node", params, name="reid_a", remaps=REMAPS)
+    second = ros.start("reid_node", params, name="reid_b", remaps=REMAPS)
     forgetting, collecting = GalleryClient(ros, first, "reid_a"), GalleryClient(ros, second, "reid_b")
     camera = Camera(ros)
     assert forgetting.enroll_images("alice", enrolment_crops("alice", (1, 2))).success

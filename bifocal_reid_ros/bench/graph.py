@@ -39,7 +39,7 @@ import numpy as np
 import yaml
 
 from bifocal_reid_ros.bench.transport import GRAPH_IMAGE_HOPS, hop_costs
-from bifocal_reid_ros.graph import GraphRunner, NodeSpec, acquire_domain_id, composed, exit_reason
+from bifocal_reid_ros.graph import GraphRunner, NodeSpec, acquire_domain_id, composed, exit_reason, graph_remaps
 from bifocal_reid_ros.reliability.procstats import cpu_s, rss_kib
 from bifocal_reid_ros.rectify.stereo_rectify import default_rectified_size, native_focal_px
 from bifocal_reid_ros.rig.rig import Mounting, default_rig, load_rig, save_rig
@@ -50,6 +50,8 @@ from bifocal_reid_ros.sim.render import scaled_rig
 DEWARP_SIZE = (1280, 960)
 DISPARITY_RANGE = 64
 ROBOT_MOUNTING = Mounting(1.2, 0.0)
+# The graph's topics: its remaps of the generic names (disparity_node, reid_node).
+REMAPS = graph_remaps(Path(__file__).resolve().parents[2] / "config" / "graph.yaml")
 
 
 def write_rig_files(folder: Path, scale: float, mounting: Mounting = ROBOT_MOUNTING) -> tuple[Path, Path]:
@@ -78,10 +80,11 @@ def graph_nodes(rig_file: Path, view_file: Path, gallery: Path, camera: dict | N
     nodes = [NodeSpec("camera_node", dict(camera), files)] if camera is not None else []
     nodes += [
         NodeSpec("dewarp_node", {}, files),
-        NodeSpec("disparity_node", {"roi_mode": True, "disparity_range": DISPARITY_RANGE}, files),
+        NodeSpec("disparity_node", {"roi_mode": True, "disparity_range": DISPARITY_RANGE}, files,
+                 remaps=REMAPS["disparity_node"]),
         NodeSpec("detector_node", {"backend": "external"}, files, remaps=GROUNDTRUTH_DETECTIONS),
-        NodeSpec("reid_node", dict(reid, view="fisheye"), files, "reid_fisheye"),
-        NodeSpec("reid_node", dict(reid, view="rectilinear"), files, "reid_rectilinear"),
+        NodeSpec("reid_node", dict(reid, view="fisheye"), files, "reid_fisheye", REMAPS["reid_fisheye"]),
+        NodeSpec("reid_node", dict(reid, view="rectilinear"), files, "reid_rectilinear", REMAPS["reid_rectilinear"]),
         NodeSpec("height_node", {}, files),
         NodeSpec("fusion_node", {"owner_id": owner_id, "gallery": str(gallery)}, files),
     ]

@@ -1,19 +1,20 @@
 """disparity_node: SGM disparity of the rectified pair, as stereo_image_proc's disparity node.
 
-Subscribes ``stereo/rectilinear/image_rect`` (left), ``stereo/fisheye/image_rect`` (right)
-and their ``stereo/*/camera_info``, paired by identical stamps (or, with ``approximate_sync``, around
-the left image within the tolerance); publishes
-``stereo/disparity`` (stereo_msgs/DisparityImage: 32FC1, f = fx of the left P, T = baseline
-from the right P, invalid pixels below min_disparity) and, when subscribed, ``stereo/points2``
+Topics have stereo_image_proc's generic names, set up by remapping (config/graph.yaml: left
+is the rectilinear camera, right the fisheye). Subscribes ``left/image_rect``,
+``right/image_rect`` and their ``left/camera_info``, ``right/camera_info``, paired by identical
+stamps (or, with ``approximate_sync``, around the left image within the tolerance); publishes
+``disparity`` (stereo_msgs/DisparityImage: 32FC1, f = fx of the left P, T = baseline
+from the right P, invalid pixels below min_disparity) and, when subscribed, ``points2``
 (PointCloud2 x y z rgb in the left rectified frame). Nothing is matched while neither output
 has a subscriber.
 
-``roi_mode``: only the boxes of ``rectilinear/detections`` are matched (each in a window
+``roi_mode``: only the boxes of ``left/detections`` are matched (each in a window
 grown by ``roi_margin`` context and the disparity search reach), pixels outside the boxes
 are invalid; no detections, no output. The detections of the image's own stamp are used
 when they have arrived, otherwise the latest not further than ``roi_max_age_s`` from it.
-The boxes are in the raw rectilinear image, so they are mapped into the rectified left image
-through the raw ``rectilinear/camera_info`` and the rectified left R and P (an identity R with
+The boxes are in the raw left image, so they are mapped into the rectified left image
+through the raw ``left/raw/camera_info`` and the rectified left R and P (an identity R with
 the same K and no distortion maps them unchanged).
 """
 import array
@@ -40,7 +41,6 @@ from bifocal_reid_ros.stereo.points import XYZRGB_DTYPE, baseline_from_projectio
 from bifocal_reid_ros.stereo.sgm import PARAMETER_RANGES, SgmMatcher, SgmParameters, validation_error
 
 SIDES = ("left", "right")
-TOPICS = {"left": "stereo/rectilinear", "right": "stereo/fisheye"}
 # OpenCV's fixed-point disparities have 4 fractional bits; without subpixel they are rounded.
 SUBPIXEL_STEP = 1.0 / 16.0
 # Detection arrays kept for roi_mode: they usually arrive before the rectified pair of their stamp.
@@ -56,11 +56,11 @@ def _core_param(name: str, default) -> Param:
 
 PARAMS = [
     *(_core_param(f.name, f.default) for f in fields(SgmParameters)),
-    Param("roi_mode", False, "Match only the boxes of rectilinear/detections (plus roi_margin and the "
+    Param("roi_mode", False, "Match only the boxes of left/detections (plus roi_margin and the "
           "search reach); pixels outside them are invalid", read_only=True),
     Param("roi_max_age_s", 0.5, "Detections older (or newer) than this relative to the image stamp are ignored [s]",
           min=0.0, max=3600.0),
-    Param("points_organized", False, "stereo/points2 keeps the image grid with NaN points (otherwise only "
+    Param("points_organized", False, "points2 keeps the image grid with NaN points (otherwise only "
           "valid points, is_dense)"),
     *sync_params(), *DIAGNOSTICS_PARAMS,
 ]
@@ -154,19 +154,19 @@ class DisparityNode(Node):
         self.inputs = InputMonitor(self._reject, self.schema)
         self.sync = self.inputs.pairing(("left", "right", "left_info", "right_info"),
                                         on_reject=lambda _, why: self._reject("stereo pair", why))
-        self.disparity_pub = self.create_publisher(DisparityImage, "stereo/disparity", PUBLISHER)
-        self.points_pub = self.create_publisher(PointCloud2, "stereo/points2", PUBLISHER)
+        self.disparity_pub = self.create_publisher(DisparityImage, "disparity", PUBLISHER)
+        self.points_pub = self.create_publisher(PointCloud2, "points2", PUBLISHER)
         for side in SIDES:
-            self.inputs.subscribe(Image, f"{TOPICS[side]}/image_rect", lambda m, s=side: self._on_image(s, m),
+            self.inputs.subscribe(Image, f"{side}/image_rect", lambda m, s=side: self._on_image(s, m),
                                   LATEST_ONLY)
-            self.inputs.subscribe(CameraInfo, f"{TOPICS[side]}/camera_info", lambda m, s=side: self._on_info(s, m),
+            self.inputs.subscribe(CameraInfo, f"{side}/camera_info", lambda m, s=side: self._on_info(s, m),
                                   LATEST_ONLY)
         self.detections: dict[tuple, PersonDetectionArray] = {}  # by stamp, oldest first
         self.raw_camera = None
         if values["roi_mode"]:
-            self.inputs.subscribe(PersonDetectionArray, "rectilinear/detections", self._on_detections,
+            self.inputs.subscribe(PersonDetectionArray, "left/detections", self._on_detections,
                                   SENSOR_SUBSCRIBER)
-            self.inputs.subscribe(CameraInfo, "rectilinear/camera_info", self._on_raw_info, SENSOR_SUBSCRIBER)
+            self.inputs.subscribe(CameraInfo, "left/raw/camera_info", self._on_raw_info, SENSOR_SUBSCRIBER)
         self.add_post_set_parameters_callback(self._rebuild)
 
     def _rebuild(self, _):
@@ -183,7 +183,7 @@ class DisparityNode(Node):
             self.raw_camera = model_from_camera_info(msg)
         except CameraInfoError as err:
             self.raw_camera = None
-            self._reject("rectilinear/camera_info", str(err))
+            self._reject(self.resolve_topic_name("left/raw/camera_info"), str(err))
 
     def _on_detections(self, msg: PersonDetectionArray):
         self.detections[stamp_key(msg.header)] = msg
@@ -192,7 +192,8 @@ class DisparityNode(Node):
 
     def _on_image(self, side: str, msg: Image):
         if not self.info_seen[side]:
-            return self._reject(f"{TOPICS[side]}/image_rect", f"no {TOPICS[side]}/camera_info received yet")
+            return self._reject(self.resolve_topic_name(f"{side}/image_rect"),
+                                f"no {self.resolve_topic_name(f'{side}/camera_info')} received yet")
         self._add(side, msg)
 
     def _add(self, key: str, msg):
@@ -223,11 +224,11 @@ class DisparityNode(Node):
             return []
         stamp = stamp_key(left.header)
         det = self.detections.get(stamp) or next(reversed(self.detections.values()))
-        if not det.detections or \
-                abs(stamp_seconds(det.header.stamp) - stamp_seconds(left.header.stamp)) > self.schema.values["roi_max_age_s"]:
+        age = abs(stamp_seconds(det.header.stamp) - stamp_seconds(left.header.stamp))
+        if not det.detections or age > self.schema.values["roi_max_age_s"]:
             return []
         if self.raw_camera is None:
-            raise ValueError("roi_mode needs rectilinear/camera_info to map the detections; none received yet")
+            raise ValueError("roi_mode needs left/raw/camera_info to map the detections; none received yet")
         rois = [d.roi for d in det.detections]
         return rectified_boxes([(r.x_offset, r.y_offset, r.x_offset + r.width, r.y_offset + r.height) for r in rois],
                                self.raw_camera, left_info.r, left_info.p, left.width, left.height)

@@ -1,12 +1,12 @@
 """reid_node: 2D re-identification of the detections of one view against the gallery.
 
-Subscribes ``image_topic`` and ``<view>/detections`` (paired by identical stamps, or around the
-image within the tolerance with ``approximate_sync``) and
-publishes ``<view>/reid`` (ReIdResultArray, header copied from the image; one result per
-accepted detection with the box as cropped, i.e. clipped to the image; an empty array when
-no detection is usable). The fisheye detector runs on the dewarped near view, so fisheye
-boxes are in ``fisheye/dewarped/image``, that view's default image topic; the rectilinear
-default is ``rectilinear/image_raw``.
+Subscribes ``image`` and ``detections`` (paired by identical stamps, or around the image within
+the tolerance with ``approximate_sync``) and publishes ``reid`` (ReIdResultArray, header copied
+from the image, ``view`` from the parameter; one result per accepted detection with the box as
+cropped, i.e. clipped to the image; an empty array when no detection is usable). A graph runs
+one reid_node per view, set up by remapping (config/graph.yaml): the fisheye detector runs on
+the dewarped near view, so the fisheye node's ``image`` is ``fisheye/dewarped/image``, the
+rectilinear node's ``rectilinear/image_raw``; ``detections`` and ``reid`` are the view's.
 
 ``model``: a model file from ``bifocal_train`` (its feature and XQDA metric); empty means no
 trained metric: the raw ``feature`` (lomo or gog, default settings) compared by Euclidean
@@ -55,13 +55,11 @@ from bifocal_reid_ros.ros_io.rejections import RejectionLog
 from bifocal_reid_ros.ros_io.spin import StartupError, main_for
 from bifocal_reid_ros.ros_io.sync import stamp_key
 
-IMAGE_TOPICS = {"fisheye": "fisheye/dewarped/image", "rectilinear": "rectilinear/image_raw"}
+VIEWS = ("fisheye", "rectilinear")
 
 PARAMS = [
-    Param("view", "fisheye", "camera view whose detections are re-identified", choices=tuple(IMAGE_TOPICS),
-          read_only=True),
-    Param("image_topic", "", "image the detections refer to; empty = fisheye/dewarped/image for the fisheye "
-          "(its detections are in the dewarped view), rectilinear/image_raw for the rectilinear", read_only=True),
+    Param("view", "fisheye", "camera view whose detections are re-identified (the results' view; the "
+          "topics are set by remapping)", choices=VIEWS, read_only=True),
     Param("model", "", "model file from bifocal_train (feature + XQDA metric); empty = no trained metric: "
           "the raw `feature` with Euclidean distance", read_only=True),
     Param("feature", "lomo", "feature used when `model` is empty (a model names its own)", choices=FEATURES,
@@ -131,12 +129,13 @@ class ReidNode(Node):
         self.collections: list[tuple[TrackCollection, Future]] = []
         self.latest_tracks = None  # track ids of the latest paired detections
         self.inputs = InputMonitor(self._reject, self.schema)
+        # Rejections name the topics as remapped.
+        self.image_topic, self.detections_topic = (self.resolve_topic_name(t) for t in ("image", "detections"))
         self.sync = self.inputs.pairing(("image", "detections"), on_reject=lambda key, why: self._reject(
-            self.image_topic if key == "image" else f"{self.view}/detections", why))
-        self.image_topic = values["image_topic"] or IMAGE_TOPICS[self.view]
-        self.result_pub = self.create_publisher(ReIdResultArray, f"{self.view}/reid", PUBLISHER)
-        self.inputs.subscribe(Image, self.image_topic, lambda m: self._on_message("image", m), SENSOR_SUBSCRIBER)
-        self.inputs.subscribe(PersonDetectionArray, f"{self.view}/detections",
+            self.image_topic if key == "image" else self.detections_topic, why))
+        self.result_pub = self.create_publisher(ReIdResultArray, "reid", PUBLISHER)
+        self.inputs.subscribe(Image, "image", lambda m: self._on_message("image", m), SENSOR_SUBSCRIBER)
+        self.inputs.subscribe(PersonDetectionArray, "detections",
                               lambda m: self._on_message("detections", m), SENSOR_SUBSCRIBER)
         # An awaiting callback holds its group busy: in the node's default group it would stop
         # the frames it waits for. Reentrant: enrolments may also wait side by side.
@@ -153,7 +152,7 @@ class ReidNode(Node):
             self.create_timer(period, self._expire)
             self._expire()
         self.get_logger().info(
-            f"view {self.view}: {self.image_topic} + {self.view}/detections -> {self.view}/reid; "
+            f"view {self.view}: {self.image_topic} + {self.detections_topic} -> {self.result_pub.topic_name}; "
             f"matcher {self.matcher.model_id[:60]} ({self.matcher.dim} dims); gallery {self.gallery.path} "
             f"with {len(self.gallery.list())} persons")
 
@@ -267,7 +266,7 @@ class ReidNode(Node):
     async def _enroll_track(self, person_id: str, track_id: int, num_samples: int, timeout_s: float, given):
         if self.latest_tracks is None:
             return self._refuse("gallery/enroll", f"track {track_id}: no frames received on {self.image_topic} "
-                                                  f"+ {self.view}/detections yet")
+                                                  f"+ {self.detections_topic} yet")
         if track_id not in self.latest_tracks:
             return self._refuse("gallery/enroll", f"unknown track id {track_id}: not in the latest detections "
                                                   f"(tracks {sorted(self.latest_tracks)})")
