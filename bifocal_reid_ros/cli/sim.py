@@ -16,25 +16,17 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from builtin_interfaces.msg import Time
-from rclpy.serialization import serialize_message  # CDR from the generated types, no DDS involved
 
-from bifocal_reid_ros.bags.live import qos_to_bag
-from bifocal_reid_ros.bags.storage import STORAGES, BagError, BagWriter
+from bifocal_reid_ros.bags.scenario_bag import write_scenario_bag
+from bifocal_reid_ros.bags.storage import STORAGES, BagError
 from bifocal_reid_ros.capture.pair_source import simulated_scenario
 from bifocal_reid_ros.cli.parser import ArgumentParser, positive_float, positive_int, split_ros_args
 from bifocal_reid_ros.cli.progress import progress_bar
 from bifocal_reid_ros.graph import NodeSpec
-from bifocal_reid_ros.rig.frames import rig_links
 from bifocal_reid_ros.rig.rig import CAMERAS, rig_to_parameters
 from bifocal_reid_ros.ros_io.image import encodings_from
-from bifocal_reid_ros.ros_io.sim_messages import frame_messages
-from bifocal_reid_ros.ros_io.tf import TF_STATIC_PUBLISHER, TF_STATIC_TOPIC, tf_message
+from bifocal_reid_ros.sim.preview import preview_image
 from bifocal_reid_ros.sim.render import renderer_for, scaled_rig
-from bifocal_reid_ros.sim.scenario import iter_frames
-
-
-
 
 
 def _time(text: str) -> float:
@@ -80,34 +72,8 @@ def build_parser() -> ArgumentParser:
     return p
 
 
-def _msgtype(msg) -> str:
-    """``pkg/msg/Name`` of a generated rclpy message (module ``pkg.msg._name``)."""
-    return f"{type(msg).__module__.split('.')[0]}/msg/{type(msg).__name__}"
-
-
 def _folder_size(path: Path) -> int:
     return sum(f.stat().st_size for f in path.rglob("*") if f.is_file())
-
-
-def write_scenario_bag(scenario, out, rig, storage="mcap", frames=None, encoding="rgb8", start_ns=0,
-                       progress=None) -> dict[str, int]:
-    """Render ``scenario`` with ``rig`` into the bag ``out``; returns the message count per topic."""
-    total = min(frames or len(scenario.times()), len(scenario.times()))
-    with BagWriter(out, storage) as bag:
-        bag.add_topic(TF_STATIC_TOPIC, "tf2_msgs/msg/TFMessage", [qos_to_bag(TF_STATIC_PUBLISHER)])
-        start = Time(sec=start_ns // 1_000_000_000, nanosec=start_ns % 1_000_000_000)
-        bag.write(TF_STATIC_TOPIC, start_ns, serialize_message(tf_message(rig_links(rig, "base_link"), start)))
-        for i, (t, frame) in enumerate(iter_frames(scenario, rig)):
-            if i == total:
-                break
-            ns = start_ns + round(t * 1e9)
-            stamp = Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
-            for topic, msg in frame_messages(frame, rig, stamp, encoding):
-                bag.add_topic(f"/{topic}", _msgtype(msg))
-                bag.write(f"/{topic}", ns, serialize_message(msg))
-            if progress:
-                progress(i + 1, total, "rendering")
-        return dict(bag.counts)
 
 
 def _rig(scenario, scale: float):
@@ -134,31 +100,6 @@ def live_argv(args, scenario, ros_args) -> list[str]:
     params = {"sim.scenario": args.scenario, "sim.dataset": args.dataset or "",
               "rate_hz": args.rate or scenario.rate_hz, **rig_to_parameters(scenario.rig)}
     return NodeSpec("camera_node", params).argv() + ros_args
-
-
-def _colour(label: int) -> tuple:
-    hue = (label * 47) % 180  # distinct neighbouring labels
-    return tuple(int(c) for c in cv2.cvtColor(np.uint8([[[hue, 255, 255]]]), cv2.COLOR_HSV2RGB)[0, 0])
-
-
-def preview_image(frame) -> np.ndarray:
-    """Both views side by side (RGB), each true box drawn with its person id and label."""
-    views = []
-    for cam in CAMERAS:
-        image = np.ascontiguousarray(getattr(frame, cam))
-        thickness = max(1, round(image.shape[0] / 400))
-        font = image.shape[0] / 1200
-        for p in frame.people[cam]:
-            x, y, w, h = (int(v) for v in p.box)
-            colour = _colour(p.label)
-            cv2.rectangle(image, (x, y), (x + w - 1, y + h - 1), colour, thickness)
-            cv2.putText(image, f"{p.id} #{p.label}", (x, max(y - 4 * thickness, 12)),
-                        cv2.FONT_HERSHEY_SIMPLEX, font, colour, thickness, cv2.LINE_AA)
-        cv2.putText(image, cam, (8, round(40 * font) + 8), cv2.FONT_HERSHEY_SIMPLEX, font, (255, 255, 255),
-                    thickness, cv2.LINE_AA)
-        views.append(image)
-    height = max(v.shape[0] for v in views)
-    return np.hstack([np.pad(v, ((0, height - v.shape[0]), (0, 0), (0, 0))) for v in views])
 
 
 def _preview(args, scenario) -> int:

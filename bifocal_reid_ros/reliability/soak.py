@@ -25,13 +25,15 @@ Writes docs/results/reliability/soak.{md,json} (``soak_sim`` for the simulator s
 import argparse
 import os
 import shutil
-import subprocess
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
+from bifocal_reid_ros.bags.scenario_bag import write_scenario_bag
+from bifocal_reid_ros.bags.storage import BagError
+from bifocal_reid_ros.capture.pair_source import simulated_scenario
 from bifocal_reid_ros.graph import GraphRunner, NodeSpec, exit_reason, load_graph
 from bifocal_reid_ros.reliability.common import (DEFAULT_GRAPH, RESULTS, SIMULATED_WALK, graph_env, use_gallery,
                                                  work_dir, write_results)
@@ -57,7 +59,7 @@ def scenario_loop_s(nodes) -> float:
     return frames / float(camera.params.get("rate_hz", CAMERA_RATE_HZ))
 
 
-def replay_instead_of_camera(nodes, work: Path, env: dict, bag: Path | None) -> tuple[list, Path | None]:
+def replay_instead_of_camera(nodes, work: Path, bag: Path | None) -> tuple[list, Path | None]:
     """The nodes with camera_node replaced by a looping, restamped player of its scenario's
     bag (rendered into ``work`` unless ``bag`` is given), and the rendered bag to delete."""
     camera = simulated_camera(nodes)
@@ -67,12 +69,12 @@ def replay_instead_of_camera(nodes, work: Path, env: dict, bag: Path | None) -> 
     rendered = None
     if bag is None:
         bag = rendered = work / "scenario_bag"
-        dataset = ["--dataset", camera.params["sim.dataset"]] if camera.params.get("sim.dataset") else []
         print(f"soak: rendering {scenario} into {bag} ...", flush=True)
-        done = subprocess.run([shutil.which("bifocal_sim", path=env["PATH"]), "bag", str(scenario), "-o", str(bag),
-                               *dataset], env=env, capture_output=True, text=True)
-        if done.returncode:
-            raise SystemExit(f"soak: bifocal_sim bag failed: {done.stderr.strip()}")
+        try:
+            rendered_scenario = simulated_scenario(scenario, camera.params.get("sim.dataset"))
+            write_scenario_bag(rendered_scenario, bag, rendered_scenario.rig, start_ns=time.time_ns())
+        except (ValueError, OSError, BagError) as err:  # ScenarioError is a ValueError
+            raise SystemExit(f"soak: cannot render the scenario bag: {err}") from None
     # camera_node's frame rate: the scenario's frames, one per 1/rate_hz of wall time.
     rate = float(camera.params.get("rate_hz", CAMERA_RATE_HZ)) / load_scenario(scenario).rate_hz
     player = NodeSpec("bifocal_bag", name="bag_player",
@@ -180,7 +182,7 @@ def main(argv=None) -> int:
     warmup_loop_s = scenario_loop_s(nodes)
     rendered = None
     if args.source == "bag":
-        nodes, rendered = replay_instead_of_camera(nodes, work, env, args.bag)
+        nodes, rendered = replay_instead_of_camera(nodes, work, args.bag)
     for spec in nodes:  # the scenario must not end during the soak
         if spec.executable == "camera_node":
             spec.params["loop"] = True
