@@ -30,14 +30,12 @@ A graph file (YAML) lists the nodes; it is the one description of the graph, rea
 ``$(var name)`` as a whole value is the launch argument ``name``, typed as its default
 (a launch argument given as ``0`` for a string default stays the string ``"0"``).
 """
-import fcntl
 import os
 import re
 import shutil
 import signal
 import subprocess
 import sys
-import tempfile
 import threading
 import time
 from collections import Counter
@@ -45,28 +43,6 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import yaml
-
-
-DOMAIN_LOCK_DIR = Path(tempfile.gettempdir()) / "bifocal_reid_ros_domains"
-
-
-def acquire_domain_id():
-    """Lock and return (domain_id, lock_file) of an unused ROS_DOMAIN_ID in 1..100.
-
-    The flock is held while the lock file is open, so concurrent test runs and benchmarks on
-    one machine never share a domain.
-    """
-    DOMAIN_LOCK_DIR.mkdir(exist_ok=True)
-    start = os.getpid() % 100
-    for offset in range(100):
-        domain = 1 + (start + offset) % 100
-        handle = open(DOMAIN_LOCK_DIR / f"{domain}.lock", "w")
-        try:
-            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            return domain, handle
-        except BlockingIOError:
-            handle.close()
-    raise RuntimeError("no free ROS_DOMAIN_ID in 1..100")
 
 
 class GraphError(ValueError):

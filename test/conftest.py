@@ -9,7 +9,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).parent))
 
 from bifocal_reid_ros.reliability.common import clean_shared_memory  # noqa: E402
-from bifocal_reid_ros.graph import acquire_domain_id  # noqa: E402
+from bifocal_reid_ros.bench.domains import acquire_domain_id  # noqa: E402
 from ros_harness import RosTest  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]

@@ -21,7 +21,8 @@ import yaml
 from bifocal_reid_msgs.msg import IdentityArray
 
 from bifocal_reid_ros.bench.graph import graph_nodes, write_graph_file
-from bifocal_reid_ros.graph import CONTAINER, GraphRunner, acquire_domain_id, composed, exit_reason, load_graph
+from bifocal_reid_ros.bench.domains import acquire_domain_id
+from bifocal_reid_ros.graph import CONTAINER, GraphRunner, composed, exit_reason, load_graph
 from ros_harness import RosTest
 from test_graph_replay import Replay, stamp_ns
 

@@ -39,7 +39,8 @@ from bifocal_reid_msgs.srv import Enroll, ListGallery
 from bifocal_reid_ros.bags.storage import deserialize, read_bag
 from bifocal_reid_ros.bench.graph import graph_nodes, write_graph_file, write_rig_files
 from bifocal_reid_ros.capture.pair_source import simulated_scenario
-from bifocal_reid_ros.graph import GraphRunner, acquire_domain_id, exit_reason, load_graph
+from bifocal_reid_ros.bench.domains import acquire_domain_id
+from bifocal_reid_ros.graph import GraphRunner, exit_reason, load_graph
 from bifocal_reid_ros.perception.detection import detections_in_view, groundtruth_detections, iou_matrix
 from bifocal_reid_ros.perception.fusion import FusionSettings, ViewObservation, choose_path
 from bifocal_reid_ros.reid.matching import Matcher

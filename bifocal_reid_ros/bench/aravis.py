@@ -32,7 +32,8 @@ from pathlib import Path
 import numpy as np
 
 from bifocal_reid_ros.bench.graph import _cpu_ticks, _group_pids
-from bifocal_reid_ros.graph import NodeSpec, acquire_domain_id
+from bifocal_reid_ros.bench.domains import acquire_domain_id
+from bifocal_reid_ros.graph import NodeSpec
 from bifocal_reid_ros.ros_io.sync import stamp_seconds
 
 SIZE = (1936, 1216)
