@@ -83,13 +83,19 @@ def worst(msg, fqn):
     return max((s.level for s in msg.status if s.hardware_id == fqn), default=None)
 
 
+def idle(msg):
+    """Whether ``msg`` is from before the node saw its output's subscriber (discovery takes a moment)."""
+    return any(s.message == "idle: no subscribers" for s in msg.status)
+
+
 def test_node_without_input_is_warn_never_ok_then_error(ros, tmp_path):
     diagnostics = ros.collect(DiagnosticArray, "/diagnostics")
+    ros.collect(Image, "fisheye/dewarped/image")  # a subscriber: the node is not idle
     node = ros.start("dewarp_node", params_file=write_rig(tmp_path / "rig.yaml", 160, 120),
                      params={"dewarp.width": 64, "dewarp.height": 48, "diagnostics.error_timeout_s": 3.0})
     assert ros.wait_for(lambda: statuses(diagnostics, "/dewarp_node", "/fisheye/image_raw"), 20, process=node), \
         node.output()
-    first = next(m for m in diagnostics.messages if worst(m, "/dewarp_node") is not None)
+    first = next(m for m in diagnostics.messages if worst(m, "/dewarp_node") is not None and not idle(m))
     assert worst(first, "/dewarp_node") == WARN
     inputs = [s for s in first.status if s.name.endswith(("image_raw", "camera_info"))]
     assert len(inputs) == 4 and all(s.level == WARN and "nothing received since start" in s.message
@@ -102,7 +108,8 @@ def test_node_without_input_is_warn_never_ok_then_error(ros, tmp_path):
                 if s.level == ERROR]
     assert ros.wait_for(errors, 10, process=node)
     assert "cannot work without it" in errors()[-1].message
-    assert all(worst(m, "/dewarp_node") != OK for m in diagnostics.messages if worst(m, "/dewarp_node") is not None)
+    assert all(worst(m, "/dewarp_node") != OK for m in diagnostics.messages
+               if worst(m, "/dewarp_node") is not None and not idle(m))
 
 
 def publish_views(pubs, sec, nanosec=(0, 0), views=("fisheye", "rectilinear")):
@@ -117,6 +124,7 @@ def publish_views(pubs, sec, nanosec=(0, 0), views=("fisheye", "rectilinear")):
 
 def test_input_that_stops_turns_warn_within_the_timeout(ros, tmp_path):
     timeout = 1.0
+    ros.collect(IdentityArray, "persons/identities")  # a subscriber: the node is not idle
     node, pubs = fusion_t.start_fusion(ros, tmp_path, params={"diagnostics.input_timeout_s": timeout})
     diagnostics = ros.collect(DiagnosticArray, "/diagnostics")
 
@@ -156,6 +164,7 @@ def test_input_that_stops_turns_warn_within_the_timeout(ros, tmp_path):
 def test_rates_and_ages_follow_the_sim_clock(ros, tmp_path):
     """With use_sim_time, rates are per second of /clock: 10 arrays per wall second while the
     clock runs 5x faster are 2 Hz."""
+    ros.collect(IdentityArray, "persons/identities")  # a subscriber: the node is not idle
     node, pubs = fusion_t.start_fusion(ros, tmp_path, params={"use_sim_time": True})
     clock_pub = ros.node.create_publisher(Clock, "/clock", 10)
     diagnostics = ros.collect(DiagnosticArray, "/diagnostics")
@@ -182,8 +191,8 @@ def test_rates_and_ages_follow_the_sim_clock(ros, tmp_path):
 
 @pytest.mark.parametrize("approximate", [True, False])
 def test_views_1_ms_apart_pair_only_in_approximate_mode(ros, tmp_path, approximate):
+    identities = ros.collect(IdentityArray, "persons/identities")  # before the start: not idle at the first array
     node, pubs = fusion_t.start_fusion(ros, tmp_path, params={"approximate_sync": approximate})
-    identities = ros.collect(IdentityArray, "persons/identities")
     diagnostics = ros.collect(DiagnosticArray, "/diagnostics")
     offset_ns = 1_000_000  # the rectilinear array 1 ms after the fisheye one
 

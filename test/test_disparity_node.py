@@ -211,7 +211,8 @@ def test_no_matching_without_subscribers(ros):
     node = ros.start("disparity_node", params=SMALL, remaps=REMAPS)
     publisher = PairPublisher(ros)
     images = pair()
-    assert ros.wait_for(publisher.connected, 20), node.output()
+    # Lazy inputs: without a subscriber the node does not even subscribe (test_lazy_inputs.py).
+    assert ros.wait_for(lambda: "inputs unsubscribed" in node.output(), 20, process=node), node.output()
     time.sleep(1.0)  # let start-up CPU settle
 
     def cpu_for_pairs(count):
@@ -226,6 +227,6 @@ def test_no_matching_without_subscribers(ros):
     disparities = ros.collect(DisparityImage, "stereo/disparity")
     assert publish_until(ros, node, publisher, images, lambda: len(disparities)), node.output()
     busy = cpu_for_pairs(10)
-    # One match of this pair costs ~0.1-0.2 s of CPU; receiving a pair costs milliseconds.
+    # One match of this pair costs ~0.1-0.2 s of CPU; an idle node receives nothing.
     assert len(disparities) >= 5
     assert idle < 0.25 * busy, (idle, busy)

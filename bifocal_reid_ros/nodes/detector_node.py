@@ -161,7 +161,7 @@ class DetectorNode(Node):
         keys = self.views + tuple(RECTIFIED) if self.stereo else self.views
         self.sync = self.inputs.pairing(keys, primary=self.views[0], idle=lambda: not self._wanted(),
                                         on_reject=lambda view, why: self._reject(f"{view} image", why))
-        self.pubs = {v: self.create_publisher(PersonDetectionArray, f"{v}/detections", PUBLISHER) for v in VIEWS}
+        self.pubs = {v: self.inputs.publisher(PersonDetectionArray, f"{v}/detections", PUBLISHER) for v in VIEWS}
         for view in self.views:
             if self.backend == "external":
                 self.inputs.subscribe(PersonDetectionArray, f"{view}/external/detections",

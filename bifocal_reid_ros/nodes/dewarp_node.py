@@ -74,10 +74,10 @@ class DewarpNode(Node):
         # The rectified pair is one stereo pair: both sides take the rectilinear (left) stamp.
         self.sync = self.inputs.pairing(CAMERAS, primary="rectilinear",
                                         on_reject=lambda cam, why: self._reject(f"{cam}/image_raw", why))
-        self.dewarped_pub = self.create_publisher(Image, "fisheye/dewarped/image", PUBLISHER)
-        self.dewarped_info_pub = self.create_publisher(CameraInfo, "fisheye/dewarped/camera_info", PUBLISHER)
-        self.rect_pubs = {cam: self.create_publisher(Image, f"stereo/{cam}/image_rect", PUBLISHER) for cam in CAMERAS}
-        self.rect_info_pubs = {cam: self.create_publisher(CameraInfo, f"stereo/{cam}/camera_info", PUBLISHER)
+        self.dewarped_pub = self.inputs.publisher(Image, "fisheye/dewarped/image", PUBLISHER)
+        self.dewarped_info_pub = self.inputs.publisher(CameraInfo, "fisheye/dewarped/camera_info", PUBLISHER)
+        self.rect_pubs = {cam: self.inputs.publisher(Image, f"stereo/{cam}/image_rect", PUBLISHER) for cam in CAMERAS}
+        self.rect_info_pubs = {cam: self.inputs.publisher(CameraInfo, f"stereo/{cam}/camera_info", PUBLISHER)
                                for cam in CAMERAS}
         for cam in CAMERAS:
             self.inputs.subscribe(Image, f"{cam}/image_raw", lambda m, c=cam: self._on_image(c, m),

@@ -154,8 +154,8 @@ class DisparityNode(Node):
         self.inputs = InputMonitor(self._reject, self.schema)
         self.sync = self.inputs.pairing(("left", "right", "left_info", "right_info"),
                                         on_reject=lambda _, why: self._reject("stereo pair", why))
-        self.disparity_pub = self.create_publisher(DisparityImage, "disparity", PUBLISHER)
-        self.points_pub = self.create_publisher(PointCloud2, "points2", PUBLISHER)
+        self.disparity_pub = self.inputs.publisher(DisparityImage, "disparity", PUBLISHER)
+        self.points_pub = self.inputs.publisher(PointCloud2, "points2", PUBLISHER)
         for side in SIDES:
             self.inputs.subscribe(Image, f"{side}/image_rect", lambda m, s=side: self._on_image(s, m),
                                   LATEST_ONLY)

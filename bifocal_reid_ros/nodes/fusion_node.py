@@ -122,10 +122,10 @@ class FusionNode(Node):
         self.tree = StaticTransforms()
         self.dewarped, self.rect_frame = None, None   # from the views' CameraInfos
         self.dewarped_key = None                      # the dewarped CameraInfo's content
-        self.identities_pub = self.create_publisher(IdentityArray, "persons/identities", PUBLISHER)
-        self.markers_pub = self.create_publisher(MarkerArray, "persons/markers", PUBLISHER)
-        self.owner_pub = self.create_publisher(PoseStamped, "owner/pose", PUBLISHER)
-        self.owner_cov_pub = self.create_publisher(PoseWithCovarianceStamped, "owner/pose_with_covariance",
+        self.identities_pub = self.inputs.publisher(IdentityArray, "persons/identities", PUBLISHER)
+        self.markers_pub = self.inputs.publisher(MarkerArray, "persons/markers", PUBLISHER)
+        self.owner_pub = self.inputs.publisher(PoseStamped, "owner/pose", PUBLISHER)
+        self.owner_cov_pub = self.inputs.publisher(PoseWithCovarianceStamped, "owner/pose_with_covariance",
                                                    PUBLISHER)
         self.create_subscription(TFMessage, TF_STATIC_TOPIC, self._on_tf_static, TF_STATIC_SUBSCRIBER)
         for view in VIEWS:
@@ -216,10 +216,10 @@ class FusionNode(Node):
 
     def _decide(self, arrays: dict, header):
         """Identities of every track in the re-id arrays of one stamp (one or both views)."""
-        v = self.schema.values
-        self.heights = {t: h for t, h in self.heights.items() if stamp_seconds(header.stamp) - h.stamp <= v["height_max_age_s"]}
+        v, stamp = self.schema.values, stamp_seconds(header.stamp)
+        self.heights = {t: h for t, h in self.heights.items() if stamp - h.stamp <= v["height_max_age_s"]}
         self.height_frames = {t: f for t, f in self.height_frames.items() if t in self.heights}
-        self.headings.expire(stamp_seconds(header.stamp))
+        self.headings.expire(stamp)
         frames = {view: msg.header.frame_id for view, msg in arrays.items()}
         seen = {view: {} for view in VIEWS}
         for view, msg in arrays.items():

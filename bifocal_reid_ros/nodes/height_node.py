@@ -62,7 +62,7 @@ class HeightNode(Node):
         self.inputs = InputMonitor(self._reject, self.schema)
         self.sync = self.inputs.pairing(("disparity", "detections"), primary="detections", on_reject=self._reject)
         self.people = False  # the latest detections hold someone
-        self.publisher = self.create_publisher(PersonHeightArray, "persons/heights", PUBLISHER)
+        self.publisher = self.inputs.publisher(PersonHeightArray, "persons/heights", PUBLISHER)
         # disparity_node in roi_mode publishes nothing while nobody is detected.
         self.inputs.subscribe(DisparityImage, "stereo/disparity", lambda m: self._add("disparity", m),
                               SENSOR_SUBSCRIBER, expected=lambda: self.people)

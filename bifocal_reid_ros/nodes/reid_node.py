@@ -127,13 +127,16 @@ class ReidNode(Node):
                                       f"{self.matcher.extractor.name!r}")
         self._reject = RejectionLog(self)
         self.collections: list[tuple[TrackCollection, Future]] = []
+        self.frame_waiters: list[Future] = []  # live-track enrolments waiting for a frame of an idle node
         self.latest_tracks = None  # track ids of the latest paired detections
-        self.inputs = InputMonitor(self._reject, self.schema)
+        # A live-track enrolment needs the frames even while nobody subscribes to reid.
+        self.inputs = InputMonitor(self._reject, self.schema,
+                                   keep_alive=lambda: bool(self.collections or self.frame_waiters))
         # Rejections name the topics as remapped.
         self.image_topic, self.detections_topic = (self.resolve_topic_name(t) for t in ("image", "detections"))
         self.sync = self.inputs.pairing(("image", "detections"), on_reject=lambda key, why: self._reject(
             self.image_topic if key == "image" else self.detections_topic, why))
-        self.result_pub = self.create_publisher(ReIdResultArray, "reid", PUBLISHER)
+        self.result_pub = self.inputs.publisher(ReIdResultArray, "reid", PUBLISHER)
         self.inputs.subscribe(Image, "image", lambda m: self._on_message("image", m), SENSOR_SUBSCRIBER)
         self.inputs.subscribe(PersonDetectionArray, "detections",
                               lambda m: self._on_message("detections", m), SENSOR_SUBSCRIBER)
@@ -165,6 +168,9 @@ class ReidNode(Node):
 
     def _on_frame(self, image_msg: Image, detections_msg: PersonDetectionArray):
         self.latest_tracks = {d.track_id for d in detections_msg.detections}
+        for waiter in self.frame_waiters:
+            if not waiter.done():
+                waiter.set_result(True)
         publish = self.result_pub.get_subscription_count() > 0
         # Without subscribers only the tracks being enrolled are described.
         tracks = None if publish else {c.track_id for c, _ in self.collections} & self.latest_tracks
@@ -263,7 +269,28 @@ class ReidNode(Node):
         return self._store(person_id, self.matcher.describe(crops), [self._thumbnail(c) for c in crops],
                            f"from {len(crops)} images", confirmed=True, height=height)
 
+    async def _next_frame(self, timeout_s: float) -> None:
+        """Wait up to ``timeout_s`` for the next paired frame, the inputs subscribed meanwhile."""
+        future = Future(executor=self.executor)
+        self.frame_waiters.append(future)
+        self.inputs.update()
+        timer = self.create_timer(timeout_s, lambda: future.done() or future.set_result(False))
+        try:
+            await future
+        finally:
+            self.destroy_timer(timer)
+            self.frame_waiters.remove(future)
+
     async def _enroll_track(self, person_id: str, track_id: int, num_samples: int, timeout_s: float, given):
+        try:
+            return await self._collect_track(person_id, track_id, num_samples, timeout_s, given)
+        finally:
+            self.inputs.update()  # idle again unless a subscriber or another enrolment needs the frames
+
+    async def _collect_track(self, person_id: str, track_id: int, num_samples: int, timeout_s: float, given):
+        if not self.inputs.active:  # idle: the tracks of the last frame seen are stale
+            self.latest_tracks = None
+            await self._next_frame(timeout_s)
         if self.latest_tracks is None:
             return self._refuse("gallery/enroll", f"track {track_id}: no frames received on {self.image_topic} "
                                                   f"+ {self.detections_topic} yet")

@@ -26,11 +26,25 @@ Each stamp pairing (ros_io/sync.py) gets a ``<node>: pairing`` status: WARN when
 were paired than ``diagnostics.min_pairing_share`` of the slowest paired input's messages
 over the window, with the counts of unpaired messages and the newest stamps' offset. A node
 that skips pairing while nobody subscribes to its outputs reports "idle: no subscribers" (OK).
+
+Lazy inputs, as image_proc's nodes: outputs made with ``InputMonitor.publisher`` keep the
+inputs alive. While none of them has a subscriber (and ``keep_alive()`` is false), the node
+holds no subscription on its inputs at all, so no frame is even deserialised; publisher
+matched events subscribe it again when a subscriber appears. Its input statuses then read
+"idle: no subscribers" (OK). Side outputs (``/diagnostics``, services, events) do not count.
+
+QoS overrides: every publisher and subscription made here accepts rclpy's QoS overriding
+parameters (``qos_overrides./<topic>.<publisher|subscription>.<policy>``, read-only, e.g.
+``depth``, ``reliability``, ``history``, ``durability``) from a params file.
 """
+import copy
 import math
 from collections import deque
 
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+from rclpy.event_handler import PublisherEventCallbacks
+from rclpy.qos import QoSPolicyKind
+from rclpy.qos_overriding_options import QoSOverridingOptions
 
 from bifocal_reid_ros.ros_io.parameters import Param
 from bifocal_reid_ros.ros_io.sync import stamp_seconds, time_sync
@@ -161,26 +175,95 @@ def _seconds(value) -> str:
     return "n/a" if value is None else f"{value:.3f}"
 
 
+# rclpy's default policies (history, depth, reliability) plus durability, as for latched outputs.
+_OVERRIDABLE = (QoSPolicyKind.HISTORY, QoSPolicyKind.DEPTH, QoSPolicyKind.RELIABILITY, QoSPolicyKind.DURABILITY)
+
+
+def overridable_qos(qos):
+    """A copy of ``qos`` for an endpoint with QoS overrides (rclpy writes the overrides into the profile)."""
+    return copy.copy(qos), QoSOverridingOptions(_OVERRIDABLE)
+
+
+class _Input:
+    """One input: what its subscription is made of, and the subscription while subscribed."""
+
+    def __init__(self, args, kwargs, flow):
+        self.args, self.kwargs, self.flow = args, kwargs, flow
+        self.subscription = None
+
+
 class InputMonitor:
-    """Subscriptions whose flow is reported, and stamp pairings whose share is reported.
+    """Subscriptions whose flow is reported, stamp pairings whose share is reported, lazy inputs.
 
     ``log`` is the node's RejectionLog (it publishes the statuses), ``schema`` its
-    ParameterSchema (holding DIAGNOSTICS_PARAMS and, for pairing, ``sync_params()``)."""
+    ParameterSchema (holding DIAGNOSTICS_PARAMS and, for pairing, ``sync_params()``).
+    ``keep_alive()``, if given, is true while the node needs its inputs without anyone
+    subscribed to its outputs (reid_node collecting a live-track enrolment); call ``update()``
+    when its answer may have changed.
+    """
 
-    def __init__(self, log, schema):
+    def __init__(self, log, schema, keep_alive=None):
         self.log, self.node, self.schema = log, log.node, schema
+        self.keep_alive = keep_alive
+        self.outputs = []
+        self.inputs: list[_Input] = []
+        self.active = True  # a node without outputs made by ``publisher`` always listens
 
-    def subscribe(self, msg_type, topic: str, callback, qos, needed: int = ERROR, expected=None, **kwargs):
-        """create_subscription whose input is reported; ``needed``: ERROR (the node cannot work
-        without it), WARN (it works degraded) or OK (optional); ``expected()``, if given, says
-        whether the input is needed at the moment."""
+    def publisher(self, msg_type, topic: str, qos, **kwargs):
+        """create_publisher (with QoS overrides) of an output that keeps the inputs subscribed."""
+        qos, overriding = overridable_qos(qos)
+        publisher = self.node.create_publisher(
+            msg_type, topic, qos, qos_overriding_options=overriding,
+            event_callbacks=PublisherEventCallbacks(matched=lambda _info: self.update()), **kwargs)
+        self.outputs.append(publisher)
+        self.update()
+        return publisher
+
+    def wanted(self) -> bool:
+        """Whether the inputs are needed now: an output has a subscriber, or ``keep_alive()``."""
+        return (not self.outputs or any(p.get_subscription_count() for p in self.outputs)
+                or bool(self.keep_alive and self.keep_alive()))
+
+    def update(self) -> None:
+        """Subscribe to the inputs, or drop every subscription, as ``wanted()`` says."""
+        wanted = self.wanted()
+        if wanted == self.active:
+            return
+        self.active = wanted
+        now = node_time(self.node)
+        for entry in self.inputs:
+            if wanted:
+                self._subscribe(entry)
+                entry.flow.since = now  # silence while idle does not count
+            elif entry.subscription is not None:
+                self.node.destroy_subscription(entry.subscription)
+                entry.subscription = None
+        self.node.get_logger().info("outputs subscribed: inputs subscribed" if wanted else
+                                    "no subscribers to the outputs: inputs unsubscribed until one appears")
+
+    def _subscribe(self, entry: _Input) -> None:
+        msg_type, topic, callback, qos = entry.args
+        qos, overriding = overridable_qos(qos)
+        entry.subscription = self.node.create_subscription(msg_type, topic, callback, qos,
+                                                           qos_overriding_options=overriding, **entry.kwargs)
+
+    def subscribe(self, msg_type, topic: str, callback, qos, needed: int = ERROR, expected=None, **kwargs) -> None:
+        """create_subscription (with QoS overrides) whose input is reported, made only while ``wanted()``.
+
+        ``needed``: ERROR (the node cannot work without it), WARN (it works degraded) or OK
+        (optional); ``expected()``, if given, says whether the input is needed at the moment.
+        """
         flow = Flow()
 
         def received(msg):
             stamp = getattr(getattr(msg, "header", None), "stamp", None)
             flow.arrived(node_time(self.node), None if stamp is None else stamp_seconds(stamp))
             callback(msg)
-        subscription = self.node.create_subscription(msg_type, topic, received, qos, **kwargs)
+        entry = _Input((msg_type, topic, received, qos), kwargs, flow)
+        self.inputs.append(entry)
+        if self.active:
+            self._subscribe(entry)
+        topic_name = self.node.resolve_topic_name(topic)
         state = {"expected": True}
 
         def status():
@@ -191,21 +274,25 @@ class InputMonitor:
                 flow.since = now  # silence while it was not needed does not count
             state["expected"] = is_expected
             values = self.schema.values
-            if is_expected:
+            if not self.active:
+                level, message = OK, "idle: no subscribers"
+            elif is_expected:
                 level, message = flow_level(flow, now, values, needed, values["diagnostics.min_rate_hz"])
             else:
                 level, message = OK, "not needed now"
             rate = flow.rate()
-            return _status(self.node, subscription.topic_name, level, message, {
+            return _status(self.node, topic_name, level, message, {
                 "rate [Hz]": "n/a" if rate is None else f"{rate:.2f}",
                 "age [s]": _seconds(None if flow.last is None else now - flow.last),
                 "stamp delay [s]": _seconds(flow.delay), "received": flow.count})
         self.log.add_status_source(status)
-        return subscription
 
     def pairing(self, keys, on_reject=None, primary: str | None = None, idle=None):
-        """The node's time sync from its parameters, with a pairing status; ``idle()``, if
-        given, is true while the node skips pairing for want of subscribers."""
+        """Return the node's time sync from its parameters, with a pairing status.
+
+        ``idle()``, if given, is true while the node skips pairing for want of subscribers
+        (it is idle as well while its inputs are unsubscribed).
+        """
         v = self.schema.values
         sync = time_sync(keys, v["approximate_sync"], v["queue_size"], v["approximate_sync_tolerance_seconds"],
                          on_reject, primary)
@@ -224,7 +311,7 @@ class InputMonitor:
                       "late": sync.late, "duplicates": sync.duplicates,
                       "newest stamps offset [ms]": "n/a" if offset_ms is None else f"{offset_ms:.3f}"}
             d = window.delta()
-            if idle is not None and idle():
+            if not self.active or (idle is not None and idle()):
                 return _status(self.node, "pairing", OK, "idle: no subscribers", values)
             slowest = None if d is None else min(d[1][1:])
             if slowest is None or slowest < _MIN_TO_JUDGE:
