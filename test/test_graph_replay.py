@@ -43,7 +43,7 @@ from bifocal_reid_ros.bench.domains import acquire_domain_id
 from bifocal_reid_ros.graph import GraphRunner, exit_reason, load_graph
 from bifocal_reid_ros.perception.detection import detections_in_view, groundtruth_detections, iou_matrix
 from bifocal_reid_ros.perception.fusion import FusionSettings, ViewObservation, choose_path
-from bifocal_reid_ros.reid.matching import Matcher
+from bifocal_reid_ros.reid.matcher import Matcher
 from bifocal_reid_ros.rectify.dewarp import dewarped_camera
 from bifocal_reid_ros.rig.precision import depth_sigma, height_sigma, lateral_sigma
 from bifocal_reid_ros.rig.rig import load_rig

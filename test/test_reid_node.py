@@ -15,7 +15,7 @@ from bifocal_reid_msgs.srv import Enroll, Forget, ListGallery
 from bifocal_reid_ros.reid.datasets import load_dataset
 from bifocal_reid_ros.reid.features import extract, make_extractor
 from bifocal_reid_ros.reid.gallery import Gallery
-from bifocal_reid_ros.reid.matching import Matcher
+from bifocal_reid_ros.reid.matcher import Matcher
 from bifocal_reid_ros.reid.model_file import ReidModel, load_model, save_model
 from bifocal_reid_ros.reid.xqda import XqdaModel, euclidean_distance
 from bifocal_reid_ros.ros_io.detections import detection_array

@@ -1,6 +1,6 @@
 """reid_node latency per frame and per detection: received Image + detections -> ReIdResultArray.
 
-Runs the node's own frame path (``describe_frame``, ``Matcher.rank``, ``result_array``) on a
+Runs the node's own frame path (``frame_probes``, ``Matcher.rank``, ``result_array``) on a
 deserialised 1936x1216 rgb8 Image, as a subscription callback receives it, against a gallery of
 random descriptors; DDS transport is the transport benchmark's subject. This measures the node,
 not the core, so ROS is imported on call and the re-id package stays importable without it.
@@ -12,7 +12,7 @@ import numpy as np
 
 from bifocal_reid_ros.bench.timing import median_ms
 from bifocal_reid_ros.reid.gallery import Gallery
-from bifocal_reid_ros.reid.matching import Matcher
+from bifocal_reid_ros.reid.matcher import Matcher
 
 
 def bench_reid_node(width: int = 1936, height: int = 1216, detections: int = 3, box_height: int = 360,
@@ -22,7 +22,7 @@ def bench_reid_node(width: int = 1936, height: int = 1216, detections: int = 3, 
     from sensor_msgs.msg import Image
     from std_msgs.msg import Header
 
-    from bifocal_reid_ros.nodes.reid_node import describe_frame, result_array
+    from bifocal_reid_ros.nodes.reid_node import frame_probes, result_array
     from bifocal_reid_ros.ros_io.detections import detection_array
     from bifocal_reid_ros.ros_io.image import array_to_image
 
@@ -43,16 +43,16 @@ def bench_reid_node(width: int = 1936, height: int = 1216, detections: int = 3, 
             vectors = rng.standard_normal((persons * samples_per_person, matcher.dim)).astype(np.float32)
             for person in range(persons):
                 gallery.enroll(f"p{person:04d}", vectors[person * samples_per_person:(person + 1) * samples_per_person])
-            frame = describe_frame(matcher, image_msg, detections_msg, 1)
+            frame = frame_probes(matcher, image_msg, detections_msg, 1)
             assert len(frame.crops) == detections
 
             def node_path():
-                described = describe_frame(matcher, image_msg, detections_msg, 1)
+                described = frame_probes(matcher, image_msg, detections_msg, 1)
                 rankings = matcher.rank(gallery, described.descriptors, top_k)
                 return result_array(image_msg.header, "rectilinear", described.crops, rankings)
 
             total = median_ms(node_path, repeats)
-            describe = median_ms(lambda: describe_frame(matcher, image_msg, detections_msg, 1), repeats)
+            describe = median_ms(lambda: frame_probes(matcher, image_msg, detections_msg, 1), repeats)
             match = median_ms(lambda: matcher.rank(gallery, frame.descriptors, top_k), repeats)
         finally:
             gallery.close()

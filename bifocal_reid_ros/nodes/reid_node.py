@@ -42,10 +42,10 @@ from bifocal_reid_msgs.msg import (GalleryMatch, PersonDetection, PersonDetectio
                                    ReIdResult, ReIdResultArray)
 from bifocal_reid_msgs.srv import Enroll, Forget, ListGallery
 from bifocal_reid_ros.reid.features import FEATURES
-from bifocal_reid_ros.reid.gallery import Gallery, GalleryError, UnknownPersonError, combine_heights, height_error
-from bifocal_reid_ros.reid.matching import (Crop, CropError, Matcher, Rejection, TrackCollection,
-                                            crop_box, crop_detections, enroll_height, enroll_request_error,
-                                            thumbnail_png)
+from bifocal_reid_ros.reid.crops import Crop, CropError, Rejection, crop_box, crop_detections, thumbnail_png
+from bifocal_reid_ros.reid.enrolment import EnrolmentError, Enrolments, enroll_height, enroll_request_error
+from bifocal_reid_ros.reid.gallery import Gallery, GalleryError, UnknownPersonError
+from bifocal_reid_ros.reid.matcher import Matcher
 from bifocal_reid_ros.ros_io.detections import detections_from_array
 from bifocal_reid_ros.ros_io.diagnostics import DIAGNOSTICS_PARAMS, InputMonitor, sync_params
 from bifocal_reid_ros.ros_io.image import ImageConversionError, rgb_pixels
@@ -82,21 +82,24 @@ _EXPIRY_FRACTION, _EXPIRY_MIN_S, _EXPIRY_MAX_S = 0.25, 0.5, 60.0
 
 
 @dataclass
-class FrameDescription:
+class FrameProbes:
+    """The probes of one frame: crops with their descriptors, and the detections rejected."""
+
     crops: list[Crop]
     rejected: list[Rejection]
     descriptors: np.ndarray  # (len(crops), dim)
 
 
-def describe_frame(matcher: Matcher, image_msg: Image, detections_msg: PersonDetectionArray,
-                   min_height_px: int, tracks=None) -> FrameDescription:
-    """Crops and descriptors of the detections (only ``tracks`` unless None) in the image.
+def frame_probes(matcher: Matcher, image_msg: Image, detections_msg: PersonDetectionArray,
+                 min_height_px: int, tracks=None) -> FrameProbes:
+    """Return the crops and descriptors of the detections (only ``tracks`` unless None) in the image.
 
-    Raises ImageConversionError or CropError for an image that cannot be used at all."""
+    Raises ImageConversionError or CropError for an image that cannot be used at all.
+    """
     image = rgb_pixels(image_msg)
     crops, rejected = crop_detections(image, detections_from_array(detections_msg), min_height_px, tracks)
     descriptors = matcher.describe([c.pixels for c in crops]) if crops else np.empty((0, matcher.dim), np.float32)
-    return FrameDescription(crops, rejected, descriptors)
+    return FrameProbes(crops, rejected, descriptors)
 
 
 def result_array(header, view: str, crops: list[Crop], rankings) -> ReIdResultArray:
@@ -126,12 +129,13 @@ class ReidNode(Node):
             self.get_logger().warning(f"feature {values['feature']!r} ignored: the model uses "
                                       f"{self.matcher.extractor.name!r}")
         self._reject = RejectionLog(self)
-        self.collections: list[tuple[TrackCollection, Future]] = []
+        self.enrolments = Enrolments()
+        self.answers: dict[int, Future] = {}  # id of a collection -> the future its enrol request awaits
         self.frame_waiters: list[Future] = []  # live-track enrolments waiting for a frame of an idle node
         self.latest_tracks = None  # track ids of the latest paired detections
         # A live-track enrolment needs the frames even while nobody subscribes to reid.
         self.inputs = InputMonitor(self._reject, self.schema,
-                                   keep_alive=lambda: bool(self.collections or self.frame_waiters))
+                                   keep_alive=lambda: bool(self.enrolments.collecting or self.frame_waiters))
         # Rejections name the topics as remapped.
         self.image_topic, self.detections_topic = (self.resolve_topic_name(t) for t in ("image", "detections"))
         self.sync = self.inputs.pairing(("image", "detections"), on_reject=lambda key, why: self._reject(
@@ -173,12 +177,12 @@ class ReidNode(Node):
                 waiter.set_result(True)
         publish = self.result_pub.get_subscription_count() > 0
         # Without subscribers only the tracks being enrolled are described.
-        tracks = None if publish else {c.track_id for c, _ in self.collections} & self.latest_tracks
+        tracks = None if publish else self.enrolments.tracks() & self.latest_tracks
         if not publish and not tracks:
             return
         values = self.schema.values
         try:
-            frame = describe_frame(self.matcher, image_msg, detections_msg, values["min_crop_height_px"], tracks)
+            frame = frame_probes(self.matcher, image_msg, detections_msg, values["min_crop_height_px"], tracks)
         except (ImageConversionError, CropError) as err:
             return self._reject(self.image_topic, str(err))
         for rejection in frame.rejected:
@@ -192,18 +196,19 @@ class ReidNode(Node):
             return self._reject("frame", f"gallery: {err}")
         self.result_pub.publish(result_array(image_msg.header, self.view, frame.crops, rankings))
 
-    def _collect(self, frame_key, frame: FrameDescription):
-        for collection, future in self.collections:
-            for crop, descriptor in zip(frame.crops, frame.descriptors):
-                if crop.track_id == collection.track_id and not future.done():
-                    if collection.add(frame_key, descriptor, self._thumbnail(crop.pixels)):
-                        future.set_result(True)
+    def _collect(self, frame_key, frame: FrameProbes):
+        samples = [(c.track_id, d, c.pixels) for c, d in zip(frame.crops, frame.descriptors)]
+        for collection in self.enrolments.add_frame(frame_key, samples, self._thumbnail):
+            self._answer(collection)
+
+    def _answer(self, collection):
+        """Wake the enrol request waiting for ``collection``."""
+        future = self.answers.get(id(collection))
+        if future is not None and not future.done():
+            future.set_result(None)
 
     def _on_heights(self, msg: PersonHeightArray):
-        for collection, future in self.collections:
-            for h in msg.heights:
-                if h.track_id == collection.track_id and not future.done():
-                    collection.add_height(h.height, h.sigma, h.num_measurements)
+        self.enrolments.add_heights((h.track_id, h.height, h.sigma, h.num_measurements) for h in msg.heights)
 
     def _thumbnail(self, pixels):
         return thumbnail_png(pixels, self.matcher.input_size) if self.gallery.store_thumbnails else None
@@ -297,34 +302,25 @@ class ReidNode(Node):
         if track_id not in self.latest_tracks:
             return self._refuse("gallery/enroll", f"unknown track id {track_id}: not in the latest detections "
                                                   f"(tracks {sorted(self.latest_tracks)})")
-        collection, future = TrackCollection(person_id, track_id, num_samples), Future(executor=self.executor)
-        timer = self.create_timer(timeout_s, lambda: future.done() or future.set_result(False))
-        self.collections.append((collection, future))
+        collection = self.enrolments.start(person_id, track_id, num_samples)
+        future = self.answers[id(collection)] = Future(executor=self.executor)
+
+        def time_out():
+            collection.time_out()
+            self._answer(collection)
+        timer = self.create_timer(timeout_s, time_out)
         try:
             await future
         finally:
             self.destroy_timer(timer)
-            self.collections.remove((collection, future))
-        if collection.cancelled:
-            return self._refuse("gallery/enroll", f"{person_id!r} was forgotten while track {track_id} was "
-                                                  "collected; nothing stored")
-        got = len(collection.descriptors)
-        if not got:
-            return self._refuse("gallery/enroll", f"track {track_id}: no usable crop within {timeout_s:g} s; "
-                                                  "nothing stored")
-        short = "" if collection.done else f", {num_samples} asked: timeout after {timeout_s:g} s"
-        if collection.height is None:
-            measured, note = None, "; no stereo height of the track received"
-        else:
-            h, sigma, n = collection.height
-            reason = height_error(h, sigma)
-            measured = None if reason else (h, sigma)
-            note = f"; measured height not stored: {reason}" if reason else \
-                f"; measured height {h:.3f} ± {sigma:.3f} m ({n} stereo measurements)"
-        height = given if measured is None else combine_heights(given, measured)
-        return self._store(person_id, np.stack(collection.descriptors), collection.thumbnails,
-                           f"from track {track_id}{short}{note}", confirmed=False, source_track=track_id,
-                           height=height)
+            self.enrolments.end(collection)
+            del self.answers[id(collection)]
+        try:
+            samples = collection.samples(given, timeout_s)
+        except EnrolmentError as err:
+            return self._refuse("gallery/enroll", str(err))
+        return self._store(person_id, samples.descriptors, samples.thumbnails, samples.source, confirmed=False,
+                           source_track=track_id, height=samples.height)
 
     def _store(self, person_id, descriptors, thumbnails, source: str, **kwargs):
         try:
@@ -336,11 +332,10 @@ class ReidNode(Node):
     def _cancel_enrolments(self, person_id: str) -> int:
         """Cancel the live-track enrolments of ``person_id`` still collecting (they would store
         the person again when they end); returns how many."""
-        pending = [(c, f) for c, f in self.collections if c.person_id == person_id and not f.done()]
-        for collection, future in pending:
-            collection.cancel()
-            future.set_result(False)
-        return len(pending)
+        cancelled = self.enrolments.forget(person_id)
+        for collection in cancelled:
+            self._answer(collection)
+        return len(cancelled)
 
     def _on_forget(self, request, response):
         pending = self._cancel_enrolments(request.person_id)

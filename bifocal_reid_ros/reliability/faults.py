@@ -34,7 +34,7 @@ RESUME_LIMIT_S = 10.0
 def crash_cycles(cycles: int, domain_id: int, seed: int = 0) -> dict:
     from bifocal_reid_msgs.srv import Enroll
     from bifocal_reid_ros.reid.gallery import Gallery
-    from bifocal_reid_ros.reid.matching import Matcher
+    from bifocal_reid_ros.reid.matcher import Matcher
     from bifocal_reid_ros.reliability.monitor import Monitor
     from bifocal_reid_ros.ros_io.image import array_to_image
 

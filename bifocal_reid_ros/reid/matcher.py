@@ -1,0 +1,73 @@
+"""A feature extractor bound to a distance, without ROS: crops -> descriptors -> gallery ranking.
+
+With a trained model file (from ``bifocal_train``) descriptors are XQDA embeddings compared by
+squared Euclidean distance (the XQDA distance); without one they are the raw features (``lomo``
+or ``gog``) compared by plain Euclidean distance. The gallery's model id names exactly that
+choice, so a gallery filled with one matcher is never matched with another.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from bifocal_reid_ros.reid.features import extract, make_extractor
+from bifocal_reid_ros.reid.model_file import load_model
+from bifocal_reid_ros.reid.xqda import euclidean_distance
+
+
+def _file_digest(path: Path) -> str:
+    digest = hashlib.sha256()
+    with path.open("rb") as stream:
+        for block in iter(lambda: stream.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+@dataclass
+class Matcher:
+    """Feature extractor + optional trained metric: crops -> descriptors -> gallery ranking."""
+
+    extractor: object
+    model: object = None  # ReidModel or None for plain features
+    model_id: str = field(default="")
+
+    @classmethod
+    def load(cls, model_path: str = "", feature: str = "lomo") -> Matcher:
+        """From a model file, or (empty path) the plain ``feature`` with its default settings."""
+        if not model_path:
+            extractor = make_extractor(feature)
+            settings = json.dumps(extractor.settings, sort_keys=True)
+            return cls(extractor, None, f"{extractor.name}+euclidean:{settings}")
+        path = Path(model_path).expanduser()
+        model = load_model(path)
+        extractor = make_extractor(model.feature_name, **model.feature_settings)
+        model.check_extractor(extractor)
+        # The file's content names the metric: a retrained file at the same path is another model.
+        return cls(extractor, model, f"{model.feature_name}+xqda:sha256:{_file_digest(path)}")
+
+    @property
+    def dim(self) -> int:
+        """Return the descriptor length."""
+        return self.extractor.dim if self.model is None else self.model.embedding_dim
+
+    @property
+    def input_size(self) -> tuple:
+        """Return the extractor's crop size (height, width)."""
+        return tuple(self.extractor.input_size)
+
+    def describe(self, crops) -> np.ndarray:
+        """Arbitrary-size RGB crops -> (N, dim) float32 descriptors, extracted in one batch."""
+        features = extract(self.extractor, crops)
+        return features.astype(np.float32) if self.model is None else self.model.embed(features)
+
+    def distance(self, probes, samples) -> np.ndarray:
+        """Return the (probes, samples) distance matrix of this matcher's metric."""
+        return euclidean_distance(probes, samples) if self.model is None else self.model.distance(probes, samples)
+
+    def rank(self, gallery, descriptors, top_k: int):
+        """Per descriptor row, up to ``top_k`` (person_id, distance) nearest first."""
+        return gallery.match(descriptors, self.distance, top_k)
