@@ -51,7 +51,6 @@ from bifocal_reid_ros.ros_io.tf import BASE_FRAME_PARAM, TF_STATIC_PUBLISHER, TF
     rig_frames_error, tf_message
 
 
-
 def _source_params(cam: str) -> list[Param]:
     return [
         Param(f"{cam}.source", "", f"{cam} source: {ARAVIS_PREFIX}<device id> (GenICam camera as Aravis "
