@@ -180,10 +180,11 @@ def rgb_pixels(msg: Image) -> np.ndarray:
     Raises ImageConversionError for a malformed image or one without colour (grey, depth):
     colour is not guessed.
     """
+    pixels = image_to_array(msg)  # an unknown encoding or a bad layout is named as such
     if msg.encoding not in COLOUR_ENCODINGS:
         raise ImageConversionError(f"Image.encoding '{msg.encoding}' has no colour "
                                    f"(colour encodings: {', '.join(COLOUR_ENCODINGS)})")
-    return convert_encoding(image_to_array(msg), msg.encoding, "rgb8")
+    return convert_encoding(pixels, msg.encoding, "rgb8")
 
 
 def decoded(pixels: np.ndarray, encoding: str) -> tuple[np.ndarray, str]:
