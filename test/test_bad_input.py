@@ -179,7 +179,7 @@ def test_dewarp_node(ros, tmp_path):
 # -- disparity_node -------------------------------------------------------------------------
 
 def test_disparity_node(ros):
-    node = ros.start("disparity_node", params=disparity_t.SMALL)
+    node = ros.start("disparity_node", params=disparity_t.SMALL, remaps=disparity_t.REMAPS)
     disparities = ros.collect(DisparityImage, "stereo/disparity")
     player = disparity_t.PairPublisher(ros)
     good = disparity_t.pair()
@@ -320,16 +320,16 @@ def test_reid_node_frames_and_services(ros, tmp_path):
     many = [array_to_image(c, "rgb8") for c in reid_t.enrolment_crops("alice", range(9))]
     cases = [
         Case("wrong encoding", frame(raw_image(W, H, "nv21", step=W * 2), good), "'nv21' is not supported",
-             "rectilinear/image_raw"),
+             "/rectilinear/image_raw"),
         Case("step too small", frame(raw_image(W, H, step=10), good), "Image.step 10 is smaller",
-             "rectilinear/image_raw"),
-        Case("empty image", frame(raw_image(0, 0), good), "Image is empty", "rectilinear/image_raw"),
+             "/rectilinear/image_raw"),
+        Case("empty image", frame(raw_image(0, 0), good), "Image is empty", "/rectilinear/image_raw"),
         Case("detection outside the image", frame(good_msg, [(8, (400, 10, 40, 100), 0.9)]),
              "is outside the 320x240 image", "detection"),
         Case("empty detection box", frame(good_msg, [(7, (100, 50, 0, 80), 0.9)]), "is empty", "detection"),
         Case("out-of-order stamp", frame(good_msg, good, sec=1), "is not after the last paired frame",
-             "rectilinear/image_raw"),
-        Case("duplicate stamp", duplicate, "duplicate stamp", "rectilinear/image_raw"),
+             "/rectilinear/image_raw"),
+        Case("duplicate stamp", duplicate, "duplicate stamp", "/rectilinear/image_raw"),
         Case("empty person id", call(Enroll, person_id=" ", images=many[:1]), "person_id must not be empty",
              "gallery/enroll"),
         Case("unknown track id", call(Enroll, person_id="carol", track_id=99, num_samples=2, timeout_s=1.0),

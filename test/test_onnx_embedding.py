@@ -12,7 +12,7 @@ from bifocal_reid_ros.onnx_session import OnnxModelError
 from bifocal_reid_ros.reid.evaluation import parse_methods
 from bifocal_reid_ros.reid.features import extract, make_extractor
 from bifocal_reid_ros.reid.gallery import Gallery, GalleryError
-from bifocal_reid_ros.reid.matching import Matcher
+from bifocal_reid_ros.reid.matcher import Matcher
 from bifocal_reid_ros.reid.model_file import ReidModel, load_model, save_model
 from bifocal_reid_ros.reid.xqda import XqdaModel
 from onnx_models import _save, embedding_model, image_input

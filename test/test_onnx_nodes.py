@@ -8,7 +8,7 @@ from std_msgs.msg import Header
 
 from bifocal_reid_msgs.msg import PersonDetectionArray
 from bifocal_reid_ros.reid.gallery import Gallery
-from bifocal_reid_ros.reid.matching import Matcher
+from bifocal_reid_ros.reid.matcher import Matcher
 from bifocal_reid_ros.ros_io.camera_info import camera_info_from_model
 from bifocal_reid_ros.ros_io.detections import detections_from_array
 from bifocal_reid_ros.ros_io.image import array_to_image

@@ -31,9 +31,11 @@ from pathlib import Path
 
 import numpy as np
 
+from bifocal_reid_ros.bench.domains import acquire_domain_id
 from bifocal_reid_ros.bench.graph import _group_pids, _total
-from bifocal_reid_ros.graph import NodeSpec, acquire_domain_id
+from bifocal_reid_ros.graph import NodeSpec
 from bifocal_reid_ros.reliability.procstats import cpu_s
+from bifocal_reid_ros.ros_io.sync import stamp_seconds
 
 SIZE = (1936, 1216)
 SERIAL = "BENCH1"
@@ -113,7 +115,7 @@ class _PairObserver:
 
     def _on(self, cam, msg):
         now = time.time()
-        stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+        stamp = stamp_seconds(msg.header.stamp)
         with self._lock:
             other = self._seen.pop(stamp, None)
             if other is not None and other != cam:

@@ -54,7 +54,7 @@ from bifocal_reid_ros.ros_io.rejections import RejectionLog
 from bifocal_reid_ros.ros_io.qos import PUBLISHER, SENSOR_SUBSCRIBER
 from bifocal_reid_ros.ros_io.rig_parameters import mounting_from_values, mounting_params
 from bifocal_reid_ros.ros_io.spin import StartupError, main_for
-from bifocal_reid_ros.ros_io.sync import stamp_key
+from bifocal_reid_ros.ros_io.sync import stamp_key, stamp_seconds
 
 
 def _views_reason(views) -> str | None:
@@ -185,7 +185,7 @@ class DetectorNode(Node):
         keys = self.views + tuple(RECTIFIED) if self.stereo else self.views
         self.sync = self.inputs.pairing(keys, primary=self.views[0], idle=lambda: not self._wanted(),
                                         on_reject=lambda view, why: self._reject(f"{view} image", why))
-        self.pubs = {v: self.create_publisher(PersonDetectionArray, f"{v}/detections", PUBLISHER) for v in VIEWS}
+        self.pubs = {v: self.inputs.publisher(PersonDetectionArray, f"{v}/detections", PUBLISHER) for v in VIEWS}
         for view in self.views:
             if self.backend == "external":
                 self.inputs.subscribe(PersonDetectionArray, f"{view}/external/detections",
@@ -359,7 +359,7 @@ class DetectorNode(Node):
     def _track(self, frame: dict):
         """Track one set {view: (header, detections)} and publish each view's tracked boxes."""
         stamp = frame[self.views[0]][0].stamp  # the set's time: its primary view's stamp
-        t = stamp.sec + 1e-9 * stamp.nanosec
+        t = stamp_seconds(stamp)
         try:
             tracked = self.tracker.update({v: d for v, (_, d) in frame.items()}, t)
         except ValueError as err:

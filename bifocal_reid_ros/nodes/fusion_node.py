@@ -51,7 +51,7 @@ from bifocal_reid_ros.ros_io.qos import PUBLISHER, SENSOR_SUBSCRIBER
 from bifocal_reid_ros.ros_io.rejections import RejectionLog
 from bifocal_reid_ros.ros_io.rig_parameters import mounting_from_values, mounting_params
 from bifocal_reid_ros.ros_io.spin import main_for
-from bifocal_reid_ros.ros_io.sync import stamp_key
+from bifocal_reid_ros.ros_io.sync import stamp_key, stamp_seconds
 from bifocal_reid_ros.ros_io.tf import BASE_FRAME_PARAM, TF_STATIC_SUBSCRIBER, TF_STATIC_TOPIC, TFMessage, \
     links_from_message
 
@@ -100,10 +100,6 @@ PARAMS = [
 ]
 
 
-def _seconds(header) -> float:
-    return header.stamp.sec + 1e-9 * header.stamp.nanosec
-
-
 class FusionNode(Node):
     """The fusion_node (module docstring): an identity per track from both views' re-id and the height."""
 
@@ -128,10 +124,10 @@ class FusionNode(Node):
         self.tree = StaticTransforms()
         self.dewarped, self.rect_frame = None, None   # from the views' CameraInfos
         self.dewarped_key = None                      # the dewarped CameraInfo's content
-        self.identities_pub = self.create_publisher(IdentityArray, "persons/identities", PUBLISHER)
-        self.markers_pub = self.create_publisher(MarkerArray, "persons/markers", PUBLISHER)
-        self.owner_pub = self.create_publisher(PoseStamped, "owner/pose", PUBLISHER)
-        self.owner_cov_pub = self.create_publisher(PoseWithCovarianceStamped, "owner/pose_with_covariance",
+        self.identities_pub = self.inputs.publisher(IdentityArray, "persons/identities", PUBLISHER)
+        self.markers_pub = self.inputs.publisher(MarkerArray, "persons/markers", PUBLISHER)
+        self.owner_pub = self.inputs.publisher(PoseStamped, "owner/pose", PUBLISHER)
+        self.owner_cov_pub = self.inputs.publisher(PoseWithCovarianceStamped, "owner/pose_with_covariance",
                                                    PUBLISHER)
         self.create_subscription(TFMessage, TF_STATIC_TOPIC, self._on_tf_static, TF_STATIC_SUBSCRIBER)
         for view in VIEWS:
@@ -185,7 +181,7 @@ class FusionNode(Node):
             self._build_settings(self.schema.values)
 
     def _on_heights(self, msg: PersonHeightArray):
-        stamp = _seconds(msg.header)
+        stamp = stamp_seconds(msg.header.stamp)
         for h in msg.heights:
             previous = self.heights.get(h.track_id)
             if previous is not None and stamp < previous.stamp:
@@ -204,7 +200,7 @@ class FusionNode(Node):
             self._reject(TF_STATIC_TOPIC, str(err))
 
     def _on_reid(self, view: str, msg: ReIdResultArray):
-        stamp = _seconds(msg.header)
+        stamp = stamp_seconds(msg.header.stamp)
         if msg.view and msg.view != view:
             return self._reject(f"{view}/reid", f"view is '{msg.view}', expected '{view}'")
         if self.view_sizes[view] is None:
@@ -223,10 +219,10 @@ class FusionNode(Node):
 
     def _decide(self, arrays: dict, header):
         """Identities of every track in the re-id arrays of one stamp (one or both views)."""
-        v = self.schema.values
-        self.heights = {t: h for t, h in self.heights.items() if _seconds(header) - h.stamp <= v["height_max_age_s"]}
+        v, stamp = self.schema.values, stamp_seconds(header.stamp)
+        self.heights = {t: h for t, h in self.heights.items() if stamp - h.stamp <= v["height_max_age_s"]}
         self.height_frames = {t: f for t, f in self.height_frames.items() if t in self.heights}
-        self.headings.expire(_seconds(header))
+        self.headings.expire(stamp)
         frames = {view: msg.header.frame_id for view, msg in arrays.items()}
         seen = {view: {} for view in VIEWS}
         for view, msg in arrays.items():
@@ -252,7 +248,7 @@ class FusionNode(Node):
             out.identities.append(self._identity(d, position))
             if position is None:
                 continue
-            yaw = self._heading(track_id, _seconds(header), position)
+            yaw = self._heading(track_id, stamp_seconds(header.stamp), position)
             if d.person_id:
                 markers.markers.extend(self._markers(header, d, position.point))
             if d.person_id and d.person_id == v["owner_id"]:

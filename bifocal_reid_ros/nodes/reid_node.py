@@ -1,12 +1,12 @@
 """reid_node: 2D re-identification of the detections of one view against the gallery.
 
-Subscribes ``image_topic`` and ``<view>/detections`` (paired by identical stamps, or around the
-image within the tolerance with ``approximate_sync``) and
-publishes ``<view>/reid`` (ReIdResultArray, header copied from the image; one result per
-accepted detection with the box as cropped, i.e. clipped to the image; an empty array when
-no detection is usable). The fisheye detector runs on the dewarped near view, so fisheye
-boxes are in ``fisheye/dewarped/image``, that view's default image topic; the rectilinear
-default is ``rectilinear/image_raw``.
+Subscribes ``image`` and ``detections`` (paired by identical stamps, or around the image within
+the tolerance with ``approximate_sync``) and publishes ``reid`` (ReIdResultArray, header copied
+from the image, ``view`` from the parameter; one result per accepted detection with the box as
+cropped, i.e. clipped to the image; an empty array when no detection is usable). A graph runs
+one reid_node per view, set up by remapping (config/graph.yaml): the fisheye detector runs on
+the dewarped near view, so the fisheye node's ``image`` is ``fisheye/dewarped/image``, the
+rectilinear node's ``rectilinear/image_raw``; ``detections`` and ``reid`` are the view's.
 
 ``model``: a model file from ``bifocal_train`` (its feature and XQDA metric); empty means no
 trained metric: the raw ``feature`` (lomo or gog, default settings) compared by Euclidean
@@ -40,24 +40,25 @@ from rclpy.task import Future
 from sensor_msgs.msg import Image, RegionOfInterest
 from std_msgs.msg import String
 
-from bifocal_reid_msgs.msg import GalleryMatch, PersonDetectionArray, PersonHeightArray, ReIdResult, ReIdResultArray
+from bifocal_reid_msgs.msg import (GalleryMatch, PersonDetection, PersonDetectionArray, PersonHeightArray,
+                                   ReIdResult, ReIdResultArray)
 from bifocal_reid_msgs.srv import Enroll, Forget, ListGallery
-from bifocal_reid_ros.reid.evaluation import FEATURES
-from bifocal_reid_ros.reid.gallery import Gallery, GalleryError, UnknownPersonError, combine_heights, height_error
-from bifocal_reid_ros.reid.matching import (TRACK_NONE, Crop, CropError, Matcher, Rejection, TrackCollection,
-                                            crop_box, crop_detections, enroll_height, enroll_request_error,
-                                            thumbnail_png, to_rgb)
+from bifocal_reid_ros.reid.features import FEATURES
+from bifocal_reid_ros.reid.crops import Crop, CropError, Rejection, crop_box, crop_detections, thumbnail_png
+from bifocal_reid_ros.reid.enrolment import EnrolmentError, Enrolments, enroll_height, enroll_request_error
+from bifocal_reid_ros.reid.gallery import Gallery, GalleryError, UnknownPersonError
+from bifocal_reid_ros.reid.matcher import Matcher
 from bifocal_reid_ros.reid.onnx_embedding import IMAGENET_MEAN, IMAGENET_STD
 from bifocal_reid_ros.ros_io.detections import detections_from_array
 from bifocal_reid_ros.ros_io.diagnostics import DIAGNOSTICS_PARAMS, InputMonitor, sync_params
-from bifocal_reid_ros.ros_io.image import ImageConversionError, decoded, image_to_array
+from bifocal_reid_ros.ros_io.image import ImageConversionError, rgb_pixels
 from bifocal_reid_ros.ros_io.parameters import Param, ParameterSchema
 from bifocal_reid_ros.ros_io.qos import EVENTS, PUBLISHER, SENSOR_SUBSCRIBER
 from bifocal_reid_ros.ros_io.rejections import RejectionLog
 from bifocal_reid_ros.ros_io.spin import StartupError, main_for
 from bifocal_reid_ros.ros_io.sync import stamp_key
 
-IMAGE_TOPICS = {"fisheye": "fisheye/dewarped/image", "rectilinear": "rectilinear/image_raw"}
+VIEWS = ("fisheye", "rectilinear")
 
 
 def _three_reason(name: str):
@@ -86,10 +87,8 @@ def onnx_options(values) -> dict:
 
 
 PARAMS = [
-    Param("view", "fisheye", "camera view whose detections are re-identified", choices=tuple(IMAGE_TOPICS),
-          read_only=True),
-    Param("image_topic", "", "image the detections refer to; empty = fisheye/dewarped/image for the fisheye "
-          "(its detections are in the dewarped view), rectilinear/image_raw for the rectilinear", read_only=True),
+    Param("view", "fisheye", "camera view whose detections are re-identified (the results' view; the "
+          "topics are set by remapping)", choices=VIEWS, read_only=True),
     Param("model", "", "model file from bifocal_train (feature + XQDA metric); empty = no trained metric: "
           "the raw `feature` with Euclidean distance (cosine for onnx embeddings)", read_only=True),
     Param("feature", "lomo", "feature used when `model` is empty (a model names its own)", choices=FEATURES,
@@ -113,24 +112,24 @@ _EXPIRY_FRACTION, _EXPIRY_MIN_S, _EXPIRY_MAX_S = 0.25, 0.5, 60.0
 
 
 @dataclass
-class FrameDescription:
-    """One frame's crops, the detections that could not be cropped, and the crops' descriptors."""
+class FrameProbes:
+    """The probes of one frame: crops with their descriptors, and the detections rejected."""
 
     crops: list[Crop]
     rejected: list[Rejection]
     descriptors: np.ndarray  # (len(crops), dim)
 
 
-def describe_frame(matcher: Matcher, image_msg: Image, detections_msg: PersonDetectionArray,
-                   min_height_px: int, tracks=None) -> FrameDescription:
-    """Crops and descriptors of the detections (only ``tracks`` unless None) in the image.
+def frame_probes(matcher: Matcher, image_msg: Image, detections_msg: PersonDetectionArray,
+                 min_height_px: int, tracks=None) -> FrameProbes:
+    """Return the crops and descriptors of the detections (only ``tracks`` unless None) in the image.
 
     Raises ImageConversionError or CropError for an image that cannot be used at all.
     """
-    image = to_rgb(*decoded(image_to_array(image_msg), image_msg.encoding))
+    image = rgb_pixels(image_msg)
     crops, rejected = crop_detections(image, detections_from_array(detections_msg), min_height_px, tracks)
     descriptors = matcher.describe([c.pixels for c in crops]) if crops else np.empty((0, matcher.dim), np.float32)
-    return FrameDescription(crops, rejected, descriptors)
+    return FrameProbes(crops, rejected, descriptors)
 
 
 def result_array(header, view: str, crops: list[Crop], rankings) -> ReIdResultArray:
@@ -163,15 +162,20 @@ class ReidNode(Node):
             self.get_logger().warning(f"feature {values['feature']!r} ignored: the model uses "
                                       f"{self.matcher.extractor.name!r}")
         self._reject = RejectionLog(self)
-        self.collections: list[tuple[TrackCollection, Future]] = []
+        self.enrolments = Enrolments()
+        self.answers: dict[int, Future] = {}  # id of a collection -> the future its enrol request awaits
+        self.frame_waiters: list[Future] = []  # live-track enrolments waiting for a frame of an idle node
         self.latest_tracks = None  # track ids of the latest paired detections
-        self.inputs = InputMonitor(self._reject, self.schema)
+        # A live-track enrolment needs the frames even while nobody subscribes to reid.
+        self.inputs = InputMonitor(self._reject, self.schema,
+                                   keep_alive=lambda: bool(self.enrolments.collecting or self.frame_waiters))
+        # Rejections name the topics as remapped.
+        self.image_topic, self.detections_topic = (self.resolve_topic_name(t) for t in ("image", "detections"))
         self.sync = self.inputs.pairing(("image", "detections"), on_reject=lambda key, why: self._reject(
-            self.image_topic if key == "image" else f"{self.view}/detections", why))
-        self.image_topic = values["image_topic"] or IMAGE_TOPICS[self.view]
-        self.result_pub = self.create_publisher(ReIdResultArray, f"{self.view}/reid", PUBLISHER)
-        self.inputs.subscribe(Image, self.image_topic, lambda m: self._on_message("image", m), SENSOR_SUBSCRIBER)
-        self.inputs.subscribe(PersonDetectionArray, f"{self.view}/detections",
+            self.image_topic if key == "image" else self.detections_topic, why))
+        self.result_pub = self.inputs.publisher(ReIdResultArray, "reid", PUBLISHER)
+        self.inputs.subscribe(Image, "image", lambda m: self._on_message("image", m), SENSOR_SUBSCRIBER)
+        self.inputs.subscribe(PersonDetectionArray, "detections",
                               lambda m: self._on_message("detections", m), SENSOR_SUBSCRIBER)
         # An awaiting callback holds its group busy: in the node's default group it would stop
         # the frames it waits for. Reentrant: enrolments may also wait side by side.
@@ -188,7 +192,7 @@ class ReidNode(Node):
             self.create_timer(period, self._expire)
             self._expire()
         self.get_logger().info(
-            f"view {self.view}: {self.image_topic} + {self.view}/detections -> {self.view}/reid; "
+            f"view {self.view}: {self.image_topic} + {self.detections_topic} -> {self.result_pub.topic_name}; "
             f"matcher {self.matcher.model_id[:60]} ({self.matcher.dim} dims); gallery {self.gallery.path} "
             f"with {len(self.gallery.list())} persons")
 
@@ -201,14 +205,17 @@ class ReidNode(Node):
 
     def _on_frame(self, image_msg: Image, detections_msg: PersonDetectionArray):
         self.latest_tracks = {d.track_id for d in detections_msg.detections}
+        for waiter in self.frame_waiters:
+            if not waiter.done():
+                waiter.set_result(True)
         publish = self.result_pub.get_subscription_count() > 0
         # Without subscribers only the tracks being enrolled are described.
-        tracks = None if publish else {c.track_id for c, _ in self.collections} & self.latest_tracks
+        tracks = None if publish else self.enrolments.tracks() & self.latest_tracks
         if not publish and not tracks:
             return
         values = self.schema.values
         try:
-            frame = describe_frame(self.matcher, image_msg, detections_msg, values["min_crop_height_px"], tracks)
+            frame = frame_probes(self.matcher, image_msg, detections_msg, values["min_crop_height_px"], tracks)
         except (ImageConversionError, CropError) as err:
             return self._reject(self.image_topic, str(err))
         for rejection in frame.rejected:
@@ -222,18 +229,19 @@ class ReidNode(Node):
             return self._reject("frame", f"gallery: {err}")
         self.result_pub.publish(result_array(image_msg.header, self.view, frame.crops, rankings))
 
-    def _collect(self, frame_key, frame: FrameDescription):
-        for collection, future in self.collections:
-            for crop, descriptor in zip(frame.crops, frame.descriptors):
-                if crop.track_id == collection.track_id and not future.done():
-                    if collection.add(frame_key, descriptor, self._thumbnail(crop.pixels)):
-                        future.set_result(True)
+    def _collect(self, frame_key, frame: FrameProbes):
+        samples = [(c.track_id, d, c.pixels) for c, d in zip(frame.crops, frame.descriptors)]
+        for collection in self.enrolments.add_frame(frame_key, samples, self._thumbnail):
+            self._answer(collection)
+
+    def _answer(self, collection):
+        """Wake the enrol request waiting for ``collection``."""
+        future = self.answers.get(id(collection))
+        if future is not None and not future.done():
+            future.set_result(None)
 
     def _on_heights(self, msg: PersonHeightArray):
-        for collection, future in self.collections:
-            for h in msg.heights:
-                if h.track_id == collection.track_id and not future.done():
-                    collection.add_height(h.height, h.sigma, h.num_measurements)
+        self.enrolments.add_heights((h.track_id, h.height, h.sigma, h.num_measurements) for h in msg.heights)
 
     def _thumbnail(self, pixels):
         return thumbnail_png(pixels, self.matcher.input_size) if self.gallery.store_thumbnails else None
@@ -266,15 +274,16 @@ class ReidNode(Node):
 
     async def _enroll(self, request):
         values = self.schema.values
+        track_id = None if request.track_id == PersonDetection.TRACK_NONE else request.track_id
         height, error = enroll_height(request.height, request.height_sigma)
-        error = error or enroll_request_error(request.person_id, request.track_id, request.num_samples,
+        error = error or enroll_request_error(request.person_id, track_id, request.num_samples,
                                               request.timeout_s, len(request.images), values["max_enroll_images"],
                                               height_given=height is not None)
         if error:
             return self._refuse("gallery/enroll", error)
-        if request.track_id == TRACK_NONE and not request.images:
+        if track_id is None and not request.images:
             return self._set_height(request.person_id, height)
-        if request.track_id == TRACK_NONE:
+        if track_id is None:
             return self._enroll_images(request.person_id, request.images, values["min_crop_height_px"], height)
         return await self._enroll_track(request.person_id, request.track_id, request.num_samples,
                                         request.timeout_s, height)
@@ -290,7 +299,7 @@ class ReidNode(Node):
         crops = []
         for index, image_msg in enumerate(images):
             try:
-                crop = to_rgb(*decoded(image_to_array(image_msg), image_msg.encoding))
+                crop = rgb_pixels(image_msg)
                 crop_box(crop, (0, 0, crop.shape[1], crop.shape[0]), min_height_px)
             except (ImageConversionError, CropError) as err:
                 return self._refuse("gallery/enroll", f"images[{index}]: {err}; nothing stored")
@@ -298,41 +307,53 @@ class ReidNode(Node):
         return self._store(person_id, self.matcher.describe(crops), [self._thumbnail(c) for c in crops],
                            f"from {len(crops)} images", confirmed=True, height=height)
 
-    async def _enroll_track(self, person_id: str, track_id: int, num_samples: int, timeout_s: float, given):
-        if self.latest_tracks is None:
-            return self._refuse("gallery/enroll", f"track {track_id}: no frames received on {self.image_topic} "
-                                                  f"+ {self.view}/detections yet")
-        if track_id not in self.latest_tracks:
-            return self._refuse("gallery/enroll", f"unknown track id {track_id}: not in the latest detections "
-                                                  f"(tracks {sorted(self.latest_tracks)})")
-        collection, future = TrackCollection(person_id, track_id, num_samples), Future(executor=self.executor)
+    async def _next_frame(self, timeout_s: float) -> None:
+        """Wait up to ``timeout_s`` for the next paired frame, the inputs subscribed meanwhile."""
+        future = Future(executor=self.executor)
+        self.frame_waiters.append(future)
+        self.inputs.update()
         timer = self.create_timer(timeout_s, lambda: future.done() or future.set_result(False))
-        self.collections.append((collection, future))
         try:
             await future
         finally:
             self.destroy_timer(timer)
-            self.collections.remove((collection, future))
-        if collection.cancelled:
-            return self._refuse("gallery/enroll", f"{person_id!r} was forgotten while track {track_id} was "
-                                                  "collected; nothing stored")
-        got = len(collection.descriptors)
-        if not got:
-            return self._refuse("gallery/enroll", f"track {track_id}: no usable crop within {timeout_s:g} s; "
-                                                  "nothing stored")
-        short = "" if collection.done else f", {num_samples} asked: timeout after {timeout_s:g} s"
-        if collection.height is None:
-            measured, note = None, "; no stereo height of the track received"
-        else:
-            h, sigma, n = collection.height
-            reason = height_error(h, sigma)
-            measured = None if reason else (h, sigma)
-            note = f"; measured height not stored: {reason}" if reason else \
-                f"; measured height {h:.3f} ± {sigma:.3f} m ({n} stereo measurements)"
-        height = given if measured is None else combine_heights(given, measured)
-        return self._store(person_id, np.stack(collection.descriptors), collection.thumbnails,
-                           f"from track {track_id}{short}{note}", confirmed=False, source_track=track_id,
-                           height=height)
+            self.frame_waiters.remove(future)
+
+    async def _enroll_track(self, person_id: str, track_id: int, num_samples: int, timeout_s: float, given):
+        try:
+            return await self._collect_track(person_id, track_id, num_samples, timeout_s, given)
+        finally:
+            self.inputs.update()  # idle again unless a subscriber or another enrolment needs the frames
+
+    async def _collect_track(self, person_id: str, track_id: int, num_samples: int, timeout_s: float, given):
+        if not self.inputs.active:  # idle: the tracks of the last frame seen are stale
+            self.latest_tracks = None
+            await self._next_frame(timeout_s)
+        if self.latest_tracks is None:
+            return self._refuse("gallery/enroll", f"track {track_id}: no frames received on {self.image_topic} "
+                                                  f"+ {self.detections_topic} yet")
+        if track_id not in self.latest_tracks:
+            return self._refuse("gallery/enroll", f"unknown track id {track_id}: not in the latest detections "
+                                                  f"(tracks {sorted(self.latest_tracks)})")
+        collection = self.enrolments.start(person_id, track_id, num_samples)
+        future = self.answers[id(collection)] = Future(executor=self.executor)
+
+        def time_out():
+            collection.time_out()
+            self._answer(collection)
+        timer = self.create_timer(timeout_s, time_out)
+        try:
+            await future
+        finally:
+            self.destroy_timer(timer)
+            self.enrolments.end(collection)
+            del self.answers[id(collection)]
+        try:
+            samples = collection.samples(given, timeout_s)
+        except EnrolmentError as err:
+            return self._refuse("gallery/enroll", str(err))
+        return self._store(person_id, samples.descriptors, samples.thumbnails, samples.source, confirmed=False,
+                           source_track=track_id, height=samples.height)
 
     def _store(self, person_id, descriptors, thumbnails, source: str, **kwargs):
         try:
@@ -344,14 +365,12 @@ class ReidNode(Node):
     def _cancel_enrolments(self, person_id: str) -> int:
         """Cancel the live-track enrolments of ``person_id`` still collecting.
 
-        Cancel the live-track enrolments of ``person_id`` still collecting (they would store
-        the person again when they end); returns how many.
+        They would store the person again when they end; returns how many.
         """
-        pending = [(c, f) for c, f in self.collections if c.person_id == person_id and not f.done()]
-        for collection, future in pending:
-            collection.cancel()
-            future.set_result(False)
-        return len(pending)
+        cancelled = self.enrolments.forget(person_id)
+        for collection in cancelled:
+            self._answer(collection)
+        return len(cancelled)
 
     def _on_forget(self, request, response):
         pending = self._cancel_enrolments(request.person_id)

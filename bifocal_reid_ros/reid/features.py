@@ -121,6 +121,7 @@ _EXTRACTORS = {
     "gog": ("bifocal_reid_ros.reid.gog", "GogExtractor"),
     "onnx": ("bifocal_reid_ros.reid.onnx_embedding", "OnnxEmbeddingExtractor"),
 }
+FEATURES = tuple(_EXTRACTORS)  # the feature types, for parameter choices and command lines
 
 
 def make_extractor(name: str, **settings) -> FeatureExtractor:

@@ -18,8 +18,13 @@ from collections import Counter, OrderedDict, deque
 
 
 def stamp_key(header) -> tuple[int, int]:
-    """Return a header's stamp as (sec, nanosec), ordered as time."""
+    """Return the header's stamp as an exact, hashable (sec, nanosec) pair, ordered as time."""
     return header.stamp.sec, header.stamp.nanosec
+
+
+def stamp_seconds(stamp) -> float:
+    """Return a builtin_interfaces Time (a header's ``stamp``) in seconds."""
+    return stamp.sec + 1e-9 * stamp.nanosec
 
 
 def _ns(stamp: tuple[int, int]) -> int:
