@@ -2,15 +2,21 @@
 import json
 import math
 
+import cv2
 import numpy as np
 import pytest
 
 from bifocal_reid_ros.cli import experiment as cli
-from bifocal_reid_ros.experiments.distance import TrialResult, rank1_table, run_distance, working_range
+from bifocal_reid_ros.experiments.distance import (TrialResult, overlap_gain, rank1_table, run_distance,
+                                                   working_range)
+from bifocal_reid_ros.experiments.paper import gallery_height_distance, rank1_within_distance
 from bifocal_reid_ros.experiments.height import run_height
 from bifocal_reid_ros.experiments.identities import ReidSetup, load_identities
 from bifocal_reid_ros.experiments.rejection import gates_from_trials, rerank
 from bifocal_reid_ros.experiments.scene import Scene
+from bifocal_reid_ros.experiments.sweep import present_datasets, run_sweep
+from bifocal_reid_ros.reid.datasets import load_dataset
+from bifocal_reid_ros.reid.evaluation import SWEEP_LEVELS
 
 SCALE = 0.5
 
@@ -113,3 +119,130 @@ def test_cli_writes_markdown_json_and_plots(tmp_path, pku):
         data = json.loads((out / f"{name}.json").read_text())
         assert data["seed"] == 0 and data["scale"] == 0.25
     assert len(json.loads((out / "distance.json").read_text())["trials"]) == 4
+
+
+def _result(distance, ranks, path="overlap", px=(60.0, 130.0)):
+    return TrialResult(distance, "a", 1, {"fisheye": px[0], "rectilinear": px[1]}, ranks, path, 1.75)
+
+
+def test_rank1_table_counts_first_places_per_system():
+    systems = ("fisheye", "rectilinear", "multipath_no_height", "multipath")
+    ranks = ((1, 2, 1, 1), (3, 1, None, 1), (1, 1, 2, None), (2, 2, 1, 1))
+    trials = [_result(4.0, dict(zip(systems, r))) for r in ranks]
+    (row,) = rank1_table(trials)
+    assert (row["rank1_fisheye"], row["rank1_rectilinear"]) == (50.0, 50.0)
+    assert (row["rank1_multipath_no_height"], row["rank1_multipath"]) == (50.0, 75.0)
+    assert row["paths"] == {"overlap": 4} and row["trials"] == 4
+    (gain,) = overlap_gain([row])
+    assert gain["gain"] == 25.0 and gain["best_single"] == 50.0
+
+
+def test_working_distance_helpers_on_hand_made_rows():
+    # Rectilinear probe 256 px at 4 m -> 128 px at 8 m; fisheye 64 px at 4 m -> 128 px at 2 m.
+    rows = [{"distance": d, "height_px_rectilinear": 1024 / d, "height_px_fisheye": 256 / d, "rank1_rectilinear": r,
+             "rank1_fisheye": f} for d, r, f in ((2, 70, 60), (4, 80, 50), (8, 75, 30), (16, 50, 20))]
+    assert gallery_height_distance(rows, "rectilinear") == pytest.approx(8.0)
+    assert gallery_height_distance(rows, "fisheye") == pytest.approx(2.0)
+    # Near value: best at or nearer than 8 m (80 at 4 m); level 70; 75 at 8 m, 50 at 16 m: 8 + 8 * 5 / 25.
+    w = rank1_within_distance(rows, "rectilinear", 8.0)
+    assert (w["near_rank1"], w["level"], w["open"]) == (80, 70, False)
+    assert w["distance_m"] == pytest.approx(9.6)
+    # Fisheye: near 60 at 2 m, level 50: still 50 at 4 m, 30 at 8 m -> 4 + 4 * 0 / 20.
+    assert rank1_within_distance(rows, "fisheye", 2.0)["distance_m"] == pytest.approx(4.0)
+    flat = [dict(r, rank1_rectilinear=80) for r in rows]
+    assert rank1_within_distance(flat, "rectilinear", 8.0) == {"near_rank1": 80, "level": 70, "distance_m": 16,
+                                                               "open": True}
+
+
+class _MeanColour:
+    """Stand-in extractor: the mean colour, which the resolution round trip keeps for flat images."""
+
+    name, settings, dim, input_size = "lomo", {}, 3, (128, 48)
+
+    def __call__(self, images):
+        return images.reshape(len(images), -1, 3).mean(axis=1).astype(np.float32)
+
+
+def _flat_dataset(root, people=16, seed=0):
+    """Generic-layout data set of flat-colour images: a colour per person, camera noise on top."""
+    rng = np.random.default_rng(seed)
+    for pid in range(1, people + 1):
+        colour = rng.uniform(40, 215, 3)
+        (root / f"{pid:03d}").mkdir(parents=True)
+        for cam in (1, 2):
+            for k in range(2):
+                pixel = np.clip(colour + rng.normal(0, 25, 3), 0, 255).astype(np.uint8)
+                cv2.imwrite(str(root / f"{pid:03d}" / f"{cam:02d}_{k}.png"), np.tile(pixel, (128, 48, 1)))
+    return root
+
+
+def test_sweep_uses_the_same_splits_at_every_level(tmp_path):
+    dataset = load_dataset(_flat_dataset(tmp_path / "flat"), "generic")
+    extractors = {"lomo": _MeanColour()}
+    result = run_sweep(dataset, splits=10, seed=4, methods=("lomo+euclidean",), extractors=extractors)
+    assert len(result["splits"]) == 10 and all(len(s) == 8 for s in result["splits"])
+    assert result["levels"] == [f"{level:g}" for level in SWEEP_LEVELS]
+    # Flat images survive every round trip unchanged, so only the splits could differ between
+    # levels: equal mean, std and mAP at every level say they are the same splits ...
+    for key in ("rank1", "rank1_std", "mAP"):
+        assert len(set(result[key]["lomo+euclidean"].values())) == 1, key
+    assert result["relative_drop"]["lomo+euclidean"] == {"100_to_50": 0.0, "100_to_25": 0.0}
+    # ... which matters: other splits give other scores on this data.
+    other = run_sweep(dataset, splits=10, seed=5, methods=("lomo+euclidean",), extractors=extractors)
+    assert other["splits"] != result["splits"]
+    assert (other["rank1"], other["mAP"]) != (result["rank1"], result["mAP"])
+
+
+def test_present_datasets_takes_what_a_reader_detects(tmp_path):
+    _flat_dataset(tmp_path / "a", people=3)
+    (tmp_path / "empty").mkdir()
+    (tmp_path / "b" / "cam_a").mkdir(parents=True)
+    (tmp_path / "b" / "cam_b").mkdir()
+    readable, unreadable = present_datasets(tmp_path)
+    assert [p.name for p in readable] == ["a", "b"] and [p.name for p in unreadable] == ["empty"]
+    assert present_datasets(tmp_path / "absent") == ([], [])
+
+
+def _textured_pku(root, people=8, seed=0):
+    """PKU-layout data set of random textures (8 orientations per camera), for pipeline checks."""
+    rng = np.random.default_rng(seed)
+    for pid in range(1, people + 1):
+        base = rng.integers(0, 256, (16, 6, 3), dtype=np.uint8)
+        (root / f"{pid:03d}").mkdir(parents=True)
+        for cam in ("01", "02"):
+            for o in range(1, 9):
+                noisy = np.clip(base + rng.normal(0, 10, base.shape), 0, 255).astype(np.uint8)
+                cv2.imwrite(str(root / f"{pid:03d}" / f"{cam}_{o}.png"),
+                            cv2.resize(noisy, (48, 128), interpolation=cv2.INTER_NEAREST))
+    return root
+
+
+def test_paper_writes_every_section(tmp_path):
+    reid_root = tmp_path / "reid"
+    data = _textured_pku(reid_root / "tiny")
+    out = tmp_path / "out"
+    argv = ["paper", "--reid-root", str(reid_root), "--dataset", str(data), "--splits", "2",
+            "--sweep-methods", "lomo+euclidean", "--scale", "0.25", "--trials", "2", "--test-ids", "4",
+            "--distances", "3,8", "--gallery-size", "60", "--monte-carlo-trials", "50", "--out", str(out)]
+    assert cli.main(argv) == 0
+    paper = json.loads((out / "paper.json").read_text())
+    assert {"sweep", "overlap", "working_distance", "rejection"} <= set(paper)
+    assert list(paper["sweep"]) == ["tiny"]
+    assert list(paper["sweep"]["tiny"]["lomo+euclidean"]) == [f"{level:g}" for level in SWEEP_LEVELS]
+    assert all(0 <= r <= 100 for r in paper["sweep"]["tiny"]["lomo+euclidean"].values())
+    assert list(paper["rejection"]) == ["1", "2", "5", "10", "20"]
+    rank_wc = [r["rank_wc"] for r in paper["rejection"].values()]
+    assert rank_wc == sorted(rank_wc) and 1 <= rank_wc[0] and rank_wc[-1] <= 60
+    assert all(set(r) == {"rank_wc", "rank_monte_carlo"} for r in paper["rejection"].values())
+    assert list(paper["overlap"]["distances"]) == ["3", "8"] and paper["overlap"]["gallery_size"] == 4
+    assert set(paper["overlap"]["distances"]["3"]) >= {"fisheye", "rectilinear", "multipath"}
+    assert set(paper["working_distance"]) == {"fisheye", "rectilinear", "ratio_rectilinear_to_fisheye"}
+    text = (out / "paper.md").read_text()
+    for plot in ("sweep.png", "overlap.png", "rejection_cmc.png"):
+        assert f"]({plot})" in text and (out / plot).stat().st_size > 0
+    assert "rank_wc" in text and "rank_monte_carlo" in text
+
+
+def test_paper_rejects_unknown_sections(tmp_path, capsys):
+    assert cli.main(["paper", "--sections", "sweep,nonsense", "--out", str(tmp_path)]) == 1
+    assert "nonsense" in capsys.readouterr().err

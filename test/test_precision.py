@@ -74,7 +74,7 @@ def test_json_has_exactly_the_documented_lists(capsys):
         "parallax": {"Z_m", "resolve_m", "sigma_m_px"},
         "precision_border": {"sigma_m_px", "Z_m", "sigma_X_m", "sigma_Y_m", "sigma_Z_m"},
         "height_precision": {"pitch_deg", "sigma_m_px", "Z_m", "best_m", "worst_m"},
-        "candidate_rejection": {"e_m", "gallery_size", "rank_100", "rejected_fraction"},
+        "candidate_rejection": {"e_m", "gallery_size", "rank_wc", "rank_monte_carlo", "rejected_fraction"},
     }
     assert set(out) == set(keys)
     for name, fields in keys.items():
@@ -82,8 +82,9 @@ def test_json_has_exactly_the_documented_lists(capsys):
     assert [r["focal_mm"] for r in out["working_distance"]] == [4, 5, 6, 7, 8, 9, 10, 11, 12]
     assert [r["e_m"] for r in out["candidate_rejection"]] == [0.01, 0.02, 0.05, 0.1, 0.2]
     assert {r["pitch_deg"] for r in out["height_precision"]} == {0, 10, 45, 65, 90}
-    ranks = [r["rank_100"] for r in out["candidate_rejection"]]
-    assert ranks == sorted(ranks) and all(1 <= k <= 316 for k in ranks)
+    for key in ("rank_wc", "rank_monte_carlo"):
+        ranks = [r[key] for r in out["candidate_rejection"]]
+        assert ranks == sorted(ranks) and all(1 <= k <= 316 for k in ranks), key
 
 
 def test_indistinguishable_fraction_is_the_gaussian_interval_mass():
@@ -164,3 +165,26 @@ def test_functions_name_bad_arguments():
         P.parallax_sigma_for_depth_step(10.0, 853, 0.0, 0.05)
     with pytest.raises(ValueError, match="gallery_size"):
         P.simulate_rejection_cmc(0.05, gallery_size=2.5)
+
+
+def test_worst_case_rank_on_hand_computed_heights():
+    # e = sigma_P / 2, so the gate h +- 2e is h +- 1 sigma_P. Standard normal masses:
+    # at mu: P(-1 < z < 1) = 0.682689 -> 100 p = 68.27 -> rank 69;
+    # at mu + sigma: P(0 < z < 2) = 0.477250 -> 47.73 -> 48;
+    # at mu + 2 sigma: P(1 < z < 3) = 0.498650 - 0.341345 = 0.157305 -> 15.73 -> 16.
+    heights = [1.75, 1.82, 1.89]
+    assert P.worst_case_ranks(heights, 0.035, 100, 1.75, 0.07).tolist() == [69, 48, 16]
+    # Symmetric below the mean; a gate of zero width leaves only the person itself (rank 1).
+    assert P.worst_case_ranks([1.68, 1.61], 0.035, 100, 1.75, 0.07).tolist() == [48, 16]
+    assert P.worst_case_ranks(heights, 0.0, 100, 1.75, 0.07).tolist() == [1, 1, 1]
+    cmc = P.cmc_of_ranks([69, 48, 16], 100)
+    assert cmc[14] == 0 and cmc[15] == pytest.approx(1 / 3) and cmc[47] == pytest.approx(2 / 3)
+    assert cmc[67] < 1.0 and P.first_full_rank(cmc) == 69
+
+
+def test_worst_case_cmc_reaches_100_near_the_population_mean():
+    # The person closest to the mean has the largest p: rank_wc is at most ceil(s p(mu)).
+    for e, p_at_mean in ((0.01, 0.224903), (0.05, 0.846873)):  # erf(2e / (sqrt(2) 0.07))
+        ranks, cmc = P.worst_case_rank_cmc(e, 316, 1.75, 0.07, seed=3)
+        assert P.first_full_rank(cmc) == ranks.max() <= math.ceil(316 * p_at_mean)
+        assert ranks.max() >= 0.95 * 316 * p_at_mean  # 316 draws put someone near the mean

@@ -4,6 +4,9 @@ distance: rank-1 versus distance for the dewarped fisheye, the rectilinear and t
 system; height: stereo height error versus distance against eq. (4); rejection: candidates
 rejected by eq. (5) and the effect on rank-1 (runs the distance experiment for its re-id
 distances); all: the three. Each writes <name>.md, <name>.json and <name>.png into --out.
+paper: the paper's experiments by their own protocols (resolution sweep on every re-id data set
+present, overlap, working distance, candidate rejection; bifocal_reid_ros.experiments.paper),
+written as paper.md, paper.json and plots into --out.
 """
 from __future__ import annotations
 
@@ -20,11 +23,14 @@ from bifocal_reid_ros.experiments import report
 from bifocal_reid_ros.experiments.distance import overlap_gain, rank1_table, run_distance, working_ranges
 from bifocal_reid_ros.experiments.height import SIGMA_M_PX, SIGMA_ROW_PX, run_height
 from bifocal_reid_ros.experiments.identities import ReidSetup, load_identities
+from bifocal_reid_ros.experiments.paper import SECTIONS, PaperConfig, run_paper
 from bifocal_reid_ros.experiments.rejection import gates_from_trials, rejection_counts, rerank
 from bifocal_reid_ros.experiments.scene import Scene
 
-EXPERIMENTS = ("distance", "height", "rejection", "all")
+EXPERIMENTS = ("distance", "height", "rejection", "all", "paper")
 DEFAULT_DATASET = Path("../shared/data/reid/pku_reid_62")
+DEFAULT_REID_ROOT = Path("../shared/data/reid")
+_PAPER_SECTIONS = {f.__name__.removesuffix("_section"): f for f in SECTIONS}
 
 
 def _floats(text: str) -> list[float]:
@@ -62,6 +68,15 @@ def build_parser() -> ArgumentParser:
       "for the assumed errors)")
     a("--threshold", type=float, default=0.5, help="working range: rank-1 level as a fraction of the better single view's best")
     a("--progress", action="store_true", help="progress bar even when stderr is no terminal")
+    a("--reid-root", default=None, help=f"paper: folder of re-id data sets to sweep (default: {DEFAULT_REID_ROOT})")
+    a("--splits", type=int, default=10, help="paper: random identity splits of the resolution sweep")
+    a("--sweep-methods", nargs="+", default=["lomo+xqda", "gog+xqda"], help="paper: methods of the sweep")
+    a("--errors-cm", type=_floats, default=[1, 2, 5, 10, 20],
+      help="paper: height precisions e of the rejection [cm]")
+    a("--gallery-size", type=int, default=316, help="paper: gallery and probe size of the rejection")
+    a("--monte-carlo-trials", type=int, default=2000, help="paper: simulated galleries per e")
+    a("--sections", default=",".join(_PAPER_SECTIONS),
+      help=f"paper: comma-separated sections to run, of {','.join(_PAPER_SECTIONS)}")
     return p
 
 
@@ -77,6 +92,46 @@ def _write(out: Path, name: str, title: str, command: str, seconds: float, notes
     return text
 
 
+def _paper(args, dataset, command: str, out: Path) -> int:
+    names = [n.strip() for n in args.sections.split(",") if n.strip()]
+    unknown = sorted(set(names) - set(_PAPER_SECTIONS))
+    if unknown or not names:
+        print(f"error: --sections: unknown {unknown or 'none given'}; known: {','.join(_PAPER_SECTIONS)}",
+              file=sys.stderr)
+        return 1
+    if args.splits < 1 or args.gallery_size < 1 or args.monte_carlo_trials < 1:
+        print("error: --splits, --gallery-size and --monte-carlo-trials must be >= 1", file=sys.stderr)
+        return 1
+    reid_root = Path(args.reid_root) if args.reid_root else DEFAULT_REID_ROOT
+    config = PaperConfig(reid_root=reid_root if reid_root.is_dir() else None, dataset=dataset, seed=args.seed,
+                         splits=args.splits, methods=tuple(args.sweep_methods), errors_cm=tuple(args.errors_cm),
+                         gallery_size=args.gallery_size, monte_carlo_trials=args.monte_carlo_trials,
+                         distances=tuple(args.distances), probes=args.trials, scale=args.scale,
+                         feature=args.feature, test_ids=args.test_ids)
+    start = time.perf_counter()
+    try:
+        data, sections = run_paper(config, out, [_PAPER_SECTIONS[n] for n in names], progress_bar(args.progress))
+    except (ValueError, OSError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    seconds = time.perf_counter() - start
+    data["meta"] = {"command": command, "seed": args.seed, "dataset": dataset.name if dataset else "procedural",
+                    "reid_root": str(reid_root), "run_time_s": seconds}
+    notes = [f"Seed {args.seed}; sweep: {args.splits} splits, methods {', '.join(args.sweep_methods)}; "
+             f"simulator sections: {args.trials} probes per distance, {args.feature}+XQDA, rig scale {args.scale:g}, "
+             f"data {dataset.name if dataset else 'procedural people'}; rejection: s = {args.gallery_size}, "
+             f"{args.monte_carlo_trials} Monte-Carlo galleries per e",
+             "Section run times [s]: " + ", ".join(f"{s.key} {s.seconds:.0f}" for s in sections)]
+    titles = {"sweep": "1. Resolution sweep (Fig. 8 protocol)", "overlap": "2. Overlap (reduced)",
+              "working_distance": "3. Working distance", "rejection": "5. Candidate rejection (Fig. 13 protocol)"}
+    body = "\n\n".join(f"## {titles.get(s.key, s.key)}\n\n{s.markdown}" for s in sections)
+    text = _header("The paper's experiments by their own protocols", command, seconds, notes) + "\n" + body + "\n"
+    (out / "paper.md").write_text(text)
+    (out / "paper.json").write_text(json.dumps(data, indent=1, default=float) + "\n")
+    print(json.dumps(data, indent=1, default=float) if args.format == "json" else text)
+    return 0
+
+
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     args = build_parser().parse_args(argv)
@@ -85,6 +140,10 @@ def main(argv=None) -> int:
     if dataset is not None and not dataset.is_dir():
         print(f"error: --dataset {dataset}: not a directory", file=sys.stderr)
         return 1
+    if args.experiment == "paper":
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        return _paper(args, dataset, command, out)
     if args.trials < 1 or args.tracks < 1 or args.frames < 1 or not 0 < args.threshold < 1:
         print("error: --trials, --tracks and --frames must be >= 1 and --threshold within (0, 1)", file=sys.stderr)
         return 1

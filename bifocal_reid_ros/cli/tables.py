@@ -66,7 +66,12 @@ def _principal_point_and_border(args) -> tuple[float, float, float, float]:
 
 
 def compute(args) -> tuple[dict, dict]:
-    """All tables as lists of row dicts, plus the simulated CMC curves keyed by e [m]."""
+    """All tables as lists of row dicts, plus the simulated CMC curves keyed by e [m].
+
+    candidate_rejection: ``rank_wc`` is where the CMC of the per-person worst-case ranks s · p
+    (eq. 6, a population of ``gallery_size`` heights) reaches 100 %; ``rank_monte_carlo`` the
+    same for the simulation with measurement noise of sigma e (``simulate_rejection_cmc``).
+    """
     ppx, ppy, border_x, border_y = _principal_point_and_border(args)
     f_mm = np.array(args.focal_lengths_mm)
     wd = P.working_distance(f_mm, args.pixel_pitch_um, args.person_height, args.gallery_height_px)
@@ -100,8 +105,11 @@ def compute(args) -> tuple[dict, dict]:
     for e_cm in args.errors_cm:
         sim = P.simulate_rejection_cmc(e_cm / 100.0, args.gallery_size, args.population_mean,
                                        args.population_sigma, args.trials, args.seed)
+        _, worst_case = P.worst_case_rank_cmc(e_cm / 100.0, args.gallery_size, args.population_mean,
+                                              args.population_sigma, args.seed)
         curves[e_cm / 100.0] = sim.cmc
-        rows.append({"e_m": e_cm / 100.0, "gallery_size": args.gallery_size, "rank_100": sim.rank_100,
+        rows.append({"e_m": e_cm / 100.0, "gallery_size": args.gallery_size,
+                     "rank_wc": P.first_full_rank(worst_case), "rank_monte_carlo": sim.rank_100,
                      "rejected_fraction": sim.rejected_fraction})
     tables["candidate_rejection"] = rows
     return tables, curves
@@ -207,7 +215,9 @@ def main(argv=None) -> int:
                   "parallax": "Matching precision needed to resolve a depth step",
                   "precision_border": "3D precision at the image border",
                   "height_precision": "Height precision (best: head at principal point, worst: at border)",
-                  "candidate_rejection": "Candidate rejection by height (simulated CMC)"}
+                  "candidate_rejection": "Candidate rejection by height: rank where the CMC reaches 100 % "
+                                         "(rank_wc: s · p of eq. (6) per person; rank_monte_carlo: simulated "
+                                         "with measurement noise e)"}
         print("\n".join(_markdown(titles[k], rows) for k, rows in tables.items()))
     for path in plots:
         print(f"wrote {path}", file=sys.stderr)

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..perception.fusion import reject_by_height
-from ..rig.precision import simulate_rejection_cmc
+from ..rig.precision import first_full_rank, simulate_rejection_cmc, worst_case_rank_cmc
 from .identities import MU_HEIGHT_M, SIGMA_HEIGHT_M
 
 GALLERY_SIZES = (10, 31, 100, 316)
@@ -100,4 +100,26 @@ def rerank(results, gates, sizes=GALLERY_SIZES, draws: int = 20, seed: int = 0) 
             total = len(at) * draws
             rows.append({"gate": g.label, "distance": g.distance, "e": g.e, "gallery_size": size,
                          "probes": len(at), "rank1_before": 100.0 * before / total, "rank1_after": 100.0 * after / total})
+    return rows
+
+
+def candidate_rejection(errors_cm, gallery_size: int = 316, mu_p: float = MU_HEIGHT_M,
+                        sigma_p: float = SIGMA_HEIGHT_M, trials: int = 2000, seed: int = 0) -> dict:
+    """Experiment 5 (Fig. 13 protocol) per height precision e [cm].
+
+    ``rank_wc``: first rank where the CMC of the per-person worst-case ranks s · p (eq. 6 at
+    each person's true height, ``worst_case_rank_cmc``) reaches 100 %; ``rank_monte_carlo``:
+    the same for ``simulate_rejection_cmc`` (measured height = true + N(0, e), ``trials``
+    galleries), with ``true_kept_monte_carlo`` [%] the trials whose true person passed the gate.
+    Returns ``{e_cm: {rank_wc, rank_monte_carlo, true_kept_monte_carlo, cmc_wc, cmc_monte_carlo}}``
+    (CMCs in %, rank 1 .. gallery_size).
+    """
+    rows = {}
+    for e_cm in errors_cm:
+        _, worst = worst_case_rank_cmc(e_cm / 100.0, gallery_size, mu_p, sigma_p, seed)
+        sim = simulate_rejection_cmc(e_cm / 100.0, gallery_size, mu_p, sigma_p, trials, seed)
+        rows[f"{e_cm:g}"] = {"rank_wc": first_full_rank(worst), "rank_monte_carlo": sim.rank_100,
+                             "true_kept_monte_carlo": 100.0 * float(sim.true_kept.mean()),
+                             "cmc_wc": (100.0 * worst).tolist(),
+                             "cmc_monte_carlo": (100.0 * sim.cmc).tolist()}
     return rows

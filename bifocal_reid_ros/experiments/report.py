@@ -141,3 +141,124 @@ def rejection_plot(counts, reranked, path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+def sweep_markdown(results: dict, unreadable, splits: int, seed: int) -> str:
+    """Rank-1 per level and the relative drops per data set and method (experiment 1)."""
+    if not results:
+        return "No re-id data set found: the sweep did not run."
+    out = [f"{splits} random identity splits (seed {seed}; a data set with a fixed split uses it), drawn "
+           "once and used at every level; single shot, gallery camera 1, probe camera 2; probe and gallery "
+           "down-sampled to the level (INTER_AREA) and brought back to the model input size "
+           "(INTER_LINEAR); XQDA trained at full resolution. Rank-1 [%], mean ± std over splits; "
+           "relative drop = 100 (r100 − r) / r100."]
+    for name, r in results.items():
+        levels = r["levels"]
+        n_test = len(r["splits"][0])
+        out += ["", f"**{name}** ({r['layout']} layout, {r['images']} images, {n_test} test identities per "
+                f"split: one rank-1 miss is {100 / n_test:.1f} points)", "",
+                _table(["method"] + [f"{level} %" for level in levels] + ["drop 100→50 [%]", "drop 100→25 [%]"],
+                       [[m] + [f"{_f(r1[level])} ± {_f(r['rank1_std'][m][level])}" for level in levels] +
+                        [_f(r["relative_drop"][m].get("100_to_50")), _f(r["relative_drop"][m].get("100_to_25"))]
+                        for m, r1 in r["rank1"].items()])]
+    if unreadable:
+        out += ["", "Folders no reader takes (not swept): " + ", ".join(unreadable)]
+    return "\n".join(out)
+
+
+def sweep_plot(results: dict, path) -> None:
+    """Rank-1 ± std versus resolution level, one line per data set and method."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    for name, r in results.items():
+        for m, r1 in r["rank1"].items():
+            levels = [float(level) for level in r1]
+            ax.errorbar(levels, list(r1.values()), yerr=list(r["rank1_std"][m].values()), marker="o", capsize=3,
+                        label=f"{name}: {m}")
+    ax.set(xlabel="resolution [% of the model input size]", ylabel="rank-1 [%]", ylim=(0, 100))
+    ax.invert_xaxis()
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def candidate_rejection_markdown(rows: dict, gallery_size: int, mu_p: float, sigma_p: float, trials: int) -> str:
+    """rank_wc and rank_monte_carlo per e (experiment 5)."""
+    return "\n".join([
+        f"Gallery and probe size {gallery_size}; heights from N({mu_p:g} m, {100 * sigma_p:g} cm). "
+        "**rank_wc**: per person the worst-case rank ceil(s · p), p from eq. (6) at the person's true "
+        "height (gate centred on the truth, no measurement noise); the CMC of those ranks; the first "
+        "rank where it reaches 100 %. **rank_monte_carlo**: the same CMC from "
+        f"{trials} simulated galleries whose probe height is measured with N(0, e) noise (candidates kept "
+        "= ranks needed); 'true kept' is how often the 2e gate keeps the true person there.", "",
+        _table(["e [cm]", "rank_wc (eq. 6, s · p)", "rank_monte_carlo (simulated, noise e)",
+                "true kept, Monte Carlo [%]"],
+               [[e, r["rank_wc"], r["rank_monte_carlo"], _f(r["true_kept_monte_carlo"])] for e, r in rows.items()])])
+
+
+def rejection_cmc_plot(rows: dict, path) -> None:
+    """Worst-case (eq. 6) and Monte-Carlo rejection CMCs per e."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    for e, r in rows.items():
+        ranks = np.arange(1, len(r["cmc_wc"]) + 1)
+        line, = ax.step(ranks, r["cmc_wc"], where="post", label=f"e = {e} cm: worst case s · p")
+        ax.step(ranks, r["cmc_monte_carlo"], ":", where="post", color=line.get_color(),
+                label=f"e = {e} cm: Monte Carlo")
+    ax.set(xlabel="rank", ylabel="people whose true match is within the rank [%]", ylim=(0, 101))
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def overlap_markdown(data: dict, config) -> str:
+    """Rank-1 of each view alone and of the multipath system across the overlap (experiment 2)."""
+    return "\n".join([
+        f"Rank-1 [%] across 2–12 m, {data['probes']} single-shot probes per distance, one split (seed "
+        f"{config.seed}), gallery of the {data['gallery_size']} test identities, {config.feature}+XQDA, rig "
+        f"scale {config.scale:g}. Reduced form of experiment 2: PKU camera-02 textures (128×48) are rendered, "
+        "which carry no detail beyond what the dewarped fisheye resolves, so the rectilinear view's "
+        "resolution advantage is hidden; no procedural fine-detail identities and no 316 gallery yet. "
+        "'multipath' includes the simulated height rejection (exact calibration, true boxes): an upper "
+        "bound.", "",
+        _table(["distance [m]", "fisheye alone", "rectilinear alone", "multipath, no height rejection",
+                "multipath", "overlap path [%]"],
+               [[d, _f(r["fisheye"]), _f(r["rectilinear"]), _f(r["multipath_no_height"]), _f(r["multipath"]),
+                 _f(r["overlap_path_share"], 0, 100)] for d, r in data["distances"].items()])])
+
+
+def overlap_plot(data: dict, path) -> None:
+    """Rank-1 per system across the overlap."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    d = [float(k) for k in data["distances"]]
+    for key, style in (("fisheye", "o-"), ("rectilinear", "s-"), ("multipath_no_height", "^:"), ("multipath", "D-")):
+        ax.plot(d, [r[key] for r in data["distances"].values()], style, label=key.replace("_", " "))
+    ax.set(xlabel="distance [m]", ylabel="rank-1 [%]", ylim=(0, 100))
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def working_distance_markdown(data: dict, details: dict, config) -> str:
+    """Per path the gallery-height distance and the rank-1-within-10-points distance (experiment 3)."""
+    rows = [[view, _f(data[view]["gallery_height_m"]), _f(details[view]["near_rank1"]),
+             ("≥ " if details[view]["open"] else "") + _f(data[view]["rank1_within_10_points_m"])]
+            for view in ("fisheye", "rectilinear")]
+    ratio = data["ratio_rectilinear_to_fisheye"]
+    rows.append(["ratio rectilinear / fisheye", _f(ratio["gallery_height_m"], 2), "",
+                 _f(ratio["rank1_within_10_points_m"], 2)])
+    return "\n".join([
+        "Per path: the distance at which the probe is still 128 px tall (the gallery resolution; from the "
+        "measured probe heights, px ∝ 1/Z) and the distance up to which rank-1 stays within 10 points of its "
+        "near value (best rank-1 where the probe is at least gallery height; linear interpolation; '≥': "
+        f"still within at the farthest distance tried). Same trials as the overlap section; with "
+        f"{config.probes} probes one miss is {100 / config.probes:.1f} points, so the rank-1 distance is coarse.",
+        "", _table(["path", "gallery height reached up to [m]", "near rank-1 [%]", "rank-1 within 10 points up to [m]"],
+                   rows)])

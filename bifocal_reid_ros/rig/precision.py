@@ -140,6 +140,47 @@ def worst_case_rank(gallery_size, fraction):
     return _positive("gallery_size", gallery_size) * _non_negative("fraction", fraction)
 
 
+def worst_case_ranks(heights, e, gallery_size, mu_p=1.75, sigma_p=0.07) -> np.ndarray:
+    """Integer worst-case rank ``ceil(s · p)`` of each person, p from eq. (6) at its height.
+
+    The gate is centred on the true height (no measurement noise); the rank is at least 1 (the
+    person itself is always a candidate).
+    """
+    if isinstance(gallery_size, bool) or int(gallery_size) != gallery_size or gallery_size < 1:
+        raise ValueError(f"gallery_size: must be an integer >= 1, got {gallery_size!r}")
+    rank = worst_case_rank(int(gallery_size), indistinguishable_fraction(heights, e, mu_p, sigma_p))
+    # The tolerance keeps s · p = 3.0000000001 (rounding of erf) from counting as rank 4.
+    return np.maximum(1, np.ceil(rank - 1e-9)).astype(np.int64)
+
+
+def worst_case_rank_cmc(e, gallery_size=316, mu_p=1.75, sigma_p=0.07, seed=0):
+    """Worst-case ranks of a drawn N(mu_P, sigma_P) population and their CMC (Fig. 13 protocol).
+
+    ``gallery_size`` heights are drawn; gallery and probe set are the same people. Returns
+    ``(ranks, cmc)``: ``cmc[r - 1]`` is the fraction of people with rank <= r, r = 1 .. s.
+    """
+    heights = np.random.default_rng(seed).normal(mu_p, float(_positive("sigma_p", sigma_p)), int(gallery_size))
+    ranks = worst_case_ranks(heights, e, gallery_size, mu_p, sigma_p)
+    return ranks, cmc_of_ranks(ranks, int(gallery_size))
+
+
+def cmc_of_ranks(ranks, length: int) -> np.ndarray:
+    """CMC of 1-based ranks: entry r - 1 is the fraction of ranks <= r, r = 1 .. ``length``."""
+    ranks = np.asarray(ranks, dtype=np.int64)
+    if ranks.size == 0 or ranks.min() < 1 or ranks.max() > length:
+        raise ValueError(f"ranks: need 1 .. {length}, got {ranks.min() if ranks.size else 'none'} .. "
+                         f"{ranks.max() if ranks.size else 'none'}")
+    return np.cumsum(np.bincount(ranks, minlength=length + 1))[1:] / ranks.size
+
+
+def first_full_rank(cmc) -> int:
+    """First rank (1-based) at which a CMC curve reaches 100 %."""
+    cmc = np.asarray(cmc, dtype=np.float64)
+    if cmc.size == 0 or cmc[-1] < 1.0:
+        raise ValueError("cmc: never reaches 100 %")
+    return int(np.argmax(cmc >= 1.0)) + 1
+
+
 @dataclass(frozen=True)
 class RejectionCMC:
     """Result of :func:`simulate_rejection_cmc`.
@@ -155,7 +196,7 @@ class RejectionCMC:
     @property
     def rank_100(self) -> int:
         """First rank at which the CMC reaches 100 %."""
-        return int(np.argmax(self.cmc >= 1.0)) + 1
+        return first_full_rank(self.cmc)
 
     @property
     def rejected_fraction(self) -> float:

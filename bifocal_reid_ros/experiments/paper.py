@@ -1,0 +1,184 @@
+"""The paper's experiments by their own protocols (``bifocal_experiment paper``).
+
+Each section is one function ``(config, context, out, progress) -> Section`` in ``SECTIONS``;
+``paper.json`` holds each section's ``data`` under its key (the shapes the issue fixes) and
+its ``details`` under ``details[key]``; ``paper.md`` holds each section's markdown and plots.
+``context`` carries results sections share (the distance trials of overlap and working
+distance).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..perception.fusion import PATH_OVERLAP
+from ..reid.evaluation import SWEEP_LEVELS
+from . import report
+from .distance import rank1_table, run_distance
+from .identities import MU_HEIGHT_M, SIGMA_HEIGHT_M, ReidSetup, load_identities
+from .rejection import candidate_rejection
+from .scene import FISHEYE, RECTILINEAR, Scene
+from .sweep import SWEEP_METHODS, SWEEP_SPLITS, sweep_datasets
+
+GALLERY_HEIGHT_PX = 128
+OVERLAP_RANGE_M = (2.0, 12.0)
+WITHIN_POINTS = 10.0
+PATHS = (FISHEYE, RECTILINEAR)
+
+
+@dataclass
+class PaperConfig:
+    """What the paper run does; the defaults are the full protocols."""
+
+    reid_root: Path | None = None       # folder of re-id data sets (sweep)
+    dataset: Path | None = None         # PKU-layout data set of the simulator experiments
+    seed: int = 0
+    splits: int = SWEEP_SPLITS
+    methods: tuple = SWEEP_METHODS
+    errors_cm: tuple = (1, 2, 5, 10, 20)
+    gallery_size: int = 316
+    mu_p: float = MU_HEIGHT_M
+    sigma_p: float = SIGMA_HEIGHT_M
+    monte_carlo_trials: int = 2000
+    distances: tuple = (1.5, 2, 3, 4, 5, 6, 8, 10, 12, 15, 20, 25)
+    probes: int = 31
+    scale: float = 1.0
+    feature: str = "lomo"
+    test_ids: int | None = None
+
+
+@dataclass
+class Section:
+    """One experiment's contribution to paper.json and paper.md."""
+
+    key: str
+    data: object
+    markdown: str
+    seconds: float
+    details: dict = field(default_factory=dict)
+
+
+def sweep_section(config: PaperConfig, context: dict, out: Path, progress=None) -> Section:
+    """Experiment 1: rank-1 per resolution level on every re-id data set present."""
+    start = time.perf_counter()
+    found = sweep_datasets(config.reid_root, config.splits, config.seed, config.methods, progress) \
+        if config.reid_root else {"datasets": {}, "unreadable": []}
+    results = found["datasets"]
+    if results:
+        report.sweep_plot(results, out / "sweep.png")
+    text = report.sweep_markdown(results, found["unreadable"], config.splits, config.seed) + \
+        ("\n\n![resolution sweep](sweep.png)" if results else "")
+    return Section("sweep", {name: r["rank1"] for name, r in results.items()}, text, time.perf_counter() - start,
+                   {"levels": [f"{level:g}" for level in SWEEP_LEVELS], "unreadable": found["unreadable"],
+                    "datasets": results})
+
+
+def rejection_section(config: PaperConfig, context: dict, out: Path, progress=None) -> Section:
+    """Experiment 5: rank where the candidate-rejection CMC reaches 100 %, per e."""
+    start = time.perf_counter()
+    rows = candidate_rejection(config.errors_cm, config.gallery_size, config.mu_p, config.sigma_p,
+                               config.monte_carlo_trials, config.seed)
+    report.rejection_cmc_plot(rows, out / "rejection_cmc.png")
+    text = report.candidate_rejection_markdown(rows, config.gallery_size, config.mu_p, config.sigma_p,
+                                               config.monte_carlo_trials) + "\n\n![rejection CMC](rejection_cmc.png)"
+    data = {e: {"rank_wc": r["rank_wc"], "rank_monte_carlo": r["rank_monte_carlo"]} for e, r in rows.items()}
+    return Section("rejection", data, text, time.perf_counter() - start,
+                   {"gallery_size": config.gallery_size, "mu_p": config.mu_p, "sigma_p": config.sigma_p,
+                    "monte_carlo_trials": config.monte_carlo_trials, "rows": rows})
+
+
+def _distance_rows(config: PaperConfig, context: dict, progress) -> tuple[list[dict], ReidSetup]:
+    """Run the distance experiment once for the sections that share its rank-1 rows."""
+    if "distance" not in context:
+        start = time.perf_counter()
+        scene = Scene(config.scale)
+        reid = ReidSetup(load_identities(config.dataset, config.seed), config.seed, config.feature, config.test_ids)
+        trials = run_distance(scene, reid, config.distances, config.probes, config.seed, progress)
+        context["distance"] = (rank1_table(trials), reid, time.perf_counter() - start)
+    rows, reid, _ = context["distance"]
+    return rows, reid
+
+
+def overlap_section(config: PaperConfig, context: dict, out: Path, progress=None) -> Section:
+    """Experiment 2 (reduced): rank-1 of each view alone and of the multipath system across 2-12 m."""
+    rows, reid = _distance_rows(config, context, progress)
+    low, high = OVERLAP_RANGE_M
+    at = [r for r in rows if low <= r["distance"] <= high]
+    data = {f"{r['distance']:g}": {"fisheye": r[f"rank1_{FISHEYE}"], "rectilinear": r[f"rank1_{RECTILINEAR}"],
+                                   "multipath": r["rank1_multipath"],
+                                   "multipath_no_height": r["rank1_multipath_no_height"],
+                                   "overlap_path_share": r["paths"].get(PATH_OVERLAP, 0) / r["trials"]}
+            for r in at}
+    data = {"gallery_size": len(reid.test), "probes": config.probes, "distances": data}
+    report.overlap_plot(data, out / "overlap.png")
+    text = report.overlap_markdown(data, config) + "\n\n![overlap](overlap.png)"
+    return Section("overlap", data, text, context["distance"][2])
+
+
+def gallery_height_distance(rows: list[dict], view: str, gallery_px: float = GALLERY_HEIGHT_PX) -> float | None:
+    """Distance [m] where ``view``'s probe is ``gallery_px`` tall.
+
+    Z px / gallery_px (pinhole: px proportional to 1 / Z) at the measured distance whose probe
+    height is closest to ``gallery_px``; None when the view never saw the probe.
+    """
+    measured = [(r["distance"], r[f"height_px_{view}"]) for r in rows if r[f"height_px_{view}"]]
+    if not measured:
+        return None
+    z, px = min(measured, key=lambda m: abs(np.log(m[1] / gallery_px)))
+    return float(z * px / gallery_px)
+
+
+def rank1_within_distance(rows: list[dict], view: str, gallery_distance: float | None,
+                          points: float = WITHIN_POINTS) -> dict:
+    """Distance up to which ``view``'s rank-1 stays within ``points`` of its near value.
+
+    Near value: the best rank-1 at distances where the probe is at least gallery height
+    (the view sees all the gallery's detail), or the first distance when none is. From
+    there outward, the first distance below ``near - points`` ends the range (linear
+    interpolation); ``open``: still within at the last distance.
+    """
+    d = np.array([r["distance"] for r in rows], float)
+    r1 = np.array([r[f"rank1_{view}"] for r in rows], float)
+    near_at = np.flatnonzero(d <= gallery_distance) if gallery_distance else np.array([], int)
+    i = int(near_at[np.argmax(r1[near_at])]) if near_at.size else 0
+    near = float(r1[i])
+    level = near - points
+    while i + 1 < len(d) and r1[i + 1] >= level:
+        i += 1
+    if i + 1 == len(d):
+        return {"near_rank1": near, "level": level, "distance_m": float(d[i]), "open": True}
+    edge = d[i] + (d[i + 1] - d[i]) * (r1[i] - level) / (r1[i] - r1[i + 1])
+    return {"near_rank1": near, "level": level, "distance_m": float(edge), "open": False}
+
+
+def working_distance_section(config: PaperConfig, context: dict, out: Path, progress=None) -> Section:
+    """Experiment 3: per path, the gallery-height distance and the rank-1-within-10-points distance."""
+    rows, _ = _distance_rows(config, context, progress)
+    data, details = {}, {}
+    for view in PATHS:
+        gallery = gallery_height_distance(rows, view)
+        within = rank1_within_distance(rows, view, gallery)
+        data[view] = {"gallery_height_m": gallery, "rank1_within_10_points_m": within["distance_m"]}
+        details[view] = within
+    data["ratio_rectilinear_to_fisheye"] = {
+        key: (data[RECTILINEAR][key] / data[FISHEYE][key] if data[FISHEYE][key] else None)
+        for key in ("gallery_height_m", "rank1_within_10_points_m")}
+    text = report.working_distance_markdown(data, details, config)
+    return Section("working_distance", data, text, 0.0, details)
+
+
+SECTIONS = [sweep_section, overlap_section, working_distance_section, rejection_section]
+
+
+def run_paper(config: PaperConfig, out: Path, sections=SECTIONS, progress=None) -> tuple[dict, list[Section]]:
+    """Every section in turn; returns (paper.json content, the sections)."""
+    context, done = {}, []
+    for section in sections:
+        done.append(section(config, context, out, progress))
+    data = {s.key: s.data for s in done}
+    data["details"] = {s.key: s.details for s in done}
+    data["seconds"] = {s.key: s.seconds for s in done}
+    return data, done
