@@ -6,7 +6,8 @@ import math
 import numpy as np
 import pytest
 
-from bifocal_reid_ros.perception.height import HeightError, HeightEstimator, HeightFilter, HeightSettings
+from bifocal_reid_ros.perception.height import (HeightError, HeightEstimator, HeightFilter, HeightMeasurement,
+                                                HeightSettings, robust_disparity)
 from bifocal_reid_ros.rectify.stereo_rectify import StereoRectifier
 from bifocal_reid_ros.rig.rig import Mounting, default_rig
 from bifocal_reid_ros.sim.render import render_pair, scaled_rig
@@ -178,3 +179,55 @@ def test_ground_fit_needs_ground_pixels():
     d[y + h:, :] = np.nan
     with pytest.raises(HeightError, match="ground"):
         estimator(PITCHED, ground="plane").measure(d, geometry, truth.box, MIN_DISPARITY)
+
+
+def test_mad_rejection_drops_one_sided_outliers_before_the_median():
+    # 65 % torso pixels uniform in 10 +- 0.2 px, 35 % at 3 px (background seen through the box,
+    # still above min_disparity). Their median alone sits at the inliers' 23rd percentile
+    # (9.89 px); after dropping pixels beyond 3 scaled MADs it is the inliers' median (10 px).
+    rng = np.random.default_rng(8)
+    disparity = rng.uniform(9.8, 10.2, (200, 100)).astype(np.float32)
+    outliers = rng.random(disparity.shape) < 0.35
+    disparity[outliers] = 3.0
+    value, used = robust_disparity(disparity, (0, 0, 100, 200), 0.5, 30)
+    band = outliers[40:120, 25:75]  # rows 20-60 %, central half of the columns
+    assert used == band.size - band.sum()
+    assert value == pytest.approx(10.0, abs=0.02)
+
+
+def test_weighted_mean_follows_the_sigmas():
+    # Two measurements, sigma 1 cm and 3 cm: weights 1/sigma^2 are 9 : 1, so the mean is
+    # 1.70 + 0.10 / 10 = 1.71 m and sigma = 1 / sqrt(1 / 0.01^2 + 1 / 0.03^2) = 0.03 / sqrt(10) m.
+    def measurement(height, sigma):
+        return HeightMeasurement(height, sigma, np.zeros(3), np.zeros(3), 5.0, 100)
+    f = HeightFilter(max_age_s=10.0)
+    f.update(3, 1.0, measurement(1.70, 0.01))
+    track = f.update(3, 1.1, measurement(1.80, 0.03))
+    assert track.height == pytest.approx(1.71, abs=1e-12)
+    assert track.sigma == pytest.approx(0.03 / math.sqrt(10), rel=1e-12)
+    # The order does not matter, a sharper later measurement pulls as hard.
+    g = HeightFilter(max_age_s=10.0)
+    g.update(3, 1.0, measurement(1.80, 0.03))
+    assert g.update(3, 1.1, measurement(1.70, 0.01)).height == pytest.approx(1.71, abs=1e-12)
+
+
+def test_fitted_ground_plane_adds_its_own_variance():
+    """The plane's part of sigma (measured sigma^2 minus eq. (4)'s at the plane's pitch) matches
+    the spread of the height over independent ground noise with the person's disparity fixed."""
+    ideal, mask, truth, geometry = scene(PITCHED, 5.0)
+    rng = np.random.default_rng(9)
+    heights, plane_parts = [], []
+    for k in range(60):
+        d = ideal + np.where(mask, 0.0, rng.normal(0.0, SIGMA_M, ideal.shape)).astype(np.float32)
+        d[ideal < 0] = -1.0
+        m = estimator(PITCHED, ground="plane").measure(d, geometry, truth.box, MIN_DISPARITY)
+        same = estimator(PITCHED, ground="plane")  # same seed: the plane the measurement used
+        plane = same.ground(d, geometry, same.rectified_box(truth.box, geometry, d.shape[1], d.shape[0]),
+                            MIN_DISPARITY)
+        eq4 = eq4_sigma(m.distance, truth.box[1] - 0.5, geometry, plane.pitch_deg)
+        heights.append(m.height)
+        plane_parts.append(m.sigma ** 2 - eq4 ** 2)
+    predicted = math.sqrt(np.mean(plane_parts))
+    assert predicted > 0
+    # Sample std of 60 draws: within 4 x 1/sqrt(2 * 59) = 37 % of the truth.
+    assert np.std(heights, ddof=1) == pytest.approx(predicted, rel=0.4)

@@ -36,7 +36,12 @@ def test_eval_json_has_every_score_per_method_and_level(fake_pku, tmp_path, caps
         for key in ("rank1", "rank5", "rank10", "rank20", "mAP"):
             assert set(scores[key]) == {"mean", "std"} and 0 <= scores[key]["mean"] <= 100
     assert list(report["sweep"]["lomo+xqda"]) == ["100", "95", "90", "75", "50", "25"]
-    assert report["sweep"]["lomo+xqda"]["50"]["rank20"]["mean"] == 100.0  # 4 test ids only
+    # Two flat colours per person are separable at every level: at most one miss in the 2 x 4
+    # probes (87.5 %); chance is 25 %, and rank-20 would be 100 % whatever the ranking (4 test ids).
+    for method in ("lomo+xqda", "lomo+euclidean"):
+        for level in ("100", "50", "25"):
+            scores = report["sweep"][method][level]
+            assert scores["rank1"]["mean"] >= 87.5 and scores["mAP"]["mean"] >= 90.0, (method, level)
     assert report["protocol"]["trials"] == 2
     assert (tmp_path / "plots" / "cmc.png").stat().st_size > 0
     assert (tmp_path / "plots" / "sweep.png").stat().st_size > 0
