@@ -23,7 +23,10 @@ from bifocal_reid_ros.ros_io.camera_info import camera_info_from_model
 from bifocal_reid_ros.ros_io.detections import detection_array
 from bifocal_reid_ros.ros_io.image import array_to_image, image_to_array
 from bifocal_reid_ros.ros_io.qos import PUBLISHER
-from bifocal_reid_ros.rig.rig import save_rig
+from bifocal_reid_ros.rig.rig import default_rig, save_rig
+from bifocal_reid_ros.sim.render import renderer_for, scaled_rig
+from bifocal_reid_ros.sim.textures import procedural_appearance
+from bifocal_reid_ros.sim.world import Person, WorldState
 from rigs import rig_for_size, write_rig
 from stereo_msgs.msg import DisparityImage
 
@@ -240,21 +243,35 @@ def test_disparity_node(ros):
 
 # -- detector_node --------------------------------------------------------------------------
 
+def rendered_person(distance=3.0, texture_seed=2):
+    """A W x H cut of a quarter-scale rendered frame with one person HOG finds, and its true box."""
+    rig = scaled_rig(default_rig(), 0.25)
+    person = Person("a", distance, 0.0, 0.0, 1.75, procedural_appearance(np.random.default_rng(texture_seed)))
+    frame = renderer_for(rig).render(WorldState((person,)), 500.0, np.random.default_rng(0))
+    x0, y0 = (rig.rectilinear.width - W) // 2, (rig.rectilinear.height - H) // 2
+    x, y, w, h = frame.people["rectilinear"][0].box
+    return np.ascontiguousarray(frame.rectilinear[y0:y0 + H, x0:x0 + W]), (x - x0, y - y0, w, h)
+
+
 def test_detector_node(ros, tmp_path):
     node = ros.start("detector_node", params_file=write_rig(tmp_path / "rig.yaml", W, H),
-                     params={"backend": "hog", "views": ["rectilinear"]})
+                     params={"backend": "hog", "views": ["rectilinear"], "hog.resize": 1.0, "tracker.min_hits": 1})
     detections = ros.collect(PersonDetectionArray, "rectilinear/detections")
     pub = ros.node.create_publisher(Image, "rectilinear/image_raw", PUBLISHER)
     info_pub = ros.node.create_publisher(CameraInfo, "rectilinear/camera_info", PUBLISHER)
     stamps = Stamps()
-    good = reid_t.scene([("alice", (100, 40, 60, 180))], seed=1)
+    good, (px, py, pw, ph) = rendered_person()
 
     def send_good():
         h = header(stamps())
         info_pub.publish(camera_info_from_model(rig_for_size(W, H).rectilinear, h))
         pub.publish(array_to_image(good, "rgb8", h))
-    assert ros.send_until(node, send_good, lambda: len(detections)), node.output()
+    assert ros.send_until(node, send_good, lambda: len(detections) and detections.messages[-1].detections), \
+        node.output()
     before = [(d.roi.x_offset, d.roi.y_offset, d.roi.width, d.roi.height) for d in detections.messages[-1].detections]
+    # A box around the rendered person (HOG's window is wider than the person), so the
+    # comparison below is of boxes found, not of two empty lists.
+    assert any(x <= px + pw / 2 <= x + w and y <= py + ph / 2 <= y + h for x, y, w, h in before), (before, px, py)
 
     def image(msg, sec=None):
         def send():
@@ -274,9 +291,11 @@ def test_detector_node(ros, tmp_path):
     gaps = ()
     missing = run_cases(ros, node, "/detector_node", cases, gaps)
     n = len(detections)
-    assert ros.send_until(node, send_good, lambda: len(detections) > n), node.output()
+    assert ros.send_until(node, send_good, lambda: len(detections) > n and detections.messages[-1].detections), \
+        node.output()
     after = [(d.roi.x_offset, d.roi.y_offset, d.roi.width, d.roi.height) for d in detections.messages[-1].detections]
-    assert len(after) == len(before)
+    # The same frame after the bad inputs: the same boxes, not just as many (HOG is deterministic).
+    assert before and after == before, (before, after)
     finish(missing, gaps)
 
 

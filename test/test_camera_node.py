@@ -1,4 +1,6 @@
 """camera_node end to end: real processes over real DDS, video and image-folder sources."""
+import re
+
 import cv2
 import numpy as np
 import pytest
@@ -153,7 +155,8 @@ def test_malformed_rig_file_names_the_key(ros, tmp_path, edit, key):
     node = ros.start("camera_node", params_file=rig_path,
                      params={"fisheye.source": str(folder), "rectilinear.source": str(folder)})
     assert node.wait(20) == 1
-    assert key.rsplit(".", 1)[1] in node.output()
+    # The whole key as a word: its last part alone ("xi") would also match "exiting".
+    assert re.search(rf"(?<![\w.]){re.escape(key)}(?![\w.])", node.output()), node.output()
 
 
 def test_live_parameter_change_is_validated(ros, tmp_path):
