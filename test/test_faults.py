@@ -2,6 +2,7 @@
 within a few seconds), a publisher vanishing or a stream ending leaves subscribers running,
 and a read-only or full gallery gives a clear service error instead of a crash."""
 import os
+import resource
 import signal
 import subprocess
 import time
@@ -95,17 +96,89 @@ def test_stream_ending_mid_graph_leaves_subscribers_running(ros, small_graph):
 
 @contextmanager
 def small_filesystem(path, size):
-    """A tmpfs of ``size`` at ``path`` (needs root: CAP_SYS_ADMIN), unmounted afterwards."""
+    """A tmpfs of ``size`` at ``path`` (needs root: CAP_SYS_ADMIN), unmounted afterwards.
+
+    Without root the unprivileged tests below cover a full and a read-only gallery, so this
+    skips; as root without the right to mount, nothing else covers a read-only file (root
+    ignores file permissions), so in CI (``CI`` set) that fails instead of skipping.
+    """
     path.mkdir()
     if os.geteuid() != 0:
-        pytest.skip("needs root to mount a small tmpfs (read-only and full file systems)")
+        pytest.skip("not root: the tmpfs variant of the unprivileged file-size-limit and read-only tests")
     done = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(path)], capture_output=True)
     if done.returncode:
-        pytest.skip(f"cannot mount a tmpfs here: {done.stderr.decode().strip()}")
+        reason = f"root but cannot mount a tmpfs here: {done.stderr.decode().strip()}"
+        if os.environ.get("CI"):
+            pytest.fail(reason + " (read-only gallery untested)")
+        pytest.skip(reason)
     try:
         yield path
     finally:
         subprocess.run(["umount", "-l", str(path)], capture_output=True)
+
+
+@contextmanager
+def file_size_limit(limit: int):
+    """Processes started inside inherit RLIMIT_FSIZE = ``limit`` bytes (no privilege needed, and
+    root is bound too); Python ignores SIGXFSZ, so an over-long write fails with EFBIG."""
+    soft, hard = resource.getrlimit(resource.RLIMIT_FSIZE)
+    resource.setrlimit(resource.RLIMIT_FSIZE, (limit if hard == resource.RLIM_INFINITY else min(limit, hard), hard))
+    try:
+        yield
+    finally:
+        resource.setrlimit(resource.RLIMIT_FSIZE, (soft, hard))
+
+
+def test_gallery_beyond_the_file_size_limit_gives_a_clear_error(ros, tmp_path):
+    path = tmp_path / "gallery.sqlite"
+    with file_size_limit(1 << 20):
+        node, gallery, _ = reid_t.start(ros, path)
+    assert gallery.enroll_images("alice", reid_t.enrolment_crops("alice", (1,))).success
+    assert gallery.enroll_images("bob", reid_t.enrolment_crops("bob", (2,))).success
+    # 1 MB holds a few LOMO samples (~107 kB each): a batch of 8 does not fit. SQLite reports
+    # EFBIG as an I/O error (ENOSPC on a full disk is the tmpfs test's "disk is full").
+    response = gallery.call(Enroll, person_id="carol", images=[
+        reid_t.array_to_image(c, "rgb8") for c in reid_t.enrolment_crops("alice", range(8))])
+    assert not response.success and f"gallery {path}: disk I/O error" in response.message, response.message
+    assert gallery.listing() == {"alice": 1, "bob": 1} and node.returncode is None
+    assert gallery.enroll_images("dave", reid_t.enrolment_crops("bob", (3,))).success  # room for one more
+    assert node.stop() == 0
+
+
+def _permissions_bind(folder) -> bool:
+    """Whether this process is refused writing a file without write permission (root is not)."""
+    probe = folder / "permission_probe"
+    probe.touch(mode=0o444)
+    probe.chmod(0o444)
+    try:
+        probe.open("a").close()
+        return False
+    except PermissionError:
+        return True
+    finally:
+        probe.unlink()
+
+
+def test_read_only_gallery_file_gives_a_clear_error_unprivileged(ros, tmp_path):
+    if not _permissions_bind(tmp_path):
+        pytest.skip("file permissions do not bind this user (root): the tmpfs test remounts read-only instead")
+    folder = tmp_path / "galleries"  # not tmp_path itself: the node logs go there
+    folder.mkdir()
+    path = folder / "gallery.sqlite"
+    node, gallery, _ = reid_t.start(ros, path)
+    assert gallery.enroll_images("alice", reid_t.enrolment_crops("alice", (1,))).success
+    assert node.stop() == 0
+    path.chmod(0o444)
+    folder.chmod(0o555)  # no journal file can be created next to it either
+    try:
+        # Unlike a read-only file system (tmpfs test: reads served, writes refused), a file
+        # without write permission is refused at start, by name and reason.
+        node, _, _ = reid_t.start(ros, path)
+        assert node.wait(30) == 1, node.output()
+        assert f"cannot start: gallery {path}: file is read-only" in node.output(), node.output()
+    finally:
+        folder.chmod(0o755)
+        path.chmod(0o644)
 
 
 def test_read_only_and_full_gallery_give_clear_errors(ros, tmp_path):
