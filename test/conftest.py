@@ -28,6 +28,40 @@ def shared_data() -> Path:
     return SHARED_DATA
 
 
+PKU_PEOPLE, PKU_VIEWS = 62, [f"{camera}_{orientation}.png" for camera in ("01", "02") for orientation in range(1, 9)]
+
+
+def pku_problems(path: Path) -> list[str]:
+    """List what is wrong with the shared PKU re-id folder ``path``: missing people or images."""
+    people = sorted(p for p in path.iterdir() if p.is_dir())
+    problems = [] if len(people) == PKU_PEOPLE else [f"{len(people)} people, expected {PKU_PEOPLE}"]
+    for person in people:
+        missing = [name for name in PKU_VIEWS if not (person / name).is_file()]
+        if missing:
+            problems.append(f"{person.name}: missing {', '.join(missing)}")
+    return problems
+
+
+def shared_pku() -> Path:
+    """Return the shared PKU re-id folder; skip when absent, fail when damaged.
+
+    A damaged folder must not turn the tests that need it into skips.
+    """
+    path = SHARED_DATA / "reid" / "pku_reid_62"
+    if not path.is_dir():
+        pytest.skip(f"needs the PKU re-id data set at {path} (absent on a fresh clone)")
+    problems = pku_problems(path)
+    if problems:
+        pytest.fail(f"{path} is damaged: " + "; ".join(problems[:5]))
+    return path
+
+
+@pytest.fixture
+def pku_reid() -> Path:
+    """Give the shared PKU re-id folder (``shared_pku``)."""
+    return shared_pku()
+
+
 @pytest.fixture
 def ros(tmp_path):
     domain_id, lock = acquire_domain_id()

@@ -28,13 +28,10 @@ def scene():
 
 @pytest.fixture(scope="module")
 def pku():
-    # Module scope (the trained setup is shared), so conftest's function-scoped shared_data
-    # cannot be used; same skip.
-    from conftest import SHARED_DATA
-    path = SHARED_DATA / "reid" / "pku_reid_62"
-    if not path.is_dir():
-        pytest.skip(f"needs {path} (absent on a fresh clone)")
-    return path
+    # Module scope (the trained setup is shared), so conftest's function-scoped pku_reid
+    # cannot be used; same skip and failure.
+    from conftest import shared_pku
+    return shared_pku()
 
 
 @pytest.fixture(scope="module")

@@ -1,6 +1,7 @@
 """Re-id feature extractors: interface, LOMO, GOG."""
 
 import json
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -8,6 +9,8 @@ import pytest
 import scipy.linalg
 
 from bifocal_reid_ros.reid import gog, lomo
+from bifocal_reid_ros.reid.datasets import ReidDataset, load_dataset
+from bifocal_reid_ros.reid.evaluation import evaluate, random_trials
 from bifocal_reid_ros.reid.features import (
     GALLERY_SIZE,
     extract,
@@ -352,24 +355,18 @@ def test_bad_crops_and_settings_raise_value_error(lomo_extractor):
 
 def _load_pku(root):
     people = sorted(p for p in root.iterdir() if p.is_dir())
-    if len(people) < 10:
-        pytest.skip(f"too few people in {root}")
     crops = {camera: [] for camera in ("01", "02")}
     for person in people:
         for camera in crops:
             bgr = cv2.imread(str(person / f"{camera}_1.png"))
-            if bgr is None:
-                pytest.skip(f"missing {person / f'{camera}_1.png'}")
+            assert bgr is not None, f"unreadable {person / f'{camera}_1.png'}"
             crops[camera].append(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
     return crops["01"], crops["02"]
 
 
 @pytest.mark.parametrize("name", ["lomo", "gog"])
-def test_same_person_is_closer_across_cameras_on_pku(shared_data, name):
-    root = shared_data / "reid" / "pku_reid_62"
-    if not root.is_dir():
-        pytest.skip(f"needs the PKU re-id data set at {root}")
-    gallery, probe = _load_pku(root)
+def test_same_person_is_closer_across_cameras_on_pku(pku_reid, name):
+    gallery, probe = _load_pku(pku_reid)
     # GOG in one colour space keeps the test fast; the fusion is covered by the unit tests.
     settings = {"colour_spaces": ["rgb"]} if name == "gog" else {}
     extractor = make_extractor(name, **settings)
@@ -378,6 +375,29 @@ def test_same_person_is_closer_across_cameras_on_pku(shared_data, name):
     same = np.diag(distances)
     different = distances[~np.eye(len(same), dtype=bool)]
     assert same.mean() < different.mean()
+
+
+# Measured with this configuration (3 splits, seed 0): LOMO+XQDA rank-1 51.6 +- 4.6, mAP 67.7 +- 3.3;
+# GOG(RGB)+XQDA rank-1 52.7 +- 1.5, mAP 69.9 +- 1.4 (all 16 images per train id, 10 splits: LOMO 54.8 /
+# 70.4, full GOG 70.6 / 81.0, docs/results/reid). Floors about 20 points under: a split's std is up to 11
+# points, while Euclidean distances on the same features reach ~20 and chance is 3 %.
+FLOORS = {"lomo": (30.0, 45.0), "gog": (30.0, 45.0)}
+
+
+@pytest.mark.parametrize("name", ["lomo", "gog"])
+def test_xqda_rank1_and_map_floors_on_pku_splits(pku_reid, name):
+    """Single-shot CMC over random 31/31 identity splits, 4 of the 8 orientations per camera
+    (GOG in RGB only) to keep the extraction to about a minute."""
+    dataset = load_dataset(pku_reid, "pku")
+    keep = [i for i, p in enumerate(dataset.paths) if Path(p).stem.split("_")[1] in ("1", "3", "5", "7")]
+    half = ReidDataset(dataset.name, dataset.layout, tuple(dataset.paths[i] for i in keep),
+                       dataset.person_ids[keep], dataset.camera_ids[keep])
+    extractor = make_extractor(name, **({"colour_spaces": ["rgb"]} if name == "gog" else {}))
+    trials = random_trials(half.person_ids, half.camera_ids, 3, seed=0)
+    scores = evaluate(half, [f"{name}+xqda"], trials, {name: extractor})["methods"][f"{name}+xqda"]
+    rank1_floor, map_floor = FLOORS[name]
+    assert scores["rank1"]["mean"] >= rank1_floor, scores["rank1"]
+    assert scores["mAP"]["mean"] >= map_floor, scores["mAP"]
 
 
 # --- benchmark -----------------------------------------------------------------------------
