@@ -56,13 +56,14 @@ class SimulatedPair:
             self.scenario = simulated_scenario(scenario_path, dataset)
         except (ScenarioError, OSError) as err:
             raise SourceError(f"sim.scenario: {err}") from None
-        self.renderer = renderer_for(self.scenario.rig)
+        self.renderer = renderer_for(self.scenario.rig, self.scenario.realism.sensor)
         self.times = self.scenario.times()
         self.loop, self._index = loop, 0
         self._rng = np.random.default_rng(self.scenario.seed)
 
     @property
     def rig(self):
+        """The rig the pairs are rendered with (the true one; the calibration is ``scenario.advertised_rig``)."""
         return self.scenario.rig
 
     def read_pair(self):

@@ -90,19 +90,22 @@ def _folder_size(path: Path) -> int:
 
 
 def write_scenario_bag(scenario, out, rig, storage="mcap", frames=None, encoding="rgb8", start_ns=0,
-                       progress=None) -> dict[str, int]:
-    """Render ``scenario`` with ``rig`` into the bag ``out``; returns the message count per topic."""
+                       progress=None, advertised_rig=None) -> dict[str, int]:
+    """Render ``scenario`` with ``rig`` into the bag ``out``, CameraInfo and TF from ``advertised_rig``
+    (default: ``rig``; with calibration error the estimated one); returns the message count per topic."""
+    advertised_rig = advertised_rig or rig
     total = min(frames or len(scenario.times()), len(scenario.times()))
     with BagWriter(out, storage) as bag:
         bag.add_topic(TF_STATIC_TOPIC, "tf2_msgs/msg/TFMessage", [qos_to_bag(TF_STATIC_PUBLISHER)])
         start = Time(sec=start_ns // 1_000_000_000, nanosec=start_ns % 1_000_000_000)
-        bag.write(TF_STATIC_TOPIC, start_ns, serialize_message(tf_message(rig_links(rig, "base_link"), start)))
+        bag.write(TF_STATIC_TOPIC, start_ns,
+                  serialize_message(tf_message(rig_links(advertised_rig, "base_link"), start)))
         for i, (t, frame) in enumerate(iter_frames(scenario, rig)):
             if i == total:
                 break
             ns = start_ns + round(t * 1e9)
             stamp = Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
-            for topic, msg in frame_messages(frame, rig, stamp, encoding):
+            for topic, msg in frame_messages(frame, advertised_rig, stamp, encoding):
                 bag.add_topic(f"/{topic}", _msgtype(msg))
                 bag.write(f"/{topic}", ns, serialize_message(msg))
             if progress:
@@ -110,16 +113,17 @@ def write_scenario_bag(scenario, out, rig, storage="mcap", frames=None, encoding
         return dict(bag.counts)
 
 
-def _rig(scenario, scale: float):
-    return scaled_rig(scenario.rig, scale) if scale != 1.0 else scenario.rig
+def _rig(rig, scale: float):
+    return scaled_rig(rig, scale) if scale != 1.0 else rig
 
 
 def _bag(args, scenario) -> int:
-    rig = _rig(scenario, args.scale)
+    rig = _rig(scenario.rig, args.scale)
     start = time.time() if args.start_time is None else args.start_time
     began = time.perf_counter()
     counts = write_scenario_bag(scenario, args.out, rig, args.storage, args.frames, args.encoding,
-                                round(start * 1e9), progress_bar(args.progress))
+                                round(start * 1e9), progress_bar(args.progress),
+                                _rig(scenario.advertised_rig, args.scale))
     seconds = time.perf_counter() - began
     frames = counts.get("/rectilinear/image_raw", 0)
     size = _folder_size(Path(args.out))
@@ -132,7 +136,7 @@ def _bag(args, scenario) -> int:
 def live_argv(args, scenario, ros_args) -> list[str]:
     """camera_node's command line: the scenario, its rate and its rig, then the caller's ROS args."""
     params = {"sim.scenario": args.scenario, "sim.dataset": args.dataset or "",
-              "rate_hz": args.rate or scenario.rate_hz, **rig_to_parameters(scenario.rig)}
+              "rate_hz": args.rate or scenario.rate_hz, **rig_to_parameters(scenario.advertised_rig)}
     return NodeSpec("camera_node", params).argv() + ros_args
 
 
@@ -166,9 +170,9 @@ def _preview(args, scenario) -> int:
         print(f"error: --time {args.time:g} s is after the scenario's end ({scenario.duration_s:g} s)",
               file=sys.stderr)
         return 2
-    rig = _rig(scenario, args.scale)
-    frame = renderer_for(rig).render(scenario.state_at(args.time), scenario.lux,
-                                     np.random.default_rng(scenario.seed))
+    rig = _rig(scenario.rig, args.scale)
+    frame = renderer_for(rig, scenario.realism.sensor).render(scenario.state_at(args.time), scenario.lux,
+                                                              np.random.default_rng(scenario.seed))
     image = preview_image(frame)
     if not cv2.imwrite(args.out, cv2.cvtColor(image, cv2.COLOR_RGB2BGR)):
         print(f"error: cannot write {args.out} (a .png path in an existing folder?)", file=sys.stderr)

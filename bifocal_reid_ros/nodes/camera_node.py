@@ -14,6 +14,9 @@ fisheye optical frame from the rig), again whenever the rig parameters change.
 ``sim.scenario`` set, the rig simulator renders the pairs and the ground truth is published
 too: ``{fisheye,rectilinear}/groundtruth/detections`` (true boxes, track id = person label)
 and ``groundtruth/identities`` (true person ids, heights, foot points in the rectilinear frame).
+A scenario with realism's calibration error (sim/realism.py) renders with its true rig but
+replaces the ``rig.*`` parameters with its estimated rig at start-up, so CameraInfo, TF and
+everything downstream carry the calibration error.
 
 Sources ``aravis:<device id>`` are GenICam cameras: they stream on their own, the pair is
 stamped with the exposure time (device timestamps mapped to ROS time) and published as it
@@ -35,7 +38,7 @@ from bifocal_reid_msgs.msg import IdentityArray, PersonDetectionArray
 from bifocal_reid_ros.capture.pair_source import AravisPair, CameraPair, SimulatedPair
 from bifocal_reid_ros.capture.sources import SOURCE_TYPES, EndOfStream, FrameReadError, SourceError
 from bifocal_reid_ros.rig.frames import rig_links
-from bifocal_reid_ros.rig.rig import CAMERAS
+from bifocal_reid_ros.rig.rig import CAMERAS, rig_to_parameters
 from bifocal_reid_ros.ros_io.camera_info import raw_camera_infos
 from bifocal_reid_ros.ros_io.camera_settings import (ARAVIS_PREFIX, CameraInfoStore, CameraStatus,
                                                      aravis_settings, device_settings, settings_params)
@@ -103,6 +106,7 @@ class CameraNode(Node):
             self.pair_source = self._open_source(values)
         except SourceError as err:
             raise StartupError(str(err)) from None
+        values = self._advertise_calibration(values)
         self._reject = RejectionLog(self)
         self.frame_rate = FrameRate(self._reject, self.schema, lambda: self.values["rate_hz"])
         self.tf_pub = self.create_publisher(TFMessage, TF_STATIC_TOPIC, TF_STATIC_PUBLISHER) \
@@ -204,6 +208,21 @@ class CameraNode(Node):
             failed = [r.reason for r in result if not r.successful]
             if failed:
                 raise StartupError(f"camera_info_url: {failed[0]}")
+        return dict(self.schema.values)
+
+    def _advertise_calibration(self, values):
+        """A simulated scenario's estimated rig replaces the ``rig.*`` parameters (calibration error)."""
+        scenario = getattr(self.pair_source, "scenario", None)
+        if scenario is None or scenario.estimated_rig is None:
+            return values
+        params = rig_to_parameters(scenario.estimated_rig)
+        params.update({f"rig.{cam}.frame_id": values[f"rig.{cam}.frame_id"] for cam in CAMERAS})
+        result = self.set_parameters([Parameter(name, value=value) for name, value in params.items()])
+        failed = [r.reason for r in result if not r.successful]
+        if failed:
+            raise StartupError(f"sim.scenario: estimated rig: {failed[0]}")
+        self.get_logger().info(f"advertising the scenario's estimated rig (calibration errors "
+                               f"{scenario.calibration_errors})")
         return dict(self.schema.values)
 
     def _check_settings(self, parameters):

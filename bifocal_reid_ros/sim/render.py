@@ -21,6 +21,7 @@ import numpy as np
 from ..rig.camera_model import CameraModel
 from ..rig.rig import Rig
 from . import clutter
+from .body import intersect_capsules
 from .sensor import SensorModel
 from .textures import GROUND_TEXELS, GROUND_TILE_M, ground_texture
 from .world import (PERSON_RADIUS_M, CameraPose, Person, WorldState, camera_poses, facing_direction,
@@ -191,12 +192,17 @@ class _View:
 
     def person_bounds(self, person: Person):
         """(pixel box (u0, v0, u1, v1) or None, whole person inside the view)."""
-        angles = np.linspace(0.0, 2.0 * math.pi, _BOUND_ANGLES, endpoint=False)
-        heights = np.linspace(0.0, person.height_m, _BOUND_HEIGHTS)
-        a, z = np.meshgrid(angles, heights)
-        ring = np.stack([person.x + PERSON_RADIUS_M * np.cos(a), person.y + PERSON_RADIUS_M * np.sin(a), z],
-                        axis=-1).reshape(-1, 3)
-        points = self.pose.to_camera(ring)
+        if person.body is None:
+            angles = np.linspace(0.0, 2.0 * math.pi, _BOUND_ANGLES, endpoint=False)
+            heights = np.linspace(0.0, person.height_m, _BOUND_HEIGHTS)
+            a, z = np.meshgrid(angles, heights)
+            outline = np.stack([person.x + PERSON_RADIUS_M * np.cos(a), person.y + PERSON_RADIUS_M * np.sin(a), z],
+                               axis=-1).reshape(-1, 3)
+        else:  # the corners of a cube of the capsule's radius around each segment end
+            segments, radii = person.capsules()
+            corners = np.array(np.meshgrid([-1.0, 1.0], [-1.0, 1.0], [-1.0, 1.0])).reshape(3, -1).T
+            outline = (segments[:, :, None, :] + radii[:, None, None, None] * corners).reshape(-1, 3)
+        points = self.pose.to_camera(outline)
         pix = self.camera.project(points)
         finite = np.isfinite(pix).all(axis=-1) & (points[:, 2] > 0)
         if not finite.any():
@@ -216,7 +222,9 @@ class _View:
 
 
 def _intersect(rays: np.ndarray, valid: np.ndarray, centre: np.ndarray, person: Person) -> np.ndarray:
-    """Distance along each world ray to the person's cylinder (side or top cap); inf: miss."""
+    """Distance along each world ray to the person's cylinder (side or top cap) or body; inf: miss."""
+    if person.body is not None:
+        return np.where(valid, intersect_capsules(centre, rays, *person.capsules()), np.inf)
     d = rays.astype(np.float64)
     dx, dy, dz = d[..., 0], d[..., 1], d[..., 2]
     ox, oy, oz = centre[0] - person.x, centre[1] - person.y, centre[2]
@@ -308,7 +316,7 @@ class RigRenderer:
         texture = _texture_for(person, self.rig, v1 - v0)
         rows, cols = texture.shape[:2]
         map_u = ((0.5 + 0.5 * lateral) * cols - 0.5).astype(np.float32)
-        map_v = ((1.0 - np.clip(pz / person.height_m, 0.0, 1.0)) * rows - 0.5).astype(np.float32)
+        map_v = ((1.0 - np.clip(pz / person.top_m, 0.0, 1.0)) * rows - 0.5).astype(np.float32)
         sample = cv2.remap(texture, map_u, map_v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         radiance_box[front] = sample[front]
 
@@ -332,13 +340,13 @@ def _rig_key(rig: Rig) -> tuple:
 _RENDERERS: dict = {}
 
 
-def renderer_for(rig: Rig) -> RigRenderer:
-    """The cached renderer of ``rig`` (built on first use: rays and ground for both views)."""
-    key = _rig_key(rig)
+def renderer_for(rig: Rig, sensor: SensorModel = SensorModel()) -> RigRenderer:
+    """The cached renderer of ``rig`` and ``sensor`` (built on first use: rays and ground for both views)."""
+    key = (_rig_key(rig), sensor)
     if key not in _RENDERERS:
         while len(_RENDERERS) >= _MAX_CACHED_RIGS:
             _RENDERERS.pop(next(iter(_RENDERERS)))
-        _RENDERERS[key] = RigRenderer(rig)
+        _RENDERERS[key] = RigRenderer(rig, sensor)
     return _RENDERERS[key]
 
 

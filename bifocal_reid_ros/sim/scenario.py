@@ -14,6 +14,11 @@ YAML fields (paths relative to the scenario file)::
         speed_mps: <m/s>
         mode: once | loop | back_and_forth
         heading_deg: <deg>         # optional, a single waypoint only (default: facing the rig)
+    realism: ideal | realistic | {calibration: <switch>, bodies: <bool>, heights: <switch>, light: <bool>}
+                                   # optional (absent: ideal); sim/realism.py. A <switch> is true (the
+                                   # preset's values), false, or a mapping of its parameters:
+                                   # calibration {reprojection_rms_px, rotation_deg, translation_mm,
+                                   # pitch_deg, height_mm}, heights {mean_m, sigma_m}; omitted: off
     clutter:                       # optional static objects (sim/clutter.py)
       - kind: pole | bin | box | wall | bush | sign | car
         position: [x, y]           # metres on the ground
@@ -22,6 +27,10 @@ YAML fields (paths relative to the scenario file)::
                                    # [radius, height] (pole, bin, bush), [height] (sign)
 
 People move at constant speed along the piecewise-linear path, heading along the segment.
+With realism, ``rig`` is the true rig the renderer uses and ``estimated_rig`` the one the
+estimating side is given (camera_node advertises it); ``calibration_errors`` are the
+perturbation drawn between them. Per-person draws (statures, builds) and the calibration
+draw come from generators seeded with the scenario seed, so adding people keeps the rest.
 """
 from __future__ import annotations
 
@@ -35,7 +44,9 @@ import numpy as np
 import yaml
 
 from ..rig.rig import Mounting, Rig, default_rig, load_rig
+from .body import Body, Build, phase_at
 from .clutter import KINDS, Obstacle
+from .realism import IDEAL, PRESETS, REALISTIC, CalibrationQuality, PopulationHeights, Realism, perturb_rig
 from .render import SimFrame, renderer_for
 from .textures import dataset_appearance, dataset_identities, procedural_appearance
 from .world import Person, WorldState
@@ -43,7 +54,8 @@ from .world import Person, WorldState
 MODES = ("once", "loop", "back_and_forth")
 PROCEDURAL = "procedural"
 # (required keys, optional keys) per mapping
-_TOP_KEYS = ({"rig", "duration_s", "rate_hz", "lux", "seed", "people"}, {"dataset", "clutter"})
+_TOP_KEYS = ({"rig", "duration_s", "rate_hz", "lux", "seed", "people"}, {"dataset", "clutter", "realism"})
+_REALISM_KEYS = (set(), {"calibration", "bodies", "heights", "light"})
 _CLUTTER_KEYS = ({"kind", "position"}, {"yaw_deg", "size"})
 _RIG_KEYS = ({"file"}, {"height_m", "pitch_deg"})
 _PERSON_KEYS = ({"id", "texture", "height_m", "waypoints", "speed_mps", "mode"}, {"clothing", "heading_deg"})
@@ -65,6 +77,14 @@ class PersonPath:
     speed_mps: float
     mode: str
     heading_rad: float | None = None
+
+    def walking_at(self, t: float) -> bool:
+        """Whether the person is moving at time ``t`` [s] (a 'once' walk ends at its last waypoint)."""
+        if len(self.waypoints) == 1 or self.speed_mps == 0:
+            return False
+        if self.mode != "once":
+            return True
+        return self.speed_mps * t < float(np.sum(np.hypot(*np.diff(self.waypoints, axis=0).T)))
 
     def pose_at(self, t: float) -> tuple[float, float, float]:
         """(x, y, heading) at time ``t`` >= 0 [s]."""
@@ -108,6 +128,15 @@ class Scenario:
     people: tuple
     appearances: tuple
     obstacles: tuple = ()
+    realism: Realism = IDEAL
+    estimated_rig: Rig | None = None  # None: the rig itself (exact calibration)
+    calibration_errors: dict | None = None
+    builds: tuple = ()                 # per person, with realism's bodies
+
+    @property
+    def advertised_rig(self) -> Rig:
+        """The rig the estimating side is given (the calibration)."""
+        return self.estimated_rig if self.estimated_rig is not None else self.rig
 
     def times(self) -> np.ndarray:
         """Frame times [s]: 0, 1/rate, ... up to (not including) duration."""
@@ -118,9 +147,13 @@ class Scenario:
         if not (math.isfinite(t) and t >= 0):
             raise ValueError(f"t: expected a time >= 0 s, got {t!r}")
         people = []
-        for path, appearance in zip(self.people, self.appearances):
+        for i, (path, appearance) in enumerate(zip(self.people, self.appearances)):
             x, y, heading = path.pose_at(t)
-            people.append(Person(path.id, x, y, heading, path.height_m, appearance))
+            body = None
+            if self.builds:
+                phase = phase_at(path.speed_mps * t, path.height_m) if path.walking_at(t) else None
+                body = Body(self.builds[i], phase)
+            people.append(Person(path.id, x, y, heading, path.height_m, appearance, body))
         return WorldState(tuple(people), float(t), self.obstacles)
 
 
@@ -245,6 +278,45 @@ def _obstacle(check: _Checker, doc, index: int) -> Obstacle:
         check.fail(key, str(exc), doc)
 
 
+def _realism(check: _Checker, doc) -> Realism:
+    if doc is None:
+        return IDEAL
+    if isinstance(doc, str):
+        if doc not in PRESETS:
+            check.fail("realism", f"expected one of {', '.join(PRESETS)} or a mapping of switches", doc)
+        return PRESETS[doc]
+    spec = check.mapping(doc, "realism", _REALISM_KEYS)
+
+    def switch(key: str, kind):
+        value = spec.get(key, False)
+        if isinstance(value, bool):
+            return getattr(REALISTIC, key) if value else None
+        fields = {f.name for f in dataclasses.fields(kind)}
+        params = check.mapping(value, f"realism.{key}", (set(), fields))
+        return kind(**{k: check.number(v, f"realism.{key}.{k}", 0.0) for k, v in params.items()})
+
+    for key in ("bodies", "light"):
+        if not isinstance(spec.get(key, False), bool):
+            check.fail(f"realism.{key}", "expected true or false", spec[key])
+    return Realism(switch("calibration", CalibrationQuality), bool(spec.get("bodies", False)),
+                   switch("heights", PopulationHeights), bool(spec.get("light", False)))
+
+
+def _apply_realism(scenario: "Scenario") -> "Scenario":
+    """The scenario with the realism's draws: statures, builds, the estimated rig."""
+    realism, seed, people = scenario.realism, scenario.seed, scenario.people
+    if realism.heights is not None:
+        people = tuple(dataclasses.replace(p, height_m=max(0.5, float(np.random.default_rng([seed, 1000 + i]).normal(
+            realism.heights.mean_m, realism.heights.sigma_m)))) for i, p in enumerate(people))
+    builds = tuple(Build.draw(np.random.default_rng([seed, 2000 + i])) for i in range(len(people))) \
+        if realism.bodies else ()
+    estimated, errors = None, None
+    if realism.calibration is not None:
+        estimated, errors = perturb_rig(scenario.rig, realism.calibration, np.random.default_rng([seed, 3000]))
+    return dataclasses.replace(scenario, people=people, builds=builds, estimated_rig=estimated,
+                               calibration_errors=errors)
+
+
 def _appearances(check: _Checker, people, clothing, seed: int, dataset: Path | None) -> tuple:
     out = []
     for i, (path, colours) in enumerate(zip(people, clothing)):
@@ -293,13 +365,13 @@ def load_scenario(path, dataset_dir=None) -> Scenario:
     if not isinstance(clutter, list):
         check.fail("clutter", "expected a list of objects", clutter)
     obstacles = tuple(_obstacle(check, c, i) for i, c in enumerate(clutter))
-    return Scenario(
-        path=path, rig=rig, obstacles=obstacles,
+    return _apply_realism(Scenario(
+        path=path, rig=rig, obstacles=obstacles, realism=_realism(check, doc.get("realism")),
         duration_s=check.number(doc["duration_s"], "duration_s", 0.0, strict=True),
         rate_hz=check.number(doc["rate_hz"], "rate_hz", 0.0, strict=True),
         lux=check.number(doc["lux"], "lux", 0.0, strict=True),
         seed=seed, dataset=dataset, people=people,
-        appearances=_appearances(check, people, [c for _, c in parsed], seed, dataset))
+        appearances=_appearances(check, people, [c for _, c in parsed], seed, dataset)))
 
 
 def with_dataset(scenario: Scenario, dataset_dir) -> Scenario:
@@ -319,8 +391,9 @@ def with_dataset(scenario: Scenario, dataset_dir) -> Scenario:
 
 
 def iter_frames(scenario: Scenario, rig: Rig | None = None) -> Iterator[tuple[float, SimFrame]]:
-    """(t, frame) for every frame time; noise from a generator seeded with the scenario seed."""
-    renderer = renderer_for(rig if rig is not None else scenario.rig)
+    """(t, frame) for every frame time rendered with the true ``rig`` (default: the scenario's);
+    noise from a generator seeded with the scenario seed."""
+    renderer = renderer_for(rig if rig is not None else scenario.rig, scenario.realism.sensor)
     rng = np.random.default_rng(scenario.seed)
     for t in scenario.times():
         yield float(t), renderer.render(scenario.state_at(float(t)), scenario.lux, rng)

@@ -11,7 +11,8 @@ the rig sees a curved surface (disparity varies across the body): a surface poin
 a from the facing direction and height z takes texture column (1 + sin a) / 2 (so the image
 looks undistorted from the rig) and row 1 - z / height; the far half repeats it mirrored.
 The solid cylinder with a top cap keeps the silhouette consistent from both cameras and
-from above (the cap takes the texture's top row).
+from above (the cap takes the texture's top row). A person with a ``body`` (sim/body.py) is
+instead a walking set of capsules, textured the same way over its apparent height.
 """
 from __future__ import annotations
 
@@ -21,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..rig.rig import Rig
+from .body import Body, capsules, top_m
 from .textures import Appearance
 
 PERSON_RADIUS_M = 0.25
@@ -28,7 +30,11 @@ PERSON_RADIUS_M = 0.25
 
 @dataclass(frozen=True, eq=False)
 class Person:
-    """One person at one instant: ground position [m], heading [rad, CCW from x], height [m]."""
+    """One person at one instant: ground position [m], heading [rad, CCW from x], height [m].
+
+    ``height_m`` is the stature; with a ``body`` the rendered person is articulated and its
+    top (``top_m``) includes hair and shoes.
+    """
 
     id: str
     x: float
@@ -36,6 +42,16 @@ class Person:
     heading_rad: float
     height_m: float
     appearance: Appearance
+    body: Body | None = None
+
+    @property
+    def top_m(self) -> float:
+        """Height of the rendered person's highest point [m]."""
+        return self.height_m if self.body is None else top_m(self.height_m, self.body)
+
+    def capsules(self) -> tuple[np.ndarray, np.ndarray]:
+        """The body's world segments (K, 2, 3) and radii (K,); only for a person with a body."""
+        return capsules(self.x, self.y, self.heading_rad, self.height_m, self.body)
 
     @property
     def foot(self) -> np.ndarray:
