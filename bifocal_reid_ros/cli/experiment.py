@@ -4,6 +4,10 @@ distance: rank-1 versus distance for the dewarped fisheye, the rectilinear and t
 system; height: stereo height error versus distance against eq. (4); rejection: candidates
 rejected by eq. (5) and the effect on rank-1 (runs the distance experiment for its re-id
 distances); all: the three. Each writes <name>.md, <name>.json and <name>.png into --out.
+height_error: experiment 4, 3D and height error versus distance under realistic conditions
+(calibration error, articulated people, sensor noise at 300 and 1000 lx) for each mounting,
+light level and image region, single and track-filtered over 1 s and 3 s, against eqs.
+(1)-(4); writes into --out/height_error/ (not part of 'all').
 """
 from __future__ import annotations
 
@@ -19,11 +23,13 @@ from bifocal_reid_ros.cli.progress import progress_bar
 from bifocal_reid_ros.experiments import report
 from bifocal_reid_ros.experiments.distance import overlap_gain, rank1_table, run_distance, working_ranges
 from bifocal_reid_ros.experiments.height import SIGMA_M_PX, SIGMA_ROW_PX, run_height
+from bifocal_reid_ros.experiments import height_error
 from bifocal_reid_ros.experiments.identities import ReidSetup, load_identities
 from bifocal_reid_ros.experiments.rejection import gates_from_trials, rejection_counts, rerank
 from bifocal_reid_ros.experiments.scene import Scene
+from bifocal_reid_ros.sim.realism import PRESETS
 
-EXPERIMENTS = ("distance", "height", "rejection", "all")
+EXPERIMENTS = ("distance", "height", "rejection", "all", "height_error")
 DEFAULT_DATASET = Path("../shared/data/reid/pku_reid_62")
 
 
@@ -61,8 +67,46 @@ def build_parser() -> ArgumentParser:
       help="rejection: distances of the distance experiment whose heights gate (the middle one also "
       "for the assumed errors)")
     a("--threshold", type=float, default=0.5, help="working range: rank-1 level as a fraction of the better single view's best")
+    a("--error-distances", type=_floats, default=list(height_error.DISTANCES_M),
+      help="height_error: ground distances from the rig [m]")
+    a("--error-tracks", type=int, default=height_error.DEFAULT_TRACKS,
+      help="height_error: tracks (3 s each) per condition, track j using calibration draw j")
+    a("--mountings", default=",".join(height_error.MOUNTINGS),
+      help=f"height_error: comma-separated mountings out of {', '.join(height_error.MOUNTINGS)}")
+    a("--lux", type=_floats, default=list(height_error.LUX_LEVELS), help="height_error: light levels [lx]")
+    a("--realism", choices=tuple(PRESETS), default="realistic",
+      help="height_error: simulator realism (ideal: the ablation with exact calibration, cylinders, ideal sensor)")
     a("--progress", action="store_true", help="progress bar even when stderr is no terminal")
     return p
+
+
+def _height_error(args, command: str, out: Path, progress) -> str:
+    """Run experiment 4 and write height_error.{md,json,png} into ``out``/height_error; the markdown."""
+    realism = PRESETS[args.realism]
+    start = time.perf_counter()
+    rows = height_error.run_height_error(args.error_distances, tuple(m for m in args.mountings.split(",") if m),
+                                         tuple(args.lux), height_error.REGIONS, args.error_tracks, args.seed,
+                                         realism, progress=progress)
+    seconds = time.perf_counter() - start
+    folder = out / "height_error"
+    folder.mkdir(parents=True, exist_ok=True)
+    height_error.height_error_plot(rows, folder / "height_error.png")
+    frames = int(round(height_error.TRACK_S * height_error.RATE_HZ))
+    notes = [f"Realism: {args.realism} ({json.dumps(realism.describe())})",
+             f"{args.error_tracks} tracks per condition, each {height_error.TRACK_S:g} s at "
+             f"{height_error.RATE_HZ:g} Hz "
+             f"({frames} frames) walking across the line of sight at {height_error.WALK_MPS:g} m/s; track j of a "
+             "mounting uses that mounting's calibration draw j (drawn errors per row in the JSON)",
+             "Boxes: the renderer's true boxes of the articulated person (the image detector is too slow for "
+             "this many frames): a limitation; detector box errors would add to the head-row and foot errors",
+             "Disparity: SGM (project defaults) on the rectified torso band only, height and points from "
+             "HeightEstimator with the mounting ground (of the estimated rig) and its default sigma_m 0.5 px, "
+             "head-row sigma 1 px; HeightFilter over the middle 1 s and the whole 3 s",
+             "Predictions: eqs. (1)-(4) with the same sigmas at the middle frame's true head; filters "
+             "sigma / sqrt(frames), i.e. independent errors", f"Seed {args.seed}"]
+    data = {"command": command, "run_time_s": seconds, "realism": realism.describe(), "rows": rows}
+    return _write(folder, "height_error", "3D and height error versus distance (experiment 4)", command, seconds,
+                  notes, height_error.height_error_markdown(rows), data)
 
 
 def _header(title: str, command: str, seconds: float, notes: list[str]) -> str:
@@ -91,6 +135,13 @@ def main(argv=None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     progress = progress_bar(args.progress)
+    if args.experiment == "height_error":
+        try:
+            print(_height_error(args, command, out, progress))
+        except ValueError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 1
+        return 0
     try:
         scene = Scene(args.scale)
     except ValueError as exc:

@@ -43,7 +43,7 @@ class Build:
 
     @staticmethod
     def draw(rng: np.random.Generator) -> "Build":
-        """A build from the uniform hair and sole ranges."""
+        """Draw a build from the uniform hair and sole ranges."""
         return Build(float(rng.uniform(*HAIR_RANGE_M)), float(rng.uniform(*SOLE_RANGE_M)))
 
 

@@ -41,7 +41,7 @@ class CalibrationQuality:
     """Size of the calibration errors (1 sigma; see the module docstring)."""
 
     reprojection_rms_px: float = 0.3
-    rotation_deg: float = 0.05
+    rotation_deg: float = 0.03
     translation_mm: float = 1.0
     pitch_deg: float = 0.3
     height_mm: float = 10.0
@@ -70,7 +70,7 @@ class Realism:
         return REALISTIC_SENSOR if self.light else IDEAL_SENSOR
 
     def describe(self) -> dict:
-        """The switches and their parameters, for result files."""
+        """Describe the switches and their parameters, for result files."""
         return {"calibration": dataclasses.asdict(self.calibration) if self.calibration else None,
                 "bodies": self.bodies, "heights": dataclasses.asdict(self.heights) if self.heights else None,
                 "light": dataclasses.asdict(self.sensor)}
@@ -96,8 +96,10 @@ def reprojection_shift(true: CameraModel, estimated: CameraModel) -> np.ndarray:
 
 
 def perturb_camera(cam: CameraModel, rms_px: float, rng: np.random.Generator) -> tuple[CameraModel, dict]:
-    """``cam`` with fx, fy, cx, cy moved in a random direction by the amount that shifts
-    reprojected points by ``rms_px`` RMS over the image; (camera, drawn errors)."""
+    """Move fx, fy, cx, cy of ``cam`` in a random direction so reprojected points shift by ``rms_px`` RMS.
+
+    Returns (camera, drawn errors); the RMS is over a grid of the image's pixels.
+    """
     direction = rng.normal(size=4)  # relative fx, relative fy, cx [px], cy [px] in units of 1e-3 and 1 px
     scales = np.array([1e-3 * cam.fx, 1e-3 * cam.fy, 1.0, 1.0])
 
@@ -114,7 +116,7 @@ def perturb_camera(cam: CameraModel, rms_px: float, rng: np.random.Generator) ->
 
 
 def perturb_rig(rig: Rig, quality: CalibrationQuality, rng: np.random.Generator) -> tuple[Rig, dict]:
-    """The rig as a calibration of ``quality`` would estimate it; (rig, drawn errors)."""
+    """Draw the rig a calibration of ``quality`` would estimate; (rig, drawn errors)."""
     fisheye, fisheye_errors = perturb_camera(rig.fisheye, quality.reprojection_rms_px, rng)
     rectilinear, rectilinear_errors = perturb_camera(rig.rectilinear, quality.reprojection_rms_px, rng)
     rotation_vector = np.radians(rng.normal(0.0, quality.rotation_deg, 3))
