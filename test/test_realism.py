@@ -68,7 +68,11 @@ def test_calibration_errors_are_drawn_with_the_stated_sigmas():
 
 
 def test_scenarios_without_a_realism_key_stay_ideal():
-    for path in SCENARIOS.glob("*.yaml"):
+    ideal = [p for p in SCENARIOS.glob("*.yaml") if "\nrealism:" not in p.read_text()]
+    assert len(ideal) >= 4
+    realistic = load_scenario(SCENARIOS / "robot_walk_realistic.yaml")
+    assert realistic.calibration_errors and realistic.builds and realistic.realism.light
+    for path in ideal:
         scenario = load_scenario(path)
         assert scenario.advertised_rig is scenario.rig and scenario.calibration_errors is None, path
         assert not scenario.builds and scenario.realism.sensor.nominal_lux == 500.0, path
