@@ -7,6 +7,8 @@ import numpy as np
 import pytest
 from sensor_msgs.msg import CameraInfo
 
+from bifocal_reid_ros.bags.storage import deserialize, read_bag
+from bifocal_reid_ros.cli.sim import write_scenario_bag
 from bifocal_reid_ros.rig.rig import Mounting, default_rig, save_rig
 from bifocal_reid_ros.sim.body import HAIR_RANGE_M, LEG_SWING_DEG, SOLE_RANGE_M, Body, Build, leg_length_m
 from bifocal_reid_ros.sim.realism import REALISTIC_SENSOR, CalibrationQuality, perturb_rig
@@ -193,3 +195,15 @@ def test_camera_node_advertises_the_estimated_rig_and_renders_with_the_true_one(
     assert np.allclose(k, estimated.K) and not np.allclose(k, true.K)
     assert scenario.rig.rectilinear == true  # the renderer's rig
     assert "calibration errors" in camera.output()
+
+
+def test_a_bag_of_a_scenario_with_calibration_error_carries_the_estimated_rig(tmp_path):
+    rig = scaled_rig(default_rig(), 0.25)
+    save_rig(rig, tmp_path / "rig.yaml")
+    scenario = load_scenario(scenario_file(tmp_path, "realism: {calibration: true}", rig="rig.yaml"))
+    write_scenario_bag(scenario, tmp_path / "bag", scenario.rig, frames=1, advertised_rig=scenario.advertised_rig)
+    infos = [deserialize(raw, msgtype) for topic, msgtype, _, raw in read_bag(tmp_path / "bag")
+             if topic == "/rectilinear/camera_info"]
+    assert len(infos) == 1
+    k = np.array(infos[0].k).reshape(3, 3)
+    assert np.allclose(k, scenario.advertised_rig.rectilinear.K) and not np.allclose(k, rig.rectilinear.K)
