@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from bifocal_reid_ros.experiments.height_error import (BORDER_FRACTION, MOUNTINGS, TORSO_Z_M, predicted_sigmas,
-                                                       region_azimuth, run_height_error)
+from bifocal_reid_ros.experiments.height_error import (BORDER_FRACTION, MOUNTINGS, TORSO_Z_M, TRACK_FRAMES,
+                                                       predicted_sigmas, region_azimuth, run_height_error)
 from bifocal_reid_ros.perception.height import HeightSettings
 from bifocal_reid_ros.rig.rig import default_rig
 from bifocal_reid_ros.sim.world import camera_poses
@@ -46,7 +46,7 @@ def test_a_small_run_reports_every_key_and_the_calibration_draws():
     for key in ("distance_m", "region", "pitch_deg", "lux", "single_sigma_m", "track_1s_sigma_m",
                 "track_3s_sigma_m", "predicted_sigma_m"):
         assert key in r and r[key] == r[key], key  # present and not NaN
-    assert r["frames"] == 30 and r["failed"] < 5
+    assert r["frames"] == 2 * TRACK_FRAMES and r["failed"] < 5
     assert len(r["calibration_errors"]) == 2 and all(e["reprojection_rms_px"] > 0 for e in r["calibration_errors"])
     assert r["predicted_track_3s_sigma_m"] < r["predicted_track_1s_sigma_m"] < r["predicted_sigma_m"]
     assert abs(r["single_bias_m"]) < 0.3  # a height, not a failure of the pipeline

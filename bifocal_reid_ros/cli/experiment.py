@@ -91,12 +91,11 @@ def _height_error(args, command: str, out: Path, progress) -> str:
     folder = out / "height_error"
     folder.mkdir(parents=True, exist_ok=True)
     height_error.height_error_plot(rows, folder / "height_error.png")
-    frames = int(round(height_error.TRACK_S * height_error.RATE_HZ))
     notes = [f"Realism: {args.realism} ({json.dumps(realism.describe())})",
-             f"{args.error_tracks} tracks per condition, each {height_error.TRACK_S:g} s at "
-             f"{height_error.RATE_HZ:g} Hz "
-             f"({frames} frames) walking across the line of sight at {height_error.WALK_MPS:g} m/s; track j of a "
-             "mounting uses that mounting's calibration draw j (drawn errors per row in the JSON)",
+             f"{args.error_tracks} tracks per condition, each {height_error.TRACK_FRAMES} frames at "
+             f"{height_error.RATE_HZ:.2f} Hz (3 s first to last; the 1 s filter: the middle "
+             f"{height_error.SHORT_FRAMES}) walking across the line of sight at {height_error.WALK_MPS:g} m/s; "
+             "track j of a mounting uses that mounting's calibration draw j (drawn errors per row in the JSON)",
              "Boxes: the renderer's true boxes of the articulated person (the image detector is too slow for "
              "this many frames): a limitation; detector box errors would add to the head-row and foot errors",
              "Disparity: SGM (project defaults) on the rectified torso band only, height and points from "

@@ -6,8 +6,9 @@ rectilinear image's centre column; ``border``: at ``BORDER_FRACTION`` of the hal
 the right) and each ground distance from the rig [m].
 
 A track: one person (stature from the realism's population, else 1.75 m; build, gait phase
-and clothes drawn) walks across the line of sight at ``WALK_MPS`` for ``TRACK_S`` seconds
-at ``RATE_HZ``, centred on the condition's position at the middle frame. Track ``j`` of every
+and clothes drawn) walks across the line of sight at ``WALK_MPS``, ``TRACK_FRAMES`` frames
+at ``RATE_HZ`` (3 s from the first to the last), centred on the condition's position at the
+middle frame; the "1 s" filter takes the middle ``SHORT_FRAMES`` (0.9 s of video). Track ``j`` of every
 condition of a mounting is measured with that mounting's ``j``-th calibration draw (the
 rig a calibration of the realism's quality would estimate), so the spread over tracks
 includes the spread over calibrated rigs.
@@ -52,13 +53,13 @@ from .report import _pyplot
 MOUNTINGS = {"robot": Mounting(1.2, 0.0), "security_30": Mounting(4.5, 30.0), "security_45": Mounting(4.5, 45.0)}
 LUX_LEVELS = (300.0, 1000.0)
 REGIONS = ("centre", "border")
-DISTANCES_M = (2.0, 5.0, 10.0, 15.0, 20.0)
+DISTANCES_M = (2.0, 5.0, 10.0, 20.0)
 BORDER_FRACTION = 0.75
 TORSO_Z_M = 1.1
 WALK_MPS = 1.0
-RATE_HZ = 5.0
-TRACK_S = 3.0
-SHORT_S = 1.0
+RATE_HZ = 10.0 / 3.0
+TRACK_FRAMES = 11   # 3 s from the first to the last frame
+SHORT_FRAMES = 3    # the middle ones: about 1 s of video
 DEFAULT_TRACKS = 2
 _WINDOW_MARGIN_PX = 24
 _SWEPT_RADIUS_M = 0.7   # around the walking line: arms, legs and shoes stay inside
@@ -163,8 +164,7 @@ def _track(true_rig: Rig, est: _Estimating, matcher: SgmMatcher, realism: Realis
     direction = np.array([-sight[1], sight[0]]) * (1.0 if rng.random() < 0.5 else -1.0)
     heading = math.atan2(direction[1], direction[0])
     phase0 = rng.uniform(0.0, 2.0 * math.pi)
-    frames = int(round(TRACK_S * RATE_HZ))
-    times = (np.arange(frames) - (frames - 1) / 2.0) / RATE_HZ
+    times = (np.arange(TRACK_FRAMES) - (TRACK_FRAMES - 1) / 2.0) / RATE_HZ
     start, end = centre + times[0] * WALK_MPS * direction, centre + times[-1] * WALK_MPS * direction
     windowed = _windowed_rig(true_rig, start, end)
     out = []
@@ -243,8 +243,6 @@ def run_height_error(distances=DISTANCES_M, mountings=tuple(MOUNTINGS), lux_leve
     rows = []
     total = len(mountings) * len(lux_levels) * len(regions) * len(distances) * tracks
     done = 0
-    frames_per_track = int(round(TRACK_S * RATE_HZ))
-    short_frames = int(round(SHORT_S * RATE_HZ))
     for mi, name in enumerate(mountings):
         true_rig = dataclasses.replace(default_rig(), mounting=MOUNTINGS[name])
         draws = []
@@ -266,18 +264,17 @@ def run_height_error(distances=DISTANCES_M, mountings=tuple(MOUNTINGS), lux_leve
                         done += 1
                         if progress:
                             progress(done, total, "height error")
-                    rows.append(_row(name, true_rig, lux, region, distance, per_track, draws, settings,
-                                     frames_per_track, short_frames))
+                    rows.append(_row(name, true_rig, lux, region, distance, per_track, draws, settings))
     return rows
 
 
-def _row(name, rig, lux, region, distance, per_track, draws, settings, frames_per_track, short_frames) -> dict:
+def _row(name, rig, lux, region, distance, per_track, draws, settings) -> dict:
     measured = [(m, truth) for track in per_track for _, m, truth in track if m is not None]
     failed = sum(1 for track in per_track for _, m, _ in track if m is None)
     heights = [m.height - truth.height_m for m, truth in measured]
     head = {axis: _stats([m.head[k] - truth.head[k] for m, truth in measured]) for k, axis in enumerate("xyz")}
     foot = {axis: _stats([m.foot[k] - truth.foot[k] for m, truth in measured]) for k, axis in enumerate("xyz")}
-    half_short = (short_frames - 1) / 2.0 / RATE_HZ
+    half_short = (SHORT_FRAMES - 1) / 2.0 / RATE_HZ
     short = [e for track in per_track if (e := _filtered(track, -half_short, half_short)) is not None]
     whole = [e for track in per_track if (e := _filtered(track, -math.inf, math.inf)) is not None]
     # The prediction at the middle frame's true head (every track's middle frame is at the condition's spot).
@@ -294,8 +291,8 @@ def _row(name, rig, lux, region, distance, per_track, draws, settings, frames_pe
             "track_1s_n": s1["n"],
             "track_3s_sigma_m": s3["sigma"], "track_3s_bias_m": s3["bias"], "track_3s_rms_m": s3["rms"],
             "track_3s_n": s3["n"],
-            "predicted_sigma_m": p, "predicted_track_1s_sigma_m": p / math.sqrt(short_frames),
-            "predicted_track_3s_sigma_m": p / math.sqrt(frames_per_track),
+            "predicted_sigma_m": p, "predicted_track_1s_sigma_m": p / math.sqrt(SHORT_FRAMES),
+            "predicted_track_3s_sigma_m": p / math.sqrt(TRACK_FRAMES),
             "head_error_m": head, "foot_error_m": foot,
             "predicted_head_sigma_m": {k: predicted[k] for k in "xyz"} if predicted else None,
             "calibration_errors": [_compact(d.errors) for d in draws] if draws[0].errors else None}
