@@ -211,7 +211,7 @@ class CameraNode(Node):
         return dict(self.schema.values)
 
     def _advertise_calibration(self, values):
-        """A simulated scenario's estimated rig replaces the ``rig.*`` parameters (calibration error)."""
+        """Replace the ``rig.*`` parameters by a simulated scenario's estimated rig (calibration error)."""
         scenario = getattr(self.pair_source, "scenario", None)
         if scenario is None or scenario.estimated_rig is None:
             return values

@@ -303,7 +303,7 @@ def _realism(check: _Checker, doc) -> Realism:
 
 
 def _apply_realism(scenario: "Scenario") -> "Scenario":
-    """The scenario with the realism's draws: statures, builds, the estimated rig."""
+    """Apply the realism's draws to the scenario: statures, builds, the estimated rig."""
     realism, seed, people = scenario.realism, scenario.seed, scenario.people
     if realism.heights is not None:
         people = tuple(dataclasses.replace(p, height_m=max(0.5, float(np.random.default_rng([seed, 1000 + i]).normal(
@@ -391,8 +391,10 @@ def with_dataset(scenario: Scenario, dataset_dir) -> Scenario:
 
 
 def iter_frames(scenario: Scenario, rig: Rig | None = None) -> Iterator[tuple[float, SimFrame]]:
-    """(t, frame) for every frame time rendered with the true ``rig`` (default: the scenario's);
-    noise from a generator seeded with the scenario seed."""
+    """Yield (t, frame) for every frame time, rendered with the true ``rig`` (default: the scenario's).
+
+    Noise comes from a generator seeded with the scenario seed.
+    """
     renderer = renderer_for(rig if rig is not None else scenario.rig, scenario.realism.sensor)
     rng = np.random.default_rng(scenario.seed)
     for t in scenario.times():

@@ -50,7 +50,7 @@ class Person:
         return self.height_m if self.body is None else top_m(self.height_m, self.body)
 
     def capsules(self) -> tuple[np.ndarray, np.ndarray]:
-        """The body's world segments (K, 2, 3) and radii (K,); only for a person with a body."""
+        """Place the body in the world: segments (K, 2, 3) and radii (K,); only for a person with a body."""
         return capsules(self.x, self.y, self.heading_rad, self.height_m, self.body)
 
     @property
