@@ -74,6 +74,8 @@ def build_parser() -> ArgumentParser:
     a("--mountings", default=",".join(height_error.MOUNTINGS),
       help=f"height_error: comma-separated mountings out of {', '.join(height_error.MOUNTINGS)}")
     a("--lux", type=_floats, default=list(height_error.LUX_LEVELS), help="height_error: light levels [lx]")
+    a("--regions", default=",".join(height_error.REGIONS),
+      help=f"height_error: comma-separated image regions out of {', '.join(height_error.ALL_REGIONS)}")
     a("--realism", choices=tuple(PRESETS), default="realistic",
       help="height_error: simulator realism (ideal: the ablation with exact calibration, cylinders, ideal sensor)")
     a("--progress", action="store_true", help="progress bar even when stderr is no terminal")
@@ -85,7 +87,8 @@ def _height_error(args, command: str, out: Path, progress) -> str:
     realism = PRESETS[args.realism]
     start = time.perf_counter()
     rows = height_error.run_height_error(args.error_distances, tuple(m for m in args.mountings.split(",") if m),
-                                         tuple(args.lux), height_error.REGIONS, args.error_tracks, args.seed,
+                                         tuple(args.lux), tuple(r for r in args.regions.split(",") if r),
+                                         args.error_tracks, args.seed,
                                          realism, progress=progress)
     seconds = time.perf_counter() - start
     folder = out / "height_error"

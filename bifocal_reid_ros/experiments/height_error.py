@@ -3,7 +3,9 @@
 Conditions: each mounting of ``MOUNTINGS`` (robot 1.2 m level; security 4.5 m pitched 30 and
 45 deg), each light level, each image region (``centre``: the person's torso at the
 rectilinear image's centre column; ``border``: at ``BORDER_FRACTION`` of the half-width to
-the right) and each ground distance from the rig [m].
+the right; optionally ``centre_occluded``: at the centre behind a wall ``WALL_SIZE_M`` that
+hides the legs, ``WALL_AHEAD_M`` in front of the walking line) and each ground distance from
+the rig [m].
 
 A track: one person (stature from the realism's population, else 1.75 m; build, gait phase
 and clothes drawn) walks across the line of sight at ``WALK_MPS``, ``TRACK_FRAMES`` frames
@@ -42,6 +44,7 @@ from ..rectify.stereo_rectify import StereoRectifier
 from ..rig.precision import depth_sigma, height_sigma, lateral_sigma
 from ..rig.rig import Mounting, Rig, default_rig
 from ..sim.body import Body, Build, phase_at
+from ..sim.clutter import Obstacle
 from ..sim.realism import REALISTIC, Realism, perturb_rig
 from ..sim.render import renderer_for
 from ..sim.textures import procedural_appearance
@@ -53,6 +56,10 @@ from .report import _pyplot
 MOUNTINGS = {"robot": Mounting(1.2, 0.0), "security_30": Mounting(4.5, 30.0), "security_45": Mounting(4.5, 45.0)}
 LUX_LEVELS = (300.0, 1000.0)
 REGIONS = ("centre", "border")
+OCCLUDED = "centre_occluded"  # optional region: at the centre, walking behind a low wall
+ALL_REGIONS = REGIONS + (OCCLUDED,)
+WALL_SIZE_M = (3.6, 0.2, 0.8)  # along the walk, depth, height: hides the legs and shoes
+WALL_AHEAD_M = 0.8             # between the walking line and the rig
 DISTANCES_M = (2.0, 5.0, 10.0, 20.0)
 BORDER_FRACTION = 0.75
 TORSO_Z_M = 1.1
@@ -95,12 +102,12 @@ def _compact(errors: dict | None) -> dict | None:
 
 def region_azimuth(rig: Rig, distance: float, region: str) -> float:
     """Ground azimuth [rad, left positive] at which a torso ``distance`` m away shows in ``region``."""
-    if region == "centre":
+    if region in ("centre", OCCLUDED):
         target = rig.rectilinear.cx
     elif region == "border":
         target = rig.rectilinear.cx + BORDER_FRACTION * (rig.rectilinear.width / 2.0)
     else:
-        raise ValueError(f"region: expected one of {', '.join(REGIONS)}, got {region!r}")
+        raise ValueError(f"region: expected one of {', '.join(ALL_REGIONS)}, got {region!r}")
     pose = camera_poses(rig)["rectilinear"]
 
     def column(azimuth: float) -> float:
@@ -155,7 +162,7 @@ def _measure(est: _Estimating, matcher: SgmMatcher, canvases: dict, box) -> "obj
 
 
 def _track(true_rig: Rig, est: _Estimating, matcher: SgmMatcher, realism: Realism, lux: float, centre: np.ndarray,
-           rng: np.random.Generator) -> list:
+           occluded: bool, rng: np.random.Generator) -> list:
     """(time, measurement or None, truth) per frame of one track walking across the line of sight."""
     stature = float(rng.normal(realism.heights.mean_m, realism.heights.sigma_m)) if realism.heights else 1.75
     build = Build.draw(rng)
@@ -166,6 +173,11 @@ def _track(true_rig: Rig, est: _Estimating, matcher: SgmMatcher, realism: Realis
     phase0 = rng.uniform(0.0, 2.0 * math.pi)
     times = (np.arange(TRACK_FRAMES) - (TRACK_FRAMES - 1) / 2.0) / RATE_HZ
     start, end = centre + times[0] * WALK_MPS * direction, centre + times[-1] * WALK_MPS * direction
+    obstacles = ()
+    if occluded:
+        x, y = centre - WALL_AHEAD_M * sight
+        # A box's width lies along its yaw's y axis: the wall runs along the walk.
+        obstacles = (Obstacle("box", float(x), float(y), heading - math.pi / 2, WALL_SIZE_M),)
     windowed = _windowed_rig(true_rig, start, end)
     out = []
     if windowed is None:
@@ -178,7 +190,7 @@ def _track(true_rig: Rig, est: _Estimating, matcher: SgmMatcher, realism: Realis
         x, y = centre + t * WALK_MPS * direction
         body = Body(build, phase0 + phase_at(WALK_MPS * (t - times[0]), stature)) if realism.bodies else None
         person = Person("p", float(x), float(y), heading, stature, appearance, body)
-        frame = renderer.render(WorldState((person,)), lux, rng)
+        frame = renderer.render(WorldState((person,), float(t), obstacles), lux, rng)
         for name, (u0, v0) in offsets.items():
             image = getattr(frame, name)
             canvases[name][v0:v0 + image.shape[0], u0:u0 + image.shape[1]] = image
@@ -260,7 +272,8 @@ def run_height_error(distances=DISTANCES_M, mountings=tuple(MOUNTINGS), lux_leve
                     per_track = []
                     for j in range(tracks):
                         rng = np.random.default_rng([seed, mi, li, ri, di, j])
-                        per_track.append(_track(true_rig, draws[j], matcher, realism, lux, centre, rng))
+                        per_track.append(_track(true_rig, draws[j], matcher, realism, lux, centre,
+                                                region == OCCLUDED, rng))
                         done += 1
                         if progress:
                             progress(done, total, "height error")
