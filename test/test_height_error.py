@@ -32,7 +32,8 @@ def test_regions_put_the_torso_at_the_centre_column_and_near_the_border(mounting
     rig = dataclasses.replace(default_rig(), mounting=MOUNTINGS[mounting])
     cam = rig.rectilinear
     pose = camera_poses(rig)["rectilinear"]
-    for region, column in (("centre", cam.cx), ("border", cam.cx + BORDER_FRACTION * cam.width / 2)):
+    for region, column in (("centre", cam.cx), ("centre_occluded", cam.cx),
+                           ("border", cam.cx + BORDER_FRACTION * cam.width / 2)):
         a = region_azimuth(rig, 8.0, region)
         u = cam.project(pose.to_camera([8 * math.cos(a), 8 * math.sin(a), TORSO_Z_M])[None])[0, 0]
         assert u == pytest.approx(column, abs=0.5), region
