@@ -220,10 +220,15 @@ def test_paper_writes_every_section(tmp_path):
     out = tmp_path / "out"
     argv = ["paper", "--reid-root", str(reid_root), "--dataset", str(data), "--splits", "2",
             "--sweep-methods", "lomo+euclidean", "--scale", "0.25", "--trials", "2", "--test-ids", "4",
-            "--distances", "3,8", "--gallery-size", "60", "--monte-carlo-trials", "50", "--out", str(out)]
+            "--distances", "3,8", "--gallery-size", "60", "--monte-carlo-trials", "50",
+            "--error-distances", "5", "--error-tracks", "2", "--mountings", "robot", "--lux", "1000",
+            "--regions", "centre", "--out", str(out)]
     assert cli.main(argv) == 0
     paper = json.loads((out / "paper.json").read_text())
-    assert {"sweep", "overlap", "working_distance", "rejection"} <= set(paper)
+    assert {"sweep", "overlap", "working_distance", "height_error", "rejection"} <= set(paper)
+    assert [(r["distance_m"], r["region"], r["lux"]) for r in paper["height_error"]] == [(5.0, "centre", 1000.0)]
+    assert set(paper["height_error"][0]) == {"distance_m", "region", "pitch_deg", "lux", "single_sigma_m",
+                                             "track_1s_sigma_m", "track_3s_sigma_m", "predicted_sigma_m"}
     assert list(paper["sweep"]) == ["tiny"]
     assert list(paper["sweep"]["tiny"]["lomo+euclidean"]) == [f"{level:g}" for level in SWEEP_LEVELS]
     assert all(0 <= r <= 100 for r in paper["sweep"]["tiny"]["lomo+euclidean"].values())
@@ -235,7 +240,7 @@ def test_paper_writes_every_section(tmp_path):
     assert set(paper["overlap"]["distances"]["3"]) >= {"fisheye", "rectilinear", "multipath"}
     assert set(paper["working_distance"]) == {"fisheye", "rectilinear", "ratio_rectilinear_to_fisheye"}
     text = (out / "paper.md").read_text()
-    for plot in ("sweep.png", "overlap.png", "rejection_cmc.png"):
+    for plot in ("sweep.png", "overlap.png", "height_error.png", "rejection_cmc.png"):
         assert f"]({plot})" in text and (out / plot).stat().st_size > 0
     assert "rank_wc" in text and "rank_monte_carlo" in text
 

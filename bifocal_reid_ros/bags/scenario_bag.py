@@ -23,23 +23,27 @@ def _msgtype(msg) -> str:
 
 
 def write_scenario_bag(scenario, out, rig, storage="mcap", frames=None, encoding="rgb8", start_ns=0,
-                       progress=None) -> dict[str, int]:
+                       progress=None, advertised_rig=None) -> dict[str, int]:
     """Render ``scenario`` with ``rig`` into the new bag ``out``; return the message count per topic.
 
-    ``frames``: only the first N; ``progress(done, total, what)`` is called after each frame.
-    Raises BagError when the bag cannot be written (``out`` exists, unknown storage).
+    CameraInfo and TF come from ``advertised_rig`` (default: ``rig``; with calibration error
+    the estimated one). ``frames``: only the first N; ``progress(done, total, what)`` is called
+    after each frame. Raises BagError when the bag cannot be written (``out`` exists, unknown
+    storage).
     """
+    advertised_rig = advertised_rig or rig
     total = min(frames or len(scenario.times()), len(scenario.times()))
     with BagWriter(out, storage) as bag:
         bag.add_topic(TF_STATIC_TOPIC, "tf2_msgs/msg/TFMessage", [qos_to_bag(TF_STATIC_PUBLISHER)])
         start = Time(sec=start_ns // 1_000_000_000, nanosec=start_ns % 1_000_000_000)
-        bag.write(TF_STATIC_TOPIC, start_ns, serialize_message(tf_message(rig_links(rig, "base_link"), start)))
+        links = rig_links(advertised_rig, "base_link")
+        bag.write(TF_STATIC_TOPIC, start_ns, serialize_message(tf_message(links, start)))
         for i, (t, frame) in enumerate(iter_frames(scenario, rig)):
             if i == total:
                 break
             ns = start_ns + round(t * 1e9)
             stamp = Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
-            for topic, msg in frame_messages(frame, rig, stamp, encoding):
+            for topic, msg in frame_messages(frame, advertised_rig, stamp, encoding):
                 bag.add_topic(f"/{topic}", _msgtype(msg))
                 bag.write(f"/{topic}", ns, serialize_message(msg))
             if progress:

@@ -7,6 +7,10 @@ distances); all: the three. Each writes <name>.md, <name>.json and <name>.png in
 paper: the paper's experiments by their own protocols (resolution sweep on every re-id data set
 present, overlap, working distance, candidate rejection; bifocal_reid_ros.experiments.paper),
 written as paper.md, paper.json and plots into --out.
+height_error: experiment 4, 3D and height error versus distance under realistic conditions
+(calibration error, articulated people, sensor noise at 300 and 1000 lx) for each mounting,
+light level and image region, single and track-filtered over 1 s and 3 s, against eqs.
+(1)-(4); writes into --out/height_error/ (not part of 'all').
 """
 from __future__ import annotations
 
@@ -22,12 +26,14 @@ from bifocal_reid_ros.cli.progress import progress_bar
 from bifocal_reid_ros.experiments import report
 from bifocal_reid_ros.experiments.distance import overlap_gain, rank1_table, run_distance, working_ranges
 from bifocal_reid_ros.experiments.height import SIGMA_M_PX, SIGMA_ROW_PX, run_height
+from bifocal_reid_ros.experiments import height_error
 from bifocal_reid_ros.experiments.identities import ReidSetup, load_identities
 from bifocal_reid_ros.experiments.paper import SECTIONS, PaperConfig, run_paper
 from bifocal_reid_ros.experiments.rejection import gates_from_trials, rejection_counts, rerank
 from bifocal_reid_ros.experiments.scene import Scene
+from bifocal_reid_ros.sim.realism import PRESETS
 
-EXPERIMENTS = ("distance", "height", "rejection", "all", "paper")
+EXPERIMENTS = ("distance", "height", "rejection", "all", "paper", "height_error")
 DEFAULT_DATASET = Path("../shared/data/reid/pku_reid_62")
 DEFAULT_REID_ROOT = Path("../shared/data/reid")
 _PAPER_SECTIONS = {f.__name__.removesuffix("_section"): f for f in SECTIONS}
@@ -69,6 +75,17 @@ def build_parser() -> ArgumentParser:
       "for the assumed errors)")
     a("--threshold", type=float, default=0.5,
       help="working range: rank-1 level as a fraction of the better single view's best")
+    a("--error-distances", type=_floats, default=list(height_error.DISTANCES_M),
+      help="height_error: ground distances from the rig [m]")
+    a("--error-tracks", type=int, default=height_error.DEFAULT_TRACKS,
+      help="height_error: tracks (3 s each) per condition, track j using calibration draw j")
+    a("--mountings", default=",".join(height_error.MOUNTINGS),
+      help=f"height_error: comma-separated mountings out of {', '.join(height_error.MOUNTINGS)}")
+    a("--lux", type=_floats, default=list(height_error.LUX_LEVELS), help="height_error: light levels [lx]")
+    a("--regions", default=",".join(height_error.REGIONS),
+      help=f"height_error: comma-separated image regions out of {', '.join(height_error.ALL_REGIONS)}")
+    a("--realism", choices=tuple(PRESETS), default="realistic",
+      help="height_error: simulator realism (ideal: the ablation with exact calibration, cylinders, ideal sensor)")
     a("--progress", action="store_true", help="progress bar even when stderr is no terminal")
     a("--reid-root", default=None, help=f"paper: folder of re-id data sets to sweep (default: {DEFAULT_REID_ROOT})")
     a("--splits", type=int, default=10, help="paper: random identity splits of the resolution sweep")
@@ -80,6 +97,39 @@ def build_parser() -> ArgumentParser:
     a("--sections", default=",".join(_PAPER_SECTIONS),
       help=f"paper: comma-separated sections to run, of {','.join(_PAPER_SECTIONS)}")
     return p
+
+
+def _height_error_options(args) -> dict:
+    """Return run_height_error's keyword arguments from the command line (height_error and paper)."""
+    return {"distances": args.error_distances, "mountings": tuple(m for m in args.mountings.split(",") if m),
+            "lux_levels": tuple(args.lux), "regions": tuple(r for r in args.regions.split(",") if r),
+            "tracks": args.error_tracks, "realism": PRESETS[args.realism]}
+
+
+def _height_error(args, command: str, out: Path, progress) -> str:
+    """Run experiment 4 and write height_error.{md,json,png} into ``out``/height_error; the markdown."""
+    realism = PRESETS[args.realism]
+    start = time.perf_counter()
+    rows = height_error.run_height_error(**_height_error_options(args), seed=args.seed, progress=progress)
+    seconds = time.perf_counter() - start
+    folder = out / "height_error"
+    folder.mkdir(parents=True, exist_ok=True)
+    height_error.height_error_plot(rows, folder / "height_error.png")
+    notes = [f"Realism: {args.realism} ({json.dumps(realism.describe())})",
+             f"{args.error_tracks} tracks per condition, each {height_error.TRACK_FRAMES} frames at "
+             f"{height_error.RATE_HZ:.2f} Hz (3 s first to last; the 1 s filter: the middle "
+             f"{height_error.SHORT_FRAMES}) walking across the line of sight at {height_error.WALK_MPS:g} m/s; "
+             "track j of a mounting uses that mounting's calibration draw j (drawn errors per row in the JSON)",
+             "Boxes: the renderer's true boxes of the articulated person (the image detector is too slow for "
+             "this many frames): a limitation; detector box errors would add to the head-row and foot errors",
+             "Disparity: SGM (project defaults) on the rectified torso band only, height and points from "
+             "HeightEstimator with the mounting ground (of the estimated rig) and its default sigma_m 0.5 px, "
+             "head-row sigma 1 px; HeightFilter over the middle 1 s and the whole 3 s",
+             "Predictions: eqs. (1)-(4) with the same sigmas at the middle frame's true head; filters "
+             "sigma / sqrt(frames), i.e. independent errors", f"Seed {args.seed}"]
+    data = {"command": command, "run_time_s": seconds, "realism": realism.describe(), "rows": rows}
+    return _write(folder, "height_error", "3D and height error versus distance (experiment 4)", command, seconds,
+                  notes, height_error.height_error_markdown(rows), data)
 
 
 def _header(title: str, command: str, seconds: float, notes: list[str]) -> str:
@@ -109,7 +159,8 @@ def _paper(args, dataset, command: str, out: Path) -> int:
                          splits=args.splits, methods=tuple(args.sweep_methods), errors_cm=tuple(args.errors_cm),
                          gallery_size=args.gallery_size, monte_carlo_trials=args.monte_carlo_trials,
                          distances=tuple(args.distances), probes=args.trials, scale=args.scale,
-                         feature=args.feature, test_ids=args.test_ids)
+                         feature=args.feature, test_ids=args.test_ids,
+                         height_error=_height_error_options(args))
     start = time.perf_counter()
     try:
         data, sections = run_paper(config, out, [_PAPER_SECTIONS[n] for n in names], progress_bar(args.progress))
@@ -125,7 +176,9 @@ def _paper(args, dataset, command: str, out: Path) -> int:
              f"{args.monte_carlo_trials} Monte-Carlo galleries per e",
              "Section run times [s]: " + ", ".join(f"{s.key} {s.seconds:.0f}" for s in sections)]
     titles = {"sweep": "1. Resolution sweep (Fig. 8 protocol)", "overlap": "2. Overlap (reduced)",
-              "working_distance": "3. Working distance", "rejection": "5. Candidate rejection (Fig. 13 protocol)"}
+              "working_distance": "3. Working distance",
+              "height_error": "4. 3D and height error versus distance (realistic conditions)",
+              "rejection": "5. Candidate rejection (Fig. 13 protocol)"}
     body = "\n\n".join(f"## {titles.get(s.key, s.key)}\n\n{s.markdown}" for s in sections)
     text = _header("The paper's experiments by their own protocols", command, seconds, notes) + "\n" + body + "\n"
     (out / "paper.md").write_text(text)
@@ -153,6 +206,13 @@ def main(argv=None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     progress = progress_bar(args.progress)
+    if args.experiment == "height_error":
+        try:
+            print(_height_error(args, command, out, progress))
+        except ValueError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 1
+        return 0
     try:
         scene = Scene(args.scale)
     except ValueError as exc:

@@ -78,16 +78,17 @@ def _folder_size(path: Path) -> int:
     return sum(f.stat().st_size for f in path.rglob("*") if f.is_file())
 
 
-def _rig(scenario, scale: float):
-    return scaled_rig(scenario.rig, scale) if scale != 1.0 else scenario.rig
+def _rig(rig, scale: float):
+    return scaled_rig(rig, scale) if scale != 1.0 else rig
 
 
 def _bag(args, scenario) -> int:
-    rig = _rig(scenario, args.scale)
+    rig = _rig(scenario.rig, args.scale)
     start = time.time() if args.start_time is None else args.start_time
     began = time.perf_counter()
     counts = write_scenario_bag(scenario, args.out, rig, args.storage, args.frames, args.encoding,
-                                round(start * 1e9), progress_bar(args.progress))
+                                round(start * 1e9), progress_bar(args.progress),
+                                _rig(scenario.advertised_rig, args.scale))
     seconds = time.perf_counter() - began
     frames = counts.get("/rectilinear/image_raw", 0)
     size = _folder_size(Path(args.out))
@@ -100,7 +101,7 @@ def _bag(args, scenario) -> int:
 def live_argv(args, scenario, ros_args) -> list[str]:
     """camera_node's command line: the scenario, its rate and its rig, then the caller's ROS args."""
     params = {"sim.scenario": args.scenario, "sim.dataset": args.dataset or "",
-              "rate_hz": args.rate or scenario.rate_hz, **rig_to_parameters(scenario.rig)}
+              "rate_hz": args.rate or scenario.rate_hz, **rig_to_parameters(scenario.advertised_rig)}
     return NodeSpec("camera_node", params).argv() + ros_args
 
 
@@ -109,9 +110,9 @@ def _preview(args, scenario) -> int:
         print(f"error: --time {args.time:g} s is after the scenario's end ({scenario.duration_s:g} s)",
               file=sys.stderr)
         return 2
-    rig = _rig(scenario, args.scale)
-    frame = renderer_for(rig).render(scenario.state_at(args.time), scenario.lux,
-                                     np.random.default_rng(scenario.seed))
+    rig = _rig(scenario.rig, args.scale)
+    frame = renderer_for(rig, scenario.realism.sensor).render(scenario.state_at(args.time), scenario.lux,
+                                                              np.random.default_rng(scenario.seed))
     image = preview_image(frame)
     if not cv2.imwrite(args.out, cv2.cvtColor(image, cv2.COLOR_RGB2BGR)):
         print(f"error: cannot write {args.out} (a .png path in an existing folder?)", file=sys.stderr)

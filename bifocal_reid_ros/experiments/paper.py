@@ -18,6 +18,7 @@ from ..perception.fusion import PATH_OVERLAP
 from ..reid.evaluation import SWEEP_LEVELS
 from . import report
 from .distance import rank1_table, run_distance
+from .height_error import height_error_markdown, height_error_plot, run_height_error
 from .identities import MU_HEIGHT_M, SIGMA_HEIGHT_M, ReidSetup, load_identities
 from .rejection import candidate_rejection
 from .scene import FISHEYE, RECTILINEAR, Scene
@@ -48,6 +49,7 @@ class PaperConfig:
     scale: float = 1.0
     feature: str = "lomo"
     test_ids: int | None = None
+    height_error: dict = field(default_factory=dict)  # run_height_error's keyword arguments
 
 
 @dataclass
@@ -170,7 +172,21 @@ def working_distance_section(config: PaperConfig, context: dict, out: Path, prog
     return Section("working_distance", data, text, 0.0, details)
 
 
-SECTIONS = [sweep_section, overlap_section, working_distance_section, rejection_section]
+HEIGHT_ERROR_KEYS = ("distance_m", "region", "pitch_deg", "lux", "single_sigma_m", "track_1s_sigma_m",
+                     "track_3s_sigma_m", "predicted_sigma_m")
+
+
+def height_error_section(config: PaperConfig, context: dict, out: Path, progress=None) -> Section:
+    """Experiment 4: 3D and height error versus distance under realistic conditions, against eqs. (1)-(4)."""
+    start = time.perf_counter()
+    rows = run_height_error(**config.height_error, seed=config.seed, progress=progress)
+    height_error_plot(rows, out / "height_error.png")
+    text = height_error_markdown(rows) + "\n\n![height error](height_error.png)"
+    data = [{key: row[key] for key in HEIGHT_ERROR_KEYS} for row in rows]
+    return Section("height_error", data, text, time.perf_counter() - start, {"rows": rows})
+
+
+SECTIONS = [sweep_section, overlap_section, working_distance_section, height_error_section, rejection_section]
 
 
 def run_paper(config: PaperConfig, out: Path, sections=SECTIONS, progress=None) -> tuple[dict, list[Section]]:

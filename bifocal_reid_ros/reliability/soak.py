@@ -76,7 +76,8 @@ def replay_instead_of_camera(nodes, work: Path, bag: Path | None) -> tuple[list,
         print(f"soak: rendering {scenario} into {bag} ...", flush=True)
         try:
             rendered_scenario = simulated_scenario(scenario, camera.params.get("sim.dataset"))
-            write_scenario_bag(rendered_scenario, bag, rendered_scenario.rig, start_ns=time.time_ns())
+            write_scenario_bag(rendered_scenario, bag, rendered_scenario.rig, start_ns=time.time_ns(),
+                               advertised_rig=rendered_scenario.advertised_rig)
         except (ValueError, OSError, BagError) as err:  # ScenarioError is a ValueError
             raise SystemExit(f"soak: cannot render the scenario bag: {err}") from None
     # camera_node's frame rate: the scenario's frames, one per 1/rate_hz of wall time.
