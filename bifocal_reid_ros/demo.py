@@ -1,7 +1,8 @@
 """`make demo`: the whole graph on its embedded defaults, fed by the rig simulator.
 
 Runs config/graph.yaml (camera_node rendering a person walking 2 m -> 25 m -> 2 m in front
-of a robot-height rig -> dewarp -> disparity (ROI) -> detector (ground-truth boxes) -> reid
+of a robot-height rig -> dewarp -> disparity (ROI) -> detector (stereo backend; ``--detector groundtruth`` for
+the ablation with the simulator's true boxes) -> reid
 per view -> height -> fusion). With ../shared/data present the people wear PKU-Reid
 identities and the gallery holds 20 of them (camera-01 images) besides the owner;
 otherwise people are procedural and the owner is enrolled from its live track. The height
@@ -29,7 +30,7 @@ from bifocal_reid_msgs.msg import IdentityArray, PersonDetectionArray, PersonHei
 from bifocal_reid_msgs.srv import Enroll
 
 from bifocal_reid_ros.capture.pair_source import simulated_scenario
-from bifocal_reid_ros.graph import GraphRunner, exit_reason, load_graph, simulator_arguments
+from bifocal_reid_ros.graph import GROUNDTRUTH_ABLATION, GraphRunner, exit_reason, load_graph, simulator_arguments
 from bifocal_reid_ros.perception.detection import iou_matrix
 from bifocal_reid_ros.reliability.common import use_gallery
 from bifocal_reid_ros.ros_io.background import BackgroundNode
@@ -224,9 +225,9 @@ def main(argv=None) -> int:
     parser.add_argument("--seconds", type=float, default=150.0, help="how long to run after enrolment")
     parser.add_argument("--out", type=Path, default=Path("demo_output"))
     parser.add_argument("--procedural", action="store_true", help="procedural people even if PKU data exists")
-    parser.add_argument("--detector", choices=("external", "stereo", "appearance"), default="external",
-                        help="detector_node backend: external = the simulator's true boxes (default), or a "
-                             "backend that finds people in the images")
+    parser.add_argument("--detector", choices=("stereo", "appearance", GROUNDTRUTH_ABLATION), default="stereo",
+                        help="detector_node backend that finds people in the images (default stereo), or "
+                             f"{GROUNDTRUTH_ABLATION}: the ablation with the simulator's true boxes as detections")
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     work = Path(tempfile.mkdtemp(prefix="bifocal_demo_"))

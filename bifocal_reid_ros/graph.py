@@ -249,11 +249,15 @@ def user_data_dir() -> Path:
     return Path(base) / "bifocal_reid_ros"
 
 
-def simulator_arguments(scenario, detector: str = "external") -> dict[str, str]:
+GROUNDTRUTH_ABLATION = "groundtruth"
+
+
+def simulator_arguments(scenario, detector: str = "stereo") -> dict[str, str]:
     """The launch arguments that run config/graph.yaml on the rig simulator: camera_node
-    renders ``scenario``; with ``detector`` external (the default, an ablation of detection)
-    its true boxes stand in for a detector, otherwise that detector_node backend finds people."""
-    if detector != "external":
+    renders ``scenario`` and the detector_node backend ``detector`` finds people in the images
+    (default stereo, the rig's detector). ``groundtruth`` is the ablation of detection: the
+    simulator's true boxes stand in for a detector (detector_node's external backend)."""
+    if detector != GROUNDTRUTH_ABLATION:
         return {"scenario": str(scenario), "detector": detector}
     return {"scenario": str(scenario), "detector": "external",
             **{f"{view}_external_detections": f"{view}/groundtruth/detections" for view in ("fisheye", "rectilinear")}}

@@ -1,7 +1,8 @@
 """Stereo-guided people detection on the bifocal rig.
 
 1. **Coarse disparity** of the rectified overlap pair at low resolution (``scale``, default
-   0.5: SGM over 32 disparities reaches down to ~1.4 m at the default rectified focal length).
+   0.5: SGM over 32 disparities reaches down to ~1.4 m at the default rectified focal length;
+   the fast 3-way SGBM without left-right check or median: the clusters do not need them).
 2. **Above-ground points**: every valid pixel is back-projected; its height above the ground
    plane known from the mounting (``perception/height.py mounting_ground``) keeps points
    between ``MIN_POINT_HEIGHT_M`` and ``MAX_POINT_HEIGHT_M``.
@@ -23,10 +24,15 @@
 5. **Boxes in both views**: the same cylinder projected into the raw rectilinear image and into
    the fisheye-side image (the dewarped near-path view, through the rig pose).
 
-Beyond stereo range (people smaller than the disparity resolution can cluster), the
-rectilinear image is searched by appearance alone, in the image band where a person of
-1.0-2.2 m standing beyond the stereo range (``max_distance_m``); a hit whose body the coarse
-disparity places well inside stereo range (the legs of a near person) is dropped can appear (``far_detections``).
+Appearance alone (``far_detections``, ``perception/far_people.py``): the rectilinear image is
+searched by HOG only in the rows where a person of ``min_height_m``..``max_height_m`` standing
+on the ground from ``FAR_NEAR_M`` on can appear, each level at the scale its rows imply. This
+finds people beyond stereo range (smaller than the disparity resolution can cluster) and
+people nearer whom the stereo stage boxes badly (merged with an object, wrong median
+distance). Window hits are proposals from ``FAR_PROPOSAL_MARGIN`` on; those below the
+appearance hit threshold must pass HOG at their exact scale (``AppearanceDetector.verify``).
+A hit whose body the coarse disparity places well nearer than its standing depth (the legs
+of a near person) is dropped, and so is one inside a stereo box.
 
 Limits: flat ground (the mounting's plane); a person must be separated in depth or laterally
 from other above-ground objects by about a body width; people closer than the shortest
@@ -44,9 +50,10 @@ import numpy as np
 from ..rectify.boxes import rectified_boxes
 from ..rig.camera_model import CameraModel
 from ..rig.rig import Mounting
-from ..stereo.sgm import SgmMatcher, SgmParameters
+from ..stereo.sgm import SGBM_MODE_NAMES, SgmMatcher, SgmParameters
 from .appearance import AppearanceDetector
-from .detection import Detection, non_max_suppression
+from .detection import Detection, margin_score, non_max_suppression
+from .far_people import FarPeopleSearch, FarSearchSettings
 from .height import mounting_ground
 
 UNIQUENESS = 20.0           # SGM uniqueness ratio: the periodic paving otherwise gives false matches
@@ -62,7 +69,10 @@ TOP_BLEED_PX = 2.5          # coarse pixels the disparity bleeds above an object
 MIN_FILL = 0.6              # share of a candidate's height x width (in pixels) its points must fill
 CELL_MIN_M = 0.4            # vertical extent a u-disparity cell needs to count as upright structure
 PERSON_RADIUS_M = 0.25      # boxes: a person as a 0.5 m wide cylinder (width is not measured finely enough)
-FAR_NEAR_SHARE = 1.15       # a far hit whose body disparity exceeds 1.15 x that at the stereo range is near
+FAR_NEAR_SHARE = 1.15       # a far hit whose body disparity exceeds 1.15 x that its standing depth implies is near
+FAR_NEAR_M = 5.0            # appearance search from this depth on: it finds people the stereo stage misboxes
+FAR_PROPOSAL_MARGIN = -0.3  # SVM margin of a window a far search proposes (small people score low on the grid)
+FAR_VERIFIED_MARGIN = 0.0   # and the margin its verification at the exact scale must reach
 _RING = 16                  # cylinder samples around the axis, for boxes
 _LEVELS = 5                 # and along it
 
@@ -76,7 +86,7 @@ class StereoDetectionSettings:
     min_width_m: float = 0.3
     max_width_m: float = 1.0
     max_distance_m: float = 12.0     # stereo candidates only this near (coarse disparity noise beyond)
-    verify_threshold: float = 0.0    # lowest HOG verification score (0..1) accepted
+    verify_threshold: float = 0.25   # lowest HOG verification score (0..1) accepted (clutter of person shape)
     nms_iou: float = 0.4
 
     def __post_init__(self):
@@ -162,13 +172,19 @@ class StereoPersonDetector:
         self.size = (max(16, round(cam.width * s)), max(16, round(cam.height * s)))
         self.ground = mounting_ground(mounting, rig.rectified_from_rectilinear)
         self.matcher = SgmMatcher(SgmParameters().replace(
-            disparity_range=settings.disparity_range, median_radius=2, speckle_size=20, fill_holes=False,
-            uniqueness_ratio=UNIQUENESS))
+            disparity_range=settings.disparity_range, speckle_size=20, fill_holes=False,
+            uniqueness_ratio=UNIQUENESS, left_right_check=False, median_radius=0,
+            sgbm_mode=SGBM_MODE_NAMES["sgbm_3way"]))
         u, v = np.meshgrid(np.arange(self.size[0], dtype=np.float32), np.arange(self.size[1], dtype=np.float32))
         self._rays = np.stack([(u - self.cx) / self.fx, (v - self.cy) / self.fy, np.ones_like(u)], axis=-1)
         self._u = u.astype(np.int32)
         self.stereo_range_m = settings.max_distance_m
         self._projection = np.array([[self.fx, 0.0, self.cx, 0.0], [0.0, self.fy, self.cy, 0.0], [0.0, 0.0, 1.0, 0.0]])
+        a = self.appearance.settings
+        self.far = FarPeopleSearch(rig.rectilinear, mounting_ground(mounting, np.eye(3)), FarSearchSettings(
+            near_m=FAR_NEAR_M, min_height_m=settings.min_height_m, max_height_m=settings.max_height_m,
+            min_height_px=a.min_height_px, scale_step=a.scale_step, win_stride=a.win_stride,
+            hit_threshold=min(a.hit_threshold, FAR_PROPOSAL_MARGIN), nms_iou=settings.nms_iou))
 
     def disparity(self, left: np.ndarray, right: np.ndarray) -> np.ndarray:
         """Coarse disparity [px at ``scale``] of the rectified pair, NaN where invalid."""
@@ -279,58 +295,39 @@ class StereoPersonDetector:
             found[view] = [dets[i] for i in kept]
         return found
 
-    def far_band(self):
-        """(roi (x, y, w, h), (min, max) person height [px]) of the rectilinear image where a
-        person standing beyond the stereo range can appear; None when nowhere."""
-        cam = self.rig.rectilinear
-        near = self.stereo_range_m
-        far = 40.0
-        h_cam = self.ground.offset
-        # Ground and head points straight ahead at the two distances, in the raw rectilinear frame.
-        to_raw = self.rig.rectified_from_rectilinear.T
-        up = to_raw @ self.ground.normal
-        ahead = np.cross(to_raw @ np.cross(self.ground.normal, [0.0, 0.0, 1.0]), up)
-        ahead = ahead / np.linalg.norm(ahead)
-        rows, heights = [], []
-        for dist in (near, far):
-            foot = -h_cam * up + dist * ahead
-            for hm in (0.0, self.settings.max_height_m):
-                p = cam.project((foot + hm * up)[None])[0]
-                if np.all(np.isfinite(p)):
-                    rows.append(p[1])
-            heights.append(cam.fy * np.array([self.settings.min_height_m, self.settings.max_height_m]) / dist)
-        if not rows:
-            return None
-        margin = 0.3 * max(heights[0])
-        y0, y1 = max(0.0, min(rows) - margin), min(cam.height, max(rows) + margin)
-        if y1 <= y0:
-            return None
-        lo = max(self.appearance.settings.min_height_px, float(min(heights[1])))
-        hi = float(max(heights[0]))
-        return (0.0, y0, float(cam.width), y1 - y0), (lo, max(lo, hi))
-
     def _far_in_disparity(self, detection: Detection, disparity: np.ndarray) -> bool:
-        """False when the coarse disparity says the box's body is nearer than the stereo range
-        (HOG firing on the legs or a part of a near person or object); True when far or unknown."""
+        """False when the coarse disparity says the box's body is well nearer than a person
+        standing on the ground with that box would be (HOG firing on the legs or a part of a
+        near person or object); True when consistent or unknown."""
         x, y, w, h = detection.box
+        depth = self.far.standing([detection.box])[1][0]
         body = (x + 0.25 * w, y + 0.2 * h, x + 0.75 * w, y + 0.8 * h)
         mapped = rectified_boxes([body], self.rig.rectilinear, self.rig.rectified_from_rectilinear,
                                  self._projection, self.size[0], self.size[1])
-        if not mapped:
+        if not mapped or not np.isfinite(depth) or depth <= 0:
             return True
         u0, v0, u1, v1 = (int(round(c)) for c in mapped[0])
         values = disparity[v0:max(v1, v0 + 1), u0:max(u1, u0 + 1)]
         values = values[np.isfinite(values)]
         if values.size < 3:
             return True
-        return float(np.median(values)) < FAR_NEAR_SHARE * self.fx * self.rig.baseline_m / self.stereo_range_m
+        return float(np.median(values)) < FAR_NEAR_SHARE * self.fx * self.rig.baseline_m / depth
 
     def far_detections(self, rectilinear: np.ndarray) -> list[Detection]:
-        band = self.far_band()
-        if band is None:
-            return []
-        roi, heights = band
-        return self.appearance.detect(rectilinear, roi=roi, heights=heights)
+        """People by appearance alone in the raw rectilinear image (``perception/far_people.py``):
+        a proposal above the appearance hit threshold is kept, a weaker one when HOG at its
+        exact scale (``AppearanceDetector.verify``) scores it above ``FAR_VERIFIED_MARGIN``,
+        with the verified box."""
+        grey = _grey(rectilinear)
+        accept = margin_score(self.appearance.settings.hit_threshold)
+        out = []
+        for d in self.far.detect(grey):
+            if d.score < accept:
+                d = self.appearance.verify(grey, d.box)
+                if d is None or d.score < margin_score(FAR_VERIFIED_MARGIN):
+                    continue
+            out.append(d)
+        return out
 
 
 def _covered(d: Detection, others) -> bool:

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from numpy.polynomial import Polynomial as P
@@ -121,7 +122,7 @@ class CameraModel:
         k1, k2, _, _, k3, k4, k5, k6 = d
         return P([1.0, k1, k2, k3]), P([1.0, k4, k5, k6])
 
-    @property
+    @cached_property  # a polynomial root per call: far too slow for every project()
     def _max_undistorted_r2(self) -> float:
         """Squared normalised radius where radial distortion stops being monotonic (radtan models)."""
         num, den = self._radial_polynomials()
@@ -129,7 +130,7 @@ class CameraModel:
         slope = num * den + P([0.0, 2.0]) * (num.deriv() * den - num * den.deriv())
         return min(_first_positive_root(slope), _first_positive_root(den))
 
-    @property
+    @cached_property
     def _max_theta(self) -> float:
         """Incidence angle [rad] where the equidistant mapping stops being monotonic (at most pi)."""
         k1, k2, k3, k4 = self.distortion

@@ -1,0 +1,199 @@
+"""People in the rectilinear image by appearance, searched only where the ground lets them stand.
+
+A person of ``min_height_m``..``max_height_m`` standing on the mounting's ground plane at
+``near_m``..``far_m`` is imaged ``H * f / d`` pixels tall with the foot on the row the ground
+at ``d`` projects to. So each HOG pyramid level (one person height in pixels) only has to
+run on the horizontal strip of rows where people of that pixel height can stand, instead of
+the whole band at every scale: the strip is a little more than one window tall at the
+level's scale. The strips are computed once from the camera model (distortion, pitch and
+roll included) by projecting sample people across the view; a window hit whose foot row and
+height do not fit a person of the height range on the ground is dropped (HOG firing on the
+top of a pole or on a sign above the street).
+
+Boxes are calibrated to the person's extent with the appearance detector's calibration
+(``perception/appearance.py``).
+"""
+from __future__ import annotations
+
+import math
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from ..rig.camera_model import CameraModel
+from .appearance import WINDOW, WINDOW_PERSON_PX, calibrate_box, window_for
+from .detection import Detection, margin_score, non_max_suppression
+from .height import GroundPlane
+
+HEIGHT_SLACK = 1.15     # a hit's implied person height may leave the range by this factor (box jitter)
+_SAMPLE_COLUMNS = 9     # sample people across the image width, for the strips
+_SAMPLE_HEIGHTS = 5     # and over the height range
+
+
+@dataclass(frozen=True)
+class FarSearchSettings:
+    """Depth and height range of the people searched, and the HOG search's settings."""
+
+    near_m: float = 12.0            # nearest person searched (the stereo stage covers nearer ones)
+    far_m: float = 30.0             # farthest
+    min_height_m: float = 1.3
+    max_height_m: float = 2.3
+    min_height_px: float = 48.0     # smallest person HOG is run for (48 px: a 2x up-sampled window)
+    scale_step: float = 1.2         # ratio between the person heights of successive levels
+    win_stride: int = 8
+    hit_threshold: float = 0.3      # minimum SVM margin of a window hit
+    nms_iou: float = 0.4
+
+    def __post_init__(self):
+        if not 0 < self.near_m < self.far_m:
+            raise ValueError(f"near_m, far_m: need 0 < near < far, got {self.near_m!r}, {self.far_m!r}")
+        if not 0 < self.min_height_m < self.max_height_m:
+            raise ValueError(f"min_height_m, max_height_m: need 0 < min < max, got {self.min_height_m!r}, "
+                             f"{self.max_height_m!r}")
+        if not 16.0 <= self.min_height_px:
+            raise ValueError(f"min_height_px: must be >= 16, got {self.min_height_px!r}")
+        if not 1.01 <= self.scale_step <= 2.0:
+            raise ValueError(f"scale_step: must be within [1.01, 2], got {self.scale_step!r}")
+        if self.win_stride < 8 or self.win_stride % 8:
+            raise ValueError(f"win_stride: must be a positive multiple of 8, got {self.win_stride!r}")
+
+
+@dataclass(frozen=True)
+class Level:
+    """One search level: scale factor, person height [px] and strip of rows (y0, y1) [px]."""
+
+    factor: float
+    person_px: float
+    rows: tuple
+
+
+class FarPeopleSearch:
+    """See the module doc. ``ground`` is the ground plane in ``camera``'s frame."""
+
+    def __init__(self, camera: CameraModel, ground: GroundPlane, settings: FarSearchSettings = FarSearchSettings(),
+                 threads: int = 2):
+        self.camera, self.ground, self.settings = camera, ground, settings
+        self._hog = cv2.HOGDescriptor()
+        self._hog.setSVMDetector(cv2.HOGDescriptor.getDefaultPeopleDetector())
+        self.levels = self._plan()
+        self._pool = ThreadPoolExecutor(max_workers=threads) if threads > 1 else None
+
+    def _sample_people(self):
+        """Return boxes (N, 4) of sample people standing over the searched range, across the view."""
+        s, cam, up = self.settings, self.camera, self.ground.normal
+        columns = np.linspace(0.0, cam.width - 1.0, _SAMPLE_COLUMNS)
+        rays = cam.unproject(np.column_stack([columns, np.full(_SAMPLE_COLUMNS, cam.cy)]))
+        level = rays - np.outer(rays @ up, up)
+        # Scaled to unit depth along the ground's forward direction: the stereo stage's range is a depth.
+        level /= (level @ self._ahead())[:, None]
+        n = max(8, int(math.ceil(math.log(s.far_m / s.near_m) / math.log(1.02))))
+        depths = s.near_m * (s.far_m / s.near_m) ** np.linspace(0.0, 1.0, n)
+        heights = np.linspace(s.min_height_m, s.max_height_m, _SAMPLE_HEIGHTS)
+        feet = (depths[:, None, None] * level[None, :, :] - self.ground.offset * up).reshape(-1, 3)
+        boxes = []
+        for h in heights:
+            foot_px, head_px = cam.project(feet), cam.project(feet + h * up)
+            ok = np.isfinite(foot_px).all(axis=1) & np.isfinite(head_px).all(axis=1)
+            top, bottom = np.minimum(foot_px[ok, 1], head_px[ok, 1]), np.maximum(foot_px[ok, 1], head_px[ok, 1])
+            boxes.append(np.column_stack([foot_px[ok, 0], top, np.zeros(ok.sum()), bottom - top]))
+        return np.concatenate(boxes)
+
+    def _ahead(self) -> np.ndarray:
+        """Return the optical axis projected onto the ground plane, unit length."""
+        up = self.ground.normal
+        ahead = np.array([0.0, 0.0, 1.0]) - up[2] * up
+        return ahead / np.linalg.norm(ahead)
+
+    def _plan(self) -> list[Level]:
+        s = self.settings
+        people = self._sample_people()
+        people = people[(people[:, 3] > 0) & (people[:, 1] + people[:, 3] > 0) & (people[:, 1] < self.camera.height)]
+        if not len(people):
+            return []
+        top_px = float(people[:, 3].max())
+        levels, px = [], s.min_height_px
+        half = math.sqrt(s.scale_step)
+        while px <= top_px * half:
+            here = people[(people[:, 3] >= px / half) & (people[:, 3] <= px * half)]
+            if len(here):
+                # The windows of those people at this level's scale, one stride of slack each side.
+                wy, wh = window_for((0.0, here[:, 1], 1.0, here[:, 3]))[1::2]
+                factor = WINDOW_PERSON_PX / px
+                slack = s.win_stride / factor
+                y0 = max(0.0, float(np.min(wy)) - slack)
+                y1 = min(float(self.camera.height), float(np.max(wy + wh)) + slack)
+                if (y1 - y0) * factor >= WINDOW[1]:
+                    levels.append(Level(factor, px, (int(math.floor(y0)), int(math.ceil(y1)))))
+            px *= s.scale_step
+        return levels
+
+    def _level_windows(self, grey: np.ndarray, level: Level):
+        y0, y1 = level.rows
+        strip = grey[y0:y1]
+        f = level.factor
+        size = (max(1, round(strip.shape[1] * f)), max(1, round(strip.shape[0] * f)))
+        if size[0] < WINDOW[0] or size[1] < WINDOW[1]:
+            return np.zeros((0, 4)), np.zeros(0)
+        image = cv2.resize(strip, size, interpolation=cv2.INTER_LINEAR if f > 1 else cv2.INTER_AREA)
+        stride = self.settings.win_stride
+        points, margins = self._hog.detect(image, hitThreshold=self.settings.hit_threshold,
+                                           winStride=(stride, stride), padding=(0, 0))
+        if not len(points):
+            return np.zeros((0, 4)), np.zeros(0)
+        points = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+        sx, sy = size[0] / strip.shape[1], size[1] / strip.shape[0]
+        windows = np.column_stack([points[:, 0] / sx, points[:, 1] / sy + y0,
+                                   np.full(len(points), WINDOW[0] / sx), np.full(len(points), WINDOW[1] / sy)])
+        return windows, np.ravel(margins).astype(np.float64)
+
+    def standing(self, boxes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Measure the person each box (N, 4) would be if standing on the ground.
+
+        Returns (height [m], depth [m]) per box, from the foot row's ground point and the head
+        ray above it; NaN where the foot is above the horizon.
+        """
+        up = self.ground.normal
+        boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
+        feet = np.column_stack([boxes[:, 0] + boxes[:, 2] / 2, boxes[:, 1] + boxes[:, 3]])
+        heads = np.column_stack([feet[:, 0], boxes[:, 1]])
+        foot_rays, head_rays = self.camera.unproject(feet), self.camera.unproject(heads)
+        down = -(foot_rays @ up)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = np.where(down > 1e-6, self.ground.offset / down, np.nan)
+            foot = foot_rays * t[:, None]
+            # The head ray scaled to the foot's horizontal distance: the height above the foot.
+            flat_foot = foot - np.outer(foot @ up, up)
+            flat_head = head_rays - np.outer(head_rays @ up, up)
+            reach = np.linalg.norm(flat_foot, axis=1) / np.linalg.norm(flat_head, axis=1)
+            height = (head_rays @ up) * reach + self.ground.offset
+        return height, flat_foot @ self._ahead()
+
+    def on_ground(self, boxes: np.ndarray) -> np.ndarray:
+        """Mask the person boxes (N, 4) that fit a person of the height range on the ground.
+
+        The depth must be ``near_m / HEIGHT_SLACK`` or more.
+        """
+        s = self.settings
+        height, depth = self.standing(boxes)
+        with np.errstate(invalid="ignore"):
+            return (np.isfinite(height) & (height >= s.min_height_m / HEIGHT_SLACK)
+                    & (height <= s.max_height_m * HEIGHT_SLACK) & (depth >= s.near_m / HEIGHT_SLACK))
+
+    def detect(self, image: np.ndarray) -> list[Detection]:
+        """Find people in an 8-bit grey image of ``camera`` (boxes calibrated to the person)."""
+        if image.dtype != np.uint8 or image.ndim != 2:
+            raise ValueError(f"image: expected uint8 (H, W) grey, got {image.dtype} {image.shape}")
+        run = (lambda level: self._level_windows(image, level))
+        found = list(self._pool.map(run, self.levels)) if self._pool is not None else [run(v) for v in self.levels]
+        if not found:
+            return []
+        windows, margins = np.concatenate([w for w, _ in found]), np.concatenate([m for _, m in found])
+        if not len(windows):
+            return []
+        people = np.array([calibrate_box(w) for w in windows])
+        keep = self.on_ground(people)
+        people, margins = people[keep], margins[keep]
+        kept = non_max_suppression(people, margins, self.settings.nms_iou)
+        return [Detection(tuple(float(v) for v in people[i]), margin_score(float(margins[i]))) for i in kept]
