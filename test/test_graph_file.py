@@ -167,13 +167,18 @@ def test_bifocal_graph_lists_and_checks_launch_arguments(tmp_path, capsys):
     assert "rate must be float" in capsys.readouterr().err
 
 
-def test_shipped_graph_runs_the_height_gate_on_the_reid_gallery_and_ground_truth_as_external_input():
+def test_shipped_graph_runs_the_height_gate_on_the_reid_gallery_and_the_stereo_detector_on_the_simulator():
     graph = Path(__file__).resolve().parents[1] / "config" / "graph.yaml"
-    nodes = {spec.label: spec for spec in load_graph(graph, simulator_arguments(graph.parent / "scenarios" / "x.yaml"))}
+    scenario = graph.parent / "scenarios" / "x.yaml"
+    nodes = {spec.label: spec for spec in load_graph(graph, simulator_arguments(scenario))}
     galleries = {nodes[name].params["gallery"] for name in ("reid_fisheye", "reid_rectilinear", "fusion_node")}
     assert len(galleries) == 1  # fusion_node reads its heights from the file the reid nodes enrol into
-    detector = nodes["detector_node"]
+    assert nodes["detector_node"].params["backend"] == "stereo"
+    assert not any("groundtruth" in target for target in nodes["detector_node"].remaps.values())
+    assert nodes["camera_node"].params["sim.scenario"].endswith("x.yaml")
+    # Ground truth only as the named ablation: the simulator's true boxes as external input.
+    ablation = {spec.label: spec for spec in load_graph(graph, simulator_arguments(scenario, "groundtruth"))}
+    detector = ablation["detector_node"]
     assert detector.params["backend"] == "external"
     assert detector.remaps == {f"{v}/external/detections": f"{v}/groundtruth/detections"
                                for v in ("fisheye", "rectilinear")}
-    assert nodes["camera_node"].params["sim.scenario"].endswith("x.yaml")

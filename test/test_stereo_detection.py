@@ -16,7 +16,7 @@ from bifocal_reid_ros.rectify.stereo_rectify import StereoRectifier
 from bifocal_reid_ros.rig.rig import Mounting, default_rig
 from bifocal_reid_ros.sim.render import renderer_for, scaled_rig
 from bifocal_reid_ros.sim.scenario import load_scenario
-from bifocal_reid_ros.sim.textures import procedural_appearance
+from bifocal_reid_ros.sim.textures import dataset_appearance, dataset_identities, procedural_appearance
 from bifocal_reid_ros.sim.world import Person, WorldState
 
 SECURITY = Mounting(4.0, 30.0)
@@ -83,3 +83,49 @@ def test_clutter_is_never_reported_as_a_person_in_a_scene_without_people():
     assert found == {"rectilinear": [], "fisheye": []}
     appearance = AppearanceDetector().detect(frame.rectilinear)
     assert appearance == []
+
+
+def full_rig_detector(rig):
+    rect = StereoRectifier(rig)
+    srig = StereoRig(rect.left_camera, rect.baseline_m, rect.rotation_left, rig.rectilinear, None, rig.rotation,
+                     rig.translation)
+    return rect, StereoPersonDetector(srig, rig.mounting)
+
+
+def test_far_search_strips_hold_every_person_on_the_ground_at_a_level_of_its_height():
+    rig = default_rig()
+    search = full_rig_detector(rig)[1].far
+    people = [Person(f"p{i}", x, y, math.pi, h, procedural_appearance(np.random.default_rng(i)))
+              for i, (x, y, h) in enumerate([(6.0, 0.0, 1.75), (12.0, -2.0, 1.4), (18.0, 3.0, 2.0), (25.0, -3.0, 1.6)])]
+    frame = renderer_for(rig).render(WorldState(tuple(people)), 500.0, np.random.default_rng(0))
+    assert len(frame.people["rectilinear"]) == len(people)
+    for truth in frame.people["rectilinear"]:
+        x, y, w, h = truth.box
+        _, wy, _, wh = window_for(truth.box)
+        fits = [lv for lv in search.levels if lv.rows[0] <= wy and wy + wh <= lv.rows[1]
+                and lv.person_px / 1.2 <= h <= lv.person_px * 1.2]
+        assert fits, (truth.box, [(lv.person_px, lv.rows) for lv in search.levels])
+    # The strips are a small part of the image: that is what makes the search cheap.
+    searched = sum((lv.rows[1] - lv.rows[0]) * lv.factor ** 2 for lv in search.levels)
+    pyramid = sum(rig.rectilinear.height * lv.factor ** 2 for lv in search.levels)
+    assert searched < 0.3 * pyramid
+    # A hit floating above the street (a sign) is no standing person.
+    standing = frame.people["rectilinear"][-1].box
+    floating = (standing[0], standing[1] - 2 * standing[3], standing[2], standing[3])
+    assert search.on_ground(np.array([standing, floating])).tolist() == [True, False]
+
+
+def test_stereo_detector_finds_far_people_on_the_full_rig(shared_data):
+    dataset = shared_data / "reid" / "pku_reid_62"
+    ids = dataset_identities(dataset)[:2]
+    people = [Person(f"p{i}", x, y, math.pi, h, dataset_appearance(dataset, ids[i]))
+              for i, (x, y, h) in enumerate([(16.0, -1.5, 1.8), (21.0, 2.0, 1.75)])]
+    rig = default_rig()
+    frame = renderer_for(rig).render(WorldState(tuple(people)), 500.0, np.random.default_rng(0))
+    rect, detector = full_rig_detector(rig)
+    found = detector.detect(*rect.apply(frame.rectilinear, frame.fisheye), frame.rectilinear)["rectilinear"]
+    truths = [t.box for t in frame.people["rectilinear"]]
+    assert found, "no far person found"
+    overlap = iou_matrix([d.box for d in found], truths)
+    assert (overlap.max(axis=0) >= 0.5).sum() >= 1, overlap   # a gross floor: at least one of the two
+    assert (overlap.max(axis=1) >= 0.5).all(), [d.box for d in found]  # nothing else reported

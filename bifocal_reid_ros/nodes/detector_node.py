@@ -100,7 +100,7 @@ PARAMS = [
           min=0.1, max=1.0),
     Param("stereo.max_distance_m", 12.0, "stereo candidates up to this distance (HOG alone finds the farther) [m]",
           min=1.0, max=100.0),
-    Param("stereo.verify_threshold", 0.25, "lowest HOG score (0..1) at which a stereo candidate is kept "
+    Param("stereo.verify_threshold", 0.0, "lowest HOG score (0..1) at which a stereo candidate is kept "
           "(0: person-sized shape alone)", min=0.0, max=1.0),
     Param("tracker.min_hits", 3, "consecutive detections before a track is published with an id", min=1, max=100),
     Param("tracker.max_misses", 5, "consecutive missed frames a track survives", min=0, max=1000),

@@ -20,7 +20,10 @@
 4. **Appearance verification** at the scale the distance implies: the candidate's box in the
    raw rectilinear image (the person as an upright cylinder on the ground, projected through
    the raw camera model) is scored by HOG at exactly that scale (``AppearanceDetector.verify``);
-   ``verify_threshold`` is the lowest accepted score (0: shape alone decides).
+   ``verify_threshold`` is the lowest accepted score (0: shape alone decides). A sure
+   verification (margin from ``REFINE_MARGIN``) gives the rectilinear box: HOG places the
+   person more exactly than the coarse cluster, whose distance and centre the disparity's
+   bleeding shifts.
 5. **Boxes in both views**: the same cylinder projected into the raw rectilinear image and into
    the fisheye-side image (the dewarped near-path view, through the rig pose).
 
@@ -70,9 +73,13 @@ MIN_FILL = 0.6              # share of a candidate's height x width (in pixels) 
 CELL_MIN_M = 0.4            # vertical extent a u-disparity cell needs to count as upright structure
 PERSON_RADIUS_M = 0.25      # boxes: a person as a 0.5 m wide cylinder (width is not measured finely enough)
 FAR_NEAR_SHARE = 1.15       # a far hit whose body disparity exceeds 1.15 x that its standing depth implies is near
+FAR_CANDIDATE_M = 9.0       # beyond, a 1 px disparity error is 2 m: a cluster needs HOG's support
+FAR_CANDIDATE_SCORE = 0.45  # a verification score this high
+VERIFY_MIN_IOU = 0.3        # HOG windows verifying a candidate overlap its box by this much (its centre is off)
+REFINE_MARGIN = 0.0         # a verification this sure gives the candidate its rectilinear box
 FAR_NEAR_M = 5.0            # appearance search from this depth on: it finds people the stereo stage misboxes
 FAR_PROPOSAL_MARGIN = -0.3  # SVM margin of a window a far search proposes (small people score low on the grid)
-FAR_VERIFIED_MARGIN = 0.0   # and the margin its verification at the exact scale must reach
+FAR_VERIFIED_MARGIN = 0.15  # and the margin its verification at the exact scale must reach
 _RING = 16                  # cylinder samples around the axis, for boxes
 _LEVELS = 5                 # and along it
 
@@ -86,7 +93,7 @@ class StereoDetectionSettings:
     min_width_m: float = 0.3
     max_width_m: float = 1.0
     max_distance_m: float = 12.0     # stereo candidates only this near (coarse disparity noise beyond)
-    verify_threshold: float = 0.25   # lowest HOG verification score (0..1) accepted (clutter of person shape)
+    verify_threshold: float = 0.0    # lowest HOG verification score (0..1) accepted (0: shape alone decides)
     nms_iou: float = 0.4
 
     def __post_init__(self):
@@ -275,19 +282,25 @@ class StereoPersonDetector:
         s = self.settings
         found = {"rectilinear": [], "fisheye": []}
         disparity = self.disparity(left, right)
+        grey = _grey(rectilinear)
         for c in self.candidates(disparity):
             boxes = self.boxes(c)
             rect = boxes.get("rectilinear")
             score = 1.0
             if rect is not None and rect[3] >= 24:
-                check = self.appearance.verify(rectilinear, rect)
+                check = self.appearance.verify(grey, rect, min_iou=VERIFY_MIN_IOU)
                 score = 0.0 if check is None else check.score
-                if score < s.verify_threshold:
+                if score < (s.verify_threshold if c.distance_m < FAR_CANDIDATE_M else
+                            max(s.verify_threshold, FAR_CANDIDATE_SCORE)):
                     continue
+                if score >= margin_score(REFINE_MARGIN):
+                    # HOG places the person more exactly than the coarse cluster (its distance
+                    # and centre are off by the disparity's bleeding).
+                    boxes["rectilinear"] = check.box
             score = max(score, 1e-3)
             for view, box in boxes.items():
                 found[view].append(Detection(box, score))
-        found["rectilinear"] += [d for d in self.far_detections(rectilinear)
+        found["rectilinear"] += [d for d in self.far_detections(grey)
                                  if not _covered(d, found["rectilinear"]) and self._far_in_disparity(d, disparity)]
         for view in found:
             dets = found[view]
@@ -320,14 +333,26 @@ class StereoPersonDetector:
         with the verified box."""
         grey = _grey(rectilinear)
         accept = margin_score(self.appearance.settings.hit_threshold)
-        out = []
+        found = []
         for d in self.far.detect(grey):
             if d.score < accept:
                 d = self.appearance.verify(grey, d.box)
                 if d is None or d.score < margin_score(FAR_VERIFIED_MARGIN):
                     continue
-            out.append(d)
+            found.append(d)
+        # Verification moves boxes: two hits now sharing most of their columns and rows are one
+        # person (a whole-body and a lower-body window), whatever their IoU.
+        out = []
+        for d in sorted(found, key=lambda d: -d.score):
+            if not any(_shared(d.box, k.box, 0) > 0.5 and _shared(d.box, k.box, 1) > 0.5 for k in out):
+                out.append(d)
         return out
+
+
+def _shared(a, b, axis: int) -> float:
+    """Overlap of boxes ``a`` and ``b`` along ``axis`` (0: columns, 1: rows), relative to the shorter."""
+    lo, hi = max(a[axis], b[axis]), min(a[axis] + a[axis + 2], b[axis] + b[axis + 2])
+    return max(0.0, hi - lo) / max(min(a[axis + 2], b[axis + 2]), 1e-9)
 
 
 def _covered(d: Detection, others) -> bool:
