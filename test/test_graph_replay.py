@@ -39,7 +39,7 @@ from bifocal_reid_msgs.srv import Enroll, ListGallery
 from bifocal_reid_ros.bags.storage import deserialize, read_bag
 from bifocal_reid_ros.bench.graph import graph_nodes, write_graph_file, write_rig_files
 from bifocal_reid_ros.capture.pair_source import simulated_scenario
-from bifocal_reid_ros.graph import GraphRunner, acquire_domain_id, exit_reason, load_graph
+from bifocal_reid_ros.graph import GROUNDTRUTH_ABLATION, GraphRunner, acquire_domain_id, exit_reason, load_graph
 from bifocal_reid_ros.perception.detection import detections_in_view, groundtruth_detections, iou_matrix
 from bifocal_reid_ros.perception.fusion import FusionSettings, ViewObservation, choose_path
 from bifocal_reid_ros.reid.matching import Matcher
@@ -176,7 +176,8 @@ def rule_margin(box, size, settings) -> float:
 class Replay:
     """The running graph, the observer's collections and the bags' ground truth."""
 
-    def __init__(self, ros: RosTest, folder, dataset=None, bags=("walk", "cross"), textures=None):
+    def __init__(self, ros: RosTest, folder, dataset=None, bags=("walk", "cross"), textures=None,
+                 detector=GROUNDTRUTH_ABLATION):
         self.ros, self.folder, self.dataset = ros, folder, dataset
         rig_file, view_file = write_rig_files(folder, SCALE)
         self.rig = load_rig(rig_file)
@@ -203,7 +204,7 @@ class Replay:
             self.distractors = [i for i in dataset_identities(dataset) if i not in rendered][:VISITORS]
             self.model = train_model(dataset, rendered | set(self.distractors), folder)
             reid["model"] = str(self.model)
-        nodes = graph_nodes(rig_file, view_file, folder / "gallery.db", reid=reid)
+        nodes = graph_nodes(rig_file, view_file, folder / "gallery.db", reid=reid, detector=detector)
         for spec in nodes:
             # The bags play at 4 Hz; on a loaded 2-core machine a busy reid node takes about one
             # frame a second of the crossing: judged against half that, not the default 1 Hz.
@@ -509,16 +510,18 @@ def dataset_rank1(replay, person: str) -> str:
     return min(distances, key=distances.get)
 
 
-def test_pku_textured_owner_is_identified(tmp_path, shared_data):
+@pytest.mark.parametrize("detector", [GROUNDTRUTH_ABLATION, "stereo"])
+def test_pku_textured_owner_is_identified(tmp_path, shared_data, detector):
     """The walk with PKU-Reid people (camera-02 images rendered, camera-01 enrolled, LOMO+XQDA
     trained on the identities neither rendered nor enrolled): the graph at half scale keeps
-    the identification the re-id makes on the data set."""
+    the identification the re-id makes on the data set, with the true boxes (ablation) and with
+    the rig's image detector over DDS end to end."""
     dataset = shared_data / "reid" / "pku_reid_62"
     if not dataset.is_dir():
         pytest.skip(f"needs {dataset}")
     domain_id, lock = acquire_domain_id()
     ros = RosTest(domain_id, tmp_path)
-    r = Replay(ros, tmp_path, dataset=dataset, bags=("walk",), textures=PKU_TEXTURES)
+    r = Replay(ros, tmp_path, dataset=dataset, bags=("walk",), textures=PKU_TEXTURES, detector=detector)
     try:
         assert dataset_rank1(r, OWNER) == OWNER, "the model misses the owner on the data set itself"
         r.start()

@@ -3,7 +3,8 @@
 ``bench_graph`` renders (once) a bag of a scenario with three people walking at 4-10 m on the
 default rig scaled by ``scale`` (1.0 = the reference 1936x1216 hardware, rgb8), then, for each
 run, each mode and each input rate, starts the graph of config/graph.yaml without camera_node
-(dewarp, ROI disparity, detector on the simulator's true boxes through ``backend: external``,
+(dewarp, ROI disparity, detector (the stereo backend; ``groundtruth``: the ablation with the
+simulator's true boxes through ``backend: external``),
 reid per view with a gallery, height with the gate on, fusion) on a domain of its own, enrols
 the people, and replays the bag with ``bifocal_bag play --loop --restamp --rate`` so the pairs
 arrive at that rate. Modes: ``processes`` (one process per node, as bifocal_graph) and
@@ -39,7 +40,7 @@ import numpy as np
 import yaml
 
 from bifocal_reid_ros.bench.transport import GRAPH_IMAGE_HOPS, hop_costs
-from bifocal_reid_ros.graph import GraphRunner, NodeSpec, acquire_domain_id, composed, exit_reason
+from bifocal_reid_ros.graph import GROUNDTRUTH_ABLATION, GraphRunner, NodeSpec, acquire_domain_id, composed, exit_reason
 from bifocal_reid_ros.reliability.procstats import cpu_s, rss_kib
 from bifocal_reid_ros.rectify.stereo_rectify import default_rectified_size, native_focal_px
 from bifocal_reid_ros.rig.rig import Mounting, default_rig, load_rig, save_rig
@@ -70,16 +71,18 @@ GROUNDTRUTH_DETECTIONS = {f"{v}/external/detections": f"{v}/groundtruth/detectio
 
 
 def graph_nodes(rig_file: Path, view_file: Path, gallery: Path, camera: dict | None = None,
-                owner_id: str = "owner", reid: dict | None = None) -> list[NodeSpec]:
+                owner_id: str = "owner", reid: dict | None = None, detector: str = "stereo") -> list[NodeSpec]:
     """The nodes of config/graph.yaml with the given rig and view files (every node gets both).
-    ``camera``: camera_node parameters, or None for no camera (a bag feeds the graph)."""
+    ``camera``: camera_node parameters, or None for no camera (a bag feeds the graph);
+    ``detector``: detector_node's backend, or ``groundtruth`` for the ablation with the true boxes."""
     files = [rig_file, view_file]
     reid = dict(reid or {}, gallery=str(gallery))
     nodes = [NodeSpec("camera_node", dict(camera), files)] if camera is not None else []
     nodes += [
         NodeSpec("dewarp_node", {}, files),
         NodeSpec("disparity_node", {"roi_mode": True, "disparity_range": DISPARITY_RANGE}, files),
-        NodeSpec("detector_node", {"backend": "external"}, files, remaps=GROUNDTRUTH_DETECTIONS),
+        NodeSpec("detector_node", {"backend": "external"}, files, remaps=GROUNDTRUTH_DETECTIONS)
+        if detector == GROUNDTRUTH_ABLATION else NodeSpec("detector_node", {"backend": detector}, files),
         NodeSpec("reid_node", dict(reid, view="fisheye"), files, "reid_fisheye"),
         NodeSpec("reid_node", dict(reid, view="rectilinear"), files, "reid_rectilinear"),
         NodeSpec("height_node", {}, files),
@@ -324,7 +327,7 @@ def _median_of(runs: list[dict]) -> dict:
 
 def bench_graph(seconds: float = 20.0, rates=(5.0, 10.0, 15.0), runs: int = 3, modes=MODES, scale: float = 1.0,
                 bag_rate_hz: float = 10.0, bag_seconds: float = 6.0, warmup_s: float = 6.0,
-                echo: bool = False) -> dict:
+                echo: bool = False, detector: str = "stereo") -> dict:
     """The graph from a replayed bag, both modes at each rate, ``runs`` times (module docstring)."""
     work = Path(tempfile.mkdtemp(prefix="bifocal_bench_graph_"))
     load = [os.getloadavg()[0]]  # the machine is shared: its load says how far to trust the numbers
@@ -333,7 +336,7 @@ def bench_graph(seconds: float = 20.0, rates=(5.0, 10.0, 15.0), runs: int = 3, m
         rig = load_rig(rig_file)
         rectified = default_rectified_size(rig, native_focal_px(rig))
         bag, scenario = render_bag(work, bag_rate_hz, bag_seconds)
-        nodes = graph_nodes(rig_file, view_file, work / "gallery.db")
+        nodes = graph_nodes(rig_file, view_file, work / "gallery.db", detector=detector)
         graph_file = write_graph_file(work / "graph.yaml", nodes)
         measured = {mode: {rate: [] for rate in rates} for mode in modes}
         for _ in range(runs):  # modes alternate within a run: both see the same machine load
@@ -346,7 +349,9 @@ def bench_graph(seconds: float = 20.0, rates=(5.0, 10.0, 15.0), runs: int = 3, m
         shutil.rmtree(work, ignore_errors=True)
     result = {
         "scale": scale, "image": f"{round(1936 * scale)}x{round(1216 * scale)} rgb8", "people": 3,
-        "gallery_people": 3 + GALLERY_VISITORS, "detector": "external backend on the bag's true boxes",
+        "gallery_people": 3 + GALLERY_VISITORS,
+        "detector": "external backend on the bag's true boxes (ablation)" if detector == GROUNDTRUTH_ABLATION
+        else f"{detector} backend",
         "disparity": f"ROI mode, rectified {rectified[0]}x{rectified[1]}, {DISPARITY_RANGE} disparities",
         "bag": f"{bag_seconds:g} s at {bag_rate_hz:g} Hz, looped with restamped stamps", "runs": runs,
         "seconds": seconds, "load_avg_1min": {"min": round(min(load), 2), "max": round(max(load), 2)}, "modes": {mode: {f"{rate:g}_hz": _median_of(measured[mode][rate]) for rate in rates}
@@ -384,8 +389,11 @@ def main(argv=None) -> int:
     parser.add_argument("--modes", nargs="+", choices=MODES, default=list(MODES))
     parser.add_argument("--scale", type=float, default=1.0, help="rig scale (1.0 = 1936x1216)")
     parser.add_argument("--echo", action="store_true", help="forward the nodes' output")
+    parser.add_argument("--detector", default="stereo", choices=("stereo", "appearance", GROUNDTRUTH_ABLATION),
+                        help="detector_node backend, or groundtruth: the ablation with the bag's true boxes")
     args = parser.parse_args(argv)
-    print(json.dumps(bench_graph(args.seconds, args.rate, args.runs, args.modes, args.scale, echo=args.echo),
+    print(json.dumps(bench_graph(args.seconds, args.rate, args.runs, args.modes, args.scale, echo=args.echo,
+                                 detector=args.detector),
                      indent=2))
     return 0
 
