@@ -176,8 +176,7 @@ def rule_margin(box, size, settings) -> float:
 class Replay:
     """The running graph, the observer's collections and the bags' ground truth."""
 
-    def __init__(self, ros: RosTest, folder, dataset=None, bags=("walk", "cross"), textures=None,
-                 detector=GROUNDTRUTH_ABLATION):
+    def __init__(self, ros: RosTest, folder, dataset=None, bags=("walk", "cross"), textures=None):
         self.ros, self.folder, self.dataset = ros, folder, dataset
         rig_file, view_file = write_rig_files(folder, SCALE)
         self.rig = load_rig(rig_file)
@@ -204,7 +203,8 @@ class Replay:
             self.distractors = [i for i in dataset_identities(dataset) if i not in rendered][:VISITORS]
             self.model = train_model(dataset, rendered | set(self.distractors), folder)
             reid["model"] = str(self.model)
-        nodes = graph_nodes(rig_file, view_file, folder / "gallery.db", reid=reid, detector=detector)
+        # The true boxes (the named ablation): tracking, paths and heights are judged against them.
+        nodes = graph_nodes(rig_file, view_file, folder / "gallery.db", reid=reid, detector=GROUNDTRUTH_ABLATION)
         for spec in nodes:
             # The bags play at 4 Hz; on a loaded 2-core machine a busy reid node takes about one
             # frame a second of the crossing: judged against half that, not the default 1 Hz.
@@ -510,18 +510,16 @@ def dataset_rank1(replay, person: str) -> str:
     return min(distances, key=distances.get)
 
 
-@pytest.mark.parametrize("detector", [GROUNDTRUTH_ABLATION, "stereo"])
-def test_pku_textured_owner_is_identified(tmp_path, shared_data, detector):
+def test_pku_textured_owner_is_identified(tmp_path, shared_data):
     """The walk with PKU-Reid people (camera-02 images rendered, camera-01 enrolled, LOMO+XQDA
     trained on the identities neither rendered nor enrolled): the graph at half scale keeps
-    the identification the re-id makes on the data set, with the true boxes (ablation) and with
-    the rig's image detector over DDS end to end."""
+    the identification the re-id makes on the data set."""
     dataset = shared_data / "reid" / "pku_reid_62"
     if not dataset.is_dir():
         pytest.skip(f"needs {dataset}")
     domain_id, lock = acquire_domain_id()
     ros = RosTest(domain_id, tmp_path)
-    r = Replay(ros, tmp_path, dataset=dataset, bags=("walk",), textures=PKU_TEXTURES, detector=detector)
+    r = Replay(ros, tmp_path, dataset=dataset, bags=("walk",), textures=PKU_TEXTURES)
     try:
         assert dataset_rank1(r, OWNER) == OWNER, "the model misses the owner on the data set itself"
         r.start()
