@@ -253,10 +253,12 @@ GROUNDTRUTH_ABLATION = "groundtruth"
 
 
 def simulator_arguments(scenario, detector: str = "stereo") -> dict[str, str]:
-    """The launch arguments that run config/graph.yaml on the rig simulator: camera_node
-    renders ``scenario`` and the detector_node backend ``detector`` finds people in the images
-    (default stereo, the rig's detector). ``groundtruth`` is the ablation of detection: the
-    simulator's true boxes stand in for a detector (detector_node's external backend)."""
+    """Return the launch arguments that run config/graph.yaml on the rig simulator.
+
+    camera_node renders ``scenario`` and the detector_node backend ``detector`` finds people in
+    the images (default stereo, the rig's detector). ``groundtruth`` is the ablation of
+    detection: the simulator's true boxes stand in for a detector (the external backend).
+    """
     if detector != GROUNDTRUTH_ABLATION:
         return {"scenario": str(scenario), "detector": detector}
     return {"scenario": str(scenario), "detector": "external",

@@ -309,9 +309,11 @@ class StereoPersonDetector:
         return found
 
     def _far_in_disparity(self, detection: Detection, disparity: np.ndarray) -> bool:
-        """False when the coarse disparity says the box's body is well nearer than a person
-        standing on the ground with that box would be (HOG firing on the legs or a part of a
-        near person or object); True when consistent or unknown."""
+        """Tell whether the coarse disparity allows a person standing with the box.
+
+        False when it places the box's body well nearer than that person would be (HOG firing
+        on the legs or a part of a near person or object); True when consistent or unknown.
+        """
         x, y, w, h = detection.box
         depth = self.far.standing([detection.box])[1][0]
         body = (x + 0.25 * w, y + 0.2 * h, x + 0.75 * w, y + 0.8 * h)
@@ -327,10 +329,12 @@ class StereoPersonDetector:
         return float(np.median(values)) < FAR_NEAR_SHARE * self.fx * self.rig.baseline_m / depth
 
     def far_detections(self, rectilinear: np.ndarray) -> list[Detection]:
-        """People by appearance alone in the raw rectilinear image (``perception/far_people.py``):
-        a proposal above the appearance hit threshold is kept, a weaker one when HOG at its
+        """Find people by appearance alone in the raw rectilinear image (``perception/far_people.py``).
+
+        A proposal above the appearance hit threshold is kept, a weaker one when HOG at its
         exact scale (``AppearanceDetector.verify``) scores it above ``FAR_VERIFIED_MARGIN``,
-        with the verified box."""
+        with the verified box.
+        """
         grey = _grey(rectilinear)
         accept = margin_score(self.appearance.settings.hit_threshold)
         found = []
