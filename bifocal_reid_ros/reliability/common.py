@@ -7,13 +7,14 @@ import subprocess
 import tempfile
 from pathlib import Path
 
-from bifocal_reid_ros.graph import simulator_arguments
+from bifocal_reid_ros.graph import GROUNDTRUTH_ABLATION, simulator_arguments
 
 REPO = Path(__file__).resolve().parents[2]
 RESULTS = REPO / "docs" / "results" / "reliability"
 DEFAULT_GRAPH = REPO / "config" / "graph.yaml"
-# The graph's launch arguments for the reliability runs: camera_node renders the robot walk.
-SIMULATED_WALK = simulator_arguments(REPO / "config" / "scenarios" / "robot_walk.yaml")
+# The graph's launch arguments for the reliability runs: camera_node renders the robot walk; the
+# true boxes (the ablation) keep these runs about the processes and DDS, as they were measured.
+SIMULATED_WALK = simulator_arguments(REPO / "config" / "scenarios" / "robot_walk.yaml", GROUNDTRUTH_ABLATION)
 
 
 def graph_env(domain_id: int, log_dir: Path, discovery: str = "LOCALHOST") -> dict:
