@@ -40,7 +40,7 @@ from bifocal_reid_ros.bags.storage import deserialize, read_bag
 from bifocal_reid_ros.bench.graph import graph_nodes, write_graph_file, write_rig_files
 from bifocal_reid_ros.capture.pair_source import simulated_scenario
 from bifocal_reid_ros.bench.domains import acquire_domain_id
-from bifocal_reid_ros.graph import GraphRunner, exit_reason, load_graph
+from bifocal_reid_ros.graph import GROUNDTRUTH_ABLATION, GraphRunner, exit_reason, load_graph
 from bifocal_reid_ros.perception.detection import detections_in_view, groundtruth_detections, iou_matrix
 from bifocal_reid_ros.perception.fusion import FusionSettings, ViewObservation, choose_path
 from bifocal_reid_ros.reid.matcher import Matcher
@@ -204,7 +204,8 @@ class Replay:
             self.distractors = [i for i in dataset_identities(dataset) if i not in rendered][:VISITORS]
             self.model = train_model(dataset, rendered | set(self.distractors), folder)
             reid["model"] = str(self.model)
-        nodes = graph_nodes(rig_file, view_file, folder / "gallery.db", reid=reid)
+        # The true boxes (the named ablation): tracking, paths and heights are judged against them.
+        nodes = graph_nodes(rig_file, view_file, folder / "gallery.db", reid=reid, detector=GROUNDTRUTH_ABLATION)
         for spec in nodes:
             # The bags play at 4 Hz; on a loaded 2-core machine a busy reid node takes about one
             # frame a second of the crossing: judged against half that, not the default 1 Hz.
