@@ -8,7 +8,7 @@ import pytest
 from sensor_msgs.msg import CameraInfo
 
 from bifocal_reid_ros.bags.storage import deserialize, read_bag
-from bifocal_reid_ros.cli.sim import write_scenario_bag
+from bifocal_reid_ros.bags.scenario_bag import write_scenario_bag
 from bifocal_reid_ros.rig.rig import Mounting, default_rig, save_rig
 from bifocal_reid_ros.sim.body import HAIR_RANGE_M, LEG_SWING_DEG, SOLE_RANGE_M, Body, Build, leg_length_m
 from bifocal_reid_ros.sim.realism import REALISTIC_SENSOR, CalibrationQuality, perturb_rig
