@@ -157,8 +157,8 @@ class NodeSpec:
 
 
 # Node classes that run inside bifocal_container (their __init__ takes rclpy Node options).
-# camera_node is not among them yet: its class takes no options, so it keeps its own process.
 COMPOSABLE = {
+    "camera_node": "bifocal_reid_ros.nodes.camera_node:CameraNode",
     "dewarp_node": "bifocal_reid_ros.nodes.dewarp_node:DewarpNode",
     "disparity_node": "bifocal_reid_ros.nodes.disparity_node:DisparityNode",
     "detector_node": "bifocal_reid_ros.nodes.detector_node:DetectorNode",
@@ -181,7 +181,7 @@ def composable_error(spec: "NodeSpec") -> str | None:
 
 def composed(nodes: list["NodeSpec"], graph_path, arguments: dict[str, str] | None = None) -> list["NodeSpec"]:
     """``nodes`` (resolved from ``graph_path`` with ``arguments``) as one bifocal_container
-    process for the composable ones plus a process for each other entry (camera_node, a bag
+    process for the composable ones plus a process for each other entry (a bag
     player). The container reads the same graph file; it respawns if any of its nodes does."""
     inside = [s for s in nodes if composable_error(s) is None]
     if not inside:

@@ -18,11 +18,15 @@ import subprocess
 import pytest
 import yaml
 
+from sensor_msgs.msg import Image
+
 from bifocal_reid_msgs.msg import IdentityArray
 
 from bifocal_reid_ros.bench.graph import graph_nodes, write_graph_file
 from bifocal_reid_ros.graph import CONTAINER, GraphRunner, acquire_domain_id, composed, exit_reason, load_graph
-from ros_harness import RosTest
+from bifocal_reid_ros.rig.rig import default_rig, save_rig
+from bifocal_reid_ros.sim.render import scaled_rig
+from ros_harness import NodeProcess, RosTest
 from test_graph_replay import Replay, stamp_ns
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -34,10 +38,13 @@ def container(*args, env=None, timeout=60):
                           timeout=timeout, env=env)
 
 
-def test_refuses_an_entry_that_is_no_node_class():
-    result = container(GRAPH, "--nodes", "camera_node")
+def test_refuses_an_entry_that_is_no_node_class(tmp_path):
+    graph = tmp_path / "graph.yaml"
+    graph.write_text(yaml.safe_dump({"nodes": [{"executable": "dewarp_node"},
+                                               {"executable": "bifocal_bag", "name": "player"}]}))
+    result = container(graph, "--nodes", "player")
     assert result.returncode == 2
-    assert "node camera_node cannot run in bifocal_container" in result.stderr, result.stderr
+    assert "node player cannot run in bifocal_container" in result.stderr, result.stderr
     assert "dewarp_node" in result.stderr  # the composable executables are named
 
 
@@ -77,10 +84,40 @@ def test_composed_keeps_other_entries_as_processes(tmp_path):
         {"executable": "bifocal_bag", "name": "player", "arguments": ["play", "bag"]}]}))
     nodes = load_graph(graph, {})
     specs = composed(nodes, graph, {})
-    assert [s.label for s in specs] == [CONTAINER, "camera_node", "player"]
+    assert [s.label for s in specs] == [CONTAINER, "player"]
     box = specs[0]
-    assert box.arguments == [str(graph.resolve()), "--nodes", "dewarp_node", "reid_fisheye"]
+    assert box.arguments == [str(graph.resolve()), "--nodes", "camera_node", "dewarp_node", "reid_fisheye"]
     assert box.respawn and not box.params and not box.remaps
+
+
+CAMERA_SCENARIO = """
+rig: {file: rig.yaml}
+duration_s: 20.0
+rate_hz: 5.0
+lux: 500.0
+seed: 3
+people:
+  - {id: walker, texture: procedural, height_m: 1.7, waypoints: [[5.0, 1.0], [5.0, -1.0]], speed_mps: 1.0,
+     mode: back_and_forth}
+"""
+
+
+def test_camera_node_runs_in_the_container_and_feeds_its_neighbours(ros, tmp_path):
+    save_rig(scaled_rig(default_rig(), 0.25), tmp_path / "rig.yaml")
+    (tmp_path / "scenario.yaml").write_text(CAMERA_SCENARIO)
+    graph = tmp_path / "graph.yaml"
+    graph.write_text(yaml.safe_dump({"params_files": ["rig.yaml"], "nodes": [
+        {"executable": "camera_node", "params": {"sim.scenario": str(tmp_path / "scenario.yaml"), "rate_hz": 5.0}},
+        {"executable": "dewarp_node"}]}))
+    dewarped = ros.collect(Image, "fisheye/dewarped/image")
+    rectified = ros.collect(Image, "stereo/rectilinear/image_rect")
+    box = NodeProcess([shutil.which("bifocal_container"), str(graph)], ros.env, tmp_path / "container.log")
+    try:
+        assert ros.wait_for(lambda: len(dewarped) >= 3 and len(rectified) >= 3, 60, process=box), box.output()
+        assert set(ros.node.get_node_names()) >= {"camera_node", "dewarp_node"}
+    finally:
+        code = box.stop()
+    assert code == 0, box.log_path.read_text()
 
 
 @pytest.fixture(scope="module")

@@ -3,8 +3,8 @@
 ``bench_graph`` renders (once) a bag of a scenario with three people walking at 4-10 m on the
 default rig scaled by ``scale`` (1.0 = the reference 1936x1216 hardware, rgb8), then, for each
 run, each mode and each input rate, starts the graph of config/graph.yaml without camera_node
-(dewarp, ROI disparity, detector on the simulator's true boxes through ``backend: external``,
-reid per view with a gallery, height with the gate on, fusion) on a domain of its own, enrols
+(dewarp, ROI disparity, detector_node with config/graph.yaml's default backend, or
+``--detector external`` on the simulator's true boxes as the ground-truth ablation, reid per view with a gallery, height with the gate on, fusion) on a domain of its own, enrols
 the people, and replays the bag with ``bifocal_bag play --loop --restamp --rate`` so the pairs
 arrive at that rate. Modes: ``processes`` (one process per node, as bifocal_graph) and
 ``composed`` (the same nodes in one bifocal_container, as bifocal_graph --composed). Measured
@@ -39,7 +39,7 @@ import numpy as np
 import yaml
 
 from bifocal_reid_ros.bench.transport import GRAPH_IMAGE_HOPS, hop_costs
-from bifocal_reid_ros.graph import GraphRunner, NodeSpec, acquire_domain_id, composed, exit_reason
+from bifocal_reid_ros.graph import GraphRunner, NodeSpec, acquire_domain_id, composed, exit_reason, read_graph
 from bifocal_reid_ros.reliability.procstats import cpu_s, rss_kib
 from bifocal_reid_ros.rectify.stereo_rectify import default_rectified_size, native_focal_px
 from bifocal_reid_ros.rig.rig import Mounting, default_rig, load_rig, save_rig
@@ -69,17 +69,30 @@ def write_rig_files(folder: Path, scale: float, mounting: Mounting = ROBOT_MOUNT
 GROUNDTRUTH_DETECTIONS = {f"{v}/external/detections": f"{v}/groundtruth/detections" for v in ("fisheye", "rectilinear")}
 
 
+def default_detector() -> str:
+    """Return detector_node's backend in config/graph.yaml (its ``detector`` launch argument's default)."""
+    from ament_index_python.packages import get_package_share_directory
+
+    graph = Path(get_package_share_directory("bifocal_reid_ros")) / "config" / "graph.yaml"
+    return read_graph(graph).arguments["detector"].default
+
+
 def graph_nodes(rig_file: Path, view_file: Path, gallery: Path, camera: dict | None = None,
-                owner_id: str = "owner", reid: dict | None = None) -> list[NodeSpec]:
-    """The nodes of config/graph.yaml with the given rig and view files (every node gets both).
-    ``camera``: camera_node parameters, or None for no camera (a bag feeds the graph)."""
+                owner_id: str = "owner", reid: dict | None = None, detector: str = "external") -> list[NodeSpec]:
+    """Return the nodes of config/graph.yaml with the given rig and view files (every node gets both).
+
+    ``camera``: camera_node parameters, or None for no camera (a bag feeds the graph);
+    ``detector``: detector_node's backend (external: on the simulator's true boxes).
+    """
     files = [rig_file, view_file]
     reid = dict(reid or {}, gallery=str(gallery))
     nodes = [NodeSpec("camera_node", dict(camera), files)] if camera is not None else []
+    detection = NodeSpec("detector_node", {"backend": detector}, files,
+                         remaps=GROUNDTRUTH_DETECTIONS if detector == "external" else {})
     nodes += [
         NodeSpec("dewarp_node", {}, files),
         NodeSpec("disparity_node", {"roi_mode": True, "disparity_range": DISPARITY_RANGE}, files),
-        NodeSpec("detector_node", {"backend": "external"}, files, remaps=GROUNDTRUTH_DETECTIONS),
+        detection,
         NodeSpec("reid_node", dict(reid, view="fisheye"), files, "reid_fisheye"),
         NodeSpec("reid_node", dict(reid, view="rectilinear"), files, "reid_rectilinear"),
         NodeSpec("height_node", {}, files),
@@ -324,8 +337,13 @@ def _median_of(runs: list[dict]) -> dict:
 
 def bench_graph(seconds: float = 20.0, rates=(5.0, 10.0, 15.0), runs: int = 3, modes=MODES, scale: float = 1.0,
                 bag_rate_hz: float = 10.0, bag_seconds: float = 6.0, warmup_s: float = 6.0,
-                echo: bool = False) -> dict:
-    """The graph from a replayed bag, both modes at each rate, ``runs`` times (module docstring)."""
+                echo: bool = False, detector: str | None = None) -> dict:
+    """Measure the graph from a replayed bag, both modes at each rate, ``runs`` times (module docstring).
+
+    ``detector``: detector_node's backend, None for config/graph.yaml's default (external: the
+    ground-truth ablation on the bag's true boxes).
+    """
+    detector = detector or default_detector()
     work = Path(tempfile.mkdtemp(prefix="bifocal_bench_graph_"))
     load = [os.getloadavg()[0]]  # the machine is shared: its load says how far to trust the numbers
     try:
@@ -333,7 +351,7 @@ def bench_graph(seconds: float = 20.0, rates=(5.0, 10.0, 15.0), runs: int = 3, m
         rig = load_rig(rig_file)
         rectified = default_rectified_size(rig, native_focal_px(rig))
         bag, scenario = render_bag(work, bag_rate_hz, bag_seconds)
-        nodes = graph_nodes(rig_file, view_file, work / "gallery.db")
+        nodes = graph_nodes(rig_file, view_file, work / "gallery.db", detector=detector)
         graph_file = write_graph_file(work / "graph.yaml", nodes)
         measured = {mode: {rate: [] for rate in rates} for mode in modes}
         for _ in range(runs):  # modes alternate within a run: both see the same machine load
@@ -346,11 +364,12 @@ def bench_graph(seconds: float = 20.0, rates=(5.0, 10.0, 15.0), runs: int = 3, m
         shutil.rmtree(work, ignore_errors=True)
     result = {
         "scale": scale, "image": f"{round(1936 * scale)}x{round(1216 * scale)} rgb8", "people": 3,
-        "gallery_people": 3 + GALLERY_VISITORS, "detector": "external backend on the bag's true boxes",
+        "gallery_people": 3 + GALLERY_VISITORS,
+        "detector": "external backend on the bag's true boxes (ablation)" if detector == "external" else detector,
         "disparity": f"ROI mode, rectified {rectified[0]}x{rectified[1]}, {DISPARITY_RANGE} disparities",
         "bag": f"{bag_seconds:g} s at {bag_rate_hz:g} Hz, looped with restamped stamps", "runs": runs,
-        "seconds": seconds, "load_avg_1min": {"min": round(min(load), 2), "max": round(max(load), 2)}, "modes": {mode: {f"{rate:g}_hz": _median_of(measured[mode][rate]) for rate in rates}
-                                      for mode in modes},
+        "seconds": seconds, "load_avg_1min": {"min": round(min(load), 2), "max": round(max(load), 2)},
+        "modes": {mode: {f"{rate:g}_hz": _median_of(measured[mode][rate]) for rate in rates} for mode in modes},
     }
     sustained = {}
     for mode in modes:
@@ -383,10 +402,12 @@ def main(argv=None) -> int:
     parser.add_argument("--runs", type=int, default=3, help="runs (medians are reported)")
     parser.add_argument("--modes", nargs="+", choices=MODES, default=list(MODES))
     parser.add_argument("--scale", type=float, default=1.0, help="rig scale (1.0 = 1936x1216)")
+    parser.add_argument("--detector", help="detector_node backend (default: config/graph.yaml's; "
+                        "external = the ablation on the bag's true boxes)")
     parser.add_argument("--echo", action="store_true", help="forward the nodes' output")
     args = parser.parse_args(argv)
-    print(json.dumps(bench_graph(args.seconds, args.rate, args.runs, args.modes, args.scale, echo=args.echo),
-                     indent=2))
+    print(json.dumps(bench_graph(args.seconds, args.rate, args.runs, args.modes, args.scale, echo=args.echo,
+                                 detector=args.detector), indent=2))
     return 0
 
 

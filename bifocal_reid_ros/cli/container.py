@@ -5,7 +5,7 @@ selected entry (``--nodes``, default all) becomes an instance of its node class 
 the ``--ros-args`` its own process would get (name, namespace, remaps, params files, params)
 as node-local arguments, so names, topics and parameters are those of the multi-process
 graph. ``bifocal_graph --composed`` starts one container for the composable entries and a
-process for each other one (camera_node, a bag player).
+process for each other one (a bag player).
 
 Executor: a MultiThreadedExecutor with one thread per node (``--threads``). Each node keeps
 its default mutually exclusive callback group, so a node sees its callbacks one at a time as

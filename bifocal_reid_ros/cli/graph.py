@@ -6,7 +6,7 @@ restarted after its ``respawn_delay_s`` when it respawns (``respawn``, config/gr
 default); otherwise the whole graph stops (reported with the node's exit reason; exit code 1).
 Ctrl-C stops all nodes cleanly. ``--composed`` runs the composable nodes in one
 bifocal_container process instead (same names, topics and parameters) and every other entry
-(camera_node, a bag player) as its own process.
+(a bag player) as its own process.
 """
 import argparse
 import signal

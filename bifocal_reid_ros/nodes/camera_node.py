@@ -90,8 +90,8 @@ PARAMS = [
 
 
 class CameraNode(Node):
-    def __init__(self):
-        super().__init__("camera_node")
+    def __init__(self, **options):  # rclpy Node options (bifocal_container: cli_args)
+        super().__init__("camera_node", **options)
         self._closing = threading.Event()
         self.frame_sizes = {}  # (width, height) per camera of a polled source, known once the first pair is read
         self.schema = ParameterSchema(PARAMS, cross_check=self._parameters_error, overrides_check=incomplete_rig)
