@@ -105,10 +105,17 @@ def _graph():
     return bench_graph(seconds=15.0, rates=(5.0, 8.0, 10.0, 12.0), runs=3)
 
 
+def _graph_groundtruth():
+    """The whole graph on the simulator's true boxes (the ablation of detection)."""
+    from bifocal_reid_ros.bench.graph import bench_graph
+    return bench_graph(seconds=15.0, rates=(8.0, 10.0, 12.0), runs=3, detector="external")
+
+
 SECTIONS = {
     "transport": _transport, "dewarp": _dewarp, "sgm": _sgm, "disparity_node": _disparity_node,
     "stereo_accuracy": _stereo_accuracy, "features": _features, "gallery": _gallery, "render": _render,
-    "reid_node": _reid_node, "detector": _detector, "bags": _bags, "graph": _graph, "aravis": _aravis,
+    "reid_node": _reid_node, "detector": _detector, "bags": _bags, "graph": _graph,
+    "graph_groundtruth": _graph_groundtruth, "aravis": _aravis,
 }
 
 

@@ -4,9 +4,10 @@
 default rig scaled by ``scale`` (1.0 = the reference 1936x1216 hardware, rgb8), then, for each
 run, each mode and each input rate, starts the graph of config/graph.yaml without camera_node
 (dewarp, ROI disparity, detector_node with config/graph.yaml's default backend, or
-``--detector external`` on the simulator's true boxes as the ground-truth ablation, reid per view with a gallery, height with the gate on, fusion) on a domain of its own, enrols
-the people, and replays the bag with ``bifocal_bag play --loop --restamp --rate`` so the pairs
-arrive at that rate. Modes: ``processes`` (one process per node, as bifocal_graph) and
+``--detector external`` on the simulator's true boxes as the ground-truth ablation, reid per
+view with a gallery, height with the gate on, fusion) on a domain of its own, enrols the people,
+and replays the bag with ``bifocal_bag play --loop --restamp --rate`` so the pairs arrive at
+that rate. Modes: ``processes`` (one process per node, as bifocal_graph) and
 ``composed`` (the same nodes in one bifocal_container, as bifocal_graph --composed). Measured
 over ``seconds`` after a warm-up:
 
@@ -133,9 +134,11 @@ people:
 """
 GALLERY_VISITORS = 20
 MODES = ("processes", "composed")
-# The cameras' topics in the bag (groundtruth/identities is the test's, nobody subscribes it).
-PLAYED = [f"/{cam}/{topic}" for cam in ("fisheye", "rectilinear")
-          for topic in ("image_raw", "camera_info", "groundtruth/detections")] + ["/tf_static"]
+# The cameras' topics in the bag, and its true boxes for the ground-truth ablation (the player
+# waits for a subscriber on every topic it plays; groundtruth/identities is the test's).
+PLAYED = [f"/{cam}/{topic}" for cam in ("fisheye", "rectilinear") for topic in ("image_raw", "camera_info")] + \
+    ["/tf_static"]
+PLAYED_GROUNDTRUTH = [f"/{cam}/groundtruth/detections" for cam in ("fisheye", "rectilinear")]
 SUSTAINED_DROP = 0.02   # a rate is sustained when at most this share of the pairs has no identities
 LATE_S = 1.0            # identities later than this after their frame count as dropped
 TARGETS = {"identities_hz": 10.0, "latency_p50_ms": 100.0, "latency_p95_ms": 200.0}
@@ -247,15 +250,16 @@ def _enroll(observer: _Observer, scenario_path: Path) -> int:
     return len(people)
 
 
-def _player(bag: Path, rate_hz: float, bag_rate_hz: float) -> NodeSpec:
+def _player(bag: Path, rate_hz: float, bag_rate_hz: float, topics: list[str]) -> NodeSpec:
     return NodeSpec("bifocal_bag", name="bag_player", arguments=[
         "play", str(bag), "--loop", "--restamp", "--rate", f"{rate_hz / bag_rate_hz:g}", "--wait-for-subscribers",
-        "--topics", *PLAYED])
+        "--topics", *topics])
 
 
 def measure_once(mode: str, nodes: list[NodeSpec], graph_file: Path, bag: Path, scenario: Path, rate_hz: float,
-                 bag_rate_hz: float, work: Path, seconds: float, warmup_s: float, echo: bool = False) -> dict:
-    """One graph (``mode``) fed by the bag at ``rate_hz`` pairs/s, measured (module docstring)."""
+                 bag_rate_hz: float, work: Path, seconds: float, warmup_s: float, echo: bool = False,
+                 played: list[str] = PLAYED) -> dict:
+    """Measure one graph (``mode``) fed by the bag's ``played`` topics at ``rate_hz`` pairs/s (module docstring)."""
     domain_id, lock = acquire_domain_id()
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain_id), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                ROS_LOG_DIR=str(work / "ros_log"), RCUTILS_LOGGING_BUFFERED_STREAM="0")
@@ -263,21 +267,23 @@ def measure_once(mode: str, nodes: list[NodeSpec], graph_file: Path, bag: Path, 
     (work / "gallery.db").unlink(missing_ok=True)
     logs = work / f"logs_{mode}_{rate_hz:g}"
     runner = GraphRunner(composed(nodes, graph_file) if mode == "composed" else nodes, logs, env=env, echo=echo)
-    player = GraphRunner([_player(bag, rate_hz, bag_rate_hz)], logs, env=env, echo=echo)
+    player = GraphRunner([_player(bag, rate_hz, bag_rate_hz, played)], logs, env=env, echo=echo)
     observer = None
     try:
         runner.start()
         observer = _Observer(domain_id)
         _enroll(observer, scenario)
         player.start()
+        # A graph too slow to pair any frame with its detections produces no identities at all:
+        # after the wait it is measured as it is (0 identities/s, its stage rates show where).
         deadline = time.monotonic() + 120.0
         while not observer.arrivals["persons/identities"] and time.monotonic() < deadline:
             if runner.poll() or player.poll():
                 break
             time.sleep(0.2)
         dead = {**runner.poll(), **player.poll()}
-        if dead or not observer.arrivals["persons/identities"]:
-            raise RuntimeError(f"{mode} graph produced no identities: " + "; ".join(
+        if dead:
+            raise RuntimeError(f"{mode} graph: died before its first identities: " + "; ".join(
                 f"{n} {exit_reason(c)}" for n, c in dead.items()))
         time.sleep(warmup_s)
         image_subscribers = {t: observer.node.count_subscribers(t) for t in GRAPH_IMAGE_HOPS}
@@ -353,12 +359,13 @@ def bench_graph(seconds: float = 20.0, rates=(5.0, 10.0, 15.0), runs: int = 3, m
         bag, scenario = render_bag(work, bag_rate_hz, bag_seconds)
         nodes = graph_nodes(rig_file, view_file, work / "gallery.db", detector=detector)
         graph_file = write_graph_file(work / "graph.yaml", nodes)
+        played = PLAYED + (PLAYED_GROUNDTRUTH if detector == "external" else [])
         measured = {mode: {rate: [] for rate in rates} for mode in modes}
         for _ in range(runs):  # modes alternate within a run: both see the same machine load
             for rate in rates:
                 for mode in modes:
                     measured[mode][rate].append(measure_once(mode, nodes, graph_file, bag, scenario, rate, bag_rate_hz,
-                                                             work, seconds, warmup_s, echo))
+                                                             work, seconds, warmup_s, echo, played))
                     load.append(os.getloadavg()[0])
     finally:
         shutil.rmtree(work, ignore_errors=True)

@@ -45,16 +45,17 @@ def _targets(r) -> list[tuple[str, str, object, bool | None]]:
         _get(r, "features", "wall_ms_per_crop", "gog"), lambda v: v <= 30, " ms")
     add("one probe vs 10 000 gallery samples <= 5 ms",
         _get(r, "gallery", "dim64_n10000", "match_ms"), lambda v: v <= 5, " ms")
-    for mode in ("processes", "composed"):
-        where = f"whole graph from a bag, 1936x1216, 3 people, true boxes (external backend), {mode}"
-        add(f"{where}: >= 10 identities/s at 10 Hz input",
-            _get(r, "graph", "modes", mode, "10_hz", "identities_hz"), lambda v: v >= 10 * 0.98, " Hz")
-        add(f"{where}: frame-to-identities latency p50 <= 100 ms at 10 Hz",
-            _get(r, "graph", "modes", mode, "10_hz", "latency_p50_ms"), lambda v: v <= 100, " ms")
-        add(f"{where}: latency p95 <= 200 ms at 10 Hz",
-            _get(r, "graph", "modes", mode, "10_hz", "latency_p95_ms"), lambda v: v <= 200, " ms")
-        add(f"{where}: highest input rate without drops >= 10 Hz",
-            _get(r, "graph", "highest_sustained_input_hz", mode), lambda v: v >= 10, " Hz")
+    for section in ("graph", "graph_groundtruth"):
+        for mode in ("processes", "composed"):
+            where = f"whole graph from a bag, 1936x1216, 3 people, detector {_get(r, section, 'detector')}, {mode}"
+            add(f"{where}: >= 10 identities/s at 10 Hz input",
+                _get(r, section, "modes", mode, "10_hz", "identities_hz"), lambda v: v >= 10 * 0.98, " Hz")
+            add(f"{where}: frame-to-identities latency p50 <= 100 ms at 10 Hz",
+                _get(r, section, "modes", mode, "10_hz", "latency_p50_ms"), lambda v: v <= 100, " ms")
+            add(f"{where}: latency p95 <= 200 ms at 10 Hz",
+                _get(r, section, "modes", mode, "10_hz", "latency_p95_ms"), lambda v: v <= 200, " ms")
+            add(f"{where}: highest input rate without drops >= 10 Hz",
+                _get(r, section, "highest_sustained_input_hz", mode), lambda v: v >= 10, " Hz")
     runs = {run["rate_hz"]: run for run in _get(r, "aravis", "runs") or []}
     add("two GigE Vision fake cameras 1936x1216 through camera_node at 10 Hz (free run): no pair lost",
         runs.get(10.0, {}).get("pairs_lost"), lambda v: v == 0)
