@@ -106,7 +106,7 @@ def _graph():
 
 
 def _graph_groundtruth():
-    """The whole graph on the simulator's true boxes (the ablation of detection)."""
+    """Measure the whole graph on the simulator's true boxes (the ablation of detection)."""
     from bifocal_reid_ros.bench.graph import bench_graph
     return bench_graph(seconds=15.0, rates=(8.0, 10.0, 12.0), runs=3, detector="external")
 
