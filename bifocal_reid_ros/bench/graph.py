@@ -41,7 +41,8 @@ import yaml
 
 from bifocal_reid_ros.bench.transport import GRAPH_IMAGE_HOPS, hop_costs
 from bifocal_reid_ros.bench.domains import acquire_domain_id
-from bifocal_reid_ros.graph import GROUNDTRUTH_ABLATION, GraphRunner, NodeSpec, composed, exit_reason, graph_remaps
+from bifocal_reid_ros.graph import (GROUNDTRUTH_ABLATION, GraphRunner, NodeSpec, composed, exit_reason, graph_remaps,
+                                   read_graph)
 from bifocal_reid_ros.reliability.procstats import cpu_s, rss_kib
 from bifocal_reid_ros.rectify.stereo_rectify import default_rectified_size, native_focal_px
 from bifocal_reid_ros.rig.rig import Mounting, default_rig, load_rig, save_rig
@@ -74,6 +75,14 @@ def write_rig_files(folder: Path, scale: float, mounting: Mounting = ROBOT_MOUNT
 
 # The simulator's true boxes as detector_node's external input.
 GROUNDTRUTH_DETECTIONS = {f"{v}/external/detections": f"{v}/groundtruth/detections" for v in ("fisheye", "rectilinear")}
+
+
+def default_detector() -> str:
+    """Return detector_node's backend in config/graph.yaml (its ``detector`` launch argument's default)."""
+    from ament_index_python.packages import get_package_share_directory
+
+    graph = Path(get_package_share_directory("bifocal_reid_ros")) / "config" / "graph.yaml"
+    return read_graph(graph).arguments["detector"].default
 
 
 def graph_nodes(rig_file: Path, view_file: Path, gallery: Path, camera: dict | None = None,
@@ -132,9 +141,11 @@ people:
 """
 GALLERY_VISITORS = 20
 MODES = ("processes", "composed")
-# The cameras' topics in the bag (groundtruth/identities is the test's, nobody subscribes it).
-PLAYED = [f"/{cam}/{topic}" for cam in ("fisheye", "rectilinear")
-          for topic in ("image_raw", "camera_info", "groundtruth/detections")] + ["/tf_static"]
+# The cameras' topics in the bag, and its true boxes for the ground-truth ablation (the player
+# waits for a subscriber on every topic it plays; groundtruth/identities is the test's).
+PLAYED = [f"/{cam}/{topic}" for cam in ("fisheye", "rectilinear") for topic in ("image_raw", "camera_info")] + \
+    ["/tf_static"]
+PLAYED_GROUNDTRUTH = [f"/{cam}/groundtruth/detections" for cam in ("fisheye", "rectilinear")]
 SUSTAINED_DROP = 0.02   # a rate is sustained when at most this share of the pairs has no identities
 LATE_S = 1.0            # identities later than this after their frame count as dropped
 TARGETS = {"identities_hz": 10.0, "latency_p50_ms": 100.0, "latency_p95_ms": 200.0}
@@ -252,15 +263,16 @@ def _enroll(observer: _Observer, scenario_path: Path) -> int:
     return len(people)
 
 
-def _player(bag: Path, rate_hz: float, bag_rate_hz: float) -> NodeSpec:
+def _player(bag: Path, rate_hz: float, bag_rate_hz: float, topics: list[str]) -> NodeSpec:
     return NodeSpec("bifocal_bag", name="bag_player", arguments=[
         "play", str(bag), "--loop", "--restamp", "--rate", f"{rate_hz / bag_rate_hz:g}", "--wait-for-subscribers",
-        "--topics", *PLAYED])
+        "--topics", *topics])
 
 
 def measure_once(mode: str, nodes: list[NodeSpec], graph_file: Path, bag: Path, scenario: Path, rate_hz: float,
-                 bag_rate_hz: float, work: Path, seconds: float, warmup_s: float, echo: bool = False) -> dict:
-    """One graph (``mode``) fed by the bag at ``rate_hz`` pairs/s, measured (module docstring)."""
+                 bag_rate_hz: float, work: Path, seconds: float, warmup_s: float, echo: bool = False,
+                 played: list[str] = PLAYED) -> dict:
+    """Measure one graph (``mode``) fed by the bag's ``played`` topics at ``rate_hz`` pairs/s (module docstring)."""
     domain_id, lock = acquire_domain_id()
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain_id), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                ROS_LOG_DIR=str(work / "ros_log"), RCUTILS_LOGGING_BUFFERED_STREAM="0")
@@ -268,21 +280,23 @@ def measure_once(mode: str, nodes: list[NodeSpec], graph_file: Path, bag: Path, 
     (work / "gallery.db").unlink(missing_ok=True)
     logs = work / f"logs_{mode}_{rate_hz:g}"
     runner = GraphRunner(composed(nodes, graph_file) if mode == "composed" else nodes, logs, env=env, echo=echo)
-    player = GraphRunner([_player(bag, rate_hz, bag_rate_hz)], logs, env=env, echo=echo)
+    player = GraphRunner([_player(bag, rate_hz, bag_rate_hz, played)], logs, env=env, echo=echo)
     observer = None
     try:
         runner.start()
         observer = _Observer(domain_id)
         _enroll(observer, scenario)
         player.start()
+        # A graph too slow to pair any frame with its detections produces no identities at all:
+        # after the wait it is measured as it is (0 identities/s, its stage rates show where).
         deadline = time.monotonic() + 120.0
         while not observer.arrivals["persons/identities"] and time.monotonic() < deadline:
             if runner.poll() or player.poll():
                 break
             time.sleep(0.2)
         dead = {**runner.poll(), **player.poll()}
-        if dead or not observer.arrivals["persons/identities"]:
-            raise RuntimeError(f"{mode} graph produced no identities: " + "; ".join(
+        if dead:
+            raise RuntimeError(f"{mode} graph: died before its first identities: " + "; ".join(
                 f"{n} {exit_reason(c)}" for n, c in dead.items()))
         time.sleep(warmup_s)
         image_subscribers = {t: observer.node.count_subscribers(t) for t in GRAPH_IMAGE_HOPS}
@@ -343,8 +357,13 @@ def _median_of(runs: list[dict]) -> dict:
 
 def bench_graph(seconds: float = 20.0, rates=(5.0, 10.0, 15.0), runs: int = 3, modes=MODES, scale: float = 1.0,
                 bag_rate_hz: float = 10.0, bag_seconds: float = 6.0, warmup_s: float = 6.0,
-                echo: bool = False, detector: str = "stereo") -> dict:
-    """Measure the graph from a replayed bag, both modes at each rate, ``runs`` times (module docstring)."""
+                echo: bool = False, detector: str | None = None) -> dict:
+    """Measure the graph from a replayed bag, both modes at each rate, ``runs`` times (module docstring).
+
+    ``detector``: detector_node's backend, None for config/graph.yaml's default (``groundtruth``:
+    the ablation on the bag's true boxes).
+    """
+    detector = detector or default_detector()
     work = Path(tempfile.mkdtemp(prefix="bifocal_bench_graph_"))
     load = [os.getloadavg()[0]]  # the machine is shared: its load says how far to trust the numbers
     try:
@@ -354,12 +373,13 @@ def bench_graph(seconds: float = 20.0, rates=(5.0, 10.0, 15.0), runs: int = 3, m
         bag, scenario = render_bag(work, bag_rate_hz, bag_seconds)
         nodes = graph_nodes(rig_file, view_file, work / "gallery.db", detector=detector)
         graph_file = write_graph_file(work / "graph.yaml", nodes)
+        played = PLAYED + (PLAYED_GROUNDTRUTH if detector == GROUNDTRUTH_ABLATION else [])
         measured = {mode: {rate: [] for rate in rates} for mode in modes}
         for _ in range(runs):  # modes alternate within a run: both see the same machine load
             for rate in rates:
                 for mode in modes:
                     measured[mode][rate].append(measure_once(mode, nodes, graph_file, bag, scenario, rate, bag_rate_hz,
-                                                             work, seconds, warmup_s, echo))
+                                                             work, seconds, warmup_s, echo, played))
                     load.append(os.getloadavg()[0])
     finally:
         shutil.rmtree(work, ignore_errors=True)
@@ -406,8 +426,9 @@ def main(argv=None) -> int:
     parser.add_argument("--modes", nargs="+", choices=MODES, default=list(MODES))
     parser.add_argument("--scale", type=float, default=1.0, help="rig scale (1.0 = 1936x1216)")
     parser.add_argument("--echo", action="store_true", help="forward the nodes' output")
-    parser.add_argument("--detector", default="stereo", choices=("stereo", "appearance", GROUNDTRUTH_ABLATION),
-                        help="detector_node backend, or groundtruth: the ablation with the bag's true boxes")
+    parser.add_argument("--detector", choices=("stereo", "appearance", GROUNDTRUTH_ABLATION),
+                        help="detector_node backend (default: config/graph.yaml's), or groundtruth: the "
+                        "ablation with the bag's true boxes")
     args = parser.parse_args(argv)
     print(json.dumps(bench_graph(args.seconds, args.rate, args.runs, args.modes, args.scale, echo=args.echo,
                                  detector=args.detector),
