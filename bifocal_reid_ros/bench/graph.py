@@ -42,7 +42,7 @@ import yaml
 from bifocal_reid_ros.bench.transport import GRAPH_IMAGE_HOPS, hop_costs
 from bifocal_reid_ros.bench.domains import acquire_domain_id
 from bifocal_reid_ros.graph import (GROUNDTRUTH_ABLATION, GraphRunner, NodeSpec, composed, exit_reason, graph_remaps,
-                                   read_graph)
+                                    read_graph)
 from bifocal_reid_ros.reliability.procstats import cpu_s, rss_kib
 from bifocal_reid_ros.rectify.stereo_rectify import default_rectified_size, native_focal_px
 from bifocal_reid_ros.rig.rig import Mounting, default_rig, load_rig, save_rig
