@@ -1,4 +1,6 @@
 """Fusion core: path rule at the view boundaries, eq. (5) rejection, score fusion, decision."""
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -101,3 +103,18 @@ def test_a_gallery_heights_sigma_widens_the_gate():
     gallery = {"exact": 1.74, "measured": (1.74, 0.03), "far": (1.60, 0.03)}
     kept, rejected = reject_by_height(ranking, gallery, 1.80, 0.02)
     assert [p for p, _ in kept] == ["measured"] and rejected == ["exact", "far"]
+
+
+def test_height_floor_keeps_a_person_measured_a_few_centimetres_off():
+    # Tight sigmas from the stereo filter alone would reject the same person seen 6 cm taller
+    # at enrolment (posture, hair, box extent); the floor keeps them, a 15 cm difference still goes.
+    ranking = [("owner", 1.0), ("other", 1.5)]
+    gallery = {"owner": (1.81, 0.006), "other": (1.60, 0.006)}
+    kept, rejected = reject_by_height(ranking, gallery, 1.75, 0.01)
+    assert rejected == ["owner", "other"] and kept == []
+    kept, rejected = reject_by_height(ranking, gallery, 1.75, 0.01, floor_m=0.04)
+    assert [p for p, _ in kept] == ["owner"] and rejected == ["other"]
+    fisheye = obs((50, 20, 40, 100), ranking=ranking)
+    assert decide(1, fisheye, None, track_height(1.75, 0.01), gallery, SETTINGS).person_id == "owner"
+    no_floor = dataclasses.replace(SETTINGS, height_floor_m=0.0)
+    assert decide(1, fisheye, None, track_height(1.75, 0.01), gallery, no_floor).person_id == ""

@@ -81,6 +81,8 @@ PARAMS = [
           min=0, max=1000),
     Param("unknown_distance", 0.8, "unknown when the best fused score (distance / median distance) is above",
           min=0.0, max=100.0),
+    Param("height_floor_m", 0.04, "height error the measurement and gallery sigmas do not hold (posture, hair, "
+          "shoes, box extent), added in quadrature to the height gate's sigma [m]", min=0.0, max=1.0),
     Param("min_confidence", 0.05, "unknown when the confidence (s2 - s1) / s2 is below", min=0.0, max=1.0),
     Param("marker_lifetime_s", 1.0, "lifetime of the markers [s]", min=0.0, max=3600.0),
     BASE_FRAME_PARAM,
@@ -161,7 +163,8 @@ class FusionNode(Node):
         self.mounting = mounting_from_values(values)
         self.headings = Headings(values["heading_window_s"], values["heading_min_speed_mps"])
         self.settings = FusionSettings(*sizes, values["gallery_height_px"], values["min_height_fraction"],
-                                       values["border_px"], values["unknown_distance"], values["min_confidence"])
+                                       values["border_px"], values["unknown_distance"], values["min_confidence"],
+                                       values["height_floor_m"])
 
     def _on_info(self, view: str, msg: CameraInfo):
         size = (msg.width, msg.height)

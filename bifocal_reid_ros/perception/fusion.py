@@ -16,7 +16,12 @@ normalised distance.
 Rejection (eq. 5): with the track's filtered height h and sigma e, gallery people whose known
 height lies outside [h - 2e, h + 2e] are dropped; people of unknown height are never dropped.
 A gallery height with its own sigma s_g (measured at enrolment) widens the interval to
-e = sqrt(e_track^2 + s_g^2), the sigma of the difference of two independent estimates.
+e = sqrt(e_track^2 + s_g^2), the sigma of the difference of two independent estimates, and
+``height_floor_m`` f adds what neither sigma holds: e = sqrt(e_track^2 + s_g^2 + f^2). The
+filter's sigma is the stereo noise only; posture, head bob, hair, shoes and the box's extent
+shift a person's measured height by centimetres between two sightings (experiment 4 measures
+2-4 cm RMS per measurement with true boxes on the robot rig), and a gate narrower than that
+rejects the very person it should keep.
 It is applied whenever the track has a height: measured in the overlap, it still holds when
 the person walks on into the near or long range under the same track id.
 
@@ -63,6 +68,7 @@ class FusionSettings:
     border_px: int = 1
     unknown_distance: float = 0.8
     min_confidence: float = 0.05
+    height_floor_m: float = 0.04  # systematic height difference between two sightings [m] (module docstring)
 
 
 @dataclass(frozen=True)
@@ -123,15 +129,17 @@ def fuse_rankings(rankings: Sequence[Sequence]) -> list:
     return sorted(fused, key=lambda item: (item[1], item[0]))
 
 
-def reject_by_height(ranking: Sequence, gallery_heights: Mapping, height: float, sigma: float):
-    """(kept ranking, rejected person ids) by eq. (5); unknown heights are always kept.
+def reject_by_height(ranking: Sequence, gallery_heights: Mapping, height: float, sigma: float,
+                     floor_m: float = 0.0):
+    """Return (kept ranking, rejected person ids) by eq. (5); unknown heights are always kept.
 
-    ``gallery_heights``: person_id -> height [m] (known exactly) or (height, sigma) [m].
+    ``gallery_heights``: person_id -> height [m] (known exactly) or (height, sigma) [m];
+    ``floor_m``: the error neither sigma holds, added in quadrature (module docstring).
     """
     known = [pid for pid, _ in ranking if pid in gallery_heights]
     stored = np.array([gallery_heights[p] if np.ndim(gallery_heights[p]) else (gallery_heights[p], 0.0)
                        for p in known], dtype=np.float64).reshape(-1, 2)
-    e = np.sqrt(sigma ** 2 + stored[:, 1] ** 2)
+    e = np.sqrt(sigma ** 2 + stored[:, 1] ** 2 + floor_m ** 2)
     keep = dict(zip(known, keep_candidates(stored[:, 0], height, e)))
     kept = [(pid, s) for pid, s in ranking if keep.get(pid, True)]
     return kept, [pid for pid, _ in ranking if not keep.get(pid, True)]
@@ -145,7 +153,8 @@ def decide(track_id: int, fisheye: ViewObservation | None, rectilinear: ViewObse
     ranking = fuse_rankings([v.ranking for v in views])
     rejected = []
     if height is not None and math.isfinite(height.height) and math.isfinite(height.sigma):
-        ranking, rejected = reject_by_height(ranking, gallery_heights, height.height, height.sigma)
+        ranking, rejected = reject_by_height(ranking, gallery_heights, height.height, height.sigma,
+                                             settings.height_floor_m)
     if not ranking:
         return Decision(track_id, path, "", 0.0, ranking, rejected, height)
     best = ranking[0][1]
