@@ -24,7 +24,7 @@ from bifocal_reid_msgs.msg import IdentityArray
 
 from bifocal_reid_ros.bench.graph import graph_nodes, write_graph_file
 from bifocal_reid_ros.bench.domains import acquire_domain_id
-from bifocal_reid_ros.graph import CONTAINER, GraphRunner, composed, exit_reason, load_graph
+from bifocal_reid_ros.graph import CONTAINER, GROUNDTRUTH_ABLATION, GraphRunner, composed, exit_reason, load_graph
 from bifocal_reid_ros.rig.rig import default_rig, save_rig
 from bifocal_reid_ros.sim.render import scaled_rig
 from ros_harness import NodeProcess, RosTest
@@ -131,7 +131,9 @@ def decisions(tmp_path_factory):
     out, runners = {}, []
     try:
         for mode in ("processes", "composed"):
-            nodes = graph_nodes(folder / "rig.yaml", folder / "views.yaml", folder / f"gallery_{mode}.db")
+            # The bag's true boxes (the detection ablation): the test compares the two modes, not detectors.
+            nodes = graph_nodes(folder / "rig.yaml", folder / "views.yaml", folder / f"gallery_{mode}.db",
+                                detector=GROUNDTRUTH_ABLATION)
             graph = write_graph_file(folder / f"graph_{mode}.yaml", nodes)
             nodes = load_graph(graph)
             specs = composed(nodes, graph) if mode == "composed" else nodes
