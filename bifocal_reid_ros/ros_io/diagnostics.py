@@ -138,8 +138,12 @@ class Flow:
         return now - max(self.since, -math.inf if self.last is None else self.last)
 
     def never_received(self) -> bool:
-        """Return True while nothing has arrived since the node started."""
-        return self.last is None and self.since == self.started
+        """Return True while nothing has arrived since the node started.
+
+        Counted, not timed: a lazy node that subscribes late restarts its silence there, and
+        still has received nothing.
+        """
+        return self.count == 0
 
 
 def flow_level(flow: Flow, now: float, values, needed: int, min_rate_hz: float) -> tuple[int, str]:
