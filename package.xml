@@ -32,7 +32,9 @@
   <!-- Not declared, installed with pip (requirements.lock) because no rosdep key fits:
        OpenCV with the contrib modules (cv2.omnidir for the Mei fisheye, cv2.ximgproc):
        opencv-contrib-python-headless; Debian's python3-opencv is a build without them.
-       rosbags (and its apsw) for bags: on PyPI only. -->
+       rosbags (and its apsw) for bags: on PyPI only.
+       onnxruntime (CPU) for the ONNX detector and re-id backends, imported only when a model is
+       loaded: on PyPI only. -->
 
   <test_depend>python3-pytest</test_depend>
   <!-- scikit-image ships the Middlebury Motorcycle pair for the stereo benchmark (pip) -->

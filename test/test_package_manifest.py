@@ -9,7 +9,7 @@ REPO = Path(__file__).resolve().parents[1]
 # explains in a comment why pip provides them (no rosdep key fits).
 PYTHON_KEYS = {"numpy": "python3-numpy", "scipy": "python3-scipy", "yaml": "python3-yaml",
                "matplotlib": "python3-matplotlib", "gi": "python3-gi", "cv2": None, "rosbags": None, "apsw": None,
-               "skimage": None}
+               "skimage": None, "onnxruntime": None}
 
 
 def imported_modules(paths) -> set[str]:
