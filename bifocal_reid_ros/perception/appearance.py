@@ -62,7 +62,7 @@ PERSPECTIVE_TOLERANCE = 1.5
 
 
 def calibrate_box(window_box, calibration=BOX_CALIBRATION) -> tuple:
-    """Return the box of the person inside a HOG window box (x, y, w, h)."""
+    """Return the box of the person inside a HOG window box (x, y, w, h); each may be an array."""
     x, y, w, h = window_box
     ox, oy, sw, sh = calibration
     return (x + ox * w, y + oy * h, sw * w, sh * h)
@@ -266,7 +266,7 @@ class AppearanceDetector:
         boxes, margins = np.concatenate(boxes), np.concatenate(margins)
         if not len(boxes):
             return []
-        person = np.array([calibrate_box(b) for b in boxes])
+        person = np.column_stack(calibrate_box(boxes.T))
         person[:, 0] += ox
         person[:, 1] += oy
         kept = non_max_suppression(person, margins, self.settings.nms_iou)
@@ -294,7 +294,7 @@ class AppearanceDetector:
             b, m = self._windows_padded(crop, f)
             if not len(b):
                 continue
-            person = np.array([calibrate_box(bb) for bb in b])
+            person = np.column_stack(calibrate_box(b.T))
             person[:, :2] += (x0, y0)
             iou = iou_matrix(person, [person_box])[:, 0]
             ok = iou >= min_iou

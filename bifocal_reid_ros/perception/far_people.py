@@ -192,7 +192,7 @@ class FarPeopleSearch:
         windows, margins = np.concatenate([w for w, _ in found]), np.concatenate([m for _, m in found])
         if not len(windows):
             return []
-        people = np.array([calibrate_box(w) for w in windows])
+        people = np.column_stack(calibrate_box(windows.T))
         keep = self.on_ground(people)
         people, margins = people[keep], margins[keep]
         kept = non_max_suppression(people, margins, self.settings.nms_iou)

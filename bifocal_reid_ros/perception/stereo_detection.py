@@ -230,8 +230,8 @@ class StereoPersonDetector:
         rows = s.disparity_range + 1
         bins = np.clip(np.round(d).astype(np.int32), 0, rows - 1)
         extent = z / self.fy  # metres of vertical extent per pixel
-        grid = np.zeros((rows, self.size[0]), np.float64)
-        np.add.at(grid, (bins[upright], self._u[upright]), extent[upright])
+        cells = bins[upright] * self.size[0] + self._u[upright]
+        grid = np.bincount(cells, weights=extent[upright], minlength=rows * self.size[0]).reshape(rows, self.size[0])
         # 4-connected: the few pixels of intermediate disparity at a person's edge (the matcher's
         # fattening) must not bridge a person to whatever stands behind.
         count, labels = cv2.connectedComponents((grid > CELL_MIN_M).astype(np.uint8), connectivity=4)
@@ -243,17 +243,20 @@ class StereoPersonDetector:
             # coarse disparity bleeds past its sides); separate runs are separate objects.
             profile = grid[d0:d1 + 1, u0:u1 + 1].sum(axis=0)
             core = np.flatnonzero(profile >= CORE_SHARE * profile.max())
-            inside = upright & (bins >= d0) & (bins <= d1) & (self._u >= u0) & (self._u <= u1)
+            # Only the object's image columns (row-major order within them, as in the whole image).
+            cols = slice(u0, u1 + 1)
+            u, b, h = self._u[:, cols], bins[:, cols], height[:, cols]
+            inside = upright[:, cols] & (b >= d0) & (b <= d1)
             # Each column's top height (median of 3 against single-pixel spikes): a person beside
             # a taller pole, sign or wall at a similar distance is where the top jumps.
             tops = np.zeros(u1 - u0 + 1)
-            np.maximum.at(tops, self._u[inside] - u0, height[inside])
+            np.maximum.at(tops, u[inside] - u0, h[inside])
             tops = cv2.medianBlur(tops.astype(np.float32)[None, :], 3)[0] if len(tops) >= 3 else tops
             cuts = (np.diff(core) > MAX_COLUMN_GAP) | (np.abs(np.diff(tops[core])) > TOP_JUMP_M)
             for run in np.split(core, np.flatnonzero(cuts) + 1):
                 ua, ub = u0 + run[0], u0 + run[-1]
-                members = inside & (self._u >= ua) & (self._u <= ub)
-                out += self._cluster(points[members], height[members], z[members], ub - ua + 1)
+                members = inside & (u >= ua) & (u <= ub)
+                out += self._cluster(points[:, cols][members], h[members], z[:, cols][members], ub - ua + 1)
         return out
 
     def _cluster(self, pts: np.ndarray, heights: np.ndarray, depths: np.ndarray, columns: int) -> list[Candidate]:
