@@ -9,8 +9,8 @@ import pytest
 from bifocal_reid_ros.perception.appearance import (WINDOW_PERSON_PX, AppearanceDetector, AppearanceSettings,
                                                     calibrate_box, window_for)
 from bifocal_reid_ros.perception.detection import iou_matrix
-from bifocal_reid_ros.perception.stereo_detection import (StereoDetectionSettings, StereoPersonDetector,
-                                                          StereoRig)
+from bifocal_reid_ros.perception.stereo_detection import (FAR_NEAR_M, StereoDetectionSettings,
+                                                          StereoPersonDetector, StereoRig)
 from bifocal_reid_ros.rectify.dewarp import PerspectiveDewarper
 from bifocal_reid_ros.rectify.stereo_rectify import StereoRectifier
 from bifocal_reid_ros.rig.rig import Mounting, default_rig
@@ -95,15 +95,18 @@ def full_rig_detector(rig):
 def test_far_search_strips_hold_every_person_on_the_ground_at_a_level_of_its_height():
     rig = default_rig()
     search = full_rig_detector(rig)[1].far
+    # The nearest just inside the search's range (nearer people are the stereo stage's).
     people = [Person(f"p{i}", x, y, math.pi, h, procedural_appearance(np.random.default_rng(i)))
-              for i, (x, y, h) in enumerate([(6.0, 0.0, 1.75), (12.0, -2.0, 1.4), (18.0, 3.0, 2.0), (25.0, -3.0, 1.6)])]
+              for i, (x, y, h) in enumerate([(FAR_NEAR_M + 0.5, 0.0, 1.75), (12.0, -2.0, 1.4), (18.0, 3.0, 2.0),
+                                             (25.0, -3.0, 1.6)])]
     frame = renderer_for(rig).render(WorldState(tuple(people)), 500.0, np.random.default_rng(0))
     assert len(frame.people["rectilinear"]) == len(people)
+    step = search.settings.scale_step
     for truth in frame.people["rectilinear"]:
         x, y, w, h = truth.box
         _, wy, _, wh = window_for(truth.box)
         fits = [lv for lv in search.levels if lv.rows[0] <= wy and wy + wh <= lv.rows[1]
-                and lv.person_px / 1.2 <= h <= lv.person_px * 1.2]
+                and lv.person_px / step <= h <= lv.person_px * step]
         assert fits, (truth.box, [(lv.person_px, lv.rows) for lv in search.levels])
     # The strips are a small part of the image: that is what makes the search cheap.
     searched = sum((lv.rows[1] - lv.rows[0]) * lv.factor ** 2 for lv in search.levels)

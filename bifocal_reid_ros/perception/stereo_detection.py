@@ -29,7 +29,9 @@
 
 Appearance alone (``far_detections``, ``perception/far_people.py``): the rectilinear image is
 searched by HOG only in the rows where a person of ``min_height_m``..``max_height_m`` standing
-on the ground from ``FAR_NEAR_M`` on can appear, each level at the scale its rows imply. This
+on the ground from ``FAR_NEAR_M`` on can appear, each level at the scale its rows imply
+(levels ``FAR_SCALE_STEP`` apart, coarser than the appearance search's: the strips' HOG is most
+of the detector's CPU). This
 finds people beyond stereo range (smaller than the disparity resolution can cluster) and
 people nearer whom the stereo stage boxes badly (merged with an object, wrong median
 distance). Window hits are proposals from ``FAR_PROPOSAL_MARGIN`` on; those below the
@@ -77,7 +79,8 @@ FAR_CANDIDATE_M = 9.0       # beyond, a 1 px disparity error is 2 m: a cluster n
 FAR_CANDIDATE_SCORE = 0.45  # a verification score this high
 VERIFY_MIN_IOU = 0.3        # HOG windows verifying a candidate overlap its box by this much (its centre is off)
 REFINE_MARGIN = 0.0         # a verification this sure gives the candidate its rectilinear box
-FAR_NEAR_M = 5.0            # appearance search from this depth on: it finds people the stereo stage misboxes
+FAR_NEAR_M = 8.0            # appearance search from this depth on: it finds people the stereo stage misboxes
+FAR_SCALE_STEP = 1.25       # person-height ratio between its levels (1.2: ~20 % more CPU, recall within one person)
 FAR_PROPOSAL_MARGIN = -0.3  # SVM margin of a window a far search proposes (small people score low on the grid)
 FAR_VERIFIED_MARGIN = 0.15  # and the margin its verification at the exact scale must reach
 _RING = 16                  # cylinder samples around the axis, for boxes
@@ -201,7 +204,7 @@ class StereoPersonDetector:
         a = self.appearance.settings
         self.far = FarPeopleSearch(rig.rectilinear, mounting_ground(mounting, np.eye(3)), FarSearchSettings(
             near_m=FAR_NEAR_M, min_height_m=settings.min_height_m, max_height_m=settings.max_height_m,
-            min_height_px=a.min_height_px, scale_step=a.scale_step, win_stride=a.win_stride,
+            min_height_px=a.min_height_px, scale_step=FAR_SCALE_STEP, win_stride=a.win_stride,
             hit_threshold=min(a.hit_threshold, FAR_PROPOSAL_MARGIN), nms_iou=settings.nms_iou))
 
     def disparity(self, left: np.ndarray, right: np.ndarray) -> np.ndarray:
