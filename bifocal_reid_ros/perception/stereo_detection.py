@@ -29,7 +29,9 @@
 
 Appearance alone (``far_detections``, ``perception/far_people.py``): the rectilinear image is
 searched by HOG only in the rows where a person of ``min_height_m``..``max_height_m`` standing
-on the ground from ``FAR_NEAR_M`` on can appear, each level at the scale its rows imply. This
+on the ground from ``FAR_NEAR_M`` on can appear, each level at the scale its rows imply
+(levels ``FAR_SCALE_STEP`` apart, coarser than the appearance search's: the strips' HOG is most
+of the detector's CPU). This
 finds people beyond stereo range (smaller than the disparity resolution can cluster) and
 people nearer whom the stereo stage boxes badly (merged with an object, wrong median
 distance). Window hits are proposals from ``FAR_PROPOSAL_MARGIN`` on; those below the
@@ -77,7 +79,8 @@ FAR_CANDIDATE_M = 9.0       # beyond, a 1 px disparity error is 2 m: a cluster n
 FAR_CANDIDATE_SCORE = 0.45  # a verification score this high
 VERIFY_MIN_IOU = 0.3        # HOG windows verifying a candidate overlap its box by this much (its centre is off)
 REFINE_MARGIN = 0.0         # a verification this sure gives the candidate its rectilinear box
-FAR_NEAR_M = 5.0            # appearance search from this depth on: it finds people the stereo stage misboxes
+FAR_NEAR_M = 8.0            # appearance search from this depth on: it finds people the stereo stage misboxes
+FAR_SCALE_STEP = 1.25       # person-height ratio between its levels (1.2: ~20 % more CPU, recall within one person)
 FAR_PROPOSAL_MARGIN = -0.3  # SVM margin of a window a far search proposes (small people score low on the grid)
 FAR_VERIFIED_MARGIN = 0.15  # and the margin its verification at the exact scale must reach
 _RING = 16                  # cylinder samples around the axis, for boxes
@@ -201,7 +204,7 @@ class StereoPersonDetector:
         a = self.appearance.settings
         self.far = FarPeopleSearch(rig.rectilinear, mounting_ground(mounting, np.eye(3)), FarSearchSettings(
             near_m=FAR_NEAR_M, min_height_m=settings.min_height_m, max_height_m=settings.max_height_m,
-            min_height_px=a.min_height_px, scale_step=a.scale_step, win_stride=a.win_stride,
+            min_height_px=a.min_height_px, scale_step=FAR_SCALE_STEP, win_stride=a.win_stride,
             hit_threshold=min(a.hit_threshold, FAR_PROPOSAL_MARGIN), nms_iou=settings.nms_iou))
 
     def disparity(self, left: np.ndarray, right: np.ndarray) -> np.ndarray:
@@ -230,8 +233,8 @@ class StereoPersonDetector:
         rows = s.disparity_range + 1
         bins = np.clip(np.round(d).astype(np.int32), 0, rows - 1)
         extent = z / self.fy  # metres of vertical extent per pixel
-        grid = np.zeros((rows, self.size[0]), np.float64)
-        np.add.at(grid, (bins[upright], self._u[upright]), extent[upright])
+        cells = bins[upright] * self.size[0] + self._u[upright]
+        grid = np.bincount(cells, weights=extent[upright], minlength=rows * self.size[0]).reshape(rows, self.size[0])
         # 4-connected: the few pixels of intermediate disparity at a person's edge (the matcher's
         # fattening) must not bridge a person to whatever stands behind.
         count, labels = cv2.connectedComponents((grid > CELL_MIN_M).astype(np.uint8), connectivity=4)
@@ -243,17 +246,20 @@ class StereoPersonDetector:
             # coarse disparity bleeds past its sides); separate runs are separate objects.
             profile = grid[d0:d1 + 1, u0:u1 + 1].sum(axis=0)
             core = np.flatnonzero(profile >= CORE_SHARE * profile.max())
-            inside = upright & (bins >= d0) & (bins <= d1) & (self._u >= u0) & (self._u <= u1)
+            # Only the object's image columns (row-major order within them, as in the whole image).
+            cols = slice(u0, u1 + 1)
+            u, b, h = self._u[:, cols], bins[:, cols], height[:, cols]
+            inside = upright[:, cols] & (b >= d0) & (b <= d1)
             # Each column's top height (median of 3 against single-pixel spikes): a person beside
             # a taller pole, sign or wall at a similar distance is where the top jumps.
             tops = np.zeros(u1 - u0 + 1)
-            np.maximum.at(tops, self._u[inside] - u0, height[inside])
+            np.maximum.at(tops, u[inside] - u0, h[inside])
             tops = cv2.medianBlur(tops.astype(np.float32)[None, :], 3)[0] if len(tops) >= 3 else tops
             cuts = (np.diff(core) > MAX_COLUMN_GAP) | (np.abs(np.diff(tops[core])) > TOP_JUMP_M)
             for run in np.split(core, np.flatnonzero(cuts) + 1):
                 ua, ub = u0 + run[0], u0 + run[-1]
-                members = inside & (self._u >= ua) & (self._u <= ub)
-                out += self._cluster(points[members], height[members], z[members], ub - ua + 1)
+                members = inside & (u >= ua) & (u <= ub)
+                out += self._cluster(points[:, cols][members], h[members], z[:, cols][members], ub - ua + 1)
         return out
 
     def _cluster(self, pts: np.ndarray, heights: np.ndarray, depths: np.ndarray, columns: int) -> list[Candidate]:
