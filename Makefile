@@ -33,7 +33,7 @@ demo: setup
 	bash tools/with_env.sh python -m bifocal_reid_ros.demo
 
 test: setup
-	bash tools/with_env.sh python -m pytest test
+	bash tools/with_env.sh python -m pytest --durations=15 test
 
 bench: setup
 	bash tools/with_env.sh python -m bifocal_reid_ros.bench
