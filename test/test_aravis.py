@@ -277,7 +277,8 @@ def test_a_camera_that_disappears_is_an_error_the_other_streams_and_it_reconnect
     node = start_node(ros, tmp_path, {"require_both": False})
     assert ros.wait_for(lambda: len(fish) >= 5, 30, process=node), node.output()
     fake_gv.kill()
-    assert ros.wait_for(lambda: 2 in camera_levels(diagnostics, "fisheye"), 15, process=node), node.output()
+    # Losing a GigE camera is noticed by its heartbeat and stream timeouts: seconds, more on a busy machine.
+    assert ros.wait_for(lambda: 2 in camera_levels(diagnostics, "fisheye"), 30, process=node), node.output()
     seen = len(rect)
     assert ros.wait_for(lambda: len(rect) >= seen + 10, 10, process=node), "the other camera keeps streaming"
     lost_at = len(fish)

@@ -102,21 +102,43 @@ def streaming(camera, image, detections, period=0.1) -> Periodic:
     return Periodic(lambda: camera.publish(image, detections), period)
 
 
+# Requests each service refuses without changing the gallery (an empty person id).
+WARM_UP = {Enroll: {"person_id": ""}, Forget: {"person_id": ""}, ListGallery: {}}
+
+
 class GalleryClient:
     def __init__(self, ros, node, node_name="reid_node"):
         self.ros, self.node = ros, node
         self.clients = {srv: ros.node.create_client(srv, f"{node_name}/gallery/{name}")
                         for srv, name in ((Enroll, "enroll"), (Forget, "forget"), (ListGallery, "list"))}
+        self.warm = set()
 
     def call(self, srv, timeout=30.0, attempts=1, **fields):
         """Call and wait; ``attempts`` > 1 re-sends an idempotent request that got no reply (a
         request sent before the server's reader is matched is lost)."""
         client = self.clients[srv]
         assert client.wait_for_service(timeout_sec=20), self.node.output()
+        if srv not in self.warm:
+            self._warm_up(srv)
         for _ in range(attempts):
             future = client.call_async(srv.Request(**fields))
             if self.ros.wait_for(future.done, timeout / attempts, process=self.node):
                 return future.result()
+            client.remove_pending_request(future)
+        raise AssertionError(f"no reply from gallery service {srv.__name__}:\n{self.node.output()}")
+
+    def _warm_up(self, srv):
+        """Make one round trip with a request the node refuses without a change.
+
+        A reply sent before the server has matched the client's response reader is lost
+        ("failed to send response"): a non-idempotent request must not be the first.
+        """
+        client = self.clients[srv]
+        for _ in range(10):
+            future = client.call_async(srv.Request(**WARM_UP[srv]))
+            if self.ros.wait_for(future.done, 3.0, process=self.node):
+                self.warm.add(srv)
+                return
             client.remove_pending_request(future)
         raise AssertionError(f"no reply from gallery service {srv.__name__}:\n{self.node.output()}")
 
