@@ -105,9 +105,13 @@ def test_wrong_size_and_contradicting_camera_info_are_rejected(ros, dewarp):
     def warned():
         return [s for m in diagnostics.messages for s in m.status if s.hardware_id == "/dewarp_node"
                 and s.name.endswith(": rejected input") and s.level == DiagnosticStatus.WARN]
+
+    def counted_both(status):
+        counts = {v.key: int(v.value) for v in status.values}
+        return counts.get("rejected fisheye/image_raw", 0) >= 1 and counts.get("rejected fisheye/camera_info", 0) >= 1
     assert ros.wait_for(lambda: any("fisheye/image_raw" in s.message for s in warned()), 5)
-    counts = {v.key: int(v.value) for v in warned()[-1].values}
-    assert counts["rejected fisheye/image_raw"] >= 1 and counts["rejected fisheye/camera_info"] >= 1
+    # Diagnostics are sampled once a second: a later status counts the camera_info rejection too.
+    assert ros.wait_for(lambda: any(counted_both(s) for s in warned()), 5), [s.values for s in warned()[-2:]]
     # The node keeps running and later good frames are processed.
     assert publish_until(ros, node, publisher, scene(), lambda: len(dewarped)), node.output()
     assert node.returncode is None
