@@ -13,10 +13,14 @@ from pathlib import Path
 
 from rcl_interfaces.srv import SetParametersAtomically
 from rclpy.parameter import Parameter
+from sensor_msgs.msg import CameraInfo, Image
+from std_msgs.msg import Header
 
 from bifocal_reid_ros.graph import NodeSpec, graph_remaps
 from bifocal_reid_ros.ros_io.background import BackgroundNode
-from bifocal_reid_ros.ros_io.qos import SENSOR_SUBSCRIBER
+from bifocal_reid_ros.ros_io.camera_info import camera_info_from_model
+from bifocal_reid_ros.ros_io.image import array_to_image
+from bifocal_reid_ros.ros_io.qos import PUBLISHER, SENSOR_SUBSCRIBER
 
 # The default graph's remaps by node name: a node with generic topic names (disparity_node,
 # reid_node) started alone gets the graph's topics.
@@ -142,3 +146,25 @@ class RosTest:
         for process in self.processes:
             process.stop()
         self._observer.close()
+
+
+class RectilinearFeed:
+    """Publishes a BGR image with its CameraInfo on the raw rectilinear topics, one stamp per second."""
+
+    def __init__(self, ros, rig):
+        self.ros = ros
+        self.pub = ros.node.create_publisher(Image, "rectilinear/image_raw", PUBLISHER)
+        self.info_pub = ros.node.create_publisher(CameraInfo, "rectilinear/camera_info", PUBLISHER)
+        self.info = camera_info_from_model(rig.rectilinear)
+
+    def until(self, node, image, done, frames=59) -> bool:
+        """Publish ``image`` with stamps 1, 2, ... s until ``done()`` (discovery takes a moment)."""
+        for sec in range(1, frames + 1):
+            header = Header(frame_id="rectilinear_optical")
+            header.stamp.sec = sec
+            self.info.header = header
+            self.info_pub.publish(self.info)
+            self.pub.publish(array_to_image(image, "bgr8", header))
+            if self.ros.wait_for(done, 0.5, process=node):
+                return True
+        return False

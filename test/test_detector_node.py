@@ -24,6 +24,7 @@ from bifocal_reid_ros.sim.render import renderer_for, scaled_rig
 from bifocal_reid_ros.sim.textures import procedural_appearance
 from bifocal_reid_ros.sim.world import Person, WorldState
 from rigs import rig_for_size
+from ros_harness import RectilinearFeed
 
 SECURITY = Mounting(4.0, 30.0)
 # Two people crossing in front of a security rig at different distances (the nearer one's
@@ -148,21 +149,11 @@ def test_image_backends_find_people_in_video_frames_and_reject_a_wrong_size(ros,
     detector = ros.start("detector_node", params_file=tmp_path / "rig.yaml",
                          params={"backend": backend, "views": ["rectilinear"], "hog.resize": 1.0,
                                  "tracker.min_hits": 1})
-    pub = ros.node.create_publisher(Image, "rectilinear/image_raw", PUBLISHER)
-    info_pub = ros.node.create_publisher(CameraInfo, "rectilinear/camera_info", PUBLISHER)
-    info = camera_info_from_model(rig_for_size(frame.shape[1], frame.shape[0]).rectilinear)
+    feed = RectilinearFeed(ros, rig_for_size(frame.shape[1], frame.shape[0]))
     out = ros.collect(PersonDetectionArray, "rectilinear/detections")
 
     def publish_until(image, done):
-        for sec in range(1, 60):
-            header = Header(frame_id="rectilinear_optical")
-            header.stamp.sec = sec
-            info.header = header
-            info_pub.publish(info)
-            pub.publish(array_to_image(image, "bgr8", header))
-            if ros.wait_for(done, 0.5, process=detector):
-                return True
-        return False
+        return feed.until(detector, image, done)
 
     assert publish_until(frame[:100, :100].copy(),
                          lambda: "differs from the rectilinear camera" in detector.output()), detector.output()

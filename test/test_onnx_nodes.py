@@ -3,17 +3,13 @@ generated model reports in a BGR image stream; bad ONNX files stop detector_node
 at start with the problem named; reid_node refuses a gallery of another ONNX model."""
 import numpy as np
 import pytest
-from sensor_msgs.msg import CameraInfo, Image
-from std_msgs.msg import Header
 
 from bifocal_reid_msgs.msg import PersonDetectionArray
 from bifocal_reid_ros.reid.gallery import Gallery
 from bifocal_reid_ros.reid.matcher import Matcher
-from bifocal_reid_ros.ros_io.camera_info import camera_info_from_model
 from bifocal_reid_ros.ros_io.detections import detections_from_array
-from bifocal_reid_ros.ros_io.image import array_to_image
-from bifocal_reid_ros.ros_io.qos import PUBLISHER
 from onnx_models import bright_box_model, embedding_model
+from ros_harness import RectilinearFeed
 from rigs import rig_for_size, write_rig
 
 WIDTH, HEIGHT = 320, 160
@@ -29,23 +25,13 @@ def test_onnx_backend_publishes_the_models_box_in_image_pixels(ros, tmp_path):
     detector = ros.start("detector_node", params_file=tmp_path / "rig.yaml",
                          params={"backend": "onnx", "onnx.model": model, "views": ["rectilinear"],
                                  "tracker.min_hits": 1})
-    pub = ros.node.create_publisher(Image, "rectilinear/image_raw", PUBLISHER)
-    info_pub = ros.node.create_publisher(CameraInfo, "rectilinear/camera_info", PUBLISHER)
-    info = camera_info_from_model(rig_for_size(WIDTH, HEIGHT).rectilinear)
+    feed = RectilinearFeed(ros, rig_for_size(WIDTH, HEIGHT))
     out = ros.collect(PersonDetectionArray, "rectilinear/detections")
     image = np.zeros((HEIGHT, WIDTH, 3), np.uint8)
     x, y, w, h = BOX
     image[y:y + h, x:x + w] = (255, 255, 255)
     image[0:20, 0:40] = (255, 0, 0)  # blue in BGR
-    for sec in range(1, 60):
-        header = Header(frame_id="rectilinear_optical")
-        header.stamp.sec = sec
-        info.header = header
-        info_pub.publish(info)
-        pub.publish(array_to_image(image, "bgr8", header))
-        if ros.wait_for(lambda: len(out) and out.messages[-1].detections, 0.5, process=detector):
-            break
-    assert len(out) and out.messages[-1].detections, detector.output()
+    assert feed.until(detector, image, lambda: len(out) and out.messages[-1].detections), detector.output()
     (track_id, box, score), = detections_from_array(out.messages[-1])
     assert np.asarray(box, float) == pytest.approx(BOX, abs=1e-3) and score == pytest.approx(0.855, abs=1e-4)
     assert track_id >= 1 and "yolov5 layout" in detector.output() and detector.returncode is None

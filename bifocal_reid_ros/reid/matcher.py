@@ -9,24 +9,16 @@ never matched with another.
 """
 from __future__ import annotations
 
-import hashlib
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from bifocal_reid_ros.onnx_session import file_sha256
 from bifocal_reid_ros.reid.features import extract, make_extractor
 from bifocal_reid_ros.reid.model_file import load_model
 from bifocal_reid_ros.reid.xqda import cosine_distance, euclidean_distance
-
-
-def _file_digest(path: Path) -> str:
-    digest = hashlib.sha256()
-    with path.open("rb") as stream:
-        for block in iter(lambda: stream.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 @dataclass
@@ -62,7 +54,7 @@ class Matcher:
         extractor = make_extractor(model.feature_name, **model.feature_settings, **located)
         model.check_extractor(extractor)
         # The file's content names the metric: a retrained file at the same path is another model.
-        return cls(extractor, model, f"{model.feature_name}+xqda:sha256:{_file_digest(path)}")
+        return cls(extractor, model, f"{model.feature_name}+xqda:sha256:{file_sha256(path)}")
 
     @property
     def dim(self) -> int:
