@@ -59,6 +59,10 @@ BOX_CALIBRATION = (0.287, 0.096, 0.443, 0.769)
 # noise (on vtest.avi 90 % of the people are within 0.77..1.18 of the fitted line; 1.35 cut
 # small people boxed a little short).
 PERSPECTIVE_TOLERANCE = 1.5
+# A person of the previous frame is searched again within this fraction of their box width
+# (and half of it of their height) around it, at heights within this ratio of theirs.
+TRACK_REACH = 1.0
+TRACK_SCALE = 1.1
 
 
 def calibrate_box(window_box, calibration=BOX_CALIBRATION) -> tuple:
@@ -166,6 +170,22 @@ class Perspective:
         return cls(float(slope), float(offset), tolerance)
 
 
+@dataclass(frozen=True)
+class Search:
+    """One part of an image's search (:meth:`AppearanceDetector.search`).
+
+    ``roi`` (x, y, w, h) [image px]: only there (None: the whole image); ``heights`` (min, max)
+    [px]: a narrower person-height range than the settings'; ``perspective``: each level only
+    on the rows where its people can stand, and boxes whose height does not fit their foot row
+    dropped; ``levels``: indices into ``AppearanceSettings.levels()`` to run (None: all).
+    """
+
+    roi: tuple | None = None
+    heights: tuple | None = None
+    perspective: Perspective | None = None
+    levels: frozenset | None = None
+
+
 def _check_image(image: np.ndarray) -> np.ndarray:
     if not isinstance(image, np.ndarray) or image.dtype != np.uint8 or image.ndim not in (2, 3) \
             or (image.ndim == 3 and image.shape[2] not in (1, 3)):
@@ -225,9 +245,31 @@ class AppearanceDetector:
         search each level only on the rows where its people can stand, and drop boxes whose
         height does not fit their foot row.
         """
+        return self.search(image, [Search(roi, heights, perspective)])
+
+    def search(self, image: np.ndarray, searches) -> list[Detection]:
+        """People found by several :class:`Search` es of one image, merged by one NMS.
+
+        All the searches' level runs share the threads, the costliest first, so that both
+        cores stay busy to the end.
+        """
         grey = _check_image(image)
+        tasks = [task for s in searches for task in self._tasks(grey, s)]
+        # Longest first: the pool then balances the threads (cost ~ searched area at the level).
+        tasks.sort(key=lambda t: -(t[4][1] - t[4][0]) * t[0].shape[1] * t[3] ** 2)
+        found = list(self._pool.map(self._run, tasks)) if self._pool is not None else [self._run(t) for t in tasks]
+        boxes = [b for b, _ in found if len(b)]
+        if not boxes:
+            return []
+        boxes, margins = np.concatenate(boxes), np.concatenate([m for b, m in found if len(b)])
+        kept = non_max_suppression(boxes, margins, self.settings.nms_iou)
+        return [Detection(tuple(float(v) for v in boxes[i]), margin_score(float(margins[i]))) for i in kept]
+
+    def _tasks(self, grey: np.ndarray, search: Search) -> list[tuple]:
+        """Return the level runs (crop, (x, y) of its origin, perspective, factor, rows) of one search."""
         ox = oy = 0
-        if roi is not None:
+        if search.roi is not None:
+            roi = search.roi
             x0, y0 = max(0, int(math.floor(roi[0]))), max(0, int(math.floor(roi[1])))
             x1 = min(grey.shape[1], int(math.ceil(roi[0] + roi[2])))
             y1 = min(grey.shape[0], int(math.ceil(roi[1] + roi[3])))
@@ -235,15 +277,32 @@ class AppearanceDetector:
                 return []
             grey, ox, oy = grey[y0:y1, x0:x1], x0, y0
         s = self.settings
-        lo, hi = (s.min_height_px, s.max_height_px) if heights is None else heights
-        factors = [f for f in s.levels() if lo / s.scale_step <= WINDOW_PERSON_PX / f <= hi * s.scale_step]
-        tasks = [(f, None if perspective is None else self._level_rows(f, perspective, oy, grey.shape[0]))
-                 for f in factors]
-        tasks = [(f, rows) for f, rows in tasks if rows is None or rows[1] - rows[0] >= WINDOW[1] / f]
-        run = (lambda task: self._windows(grey, task[0], s.hit_threshold, task[1]))
-        found = list(self._pool.map(run, tasks)) if self._pool is not None else [run(t) for t in tasks]
-        detections = self._finish([b for b, _ in found], [m for _, m in found], ox, oy)
-        return detections if perspective is None else [d for d in detections if perspective.fits(d.box)]
+        lo, hi = (s.min_height_px, s.max_height_px) if search.heights is None else search.heights
+        tasks = []
+        for i, f in enumerate(s.levels()):
+            if not lo / s.scale_step <= WINDOW_PERSON_PX / f <= hi * s.scale_step \
+                    or (search.levels is not None and i not in search.levels):
+                continue
+            p = search.perspective
+            rows = (0, grey.shape[0]) if p is None else self._level_rows(f, p, oy, grey.shape[0])
+            if rows[1] - rows[0] >= WINDOW[1] / f:
+                tasks.append((grey, (ox, oy), p, f, rows))
+        return tasks
+
+    def _run(self, task) -> tuple[np.ndarray, np.ndarray]:
+        """Return the calibrated person boxes in image pixels and their margins of one level run."""
+        grey, (ox, oy), perspective, factor, rows = task
+        boxes, margins = self._windows(grey, factor, self.settings.hit_threshold,
+                                       None if rows == (0, grey.shape[0]) else rows)
+        if not len(boxes):
+            return boxes, margins
+        person = np.column_stack(calibrate_box(boxes.T))
+        person[:, 0] += ox
+        person[:, 1] += oy
+        if perspective is not None:
+            fits = np.array([perspective.fits(b) for b in person], dtype=bool)
+            person, margins = person[fits], margins[fits]
+        return person, margins
 
     def _level_rows(self, factor: float, perspective: Perspective, top: int, height: int) -> tuple[int, int]:
         """Return the rows (first, end) that hold every plausible window of the level ``factor``.
@@ -259,18 +318,6 @@ class AppearanceDetector:
         first = math.floor(first_foot - _FOOT_IN_WINDOW * window_h - stride) - top
         end = math.ceil(last_foot + (1.0 - _FOOT_IN_WINDOW) * window_h + stride) - top
         return max(0, first), min(height, end)
-
-    def _finish(self, boxes, margins, ox, oy) -> list[Detection]:
-        if not boxes:
-            return []
-        boxes, margins = np.concatenate(boxes), np.concatenate(margins)
-        if not len(boxes):
-            return []
-        person = np.column_stack(calibrate_box(boxes.T))
-        person[:, 0] += ox
-        person[:, 1] += oy
-        kept = non_max_suppression(person, margins, self.settings.nms_iou)
-        return [Detection(tuple(float(v) for v in person[i]), margin_score(float(margins[i]))) for i in kept]
 
     def verify(self, image: np.ndarray, person_box, min_iou: float = 0.5) -> Detection | None:
         """Verify a candidate person box with HOG at the scale it implies.
@@ -321,32 +368,57 @@ class AppearanceDetector:
 class SequenceDetector:
     """The appearance detector over the frames of one fixed camera, narrowed by the perspective.
 
-    The perspective is learnt from the detector's own detections (see the module doc): every
-    ``refresh_every``-th frame, and every frame until a perspective fits, is searched whole;
-    detections with a score of at least ``min_score`` feed the fit (the last ``memory`` of them).
+    The perspective is learnt from the detector's own detections (see the module doc); until
+    one fits, every frame is searched whole. Then the search is spread over frames: frame ``k``
+    runs the levels ``i`` with ``i % phases == k % phases`` on their perspective rows, one of
+    them (round robin) on the whole frame instead (so every level sees the whole frame once in
+    about ``len(levels)`` frames, which keeps the fit seeing people outside the bands), and
+    re-finds each person of the previous frame in a small region around them at its own
+    height. Detections with a score of at least ``min_score`` feed the fit (the last
+    ``memory`` of them).
     """
 
-    def __init__(self, detector: AppearanceDetector, tolerance: float = PERSPECTIVE_TOLERANCE, refresh_every: int = 25,
+    def __init__(self, detector: AppearanceDetector, tolerance: float = PERSPECTIVE_TOLERANCE, phases: int = 2,
                  memory: int = 300, min_score: float = 0.62):
         if not tolerance > 1.0:
             raise ValueError(f"tolerance: must be > 1, got {tolerance!r}")
-        if refresh_every < 1:
-            raise ValueError(f"refresh_every: must be >= 1, got {refresh_every!r}")
+        levels = len(detector.settings.levels())
+        if not 1 <= phases <= levels:
+            raise ValueError(f"phases: must be within [1, {levels}] (the detector's levels), got {phases!r}")
         self.detector = detector
         self.tolerance = tolerance
-        self.refresh_every = refresh_every
+        self.phases = phases
         self.min_score = min_score
         self.perspective: Perspective | None = None
         self._people = deque(maxlen=memory)  # (foot row, height) [px]
+        self._previous: list[Detection] = []
         self._frames = 0
 
     def detect(self, image: np.ndarray) -> list[Detection]:
         """Return the people in the next frame (as :meth:`AppearanceDetector.detect`)."""
-        prior = self.perspective if self._frames % self.refresh_every else None
-        found = self.detector.detect(image, perspective=prior)
+        found = self.detector.search(image, self.searches())
         self._frames += 1
+        self._previous = found
         self._people.extend((d.box[1] + d.box[3], d.box[3]) for d in found if d.score >= self.min_score)
         if self._people:
             feet, heights = zip(*self._people)
             self.perspective = Perspective.fit(feet, heights, self.tolerance)
         return found
+
+    def searches(self) -> list[Search]:
+        """Return the searches of the next frame (see the class doc)."""
+        p = self.perspective
+        if p is None:
+            return [Search()]
+        k = self._frames
+        mine = [i for i in range(len(self.detector.settings.levels())) if i % self.phases == k % self.phases]
+        whole = mine[(k // self.phases) % len(mine)]
+        searches = [Search(levels=frozenset([whole])), Search(perspective=p, levels=frozenset(mine) - {whole})]
+        for d in self._previous:
+            w, h = d.box[2:]
+            # The person's window, widened by how far a walker can move between frames.
+            wx, wy, ww, wh = window_for(d.box)
+            reach_x, reach_y = TRACK_REACH * w, 0.5 * TRACK_REACH * h
+            searches.append(Search((wx - reach_x, wy - reach_y, ww + 2 * reach_x, wh + 2 * reach_y),
+                                   (h / TRACK_SCALE, h * TRACK_SCALE), p))
+        return searches
