@@ -58,3 +58,75 @@ def test_people_small_and_large_are_still_found_when_the_learnt_perspective_narr
         narrowed = np.array([d.box for d in detector.detect(frames[index], roi=roi, perspective=perspective)])
         assert len(narrowed) and (iou_matrix(standing, narrowed).max(axis=1) >= 0.5).all(), \
             (index, roi, standing, narrowed)
+
+
+def _vtest_frames(shared_data, first, count):
+    capture = cv2.VideoCapture(str(shared_data / "video" / "vtest.avi"))
+    frames = []
+    for index in range(first + count):
+        ok, frame = capture.read()
+        assert ok, f"vtest.avi ended at frame {index}"
+        if index >= first:
+            frames.append(cv2.cvtColor(frame, cv2.COLOR_BGR2RGB))
+    capture.release()
+    return frames
+
+
+def test_a_person_is_found_at_several_sizes_with_a_box_that_scales_with_them(shared_data):
+    frame = _vtest_frames(shared_data, 700, 1)[0]
+    detector = AppearanceDetector()
+    found = [d for d in detector.detect(frame) if d.box[3] > 100 and d.score > 0.7]
+    assert found, "no clear near person in frame 700"
+    x, y, w, h = found[0].box
+    # The person with half a box of context each side, on a plain grey canvas at several sizes.
+    x0, y0 = int(max(0, x - w)), int(max(0, y - 0.3 * h))
+    crop = frame[y0:int(min(frame.shape[0], y + 1.3 * h)), x0:int(min(frame.shape[1], x + 2 * w))]
+    for height in (50.0, 80.0, 160.0, 260.0):
+        scale = height / h
+        small = cv2.resize(crop, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA if scale < 1 else
+                           cv2.INTER_LINEAR)
+        canvas = np.full((small.shape[0] + 200, small.shape[1] + 200, 3), 128, dtype=np.uint8)
+        canvas[100:100 + small.shape[0], 100:100 + small.shape[1]] = small
+        expected = (100 + (x - x0) * scale, 100 + (y - y0) * scale, w * scale, h * scale)
+        boxes = np.array([d.box for d in detector.detect(canvas)]).reshape(-1, 4)
+        assert len(boxes), f"person {height:.0f} px tall not found"
+        best = boxes[np.argmax(iou_matrix(boxes, [expected])[:, 0])]
+        assert iou_matrix([best], [expected])[0, 0] >= 0.5, (height, best, expected)
+        # The calibrated box bounds the person, not the window: a standing body's proportions.
+        assert 0.8 < best[3] / height < 1.25 and 0.25 < best[2] / best[3] < 0.6, (height, best)
+
+
+def test_the_sequence_detector_keeps_people_between_its_partial_searches(shared_data):
+    frames = _vtest_frames(shared_data, 300, 40)
+    sequence = SequenceDetector(AppearanceDetector(), phases=2)
+    whole = AppearanceDetector()
+    kept = total = 0
+    for frame in frames:
+        fitted = sequence.perspective
+        found = np.array([d.box for d in sequence.detect(frame)]).reshape(-1, 4)
+        if fitted is None:
+            continue
+        assert len(sequence.searches()) > 2, "no partial search after the perspective fitted"
+        # Against the full narrowed search of the same frame (every level, every frame).
+        full = np.array([d.box for d in whole.detect(frame, perspective=fitted)]).reshape(-1, 4)
+        total += len(full)
+        if len(full) and len(found):
+            kept += int((iou_matrix(full, found).max(axis=1) >= 0.5).sum())
+    assert sequence.perspective is not None and total > 50, (sequence.perspective, total)
+    assert kept >= 0.85 * total, (kept, total)
+
+
+def test_bad_input_and_settings_are_refused():
+    detector = AppearanceDetector(threads=1)
+    with pytest.raises(ValueError, match="image"):
+        detector.detect(np.zeros((100, 100), dtype=np.float32))
+    with pytest.raises(ValueError, match="image"):
+        detector.detect(np.zeros((100, 100, 4), dtype=np.uint8))
+    with pytest.raises(ValueError, match="phases"):
+        SequenceDetector(detector, phases=0)
+    with pytest.raises(ValueError, match="phases"):
+        SequenceDetector(detector, phases=len(detector.settings.levels()) + 1)
+    with pytest.raises(ValueError, match="tolerance"):
+        SequenceDetector(detector, tolerance=1.0)
+    assert detector.detect(np.zeros((50, 40, 3), dtype=np.uint8)) == []   # smaller than any window
+    assert detector.detect(np.zeros((200, 200), dtype=np.uint8), roi=(300, 300, 10, 10)) == []

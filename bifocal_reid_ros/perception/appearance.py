@@ -378,7 +378,7 @@ class SequenceDetector:
     ``memory`` of them).
     """
 
-    def __init__(self, detector: AppearanceDetector, tolerance: float = PERSPECTIVE_TOLERANCE, phases: int = 2,
+    def __init__(self, detector: AppearanceDetector, tolerance: float = PERSPECTIVE_TOLERANCE, phases: int = 3,
                  memory: int = 300, min_score: float = 0.62):
         if not tolerance > 1.0:
             raise ValueError(f"tolerance: must be > 1, got {tolerance!r}")
