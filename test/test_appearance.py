@@ -98,7 +98,7 @@ def test_a_person_is_found_at_several_sizes_with_a_box_that_scales_with_them(sha
 
 def test_the_sequence_detector_keeps_people_between_its_partial_searches(shared_data):
     frames = _vtest_frames(shared_data, 300, 40)
-    sequence = SequenceDetector(AppearanceDetector(), phases=2)
+    sequence = SequenceDetector(AppearanceDetector())
     whole = AppearanceDetector()
     kept = total = 0
     for frame in frames:

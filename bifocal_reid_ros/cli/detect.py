@@ -8,8 +8,9 @@ backend needs the rig's rectified pair: it runs in detector_node (``backend: ste
 
 The frames are taken as one fixed camera's: the appearance backend learns the scene's
 perspective (person height by foot row) from its own detections and then searches each person
-size only where it can stand, the whole frame every 25th processed frame (``--perspective off``:
-every frame whole, e.g. for a folder of unrelated images).
+size only where it can stand, spread over frames (a third of the sizes per frame, one of them on
+the whole frame, and the previous frame's people re-found around where they were;
+``--perspective off``: every frame whole at every size, e.g. for a folder of unrelated images).
 
 Output: ``--format json`` prints one JSON document, per frame ``{"frame", "stamp_ns"?, "boxes":
 [[x, y, w, h], ...] (pixels), "scores": [...]}``; ``text`` (default) one line per frame.

@@ -9,7 +9,9 @@ The 64x128 HOG window holds a person about ``WINDOW_PERSON_PX`` (96) pixels tall
 from ``96 / min_height_px`` (up-sampling: people of 48 px are found on a 2x image) down to
 ``96 / max_height_px``, in steps of ``scale_step``. Each level is one ``HOGDescriptor.detect``
 call, so the cost is the sum of the level areas: the smallest people dominate, and the
-range (not the full pyramid OpenCV would run) is what keeps the detector fast.
+range (not the full pyramid OpenCV would run) is what keeps the detector fast. The level runs
+of an image (and of several searches of it, :meth:`AppearanceDetector.search`) share the
+threads, the costliest first, so that both cores stay busy (OpenCV releases the GIL).
 
 The window's box is larger than the person (margins around the body). ``BOX_CALIBRATION``
 maps a window to the box of the person's extent; it was measured on rendered people of
@@ -27,16 +29,22 @@ stand on a ground plane, so a person's height in the image is close to a linear 
 the row of their feet (``Perspective``; slope and offset fitted to the detector's own
 detections by ``SequenceDetector``, nothing given). Each level then runs only on the rows
 where feet of its person heights can be, within ``tolerance``, and a box whose height does
-not fit its foot row is dropped. The small people (the up-sampled levels, most of the cost)
-are then searched only in the image band near the horizon. Every ``refresh_every``-th frame
-is searched whole, so the fit keeps seeing people outside the band.
+not fit its foot row is dropped (before NMS, so that a part of a person cannot suppress the
+whole). The small people (the up-sampled levels, most of the cost) are then searched only in
+the image band near the horizon. The search is also spread over frames: each frame runs a
+third of the levels (``phases``) on their bands, one of them on the whole frame instead (round
+robin, so the fit keeps seeing people outside the bands), and re-finds every person of the
+previous frame in a small region around them at their own height, so that a person is not
+lost on the frames that skip their level.
 
 Limits (monocular): a person must be upright and mostly unoccluded (the HOG template is a
 whole standing body), at least ``min_height_px`` tall; groups of people standing close
 merge or are split at the window width; the linear SVM fires on some upright textured
 clutter (signs, tree trunks) at margins comparable to real people. With the perspective
 prior, people not standing on the common ground plane (stairs, balconies, a second floor)
-are found only on the whole-frame refreshes.
+are found only on the whole-frame runs of a level; a person who appears (or whose previous
+box was lost) is found when the phase of their level comes round, up to ``phases - 1`` frames
+late.
 """
 from __future__ import annotations
 
