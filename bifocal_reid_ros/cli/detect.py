@@ -8,9 +8,10 @@ backend needs the rig's rectified pair: it runs in detector_node (``backend: ste
 
 The frames are taken as one fixed camera's: the appearance backend learns the scene's
 perspective (person height by foot row) from its own detections and then searches each person
-size only where it can stand, spread over frames (a third of the sizes per frame, one of them on
-the whole frame, and the previous frame's people re-found around where they were;
-``--perspective off``: every frame whole at every size, e.g. for a folder of unrelated images).
+size only where it can stand, spread over frames (``--phases``: a third of the sizes per frame, one
+of them on the whole frame, and the previous frame's people re-found around where they were; this
+needs consecutive frames: with ``--every`` > 1 give ``--phases 1``; ``--perspective off``: every
+frame whole at every size, e.g. for a folder of unrelated images).
 
 Output: ``--format json`` prints one JSON document, per frame ``{"frame", "stamp_ns"?, "boxes":
 [[x, y, w, h], ...] (pixels), "scores": [...]}``; ``text`` (default) one line per frame.
@@ -113,6 +114,8 @@ def build_parser() -> ArgumentParser:
                    help="network input for a model with dynamic dims (onnx)")
     p.add_argument("--perspective", choices=("learn", "off"), default="learn",
                    help="learn the scene's perspective and narrow the search by it (appearance)")
+    p.add_argument("--phases", type=positive_int, default=3,
+                   help="spread the sizes searched over this many consecutive frames (appearance; 1: all every frame)")
     p.add_argument("--every", type=positive_int, default=1, help="process every N-th frame")
     p.add_argument("--max-frames", type=positive_int, help="stop after this many processed frames")
     p.add_argument("--format", choices=("text", "json"), default="text")
@@ -130,7 +133,7 @@ def make_detector(args):
     if args.backend == "appearance":
         detector = AppearanceDetector(AppearanceSettings(args.min_height, max(args.min_height, args.max_height),
                                                          hit_threshold=args.threshold))
-        return SequenceDetector(detector) if args.perspective == "learn" else detector
+        return SequenceDetector(detector, phases=args.phases) if args.perspective == "learn" else detector
     return HogDetector(HogSettings(resize=1.0, hit_threshold=args.threshold))
 
 

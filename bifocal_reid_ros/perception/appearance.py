@@ -42,7 +42,8 @@ whole standing body), at least ``min_height_px`` tall; groups of people standing
 merge or are split at the window width; the linear SVM fires on some upright textured
 clutter (signs, tree trunks) at margins comparable to real people. With the perspective
 prior, people not standing on the common ground plane (stairs, balconies, a second floor)
-are found only on the whole-frame runs of a level; a person who appears (or whose previous
+are not reported (their boxes still feed the fit: when the scene changes, it is refused and
+every frame searched whole until a new one fits); a person who appears (or whose previous
 box was lost) is found when the phase of their level comes round, up to ``phases - 1`` frames
 late.
 """
@@ -404,14 +405,18 @@ class SequenceDetector:
 
     def detect(self, image: np.ndarray) -> list[Detection]:
         """Return the people in the next frame (as :meth:`AppearanceDetector.detect`)."""
+        prior = self.perspective
         found = self.detector.search(image, self.searches())
+        # The whole-frame level's boxes feed the fit (so that it sees a changed scene) but are
+        # reported only when they fit the perspective, as every other level's.
+        reported = found if prior is None else [d for d in found if prior.fits(d.box)]
         self._frames += 1
-        self._previous = found
+        self._previous = reported
         self._people.extend((d.box[1] + d.box[3], d.box[3]) for d in found if d.score >= self.min_score)
         if self._people:
             feet, heights = zip(*self._people)
             self.perspective = Perspective.fit(feet, heights, self.tolerance)
-        return found
+        return reported
 
     def searches(self) -> list[Search]:
         """Return the searches of the next frame (see the class doc)."""
