@@ -383,8 +383,8 @@ class SequenceDetector:
     them (round robin) on the whole frame instead (so every level sees the whole frame once in
     about ``len(levels)`` frames, which keeps the fit seeing people outside the bands), and
     re-finds each person of the previous frame in a small region around them at its own
-    height. Detections with a score of at least ``min_score`` feed the fit (the last
-    ``memory`` of them).
+    height. Once a perspective fits, only boxes that fit it are reported. Detections with a
+    score of at least ``min_score`` feed the fit (the last ``memory`` of them).
     """
 
     def __init__(self, detector: AppearanceDetector, tolerance: float = PERSPECTIVE_TOLERANCE, phases: int = 3,
