@@ -63,10 +63,11 @@ def _targets(r) -> list[tuple[str, str, object, bool | None]]:
         _get(r, "aravis", "software_trigger_10hz", "pairs_lost"), lambda v: v == 0)
     add("stereo detector (the rig's default backend), one full-resolution pair <= 60 ms",
         _get(r, "detector", "stereo", "pair", "median_ms"), lambda v: v <= 60, " ms")
-    for mode, what in (("appearance_perspective", "a video's frame, perspective learnt"),
-                       ("appearance_whole", "whole frame")):
-        add(f"monocular appearance detector, 768x576 vtest.avi ({what}, 2 threads): <= 150 ms per frame (wall)",
-            _get(r, "monocular_detector", mode, "wall_ms"), lambda v: v <= 150, " ms")
+    # A video gets the sequence detector: its mean per frame is the cost; the worst frame is shown beside it.
+    for stat, what in (("mean", "mean"), ("max", "worst frame")):
+        add(f"monocular appearance detector, 768x576 vtest.avi (sequence detector, {what}, 2 threads): "
+            "<= 150 ms per frame (wall)",
+            _get(r, "monocular_detector", "appearance_sequence", f"wall_ms_{stat}"), lambda v: v <= 150, " ms")
     add("render one full-resolution pair well under 1 s", _get(r, "render", "median_ms"), lambda v: v < 500, " ms")
     return rows
 
