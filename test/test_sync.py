@@ -129,3 +129,79 @@ def test_time_sync_follows_the_parameters():
     assert isinstance(time_sync(("a", "b"), False, 4, 0.02), ExactTimeSync)
     approx = time_sync(("a", "b"), True, 7, 0.02, primary="b")
     assert isinstance(approx, ApproximateTimeSync) and approx.primary == "b" and approx.queue_size == 7
+
+
+def images_with_late_detections(sync, frames: int, period_ms: int, lag_frames: int, skipped=()):
+    """Feed images every ``period_ms`` and each frame's detections ``lag_frames`` frames later
+    (none for the ``skipped`` frames, as a detector dropping stale frames); return the sets."""
+    sets = []
+    for k in range(frames + lag_frames):
+        if k < frames:
+            out = sync.add("image", stamp(1000 + k * period_ms), f"image{k}")
+            assert out is None
+        late = k - lag_frames
+        if late >= 0 and late not in skipped:
+            out = sync.add("detections", stamp(1000 + late * period_ms), f"det{late}")
+            if out is not None:
+                sets.append((out["image"], out["detections"]))
+    return sets
+
+
+def test_a_window_pairs_a_slow_input_that_a_count_of_pending_sets_loses():
+    # Detections 6 frames behind the images at 30 Hz (0.2 s): four pending stamps lose every one.
+    by_count = ExactTimeSync(("image", "detections"), max_pending=4)
+    assert images_with_late_detections(by_count, 30, 33, 6) == []
+    by_time = ExactTimeSync(("image", "detections"), max_pending=64, window_s=0.3)
+    sets = images_with_late_detections(by_time, 30, 33, 6)
+    assert sets == [(f"image{k}", f"det{k}") for k in range(30)]
+    assert by_time.dropped == 0 and not by_time.unpaired
+
+
+def test_the_window_bounds_what_waits_by_stamp_and_counts_it():
+    sync = ExactTimeSync(("image", "detections"), max_pending=1000, window_s=0.5)
+    for k in range(100):  # 10 Hz, no detections at all
+        sync.add("image", stamp(1000 + k * 100), k)
+        assert len(sync._pending) <= 6  # the stamps within 0.5 s of the newest
+    assert sync.dropped == sync.unpaired["image"] == 100 - len(sync._pending)
+    # A detection older than the window finds nothing and is counted too.
+    assert sync.add("detections", stamp(1000), "old") is None
+    assert sync.unpaired["detections"] == 1
+
+
+def test_frames_the_slow_input_skips_are_dropped_once_a_later_one_pairs():
+    sync = ExactTimeSync(("image", "detections"), max_pending=64, window_s=1.0)
+    sets = images_with_late_detections(sync, 20, 100, 3, skipped={4, 5, 11})
+    assert [d for _, d in sets] == [f"det{k}" for k in range(20) if k not in {4, 5, 11}]
+    assert sync.unpaired["image"] == 3 and sync.unpaired["detections"] == 0
+
+
+def test_the_count_caps_the_memory_under_a_window():
+    sync = ExactTimeSync(("image", "detections"), max_pending=3, window_s=10.0)
+    for k in range(10):
+        sync.add("image", stamp(1000 + k * 100), k)
+    assert len(sync._pending) == 3 and sync.dropped == 7
+
+
+def test_approximate_pairing_with_a_window_keeps_a_lagging_partner():
+    # Detections 5 frames late with a 3 ms stamp offset; queue_size alone (4) would lose them.
+    def run(sync):
+        sets = []
+        for k in range(25):
+            sync.add("image", stamp(1000 + k * 50), f"image{k}")
+            if k >= 5:
+                out = sync.add("detections", stamp(1000 + (k - 5) * 50 + 3), f"det{k - 5}")
+                if out is not None:
+                    sets.append(out["image"])
+        return sets
+    assert run(ApproximateTimeSync(("image", "detections"), tolerance_s=0.01, queue_size=4)) == []
+    windowed = ApproximateTimeSync(("image", "detections"), tolerance_s=0.01, queue_size=64, window_s=0.4)
+    assert run(windowed) == [f"image{k}" for k in range(20)]
+    for k in range(25, 60):  # no detections any more: what waits stays within the window
+        windowed.add("image", stamp(1000 + k * 50), k)
+    assert len(windowed._queues["image"]) <= 9
+    assert windowed.unpaired["image"] == 60 - 20 - len(windowed._queues["image"])
+
+
+def test_time_sync_passes_the_window():
+    assert time_sync(("a", "b"), False, 4, 0.02, window_s=0.5).window_ns == 500 * MS
+    assert time_sync(("a", "b"), True, 4, 0.02, window_s=0.25).window_ns == 250 * MS

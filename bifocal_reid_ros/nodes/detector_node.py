@@ -27,7 +27,10 @@ a changed CameraInfo is followed.
 Input arriving before the CameraInfos it needs is rejected with the reason. With both views,
 the two inputs of one stamp are tracked together (exact stamp match, or within the tolerance
 with ``approximate_sync``; each view's detections keep that view's stamp); a stamp whose
-partner never arrives is counted as unpaired on ``/diagnostics``.
+partner never arrives is counted as unpaired on ``/diagnostics``. The stereo backend detects in
+a worker thread on the newest complete set only (ros_io/newest.py): sets that arrive while it
+is busy replace each other, and the replaced ones are counted on ``/diagnostics`` (``stereo
+sets``) instead of queueing behind.
 """
 
 import numpy as np
@@ -49,6 +52,7 @@ from bifocal_reid_ros.ros_io.camera_info import CameraInfoError, camera_info_key
 from bifocal_reid_ros.ros_io.detections import detection_array, detections_from_array
 from bifocal_reid_ros.ros_io.image import ImageConversionError, convert_encoding, decoded, image_to_array
 from bifocal_reid_ros.ros_io.diagnostics import DIAGNOSTICS_PARAMS, InputMonitor, sync_params
+from bifocal_reid_ros.ros_io.newest import NewestWins
 from bifocal_reid_ros.ros_io.parameters import Param, ParameterSchema
 from bifocal_reid_ros.ros_io.rejections import RejectionLog
 from bifocal_reid_ros.ros_io.qos import PUBLISHER, SENSOR_SUBSCRIBER
@@ -198,6 +202,8 @@ class DetectorNode(Node):
                     if view == "fisheye" else "rectilinear/image_raw"
                 self.inputs.subscribe(Image, topic, lambda m, v=view: self._on_image(v, m), SENSOR_SUBSCRIBER)
         if self.stereo:
+            # Detection takes longer than a frame on a loaded machine: it works on the newest set only.
+            self.newest = NewestWins(self._reject, self._detect_stereo, "stereo sets")
             for key, topic in RECTIFIED.items():
                 self.inputs.subscribe(Image, topic, lambda m, k=key: self._on_stereo_input(k, m), SENSOR_SUBSCRIBER)
         self.add_post_set_parameters_callback(lambda _: self._build(self.schema.values))
@@ -289,8 +295,11 @@ class DetectorNode(Node):
         if not self._wanted():
             return
         frame = self.sync.add(key, stamp_key(msg.header), msg)
-        if frame is None:
-            return
+        if frame is not None:
+            self.newest.submit(frame)
+
+    def _detect_stereo(self, frame: dict):
+        """Detect and track one complete stereo set (in the worker thread: the newest set wins)."""
         try:
             cameras = self._cameras()
         except CameraInfoError as err:
@@ -366,6 +375,12 @@ class DetectorNode(Node):
             return self._reject(f"frame at {t:.3f} s", str(err))
         for v, (h, _) in frame.items():
             self.pubs[v].publish(detection_array(h, ((b.track_id, b.box, b.score) for b in tracked[v])))
+
+    def destroy_node(self):
+        """Stop the stereo worker and destroy the node."""
+        if self.stereo:
+            self.newest.close()
+        return super().destroy_node()
 
 
 main = main_for(DetectorNode, "detector_node")

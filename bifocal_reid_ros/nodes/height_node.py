@@ -39,9 +39,9 @@ PARAMS = [
           min=0.01, max=3600.0),
     Param("min_valid_pixels", 30, "valid disparity pixels needed in the torso band (and on the ground "
           "for the plane fit)", min=1, max=1000000),
-    # Disparity trails the detections by several frames (SGM is the slow stage): keep
-    # enough detections waiting for it.
-    *sync_params(queue_size=16), *DIAGNOSTICS_PARAMS,
+    # Disparity trails the detections (SGM is the slow stage): detections wait for it by time;
+    # they are small, so the count cap is generous.
+    *sync_params(queue_size=32, window_s=1.0), *DIAGNOSTICS_PARAMS,
     *mounting_params(),
 ]
 

@@ -1,7 +1,8 @@
 """reid_node: 2D re-identification of the detections of one view against the gallery.
 
 Subscribes ``image`` and ``detections`` (paired by identical stamps, or around the image within
-the tolerance with ``approximate_sync``) and publishes ``reid`` (ReIdResultArray, header copied
+the tolerance with ``approximate_sync``; images wait ``pairing_window_s`` for their detections,
+which trail them by the detector's time) and publishes ``reid`` (ReIdResultArray, header copied
 from the image, ``view`` from the parameter; one result per accepted detection with the box as
 cropped, i.e. clipped to the image; an empty array when no detection is usable). A graph runs
 one reid_node per view, set up by remapping (config/graph.yaml): the fisheye detector runs on
@@ -105,7 +106,9 @@ PARAMS = [
           min=1, max=10000),
     Param("retention_s", 0.0, "delete samples enrolled from live tracks once older than this [s]; 0 = keep",
           min=0.0, max=1e9, read_only=True),
-    *sync_params(), *DIAGNOSTICS_PARAMS,
+    # The detections trail the images by the detector's time (newest frame wins there): images wait
+    # for them by time, not by count; 16 images cap the memory (7 MB each at 1936x1216 rgb8).
+    *sync_params(queue_size=16, window_s=0.5), *DIAGNOSTICS_PARAMS,
 ]
 # Expiry runs this often relative to retention_s, within these bounds [s].
 _EXPIRY_FRACTION, _EXPIRY_MIN_S, _EXPIRY_MAX_S = 0.25, 0.5, 60.0

@@ -66,8 +66,8 @@ DIAGNOSTICS_PARAMS = [
 ]
 
 
-def sync_params(queue_size: int = 4) -> list[Param]:
-    """stereo_image_proc's names for the pairing policy of a node that pairs inputs."""
+def sync_params(queue_size: int = 4, window_s: float = 0.0) -> list[Param]:
+    """Return stereo_image_proc's names for the pairing policy of a node that pairs inputs, and its window."""
     return [
         Param("approximate_sync", False, "pair messages whose stamps differ by up to "
               "approximate_sync_tolerance_seconds (inputs from independent drivers); false = identical "
@@ -78,6 +78,10 @@ def sync_params(queue_size: int = 4) -> list[Param]:
         Param("approximate_sync_tolerance_seconds", 0.02, "largest stamp difference within one approximate "
               "set [s]; the closest partner wins; the set takes the stamp of the node's primary input",
               min=0.0, max=10.0, read_only=True),
+        Param("pairing_window_s", window_s, "messages wait for their partners while their stamp is within "
+              "this of the newest stamp received (a slow input, e.g. a detector frames behind, still pairs at "
+              "any frame rate; queue_size then only caps the memory); 0 = queue_size alone [s]",
+              min=0.0, max=60.0, read_only=True),
     ]
 
 
@@ -169,7 +173,8 @@ def flow_level(flow: Flow, now: float, values, needed: int, min_rate_hz: float) 
     return OK, text
 
 
-def _status(node, name: str, level: int, message: str, values: dict) -> DiagnosticStatus:
+def node_status(node, name: str, level: int, message: str, values: dict) -> DiagnosticStatus:
+    """Return the DiagnosticStatus ``<node>: <name>`` of ``node`` with ``values`` as key-value pairs."""
     fqn = node.get_fully_qualified_name()
     return DiagnosticStatus(level=level, name=f"{fqn}: {name}", message=message[:1000], hardware_id=fqn,
                             values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
@@ -293,7 +298,7 @@ class InputMonitor:
             else:
                 level, message = OK, "not needed now"
             rate = flow.rate()
-            return _status(self.node, topic_name, level, message, {
+            return node_status(self.node, topic_name, level, message, {
                 "rate [Hz]": "n/a" if rate is None else f"{rate:.2f}",
                 "age [s]": _seconds(None if flow.last is None else now - flow.last),
                 "stamp delay [s]": _seconds(flow.delay), "received": flow.count})
@@ -307,7 +312,7 @@ class InputMonitor:
         """
         v = self.schema.values
         sync = time_sync(keys, v["approximate_sync"], v["queue_size"], v["approximate_sync_tolerance_seconds"],
-                         on_reject, primary)
+                         on_reject, primary, v["pairing_window_s"])
         window = Window()
 
         def status():
@@ -317,24 +322,25 @@ class InputMonitor:
             stamps = [sync.newest[k] for k in sync.keys if k in sync.newest]
             offset_ms = (max(stamps)[0] - min(stamps)[0]) * 1e3 + (max(stamps)[1] - min(stamps)[1]) * 1e-6 \
                 if len(stamps) == len(sync.keys) else None
-            values = {"policy": policy, "queue size": v["queue_size"], "sets paired": sync.paired,
+            values = {"policy": policy, "queue size": v["queue_size"], "pairing window [s]": v["pairing_window_s"],
+                      "sets paired": sync.paired,
                       **{f"received {k}": sync.received[k] for k in sync.keys},
                       **{f"unpaired {k}": sync.unpaired[k] for k in sync.keys},
                       "late": sync.late, "duplicates": sync.duplicates,
                       "newest stamps offset [ms]": "n/a" if offset_ms is None else f"{offset_ms:.3f}"}
             d = window.delta()
             if not self.active or (idle is not None and idle()):
-                return _status(self.node, "pairing", OK, "idle: no subscribers", values)
+                return node_status(self.node, "pairing", OK, "idle: no subscribers", values)
             slowest = None if d is None else min(d[1][1:])
             if slowest is None or slowest < _MIN_TO_JUDGE:
-                return _status(self.node, "pairing", OK, f"{policy}: too few messages to judge the pairing", values)
+                return node_status(self.node, "pairing", OK, f"{policy}: too few messages to judge the pairing", values)
             share = d[1][0] / slowest
             unpaired = ", ".join(f"{k} {sync.unpaired[k]}" for k in sync.keys if sync.unpaired[k])
             text = f"{d[1][0]} sets paired of {slowest} messages of the slowest input ({share:.0%}), {policy}"
             if share >= self.schema.values["diagnostics.min_pairing_share"]:
-                return _status(self.node, "pairing", OK, text, values)
+                return node_status(self.node, "pairing", OK, text, values)
             hint = "" if offset_ms is None else f"; newest stamps differ by {offset_ms:.3f} ms"
-            return _status(self.node, "pairing", WARN, f"{text}; unpaired so far: {unpaired or 'none'}{hint}", values)
+            return node_status(self.node, "pairing", WARN, f"{text}; unpaired so far: {unpaired or 'none'}{hint}", values)
         self.log.add_status_source(status)
         return sync
 
@@ -372,7 +378,7 @@ class FrameRate:
         if failed_recently:
             level, message = max(level, WARN), f"{message}; {failed_recently} failed reads"
         rate = self.frames.rate()
-        return _status(self.node, self.name, level, message, {
+        return node_status(self.node, self.name, level, message, {
             "rate [Hz]": "n/a" if rate is None else f"{rate:.2f}", "target rate [Hz]": f"{target:g}",
             "frames": self.frames.count, "missed frames (window)": "n/a" if missed is None else missed,
             "failed reads": self.failures,

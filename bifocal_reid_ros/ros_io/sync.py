@@ -12,7 +12,11 @@ Both count every message: ``received`` and ``unpaired`` per input, ``paired`` se
 (out of order) and ``duplicates``, so that nothing is dropped silently. Pending messages are
 bounded (``queue_size`` sets or messages per input): when a set never completes (a dropped
 best-effort frame), the oldest is discarded and counted, memory stays flat and the newest
-frames win. ``on_reject(key, reason)``, if given, hears of out-of-order and duplicate messages.
+frames win. With a pairing window (``window_s`` > 0) pending messages are kept by time instead:
+while their stamp is within the window of the newest stamp received on any input, so a slow
+input (a detector some frames behind the images) still finds its partners at any frame rate;
+``queue_size`` then only caps the memory. ``on_reject(key, reason)``, if given, hears of
+out-of-order and duplicate messages.
 """
 from collections import Counter, OrderedDict, deque
 
@@ -40,9 +44,10 @@ class _Counts:
 
     approximate = False
 
-    def __init__(self, keys, on_reject):
+    def __init__(self, keys, on_reject, window_s: float = 0.0):
         self.keys = tuple(keys)
         self.on_reject = on_reject
+        self.window_ns = round(window_s * 1e9)
         self.received = Counter()
         self.unpaired = Counter()   # messages discarded without being part of a set
         self.paired = 0             # sets completed
@@ -55,6 +60,12 @@ class _Counts:
         if key not in self.newest or stamp > self.newest[key]:
             self.newest[key] = stamp
 
+    def _horizon(self) -> int | None:
+        """Return the oldest stamp [ns] the pairing window keeps (None: no window)."""
+        if not self.window_ns:
+            return None
+        return max(map(_ns, self.newest.values())) - self.window_ns
+
     def _rejected(self, key, reason):
         if self.on_reject is not None:
             self.on_reject(key, reason)
@@ -63,11 +74,12 @@ class _Counts:
 class ExactTimeSync(_Counts):
     """Time sync that pairs the inputs whose header stamps are equal.
 
-    At most ``max_pending`` incomplete sets are kept; older ones are dropped (counted in ``dropped``).
+    At most ``max_pending`` incomplete sets are kept, and with ``window_s`` only those within it
+    of the newest stamp; others are dropped (counted in ``dropped``).
     """
 
-    def __init__(self, keys, max_pending: int = 4, on_reject=None):
-        super().__init__(keys, on_reject)
+    def __init__(self, keys, max_pending: int = 4, on_reject=None, window_s: float = 0.0):
+        super().__init__(keys, on_reject, window_s)
         self.max_pending = max_pending
         self._pending: OrderedDict[tuple, dict] = OrderedDict()
         self.dropped = 0      # incomplete sets discarded
@@ -94,6 +106,10 @@ class ExactTimeSync(_Counts):
                 self._drop(self._pending.pop(old))
             self._last_complete = stamp
             return entry
+        horizon = self._horizon()
+        if horizon is not None:  # by stamp: a late partner may have opened a set after newer ones
+            for old in [s for s in self._pending if _ns(s) < horizon]:
+                self._drop(self._pending.pop(old))
         while len(self._pending) > self.max_pending:
             self._drop(self._pending.popitem(last=False)[1])
         return None
@@ -104,12 +120,17 @@ class ExactTimeSync(_Counts):
 
 
 class ApproximateTimeSync(_Counts):
-    """Sets around ``primary`` (default: the first key) within ``tolerance_s``, closest partner first."""
+    """Sets around ``primary`` (default: the first key) within ``tolerance_s``, closest partner first.
+
+    With ``window_s``, messages older than the window (partners: plus the tolerance) behind the
+    newest stamp are dropped as unpaired.
+    """
 
     approximate = True
 
-    def __init__(self, keys, tolerance_s: float, queue_size: int = 4, on_reject=None, primary: str | None = None):
-        super().__init__(keys, on_reject)
+    def __init__(self, keys, tolerance_s: float, queue_size: int = 4, on_reject=None, primary: str | None = None,
+                 window_s: float = 0.0):
+        super().__init__(keys, on_reject, window_s)
         self.primary = primary or self.keys[0]
         if self.primary not in self.keys:
             raise ValueError(f"primary input {self.primary!r} is not one of {self.keys}")
@@ -136,6 +157,13 @@ class ApproximateTimeSync(_Counts):
         while len(queue) > self.queue_size:
             queue.popleft()
             self.unpaired[key] += 1
+        horizon = self._horizon()
+        if horizon is not None:
+            for k, q in self._queues.items():
+                oldest = horizon if k == self.primary else horizon - self.tolerance_ns
+                while q and q[0][0] < oldest:
+                    q.popleft()
+                    self.unpaired[k] += 1
         return self._match()
 
     def _match(self):
@@ -173,12 +201,12 @@ class ApproximateTimeSync(_Counts):
 
 
 def time_sync(keys, approximate: bool, queue_size: int, tolerance_s: float, on_reject=None,
-              primary: str | None = None):
+              primary: str | None = None, window_s: float = 0.0):
     """Return the time sync policy the parameters ask for.
 
     The policy the parameters ask for (``approximate_sync``, ``queue_size``,
-    ``approximate_sync_tolerance_seconds``).
+    ``approximate_sync_tolerance_seconds``, ``pairing_window_s``).
     """
     if approximate:
-        return ApproximateTimeSync(keys, tolerance_s, queue_size, on_reject, primary)
-    return ExactTimeSync(keys, queue_size, on_reject)
+        return ApproximateTimeSync(keys, tolerance_s, queue_size, on_reject, primary, window_s)
+    return ExactTimeSync(keys, queue_size, on_reject, window_s)
