@@ -158,13 +158,16 @@ class Player:
     ``restamp`` (with ``loop``): every pass after the first has its header stamps (and
     ``/clock``) moved past the previous pass by the stamp span of the bag plus its smallest
     stamp step, so consumers that require increasing stamps take every pass as new frames.
+    ``stamp_offset_ns`` (with ``restamp``) moves every pass by that much more, so a later play
+    continues after an earlier one for nodes still running.
     """
 
     def __init__(self, node: Node, bag: BagReader, topics=None, remap=None, rate=1.0, loop=False,
-                 clock_hz=None, restamp=False):
+                 clock_hz=None, restamp=False, stamp_offset_ns: int = 0):
         if rate <= 0:
             raise BagError(f"rate must be > 0, got {rate}")
         self.node, self.bag, self.rate, self.loop, self.restamp = node, bag, rate, loop, restamp
+        self.stamp_offset_ns = stamp_offset_ns if restamp else 0
         available = {t.name: t for t in bag.topics()}
         self.topics = sorted(available) if topics is None else [_absolute(t) for t in topics]
         unknown = [t for t in self.topics if t not in available]
@@ -209,9 +212,10 @@ class Player:
 
     def play(self, stop: threading.Event) -> int:
         """Publish until the end (or forever with ``loop``) or until ``stop``; returns the count."""
-        offset_ns = 0
+        offset_ns, first = self.stamp_offset_ns, True
         while not stop.is_set():
-            played = self._pass(stop, offset_ns)
+            played = self._pass(stop, offset_ns, first)
+            first = False
             if not self.loop or played == 0:
                 break
             if self.restamp:
@@ -226,7 +230,7 @@ class Player:
         steps = [b - a for a, b in zip(stamps, stamps[1:])]
         return stamps[-1] - stamps[0] + min(steps, default=1) if stamps else 0
 
-    def _pass(self, stop, offset_ns: int = 0) -> int:
+    def _pass(self, stop, offset_ns: int = 0, first: bool = True) -> int:
         played, start_bag, start_wall, next_clock = 0, None, 0.0, 0.0
         for topic, _, stamp, raw in self.bag.messages(self.topics):
             if start_bag is None:
@@ -247,7 +251,7 @@ class Player:
             if stop.is_set():
                 break
             if self.restamp and topic in self.headered:
-                if offset_ns == 0:
+                if first:
                     self._stamps.add(header_stamp_ns(raw))
                 raw = shift_header_stamp(raw, offset_ns)
             self.publishers[topic].publish(raw if type(raw) is bytes else bytes(raw))
@@ -311,7 +315,8 @@ def record(out_dir, topics=(), all_topics=False, storage="mcap", duration_s=None
 
 
 def play(bag_path, topics=None, remap=None, rate=1.0, loop=False, clock_hz=None,
-         wait_for_subscribers=False, ros_args=None, on_open=None, restamp=False) -> tuple[int, float]:
+         wait_for_subscribers=False, ros_args=None, on_open=None, restamp=False,
+         stamp_offset_s: float = 0.0) -> tuple[int, float]:
     """Play a bag until its end (or SIGINT/SIGTERM).
 
     Returns the number of messages published and the seconds from the first to the last.
@@ -326,7 +331,7 @@ def play(bag_path, topics=None, remap=None, rate=1.0, loop=False, clock_hz=None,
         try:
             with _stop_on_signals() as stop:
                 node = Node("bifocal_bag_player", context=context)
-                player = Player(node, bag, topics, remap, rate, loop, clock_hz, restamp)
+                player = Player(node, bag, topics, remap, rate, loop, clock_hz, restamp, round(stamp_offset_s * 1e9))
                 if wait_for_subscribers and not player.wait_for_subscribers(stop):
                     return 0, 0.0
                 return player.play(stop), player.elapsed_s

@@ -109,15 +109,17 @@ def _aravis():
 
 
 def _graph():
+    """Measure the whole graph with the default detector, the ground-truth ablation beside it in the same run."""
     from bifocal_reid_ros.bench.graph import bench_graph
-    return bench_graph(seconds=15.0, rates=(5.0, 8.0, 10.0, 12.0), runs=3)
+    from bifocal_reid_ros.graph import GROUNDTRUTH_ABLATION
+    return bench_graph(seconds=10.0, rates=(5.0, 8.0, 10.0, 12.0), runs=1, beside=(GROUNDTRUTH_ABLATION,))
 
 
 def _graph_groundtruth():
-    """Measure the whole graph on the simulator's true boxes (the ablation of detection)."""
+    """Measure the whole graph on the simulator's true boxes (the ablation of detection), two runs."""
     from bifocal_reid_ros.bench.graph import bench_graph
     from bifocal_reid_ros.graph import GROUNDTRUTH_ABLATION
-    return bench_graph(seconds=15.0, rates=(8.0, 10.0, 12.0), runs=3, detector=GROUNDTRUTH_ABLATION)
+    return bench_graph(seconds=10.0, rates=(8.0, 10.0, 12.0, 15.0), runs=2, detector=GROUNDTRUTH_ABLATION)
 
 
 SECTIONS = {

@@ -263,30 +263,64 @@ def _enroll(observer: _Observer, scenario_path: Path) -> int:
     return len(people)
 
 
-def _player(bag: Path, rate_hz: float, bag_rate_hz: float, topics: list[str]) -> NodeSpec:
+def _player(bag: Path, rate_hz: float, bag_rate_hz: float, topics: list[str], stamp_offset_s: float) -> NodeSpec:
+    offset = ["--stamp-offset", f"{stamp_offset_s:g}"] if stamp_offset_s else []
     return NodeSpec("bifocal_bag", name="bag_player", arguments=[
-        "play", str(bag), "--loop", "--restamp", "--rate", f"{rate_hz / bag_rate_hz:g}", "--wait-for-subscribers",
-        "--topics", *topics])
+        "play", str(bag), "--loop", "--restamp", *offset, "--rate", f"{rate_hz / bag_rate_hz:g}",
+        "--wait-for-subscribers", "--topics", *topics])
 
 
-def measure_once(mode: str, nodes: list[NodeSpec], graph_file: Path, bag: Path, scenario: Path, rate_hz: float,
-                 bag_rate_hz: float, work: Path, seconds: float, warmup_s: float, echo: bool = False,
-                 played: list[str] = PLAYED) -> dict:
-    """Measure one graph (``mode``) fed by the bag's ``played`` topics at ``rate_hz`` pairs/s (module docstring)."""
+# Each rate's play is restamped this far past the previous one: the running graph needs increasing stamps.
+LADDER_STAMP_STEP_S = 100000.0
+
+
+def _player_topics(detector: str) -> list[str]:
+    return PLAYED + (PLAYED_GROUNDTRUTH if detector == GROUNDTRUTH_ABLATION else [])
+
+
+def measure_ladder(mode: str, nodes: list[NodeSpec], graph_file: Path, bag: Path, scenario: Path, rates,
+                   bag_rate_hz: float, work: Path, seconds: float, warmup_s: float, echo: bool = False,
+                   played: list[str] = PLAYED) -> dict:
+    """Measure one graph (``mode``) fed by the bag's ``played`` topics at each of ``rates`` pairs/s in turn.
+
+    The graph is started and its gallery enrolled once; the player is restarted at each rate,
+    in increasing order, and every rate is measured over ``seconds`` after ``warmup_s``
+    (module docstring). Returns {rate: measurement}.
+    """
     domain_id, lock = acquire_domain_id()
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain_id), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                ROS_LOG_DIR=str(work / "ros_log"), RCUTILS_LOGGING_BUFFERED_STREAM="0")
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # the observer in this process too
     (work / "gallery.db").unlink(missing_ok=True)
-    logs = work / f"logs_{mode}_{rate_hz:g}"
+    logs = work / f"logs_{mode}"
     runner = GraphRunner(composed(nodes, graph_file) if mode == "composed" else nodes, logs, env=env, echo=echo)
-    player = GraphRunner([_player(bag, rate_hz, bag_rate_hz, played)], logs, env=env, echo=echo)
     observer = None
+    results = {}
     try:
         runner.start()
         observer = _Observer(domain_id)
         _enroll(observer, scenario)
-        player.start()
+        for step, rate_hz in enumerate(sorted(rates)):
+            player = GraphRunner([_player(bag, rate_hz, bag_rate_hz, played, step * LADDER_STAMP_STEP_S)],
+                                 logs / f"{rate_hz:g}_hz", env=env, echo=echo)
+            try:
+                player.start()
+                results[rate_hz] = _measure_rate(mode, runner, player, observer, seconds, warmup_s,
+                                                 first=not results)
+            finally:
+                player.stop()
+    finally:
+        if observer is not None:
+            observer.close()
+        runner.stop()
+        lock.close()
+    return results
+
+
+def _measure_rate(mode: str, runner: GraphRunner, player: GraphRunner, observer: _Observer, seconds: float,
+                  warmup_s: float, first: bool) -> dict:
+    """Measure the running graph over ``seconds`` after the warm-up (the player already started)."""
+    if first:
         # A graph too slow to pair any frame with its detections produces no identities at all:
         # after the wait it is measured as it is (0 identities/s, its stage rates show where).
         deadline = time.monotonic() + 120.0
@@ -294,37 +328,33 @@ def measure_once(mode: str, nodes: list[NodeSpec], graph_file: Path, bag: Path, 
             if runner.poll() or player.poll():
                 break
             time.sleep(0.2)
-        dead = {**runner.poll(), **player.poll()}
-        if dead:
-            raise RuntimeError(f"{mode} graph: died before its first identities: " + "; ".join(
-                f"{n} {exit_reason(c)}" for n, c in dead.items()))
-        time.sleep(warmup_s)
-        image_subscribers = {t: observer.node.count_subscribers(t) for t in GRAPH_IMAGE_HOPS}
-        groups = {name: _group_pids(p.pid) for name, p in {**runner.processes, **player.processes}.items()}
-        cpu0 = {name: _total(cpu_s, pids) for name, pids in groups.items()}
-        start_wall, start_mono = time.time(), time.monotonic()
-        time.sleep(seconds)
-        elapsed = time.monotonic() - start_mono
-        end_wall = start_wall + elapsed
-        cpu = {name: 100.0 * (_total(cpu_s, pids) - cpu0[name]) / elapsed for name, pids in groups.items()}
-        rss = {name: _total(rss_kib, pids) / 1024.0 for name, pids in groups.items()}
-        dead = {**runner.poll(), **player.poll()}
-        windows = {t: observer.window(t, start_wall, end_wall + LATE_S) for t in observer.TOPICS}
-    finally:
-        if observer is not None:
-            observer.close()
-        player.stop()
-        runner.stop()
-        lock.close()
+    dead = {**runner.poll(), **player.poll()}
+    if dead:
+        raise RuntimeError(f"{mode} graph: died before its first identities: " + "; ".join(
+            f"{n} {exit_reason(c)}" for n, c in dead.items()))
+    time.sleep(warmup_s)
+    image_subscribers = {t: observer.node.count_subscribers(t) for t in GRAPH_IMAGE_HOPS}
+    groups = {name: _group_pids(p.pid) for name, p in {**runner.processes, **player.processes}.items()}
+    cpu0 = {name: _total(cpu_s, pids) for name, pids in groups.items()}
+    start_wall, start_mono = time.time(), time.monotonic()
+    time.sleep(seconds)
+    elapsed = time.monotonic() - start_mono
+    end_wall = start_wall + elapsed
+    cpu = {name: 100.0 * (_total(cpu_s, pids) - cpu0[name]) / elapsed for name, pids in groups.items()}
+    rss = {name: _total(rss_kib, pids) / 1024.0 for name, pids in groups.items()}
+    time.sleep(LATE_S)  # identities of the window's last frames
+    dead = {**runner.poll(), **player.poll()}
     if dead:
         raise RuntimeError(f"{mode} graph: died during the measurement: {dead}")
+    windows = {t: observer.window(t, start_wall, end_wall + LATE_S) for t in observer.TOPICS}
     inputs = {s: a for a, s in windows["rectilinear/camera_info"] if a < end_wall - LATE_S}
     done = {}
     for a, s in windows["persons/identities"]:
         done.setdefault(s, a)  # the first identities of a stamp
     latency = np.array([done[s] - a for s, a in inputs.items() if s in done and done[s] - a <= LATE_S]) * 1000.0
     in_window = [s for a, s in windows["persons/identities"] if a < end_wall]
-    graph_cpu = {n: c for n, c in cpu.items() if n != "bag_player"}
+    player_name = next(iter(player.processes))
+    graph_cpu = {n: c for n, c in cpu.items() if n != player_name}
     return {
         "identities_hz": len(set(in_window)) / elapsed,
         "input_hz": len(inputs) / (elapsed - LATE_S),
@@ -332,10 +362,12 @@ def measure_once(mode: str, nodes: list[NodeSpec], graph_file: Path, bag: Path, 
         "latency_p50_ms": float(np.percentile(latency, 50)) if latency.size else None,
         "latency_p95_ms": float(np.percentile(latency, 95)) if latency.size else None,
         "stage_hz": {t: len({s for a, s in w if a < end_wall}) / elapsed for t, w in windows.items()},
-        "cpu_percent": graph_cpu, "rss_mb": {n: r for n, r in rss.items() if n != "bag_player"},
+        "cpu_percent": graph_cpu, "rss_mb": {n: r for n, r in rss.items() if n != player_name},
         "graph_cpu_percent": sum(graph_cpu.values()),
-        "graph_rss_mb": sum(r for n, r in rss.items() if n != "bag_player"),
-        "player_cpu_percent": cpu["bag_player"], "image_subscribers": image_subscribers,
+        "graph_rss_mb": sum(r for n, r in rss.items() if n != player_name),
+        "graph_cpu_ms_per_input_pair": 10.0 * sum(graph_cpu.values()) / (len(inputs) / (elapsed - LATE_S))
+        if inputs else None,
+        "player_cpu_percent": cpu[player_name], "image_subscribers": image_subscribers,
     }
 
 
@@ -355,15 +387,43 @@ def _median_of(runs: list[dict]) -> dict:
     return out
 
 
-def bench_graph(seconds: float = 20.0, rates=(5.0, 10.0, 15.0), runs: int = 3, modes=MODES, scale: float = 1.0,
-                bag_rate_hz: float = 10.0, bag_seconds: float = 6.0, warmup_s: float = 6.0,
-                echo: bool = False, detector: str | None = None) -> dict:
-    """Measure the graph from a replayed bag, both modes at each rate, ``runs`` times (module docstring).
+def _summary(measured: dict, modes, rates) -> dict:
+    """Medians per mode and rate, the highest sustained rate per mode and the composed / processes ratios."""
+    out = {"modes": {mode: {f"{rate:g}_hz": _median_of(measured[mode][rate]) for rate in rates} for mode in modes}}
+    sustained = {}
+    for mode in modes:
+        ok = [rate for rate in rates if out["modes"][mode][f"{rate:g}_hz"]["dropped_share"] <= SUSTAINED_DROP]
+        sustained[mode] = max(ok) if ok else 0.0  # 0: none of the rates tried
+    out["highest_sustained_input_hz"] = sustained
+    out["at_highest_sustained"] = {
+        mode: {key: out["modes"][mode][f"{sustained[mode]:g}_hz"][key]
+               for key in ("identities_hz", "latency_p50_ms", "latency_p95_ms", "graph_cpu_percent",
+                           "graph_cpu_ms_per_input_pair", "graph_rss_mb")} if sustained[mode] else None
+        for mode in modes}
+    if set(MODES) <= set(modes):
+        out["composed_over_processes"] = {
+            f"{rate:g}_hz": {key: _ratio(out["modes"]["composed"][f"{rate:g}_hz"][key],
+                                         out["modes"]["processes"][f"{rate:g}_hz"][key])
+                             for key in ("identities_hz", "latency_p50_ms", "latency_p95_ms", "graph_cpu_percent",
+                                         "graph_cpu_ms_per_input_pair", "graph_rss_mb")} for rate in rates}
+    return out
+
+
+def _detector_name(detector: str) -> str:
+    return "external backend on the bag's true boxes (ablation)" if detector == GROUNDTRUTH_ABLATION \
+        else f"{detector} backend"
+
+
+def bench_graph(seconds: float = 10.0, rates=(5.0, 8.0, 10.0, 12.0), runs: int = 1, modes=MODES, scale: float = 1.0,
+                bag_rate_hz: float = 10.0, bag_seconds: float = 6.0, warmup_s: float = 4.0,
+                echo: bool = False, detector: str | None = None, beside=()) -> dict:
+    """Measure the graph from a replayed bag on a rate ladder, each mode ``runs`` times (module docstring).
 
     ``detector``: detector_node's backend, None for config/graph.yaml's default (``groundtruth``:
-    the ablation on the bag's true boxes).
+    the ablation on the bag's true boxes); ``beside``: further backends measured in the same
+    run, alternating with it (reported under ``beside``, the same keys).
     """
-    detector = detector or default_detector()
+    detectors = [detector or default_detector(), *beside]
     work = Path(tempfile.mkdtemp(prefix="bifocal_bench_graph_"))
     load = [os.getloadavg()[0]]  # the machine is shared: its load says how far to trust the numbers
     try:
@@ -371,42 +431,37 @@ def bench_graph(seconds: float = 20.0, rates=(5.0, 10.0, 15.0), runs: int = 3, m
         rig = load_rig(rig_file)
         rectified = default_rectified_size(rig, native_focal_px(rig))
         bag, scenario = render_bag(work, bag_rate_hz, bag_seconds)
-        nodes = graph_nodes(rig_file, view_file, work / "gallery.db", detector=detector)
-        graph_file = write_graph_file(work / "graph.yaml", nodes)
-        played = PLAYED + (PLAYED_GROUNDTRUTH if detector == GROUNDTRUTH_ABLATION else [])
-        measured = {mode: {rate: [] for rate in rates} for mode in modes}
-        for _ in range(runs):  # modes alternate within a run: both see the same machine load
-            for rate in rates:
+        graphs = {}
+        for name in detectors:
+            nodes = graph_nodes(rig_file, view_file, work / "gallery.db", detector=name)
+            graphs[name] = nodes, write_graph_file(work / f"graph_{name}.yaml", nodes)
+        measured = {name: {mode: {rate: [] for rate in rates} for mode in modes} for name in detectors}
+        for _ in range(runs):  # detectors and modes alternate within a run: all see the same machine load
+            for name in detectors:
                 for mode in modes:
-                    measured[mode][rate].append(measure_once(mode, nodes, graph_file, bag, scenario, rate, bag_rate_hz,
-                                                             work, seconds, warmup_s, echo, played))
+                    ladder = measure_ladder(mode, *graphs[name], bag, scenario, rates, bag_rate_hz, work, seconds,
+                                            warmup_s, echo, _player_topics(name))
+                    for rate, result in ladder.items():
+                        measured[name][mode][rate].append(result)
                     load.append(os.getloadavg()[0])
     finally:
         shutil.rmtree(work, ignore_errors=True)
-    result = {
+    common = {
         "scale": scale, "image": f"{round(1936 * scale)}x{round(1216 * scale)} rgb8", "people": 3,
         "gallery_people": 3 + GALLERY_VISITORS,
-        "detector": "external backend on the bag's true boxes (ablation)" if detector == GROUNDTRUTH_ABLATION
-        else f"{detector} backend",
         "disparity": f"ROI mode, rectified {rectified[0]}x{rectified[1]}, {DISPARITY_RANGE} disparities",
         "bag": f"{bag_seconds:g} s at {bag_rate_hz:g} Hz, looped with restamped stamps", "runs": runs,
-        "seconds": seconds, "load_avg_1min": {"min": round(min(load), 2), "max": round(max(load), 2)},
-        "modes": {mode: {f"{rate:g}_hz": _median_of(measured[mode][rate]) for rate in rates} for mode in modes},
+        "seconds": seconds, "rates_hz": sorted(rates),
+        "ladder": "per mode the graph is started once and the player restarted at each rate, in increasing order",
+        "load_avg_1min": {"min": round(min(load), 2), "max": round(max(load), 2)},
     }
-    sustained = {}
-    for mode in modes:
-        ok = [rate for rate in rates if result["modes"][mode][f"{rate:g}_hz"]["dropped_share"] <= SUSTAINED_DROP]
-        sustained[mode] = max(ok) if ok else 0.0  # 0: none of the rates tried
-    result["highest_sustained_input_hz"] = sustained
-    if set(MODES) <= set(modes):
-        result["composed_over_processes"] = {
-            f"{rate:g}_hz": {key: _ratio(result["modes"]["composed"][f"{rate:g}_hz"][key],
-                                         result["modes"]["processes"][f"{rate:g}_hz"][key])
-                             for key in ("identities_hz", "latency_p50_ms", "latency_p95_ms", "graph_cpu_percent",
-                                         "graph_rss_mb")} for rate in rates}
+    result = {**common, "detector": _detector_name(detectors[0]), **_summary(measured[detectors[0]], modes, rates)}
+    if beside:
+        result["beside"] = {name: {"detector": _detector_name(name), **_summary(measured[name], modes, rates)}
+                            for name in beside}
     # What serialisation and copies cost per frame on the image hops, with the subscriber
     # counts of the running graph (the same in both modes).
-    result["image_hops"] = hop_costs(measured[modes[0]][rates[0]][0]["image_subscribers"])
+    result["image_hops"] = hop_costs(measured[detectors[0]][modes[0]][rates[0]][0]["image_subscribers"])
     result["targets"] = TARGETS
     return result
 
@@ -420,18 +475,21 @@ def main(argv=None) -> int:
     import argparse
     import json
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seconds", type=float, default=20.0, help="measurement window [s]")
-    parser.add_argument("--rate", type=float, nargs="+", default=[5.0, 10.0, 15.0], help="input pair rates [Hz]")
-    parser.add_argument("--runs", type=int, default=3, help="runs (medians are reported)")
+    parser.add_argument("--seconds", type=float, default=10.0, help="measurement window per rate [s]")
+    parser.add_argument("--rate", type=float, nargs="+", default=[5.0, 8.0, 10.0, 12.0],
+                        help="input pair rates of the ladder [Hz]")
+    parser.add_argument("--runs", type=int, default=1, help="runs (medians are reported)")
     parser.add_argument("--modes", nargs="+", choices=MODES, default=list(MODES))
     parser.add_argument("--scale", type=float, default=1.0, help="rig scale (1.0 = 1936x1216)")
     parser.add_argument("--echo", action="store_true", help="forward the nodes' output")
     parser.add_argument("--detector", choices=("stereo", "appearance", GROUNDTRUTH_ABLATION),
                         help="detector_node backend (default: config/graph.yaml's), or groundtruth: the "
                         "ablation with the bag's true boxes")
+    parser.add_argument("--beside", nargs="*", default=[], choices=("stereo", "appearance", GROUNDTRUTH_ABLATION),
+                        help="backends measured in the same run, alternating with --detector")
     args = parser.parse_args(argv)
     print(json.dumps(bench_graph(args.seconds, args.rate, args.runs, args.modes, args.scale, echo=args.echo,
-                                 detector=args.detector),
+                                 detector=args.detector, beside=args.beside),
                      indent=2))
     return 0
 

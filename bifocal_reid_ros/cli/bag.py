@@ -40,6 +40,8 @@ def build_parser() -> ArgumentParser:
     play.add_argument("--restamp", action="store_true",
                       help="with --loop: move the header stamps (and /clock) of each pass past the previous "
                            "pass, so nodes that require increasing stamps take every pass")
+    play.add_argument("--stamp-offset", type=positive_float, default=0.0, metavar="S",
+                      help="with --restamp: move every pass S seconds further (to continue after an earlier play)")
     play.add_argument("--clock", type=positive_float, nargs="?", const=40.0, metavar="HZ",
                       help="publish /clock with the bag time at HZ (default 40)")
     play.add_argument("--topics", nargs="+", metavar="TOPIC", help="play only these topics")
@@ -103,7 +105,8 @@ def main(argv=None) -> int:
             print(f"recorded {sum(counts.values())} messages on {len(counts)} topics into {args.out_dir}")
             return 0
         count, seconds = live.play(args.bag, args.topics, dict(args.remap), args.rate, args.loop, args.clock,
-                                   args.wait_for_subscribers, ros_args, on_open=_warn_damage, restamp=args.restamp)
+                                   args.wait_for_subscribers, ros_args, on_open=_warn_damage, restamp=args.restamp,
+                                   stamp_offset_s=args.stamp_offset)
         print(f"played {count} messages from {args.bag} in {seconds:.3f} s")
         return 0
     except BagError as err:

@@ -340,7 +340,8 @@ class InputMonitor:
             if share >= self.schema.values["diagnostics.min_pairing_share"]:
                 return node_status(self.node, "pairing", OK, text, values)
             hint = "" if offset_ms is None else f"; newest stamps differ by {offset_ms:.3f} ms"
-            return node_status(self.node, "pairing", WARN, f"{text}; unpaired so far: {unpaired or 'none'}{hint}", values)
+            return node_status(self.node, "pairing", WARN, f"{text}; unpaired so far: {unpaired or 'none'}{hint}",
+                               values)
         self.log.add_status_source(status)
         return sync
 
