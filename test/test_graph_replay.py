@@ -62,6 +62,8 @@ MIN_IOU = 0.5                # a track is a person when their boxes overlap this
 SIGMA_M_PX, SIGMA_ROW_PX = 0.5, 1.0
 PLAYED = [f"/{cam}/{topic}" for cam in ("fisheye", "rectilinear")
           for topic in ("image_raw", "camera_info", "groundtruth/detections")] + ["/tf_static"]
+# An image detector reads no true boxes: the player would wait for their subscribers forever.
+PLAYED_IMAGES = [t for t in PLAYED if "groundtruth" not in t]
 MIN_CROP_PX = 32             # reid_node's min_crop_height_px default: smaller boxes get no re-id
 
 WALK = """
@@ -177,8 +179,9 @@ def rule_margin(box, size, settings) -> float:
 class Replay:
     """The running graph, the observer's collections and the bags' ground truth."""
 
-    def __init__(self, ros: RosTest, folder, dataset=None, bags=("walk", "cross"), textures=None):
-        self.ros, self.folder, self.dataset = ros, folder, dataset
+    def __init__(self, ros: RosTest, folder, dataset=None, bags=("walk", "cross"), textures=None,
+                 detector=GROUNDTRUTH_ABLATION):
+        self.ros, self.folder, self.dataset, self.detector = ros, folder, dataset, detector
         rig_file, view_file = write_rig_files(folder, SCALE)
         self.rig = load_rig(rig_file)
         self.dewarped = dewarped_camera(self.rig.fisheye, width=round(1280 * SCALE), height=round(960 * SCALE),
@@ -204,8 +207,8 @@ class Replay:
             self.distractors = [i for i in dataset_identities(dataset) if i not in rendered][:VISITORS]
             self.model = train_model(dataset, rendered | set(self.distractors), folder)
             reid["model"] = str(self.model)
-        # The true boxes (the named ablation): tracking, paths and heights are judged against them.
-        nodes = graph_nodes(rig_file, view_file, folder / "gallery.db", reid=reid, detector=GROUNDTRUTH_ABLATION)
+        # By default the true boxes (the named ablation): tracking, paths and heights are judged against them.
+        nodes = graph_nodes(rig_file, view_file, folder / "gallery.db", reid=reid, detector=detector)
         for spec in nodes:
             # The bags play at 4 Hz; on a loaded 2-core machine a busy reid node takes about one
             # frame a second of the crossing: judged against half that, not the default 1 Hz.
@@ -263,14 +266,16 @@ class Replay:
             listed = self.call(ListGallery, f"{node}/gallery/list", ListGallery.Request())
             assert set(listed.person_ids) == set(gallery), (node, listed.person_ids)
 
-    def play(self, name, settle_s=3.0):
+    def play(self, name, settle_s=3.0, rate=1.0):
         # groundtruth/identities has no subscriber in the graph: the test reads it from the bag
+        played = PLAYED if self.detector == GROUNDTRUTH_ABLATION else PLAYED_IMAGES
         player = NodeProcess([shutil.which("bifocal_bag"), "play", str(self.bags[name]), "--wait-for-subscribers",
-                              "--topics", *PLAYED], self.ros.env, self.folder / f"play_{name}.log")
+                              "--rate", f"{rate:g}", "--topics", *played], self.ros.env,
+                             self.folder / f"play_{name}.log")
         self.ros.processes.append(player)
         start = time.monotonic()
         try:
-            code = player.wait(timeout=60)
+            code = player.wait(timeout=60 / rate)
         except subprocess.TimeoutExpired:
             code = None
         self.played[name] = (start, time.monotonic())

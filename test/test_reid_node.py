@@ -509,3 +509,35 @@ def test_trained_model_ranks_pku_people_from_another_camera(ros, tmp_path, share
             gallery_embeddings = model.embed(extract(extractor, enrolled[match.person_id]))
             expected = model.distance(probe_embedding, gallery_embeddings).min()
             assert match.distance == pytest.approx(expected, rel=1e-4)
+
+
+def test_detections_frames_behind_their_images_still_pair(ros, tmp_path):
+    """A detector 6 frames (0.3 s) behind the images, as under load: the images wait by time
+    (pairing_window_s), not by a count of pending stamps, so every frame with detections is
+    re-identified, with the image's stamp."""
+    node, gallery, camera = start(ros, tmp_path / "gallery.sqlite")
+    assert gallery.enroll_images("alice", enrolment_crops("alice", (1, 2))).success
+    results = ros.collect(ReIdResultArray, "rectilinear/reid")
+    box = (150, 40, 56, 170)
+    image = scene([("alice", box)], seed=5)
+    lag, frames, period_ns = 6, 40, 50_000_000
+
+    def header(k):
+        h = Header(frame_id="rectilinear_optical")
+        h.stamp.sec, h.stamp.nanosec = 100 + (k * period_ns) // 10**9, (k * period_ns) % 10**9
+        return h
+    assert camera.publish_until(node, image, [(4, box, 0.9)], lambda: len(results)), node.output()
+    results.messages.clear()
+    for k in range(frames + lag):
+        if k < frames:
+            camera.image_pub.publish(array_to_image(image, "rgb8", header(k)))
+        if k >= lag:
+            camera.detections_pub.publish(detection_array(header(k - lag), [(4, box, 0.9)]))
+        time.sleep(period_ns / 1e9)
+    expected = {(header(k).stamp.sec, header(k).stamp.nanosec) for k in range(frames)}
+    ros.wait_for(lambda: len(results) >= 0.8 * frames, 10.0, process=node)
+    got = {(m.header.stamp.sec, m.header.stamp.nanosec) for m in results.messages}
+    assert got <= expected
+    # Best effort may lose a few messages on a loaded machine; a count of 4 pending stamps pairs none.
+    assert len(got) >= 0.8 * frames, (len(got), node.output())
+    assert all(m.results and m.results[0].ranking[0].person_id == "alice" for m in results.messages)
