@@ -1,15 +1,16 @@
 """bifocal_container: the graph's nodes in one process, against the same nodes as processes.
 
 The walk bag of test_graph_replay (half scale, 4 Hz, an enrolled owner and a stranger) is
-played through the graph of config/graph.yaml twice, first as one process per node and then
-composed (``composed()``: every node in one bifocal_container), each with a fresh gallery and
-the same enrolment. Every node works on header stamps only, so with no frame dropped both
-graphs decide the same. Timing enters only where a loaded machine drops a frame in one run:
-that frame is then missing from its decisions, or fusion decides it on the one view whose
-re-id arrived (it does not wait for a silent view), which can change that decision. So the
-test requires each graph to decide at least 80 % of the bag's frames and the same (person,
-path) for at least 95 % of the (stamp, track) pairs both decided (on a quiet machine: all
-79 of 79).
+played through the graph of config/graph.yaml with its default (image) detector twice, first
+as one process per node and then composed (``composed()``: every node in one
+bifocal_container), each with a fresh gallery and the same enrolment, at half speed so that
+the detector sees most frames on a loaded machine. Every node works on header stamps only, so
+with no frame dropped both graphs decide the same. Timing enters only where a loaded machine
+drops a frame in one run (the detector works on the newest set): that frame is then missing
+from its decisions, or fusion decides it on the one view whose re-id arrived (it does not wait
+for a silent view), which can change that decision. So the test requires each graph to decide
+at least 80 % of the bag's frames and the same (person, path) for at least 95 % of the (stamp,
+track) pairs both decided.
 """
 import os
 import shutil
@@ -22,9 +23,9 @@ from sensor_msgs.msg import Image
 
 from bifocal_reid_msgs.msg import IdentityArray
 
-from bifocal_reid_ros.bench.graph import graph_nodes, write_graph_file
+from bifocal_reid_ros.bench.graph import default_detector, graph_nodes, write_graph_file
 from bifocal_reid_ros.bench.domains import acquire_domain_id
-from bifocal_reid_ros.graph import CONTAINER, GROUNDTRUTH_ABLATION, GraphRunner, composed, exit_reason, load_graph
+from bifocal_reid_ros.graph import CONTAINER, GraphRunner, composed, exit_reason, load_graph
 from bifocal_reid_ros.rig.rig import default_rig, save_rig
 from bifocal_reid_ros.sim.render import scaled_rig
 from ros_harness import NodeProcess, RosTest
@@ -127,13 +128,12 @@ def decisions(tmp_path_factory):
     folder = tmp_path_factory.mktemp("container")
     domain_id, lock = acquire_domain_id()
     ros = RosTest(domain_id, folder)
-    replay = Replay(ros, folder, bags=("walk",))
+    replay = Replay(ros, folder, bags=("walk",), detector=default_detector())
     out, runners = {}, []
     try:
         for mode in ("processes", "composed"):
-            # The bag's true boxes (the detection ablation): the test compares the two modes, not detectors.
             nodes = graph_nodes(folder / "rig.yaml", folder / "views.yaml", folder / f"gallery_{mode}.db",
-                                detector=GROUNDTRUTH_ABLATION)
+                                detector=default_detector())
             graph = write_graph_file(folder / f"graph_{mode}.yaml", nodes)
             nodes = load_graph(graph)
             specs = composed(nodes, graph) if mode == "composed" else nodes
@@ -146,7 +146,7 @@ def decisions(tmp_path_factory):
                 replay._logs()
             assert not runner.poll(), replay._logs()
             replay.enroll()
-            replay.play("walk")
+            replay.play("walk", settle_s=20.0, rate=0.5)
             out[mode] = {(stamp_ns(m.header), i.track_id): (i.person_id, i.path)
                          for m in replay.identities.messages for i in m.identities}
             out[mode + "_frames"] = {stamp_ns(m.header) for m in replay.identities.messages}
