@@ -147,38 +147,3 @@ def test_yuv422_decodes_in_its_byte_order(encoding, order):
 def test_decoded_keeps_processable_encodings():
     grey = _random_pixels("mono8")
     assert decoded(grey, "mono8") == (grey, "mono8")
-
-
-@pytest.mark.parametrize("frame_id", ["", "c", "camera_optical", "fünf"])
-@pytest.mark.parametrize("encoding,padding", [("rgb8", 0), ("mono8", 3), ("32FC1", 4), ("mono16", 2)])
-def test_an_image_read_from_its_cdr_bytes_equals_the_deserialised_message(frame_id, encoding, padding):
-    from bifocal_reid_ros.ros_io.image import image_from_cdr
-    pixels = _random_pixels(encoding, height=6, width=9)
-    msg = array_to_image(pixels, encoding)
-    msg.header.frame_id, msg.header.stamp.sec, msg.header.stamp.nanosec = frame_id, 1234, 567890
-    if padding:  # rows longer than the pixels: the reader must keep step
-        rows = np.frombuffer(msg.data, np.uint8).reshape(msg.height, msg.step)
-        padded = np.zeros((msg.height, msg.step + padding), np.uint8)
-        padded[:, :msg.step] = rows
-        msg.step += padding
-        msg.data = array.array("B", padded.tobytes())
-    raw = serialize_message(msg)
-    got = image_from_cdr(raw)
-    expected = deserialize_message(raw, Image)
-    for field in ("height", "width", "encoding", "is_bigendian", "step"):
-        assert getattr(got, field) == getattr(expected, field), field
-    assert got.header == expected.header
-    assert bytes(got.data) == bytes(expected.data)
-    np.testing.assert_array_equal(image_to_array(got), pixels)
-    assert image_to_array(got).base is not None  # a view on the received bytes
-
-
-def test_bytes_that_are_no_image_are_refused():
-    from bifocal_reid_ros.ros_io.image import image_from_cdr
-    raw = serialize_message(array_to_image(_random_pixels("rgb8"), "rgb8"))
-    with pytest.raises(ImageConversionError, match="truncated"):
-        image_from_cdr(raw[:len(raw) - 10])
-    with pytest.raises(ImageConversionError, match="CDR"):
-        image_from_cdr(b"\x07\x07" + raw[2:])
-    with pytest.raises(ImageConversionError):
-        image_from_cdr(b"")

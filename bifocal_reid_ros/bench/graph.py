@@ -2,28 +2,31 @@
 
 ``bench_graph`` renders (once) a bag of a scenario with three people walking at 4-10 m on the
 default rig scaled by ``scale`` (1.0 = the reference 1936x1216 hardware, rgb8), then, for each
-run, each mode and each input rate, starts the graph of config/graph.yaml without camera_node
-(dewarp, ROI disparity, detector (the stereo backend; ``groundtruth``: the ablation with the
-simulator's true boxes through ``backend: external``),
-reid per view with a gallery, height with the gate on, fusion) on a domain of its own, enrols
-the people, and replays the bag with ``bifocal_bag play --loop --restamp --rate`` so the pairs
+run, each detector and each mode, starts the graph of config/graph.yaml without camera_node
+(dewarp, ROI disparity, detector (the default backend, ``stereo``; ``groundtruth``: the
+ablation with the simulator's true boxes through ``backend: external``), reid per view with a
+gallery, height with the gate on, fusion) on a domain of its own, enrols the people, and climbs
+a rate ladder: for each input rate in increasing order it replays the bag with ``bifocal_bag
+play --loop --restamp --rate`` (each rate's play restamped past the previous one) so the pairs
 arrive at that rate. Modes: ``processes`` (one process per node, as bifocal_graph) and
-``composed`` (the same nodes in one bifocal_container, as bifocal_graph --composed). Measured
-over ``seconds`` after a warm-up:
+``composed`` (the same nodes in one bifocal_container, as bifocal_graph --composed); further
+detectors (``beside``) are measured in the same run, alternating. Measured per rate over
+``seconds`` after a warm-up:
 
 * identities/s: distinct stamps of ``persons/identities`` arriving at an observer,
 * latency from a frame's publication (its ``rectilinear/camera_info``, published with the
   image, arriving at the observer) to its identities' arrival, p50 / p95,
 * dropped share: input pairs (camera_info stamps) without identities within 1 s,
-* per process: CPU % (utime + stime, reliability/procstats.py, over the window) and
-  resident memory at the end (VmRSS); the bag player is reported apart (it is the cameras),
+* per process: CPU % (utime + stime, reliability/procstats.py, over the window), the graph's
+  CPU per input pair, and resident memory at the end (VmRSS); the bag player is reported apart
+  (it is the cameras),
 * what rclpy's serialisation and copies cost per frame on the image hops (bench/transport.py
   ``hop_costs`` with the running graph's subscriber counts).
 
 A rate is sustainable when the graph drops at most ``SUSTAINED_DROP`` of the pairs; the
-highest sustainable rate of each mode is reported with medians over the runs and the ratios
-composed / processes. ``graph_nodes`` / ``write_rig_files`` are shared with
-test/test_graph_replay.py.
+highest sustainable rate of each mode is reported with its identities/s, latencies, CPU and
+memory, medians over the runs, and the ratios composed / processes. ``graph_nodes`` /
+``write_rig_files`` are shared with test/test_graph_replay.py.
 """
 from __future__ import annotations
 

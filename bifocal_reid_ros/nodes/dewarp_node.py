@@ -24,7 +24,7 @@ from bifocal_reid_ros.ros_io.camera_info import CameraInfoError, camera_info_fro
     camera_info_msg, model_from_camera_info, stereo_from_camera_infos
 from bifocal_reid_ros.ros_io.diagnostics import DIAGNOSTICS_PARAMS, InputMonitor, sync_params
 from bifocal_reid_ros.ros_io.image import ImageConversionError, ReusableImage, convert_encoding, decoded, \
-    image_from_cdr, image_to_array
+    image_to_array
 from bifocal_reid_ros.ros_io.parameters import Param, ParameterSchema
 from bifocal_reid_ros.ros_io.rejections import RejectionLog
 from bifocal_reid_ros.ros_io.qos import PUBLISHER, SENSOR_SUBSCRIBER
@@ -83,7 +83,7 @@ class DewarpNode(Node):
                                for cam in CAMERAS}
         for cam in CAMERAS:
             self.inputs.subscribe(Image, f"{cam}/image_raw", lambda m, c=cam: self._on_image(c, m),
-                                  SENSOR_SUBSCRIBER, raw_reader=image_from_cdr)
+                                  SENSOR_SUBSCRIBER)
             self.inputs.subscribe(CameraInfo, f"{cam}/camera_info", lambda m, c=cam: self._on_info(c, m),
                                   SENSOR_SUBSCRIBER)
         self.add_post_set_parameters_callback(lambda _: self._invalidate(*CAMERAS))

@@ -52,7 +52,7 @@ from bifocal_reid_ros.reid.matcher import Matcher
 from bifocal_reid_ros.reid.onnx_embedding import IMAGENET_MEAN, IMAGENET_STD
 from bifocal_reid_ros.ros_io.detections import detections_from_array
 from bifocal_reid_ros.ros_io.diagnostics import DIAGNOSTICS_PARAMS, InputMonitor, sync_params
-from bifocal_reid_ros.ros_io.image import ImageConversionError, image_from_cdr, rgb_pixels
+from bifocal_reid_ros.ros_io.image import ImageConversionError, rgb_pixels
 from bifocal_reid_ros.ros_io.parameters import Param, ParameterSchema
 from bifocal_reid_ros.ros_io.qos import EVENTS, PUBLISHER, SENSOR_SUBSCRIBER
 from bifocal_reid_ros.ros_io.rejections import RejectionLog
@@ -177,8 +177,7 @@ class ReidNode(Node):
         self.sync = self.inputs.pairing(("image", "detections"), on_reject=lambda key, why: self._reject(
             self.image_topic if key == "image" else self.detections_topic, why))
         self.result_pub = self.inputs.publisher(ReIdResultArray, "reid", PUBLISHER)
-        self.inputs.subscribe(Image, "image", lambda m: self._on_message("image", m), SENSOR_SUBSCRIBER,
-                              raw_reader=image_from_cdr)
+        self.inputs.subscribe(Image, "image", lambda m: self._on_message("image", m), SENSOR_SUBSCRIBER)
         self.inputs.subscribe(PersonDetectionArray, "detections",
                               lambda m: self._on_message("detections", m), SENSOR_SUBSCRIBER)
         # An awaiting callback holds its group busy: in the node's default group it would stop

@@ -264,27 +264,15 @@ class InputMonitor:
         entry.subscription = self.node.create_subscription(msg_type, topic, callback, qos,
                                                            qos_overriding_options=overriding, **entry.kwargs)
 
-    def subscribe(self, msg_type, topic: str, callback, qos, needed: int = ERROR, expected=None, raw_reader=None,
-                  **kwargs) -> None:
+    def subscribe(self, msg_type, topic: str, callback, qos, needed: int = ERROR, expected=None, **kwargs) -> None:
         """create_subscription (with QoS overrides) whose input is reported, made only while ``wanted()``.
 
         ``needed``: ERROR (the node cannot work without it), WARN (it works degraded) or OK
         (optional); ``expected()``, if given, says whether the input is needed at the moment.
-        ``raw_reader``, if given, makes the message from the subscription's serialised bytes
-        (``raw=True``; e.g. image.py's ``image_from_cdr``, which skips copying the pixels); its
-        ValueError rejects the message with the reason.
         """
         flow = Flow()
-        topic_name = self.node.resolve_topic_name(topic)
-        if raw_reader is not None:
-            kwargs["raw"] = True
 
         def received(msg):
-            if raw_reader is not None:
-                try:
-                    msg = raw_reader(msg)
-                except ValueError as err:
-                    return self.log(topic_name, str(err))
             stamp = getattr(getattr(msg, "header", None), "stamp", None)
             flow.arrived(node_time(self.node), None if stamp is None else stamp_seconds(stamp))
             callback(msg)
@@ -292,6 +280,7 @@ class InputMonitor:
         self.inputs.append(entry)
         if self.active:
             self._subscribe(entry)
+        topic_name = self.node.resolve_topic_name(topic)
         state = {"expected": True}
 
         def status():

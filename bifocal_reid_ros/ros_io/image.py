@@ -3,19 +3,13 @@
 Receiving is zero-copy (a numpy view on the message buffer) unless the data must be
 byte-swapped; publishing copies the array once into an ``array.array`` because assigning
 an ndarray to ``msg.data`` makes rclpy iterate element by element (~100x slower).
-``image_from_cdr`` reads an Image from the bytes of a raw subscription (``raw=True``): rclpy's
-deserialisation copies the pixels twice more (into the C message, then into Python), about
-3 ms of CPU per 7 MB image and subscriber, where the raw bytes are viewed in place.
 """
 import array
-import struct
 import sys
 
 import cv2
 import numpy as np
-from builtin_interfaces.msg import Time
 from sensor_msgs.msg import Image
-from std_msgs.msg import Header
 
 # encoding -> (numpy dtype, channels), as in sensor_msgs/image_encodings.hpp
 ENCODINGS = {
@@ -83,75 +77,6 @@ def image_to_array(msg: Image) -> np.ndarray:
         pixels = pixels.astype(np.dtype(dtype))
     shape = (msg.height, msg.width) if channels == 1 else (msg.height, msg.width, channels)
     return pixels.reshape(shape)
-
-
-class RawImage:
-    """The fields of a serialised Image, read in place: ``data`` is a view of the received bytes."""
-
-    __slots__ = ("header", "height", "width", "encoding", "is_bigendian", "step", "data")
-
-    def __init__(self, header, height, width, encoding, is_bigendian, step, data):
-        self.header, self.height, self.width, self.encoding = header, height, width, encoding
-        self.is_bigendian, self.step, self.data = is_bigendian, step, data
-
-
-class _CdrReader:
-    """Sequential reads of CDR (XCDR1) primitives, aligned relative to the payload after the 4-byte header."""
-
-    def __init__(self, raw):
-        self.raw = memoryview(raw)
-        if len(self.raw) < 4 or self.raw[0] != 0 or self.raw[1] not in (0, 1):
-            raise ImageConversionError("serialised Image: not a plain CDR encapsulation")
-        self.order = "<" if self.raw[1] == 1 else ">"
-        self.pos = 4
-
-    def _take(self, size: int, align: int):
-        self.pos += -(self.pos - 4) % align
-        start, self.pos = self.pos, self.pos + size
-        if self.pos > len(self.raw):
-            raise ImageConversionError(f"serialised Image: truncated at byte {start} of {len(self.raw)}")
-        return start
-
-    def uint32(self) -> int:
-        return struct.unpack_from(self.order + "I", self.raw, self._take(4, 4))[0]
-
-    def int32(self) -> int:
-        return struct.unpack_from(self.order + "i", self.raw, self._take(4, 4))[0]
-
-    def uint8(self) -> int:
-        return self.raw[self._take(1, 1)]
-
-    def string(self) -> str:
-        size = self.uint32()
-        start = self._take(size, 1)
-        return bytes(self.raw[start:start + max(0, size - 1)]).decode()  # without the terminating NUL
-
-    def octets(self) -> memoryview:
-        size = self.uint32()
-        start = self._take(size, 1)
-        return self.raw[start:start + size]
-
-
-def image_from_cdr(raw) -> RawImage:
-    """Read a serialised sensor_msgs/Image (a raw subscription's bytes) without copying its pixels.
-
-    The result has an Image's fields (``header`` a std_msgs Header); ``image_to_array`` and the
-    other readers here take it like a message. Raises ImageConversionError for bytes that are
-    no Image.
-    """
-    reader = _CdrReader(raw)
-    try:
-        sec, nanosec = reader.int32(), reader.uint32()
-        frame_id = reader.string()
-        height, width = reader.uint32(), reader.uint32()
-        encoding = reader.string()
-        is_bigendian = reader.uint8()
-        step = reader.uint32()
-        data = reader.octets()
-    except UnicodeDecodeError as err:
-        raise ImageConversionError(f"serialised Image: a string field is not UTF-8 ({err})") from None
-    header = Header(stamp=Time(sec=sec, nanosec=nanosec), frame_id=frame_id)
-    return RawImage(header, height, width, encoding, is_bigendian, step, data)
 
 
 def array_to_image(pixels: np.ndarray, encoding: str, header=None) -> Image:
