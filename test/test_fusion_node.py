@@ -341,3 +341,29 @@ def test_view_sizes_follow_the_camera_infos(ros, tmp_path):
     n = len(identities)
     assert play_until(ros, node, pubs, lambda: "near" in paths(n), frame), out()
     assert node.returncode is None
+
+
+def test_a_frame_whose_fisheye_array_never_comes_is_decided_on_the_rectilinear_alone(ros, fusion):
+    """Both views are alive (never silent for view_max_age_s), but the fisheye re-id skips some
+    frames (its reid_node found no detections to pair, say): those frames are decided on the
+    rectilinear array once a later pair completes, each once and in stamp order."""
+    node, pubs = fusion
+    identities = ros.collect(IdentityArray, "persons/identities")
+    for sec in range(181, 201):  # until both views flow (stamps within view_max_age_s of what follows)
+        pubs["fisheye/reid"].publish(reid_array("fisheye", sec, FISHEYE, (50, 20, 40, 100)))
+        pubs["rectilinear/reid"].publish(reid_array("rectilinear", sec, RECTILINEAR, (100, 50, 30, 100)))
+        if ros.wait_for(lambda: len(identities) >= 2, 0.5, process=node):
+            break
+    assert len(identities) >= 2, node.output()
+    identities.messages.clear()
+    skipped = {203, 205, 206, 209}
+    for sec in range(201, 212):
+        pubs["rectilinear/reid"].publish(reid_array("rectilinear", sec, RECTILINEAR, (100, 50, 30, 100)))
+        if sec not in skipped:
+            pubs["fisheye/reid"].publish(reid_array("fisheye", sec, FISHEYE, (50, 20, 40, 100)))
+        ros.wait_for(lambda: False, 0.05)
+    assert ros.wait_for(lambda: any(m.header.stamp.sec == 211 for m in identities.messages), 10), node.output()
+    stamps = [m.header.stamp.sec for m in identities.messages if m.header.stamp.sec > 200]
+    assert stamps == sorted(set(stamps))  # each frame once, in order
+    # Best effort may lose a message on a loaded machine; most skipped frames are decided.
+    assert len(skipped & set(stamps)) >= 3, stamps

@@ -205,3 +205,31 @@ def test_approximate_pairing_with_a_window_keeps_a_lagging_partner():
 def test_time_sync_passes_the_window():
     assert time_sync(("a", "b"), False, 4, 0.02, window_s=0.5).window_ns == 500 * MS
     assert time_sync(("a", "b"), True, 4, 0.02, window_s=0.25).window_ns == 250 * MS
+
+
+def test_dropped_incomplete_sets_reach_on_drop_oldest_first_before_the_newer_set():
+    events = []
+    sync = ExactTimeSync(("rect", "fish"), max_pending=8, window_s=0.35,
+                         on_drop=lambda partial: events.append(("dropped", dict(partial))))
+    for k in range(1, 9):  # fish missing for 3 and 5
+        sync.add("rect", stamp(1000 + k * 100), f"r{k}")
+        if k not in (3, 5):
+            out = sync.add("fish", stamp(1000 + k * 100), f"f{k}")
+            if out is not None:
+                events.append(("set", out["rect"]))
+    assert events == [("set", "r1"), ("set", "r2"), ("dropped", {"rect": "r3"}), ("set", "r4"),
+                      ("dropped", {"rect": "r5"}), ("set", "r6"), ("set", "r7"), ("set", "r8")]
+    # Never completed and older than the window: dropped by time, also handed over.
+    sync.add("rect", stamp(2000), "r10")
+    for k in range(11, 16):
+        sync.add("rect", stamp(2000 + (k - 10) * 100), f"r{k}")
+    assert events[8:] == [("dropped", {"rect": "r10"}), ("dropped", {"rect": "r11"})]  # older than 0.35 s
+    assert sync.dropped == 4
+
+
+def test_approximate_primary_without_partners_reaches_on_drop():
+    dropped = []
+    sync = ApproximateTimeSync(("a", "b"), tolerance_s=0.005, on_drop=dropped.append)
+    sync.add("a", stamp(1000), "a1")
+    assert sync.add("b", stamp(1050), "b1") is None  # 50 ms: no partner for a1
+    assert dropped == [{"a": "a1"}] and sync.unpaired["a"] == 1

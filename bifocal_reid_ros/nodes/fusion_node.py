@@ -3,7 +3,9 @@
 Subscribes ``fisheye/reid``, ``rectilinear/reid`` (ReIdResultArray) and ``persons/heights``;
 the two views' arrays of one stamp (paired by identical stamps, or around the rectilinear array
 within the tolerance with ``approximate_sync``; a view silent for
-``view_max_age_s`` is not waited for) decide every track they contain, with the track's
+``view_max_age_s`` is not waited for, and an array whose partner does not come within
+``pairing_window_s``, or before a later pair completes, is decided alone) decide every track
+they contain, with the track's
 latest height (if not older than ``height_max_age_s``): one decision per track and frame.
 Every output is in ``base_frame`` (z up) whatever view triggered it, stamped with the input's
 stamp: ``persons/identities`` (IdentityArray), ``persons/markers`` (an upright cylinder and a
@@ -97,7 +99,9 @@ PARAMS = [
           min=0.05, max=60.0),
     Param("heading_min_speed_mps", 0.3, "slower than this over the window the person is taken to face the "
           "rig [m/s]", min=0.0, max=10.0),
-    *sync_params(), *DIAGNOSTICS_PARAMS,
+    # The views' re-id arrays trail the frame by different times (the fisheye's image is dewarped
+    # first): one waits for the other by time, and is decided alone when it does not come.
+    *sync_params(queue_size=16, window_s=0.5), *DIAGNOSTICS_PARAMS,
     *mounting_params(),
 ]
 
@@ -118,7 +122,9 @@ class FusionNode(Node):
         self.create_timer(_GALLERY_CHECK_S, self._refresh_heights)
         self.inputs = InputMonitor(self._reject, self.schema)
         self.sync = self.inputs.pairing(VIEWS, primary="rectilinear",
-                                        on_reject=lambda view, why: self._reject(f"{view}/reid", why))
+                                        on_reject=lambda view, why: self._reject(f"{view}/reid", why),
+                                        on_drop=self._decide_alone)
+        self.last_decided = -math.inf  # stamp of the latest decision [s]
         self.last_stamp = {view: -math.inf for view in VIEWS}
         self.first_stamp = None  # a view not heard from yet is silent only view_max_age_s after this
         self.heights = {}                             # track id -> TrackHeight
@@ -216,13 +222,27 @@ class FusionNode(Node):
         other = VIEWS[1 - VIEWS.index(view)]
         pair = self.sync.add(view, stamp_key(msg.header), msg)
         if pair is not None:
-            self._decide(pair, pair["rectilinear"].header)  # a pair's stamp: the rectilinear one
+            self._decide_once(pair, pair["rectilinear"].header)  # a pair's stamp: the rectilinear one
         elif max(self.last_stamp[other], self.first_stamp) < stamp - self.schema.values["view_max_age_s"]:
-            self._decide({view: msg}, msg.header)  # the other view is silent: this one alone
+            self._decide_once({view: msg}, msg.header)  # the other view is silent: this one alone
+
+    def _decide_alone(self, arrays: dict):
+        """Decide the arrays of a pair whose partner never came."""
+        self._decide_once(arrays, (arrays.get("rectilinear") or arrays["fisheye"]).header)
+
+    def _decide_once(self, arrays: dict, header):
+        """Decide a frame unless a frame of this stamp or a later one was decided.
+
+        A silent view's arrays are decided on arrival: the pair it may still complete, or its
+        drop, must not decide that frame again.
+        """
+        if stamp_seconds(header.stamp) > self.last_decided:
+            self._decide(arrays, header)
 
     def _decide(self, arrays: dict, header):
         """Identities of every track in the re-id arrays of one stamp (one or both views)."""
         v, stamp = self.schema.values, stamp_seconds(header.stamp)
+        self.last_decided = max(self.last_decided, stamp)
         self.heights = {t: h for t, h in self.heights.items() if stamp - h.stamp <= v["height_max_age_s"]}
         self.height_frames = {t: f for t, f in self.height_frames.items() if t in self.heights}
         self.headings.expire(stamp)

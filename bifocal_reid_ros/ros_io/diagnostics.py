@@ -304,15 +304,16 @@ class InputMonitor:
                 "stamp delay [s]": _seconds(flow.delay), "received": flow.count})
         self.log.add_status_source(status)
 
-    def pairing(self, keys, on_reject=None, primary: str | None = None, idle=None):
+    def pairing(self, keys, on_reject=None, primary: str | None = None, idle=None, on_drop=None):
         """Return the node's time sync from its parameters, with a pairing status.
 
         ``idle()``, if given, is true while the node skips pairing for want of subscribers
-        (it is idle as well while its inputs are unsubscribed).
+        (it is idle as well while its inputs are unsubscribed); ``on_drop`` receives the
+        incomplete sets dropped (ros_io/sync.py).
         """
         v = self.schema.values
         sync = time_sync(keys, v["approximate_sync"], v["queue_size"], v["approximate_sync_tolerance_seconds"],
-                         on_reject, primary, v["pairing_window_s"])
+                         on_reject, primary, v["pairing_window_s"], on_drop)
         window = Window()
 
         def status():

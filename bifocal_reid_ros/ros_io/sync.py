@@ -16,7 +16,10 @@ frames win. With a pairing window (``window_s`` > 0) pending messages are kept b
 while their stamp is within the window of the newest stamp received on any input, so a slow
 input (a detector some frames behind the images) still finds its partners at any frame rate;
 ``queue_size`` then only caps the memory. ``on_reject(key, reason)``, if given, hears of
-out-of-order and duplicate messages.
+out-of-order and duplicate messages; ``on_drop(partial)``, if given, receives each incomplete
+set as it is dropped ({key: item} of the inputs that did arrive; the approximate policy: a
+primary message without partners), oldest first and before any newer set is returned, so a
+node can still use what arrived (fusion_node decides such a frame on the one view it has).
 """
 from collections import Counter, OrderedDict, deque
 
@@ -44,9 +47,9 @@ class _Counts:
 
     approximate = False
 
-    def __init__(self, keys, on_reject, window_s: float = 0.0):
+    def __init__(self, keys, on_reject, window_s: float = 0.0, on_drop=None):
         self.keys = tuple(keys)
-        self.on_reject = on_reject
+        self.on_reject, self.on_drop = on_reject, on_drop
         self.window_ns = round(window_s * 1e9)
         self.received = Counter()
         self.unpaired = Counter()   # messages discarded without being part of a set
@@ -78,8 +81,8 @@ class ExactTimeSync(_Counts):
     of the newest stamp; others are dropped (counted in ``dropped``).
     """
 
-    def __init__(self, keys, max_pending: int = 4, on_reject=None, window_s: float = 0.0):
-        super().__init__(keys, on_reject, window_s)
+    def __init__(self, keys, max_pending: int = 4, on_reject=None, window_s: float = 0.0, on_drop=None):
+        super().__init__(keys, on_reject, window_s, on_drop)
         self.max_pending = max_pending
         self._pending: OrderedDict[tuple, dict] = OrderedDict()
         self.dropped = 0      # incomplete sets discarded
@@ -117,6 +120,8 @@ class ExactTimeSync(_Counts):
     def _drop(self, entry: dict):
         self.dropped += 1
         self.unpaired.update(entry.keys())
+        if self.on_drop is not None:
+            self.on_drop(entry)
 
 
 class ApproximateTimeSync(_Counts):
@@ -129,8 +134,8 @@ class ApproximateTimeSync(_Counts):
     approximate = True
 
     def __init__(self, keys, tolerance_s: float, queue_size: int = 4, on_reject=None, primary: str | None = None,
-                 window_s: float = 0.0):
-        super().__init__(keys, on_reject, window_s)
+                 window_s: float = 0.0, on_drop=None):
+        super().__init__(keys, on_reject, window_s, on_drop)
         self.primary = primary or self.keys[0]
         if self.primary not in self.keys:
             raise ValueError(f"primary input {self.primary!r} is not one of {self.keys}")
@@ -155,16 +160,21 @@ class ApproximateTimeSync(_Counts):
             return None
         queue.append((ns, item))
         while len(queue) > self.queue_size:
-            queue.popleft()
-            self.unpaired[key] += 1
+            self._discard(key)
         horizon = self._horizon()
         if horizon is not None:
             for k, q in self._queues.items():
                 oldest = horizon if k == self.primary else horizon - self.tolerance_ns
                 while q and q[0][0] < oldest:
-                    q.popleft()
-                    self.unpaired[k] += 1
+                    self._discard(k)
         return self._match()
+
+    def _discard(self, key: str):
+        """Drop the oldest message of ``key`` as unpaired (a primary one goes to ``on_drop``)."""
+        item = self._queues[key].popleft()[1]
+        self.unpaired[key] += 1
+        if key == self.primary and self.on_drop is not None:
+            self.on_drop({key: item})
 
     def _match(self):
         """Return the set of the oldest primary message, once every partner is known, else None.
@@ -195,18 +205,17 @@ class ApproximateTimeSync(_Counts):
                     out[key] = queue.popleft()[1]
                 self.paired += 1
                 return out
-            primary.popleft()  # some input has nothing within the tolerance
-            self.unpaired[self.primary] += 1
+            self._discard(self.primary)  # some input has nothing within the tolerance
         return None
 
 
 def time_sync(keys, approximate: bool, queue_size: int, tolerance_s: float, on_reject=None,
-              primary: str | None = None, window_s: float = 0.0):
+              primary: str | None = None, window_s: float = 0.0, on_drop=None):
     """Return the time sync policy the parameters ask for.
 
     The policy the parameters ask for (``approximate_sync``, ``queue_size``,
     ``approximate_sync_tolerance_seconds``, ``pairing_window_s``).
     """
     if approximate:
-        return ApproximateTimeSync(keys, tolerance_s, queue_size, on_reject, primary, window_s)
-    return ExactTimeSync(keys, queue_size, on_reject, window_s)
+        return ApproximateTimeSync(keys, tolerance_s, queue_size, on_reject, primary, window_s, on_drop)
+    return ExactTimeSync(keys, queue_size, on_reject, window_s, on_drop)
