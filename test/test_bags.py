@@ -217,21 +217,22 @@ def test_rate_two_halves_the_gaps_and_clock_follows_the_bag(ros, tmp_path):
     assert np.all(np.abs(at_arrival - stamps) <= 2 * 0.05 * 1e9), (at_arrival - stamps) / 1e6
 
 
-@pytest.mark.parametrize("restamp", [True, False])
-def test_loop_restamp_continues_the_header_stamps_pass_after_pass(ros, tmp_path, restamp):
+@pytest.mark.parametrize("restamp,offset", [(True, 0), (False, 0), (True, 100)])
+def test_loop_restamp_continues_the_header_stamps_pass_after_pass(ros, tmp_path, restamp, offset):
     gaps = [0.05] * 7  # header stamps 0..7 s (one per message), played 8 messages per pass
     synthetic_bag(tmp_path / "syn", gaps)
     got = ros.collect(PersonDetectionArray, "/syn/detections", RELIABLE)
     player = bag_cli(ros, "play", tmp_path / "syn", "--loop", *(["--restamp"] if restamp else []),
-                     "--wait-for-subscribers")
+                     *(["--stamp-offset", offset] if offset else []), "--wait-for-subscribers")
     assert ros.wait_for(lambda: len(got) >= 20, 30), player.output()
     player.signal(signal.SIGINT)
     assert player.wait(10) == 0, player.output()
     tracks = [m.detections[0].track_id for m in got.messages]
     stamps = [m.header.stamp.sec for m in got.messages]
     assert tracks[:20] == [i % 8 for i in range(20)]
-    # Restamped: each pass starts one step (1 s) after the last stamp of the one before.
-    assert stamps[:20] == (list(range(20)) if restamp else tracks[:20])
+    # Restamped: each pass starts one step (1 s) after the last stamp of the one before, all
+    # moved by the offset (a play continuing after an earlier one).
+    assert stamps[:20] == ([offset + i for i in range(20)] if restamp else tracks[:20])
 
 
 def test_cut_off_mcap_plays_what_is_readable(ros, tmp_path):

@@ -215,9 +215,9 @@ def test_views_1_ms_apart_pair_only_in_approximate_mode(ros, tmp_path, approxima
         assert judged and all(s.level == OK for s in judged), pairing()[-1:]
         assert {v.key: v.value for v in judged[-1].values}["unpaired fisheye"] == "0"
     else:
-        # Only the very first array, while the other view was never heard of, is decided (alone).
-        assert len(identities) <= 1 and not any(i.path == "overlap" for m in identities.messages
-                                                for i in m.identities)
+        # No pair: every frame is decided on the one view whose array arrived (fusion_node hears of
+        # the dropped sets), never on the overlap path, which needs both.
+        assert not any(i.path == "overlap" for m in identities.messages for i in m.identities)
         warned = [s for s in pairing() if s.level == WARN]
         assert warned, pairing()[-2:]
         values = {v.key: v.value for v in warned[-1].values}

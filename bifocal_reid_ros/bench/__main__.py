@@ -116,10 +116,10 @@ def _graph():
 
 
 def _graph_groundtruth():
-    """Measure the whole graph on the simulator's true boxes (the ablation of detection), two runs."""
+    """Measure the whole graph on the simulator's true boxes (the ablation of detection) up to 15 Hz."""
     from bifocal_reid_ros.bench.graph import bench_graph
     from bifocal_reid_ros.graph import GROUNDTRUTH_ABLATION
-    return bench_graph(seconds=10.0, rates=(8.0, 10.0, 12.0, 15.0), runs=2, detector=GROUNDTRUTH_ABLATION)
+    return bench_graph(seconds=10.0, rates=(8.0, 10.0, 12.0, 15.0), runs=1, detector=GROUNDTRUTH_ABLATION)
 
 
 SECTIONS = {

@@ -161,13 +161,15 @@ class ApproximateTimeSync(_Counts):
         queue.append((ns, item))
         while len(queue) > self.queue_size:
             self._discard(key)
+        out = self._match()
         horizon = self._horizon()
-        if horizon is not None:
+        if out is None and horizon is not None:  # not while a set goes out: on_drop sees the older first
             for k, q in self._queues.items():
                 oldest = horizon if k == self.primary else horizon - self.tolerance_ns
                 while q and q[0][0] < oldest:
                     self._discard(k)
-        return self._match()
+            out = self._match()
+        return out
 
     def _discard(self, key: str):
         """Drop the oldest message of ``key`` as unpaired (a primary one goes to ``on_drop``)."""
