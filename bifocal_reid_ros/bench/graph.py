@@ -23,7 +23,8 @@ detectors (``beside``) are measured in the same run, alternating. Measured per r
 * what rclpy's serialisation and copies cost per frame on the image hops (bench/transport.py
   ``hop_costs`` with the running graph's subscriber counts).
 
-A rate is sustainable when the graph drops at most ``SUSTAINED_DROP`` of the pairs; the
+A rate is sustainable when the player delivered it (``DELIVERED_SHARE``) and the graph drops at
+most ``SUSTAINED_DROP`` of the pairs; the
 highest sustainable rate of each mode is reported with its identities/s, latencies, CPU and
 memory, medians over the runs, and the ratios composed / processes. ``graph_nodes`` /
 ``write_rig_files`` are shared with test/test_graph_replay.py.
@@ -150,6 +151,7 @@ PLAYED = [f"/{cam}/{topic}" for cam in ("fisheye", "rectilinear") for topic in (
     ["/tf_static"]
 PLAYED_GROUNDTRUTH = [f"/{cam}/groundtruth/detections" for cam in ("fisheye", "rectilinear")]
 SUSTAINED_DROP = 0.02   # a rate is sustained when at most this share of the pairs has no identities
+DELIVERED_SHARE = 0.9   # ... and the player delivered at least this share of the rate asked for
 LATE_S = 1.0            # identities later than this after their frame count as dropped
 TARGETS = {"identities_hz": 10.0, "latency_p50_ms": 100.0, "latency_p95_ms": 200.0}
 
@@ -395,7 +397,9 @@ def _summary(measured: dict, modes, rates) -> dict:
     out = {"modes": {mode: {f"{rate:g}_hz": _median_of(measured[mode][rate]) for rate in rates} for mode in modes}}
     sustained = {}
     for mode in modes:
-        ok = [rate for rate in rates if out["modes"][mode][f"{rate:g}_hz"]["dropped_share"] <= SUSTAINED_DROP]
+        # A rate counts only when the player delivered it: a starved player tests a lower rate.
+        ok = [rate for rate in rates if out["modes"][mode][f"{rate:g}_hz"]["dropped_share"] <= SUSTAINED_DROP
+              and out["modes"][mode][f"{rate:g}_hz"]["input_hz"] >= DELIVERED_SHARE * rate]
         sustained[mode] = max(ok) if ok else 0.0  # 0: none of the rates tried
     out["highest_sustained_input_hz"] = sustained
     out["at_highest_sustained"] = {

@@ -106,9 +106,10 @@ PARAMS = [
           min=1, max=10000),
     Param("retention_s", 0.0, "delete samples enrolled from live tracks once older than this [s]; 0 = keep",
           min=0.0, max=1e9, read_only=True),
-    # The detections trail the images by the detector's time (newest frame wins there): images wait
-    # for them by time, not by count; 16 images cap the memory (7 MB each at 1936x1216 rgb8).
-    *sync_params(queue_size=16, window_s=0.5), *DIAGNOSTICS_PARAMS,
+    # The detections trail the images by the detector's time (newest frame wins there; seconds on
+    # a machine loaded far beyond its cores): images wait for them by time, not by count; 16
+    # images cap the memory (7 MB each at 1936x1216 rgb8).
+    *sync_params(queue_size=16, window_s=1.0), *DIAGNOSTICS_PARAMS,
 ]
 # Expiry runs this often relative to retention_s, within these bounds [s].
 _EXPIRY_FRACTION, _EXPIRY_MIN_S, _EXPIRY_MAX_S = 0.25, 0.5, 60.0
