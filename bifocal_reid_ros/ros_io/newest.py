@@ -52,7 +52,7 @@ class NewestWins:
                 item, self._pending = self._pending, None
             try:
                 self.process(item)
-            except Exception:  # noqa: BLE001 - any error: the node stops, as from a callback
+            except Exception:  # any error stops the node, as it would from a callback
                 if self._stopping:
                     return  # shutting down: the context may be gone under the work
                 self.node.get_logger().error(f"{self.name}: {traceback.format_exc()}")
