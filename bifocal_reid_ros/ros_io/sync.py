@@ -12,7 +12,14 @@ Both count every message: ``received`` and ``unpaired`` per input, ``paired`` se
 (out of order) and ``duplicates``, so that nothing is dropped silently. Pending messages are
 bounded (``queue_size`` sets or messages per input): when a set never completes (a dropped
 best-effort frame), the oldest is discarded and counted, memory stays flat and the newest
-frames win. ``on_reject(key, reason)``, if given, hears of out-of-order and duplicate messages.
+frames win. With a pairing window (``window_s`` > 0) pending messages are kept by time instead:
+while their stamp is within the window of the newest stamp received on any input, so a slow
+input (a detector some frames behind the images) still finds its partners at any frame rate;
+``queue_size`` then only caps the memory. ``on_reject(key, reason)``, if given, hears of
+out-of-order and duplicate messages; ``on_drop(partial)``, if given, receives each incomplete
+set as it is dropped ({key: item} of the inputs that did arrive; the approximate policy: a
+primary message without partners), oldest first and before any newer set is returned, so a
+node can still use what arrived (fusion_node decides such a frame on the one view it has).
 """
 from collections import Counter, OrderedDict, deque
 
@@ -40,9 +47,10 @@ class _Counts:
 
     approximate = False
 
-    def __init__(self, keys, on_reject):
+    def __init__(self, keys, on_reject, window_s: float = 0.0, on_drop=None):
         self.keys = tuple(keys)
-        self.on_reject = on_reject
+        self.on_reject, self.on_drop = on_reject, on_drop
+        self.window_ns = round(window_s * 1e9)
         self.received = Counter()
         self.unpaired = Counter()   # messages discarded without being part of a set
         self.paired = 0             # sets completed
@@ -55,6 +63,12 @@ class _Counts:
         if key not in self.newest or stamp > self.newest[key]:
             self.newest[key] = stamp
 
+    def _horizon(self) -> int | None:
+        """Return the oldest stamp [ns] the pairing window keeps (None: no window)."""
+        if not self.window_ns:
+            return None
+        return max(map(_ns, self.newest.values())) - self.window_ns
+
     def _rejected(self, key, reason):
         if self.on_reject is not None:
             self.on_reject(key, reason)
@@ -63,11 +77,12 @@ class _Counts:
 class ExactTimeSync(_Counts):
     """Time sync that pairs the inputs whose header stamps are equal.
 
-    At most ``max_pending`` incomplete sets are kept; older ones are dropped (counted in ``dropped``).
+    At most ``max_pending`` incomplete sets are kept, and with ``window_s`` only those within it
+    of the newest stamp; others are dropped (counted in ``dropped``).
     """
 
-    def __init__(self, keys, max_pending: int = 4, on_reject=None):
-        super().__init__(keys, on_reject)
+    def __init__(self, keys, max_pending: int = 4, on_reject=None, window_s: float = 0.0, on_drop=None):
+        super().__init__(keys, on_reject, window_s, on_drop)
         self.max_pending = max_pending
         self._pending: OrderedDict[tuple, dict] = OrderedDict()
         self.dropped = 0      # incomplete sets discarded
@@ -94,6 +109,10 @@ class ExactTimeSync(_Counts):
                 self._drop(self._pending.pop(old))
             self._last_complete = stamp
             return entry
+        horizon = self._horizon()
+        if horizon is not None:  # by stamp: a late partner may have opened a set after newer ones
+            for old in [s for s in self._pending if _ns(s) < horizon]:
+                self._drop(self._pending.pop(old))
         while len(self._pending) > self.max_pending:
             self._drop(self._pending.popitem(last=False)[1])
         return None
@@ -101,15 +120,22 @@ class ExactTimeSync(_Counts):
     def _drop(self, entry: dict):
         self.dropped += 1
         self.unpaired.update(entry.keys())
+        if self.on_drop is not None:
+            self.on_drop(entry)
 
 
 class ApproximateTimeSync(_Counts):
-    """Sets around ``primary`` (default: the first key) within ``tolerance_s``, closest partner first."""
+    """Sets around ``primary`` (default: the first key) within ``tolerance_s``, closest partner first.
+
+    With ``window_s``, messages older than the window (partners: plus the tolerance) behind the
+    newest stamp are dropped as unpaired.
+    """
 
     approximate = True
 
-    def __init__(self, keys, tolerance_s: float, queue_size: int = 4, on_reject=None, primary: str | None = None):
-        super().__init__(keys, on_reject)
+    def __init__(self, keys, tolerance_s: float, queue_size: int = 4, on_reject=None, primary: str | None = None,
+                 window_s: float = 0.0, on_drop=None):
+        super().__init__(keys, on_reject, window_s, on_drop)
         self.primary = primary or self.keys[0]
         if self.primary not in self.keys:
             raise ValueError(f"primary input {self.primary!r} is not one of {self.keys}")
@@ -134,9 +160,23 @@ class ApproximateTimeSync(_Counts):
             return None
         queue.append((ns, item))
         while len(queue) > self.queue_size:
-            queue.popleft()
-            self.unpaired[key] += 1
-        return self._match()
+            self._discard(key)
+        out = self._match()
+        horizon = self._horizon()
+        if out is None and horizon is not None:  # not while a set goes out: on_drop sees the older first
+            for k, q in self._queues.items():
+                oldest = horizon if k == self.primary else horizon - self.tolerance_ns
+                while q and q[0][0] < oldest:
+                    self._discard(k)
+            out = self._match()
+        return out
+
+    def _discard(self, key: str):
+        """Drop the oldest message of ``key`` as unpaired (a primary one goes to ``on_drop``)."""
+        item = self._queues[key].popleft()[1]
+        self.unpaired[key] += 1
+        if key == self.primary and self.on_drop is not None:
+            self.on_drop({key: item})
 
     def _match(self):
         """Return the set of the oldest primary message, once every partner is known, else None.
@@ -167,18 +207,17 @@ class ApproximateTimeSync(_Counts):
                     out[key] = queue.popleft()[1]
                 self.paired += 1
                 return out
-            primary.popleft()  # some input has nothing within the tolerance
-            self.unpaired[self.primary] += 1
+            self._discard(self.primary)  # some input has nothing within the tolerance
         return None
 
 
 def time_sync(keys, approximate: bool, queue_size: int, tolerance_s: float, on_reject=None,
-              primary: str | None = None):
+              primary: str | None = None, window_s: float = 0.0, on_drop=None):
     """Return the time sync policy the parameters ask for.
 
     The policy the parameters ask for (``approximate_sync``, ``queue_size``,
-    ``approximate_sync_tolerance_seconds``).
+    ``approximate_sync_tolerance_seconds``, ``pairing_window_s``).
     """
     if approximate:
-        return ApproximateTimeSync(keys, tolerance_s, queue_size, on_reject, primary)
-    return ExactTimeSync(keys, queue_size, on_reject)
+        return ApproximateTimeSync(keys, tolerance_s, queue_size, on_reject, primary, window_s, on_drop)
+    return ExactTimeSync(keys, queue_size, on_reject, window_s, on_drop)
