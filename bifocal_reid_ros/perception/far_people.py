@@ -24,10 +24,11 @@ import numpy as np
 
 from ..rig.camera_model import CameraModel
 from .appearance import WINDOW, WINDOW_PERSON_PX, calibrate_box, window_for
-from .detection import Detection, margin_score, non_max_suppression
+from .detection import Detection, iou_matrix, margin_score, non_max_suppression
 from .height import GroundPlane
 
 HEIGHT_SLACK = 1.15     # a hit's implied person height may leave the range by this factor (box jitter)
+REFINE_STRIDES = 3      # a known person is looked for this many window steps around its box (motion)
 _SAMPLE_COLUMNS = 9     # sample people across the image width, for the strips
 _SAMPLE_HEIGHTS = 5     # and over the height range
 
@@ -181,12 +182,76 @@ class FarPeopleSearch:
             return (np.isfinite(height) & (height >= s.min_height_m / HEIGHT_SLACK)
                     & (height <= s.max_height_m * HEIGHT_SLACK) & (depth >= s.near_m / HEIGHT_SLACK))
 
-    def detect(self, image: np.ndarray) -> list[Detection]:
-        """Find people in an 8-bit grey image of ``camera`` (boxes calibrated to the person)."""
+    def phases(self, count: int) -> list[tuple[Level, ...]]:
+        """Split the levels into ``count`` groups of about equal HOG area (pixels searched).
+
+        Longest first into the least loaded group; fewer groups when there are fewer levels.
+        """
+        if count < 1:
+            raise ValueError(f"count: must be >= 1, got {count!r}")
+        groups = [[] for _ in range(min(count, len(self.levels)) or 1)]
+        load = [0.0] * len(groups)
+        for level in sorted(self.levels, key=lambda v: -self._area(v)):
+            k = int(np.argmin(load))
+            groups[k].append(level)
+            load[k] += self._area(level)
+        return [tuple(g) for g in groups]
+
+    def _area(self, level: Level) -> float:
+        """Return the pixels HOG runs on at ``level`` (its strip at its scale)."""
+        return (level.rows[1] - level.rows[0]) * self.camera.width * level.factor ** 2
+
+    def refine(self, image: np.ndarray, person_box, min_iou: float = 0.3, scales=(1.0,)) -> Detection | None:
+        """Score a person box known from an earlier frame by HOG at its scale, nearby only.
+
+        The best window within ``REFINE_STRIDES`` window steps of the box's window at its own
+        scale (times each of ``scales``), overlapping the box by ``min_iou``, calibrated; None
+        when none does. A small crop: a fraction of ``AppearanceDetector.verify``'s work.
+        """
+        best = None
+        for scale in scales:
+            found = self._refined(image, person_box, min_iou, scale)
+            if found is not None and (best is None or found.score > best.score):
+                best = found
+        return best
+
+    def _refined(self, image: np.ndarray, person_box, min_iou: float, scale: float) -> Detection | None:
+        wx, wy, ww, wh = window_for(person_box)
+        factor = scale * WINDOW[1] / wh
+        reach = REFINE_STRIDES * self.settings.win_stride / factor
+        x0, y0 = max(0, int(math.floor(wx - reach))), max(0, int(math.floor(wy - reach)))
+        x1 = min(image.shape[1], int(math.ceil(wx + ww / scale + reach)))
+        y1 = min(image.shape[0], int(math.ceil(wy + wh / scale + reach)))
+        size = (round((x1 - x0) * factor), round((y1 - y0) * factor))
+        if size[0] < WINDOW[0] or size[1] < WINDOW[1]:
+            return None
+        crop = cv2.resize(image[y0:y1, x0:x1], size, interpolation=cv2.INTER_LINEAR if factor > 1 else cv2.INTER_AREA)
+        stride = self.settings.win_stride
+        points, margins = self._hog.detect(crop, hitThreshold=-10.0, winStride=(stride, stride), padding=(0, 0))
+        if not len(points):
+            return None
+        points = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+        sx, sy = size[0] / (x1 - x0), size[1] / (y1 - y0)
+        windows = np.column_stack([points[:, 0] / sx + x0, points[:, 1] / sy + y0,
+                                   np.full(len(points), WINDOW[0] / sx), np.full(len(points), WINDOW[1] / sy)])
+        people = np.column_stack(calibrate_box(windows.T))
+        margins = np.ravel(margins).astype(np.float64)
+        margins = np.where(iou_matrix(people, [person_box])[:, 0] >= min_iou, margins, -np.inf)
+        best = int(np.argmax(margins))
+        if not np.isfinite(margins[best]):
+            return None
+        return Detection(tuple(float(v) for v in people[best]), margin_score(float(margins[best])))
+
+    def detect(self, image: np.ndarray, levels=None) -> list[Detection]:
+        """Find people in an 8-bit grey image of ``camera`` (boxes calibrated to the person).
+
+        ``levels``: search only these (one of :meth:`phases`); default all.
+        """
         if image.dtype != np.uint8 or image.ndim != 2:
             raise ValueError(f"image: expected uint8 (H, W) grey, got {image.dtype} {image.shape}")
+        levels = self.levels if levels is None else levels
         run = (lambda level: self._level_windows(image, level))
-        found = list(self._pool.map(run, self.levels)) if self._pool is not None else [run(v) for v in self.levels]
+        found = list(self._pool.map(run, levels)) if self._pool is not None else [run(v) for v in levels]
         if not found:
             return []
         windows, margins = np.concatenate([w for w, _ in found]), np.concatenate([m for _, m in found])

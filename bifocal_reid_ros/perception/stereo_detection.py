@@ -71,6 +71,7 @@ MAX_COLUMN_GAP = 3          # columns below the core share that still join two r
 TOP_JUMP_M = 0.3            # a step in the columns' top height this large separates two objects
 MIN_ASPECT = 1.5            # a person is at least 1.5 x as tall as wide (bushes, bins, cars are not)
 TOP_BLEED_PX = 2.5          # coarse pixels the disparity bleeds above an object's top
+MIN_POINTS = 20             # an object needs this many matched pixels
 MIN_FILL = 0.6              # share of a candidate's height x width (in pixels) its points must fill
 CELL_MIN_M = 0.4            # vertical extent a u-disparity cell needs to count as upright structure
 PERSON_RADIUS_M = 0.25      # boxes: a person as a 0.5 m wide cylinder (width is not measured finely enough)
@@ -83,6 +84,8 @@ FAR_NEAR_M = 8.0            # appearance search from this depth on: it finds peo
 FAR_SCALE_STEP = 1.25       # person-height ratio between its levels (1.2: ~20 % more CPU, recall within one person)
 FAR_PROPOSAL_MARGIN = -0.3  # SVM margin of a window a far search proposes (small people score low on the grid)
 FAR_VERIFIED_MARGIN = 0.15  # and the margin its verification at the exact scale must reach
+FAR_PHASES = 4              # frames a sequence detector spreads one whole far search over
+KNOWN_SCALES = (1 / 1.1, 1.0, 1.1)  # a far person of the last frame is looked for at these scales of its box
 _RING = 16                  # cylinder samples around the axis, for boxes
 _LEVELS = 5                 # and along it
 
@@ -198,7 +201,8 @@ class StereoPersonDetector:
             sgbm_mode=SGBM_MODE_NAMES["sgbm_3way"]))
         u, v = np.meshgrid(np.arange(self.size[0], dtype=np.float32), np.arange(self.size[1], dtype=np.float32))
         self._rays = np.stack([(u - self.cx) / self.fx, (v - self.cy) / self.fy, np.ones_like(u)], axis=-1)
-        self._u = u.astype(np.int32)
+        # A point's height above the ground is linear in its depth along its pixel's ray.
+        self._ray_up = (self._rays @ self.ground.normal).astype(np.float32)
         self.stereo_range_m = settings.max_distance_m
         self._projection = np.array([[self.fx, 0.0, self.cx, 0.0], [0.0, self.fy, self.cy, 0.0], [0.0, 0.0, 1.0, 0.0]])
         a = self.appearance.settings
@@ -227,14 +231,18 @@ class StereoPersonDetector:
         valid = np.isfinite(disparity)
         d = np.where(valid, disparity, 1.0)
         z = self.fx * self.rig.baseline_m / d
-        points = self._rays * z[..., None]
-        height = points @ self.ground.normal + self.ground.offset
+        height = z * self._ray_up + np.float32(self.ground.offset)
         upright = valid & (height > MIN_POINT_HEIGHT_M) & (height < MAX_POINT_HEIGHT_M) & (z < s.max_distance_m)
         rows = s.disparity_range + 1
         bins = np.clip(np.round(d).astype(np.int32), 0, rows - 1)
-        extent = z / self.fy  # metres of vertical extent per pixel
-        cells = bins[upright] * self.size[0] + self._u[upright]
-        grid = np.bincount(cells, weights=extent[upright], minlength=rows * self.size[0]).reshape(rows, self.size[0])
+        # The upright pixels as lists sorted by image column: each object below takes a slice.
+        rows_up, cols_up = np.nonzero(upright)
+        order = np.argsort(cols_up, kind="stable")
+        rows_up, cols_up = rows_up[order], cols_up[order]
+        pb, ph, pz = bins[rows_up, cols_up], height[rows_up, cols_up], z[rows_up, cols_up]
+        cells = pb * self.size[0] + cols_up
+        grid = np.bincount(cells, weights=pz / self.fy,  # metres of vertical extent per pixel
+                           minlength=rows * self.size[0]).reshape(rows, self.size[0])
         # 4-connected: the few pixels of intermediate disparity at a person's edge (the matcher's
         # fattening) must not bridge a person to whatever stands behind.
         count, labels = cv2.connectedComponents((grid > CELL_MIN_M).astype(np.uint8), connectivity=4)
@@ -246,25 +254,29 @@ class StereoPersonDetector:
             # coarse disparity bleeds past its sides); separate runs are separate objects.
             profile = grid[d0:d1 + 1, u0:u1 + 1].sum(axis=0)
             core = np.flatnonzero(profile >= CORE_SHARE * profile.max())
-            # Only the object's image columns (row-major order within them, as in the whole image).
-            cols = slice(u0, u1 + 1)
-            u, b, h = self._u[:, cols], bins[:, cols], height[:, cols]
-            inside = upright[:, cols] & (b >= d0) & (b <= d1)
+            # The upright pixels of the object's columns and disparities.
+            lo, hi = np.searchsorted(cols_up, (u0, u1 + 1))
+            inside = lo + np.flatnonzero((pb[lo:hi] >= d0) & (pb[lo:hi] <= d1))
+            u, h = cols_up[inside], ph[inside]
+            if len(h) < MIN_POINTS or h.max() < s.min_height_m:
+                continue  # too few points, or too low for a person, whatever its runs
             # Each column's top height (median of 3 against single-pixel spikes): a person beside
             # a taller pole, sign or wall at a similar distance is where the top jumps.
             tops = np.zeros(u1 - u0 + 1)
-            np.maximum.at(tops, u[inside] - u0, h[inside])
+            np.maximum.at(tops, u - u0, h)
             tops = cv2.medianBlur(tops.astype(np.float32)[None, :], 3)[0] if len(tops) >= 3 else tops
             cuts = (np.diff(core) > MAX_COLUMN_GAP) | (np.abs(np.diff(tops[core])) > TOP_JUMP_M)
             for run in np.split(core, np.flatnonzero(cuts) + 1):
                 ua, ub = u0 + run[0], u0 + run[-1]
-                members = inside & (u >= ua) & (u <= ub)
-                out += self._cluster(points[:, cols][members], h[members], z[:, cols][members], ub - ua + 1)
+                members = inside[(u >= ua) & (u <= ub)]
+                depth = pz[members]
+                rays = self._rays[rows_up[members], cols_up[members]]
+                out += self._cluster(rays * depth[:, None], ph[members], depth, ub - ua + 1)
         return out
 
     def _cluster(self, pts: np.ndarray, heights: np.ndarray, depths: np.ndarray, columns: int) -> list[Candidate]:
         s = self.settings
-        if len(pts) < 20:
+        if len(pts) < MIN_POINTS:
             return []
         distance = float(np.median(depths))
         width = columns * distance / self.fx
@@ -300,18 +312,27 @@ class StereoPersonDetector:
         """Detect people in the rectified pair and the raw rectilinear image.
 
         Detections per view from the rectified pair and the raw rectilinear image: verified
-        stereo candidates in both views, appearance-only far people in the rectilinear view.
+        stereo candidates in both views, appearance-only far people in the rectilinear view
+        (the whole far search).
         """
-        s = self.settings
-        found = {"rectilinear": [], "fisheye": []}
         disparity = self.disparity(left, right)
         grey = _grey(rectilinear)
+        return self.merged(self.stereo_detections(disparity, grey), self.far_detections(grey), disparity)
+
+    def stereo_detections(self, disparity: np.ndarray, grey: np.ndarray) -> dict:
+        """Return the verified stereo candidates as detections per view (``grey``: the raw rectilinear image)."""
+        s = self.settings
+        found = {"rectilinear": [], "fisheye": []}
         for c in self.candidates(disparity):
             boxes = self.boxes(c)
             rect = boxes.get("rectilinear")
             score = 1.0
             if rect is not None and rect[3] >= 24:
-                check = self.appearance.verify(grey, rect, min_iou=VERIFY_MIN_IOU)
+                # Nearer than FAR_CANDIDATE_M the check only places the box: HOG at the implied
+                # scale alone does (same accuracy, a third of the work); farther it must confirm
+                # the cluster, at three scales (the coarse distance is off by metres there).
+                check = (self.appearance.verify(grey, rect, min_iou=VERIFY_MIN_IOU) if c.distance_m >= FAR_CANDIDATE_M
+                         else self.far.refine(grey, rect, min_iou=VERIFY_MIN_IOU))
                 score = 0.0 if check is None else check.score
                 if score < (s.verify_threshold if c.distance_m < FAR_CANDIDATE_M else
                             max(s.verify_threshold, FAR_CANDIDATE_SCORE)):
@@ -323,11 +344,19 @@ class StereoPersonDetector:
             score = max(score, 1e-3)
             for view, box in boxes.items():
                 found[view].append(Detection(box, score))
-        found["rectilinear"] += [d for d in self.far_detections(grey)
+        return found
+
+    def merged(self, found: dict, far: list[Detection], disparity: np.ndarray) -> dict:
+        """Add the far people to the stereo detections ``found`` and suppress duplicates per view.
+
+        A far person inside a stereo box, or one the coarse disparity places well nearer than
+        its standing depth, is dropped.
+        """
+        found = {view: list(dets) for view, dets in found.items()}
+        found["rectilinear"] += [d for d in far
                                  if not _covered(d, found["rectilinear"]) and self._far_in_disparity(d, disparity)]
-        for view in found:
-            dets = found[view]
-            kept = non_max_suppression([d.box for d in dets], [d.score for d in dets], s.nms_iou)
+        for view, dets in found.items():
+            kept = non_max_suppression([d.box for d in dets], [d.score for d in dets], self.settings.nms_iou)
             found[view] = [dets[i] for i in kept]
         return found
 
@@ -351,22 +380,31 @@ class StereoPersonDetector:
             return True
         return float(np.median(values)) < FAR_NEAR_SHARE * self.fx * self.rig.baseline_m / depth
 
-    def far_detections(self, rectilinear: np.ndarray) -> list[Detection]:
+    def far_detections(self, rectilinear: np.ndarray, levels=None, known=()) -> list[Detection]:
         """Find people by appearance alone in the raw rectilinear image (``perception/far_people.py``).
 
         A proposal above the appearance hit threshold is kept, a weaker one when HOG at its
         exact scale (``AppearanceDetector.verify``) scores it above ``FAR_VERIFIED_MARGIN``,
-        with the verified box.
+        with the verified box. ``levels``: search only these far levels (default all);
+        ``known``: far people of the previous frame, each kept when HOG near its box at its
+        scale (``FarPeopleSearch.refine``, ``KNOWN_SCALES``) still scores it above
+        ``FAR_PROPOSAL_MARGIN`` and the refined box stands on the ground.
         """
         grey = _grey(rectilinear)
         accept = margin_score(self.appearance.settings.hit_threshold)
+        verified = margin_score(FAR_VERIFIED_MARGIN)
         found = []
-        for d in self.far.detect(grey):
+        for d in self.far.detect(grey, levels):
             if d.score < accept:
                 d = self.appearance.verify(grey, d.box)
-                if d is None or d.score < margin_score(FAR_VERIFIED_MARGIN):
+                if d is None or d.score < verified:
                     continue
             found.append(d)
+        # A person seen in the last frame must only still look like a proposal (hysteresis).
+        for d in known:
+            d = self.far.refine(grey, d.box, scales=KNOWN_SCALES)
+            if d is not None and d.score >= margin_score(FAR_PROPOSAL_MARGIN) and self.far.on_ground([d.box])[0]:
+                found.append(d)
         # Verification moves boxes: two hits now sharing most of their columns and rows are one
         # person (a whole-body and a lower-body window), whatever their IoU.
         out = []
@@ -374,6 +412,43 @@ class StereoPersonDetector:
             if not any(_shared(d.box, k.box, 0) > 0.5 and _shared(d.box, k.box, 1) > 0.5 for k in out):
                 out.append(d)
         return out
+
+
+class StereoSequenceDetector:
+    """The stereo detector over one rig's consecutive frames, its far search spread over them.
+
+    Each frame runs the stereo stage whole and one of ``phases`` groups of far levels (round
+    robin, groups of about equal HOG area, ``FarPeopleSearch.phases``); the far people kept in
+    the previous frame are re-verified at their own scale near their box in every frame
+    (``FarPeopleSearch.refine``), so a tracked person is not lost between two passes of its
+    level. ``phases`` 1: the whole far search every frame. ``detect`` as
+    :meth:`StereoPersonDetector.detect`, for the next frame.
+    """
+
+    def __init__(self, detector: StereoPersonDetector, phases: int = FAR_PHASES):
+        if not 1 <= phases <= 16:
+            raise ValueError(f"phases: must be within [1, 16], got {phases!r}")
+        self.detector = detector
+        self.groups = detector.far.phases(phases)
+        self._frame = 0
+        self._far_people: list[Detection] = []
+
+    @property
+    def rig(self) -> StereoRig:
+        """Return the rig of the detector."""
+        return self.detector.rig
+
+    def detect(self, left: np.ndarray, right: np.ndarray, rectilinear: np.ndarray) -> dict:
+        """Detect people in the next frame (rectified pair, raw rectilinear image); detections per view."""
+        d = self.detector
+        disparity = d.disparity(left, right)
+        grey = _grey(rectilinear)
+        far = d.far_detections(grey, self.groups[self._frame % len(self.groups)], self._far_people)
+        self._frame += 1
+        # All verified far people are remembered, also those the merge drops in this frame (a
+        # stereo box over them, a disparity spike): one frame's drop must not end the track.
+        self._far_people = far
+        return d.merged(d.stereo_detections(disparity, grey), far, disparity)
 
 
 def _shared(a, b, axis: int) -> float:
