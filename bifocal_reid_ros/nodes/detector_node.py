@@ -3,7 +3,8 @@
 ``backend: stereo`` (perception/stereo_detection.py) subscribes the rectified overlap pair
 (``stereo/{rectilinear,fisheye}/image_rect`` + ``camera_info``), ``rectilinear/image_raw`` (appearance
 verification, far people) and, for the fisheye view, ``fisheye/dewarped/image`` (its header: the
-dewarped boxes come from the stereo candidates); all of one stamp are processed together.
+dewarped boxes come from the stereo candidates); all of one stamp are processed together, as
+consecutive frames (``StereoSequenceDetector``: the far search spread over ``stereo.far_phases`` sets).
 Otherwise it subscribes per view in ``views`` either the image (``backend: appearance``, the
 multi-scale HOG of perception/appearance.py, ``hog``, the plain OpenCV detector, or ``onnx``,
 a YOLO-family ONNX file ``onnx.model`` run by onnxruntime, perception/onnx_detection.py) -
@@ -42,7 +43,8 @@ from bifocal_reid_ros.perception.detection import (BACKENDS, HogDetector, HogSet
                                                    external_detections)
 from bifocal_reid_ros.perception.onnx_detection import (LAYOUTS, OnnxDetectionModel, OnnxDetectorSettings,
                                                         OnnxPersonDetector)
-from bifocal_reid_ros.perception.stereo_detection import StereoDetectionSettings, StereoPersonDetector, StereoRig
+from bifocal_reid_ros.perception.stereo_detection import (FAR_PHASES, StereoDetectionSettings, StereoPersonDetector,
+                                                          StereoRig, StereoSequenceDetector)
 from bifocal_reid_ros.perception.tracking import TrackerSettings
 from bifocal_reid_ros.ros_io.camera_info import CameraInfoError, camera_info_key, model_from_camera_info, \
     stereo_from_camera_infos
@@ -107,6 +109,9 @@ PARAMS = [
           min=1.0, max=100.0),
     Param("stereo.verify_threshold", 0.0, "lowest HOG score (0..1) at which a stereo candidate is kept "
           "(0: person-sized shape alone)", min=0.0, max=1.0),
+    Param("stereo.far_phases", FAR_PHASES, "frames one whole far-people HOG search is spread over (round robin "
+          "over its levels; people found are re-verified near their box every frame); 1: all of it every frame",
+          min=1, max=16),
     Param("onnx.model", "", "ONNX detector file for backend onnx (YOLOv5, YOLOv8/v11 or end-to-end export)",
           read_only=True),
     Param("onnx.layout", "auto", "output layout of onnx.model: auto (from its output shape), yolov5 "
@@ -268,7 +273,7 @@ class DetectorNode(Node):
         self.cameras = cameras
         return cameras
 
-    def _stereo_detector(self, models: dict, values) -> StereoPersonDetector:
+    def _stereo_detector(self, models: dict, values) -> StereoSequenceDetector:
         left, right = self.infos["left"], self.infos["right"]
         if right.p[0] <= 0 or right.p[3] >= 0:
             raise CameraInfoError(f"{INFO_TOPICS['right']}: P[0,3] = {right.p[3]} carries no baseline "
@@ -282,7 +287,9 @@ class DetectorNode(Node):
                                                verify_threshold=values["stereo.verify_threshold"])
         except ValueError as err:
             raise CameraInfoError(str(err)) from None
-        return StereoPersonDetector(rig, mounting_from_values(values), settings, self.detector)
+        # Consecutive sets of one rig: the far search spread over them (rebuilt with the cameras).
+        return StereoSequenceDetector(StereoPersonDetector(rig, mounting_from_values(values), settings, self.detector),
+                                      values["stereo.far_phases"])
 
     def _on_stereo_input(self, key: str, msg: Image):
         """One image of the stereo backend's set; the set is detected once all four arrived."""
