@@ -10,7 +10,7 @@ from bifocal_reid_ros.perception.appearance import (WINDOW_PERSON_PX, Appearance
                                                     calibrate_box, window_for)
 from bifocal_reid_ros.perception.detection import iou_matrix
 from bifocal_reid_ros.perception.stereo_detection import (FAR_NEAR_M, StereoDetectionSettings,
-                                                          StereoPersonDetector, StereoRig)
+                                                          StereoPersonDetector, StereoRig, StereoSequenceDetector)
 from bifocal_reid_ros.rectify.dewarp import PerspectiveDewarper
 from bifocal_reid_ros.rectify.stereo_rectify import StereoRectifier
 from bifocal_reid_ros.rig.rig import Mounting, default_rig
@@ -83,6 +83,10 @@ def test_clutter_is_never_reported_as_a_person_in_a_scene_without_people():
     assert found == {"rectilinear": [], "fisheye": []}
     appearance = AppearanceDetector().detect(frame.rectilinear)
     assert appearance == []
+    # The sequence detector over one whole round of its far search: nothing either.
+    sequence = StereoSequenceDetector(detector)
+    for _ in sequence.groups:
+        assert sequence.detect(*rect.apply(frame.rectilinear, frame.fisheye), frame.rectilinear) == found
 
 
 def full_rig_detector(rig):
@@ -132,3 +136,40 @@ def test_stereo_detector_finds_far_people_on_the_full_rig(shared_data):
     overlap = iou_matrix([d.box for d in found], truths)
     assert (overlap.max(axis=0) >= 0.5).sum() >= 1, overlap   # a gross floor: at least one of the two
     assert (overlap.max(axis=1) >= 0.5).all(), [d.box for d in found]  # nothing else reported
+
+
+def test_far_search_phases_split_its_levels_into_groups_of_similar_work():
+    search = full_rig_detector(default_rig())[1].far
+    groups = search.phases(4)
+    assert sorted(lv.person_px for g in groups for lv in g) == sorted(lv.person_px for lv in search.levels)
+    work = [sum((lv.rows[1] - lv.rows[0]) * lv.factor ** 2 for lv in g) for g in groups]
+    assert max(work) < 2 * min(work), work
+    assert len(search.phases(100)) == len(search.levels)
+    with pytest.raises(ValueError, match="phases"):
+        StereoSequenceDetector(full_rig_detector(default_rig())[1], 0)
+
+
+def test_sequence_detector_keeps_a_far_person_between_passes_of_its_level(shared_data):
+    dataset = shared_data / "reid" / "pku_reid_62"
+    ids = dataset_identities(dataset)[:2]
+    rig = default_rig()
+    rect, detector = full_rig_detector(rig)
+    sequence = StereoSequenceDetector(detector, 4)
+    renderer, rng = renderer_for(rig), np.random.default_rng(0)
+    tracked = []
+    for k in range(9):  # walking across the view, 1.5 m/s at 10 Hz
+        people = [Person(f"p{i}", x, y - 0.15 * k, math.pi, h, dataset_appearance(dataset, ids[i]))
+                  for i, (x, y, h) in enumerate([(16.0, 0.5, 1.8), (21.0, 2.5, 1.75)])]
+        frame = renderer.render(WorldState(tuple(people)), 500.0, rng)
+        found = sequence.detect(*rect.apply(frame.rectilinear, frame.fisheye), frame.rectilinear)["rectilinear"]
+        truths = [t.box for t in frame.people["rectilinear"]]
+        overlap = iou_matrix([d.box for d in found], truths) if found else np.zeros((0, len(truths)))
+        assert found == [] or (overlap.max(axis=1) >= 0.3).all(), [d.box for d in found]  # nothing else
+        tracked.append(overlap.max(axis=0) >= 0.5 if found else np.zeros(len(truths), bool))
+    tracked = np.array(tracked)
+    # Each far level runs on one frame in four: a person found once stays found on (gross floor:
+    # the frames after its first detection, one miss allowed per person).
+    assert tracked[:4].any(), "no far person found in a whole round of the far search"
+    for person in (col for col in tracked.T if col.any()):
+        start = int(np.argmax(person))
+        assert person[start:].sum() >= len(person) - start - 1, tracked.astype(int).tolist()
