@@ -10,6 +10,9 @@ roll included) by projecting sample people across the view; a window hit whose f
 height do not fit a person of the height range on the ground is dropped (HOG firing on the
 top of a pole or on a sign above the street).
 
+``phases`` splits the levels into groups of similar work for a search spread over frames;
+``refine`` looks for a person known from an earlier frame near its box at its own scale.
+
 Boxes are calibrated to the person's extent with the appearance detector's calibration
 (``perception/appearance.py``).
 """

@@ -19,7 +19,8 @@
    two people pressed together are one too-wide cluster and missed.
 4. **Appearance verification** at the scale the distance implies: the candidate's box in the
    raw rectilinear image (the person as an upright cylinder on the ground, projected through
-   the raw camera model) is scored by HOG at exactly that scale (``AppearanceDetector.verify``);
+   the raw camera model) is scored by HOG at exactly that scale (within ``FAR_CANDIDATE_M``
+   ``FarPeopleSearch.refine``, farther ``AppearanceDetector.verify`` at three scales);
    ``verify_threshold`` is the lowest accepted score (0: shape alone decides). A sure
    verification (margin from ``REFINE_MARGIN``) gives the rectilinear box: HOG places the
    person more exactly than the coarse cluster, whose distance and centre the disparity's
@@ -38,6 +39,10 @@ distance). Window hits are proposals from ``FAR_PROPOSAL_MARGIN`` on; those belo
 appearance hit threshold must pass HOG at their exact scale (``AppearanceDetector.verify``).
 A hit whose body the coarse disparity places well nearer than its standing depth (the legs
 of a near person) is dropped, and so is one inside a stereo box.
+
+On consecutive frames (``StereoSequenceDetector``, detector_node) the far search is spread
+over ``FAR_PHASES`` frames and the far people of the previous frame are re-verified near
+their box in every frame.
 
 Limits: flat ground (the mounting's plane); a person must be separated in depth or laterally
 from other above-ground objects by about a body width; people closer than the shortest
