@@ -87,7 +87,7 @@ def _reid_node():
 
 def _detector():
     from bifocal_reid_ros.bench.detector import bench_detector, bench_stereo_detector
-    return {**bench_detector(repeats=5), "stereo": bench_stereo_detector(repeats=5)}
+    return {**bench_detector(repeats=5), "stereo": bench_stereo_detector()}
 
 
 def _monocular_detector():

@@ -61,8 +61,9 @@ def _targets(r) -> list[tuple[str, str, object, bool | None]]:
         runs.get(10.0, {}).get("pairs_lost"), lambda v: v == 0)
     add("the same, software-triggered by camera_node: no pair lost",
         _get(r, "aravis", "software_trigger_10hz", "pairs_lost"), lambda v: v == 0)
-    add("stereo detector (the rig's default backend), one full-resolution pair <= 60 ms",
-        _get(r, "detector", "stereo", "pair", "median_ms"), lambda v: v <= 60, " ms")
+    add("stereo detector (the rig's default backend, the sequence detector detector_node runs), "
+        "per full-resolution pair <= 60 ms (wall, mean over consecutive frames)",
+        _get(r, "detector", "stereo", "sequence", "wall_mean_ms"), lambda v: v <= 60, " ms")
     # A video gets the sequence detector: its mean per frame is the cost; the worst frame is shown beside it.
     for stat, what in (("mean", "mean"), ("max", "worst frame")):
         add(f"monocular appearance detector, 768x576 vtest.avi (sequence detector, {what}, 2 threads): "
