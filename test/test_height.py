@@ -10,6 +10,7 @@ from bifocal_reid_ros.perception.height import (HeightError, HeightEstimator, He
                                                 HeightSettings, robust_disparity)
 from bifocal_reid_ros.rectify.stereo_rectify import StereoRectifier
 from bifocal_reid_ros.rig.rig import Mounting, default_rig
+from bifocal_reid_ros.sim.body import Body, Build
 from bifocal_reid_ros.sim.render import render_pair, scaled_rig
 from bifocal_reid_ros.sim.textures import procedural_appearance
 from bifocal_reid_ros.sim.world import Person, WorldState
@@ -20,6 +21,7 @@ PIXEL_NOISE = 0.2   # independent per-pixel disparity noise on top [px]
 MIN_DISPARITY = 0.5
 LEVEL = scaled_rig(default_rig(), 0.25)  # 484 x 304, f = 213 px, robot mounting 1.2 m, pitch 0
 PITCHED = dataclasses.replace(LEVEL, mounting=Mounting(1.2, 10.0))
+SECURITY = dataclasses.replace(default_rig(), mounting=Mounting(4.5, 45.0))  # full resolution: 1 px is 1 cm at 8 m
 
 
 def geometry_of(rig):
@@ -28,8 +30,8 @@ def geometry_of(rig):
     return StereoGeometry(p[0, 0], p[1, 1], p[0, 2], p[1, 2], rig.baseline_m, np.reshape(info["r"], (3, 3)))
 
 
-def scene(rig, distance, height=1.75, lateral=0.3):
-    person = Person("a", distance, lateral, 0.0, height, procedural_appearance(np.random.default_rng(1)))
+def scene(rig, distance, height=1.75, lateral=0.3, body=None):
+    person = Person("a", distance, lateral, 0.0, height, procedural_appearance(np.random.default_rng(1)), body)
     frame = render_pair(rig, WorldState((person,)), 500.0, np.random.default_rng(0))
     truth = frame.people["rectilinear"][0]
     geometry = geometry_of(rig)
@@ -75,6 +77,20 @@ def test_height_error_within_three_sigma_of_eq4(distance):
     assert np.allclose(geometry.rotation, np.eye(3))
     assert math.sqrt(m.foot_covariance[2, 2]) == pytest.approx(sigma_z, rel=1e-6)
     assert m.foot_covariance[0, 2] == pytest.approx(m.foot[0] / m.distance * sigma_z ** 2, rel=1e-6)
+
+
+@pytest.mark.parametrize("rig, distance", [(SECURITY, 6.0), (SECURITY, 10.0), (LEVEL, 2.5)])
+def test_head_and_foot_lie_on_the_body_axis_also_on_a_pitched_camera(rig, distance):
+    """Noise-free disparity of an articulated person standing (no hair or soles: the crown is the
+    stature): head and foot land on the body's vertical axis and the height is right, on a 45 deg
+    security rig too, where the head is 0.45 m nearer along the optical axis than the torso."""
+    ideal, mask, truth, geometry = scene(rig, distance, body=Body(Build(0.0, 0.0)))
+    m = estimator(rig).measure(ideal, geometry, truth.box, MIN_DISPARITY)
+    pixel_m = truth.head[2] / geometry.fy  # one pixel of the box edge at the head
+    assert abs(m.height - truth.height_m) < 0.01 + 2 * pixel_m
+    # Along the line of sight the disparity measures the torso's front: the axis lies behind it.
+    assert np.linalg.norm(m.head - truth.head) < 0.05 + 2 * pixel_m
+    assert np.linalg.norm(m.foot - truth.foot) < 0.1 + 2 * pixel_m  # the box bottom is the shoes' front
 
 
 def test_error_spread_matches_the_disparity_part_of_eq3():

@@ -8,10 +8,14 @@ image through the raw camera model. Pixel centres sit at integer coordinates, so
 rows y .. y + h - 1 has its top edge at y - 0.5 and its bottom edge at y + h - 0.5; the head
 top and the foot are those edges at the box's centre column.
 
-The person's depth is the median disparity of the valid pixels in a central torso band
+The torso's depth is the median disparity of the valid pixels in a central torso band
 (never one pixel; the band avoids background in the box corners and the thin head and
-legs), after dropping values more than 3 scaled MADs from a first median. Head and foot are
-back-projected at that depth. Height is the head's signed distance from the ground plane,
+legs), after dropping values more than 3 scaled MADs from a first median. That is the
+torso's front surface: the person's vertical axis lies ``TORSO_HALF_DEPTH_M`` further along
+the horizontal line of sight. Head and foot are where the rays through the box's top and
+bottom edge meet the vertical plane through that axis, facing the camera (not at the
+torso's camera depth: on a pitched camera the head is nearer along the optical axis than
+the torso, by 0.45 m at 45 deg). Height is the head's signed distance from the ground plane,
 which comes from the mounting (height, pitch) or from a plane fitted to ground disparities
 below the box (RANSAC, then least squares, in (u, v, d) space where a 3D plane is linear
 and the noise is the disparity's own).
@@ -40,6 +44,9 @@ from ..stereo.geometry import StereoGeometry
 # Torso band as fractions of the box: rows 20-60 % from the top, the central half of the columns.
 TORSO_ROWS = (0.2, 0.6)
 TORSO_COLS = (0.25, 0.75)
+# Torso front to the body's vertical axis [m]: half an adult's chest depth (0.2-0.3 m) and
+# about the simulated articulated torso's radius (0.16 m, sim/body.py).
+TORSO_HALF_DEPTH_M = 0.15
 OUTLIER_MADS = 3.0
 MAD_TO_SIGMA = 1.4826
 # Ground sampled for the plane fit: below the box, half a box height deep, the box width
@@ -148,8 +155,8 @@ def _plane_height_variance(plane: GroundPlane, geometry: StereoGeometry, point: 
 class HeightMeasurement:
     """One frame's height measurement of a person.
 
-    One frame's height [m] and sigma [m]; head, foot and torso points in the rectilinear frame,
-    the foot's covariance [m^2] there too.
+    One frame's height [m] and sigma [m]; head and foot points in the rectilinear frame, the
+    body axis' depth there (``distance``), the foot's covariance [m^2] there too.
     """
 
     height: float
@@ -178,6 +185,35 @@ def robust_disparity(disparity: np.ndarray, box, min_disparity: float, min_pixel
     mad = np.median(np.abs(values - median))
     kept = values[np.abs(values - median) <= OUTLIER_MADS * MAD_TO_SIGMA * mad]
     return float(np.median(kept)), int(kept.size)
+
+
+def _horizontal_sight(point: np.ndarray, up: np.ndarray) -> np.ndarray:
+    """Return the unit horizontal direction from the camera (the origin) toward ``point``."""
+    flat = point - (point @ up) * up
+    norm = np.linalg.norm(flat)
+    if norm < 1e-9:
+        raise HeightError("the torso is straight below the camera: no line of sight to its axis")
+    return flat / norm
+
+
+def body_axis_point(surface: np.ndarray, up: np.ndarray) -> np.ndarray:
+    """Return the point of the body's vertical axis behind the torso's front ``surface`` point (camera frame)."""
+    return surface + TORSO_HALF_DEPTH_M * _horizontal_sight(surface, up)
+
+
+def on_vertical_plane(geometry: StereoGeometry, u: float, v: float, axis_point: np.ndarray,
+                      up: np.ndarray) -> np.ndarray:
+    """Return where the ray of pixel (u, v) meets the vertical plane through ``axis_point``, facing the camera.
+
+    HeightError when the ray runs parallel to the plane or meets it behind the camera.
+    """
+    normal = _horizontal_sight(axis_point, up)
+    ray = geometry.point(u, v, 1.0)
+    along = float(ray @ normal)
+    t = float(axis_point @ normal) / along if abs(along) > 1e-9 else -1.0
+    if t <= 0:
+        raise HeightError(f"the ray of pixel ({u:.1f}, {v:.1f}) does not reach the person's vertical plane")
+    return t * ray
 
 
 @dataclass(frozen=True)
@@ -243,10 +279,12 @@ class HeightEstimator:
             raise HeightError(f"torso disparity {d:.3f} px is not positive (person at infinity)")
         plane = self.ground(disparity, geometry, box, min_disparity)
         x0, y0, x1, y1 = box
-        depth = geometry.fx * geometry.baseline_m / d
         u = 0.5 * (x0 + x1)
-        head, foot = geometry.point(u, y0, depth), geometry.point(u, y1, depth)
-        torso = geometry.point(u, 0.5 * (y0 + y1), depth)
+        surface = geometry.point(u, y0 + 0.5 * sum(TORSO_ROWS) * (y1 - y0), geometry.fx * geometry.baseline_m / d)
+        axis = body_axis_point(surface, plane.normal)
+        head = on_vertical_plane(geometry, u, y0, axis, plane.normal)
+        foot = on_vertical_plane(geometry, u, y1, axis, plane.normal)
+        depth = float(axis[2])
         s = self.settings
         sigma_z = depth_sigma(depth, geometry.fx, geometry.baseline_m, s.sigma_m_px)
         sigma_y = lateral_sigma(y0 - geometry.cy, depth, geometry.fy, sigma_z, s.sigma_row_px)
@@ -256,7 +294,7 @@ class HeightEstimator:
                                            geometry.cx, geometry.cy, s.sigma_row_px, s.sigma_row_px)
         back = geometry.rotation.T  # rectified -> rectilinear frame
         return HeightMeasurement(plane.height(head), math.sqrt(variance), back @ head, back @ foot,
-                                 float((back @ torso)[2]), used, back @ foot_covariance @ back.T)
+                                 float((back @ axis)[2]), used, back @ foot_covariance @ back.T)
 
 
 @dataclass(frozen=True)
