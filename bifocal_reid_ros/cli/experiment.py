@@ -86,6 +86,8 @@ def build_parser() -> ArgumentParser:
       help=f"height_error: comma-separated image regions out of {', '.join(height_error.ALL_REGIONS)}")
     a("--realism", choices=tuple(PRESETS), default="realistic",
       help="height_error: simulator realism (ideal: the ablation with exact calibration, cylinders, ideal sensor)")
+    a("--boxes", choices=height_error.BOXES, default="detector",
+      help="height_error: the default stereo detector's boxes, or the ablation with the simulator's true boxes")
     a("--progress", action="store_true", help="progress bar even when stderr is no terminal")
     a("--reid-root", default=None, help=f"paper: folder of re-id data sets to sweep (default: {DEFAULT_REID_ROOT})")
     a("--splits", type=int, default=10, help="paper: random identity splits of the resolution sweep")
@@ -99,18 +101,18 @@ def build_parser() -> ArgumentParser:
     return p
 
 
-def _height_error_options(args) -> dict:
+def _height_error_options(args, dataset) -> dict:
     """Return run_height_error's keyword arguments from the command line (height_error and paper)."""
     return {"distances": args.error_distances, "mountings": tuple(m for m in args.mountings.split(",") if m),
             "lux_levels": tuple(args.lux), "regions": tuple(r for r in args.regions.split(",") if r),
-            "tracks": args.error_tracks, "realism": PRESETS[args.realism]}
+            "tracks": args.error_tracks, "realism": PRESETS[args.realism], "boxes": args.boxes, "dataset": dataset}
 
 
-def _height_error(args, command: str, out: Path, progress) -> str:
+def _height_error(args, dataset, command: str, out: Path, progress) -> str:
     """Run experiment 4 and write height_error.{md,json,png} into ``out``/height_error; the markdown."""
     realism = PRESETS[args.realism]
     start = time.perf_counter()
-    rows = height_error.run_height_error(**_height_error_options(args), seed=args.seed, progress=progress)
+    rows = height_error.run_height_error(**_height_error_options(args, dataset), seed=args.seed, progress=progress)
     seconds = time.perf_counter() - start
     folder = out / "height_error"
     folder.mkdir(parents=True, exist_ok=True)
@@ -120,14 +122,19 @@ def _height_error(args, command: str, out: Path, progress) -> str:
              f"{height_error.RATE_HZ:.2f} Hz (3 s first to last; the 1 s filter: the middle "
              f"{height_error.SHORT_FRAMES}) walking across the line of sight at {height_error.WALK_MPS:g} m/s; "
              "track j of a mounting uses that mounting's calibration draw j (drawn errors per row in the JSON)",
-             "Boxes: the renderer's true boxes of the articulated person (the image detector is too slow for "
-             "this many frames): a limitation; detector box errors would add to the head-row and foot errors",
-             "Disparity: SGM (project defaults) on the rectified torso band only, height and points from "
+             "People wear " + (f"random {dataset.name} identities (camera-02 images)" if dataset else
+                               "procedural clothes"),
+             "Boxes: " + ("the default stereo detector's (on the estimated rig; the detection with IoU >= "
+                          f"{height_error.MATCH_IOU:g} against the true box is the person's, none: a missed frame)"
+                          if args.boxes == "detector" else "the renderer's true boxes (the ablation)"),
+             "Rectified pair at dewarp_node's default scale (the fisheye's, as in the graph); disparity: SGM "
+             "(project defaults) on the rectified torso band only, height and points from "
              "HeightEstimator with the mounting ground (of the estimated rig) and its default sigma_m 0.5 px, "
              "head-row sigma 1 px; HeightFilter over the middle 1 s and the whole 3 s",
              "Predictions: eqs. (1)-(4) with the same sigmas at the middle frame's true head; filters "
              "sigma / sqrt(frames), i.e. independent errors", f"Seed {args.seed}"]
-    data = {"command": command, "run_time_s": seconds, "realism": realism.describe(), "rows": rows}
+    data = {"command": command, "run_time_s": seconds, "realism": realism.describe(), "boxes": args.boxes,
+            "dataset": dataset.name if dataset else "procedural", "rows": rows}
     return _write(folder, "height_error", "3D and height error versus distance (experiment 4)", command, seconds,
                   notes, height_error.height_error_markdown(rows), data)
 
@@ -160,7 +167,7 @@ def _paper(args, dataset, command: str, out: Path) -> int:
                          gallery_size=args.gallery_size, monte_carlo_trials=args.monte_carlo_trials,
                          distances=tuple(args.distances), probes=args.trials, scale=args.scale,
                          feature=args.feature, test_ids=args.test_ids,
-                         height_error=_height_error_options(args))
+                         height_error=_height_error_options(args, dataset))
     start = time.perf_counter()
     try:
         data, sections = run_paper(config, out, [_PAPER_SECTIONS[n] for n in names], progress_bar(args.progress))
@@ -208,7 +215,7 @@ def main(argv=None) -> int:
     progress = progress_bar(args.progress)
     if args.experiment == "height_error":
         try:
-            print(_height_error(args, command, out, progress))
+            print(_height_error(args, dataset, command, out, progress))
         except ValueError as exc:
             print(f"error: {exc}", file=sys.stderr)
             return 1

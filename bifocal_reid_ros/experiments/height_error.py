@@ -7,18 +7,22 @@ the right; optionally ``centre_occluded``: at the centre behind a wall ``WALL_SI
 hides the legs, ``WALL_AHEAD_M`` in front of the walking line) and each ground distance from
 the rig [m].
 
-A track: one person (stature from the realism's population, else 1.75 m; build, gait phase
-and clothes drawn) walks across the line of sight at ``WALK_MPS``, ``TRACK_FRAMES`` frames
-at ``RATE_HZ`` (3 s from the first to the last), centred on the condition's position at the
-middle frame; the "1 s" filter takes the middle ``SHORT_FRAMES`` (0.9 s of video). Track ``j`` of every
+A track: one person (stature from the realism's population, else 1.75 m; build and gait
+phase drawn; clothes: a random identity of ``dataset`` when given, else procedural) walks
+across the line of sight at ``WALK_MPS``, ``TRACK_FRAMES`` frames at ``RATE_HZ`` (3 s from
+the first to the last), centred on the condition's position at the middle frame; the "1 s"
+filter takes the middle ``SHORT_FRAMES`` (0.9 s of video). Track ``j`` of every
 condition of a mounting is measured with that mounting's ``j``-th calibration draw (the
 rig a calibration of the realism's quality would estimate), so the spread over tracks
 includes the spread over calibrated rigs.
 
 Per frame: both views rendered with the true rig (only in windows around the track's
-swept volume, the rest left black: the matcher only reads the person's surroundings),
-rectified with the estimated rig, the person's box from the renderer's truth (the image
-detector is too slow for this many frames; a limitation), SGM (stereo/sgm.py) on the box's
+swept volume, the rest left black: the matcher and the detector only read the person's
+surroundings), rectified with the estimated rig at dewarp_node's default scale (the
+fisheye's, as in the graph), the person's box from the default ``stereo`` detector
+(perception/stereo_detection.py, on the estimated rig; the detection overlapping the true
+box by IoU >= ``MATCH_IOU`` is the person's, none is a missed frame) or, with
+``boxes="truth"`` (the ablation), the renderer's true box; SGM (stereo/sgm.py) on the box's
 torso band (the only disparities a mounting-ground height uses), and the project's
 HeightEstimator for the height and the head and foot points. HeightFilter combines the
 middle 1 s and the whole 3 s of a track.
@@ -39,7 +43,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..perception.detection import iou_matrix
 from ..perception.height import TORSO_COLS, TORSO_ROWS, HeightError, HeightEstimator, HeightFilter, HeightSettings
+from ..perception.stereo_detection import StereoPersonDetector, StereoRig
 from ..rectify.stereo_rectify import StereoRectifier
 from ..rig.precision import depth_sigma, height_sigma, lateral_sigma
 from ..rig.rig import Mounting, Rig, default_rig
@@ -47,7 +53,7 @@ from ..sim.body import Body, Build, phase_at
 from ..sim.clutter import Obstacle
 from ..sim.realism import REALISTIC, Realism, perturb_rig
 from ..sim.render import renderer_for
-from ..sim.textures import procedural_appearance
+from ..sim.textures import dataset_appearance, dataset_identities, procedural_appearance
 from ..sim.world import Person, WorldState, camera_poses
 from ..stereo.geometry import StereoGeometry
 from ..stereo.sgm import SgmMatcher
@@ -68,6 +74,8 @@ RATE_HZ = 10.0 / 3.0
 TRACK_FRAMES = 11   # 3 s from the first to the last frame
 SHORT_FRAMES = 3    # the middle ones: about 1 s of video
 DEFAULT_TRACKS = 2
+BOXES = ("detector", "truth")  # the default stereo detector's boxes, or the ablation with the true ones
+MATCH_IOU = 0.5
 _WINDOW_MARGIN_PX = 24
 _SWEPT_RADIUS_M = 0.7   # around the walking line: arms, legs and shoes stay inside
 _SWEPT_TOP_M = 2.3
@@ -75,20 +83,26 @@ _SWEPT_TOP_M = 2.3
 
 @dataclass(frozen=True)
 class _Estimating:
-    """What the estimating side has: the estimated rig's rectifier, geometry and estimator."""
+    """What the estimating side has: the estimated rig's rectifier, geometry, estimator and detector."""
 
     rig: Rig
     errors: dict | None
     rectifier: StereoRectifier
     geometry: StereoGeometry
     estimator: HeightEstimator
+    detector: StereoPersonDetector | None
 
 
-def _estimating(rig: Rig, errors: dict | None, settings: HeightSettings) -> _Estimating:
-    rectifier = StereoRectifier(rig, focal_px=rig.rectilinear.central_fx)
+def _estimating(rig: Rig, errors: dict | None, settings: HeightSettings, boxes: str) -> _Estimating:
+    rectifier = StereoRectifier(rig)  # dewarp_node's default: the fisheye's scale
     left = rectifier.left_camera
     geometry = StereoGeometry(left.fx, left.fy, left.cx, left.cy, rectifier.baseline_m, rectifier.rotation_left)
-    return _Estimating(rig, errors, rectifier, geometry, HeightEstimator(rig.rectilinear, rig.mounting, settings))
+    detector = None
+    if boxes == "detector":
+        detector = StereoPersonDetector(StereoRig(left, rectifier.baseline_m, rectifier.rotation_left, rig.rectilinear,
+                                                  None, rig.rotation, rig.translation), rig.mounting)
+    return _Estimating(rig, errors, rectifier, geometry, HeightEstimator(rig.rectilinear, rig.mounting, settings),
+                       detector)
 
 
 def _compact(errors: dict | None) -> dict | None:
@@ -149,8 +163,19 @@ def _windowed_rig(rig: Rig, start: np.ndarray, end: np.ndarray):
     return Rig(cameras["fisheye"], cameras["rectilinear"], rig.rotation, rig.translation, rig.mounting), offsets
 
 
-def _measure(est: _Estimating, matcher: SgmMatcher, canvases: dict, box) -> "object | None":
-    left, right = est.rectifier.apply(canvases["rectilinear"], canvases["fisheye"])
+def _person_box(est: _Estimating, left: np.ndarray, right: np.ndarray, rectilinear: np.ndarray, truth_box):
+    """Return the person's box: the true one, or the detection overlapping it by ``MATCH_IOU`` (None: missed)."""
+    if est.detector is None:
+        return truth_box
+    found = [d.box for d in est.detector.detect(left, right, rectilinear)["rectilinear"]]
+    if not found:
+        return None
+    iou = iou_matrix(found, [truth_box])[:, 0]
+    best = int(np.argmax(iou))
+    return found[best] if iou[best] >= MATCH_IOU else None
+
+
+def _measure(est: _Estimating, matcher: SgmMatcher, left: np.ndarray, right: np.ndarray, box) -> "object | None":
     try:
         x0, y0, x1, y1 = est.estimator.rectified_box(box, est.geometry, left.shape[1], left.shape[0])
         w, h = x1 - x0, y1 - y0
@@ -162,11 +187,18 @@ def _measure(est: _Estimating, matcher: SgmMatcher, canvases: dict, box) -> "obj
 
 
 def _track(true_rig: Rig, est: _Estimating, matcher: SgmMatcher, realism: Realism, lux: float, centre: np.ndarray,
-           occluded: bool, rng: np.random.Generator) -> list:
-    """(time, measurement or None, truth) per frame of one track walking across the line of sight."""
+           occluded: bool, rng: np.random.Generator, dataset=None) -> list:
+    """(time, measurement or None, truth, detected) per frame of one track walking across the line of sight.
+
+    ``detected``: the person had a box (always with true boxes).
+    """
     stature = float(rng.normal(realism.heights.mean_m, realism.heights.sigma_m)) if realism.heights else 1.75
     build = Build.draw(rng)
-    appearance = procedural_appearance(rng)
+    if dataset is None:
+        appearance = procedural_appearance(rng)
+    else:
+        identities = dataset_identities(dataset)
+        appearance = dataset_appearance(dataset, identities[int(rng.integers(len(identities)))])
     sight = centre / np.linalg.norm(centre)
     direction = np.array([-sight[1], sight[0]]) * (1.0 if rng.random() < 0.5 else -1.0)
     heading = math.atan2(direction[1], direction[0])
@@ -181,7 +213,7 @@ def _track(true_rig: Rig, est: _Estimating, matcher: SgmMatcher, realism: Realis
     windowed = _windowed_rig(true_rig, start, end)
     out = []
     if windowed is None:
-        return [(float(t), None, None) for t in times]
+        return [(float(t), None, None, False) for t in times]
     window_rig, offsets = windowed
     renderer = renderer_for(window_rig, realism.sensor)
     canvases = {name: np.zeros((true_rig.camera(name).height, true_rig.camera(name).width, 3), np.uint8)
@@ -196,13 +228,15 @@ def _track(true_rig: Rig, est: _Estimating, matcher: SgmMatcher, realism: Realis
             canvases[name][v0:v0 + image.shape[0], u0:u0 + image.shape[1]] = image
         truths = frame.people["rectilinear"]
         if not truths:
-            out.append((float(t), None, None))
+            out.append((float(t), None, None, False))
             continue
         truth = truths[0]
         u0, v0 = offsets["rectilinear"]
         bx, by, bw, bh = truth.box
-        box = (bx + u0, by + v0, bw, bh)
-        out.append((float(t), _measure(est, matcher, canvases, box), truth))
+        left, right = est.rectifier.apply(canvases["rectilinear"], canvases["fisheye"])
+        box = _person_box(est, left, right, canvases["rectilinear"], (bx + u0, by + v0, bw, bh))
+        out.append((float(t), None if box is None else _measure(est, matcher, left, right, box), truth,
+                    box is not None))
     return out
 
 
@@ -216,36 +250,48 @@ def _stats(values) -> dict:
 def _filtered(track, start_s: float, end_s: float) -> float | None:
     """Filter the track's measurements with start_s <= t <= end_s; the filtered height's error."""
     f, last = HeightFilter(max_age_s=math.inf), None
-    for t, m, truth in track:
+    for t, m, truth, _ in track:
         if m is not None and start_s - 1e-9 <= t <= end_s + 1e-9:
             last = (f.update(0, t, m), truth)
     return None if last is None else last[0].height - last[1].height_m
 
 
-def predicted_sigmas(rig: Rig, settings: HeightSettings, point: np.ndarray) -> dict:
-    """Eqs. (1)-(4) for a head at ``point`` (true rectilinear optical frame [m]): sigma of X, Y, Z and height."""
+def predicted_sigmas(rig: Rig, settings: HeightSettings, point: np.ndarray, focal_px: float | None = None) -> dict:
+    """Eqs. (1)-(4) for a head at ``point`` (true rectilinear optical frame [m]): sigma of X, Y, Z and height.
+
+    ``focal_px``: of the rectified pair the disparity and the rows are measured in (default:
+    the rectilinear's central focal length).
+    """
     cam = rig.rectilinear
-    f, baseline = cam.central_fx, rig.baseline_m
+    f, baseline = focal_px or cam.central_fx, rig.baseline_m
     u, v = cam.project(point[None])[0]
     z = float(point[2])
+    # The pixel offsets from the principal point, at the measuring focal length.
+    x_px, y_px = (u - cam.cx) * f / cam.central_fx, (v - cam.cy) * f / cam.central_fy
     sigma_z = float(depth_sigma(z, f, baseline, settings.sigma_m_px))
-    sigma_x = float(lateral_sigma(u - cam.cx, z, f, sigma_z, settings.sigma_row_px))
-    sigma_y = float(lateral_sigma(v - cam.cy, z, cam.central_fy, sigma_z, settings.sigma_row_px))
+    sigma_x = float(lateral_sigma(x_px, z, f, sigma_z, settings.sigma_row_px))
+    sigma_y = float(lateral_sigma(y_px, z, f, sigma_z, settings.sigma_row_px))
     return {"x": sigma_x, "y": sigma_y, "z": sigma_z,
             "height": float(height_sigma(rig.mounting.pitch_deg, sigma_z, sigma_y))}
 
 
 def run_height_error(distances=DISTANCES_M, mountings=tuple(MOUNTINGS), lux_levels=LUX_LEVELS, regions=REGIONS,
                      tracks: int = DEFAULT_TRACKS, seed: int = 0, realism: Realism = REALISTIC,
-                     settings: HeightSettings = HeightSettings(), progress=None) -> list[dict]:
+                     settings: HeightSettings = HeightSettings(), boxes: str = "detector", dataset=None,
+                     progress=None) -> list[dict]:
     """One dict per (mounting, lux, region, distance): measured error statistics and eqs. (1)-(4).
 
-    Keys: distance_m, region, mounting, mounting_height_m, pitch_deg, lux, tracks, frames,
-    failed, single_sigma_m (and _bias_m, _rms_m), track_1s_sigma_m, track_3s_sigma_m (and
+    ``boxes``: "detector" (the default stereo detector) or "truth" (the ablation);
+    ``dataset``: PKU-layout folder whose identities the people wear (None: procedural).
+    Keys: distance_m, region, mounting, mounting_height_m, pitch_deg, lux, boxes, tracks, frames,
+    missed (frames without the person's box), failed (frames without a height, missed ones
+    included), single_sigma_m (and _bias_m, _rms_m), track_1s_sigma_m, track_3s_sigma_m (and
     their _bias_m, _rms_m, _n), predicted_sigma_m, predicted_track_1s_sigma_m,
     predicted_track_3s_sigma_m, head_error_m / foot_error_m ({x, y, z}: {sigma, bias, rms,
     n}), predicted_head_sigma_m ({x, y, z}), calibration_errors (per track draw, or None).
     """
+    if boxes not in BOXES:
+        raise ValueError(f"boxes: expected one of {', '.join(BOXES)}, got {boxes!r}")
     if tracks < 2:
         raise ValueError(f"tracks: need >= 2 per condition for a spread, got {tracks!r}")
     unknown = [m for m in mountings if m not in MOUNTINGS]
@@ -260,10 +306,10 @@ def run_height_error(distances=DISTANCES_M, mountings=tuple(MOUNTINGS), lux_leve
         draws = []
         for j in range(tracks):
             if realism.calibration is None:
-                draws.append(_estimating(true_rig, None, settings))
+                draws.append(_estimating(true_rig, None, settings, boxes))
             else:
                 rig, errors = perturb_rig(true_rig, realism.calibration, np.random.default_rng([seed, mi, j]))
-                draws.append(_estimating(rig, errors, settings))
+                draws.append(_estimating(rig, errors, settings, boxes))
         for li, lux in enumerate(lux_levels):
             for ri, region in enumerate(regions):
                 for di, distance in enumerate(distances):
@@ -273,17 +319,18 @@ def run_height_error(distances=DISTANCES_M, mountings=tuple(MOUNTINGS), lux_leve
                     for j in range(tracks):
                         rng = np.random.default_rng([seed, mi, li, ri, di, j])
                         per_track.append(_track(true_rig, draws[j], matcher, realism, lux, centre,
-                                                region == OCCLUDED, rng))
+                                                region == OCCLUDED, rng, dataset))
                         done += 1
                         if progress:
                             progress(done, total, "height error")
-                    rows.append(_row(name, true_rig, lux, region, distance, per_track, draws, settings))
+                    rows.append(_row(name, true_rig, lux, region, distance, per_track, draws, settings, boxes))
     return rows
 
 
-def _row(name, rig, lux, region, distance, per_track, draws, settings) -> dict:
-    measured = [(m, truth) for track in per_track for _, m, truth in track if m is not None]
-    failed = sum(1 for track in per_track for _, m, _ in track if m is None)
+def _row(name, rig, lux, region, distance, per_track, draws, settings, boxes) -> dict:
+    measured = [(m, truth) for track in per_track for _, m, truth, _ in track if m is not None]
+    failed = sum(1 for track in per_track for _, m, _, _ in track if m is None)
+    missed = sum(1 for track in per_track for _, _, _, detected in track if not detected)
     heights = [m.height - truth.height_m for m, truth in measured]
     head = {axis: _stats([m.head[k] - truth.head[k] for m, truth in measured]) for k, axis in enumerate("xyz")}
     foot = {axis: _stats([m.foot[k] - truth.foot[k] for m, truth in measured]) for k, axis in enumerate("xyz")}
@@ -291,14 +338,15 @@ def _row(name, rig, lux, region, distance, per_track, draws, settings) -> dict:
     short = [e for track in per_track if (e := _filtered(track, -half_short, half_short)) is not None]
     whole = [e for track in per_track if (e := _filtered(track, -math.inf, math.inf)) is not None]
     # The prediction at the middle frame's true head (every track's middle frame is at the condition's spot).
-    middle = [truth for track in per_track for t, _, truth in track if truth is not None and abs(t) < 1e-9]
-    predicted = predicted_sigmas(rig, settings, middle[0].head) if middle else None
+    middle = [truth for track in per_track for t, _, truth, _ in track if truth is not None and abs(t) < 1e-9]
+    predicted = predicted_sigmas(rig, settings, middle[0].head, draws[0].geometry.fx) if middle else None
     nan = float("nan")
     single, s1, s3 = _stats(heights), _stats(short), _stats(whole)
     p = predicted["height"] if predicted else nan
     return {"distance_m": float(distance), "region": region, "mounting": name,
             "mounting_height_m": rig.mounting.height_m, "pitch_deg": rig.mounting.pitch_deg, "lux": float(lux),
-            "tracks": len(per_track), "frames": sum(len(t) for t in per_track), "failed": failed,
+            "boxes": boxes, "tracks": len(per_track), "frames": sum(len(t) for t in per_track), "missed": missed,
+            "failed": failed,
             "single_sigma_m": single["sigma"], "single_bias_m": single["bias"], "single_rms_m": single["rms"],
             "track_1s_sigma_m": s1["sigma"], "track_1s_bias_m": s1["bias"], "track_1s_rms_m": s1["rms"],
             "track_1s_n": s1["n"],
@@ -317,13 +365,15 @@ def _mm(value) -> str:
 
 def height_error_markdown(rows: list[dict]) -> str:
     """Tables: the height errors per condition, then the head and foot point errors."""
-    header = ["mounting", "lux", "region", "distance [m]", "frames (failed)", "single σ / bias [mm]",
+    header = ["mounting", "lux", "region", "distance [m]", "frames (missed, failed)", "single σ / bias [mm]",
               "1 s σ / bias [mm]", "3 s σ / bias [mm]", "eq. (4) σ single / 1 s / 3 s [mm]"]
-    lines = ["Height error (measured − stature) per condition; σ: standard deviation, bias: mean.", "",
+    lines = ["Height error (measured − stature) per condition; σ: standard deviation, bias: mean; missed: frames "
+             "without the person's box, failed: frames without a height (missed ones included).", "",
              "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for r in rows:
         lines.append("| " + " | ".join([
-            r["mounting"], f"{r['lux']:.0f}", r["region"], f"{r['distance_m']:g}", f"{r['frames']} ({r['failed']})",
+            r["mounting"], f"{r['lux']:.0f}", r["region"], f"{r['distance_m']:g}",
+            f"{r['frames']} ({r['missed']}, {r['failed']})",
             f"{_mm(r['single_sigma_m'])} / {_mm(r['single_bias_m'])}",
             f"{_mm(r['track_1s_sigma_m'])} / {_mm(r['track_1s_bias_m'])}",
             f"{_mm(r['track_3s_sigma_m'])} / {_mm(r['track_3s_bias_m'])}",
