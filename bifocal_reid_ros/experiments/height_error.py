@@ -11,14 +11,14 @@ A track: one person (stature from the realism's population, else 1.75 m; build a
 phase drawn; clothes: a random identity of ``dataset`` when given, else procedural) walks
 across the line of sight at ``WALK_MPS``, ``TRACK_FRAMES`` frames at ``RATE_HZ`` (3 s from
 the first to the last), centred on the condition's position at the middle frame; the "1 s"
-filter takes the middle ``SHORT_FRAMES`` (0.9 s of video). Track ``j`` of every
+filter takes the middle ``SHORT_FRAMES`` (1 s of video). Track ``j`` of every
 condition of a mounting is measured with that mounting's ``j``-th calibration draw (the
 rig a calibration of the realism's quality would estimate), so the spread over tracks
 includes the spread over calibrated rigs.
 
-Per frame: both views rendered with the true rig (only in windows around the track's
-swept volume, the rest left black: the matcher and the detector only read the person's
-surroundings), rectified with the estimated rig at dewarp_node's default scale (the
+Per frame: both views rendered whole with the true rig (the detector needs the ground and
+the surroundings a camera sees: on a black canvas a near person's smooth clothes join the
+black into one textureless area it ignores), rectified with the estimated rig at dewarp_node's default scale (the
 fisheye's, as in the graph), the person's box from the default ``stereo`` detector
 (perception/stereo_detection.py, on the estimated rig; the detection overlapping the true
 box by IoU >= ``MATCH_IOU`` is the person's, none is a missed frame) or, with
@@ -70,15 +70,12 @@ DISTANCES_M = (2.0, 5.0, 10.0, 20.0)
 BORDER_FRACTION = 0.75
 TORSO_Z_M = 1.1
 WALK_MPS = 1.0
-RATE_HZ = 10.0 / 3.0
-TRACK_FRAMES = 11   # 3 s from the first to the last frame
-SHORT_FRAMES = 3    # the middle ones: about 1 s of video
+RATE_HZ = 2.0
+TRACK_FRAMES = 7    # 3 s from the first to the last frame
+SHORT_FRAMES = 3    # the middle ones: 1 s of video
 DEFAULT_TRACKS = 2
 BOXES = ("detector", "truth")  # the default stereo detector's boxes, or the ablation with the true ones
 MATCH_IOU = 0.5
-_WINDOW_MARGIN_PX = 24
-_SWEPT_RADIUS_M = 0.7   # around the walking line: arms, legs and shoes stay inside
-_SWEPT_TOP_M = 2.3
 
 
 @dataclass(frozen=True)
@@ -134,35 +131,6 @@ def region_azimuth(rig: Rig, distance: float, region: str) -> float:
     return 0.5 * (low + high)
 
 
-def _window(cam, pose, points) -> tuple[int, int, int, int] | None:
-    camera_points = pose.to_camera(points)
-    pix = cam.project(camera_points[camera_points[:, 2] > 0])
-    pix = pix[np.isfinite(pix).all(axis=1)]
-    if not len(pix):
-        return None
-    u0, v0 = np.floor(pix.min(axis=0)) - _WINDOW_MARGIN_PX
-    u1, v1 = np.ceil(pix.max(axis=0)) + _WINDOW_MARGIN_PX
-    u0, v0, u1, v1 = max(int(u0), 0), max(int(v0), 0), min(int(u1), cam.width), min(int(v1), cam.height)
-    return (u0, v0, u1, v1) if u0 < u1 and v0 < v1 else None
-
-
-def _windowed_rig(rig: Rig, start: np.ndarray, end: np.ndarray):
-    """Crop each camera to the track's swept volume: (rig, (u0, v0) per view), None when out of view."""
-    ring = np.array([[math.cos(a), math.sin(a)] for a in np.linspace(0, 2 * math.pi, 8, endpoint=False)])
-    points = [np.r_[p + _SWEPT_RADIUS_M * r, z] for p in (start, end) for r in ring for z in (0.0, _SWEPT_TOP_M)]
-    poses = camera_poses(rig)
-    cameras, offsets = {}, {}
-    for name in ("fisheye", "rectilinear"):
-        cam = rig.camera(name)
-        window = _window(cam, poses[name], np.array(points))
-        if window is None:
-            return None
-        u0, v0, u1, v1 = window
-        cameras[name] = dataclasses.replace(cam, width=u1 - u0, height=v1 - v0, cx=cam.cx - u0, cy=cam.cy - v0)
-        offsets[name] = (u0, v0)
-    return Rig(cameras["fisheye"], cameras["rectilinear"], rig.rotation, rig.translation, rig.mounting), offsets
-
-
 def _person_box(est: _Estimating, left: np.ndarray, right: np.ndarray, rectilinear: np.ndarray, truth_box):
     """Return the person's box: the true one, or the detection overlapping it by ``MATCH_IOU`` (None: missed)."""
     if est.detector is None:
@@ -204,38 +172,25 @@ def _track(true_rig: Rig, est: _Estimating, matcher: SgmMatcher, realism: Realis
     heading = math.atan2(direction[1], direction[0])
     phase0 = rng.uniform(0.0, 2.0 * math.pi)
     times = (np.arange(TRACK_FRAMES) - (TRACK_FRAMES - 1) / 2.0) / RATE_HZ
-    start, end = centre + times[0] * WALK_MPS * direction, centre + times[-1] * WALK_MPS * direction
     obstacles = ()
     if occluded:
         x, y = centre - WALL_AHEAD_M * sight
         # A box's width lies along its yaw's y axis: the wall runs along the walk.
         obstacles = (Obstacle("box", float(x), float(y), heading - math.pi / 2, WALL_SIZE_M),)
-    windowed = _windowed_rig(true_rig, start, end)
+    renderer = renderer_for(true_rig, realism.sensor)
     out = []
-    if windowed is None:
-        return [(float(t), None, None, False) for t in times]
-    window_rig, offsets = windowed
-    renderer = renderer_for(window_rig, realism.sensor)
-    canvases = {name: np.zeros((true_rig.camera(name).height, true_rig.camera(name).width, 3), np.uint8)
-                for name in offsets}
     for t in times:
         x, y = centre + t * WALK_MPS * direction
         body = Body(build, phase0 + phase_at(WALK_MPS * (t - times[0]), stature)) if realism.bodies else None
         person = Person("p", float(x), float(y), heading, stature, appearance, body)
         frame = renderer.render(WorldState((person,), float(t), obstacles), lux, rng)
-        for name, (u0, v0) in offsets.items():
-            image = getattr(frame, name)
-            canvases[name][v0:v0 + image.shape[0], u0:u0 + image.shape[1]] = image
         truths = frame.people["rectilinear"]
         if not truths:
             out.append((float(t), None, None, False))
             continue
-        truth = truths[0]
-        u0, v0 = offsets["rectilinear"]
-        bx, by, bw, bh = truth.box
-        left, right = est.rectifier.apply(canvases["rectilinear"], canvases["fisheye"])
-        box = _person_box(est, left, right, canvases["rectilinear"], (bx + u0, by + v0, bw, bh))
-        out.append((float(t), None if box is None else _measure(est, matcher, left, right, box), truth,
+        left, right = est.rectifier.apply(frame.rectilinear, frame.fisheye)
+        box = _person_box(est, left, right, frame.rectilinear, truths[0].box)
+        out.append((float(t), None if box is None else _measure(est, matcher, left, right, box), truths[0],
                     box is not None))
     return out
 
