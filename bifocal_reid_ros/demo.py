@@ -3,15 +3,21 @@
 Runs config/graph.yaml (camera_node rendering a person walking 2 m -> 25 m -> 2 m in front
 of a robot-height rig -> dewarp -> disparity (ROI) -> detector (stereo backend; ``--detector groundtruth`` for
 the ablation with the simulator's true boxes) -> reid
-per view -> height -> fusion). With ../shared/data present the people wear PKU-Reid
+per view -> height -> fusion) under realistic conditions (config/scenarios/robot_walk_realistic.yaml:
+calibration error, an articulated walking owner with hair and shoe soles, a stature drawn
+from the population, sensor noise; every node is given the estimated rig, as a robot's rig
+file would hold it; ``--ideal`` is the ablation with the ideal simulator, robot_walk.yaml).
+With ../shared/data present the people wear PKU-Reid
 identities and the gallery holds 20 of them (camera-01 images) besides the owner;
 otherwise people are procedural and the owner is enrolled from its live track. The height
 gate is on: fusion_node reads the gallery's heights. The owner's height is the stereo
 measurement of its live track (stored by the live-track enrolment; with PKU images the
 owner's samples stay the camera-01 images and the measured height is given through Enroll),
 never the simulator's true height; the other gallery people have no height, as a robot
-would not know theirs. Prints one line per second, then a per-track table (true id, decided
-id, paths, height vs truth) and writes plots plus a bag of the run's low-rate topics into --out.
+would not know theirs. Prints one line per second, then the summary: the share of the frames
+showing the owner (ground truth) on which the graph names it, the gallery and track heights
+against the owner's true stature (bias and spread), and a per-track table (true id, decided id,
+paths, height vs truth); writes them, plots and a bag of the run's low-rate topics into --out.
 """
 import argparse
 import shutil
@@ -33,6 +39,7 @@ from bifocal_reid_ros.capture.pair_source import simulated_scenario
 from bifocal_reid_ros.graph import GROUNDTRUTH_ABLATION, GraphRunner, exit_reason, load_graph, simulator_arguments
 from bifocal_reid_ros.perception.detection import iou_matrix
 from bifocal_reid_ros.reliability.common import use_gallery
+from bifocal_reid_ros.rig.rig import save_rig
 from bifocal_reid_ros.ros_io.background import BackgroundNode
 from bifocal_reid_ros.ros_io.detections import detections_from_array
 from bifocal_reid_ros.ros_io.image import array_to_image
@@ -44,6 +51,7 @@ REPO = Path(__file__).resolve().parents[1]
 PKU = REPO.parent / "shared" / "data" / "reid" / "pku_reid_62"
 OWNER = "owner"
 DISTRACTORS = 20  # gallery people besides the owner
+DISTANCE_BANDS_M = ((0.0, 10.0), (10.0, 30.0))  # track heights reported per band of distance ahead
 RECORDED = ["persons/identities", "persons/heights", "groundtruth/identities", "rectilinear/detections",
             "fisheye/detections", "rectilinear/groundtruth/detections"]
 
@@ -61,6 +69,11 @@ class Observer:
         self._truth_boxes, self._detections, self.latest = {}, {}, None
         self.seen_tracks, self.names = set(), {}
         self.measured = {}  # track id -> latest filtered (height, sigma, measurements) from height_node
+        # Per frame stamp, from the start of the measurement (after enrolment): the owner in the
+        # ground truth, frames with a decision, frames naming the owner, frames rejecting by height.
+        self.counting = False
+        self.owner_visible, self.decided, self.owner_named, self.height_rejected = set(), set(), set(), set()
+        self.gallery_height = None  # (height, sigma) the owner was enrolled with
         sub = self.node.create_subscription
         sub(PersonHeightArray, "persons/heights", self._on_heights, SENSOR_SUBSCRIBER)
         sub(IdentityArray, "persons/identities", self._on_identities, SENSOR_SUBSCRIBER)
@@ -75,6 +88,13 @@ class Observer:
             for i in msg.identities:
                 self.names[i.track_id] = i.person_id
                 self.truth_heights[i.person_id] = i.height
+                if self.counting and i.person_id == OWNER:
+                    self.owner_visible.add(stamp_key(msg.header))
+
+    def start_counting(self):
+        """Count the owner's frames from now on (the gallery is complete)."""
+        with self.lock:
+            self.counting = True
 
     def _on_heights(self, msg):
         with self.lock:
@@ -126,12 +146,19 @@ class Observer:
         with self.lock:
             self.frames += 1
             self.latest = msg
+            key = stamp_key(msg.header)
+            if self.counting:
+                self.decided.add(key)
             for i in msg.identities:
                 track = self.tracks[i.track_id]
                 track["decided"][i.person_id or "unknown"] += 1
                 if not track["paths"] or track["paths"][-1] != i.path:
                     track["paths"].append(i.path)
-                if np.isfinite(i.height):
+                if self.counting and i.person_id == OWNER:
+                    self.owner_named.add(key)
+                if self.counting and i.num_rejected_by_height:
+                    self.height_rejected.add(key)  # only the owner has a gallery height
+                if np.isfinite(i.height) and self.counting:
                     # Positions are in the base frame (x forward, on the ground): distance = x.
                     track["heights"].append((time.monotonic(), i.position.x, i.height, i.height_sigma))
 
@@ -156,6 +183,9 @@ class Observer:
         result = future.result()
         stored = f"; gallery height {result.height:.3f} ± {result.height_sigma:.3f} m" \
             if np.isfinite(result.height) else "; no height in the gallery"
+        if result.success and person_id == OWNER and np.isfinite(result.height):
+            with self.lock:
+                self.gallery_height = (result.height, result.height_sigma)
         return f"{'ok' if result.success else 'failed'}: {result.message}{stored}"
 
     def line(self) -> str:
@@ -168,6 +198,34 @@ class Observer:
                 + (f", h {i.height:.2f}±{i.height_sigma:.2f} m at x {i.position.x:.1f} m" if np.isfinite(i.height)
                    else "") + ")" for i in self.latest.identities) or "nobody"
             return f"identities #{self.frames}: {people}"
+
+    def summary(self) -> str:
+        """Return the owner-identified share and the owner's height errors against its true stature (markdown)."""
+        with self.lock:
+            visible, decided = self.owner_visible, self.owner_visible & self.decided
+            named = self.owner_named & self.owner_visible
+            lines = [f"* owner named on {_share(len(named), len(decided))} of the {len(decided)} frames showing it "
+                     "that the graph decided (identities published for the frame); "
+                     f"{_share(len(named), len(visible))} of all {len(visible)} frames showing it (the others "
+                     "were not detected or not processed in time); the height gate rejected the owner on "
+                     f"{len(self.height_rejected & visible)} of them"]
+            true_h = self.truth_heights.get(OWNER)
+            if true_h is None:
+                return "\n".join(lines + ["* no ground truth of the owner received"])
+            lines.append(f"* owner's true stature {true_h:.3f} m")
+            if self.gallery_height:
+                h, sigma = self.gallery_height
+                lines.append(f"* gallery height (live track at enrolment) {h:.3f} ± {sigma:.3f} m: error "
+                             f"{100 * (h - true_h):+.1f} cm")
+            rows = [row for t in self.tracks.values() if t["truth"].most_common(1)
+                    and t["truth"].most_common(1)[0][0] == OWNER for row in t["heights"]]
+            for low, high in DISTANCE_BANDS_M:
+                errors = np.array([h - true_h for _, x, h, _ in rows if low <= x < high])
+                if errors.size:
+                    lines.append(f"* track heights (height_node's filter, every decided frame) at {low:g}–{high:g} m "
+                                 f"ahead: bias {100 * errors.mean():+.1f} cm, spread (σ) "
+                                 f"{100 * errors.std():.1f} cm, {errors.size} frames")
+        return "\n".join(lines)
 
     def table(self) -> str:
         """Return the markdown table of every track: true id, decisions, paths, height and true height."""
@@ -211,6 +269,10 @@ class Observer:
         self._background.close()
 
 
+def _share(part: int, whole: int) -> str:
+    return f"{100 * part / whole:.1f} %" if whole else "–"
+
+
 def train_model(dataset: Path, exclude: set, work: Path) -> Path:
     """LOMO+XQDA trained on the PKU identities that are neither rendered nor in the gallery."""
     subset = work / "train_ids"
@@ -229,8 +291,14 @@ def main(argv=None) -> int:
     share = Path(get_package_share_directory("bifocal_reid_ros"))
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--graph", type=Path, default=share / "config" / "graph.yaml")
-    parser.add_argument("--scenario", type=Path, default=share / "config" / "scenarios" / "robot_walk.yaml",
-                        help="what camera_node renders (the graph's scenario launch argument)")
+    scenarios = share / "config" / "scenarios"
+    which = parser.add_mutually_exclusive_group()
+    which.add_argument("--scenario", type=Path, default=scenarios / "robot_walk_realistic.yaml",
+                       help="what camera_node renders (the graph's scenario launch argument; default: the walk "
+                            "under realistic conditions)")
+    which.add_argument("--ideal", action="store_const", dest="scenario", const=scenarios / "robot_walk.yaml",
+                       help="ablation: the ideal simulator (robot_walk.yaml: exact calibration, rigid cylinders, "
+                            "the listed stature, ideal sensor)")
     parser.add_argument("--seconds", type=float, default=150.0, help="how long to run after enrolment")
     parser.add_argument("--out", type=Path, default=Path("demo_output"))
     parser.add_argument("--procedural", action="store_true", help="procedural people even if PKU data exists")
@@ -241,12 +309,19 @@ def main(argv=None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     work = Path(tempfile.mkdtemp(prefix="bifocal_demo_"))
     dataset = PKU if PKU.is_dir() and not args.procedural else None
-    nodes = load_graph(args.graph, simulator_arguments(args.scenario, args.detector))
+    scenario = simulated_scenario(args.scenario, dataset)
+    arguments = simulator_arguments(args.scenario, args.detector)
+    if scenario.estimated_rig is not None:
+        # The estimating side's rig file is the calibration, errors included: every node reads it.
+        save_rig(scenario.estimated_rig, work / "rig.yaml")
+        arguments["rig"] = str(work / "rig.yaml")
+    nodes = load_graph(args.graph, arguments)
     camera = next(s for s in nodes if s.executable == "camera_node")
+    print(f"demo: {args.scenario.name}; calibration errors {scenario.calibration_errors}; owner's build "
+          f"{scenario.builds[0] if scenario.builds else 'rigid cylinder'}", flush=True)
     gallery_people = {}
     if dataset:
         camera.params["sim.dataset"] = str(dataset)
-        scenario = simulated_scenario(camera.params["sim.scenario"], dataset)
         rendered = {p.texture for p in scenario.people}
         owner_identity = next(p.texture for p in scenario.people if p.id == OWNER)
         others = [i for i in dataset_identities(dataset) if i not in rendered][:DISTRACTORS]
@@ -290,6 +365,7 @@ def main(argv=None) -> int:
             print(f"demo: owner's height measured on its live track {track_id}: " + (
                 observer.enroll(service, OWNER, height=measured[:2]) if measured else "none within 60 s"),
                 flush=True)
+        observer.start_counting()
         end = time.monotonic() + args.seconds
         while time.monotonic() < end:
             time.sleep(1.0)
@@ -306,8 +382,11 @@ def main(argv=None) -> int:
         recorder.send_signal(signal.SIGINT)
         recorder.wait(timeout=20)
         runner.stop()
-        print("\n" + observer.table())
-        (args.out / "tracks.md").write_text(observer.table() + "\n")
+        report = f"{observer.summary()}\n\n{observer.table()}\n"
+        print("\n" + report)
+        (args.out / "tracks.md").write_text(f"Scenario {args.scenario.name}, detector {args.detector}, "
+                                            f"{'PKU textures' if dataset else 'procedural people'}, "
+                                            f"{args.seconds:g} s after enrolment.\n\n{report}")
         observer.plot(args.out / "heights.png")
         observer.close()
         print(f"\ndemo: wrote {args.out / 'tracks.md'}, {args.out / 'heights.png'}, {args.out / 'demo_bag'}")
