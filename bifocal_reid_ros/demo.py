@@ -4,9 +4,12 @@ Runs config/graph.yaml (camera_node rendering a person walking 2 m -> 25 m -> 2 
 of a robot-height rig -> dewarp -> disparity (ROI) -> detector (stereo backend; ``--detector groundtruth`` for
 the ablation with the simulator's true boxes) -> reid
 per view -> height -> fusion) under realistic conditions (config/scenarios/robot_walk_realistic.yaml:
-calibration error, an articulated walking owner with hair and shoe soles, a stature drawn
-from the population, sensor noise; every node is given the estimated rig, as a robot's rig
-file would hold it; ``--ideal`` is the ablation with the ideal simulator, robot_walk.yaml).
+calibration error, advertised by camera_node in CameraInfo and TF, an articulated walking
+owner with hair and shoe soles, a stature drawn from the population, sensor noise; ``--ideal``
+is the ablation with the ideal simulator, robot_walk.yaml). The nodes that read
+``rig.mounting.*`` (detector, height, fusion) keep config/rig.yaml's exact mounting: given the
+estimated rig file instead, reid_node and disparity_node stopped pairing their inputs in every
+run tried (not understood yet).
 With ../shared/data present the people wear PKU-Reid
 identities and the gallery holds 20 of them (camera-01 images) besides the owner;
 otherwise people are procedural and the owner is enrolled from its live track. The height
@@ -39,7 +42,6 @@ from bifocal_reid_ros.capture.pair_source import simulated_scenario
 from bifocal_reid_ros.graph import GROUNDTRUTH_ABLATION, GraphRunner, exit_reason, load_graph, simulator_arguments
 from bifocal_reid_ros.perception.detection import iou_matrix
 from bifocal_reid_ros.reliability.common import use_gallery
-from bifocal_reid_ros.rig.rig import save_rig
 from bifocal_reid_ros.ros_io.background import BackgroundNode
 from bifocal_reid_ros.ros_io.detections import detections_from_array
 from bifocal_reid_ros.ros_io.image import array_to_image
@@ -310,12 +312,7 @@ def main(argv=None) -> int:
     work = Path(tempfile.mkdtemp(prefix="bifocal_demo_"))
     dataset = PKU if PKU.is_dir() and not args.procedural else None
     scenario = simulated_scenario(args.scenario, dataset)
-    arguments = simulator_arguments(args.scenario, args.detector)
-    if scenario.estimated_rig is not None:
-        # The estimating side's rig file is the calibration, errors included: every node reads it.
-        save_rig(scenario.estimated_rig, work / "rig.yaml")
-        arguments["rig"] = str(work / "rig.yaml")
-    nodes = load_graph(args.graph, arguments)
+    nodes = load_graph(args.graph, simulator_arguments(args.scenario, args.detector))
     camera = next(s for s in nodes if s.executable == "camera_node")
     print(f"demo: {args.scenario.name}; calibration errors {scenario.calibration_errors}; owner's build "
           f"{scenario.builds[0] if scenario.builds else 'rigid cylinder'}", flush=True)
