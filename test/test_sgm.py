@@ -97,6 +97,22 @@ def test_roi_equals_full_frame_inside_boxes():
     assert agree.mean() > 0.99
 
 
+def test_roi_median_equals_the_median_over_the_matched_window():
+    # ROI mode filters only the boxes grown by the median radius; inside the boxes that must give
+    # what filtering the whole matched window gives. The patch edges lie just outside the box, so
+    # the box's border pixels have neighbours across a disparity edge.
+    left, right = synthetic_pair(400, 260, 9, seed=3)
+    l2, _ = synthetic_pair(400, 260, 21, seed=4)
+    left[100:180, 200:300], right[100:180, 200 - 21 + 9:300 - 21 + 9] = l2[100:180, 200:300], l2[100:180, 200:300]
+    m = SgmMatcher(SgmParameters(disparity_range=32, median_radius=5))
+    box = (203, 103, 297, 177)
+    (x0, y0, x1, y1), = m.match_windows([box], 400, 260)
+    window = m.compute(left[y0:y1, x0:x1], right[y0:y1, x0:x1])
+    roi = m.compute_boxes(left, right, [box])
+    inside = np.s_[box[1]:box[3], box[0]:box[2]]
+    np.testing.assert_array_equal(roi[inside], window[box[1] - y0:box[3] - y0, box[0] - x0:box[2] - x0])
+
+
 def test_tsukuba_accuracy_target(shared_data):
     from bifocal_reid_ros.stereo.datasets import load_tsukuba
     from bifocal_reid_ros.stereo.evaluation import bad_n

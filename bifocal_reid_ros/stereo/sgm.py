@@ -312,7 +312,9 @@ class SgmMatcher:
             raise ValueError(f"right: shape {right_g.shape} differs from left {left_g.shape}")
         return self._compute_grey(left_g, right_g)
 
-    def _compute_grey(self, left: np.ndarray, right: np.ndarray) -> np.ndarray:
+    def _compute_grey(self, left: np.ndarray, right: np.ndarray,
+                      median_regions: Sequence[Sequence[int]] | None = None) -> np.ndarray:
+        """Disparity of a grey pair; the weighted median runs only in ``median_regions`` when given."""
         p = self.params
         pad_l, pad_r = self._padding()
         # The right matcher searches to the right of each right-image pixel; past the image
@@ -345,14 +347,28 @@ class SgmMatcher:
                 disp = fill_from_background(disp, invalid)
                 invalid = disp < p.min_disparity
             if p.median_radius > 0:
-                # Invalid pixels do not vote (the mask); they stay invalid below.
-                disp = cv2.ximgproc.weightedMedianFilter(
-                    left, np.ascontiguousarray(disp), p.median_radius, sigma=_WMF_SIGMA,
-                    weightType=_WMF_WEIGHT, mask=(~invalid).astype(np.uint8))
+                disp = self._weighted_median(left, disp, invalid, median_regions)
         if not p.subpixel:
             disp = np.rint(disp)
         disp[invalid | ~np.isfinite(disp)] = self.invalid_value
         return disp.astype(np.float32, copy=False)
+
+    def _weighted_median(self, guide: np.ndarray, disp: np.ndarray, invalid: np.ndarray,
+                         regions: Sequence[Sequence[int]] | None) -> np.ndarray:
+        """Return ``disp`` after the image-guided weighted median, in ``regions`` (x0, y0, x1, y1) only if given.
+
+        Pixels outside the regions keep their unfiltered disparity.
+        """
+        p = self.params
+        h, w = disp.shape
+        out = disp.copy() if regions is not None else disp
+        for x0, y0, x1, y1 in regions if regions is not None else [(0, 0, w, h)]:
+            region = np.s_[y0:y1, x0:x1]
+            # Invalid pixels do not vote (the mask); they stay invalid in the caller.
+            out[region] = cv2.ximgproc.weightedMedianFilter(
+                np.ascontiguousarray(guide[region]), np.ascontiguousarray(disp[region]), p.median_radius,
+                sigma=_WMF_SIGMA, weightType=_WMF_WEIGHT, mask=(~invalid[region]).astype(np.uint8))
+        return out
 
     def _left_right_mismatch(self, disp: np.ndarray, raw_right: np.ndarray) -> np.ndarray:
         """Return the pixels that fail the left-right check.
@@ -406,11 +422,23 @@ class SgmMatcher:
         h, w = left_g.shape
         out = np.full((h, w), self.invalid_value, np.float32)
         keep = np.zeros((h, w), bool)
+        r = self.params.median_radius
+        # The weighted median changes a box pixel only through the pixels within its radius, so it
+        # runs on the boxes grown by the radius, not on the whole windows (most of their area is
+        # context and search reach for the matcher).
+        median_rects = []
         for box in boxes:
             x0, y0 = max(0, math.floor(box[0])), max(0, math.floor(box[1]))
-            keep[y0:max(y0, math.ceil(box[3])), x0:max(x0, math.ceil(box[2]))] = True
+            x1, y1 = max(x0, min(w, math.ceil(box[2]))), max(y0, min(h, math.ceil(box[3])))
+            keep[y0:y1, x0:x1] = True
+            if x1 > x0 and y1 > y0:
+                median_rects.append([max(0, x0 - r), max(0, y0 - r), min(w, x1 + r), min(h, y1 + r)])
+        median_rects = _merge_rectangles(median_rects)
         for x0, y0, x1, y1 in self.match_windows(boxes, w, h):
             window = np.s_[y0:y1, x0:x1]
-            disp = self._compute_grey(np.ascontiguousarray(left_g[window]), np.ascontiguousarray(right_g[window]))
+            regions = [[max(x0, a) - x0, max(y0, b) - y0, min(x1, c) - x0, min(y1, d) - y0]
+                       for a, b, c, d in median_rects if a < x1 and x0 < c and b < y1 and y0 < d]
+            disp = self._compute_grey(np.ascontiguousarray(left_g[window]), np.ascontiguousarray(right_g[window]),
+                                      regions)
             out[window] = np.where(keep[window], disp, out[window])
         return out
