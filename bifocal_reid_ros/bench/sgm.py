@@ -1,9 +1,12 @@
 """Benchmark of the SGM matcher at the reference sensor size.
 
 SGM speed at the reference sensor size: wrapper overhead over bare OpenCV, ROI speed-up,
-and the depth-noise model check (eq. 1). ``python -m bifocal_reid_ros.bench.sgm`` prints JSON.
+the CPU of ROI mode as the graph runs it and its weighted median's share, and the depth-noise
+model check (eq. 1). ``python -m bifocal_reid_ros.bench.sgm`` prints JSON.
 """
 import json
+import statistics
+import time
 
 from bifocal_reid_ros.bench.timing import median_ms
 from bifocal_reid_ros.stereo.sgm import SgmMatcher, SgmParameters, create_opencv_matcher
@@ -42,6 +45,32 @@ def bench_sgm(repeats: int = 5, disparity_range: int = 128, shift: int = 40) -> 
     return result
 
 
+def bench_roi_cpu(repeats: int = 7, disparity_range: int = 64, shift: int = 40) -> dict:
+    """Return the median CPU milliseconds (all threads) of ROI matching on three person boxes at 1936x1216.
+
+    ``disparity_range`` 64 is the graph's (config/graph.yaml). The default pipeline
+    (``roi_cpu_ms``) and the same without the weighted median (``roi_median_off_cpu_ms``) are
+    timed alternately, so that load from other processes hits both alike;
+    ``median_cpu_ms`` is their difference.
+    """
+    left, right = synthetic_pair(WIDTH, HEIGHT, shift)
+    boxes = person_boxes(WIDTH, HEIGHT)
+    params = SgmParameters(disparity_range=disparity_range)
+    matchers = {"roi_cpu_ms": SgmMatcher(params), "roi_median_off_cpu_ms": SgmMatcher(params.replace(median_radius=0))}
+    samples = {name: [] for name in matchers}
+    for matcher in matchers.values():  # warm-up: first calls allocate OpenCV buffers
+        matcher.compute_boxes(left, right, boxes)
+    for _ in range(repeats):
+        for name, matcher in matchers.items():
+            start = time.process_time()
+            matcher.compute_boxes(left, right, boxes)
+            samples[name].append(1000.0 * (time.process_time() - start))
+    result = {"image": [WIDTH, HEIGHT], "disparity_range": disparity_range, "repeats": repeats,
+              **{name: statistics.median(values) for name, values in samples.items()}}
+    result["median_cpu_ms"] = result["roi_cpu_ms"] - result["roi_median_off_cpu_ms"]
+    return result
+
+
 if __name__ == "__main__":
-    print(json.dumps({"sgm": bench_sgm(),
+    print(json.dumps({"sgm": bench_sgm(), "roi_cpu": bench_roi_cpu(),
                       "depth_noise": [depth_noise_check(z) for z in (2.0, 5.0, 10.0, 20.0)]}, indent=2))

@@ -414,7 +414,9 @@ class SgmMatcher:
         """Full-size disparity computed only for the boxes (x0, y0, x1, y1), invalid elsewhere.
 
         Inside the boxes the result equals full-frame matching up to the influence of image
-        content beyond ``roi_margin`` (SGM paths run across the whole image).
+        content beyond ``roi_margin`` (SGM paths run across the whole image) and of the region
+        the weighted median filters (a box grown by the radius: its result differs from the
+        filter over a larger region by a fraction of a pixel on a few per cent of the pixels).
         """
         left_g, right_g = _as_grey("left", left), _as_grey("right", right)
         if left_g.shape != right_g.shape:
