@@ -7,13 +7,16 @@ import numpy as np
 import pytest
 
 from bifocal_reid_ros.cli import experiment as cli
-from bifocal_reid_ros.experiments.distance import (TrialResult, overlap_gain, rank1_table, run_distance,
-                                                   working_range)
+from bifocal_reid_ros.experiments.distance import (TrialResult, enrol_rendered, overlap_gain, rank1_table,
+                                                   run_distance, run_splits, working_range)
 from bifocal_reid_ros.experiments.paper import gallery_height_distance, rank1_within_distance
 from bifocal_reid_ros.experiments.height import run_height
-from bifocal_reid_ros.experiments.identities import ReidSetup, load_identities
+from bifocal_reid_ros.experiments.identities import ReidSetup, fine_detail_identities, load_identities
 from bifocal_reid_ros.experiments.rejection import gates_from_trials, rerank
 from bifocal_reid_ros.experiments.scene import Scene
+from bifocal_reid_ros.perception.detection import iou_matrix
+from bifocal_reid_ros.sim.body import Body, Build
+from bifocal_reid_ros.sim.textures import FINE_TEXTURE_SIZE, fine_detail_appearance
 from bifocal_reid_ros.experiments.sweep import present_datasets, run_sweep
 from bifocal_reid_ros.reid.datasets import load_dataset
 from bifocal_reid_ros.reid.evaluation import SWEEP_LEVELS
@@ -23,7 +26,9 @@ SCALE = 0.5
 
 @pytest.fixture(scope="module")
 def scene():
-    return Scene(SCALE)
+    # True boxes: these tests check the experiments' bookkeeping at sizes (20 px people, a
+    # half-scale rig) where the image detector finds nobody; the detector has its own test.
+    return Scene(SCALE, boxes="true")
 
 
 @pytest.fixture(scope="module")
@@ -219,7 +224,8 @@ def test_paper_writes_every_section(tmp_path):
     data = _textured_pku(reid_root / "tiny")
     out = tmp_path / "out"
     argv = ["paper", "--reid-root", str(reid_root), "--dataset", str(data), "--splits", "2",
-            "--sweep-methods", "lomo+euclidean", "--scale", "0.25", "--trials", "2", "--test-ids", "4",
+            "--sweep-methods", "lomo+euclidean", "--scale", "0.25", "--boxes", "true", "--overlap-identities", "6",
+            "--overlap-splits", "2", "--large-gallery", "14",
             "--distances", "3,8", "--gallery-size", "60", "--monte-carlo-trials", "50",
             "--error-distances", "5", "--error-tracks", "2", "--mountings", "robot", "--lux", "1000",
             "--regions", "centre", "--out", str(out)]
@@ -236,8 +242,15 @@ def test_paper_writes_every_section(tmp_path):
     rank_wc = [r["rank_wc"] for r in paper["rejection"].values()]
     assert rank_wc == sorted(rank_wc) and 1 <= rank_wc[0] and rank_wc[-1] <= 60
     assert all(set(r) == {"rank_wc", "rank_monte_carlo"} for r in paper["rejection"].values())
-    assert list(paper["overlap"]["distances"]) == ["3", "8"] and paper["overlap"]["gallery_size"] == 4
-    assert set(paper["overlap"]["distances"]["3"]) >= {"fisheye", "rectilinear", "multipath"}
+    overlap = paper["overlap"]
+    assert list(overlap["distances"]) == ["3", "8"] and overlap["gallery_size"] == 3
+    # 14 = the 3 test identities + the 8 PKU-layout ones + 3 further fine-detail ones.
+    assert overlap["large_gallery"]["gallery_size"] == 14 and overlap["composition"]["fine_distractors"] == 3
+    assert overlap["trials_per_distance"] == 2 * 3 and overlap["boxes"] == "true"
+    for block in (overlap, overlap["large_gallery"]):
+        assert set(block["distances"]["3"]) >= {"fisheye", "rectilinear", "multipath", "multipath_no_height",
+                                                "pixel_ratio_height", "pixel_ratio_area"}
+        assert all(0 <= r[k] <= 100 for r in block["distances"].values() for k in ("fisheye", "rectilinear"))
     assert set(paper["working_distance"]) == {"fisheye", "rectilinear", "ratio_rectilinear_to_fisheye"}
     text = (out / "paper.md").read_text()
     for plot in ("sweep.png", "overlap.png", "height_error.png", "rejection_cmc.png"):
@@ -248,3 +261,67 @@ def test_paper_writes_every_section(tmp_path):
 def test_paper_rejects_unknown_sections(tmp_path, capsys):
     assert cli.main(["paper", "--sections", "sweep,nonsense", "--out", str(tmp_path)]) == 1
     assert "nonsense" in capsys.readouterr().err
+
+
+def test_fine_detail_identities_are_deterministic_distinct_and_finer_than_the_far_fisheye():
+    a = fine_detail_appearance(np.random.default_rng(5)).images[0]
+    assert a.shape[:2] == FINE_TEXTURE_SIZE
+    assert np.array_equal(a, fine_detail_appearance(np.random.default_rng(5)).images[0])
+    looks = [p.appearance.images[0] for p in fine_detail_identities(12, seed=0)]
+    assert all(not np.array_equal(x, y) for i, x in enumerate(looks) for y in looks[i + 1:])
+    # The patterns sit on the garments' base colours: a person 58 px tall (the dewarped
+    # fisheye at 12 m) keeps the mean colour but little of the pattern, 128 px keeps most.
+    kept = []
+    for look in looks:
+        shirt = look[int(0.2 * 512):int(0.45 * 512), 20:172].astype(np.float64)
+        at = {rows: cv2.resize(shirt, (round(shirt.shape[1] * rows / 512), round(shirt.shape[0] * rows / 512)),
+                               interpolation=cv2.INTER_AREA) for rows in (128, 58)}
+        assert np.allclose(at[58].mean(axis=(0, 1)), shirt.mean(axis=(0, 1)), atol=3)
+        kept.append((at[128].std(axis=(0, 1)).sum(), at[58].std(axis=(0, 1)).sum()))
+    assert np.median([far / near for near, far in kept]) < 0.6
+
+
+def test_gallery_distractors_are_ranked_but_not_trained_on(pku):
+    people = load_identities(pku, 0)[:12]
+    reid = ReidSetup(people[:8], seed=1, test_ids=4, distractors=people[8:])
+    assert len(reid.test) == 4 and len(reid.train) == 4 and len(reid.gallery) == 8
+    (ranking,) = reid.rankings([people[8].appearance.images[0]])
+    assert {pid for pid, _ in ranking} == {p.person_id for p in reid.test + people[8:]}
+    assert set(reid.heights) == {p.person_id for p in reid.gallery}
+    with pytest.raises(ValueError, match="distractor"):
+        ReidSetup(people[:8], seed=1, test_ids=4, distractors=people[:1])
+
+
+def test_split_trials_rank_each_probe_in_the_splits_that_test_it(scene):
+    pool = enrol_rendered(scene, fine_detail_identities(6, seed=2), seed=2)
+    extra = enrol_rendered(scene, fine_detail_identities(2, seed=2, first=6), seed=2)
+    assert all(p.enrolled and p.gallery_height is not None for p in pool)
+    setups = [ReidSetup(pool, seed=k, distractors=extra) for k in range(3)]
+    out = run_splits(scene, setups, [4.0], seed=2)
+    assert len(out["test"]) == len(out["all"]) == 3 * 3
+    for trials, size in ((out["test"], 3), (out["all"], 5)):
+        for t in trials:
+            assert t.person_id in {p.person_id for p in setups[t.split].test}
+            if t.fused:
+                assert len(t.fused) == size
+    # The large gallery only adds candidates: the true identity's rank can only grow.
+    for small, large in zip(out["test"], out["all"]):
+        for system in ("fisheye", "rectilinear"):
+            if small.ranks[system] is not None:
+                assert large.ranks[system] >= small.ranks[system]
+
+
+def test_scene_boxes_come_from_the_image_detector_by_default():
+    detected, true = Scene(1.0), Scene(1.0, boxes="true")
+    assert detected.detector is not None and true.detector is None
+    look = fine_detail_identities(1, seed=3)[0].appearance
+    person = detected.person("a", look, 6.0, 0.0, 1.75, body=Body(Build(0.02, 0.02), 0.5))
+    frame = detected.render(person, np.random.default_rng(3))
+    boxes = {name: scene.views(frame) for name, scene in (("detector", detected), ("true", true))}
+    for view in ("fisheye", "rectilinear"):
+        found, truth = boxes["detector"][view], boxes["true"][view]
+        assert found is not None and truth is not None
+        assert found.box != truth.box  # not the renderer's box ...
+        assert iou_matrix([found.box], [truth.box])[0, 0] > 0.5  # ... but the person
+    with pytest.raises(ValueError, match="boxes"):
+        Scene(0.5, boxes="oracle")

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shlex
 import sys
 import time
@@ -30,13 +31,14 @@ from bifocal_reid_ros.experiments import height_error
 from bifocal_reid_ros.experiments.identities import ReidSetup, load_identities
 from bifocal_reid_ros.experiments.paper import SECTIONS, PaperConfig, run_paper
 from bifocal_reid_ros.experiments.rejection import gates_from_trials, rejection_counts, rerank
-from bifocal_reid_ros.experiments.scene import Scene
+from bifocal_reid_ros.experiments.scene import BOX_SOURCES, DETECTOR_BOXES, Scene
 from bifocal_reid_ros.sim.realism import PRESETS
 
 EXPERIMENTS = ("distance", "height", "rejection", "all", "paper", "height_error")
 DEFAULT_DATASET = Path("../shared/data/reid/pku_reid_62")
 DEFAULT_REID_ROOT = Path("../shared/data/reid")
 _PAPER_SECTIONS = {f.__name__.removesuffix("_section"): f for f in SECTIONS}
+DISTANCES_M = (1.5, 2, 3, 4, 5, 6, 8, 10, 12, 15, 20, 25)
 
 
 def _floats(text: str) -> list[float]:
@@ -64,8 +66,12 @@ def build_parser() -> ArgumentParser:
     a("--format", choices=("markdown", "json"), default="markdown", help="what is printed on stdout")
     a("--feature", choices=("lomo", "gog"), default="lomo", help="re-id feature (XQDA metric)")
     a("--test-ids", type=int, default=None, help="test identities (default: half)")
-    a("--distances", type=_floats, default=[1.5, 2, 3, 4, 5, 6, 8, 10, 12, 15, 20, 25],
-      help="probe distances for distance/rejection [m]")
+    a("--distances", type=_floats, default=None,
+      help=f"probe distances [m] (distance/rejection default: {','.join(f'{d:g}' for d in DISTANCES_M)}; "
+      f"paper: {','.join(f'{d:g}' for d in PaperConfig.distances)})")
+    a("--boxes", choices=BOX_SOURCES, default=DETECTOR_BOXES,
+      help="person boxes of the re-id experiments: the image detector's (stereo backend) or, as the "
+      "ablation, the renderer's true boxes")
     a("--height-distances", type=_floats, default=[2, 3, 4, 5, 6, 8, 10, 12, 15, 20],
       help="distances for the height experiment [m]")
     a("--tracks", type=int, default=8, help="height: tracks per distance")
@@ -94,6 +100,12 @@ def build_parser() -> ArgumentParser:
       help="paper: height precisions e of the rejection [cm]")
     a("--gallery-size", type=int, default=316, help="paper: gallery and probe size of the rejection")
     a("--monte-carlo-trials", type=int, default=2000, help="paper: simulated galleries per e")
+    a("--overlap-identities", type=int, default=PaperConfig.overlap_identities,
+      help="paper: fine-detail identities of experiments 2/3 (each split tests half)")
+    a("--overlap-splits", type=int, default=PaperConfig.overlap_splits,
+      help="paper: random identity splits of experiments 2/3")
+    a("--large-gallery", type=int, default=PaperConfig.large_gallery,
+      help="paper: size of experiment 2's large gallery (test identities, PKU, further fine-detail ones)")
     a("--sections", default=",".join(_PAPER_SECTIONS),
       help=f"paper: comma-separated sections to run, of {','.join(_PAPER_SECTIONS)}")
     return p
@@ -151,31 +163,43 @@ def _paper(args, dataset, command: str, out: Path) -> int:
         print(f"error: --sections: unknown {unknown or 'none given'}; known: {','.join(_PAPER_SECTIONS)}",
               file=sys.stderr)
         return 1
-    if args.splits < 1 or args.gallery_size < 1 or args.monte_carlo_trials < 1:
-        print("error: --splits, --gallery-size and --monte-carlo-trials must be >= 1", file=sys.stderr)
+    if min(args.splits, args.gallery_size, args.monte_carlo_trials, args.overlap_splits) < 1 or \
+            args.overlap_identities < 4:
+        print("error: --splits, --gallery-size, --monte-carlo-trials and --overlap-splits must be >= 1, "
+              "--overlap-identities >= 4", file=sys.stderr)
         return 1
     reid_root = Path(args.reid_root) if args.reid_root else DEFAULT_REID_ROOT
     config = PaperConfig(reid_root=reid_root if reid_root.is_dir() else None, dataset=dataset, seed=args.seed,
                          splits=args.splits, methods=tuple(args.sweep_methods), errors_cm=tuple(args.errors_cm),
                          gallery_size=args.gallery_size, monte_carlo_trials=args.monte_carlo_trials,
-                         distances=tuple(args.distances), probes=args.trials, scale=args.scale,
-                         feature=args.feature, test_ids=args.test_ids,
-                         height_error=_height_error_options(args))
-    start = time.perf_counter()
+                         distances=tuple(args.distances or PaperConfig.distances),
+                         overlap_identities=args.overlap_identities, overlap_splits=args.overlap_splits,
+                         large_gallery=args.large_gallery, boxes=args.boxes, scale=args.scale,
+                         feature=args.feature, height_error=_height_error_options(args))
+    load = os.getloadavg()
+    start, start_cpu = time.perf_counter(), time.process_time()
     try:
         data, sections = run_paper(config, out, [_PAPER_SECTIONS[n] for n in names], progress_bar(args.progress))
     except (ValueError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
-    seconds = time.perf_counter() - start
+    seconds, cpu_seconds = time.perf_counter() - start, time.process_time() - start_cpu
+    load = [round(v, 1) for v in load + os.getloadavg()]
     data["meta"] = {"command": command, "seed": args.seed, "dataset": dataset.name if dataset else "procedural",
-                    "reid_root": str(reid_root), "run_time_s": seconds}
+                    "reid_root": str(reid_root), "run_time_s": seconds, "cpu_time_s": cpu_seconds,
+                    "load_average_start_end": load}
+    overlap = data.get("overlap", {})
     notes = [f"Seed {args.seed}; sweep: {args.splits} splits, methods {', '.join(args.sweep_methods)}; "
-             f"simulator sections: {args.trials} probes per distance, {args.feature}+XQDA, rig scale {args.scale:g}, "
-             f"data {dataset.name if dataset else 'procedural people'}; rejection: s = {args.gallery_size}, "
-             f"{args.monte_carlo_trials} Monte-Carlo galleries per e",
+             f"experiments 2/3: {args.overlap_identities} fine-detail identities, {args.overlap_splits} splits, "
+             f"{overlap.get('trials_per_distance', '–')} trials per distance, galleries "
+             f"{overlap.get('gallery_size', '–')} and {args.large_gallery}, {args.feature}+XQDA, boxes "
+             f"{args.boxes}, rig scale {args.scale:g}, PKU part {dataset.name if dataset else 'none'}; "
+             f"rejection: s = {args.gallery_size}, {args.monte_carlo_trials} Monte-Carlo galleries per e",
+             f"Run: {seconds / 60:.1f} min wall, {cpu_seconds / 60:.1f} CPU-minutes (all threads; "
+             f"{cpu_seconds / 120:.1f} min is the bound on 2 idle cores); load average (1, 5, 15 min) "
+             f"{load[:3]} at the start, {load[3:]} at the end: the machine was shared",
              "Section run times [s]: " + ", ".join(f"{s.key} {s.seconds:.0f}" for s in sections)]
-    titles = {"sweep": "1. Resolution sweep (Fig. 8 protocol)", "overlap": "2. Overlap (reduced)",
+    titles = {"sweep": "1. Resolution sweep (Fig. 8 protocol)", "overlap": "2. Overlap gain",
               "working_distance": "3. Working distance",
               "height_error": "4. 3D and height error versus distance (realistic conditions)",
               "rejection": "5. Candidate rejection (Fig. 13 protocol)"}
@@ -214,7 +238,7 @@ def main(argv=None) -> int:
             return 1
         return 0
     try:
-        scene = Scene(args.scale)
+        scene = Scene(args.scale, boxes=args.boxes)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
@@ -236,7 +260,7 @@ def main(argv=None) -> int:
         except (ValueError, OSError) as exc:
             print(f"error: {exc}", file=sys.stderr)
             return 1
-        trials = run_distance(scene, reid, args.distances, args.trials, args.seed, progress)
+        trials = run_distance(scene, reid, args.distances or DISTANCES_M, args.trials, args.seed, progress)
         rows = rank1_table(trials)
         ranges = working_ranges(rows, args.threshold)
         gains = overlap_gain(rows)
@@ -248,10 +272,13 @@ def main(argv=None) -> int:
             f"rank-1 miss is {100 / args.trials:.1f} points",
             "Gallery heights drawn from N(1.75, 0.07) m (PKU has no heights); the probe is rendered "
             "with its identity's height",
-            "The simulated height is measured on the true box of a rigid cylinder with exact "
-            "calibration: its error is millimetres (height.md), far below a real system's, so "
-            "'multipath' (with height rejection) is an upper bound; 'multipath, no height "
-            "rejection' isolates the path choice and the score fusion"]
+            ("Boxes: the image detector's (stereo backend, its best detection per view; no box: a miss); "
+             "the height is measured by SGM on its rectilinear box of a rigid cylinder with exact calibration"
+             if args.boxes == DETECTOR_BOXES else
+             "Boxes: the renderer's true boxes (ablation); the height measured on the true box of a rigid "
+             "cylinder with exact calibration is millimetres (height.md), far below a real system's, so "
+             "'multipath' (with height rejection) is an upper bound") +
+            "; 'multipath, no height rejection' isolates the path choice and the score fusion"]
         data = dict(meta, run_time_s=seconds, rows=rows, working_range=ranges, overlap_gain=gains,
                     threshold=args.threshold, trials=[t.as_dict() for t in trials])
         if run != "rejection":

@@ -1,30 +1,34 @@
 """(a) Rank-1 versus distance: the dewarped fisheye alone, the rectilinear alone, the multipath system.
 
 A trial is one test identity at one PKU orientation (its camera-02 texture), rendered at
-each distance with the identity's gallery height. Each view's crop of the true box is
-ranked against the gallery of all test identities (ReidSetup). "fisheye" and "rectilinear"
+each distance with the identity's gallery height. Each view's crop of its box (the image
+detector's by default, the true box as an ablation: scene.py) is ranked against the
+gallery of all test identities (ReidSetup); a view without a box misses. "fisheye" and "rectilinear"
 use that view whatever it shows (a cut-off person included); "multipath" is the fusion
 core's ``decide``: the path from visibility and probe size, in the overlap the fused
 distances of both views and eq. (5) rejection with the single-frame stereo height (SGM on
-the box) and its eq. (4) sigma; "multipath_no_height" is the same without the rejection.
+the rectilinear box) and its eq. (4) sigma; "multipath_no_height" is the same without the rejection.
 Rank-1: the true identity is first.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..perception.fusion import PATH_OVERLAP, FusionSettings, ViewObservation, decide
-from ..perception.height import HeightFilter
+from ..perception.fusion import PATH_OVERLAP, FusionSettings, ViewObservation, choose_path, decide
+from ..perception.height import HeightFilter, TrackHeight
+from ..sim.body import Body, Build
 from ..stereo.sgm import SgmMatcher
 from .height import estimator_for, sgm_height
-from .identities import ReidSetup
-from .scene import FISHEYE, RECTILINEAR, Scene
+from .identities import Identity, ReidSetup
+from .scene import FISHEYE, RECTILINEAR, TRUE_BOXES, Scene
 
 SYSTEMS = (FISHEYE, RECTILINEAR, "multipath_no_height", "multipath")
 ORIENTATIONS = 8
+ENROL_ORIENTATION = 3  # fine-detail people walk away from the rig (their one texture shows from every side)
 
 
 def heading_for(orientation: int) -> float:
@@ -59,72 +63,221 @@ class TrialResult:
     height_sigma: float | None = None
     rejected: int = 0
     fused: list = field(default_factory=list)  # overlap: fused ranking before rejection
+    split: int = 0
+    box_area_px: dict = field(default_factory=dict)  # view -> probe box area [px^2] or None
 
     def as_dict(self) -> dict:
         """Return the trial as a dict."""
         return dict(self.__dict__)
 
 
-def run_trial(scene: Scene, reid: ReidSetup, person, orientation: int, distance: float,
-              rng: np.random.Generator, matcher: SgmMatcher, estimator, settings: FusionSettings) -> TrialResult:
-    """Render one person at ``distance`` and rank the true identity by every system; return the trial."""
-    truth = reid.heights[person.person_id]
+@dataclass
+class Probe:
+    """One rendered probe: what each view's box shows and, on the overlap path, the single-frame height."""
+
+    distance: float
+    person_id: str
+    orientation: int
+    true_height: float
+    views: dict                      # view -> ViewCrop or None
+    height: TrackHeight | None = None
+
+
+def render_probe(scene: Scene, person, true_height: float, orientation: int, distance: float,
+                 rng: np.random.Generator, matcher: SgmMatcher, estimator, settings: FusionSettings,
+                 lateral: float = 0.0, body=None) -> Probe:
+    """Render one person at ``distance`` and take each view's box; measure its height on the overlap path.
+
+    The height: SGM on the rectilinear box (the detector's or the true one, as the scene's
+    boxes), the single measurement through HeightFilter for its eq. (4) sigma.
+    """
     frame = scene.render(scene.person(person.person_id, person.appearance, distance, heading_for(orientation),
-                                      truth), rng)
+                                      true_height, lateral, body), rng)
     views = scene.views(frame)
+    probe = Probe(distance, person.person_id, orientation, true_height, views)
+    seen = {v: ViewObservation(views[v].box, views[v].height_px, ()) for v in (FISHEYE, RECTILINEAR) if views[v]}
+    if seen and choose_path(seen.get(FISHEYE), seen.get(RECTILINEAR), settings) == PATH_OVERLAP:
+        box = None if scene.boxes == TRUE_BOXES else views[RECTILINEAR].box
+        measured = sgm_height(scene, frame, matcher, estimator, box)
+        if measured is not None:
+            probe.height = HeightFilter(max_age_s=1.0).update(0, 0.0, measured)
+    return probe
+
+
+def _restricted(ranking, ids) -> tuple:
+    return tuple(item for item in ranking if item[0] in ids)
+
+
+def rank_probe(probe: Probe, reid: ReidSetup, settings: FusionSettings, rankings: dict | None = None,
+               gallery_ids=None, split: int = 0) -> TrialResult:
+    """Rank the probe's true identity by every system against ``reid``'s gallery.
+
+    ``rankings`` (view -> ranking) reuses the views' rankings; ``gallery_ids`` restricts the
+    gallery to those identities (a smaller gallery from the same metric).
+    """
+    views = probe.views
     seen = [v for v in (FISHEYE, RECTILINEAR) if views[v] is not None]
-    rankings = dict(zip(seen, reid.rankings([views[v].crop for v in seen])))
-    obs = {v: ViewObservation(views[v].box, views[v].height_px, rankings[v]) for v in seen}
-    result = TrialResult(distance, person.person_id, orientation,
+    if rankings is None:
+        rankings = dict(zip(seen, reid.rankings([views[v].crop for v in seen]))) if seen else {}
+    heights = reid.heights
+    if gallery_ids is not None:
+        rankings = {v: _restricted(r, gallery_ids) for v, r in rankings.items()}
+        heights = {pid: h for pid, h in heights.items() if pid in gallery_ids}
+    pid = probe.person_id
+    result = TrialResult(probe.distance, pid, probe.orientation,
                          {v: views[v].height_px if views[v] else None for v in (FISHEYE, RECTILINEAR)},
-                         {v: _rank(rankings[v], person.person_id) if v in rankings else None
-                          for v in (FISHEYE, RECTILINEAR)}, "", truth)
+                         {v: _rank(rankings[v], pid) if v in rankings else None for v in (FISHEYE, RECTILINEAR)},
+                         "", probe.true_height, split=split,
+                         box_area_px={v: float(views[v].box[2] * views[v].box[3]) if views[v] else None
+                                      for v in (FISHEYE, RECTILINEAR)})
+    if not seen:  # the detector found nobody: every system misses
+        result.ranks.update(multipath_no_height=None, multipath=None)
+        result.path = "none"
+        return result
+    obs = {v: ViewObservation(views[v].box, views[v].height_px, rankings[v]) for v in seen}
     decision = decide(0, obs.get(FISHEYE), obs.get(RECTILINEAR), None, {}, settings)
     result.path = decision.path
-    result.ranks["multipath_no_height"] = _rank(decision.ranking, person.person_id)
+    result.ranks["multipath_no_height"] = _rank(decision.ranking, pid)
     if decision.path == PATH_OVERLAP:
         result.fused = decision.ranking  # both views fused, nothing rejected yet
-        measured = sgm_height(scene, frame, matcher, estimator)
-        if measured is not None:
-            height = HeightFilter(max_age_s=1.0).update(0, 0.0, measured)
-            result.measured_height, result.height_sigma = height.height, height.sigma
-            decision = decide(0, obs[FISHEYE], obs[RECTILINEAR], height, reid.heights, settings)
+        if probe.height is not None:
+            result.measured_height, result.height_sigma = probe.height.height, probe.height.sigma
+            decision = decide(0, obs[FISHEYE], obs[RECTILINEAR], probe.height, heights, settings)
     result.rejected = len(decision.rejected)
-    result.ranks["multipath"] = _rank(decision.ranking, person.person_id)
+    result.ranks["multipath"] = _rank(decision.ranking, pid)
     return result
+
+
+def _tools(scene: Scene):
+    sizes = scene.sizes
+    return (FusionSettings(fisheye_size=sizes[FISHEYE], rectilinear_size=sizes[RECTILINEAR]), SgmMatcher(),
+            estimator_for(scene))
 
 
 def run_distance(scene: Scene, reid: ReidSetup, distances, trials: int, seed: int, progress=None) -> list[TrialResult]:
     """Every trial at every distance (the same trials at each distance: paired comparison)."""
-    sizes = scene.sizes
-    settings = FusionSettings(fisheye_size=sizes[FISHEYE], rectilinear_size=sizes[RECTILINEAR])
-    matcher, estimator = SgmMatcher(), estimator_for(scene)
+    settings, matcher, estimator = _tools(scene)
     plan = trial_list(len(reid.test), trials, seed)
     results = []
     for i, distance in enumerate(distances):
         rng = np.random.default_rng([seed, i])
         for t, (k, orientation) in enumerate(plan):
-            results.append(run_trial(scene, reid, reid.test[k], orientation, float(distance), rng, matcher,
-                                     estimator, settings))
+            person = reid.test[k]
+            probe = render_probe(scene, person, reid.heights[person.person_id], orientation, float(distance), rng,
+                                 matcher, estimator, settings)
+            results.append(rank_probe(probe, reid, settings))
             if progress:
                 progress(i * len(plan) + t + 1, len(distances) * len(plan), "distance")
     return results
 
 
+LATERAL_M = 0.3  # probes stand up to this far left or right of the axis (fresh pixel phases)
+ENROL_DISTANCES_M = (4.0, 7.0)  # the rectilinear view sees the person at 2-3 x gallery height there
+
+
+def _walking(rng: np.random.Generator) -> Body:
+    return Body(Build.draw(rng), float(rng.uniform(0.0, 2.0 * math.pi)))
+
+
+def enrol_rendered(scene: Scene, people: list[Identity], seed: int, distances=ENROL_DISTANCES_M,
+                   progress=None) -> list[Identity]:
+    """Return ``people`` enrolled from the simulator, as the graph enrols from its camera.
+
+    Per identity and distance one frame (articulated body at a random gait phase, the
+    scene's boxes): the rectilinear crop is a gallery image, the dewarped fisheye crop a
+    training image of the other camera, and the SGM height on the overlap path goes into the
+    gallery height (mean, eq. (4) sigma / sqrt(n)); none measured: the stature. An identity
+    without any rectilinear box raises ValueError.
+    """
+    settings, matcher, estimator = _tools(scene)
+    out = []
+    for n, person in enumerate(people):
+        enrolled, other, heights = [], [], []
+        for i, distance in enumerate(distances):
+            rng = np.random.default_rng([seed, 104729, n, i])
+            probe = render_probe(scene, person, person.height_m, ENROL_ORIENTATION, float(distance), rng, matcher,
+                                 estimator, settings, float(rng.uniform(-LATERAL_M, LATERAL_M)), _walking(rng))
+            if probe.views[RECTILINEAR] is not None:
+                enrolled.append(probe.views[RECTILINEAR].crop)
+            if probe.views[FISHEYE] is not None:
+                other.append(probe.views[FISHEYE].crop)
+            if probe.height is not None:
+                heights.append((probe.height.height, probe.height.sigma))
+        if not enrolled:
+            raise ValueError(f"{person.person_id}: not found in any enrolment frame")
+        gallery_height = (float(np.mean([h for h, _ in heights])),
+                          float(np.mean([s for _, s in heights]) / math.sqrt(len(heights)))) if heights else None
+        out.append(dataclasses.replace(person, enrolled=tuple(enrolled), training=tuple(other) or tuple(enrolled),
+                                       gallery_height=gallery_height))
+        if progress:
+            progress(n + 1, len(people), "enrolment")
+    return out
+
+
+def run_splits(scene: Scene, setups: list[ReidSetup], distances, seed: int, progress=None) -> dict:
+    """Experiments 2 and 3's trials: every identity of the splits' pool rendered once per distance.
+
+    Each identity (its own stature, an articulated body at a random gait phase and lateral
+    offset, walking away) is rendered once per distance and ranked in every split whose test half holds
+    it: against that split's whole gallery (test identities and distractors) and against
+    its test identities alone. Returns ``{"test": trials, "all": trials}`` (TrialResult
+    with its split index).
+    """
+    settings, matcher, estimator = _tools(scene)
+    pool = {p.person_id: p for reid in setups for p in reid.test}
+    order = sorted(pool)
+    out = {"test": [], "all": []}
+    total = len(distances) * len(order)
+    for i, distance in enumerate(distances):
+        for j, pid in enumerate(order):
+            person = pool[pid]
+            rng = np.random.default_rng([seed, i, j])
+            probe = render_probe(scene, person, person.height_m, ENROL_ORIENTATION, float(distance), rng, matcher,
+                                 estimator, settings, float(rng.uniform(-LATERAL_M, LATERAL_M)), _walking(rng))
+            for k, reid in enumerate(setups):
+                test_ids = {p.person_id for p in reid.test}
+                if pid not in test_ids:
+                    continue
+                seen = [v for v in (FISHEYE, RECTILINEAR) if probe.views[v] is not None]
+                rankings = dict(zip(seen, reid.rankings([probe.views[v].crop for v in seen]))) if seen else {}
+                out["all"].append(rank_probe(probe, reid, settings, rankings, split=k))
+                out["test"].append(rank_probe(probe, reid, settings, rankings, test_ids, split=k))
+            if progress:
+                progress(i * len(order) + j + 1, total, "overlap probes")
+    return out
+
+
 def rank1_table(results: list[TrialResult]) -> list[dict]:
-    """Per distance: rank-1 [%] per system, mean probe height [px] per view, path counts."""
+    """Per distance: rank-1 [%] per system, probe size per view, path counts.
+
+    Also per system the standard deviation of rank-1 over the splits (``rank1_std_<system>``,
+    None with one split), per view the share of trials with a box (``seen_<view>``) and its
+    mean box height (``height_px_<view>``), and where both views have a box the mean ratio
+    rectilinear / fisheye of box heights and areas (``pixel_ratio_height``, ``pixel_ratio_area``).
+    """
     rows = []
     for distance in sorted({r.distance for r in results}):
         at = [r for r in results if r.distance == distance]
         row = {"distance": distance, "trials": len(at)}
+        splits = sorted({r.split for r in at})
         for s in SYSTEMS:
             row[f"rank1_{s}"] = 100.0 * np.mean([r.ranks[s] == 1 for r in at])
+            per_split = [100.0 * np.mean([r.ranks[s] == 1 for r in at if r.split == k]) for k in splits]
+            row[f"rank1_std_{s}"] = float(np.std(per_split, ddof=1)) if len(splits) > 1 else None
         for v in (FISHEYE, RECTILINEAR):
             px = [r.height_px[v] for r in at if r.height_px[v] is not None]
             row[f"height_px_{v}"] = float(np.mean(px)) if px else None
+            row[f"seen_{v}"] = 100.0 * len(px) / len(at)
+        both = [r for r in at if r.height_px[FISHEYE] and r.height_px[RECTILINEAR]]
+        row["pixel_ratio_height"] = float(np.mean([r.height_px[RECTILINEAR] / r.height_px[FISHEYE]
+                                                   for r in both])) if both else None
+        areas = [r for r in both if r.box_area_px.get(FISHEYE) and r.box_area_px.get(RECTILINEAR)]
+        row["pixel_ratio_area"] = float(np.mean([r.box_area_px[RECTILINEAR] / r.box_area_px[FISHEYE]
+                                                 for r in areas])) if areas else None
         row["paths"] = {p: sum(r.path == p for r in at) for p in sorted({r.path for r in at})}
         errors = [r.measured_height - r.true_height for r in at if r.measured_height is not None]
         row["height_error_std"] = float(np.std(errors, ddof=1)) if len(errors) > 1 else None
+        row["height_error_mean"] = float(np.mean(errors)) if errors else None
         row["rejected_mean"] = float(np.mean([r.rejected for r in at]))
         rows.append(row)
     return rows

@@ -39,16 +39,22 @@ def estimator_for(scene: Scene, sigma_m_px: float = SIGMA_M_PX) -> HeightEstimat
                            HeightSettings(sigma_m_px=sigma_m_px, sigma_row_px=SIGMA_ROW_PX))
 
 
-def sgm_height(scene: Scene, frame, matcher: SgmMatcher, estimator: HeightEstimator) -> HeightMeasurement | None:
-    """Height of the frame's person from SGM disparity on its box; None when there is none."""
-    people = frame.people[RECTILINEAR]
-    if not people:
-        return None
+def sgm_height(scene: Scene, frame, matcher: SgmMatcher, estimator: HeightEstimator,
+               box=None) -> HeightMeasurement | None:
+    """Height of the frame's person from SGM disparity on its rectilinear box; None when there is none.
+
+    ``box``: the person's box in the raw rectilinear image (e.g. the detector's); default the true box.
+    """
+    if box is None:
+        people = frame.people[RECTILINEAR]
+        if not people:
+            return None
+        box = people[0].box
     left, right = scene.rectifier.apply(frame.rectilinear, frame.fisheye)
     try:
-        box = estimator.rectified_box(people[0].box, scene.geometry, left.shape[1], left.shape[0])
-        disparity = matcher.compute_boxes(left, right, [box])
-        return estimator.measure(disparity, scene.geometry, people[0].box, matcher.params.min_disparity)
+        rectified = estimator.rectified_box(box, scene.geometry, left.shape[1], left.shape[0])
+        disparity = matcher.compute_boxes(left, right, [rectified])
+        return estimator.measure(disparity, scene.geometry, box, matcher.params.min_disparity)
     except HeightError:
         return None
 

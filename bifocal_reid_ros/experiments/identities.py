@@ -8,6 +8,13 @@ of the pipeline, not re-id figures). XQDA is trained on the train identities' en
 rendered images, never on a test identity. The gallery holds every enrolled image of the
 test identities; a person's distance is the smallest over its images (as the reid node's
 gallery matches). Gallery heights are drawn from N(1.75 m, 0.07 m): PKU has no heights.
+
+Fine-detail identities (``fine_detail_identities``, experiments 2 and 3): procedural people
+whose identity lies in patterns finer than the dewarped fisheye resolves (sim/textures.py
+``fine_detail_appearance``), each with a fixed stature from N(1.75 m, 0.07 m), enrolled from
+the simulator (``distance.enrol_rendered``).
+A ``ReidSetup`` may add ``distractors``: identities enrolled in the gallery that are never
+probed nor trained on (the 316 gallery).
 """
 from __future__ import annotations
 
@@ -17,8 +24,8 @@ import numpy as np
 
 from ..reid.features import extract, make_extractor
 from ..reid.xqda import XqdaModel, squared_euclidean
-from ..sim.textures import (Appearance, dataset_appearance, dataset_identities, gallery_images,
-                            procedural_appearance)
+from ..sim.textures import (Appearance, dataset_appearance, dataset_identities,
+                            fine_detail_appearance, gallery_images, procedural_appearance)
 
 MU_HEIGHT_M, SIGMA_HEIGHT_M = 1.75, 0.07
 PROCEDURAL_PEOPLE = 40
@@ -32,12 +39,29 @@ class Identity:
     person_id: str
     appearance: Appearance       # what is rendered
     enrolled: tuple              # gallery images (RGB uint8)
+    height_m: float | None = None  # fixed stature; None: drawn per ReidSetup
+    training: tuple | None = None  # other-camera images for training; None: the appearance's images
+    gallery_height: tuple | None = None  # (height, sigma) [m] measured at enrolment; None: height_m or drawn
 
 
 def _second_camera(image: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     gain = rng.uniform(0.75, 1.25, 3)
     blurred = cv2.GaussianBlur(image.astype(np.float32), (0, 0), rng.uniform(0.5, 1.2))
     return np.clip(blurred * gain, 0, 255).astype(np.uint8)
+
+
+def fine_detail_identities(count: int, seed: int, first: int = 0) -> list[Identity]:
+    """Fine-detail identities ``first`` .. ``first + count - 1`` of ``seed`` (ids ``f<index>``), not enrolled yet.
+
+    Identity k depends on (seed, k) only, so a pool and its distractors never share one;
+    ``distance.enrol_rendered`` gives them their gallery images, training images and height.
+    """
+    people = []
+    for k in range(first, first + count):
+        rng = np.random.default_rng([seed, 7919, k])
+        look = fine_detail_appearance(rng)
+        people.append(Identity(f"f{k:03d}", look, (), float(rng.normal(MU_HEIGHT_M, SIGMA_HEIGHT_M))))
+    return people
 
 
 def load_identities(dataset_dir, seed: int) -> list[Identity]:
@@ -55,9 +79,10 @@ def load_identities(dataset_dir, seed: int) -> list[Identity]:
 
 
 class ReidSetup:
-    """The metric trained on the train identities and the gallery of the test identities."""
+    """The metric trained on the train identities and the gallery of the test identities (and distractors)."""
 
-    def __init__(self, identities: list[Identity], seed: int, feature: str = "lomo", test_ids: int | None = None):
+    def __init__(self, identities: list[Identity], seed: int, feature: str = "lomo", test_ids: int | None = None,
+                 distractors=()):
         rng = np.random.default_rng(seed)
         order = rng.permutation(len(identities))
         n_test = len(identities) // 2 if test_ids is None else test_ids
@@ -68,16 +93,21 @@ class ReidSetup:
         self.extractor = make_extractor(feature)
         images, labels = [], []
         for k, person in enumerate(self.train):
-            group = list(person.enrolled) + list(person.appearance.images)
+            group = list(person.enrolled) + list(person.appearance.images if person.training is None
+                                                 else person.training)
             images += group
             labels += [k] * len(group)
         self.metric = XqdaModel().fit(extract(self.extractor, images), np.array(labels))
-        gallery = [(k, img) for k, p in enumerate(self.test) for img in p.enrolled]
+        self.gallery = self.test + list(distractors)
+        if len({p.person_id for p in self.gallery}) != len(self.gallery):
+            raise ValueError("distractors: a distractor shares an id with an identity")
+        gallery = [(k, img) for k, p in enumerate(self.gallery) for img in p.enrolled]
         self._owner = np.array([k for k, _ in gallery])
         self._gallery = self.metric.embed(extract(self.extractor, [img for _, img in gallery]))
         self._starts = np.flatnonzero(np.r_[True, np.diff(self._owner) != 0])
-        self.heights = {p.person_id: float(h) for p, h in
-                        zip(self.test, rng.normal(MU_HEIGHT_M, SIGMA_HEIGHT_M, len(self.test)))}
+        drawn = rng.normal(MU_HEIGHT_M, SIGMA_HEIGHT_M, len(self.gallery))
+        self.heights = {p.person_id: p.gallery_height if p.gallery_height is not None else
+                        float(h if p.height_m is None else p.height_m) for p, h in zip(self.gallery, drawn)}
 
     @property
     def feature(self) -> str:
@@ -85,9 +115,9 @@ class ReidSetup:
         return self.extractor.name
 
     def rankings(self, crops) -> list[tuple]:
-        """Per crop, the test identities' (person_id, distance) best first."""
+        """Per crop, the gallery identities' (person_id, distance) best first."""
         probes = self.metric.embed(extract(self.extractor, crops))
         dist = squared_euclidean(probes, self._gallery)
         per_person = np.minimum.reduceat(dist, self._starts, axis=1)
-        ids = [p.person_id for p in self.test]
+        ids = [p.person_id for p in self.gallery]
         return [tuple(sorted(zip(ids, row.tolist()), key=lambda item: (item[1], item[0]))) for row in per_person]

@@ -3,8 +3,19 @@
 Each section is one function ``(config, context, out, progress) -> Section`` in ``SECTIONS``;
 ``paper.json`` holds each section's ``data`` under its key (the shapes the issue fixes) and
 its ``details`` under ``details[key]``; ``paper.md`` holds each section's markdown and plots.
-``context`` carries results sections share (the distance trials of overlap and working
-distance).
+``context`` carries results sections share (the trials of overlap and working distance).
+
+Experiments 2 and 3 (``overlap``, ``working_distance``) share one protocol: a pool of
+``overlap_identities`` fine-detail procedural people (sim/textures.py), enrolled from the
+simulator; ``overlap_splits`` random halves of it are test identities (the metric trained on
+the other half); each pool identity is rendered once per distance (single shot, articulated
+body, its own stature) and ranked in every split that tests it, against the test
+identities alone (31 with the default pool: the size of the PKU test half the other
+experiments use) and against the large gallery (316: the test identities, every PKU
+identity's camera-01 images and further fine-detail people enrolled from one frame; easier
+than 316 real people, since the PKU images come from another domain than the rendered
+probes). Boxes: the image
+detector's (scene.py), the true boxes only as the labelled ablation ``boxes="true"``.
 """
 from __future__ import annotations
 
@@ -17,17 +28,18 @@ import numpy as np
 from ..perception.fusion import PATH_OVERLAP
 from ..reid.evaluation import SWEEP_LEVELS
 from . import report
-from .distance import rank1_table, run_distance
+from .distance import enrol_rendered, rank1_table, run_splits
 from .height_error import height_error_markdown, height_error_plot, run_height_error
-from .identities import MU_HEIGHT_M, SIGMA_HEIGHT_M, ReidSetup, load_identities
+from .identities import MU_HEIGHT_M, SIGMA_HEIGHT_M, ReidSetup, fine_detail_identities, load_identities
 from .rejection import candidate_rejection
-from .scene import FISHEYE, RECTILINEAR, Scene
+from .scene import DETECTOR_BOXES, FISHEYE, RECTILINEAR, Scene
 from .sweep import SWEEP_METHODS, SWEEP_SPLITS, sweep_datasets
 
 GALLERY_HEIGHT_PX = 128
 OVERLAP_RANGE_M = (2.0, 12.0)
 WITHIN_POINTS = 10.0
 PATHS = (FISHEYE, RECTILINEAR)
+DISTRACTOR_ENROL_M = (5.5,)  # one gallery image per further fine-detail identity (half the renders)
 
 
 @dataclass
@@ -44,11 +56,13 @@ class PaperConfig:
     mu_p: float = MU_HEIGHT_M
     sigma_p: float = SIGMA_HEIGHT_M
     monte_carlo_trials: int = 2000
-    distances: tuple = (1.5, 2, 3, 4, 5, 6, 8, 10, 12, 15, 20, 25)
-    probes: int = 31
+    distances: tuple = (2, 3, 4, 5, 6, 8, 10, 12, 16)
+    overlap_identities: int = 62   # fine-detail pool of experiments 2/3; each split tests half
+    overlap_splits: int = 5
+    large_gallery: int = 316       # test half + PKU identities + further fine-detail identities
+    boxes: str = DETECTOR_BOXES
     scale: float = 1.0
     feature: str = "lomo"
-    test_ids: int | None = None
     height_error: dict = field(default_factory=dict)  # run_height_error's keyword arguments
 
 
@@ -92,32 +106,69 @@ def rejection_section(config: PaperConfig, context: dict, out: Path, progress=No
                     "monte_carlo_trials": config.monte_carlo_trials, "rows": rows})
 
 
-def _distance_rows(config: PaperConfig, context: dict, progress) -> tuple[list[dict], ReidSetup]:
-    """Run the distance experiment once for the sections that share its rank-1 rows."""
-    if "distance" not in context:
+def _gallery_composition(config: PaperConfig, pku: list) -> dict:
+    """Identity counts of the experiments 2/3 protocol: pool, test half, the large gallery's parts."""
+    test = config.overlap_identities // 2
+    fine = config.large_gallery - test - len(pku)
+    if test < 2 or fine < 0:
+        raise ValueError(f"overlap: a pool of {config.overlap_identities} fine-detail identities and "
+                         f"{len(pku)} PKU ones cannot make a gallery of {config.large_gallery}")
+    return {"pool": config.overlap_identities, "test": test, "pku": len(pku), "fine_distractors": fine}
+
+
+def _split_rows(config: PaperConfig, context: dict, progress) -> dict:
+    """Run experiments 2 and 3's trials once for the sections that share them.
+
+    Returns ``{"test": rows, "all": rows, "composition": ..., "trials": ..., "seconds": ...}``
+    (rows of rank1_table for the test-identity gallery and the large gallery).
+    """
+    if "splits" not in context:
         start = time.perf_counter()
-        scene = Scene(config.scale)
-        reid = ReidSetup(load_identities(config.dataset, config.seed), config.seed, config.feature, config.test_ids)
-        trials = run_distance(scene, reid, config.distances, config.probes, config.seed, progress)
-        context["distance"] = (rank1_table(trials), reid, time.perf_counter() - start)
-    rows, reid, _ = context["distance"]
-    return rows, reid
+        scene = Scene(config.scale, boxes=config.boxes)
+        pku = load_identities(config.dataset, config.seed) if config.dataset else []
+        composition = _gallery_composition(config, pku)
+        pool = fine_detail_identities(config.overlap_identities, config.seed)
+        extra = fine_detail_identities(composition["fine_distractors"], config.seed, first=len(pool))
+        pool = enrol_rendered(scene, pool, config.seed, progress=progress)
+        extra = enrol_rendered(scene, extra, config.seed, DISTRACTOR_ENROL_M, progress)
+        setups = [ReidSetup(pool, config.seed + k, config.feature, distractors=extra + pku)
+                  for k in range(config.overlap_splits)]
+        trials = run_splits(scene, setups, config.distances, config.seed, progress)
+        context["splits"] = {"test": rank1_table(trials["test"]), "all": rank1_table(trials["all"]),
+                             "composition": composition, "trials": len(trials["test"]) // len(config.distances),
+                             "seconds": time.perf_counter() - start}
+    return context["splits"]
+
+
+def _overlap_rows(rows: list[dict], gallery_size: int) -> dict:
+    low, high = OVERLAP_RANGE_M
+    keys = ("fisheye", "rectilinear", "multipath_no_height", "multipath")
+    return {"gallery_size": gallery_size, "distances": {
+        f"{r['distance']:g}": dict(
+            {k: r[f"rank1_{k}"] for k in keys}, **{f"{k}_std": r[f"rank1_std_{k}"] for k in keys},
+            overlap_path_share=r["paths"].get(PATH_OVERLAP, 0) / r["trials"],
+            probe_px_fisheye=r["height_px_fisheye"], probe_px_rectilinear=r["height_px_rectilinear"],
+            seen_fisheye=r["seen_fisheye"], seen_rectilinear=r["seen_rectilinear"],
+            pixel_ratio_height=r["pixel_ratio_height"], pixel_ratio_area=r["pixel_ratio_area"],
+            height_error_std_m=r["height_error_std"], height_error_mean_m=r["height_error_mean"])
+        for r in rows if low <= r["distance"] <= high}}
 
 
 def overlap_section(config: PaperConfig, context: dict, out: Path, progress=None) -> Section:
-    """Experiment 2 (reduced): rank-1 of each view alone and of the multipath system across 2-12 m."""
-    rows, reid = _distance_rows(config, context, progress)
-    low, high = OVERLAP_RANGE_M
-    at = [r for r in rows if low <= r["distance"] <= high]
-    data = {f"{r['distance']:g}": {"fisheye": r[f"rank1_{FISHEYE}"], "rectilinear": r[f"rank1_{RECTILINEAR}"],
-                                   "multipath": r["rank1_multipath"],
-                                   "multipath_no_height": r["rank1_multipath_no_height"],
-                                   "overlap_path_share": r["paths"].get(PATH_OVERLAP, 0) / r["trials"]}
-            for r in at}
-    data = {"gallery_size": len(reid.test), "probes": config.probes, "distances": data}
+    """Experiment 2: rank-1 of each view alone, fused, and with the height gate across 2-12 m.
+
+    Fine-detail identities, single shot, every split; gallery of the test identities and
+    the large gallery (``large_gallery`` key).
+    """
+    found = _split_rows(config, context, progress)
+    c = found["composition"]
+    data = _overlap_rows(found["test"], c["test"])
+    data.update(large_gallery=_overlap_rows(found["all"], c["test"] + c["pku"] + c["fine_distractors"]),
+                trials_per_distance=found["trials"], splits=config.overlap_splits, boxes=config.boxes,
+                composition=c, identities="fine-detail procedural (sim/textures.py fine_detail_appearance)")
     report.overlap_plot(data, out / "overlap.png")
     text = report.overlap_markdown(data, config) + "\n\n![overlap](overlap.png)"
-    return Section("overlap", data, text, context["distance"][2])
+    return Section("overlap", data, text, found["seconds"])
 
 
 def gallery_height_distance(rows: list[dict], view: str, gallery_px: float = GALLERY_HEIGHT_PX) -> float | None:
@@ -157,8 +208,11 @@ def rank1_within_distance(rows: list[dict], view: str, gallery_distance: float |
 
 
 def working_distance_section(config: PaperConfig, context: dict, out: Path, progress=None) -> Section:
-    """Experiment 3: per path, the gallery-height distance and the rank-1-within-10-points distance."""
-    rows, _ = _distance_rows(config, context, progress)
+    """Experiment 3: per path, the gallery-height distance and the rank-1-within-10-points distance.
+
+    On experiment 2's trials (gallery of the test identities), every distance tried.
+    """
+    rows = _split_rows(config, context, progress)["test"]
     data, details = {}, {}
     for view in PATHS:
         gallery = gallery_height_distance(rows, view)

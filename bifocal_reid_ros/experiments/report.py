@@ -220,32 +220,74 @@ def rejection_cmc_plot(rows: dict, path) -> None:
     plt.close(fig)
 
 
+def _pm(value, std) -> str:
+    return _f(value) if std is None else f"{_f(value)} ± {_f(std)}"
+
+
 def overlap_markdown(data: dict, config) -> str:
-    """Rank-1 of each view alone and of the multipath system across the overlap (experiment 2)."""
-    return "\n".join([
-        f"Rank-1 [%] across 2–12 m, {data['probes']} single-shot probes per distance, one split (seed "
-        f"{config.seed}), gallery of the {data['gallery_size']} test identities, {config.feature}+XQDA, rig "
-        f"scale {config.scale:g}. Reduced form of experiment 2: PKU camera-02 textures (128×48) are rendered, "
-        "which carry no detail beyond what the dewarped fisheye resolves, so the rectilinear view's "
-        "resolution advantage is hidden; no procedural fine-detail identities and no 316 gallery yet. "
-        "'multipath' includes the simulated height rejection (exact calibration, true boxes): an upper "
-        "bound.", "",
-        _table(["distance [m]", "fisheye alone", "rectilinear alone", "multipath, no height rejection",
-                "multipath", "overlap path [%]"],
-               [[d, _f(r["fisheye"]), _f(r["rectilinear"]), _f(r["multipath_no_height"]), _f(r["multipath"]),
-                 _f(r["overlap_path_share"], 0, 100)] for d, r in data["distances"].items()])])
+    """Rank-1 of each view alone, fused and height-gated across the overlap, both galleries (experiment 2)."""
+    c = data["composition"]
+    large = data["large_gallery"]
+    boxes = ("the image detector's (the graph's `stereo` backend, its best detection per view; a view "
+             "where it finds nobody counts as a miss)" if data["boxes"] == "detector" else
+             "**the renderer's true boxes (ablation)**")
+    systems = ("fisheye", "rectilinear", "multipath_no_height", "multipath")
+    out = [
+        f"Protocol: {c['pool']} fine-detail procedural identities (sim/textures.py `fine_detail_appearance`: "
+        "shirt and trousers from small palettes of base colours, each patterned with stripes, checks or dots "
+        "of a period of 2.5, 3.5, 5 or 7 px at 128 px person height, symmetric about the base colour, so a "
+        "view that does not resolve the pattern sees a base colour many identities share), enrolled from the "
+        "simulator as the graph enrols (rectilinear crops at 4 and 7 m as gallery images, the dewarped fisheye's "
+        "crops there as the metric's other camera, the mean SGM height measured there as the gallery height "
+        "the gate compares with; PKU identities get heights drawn from N(1.75, 0.07) m). "
+        f"{data['splits']} random identity splits (seeds {config.seed}.."
+        f"{config.seed + data['splits'] - 1}): {config.feature}+XQDA trained on one half, the other "
+        f"{c['test']} are probed. Each identity is rendered once per distance (single shot: one frame, an "
+        "articulated body at a random gait phase, up to 0.3 m beside the axis, its own stature from "
+        "N(1.75, 0.07) m, 500 lx, exact calibration) and ranked in every split that tests it: "
+        f"{data['trials_per_distance']} trials per distance. Boxes: {boxes}. Rank-1 [%], mean over the "
+        "trials ± std over the splits.", "",
+        f"**Gallery {data['gallery_size']}** (the test identities; the size of the PKU test half the other "
+        "sections use). Probe px: mean box height; ratio: rectilinear / fisheye box height and area of the "
+        "same trial; seen: trials with a box in that view [%]; height error: single-frame SGM height on the "
+        "rectilinear box minus the true stature, mean ± std [cm].", "",
+        _table(["distance [m]", "probe px fisheye", "probe px rect.", "ratio height", "ratio area",
+                "seen fish. / rect. [%]", "fisheye alone", "rectilinear alone", "fused, no height gate",
+                "fused + height gate", "overlap path [%]", "height error [cm]"],
+               [[d, _f(r["probe_px_fisheye"], 0), _f(r["probe_px_rectilinear"], 0), _f(r["pixel_ratio_height"], 2),
+                 _f(r["pixel_ratio_area"], 2), f"{_f(r['seen_fisheye'], 0)} / {_f(r['seen_rectilinear'], 0)}"] +
+                [_pm(r[k], r[f"{k}_std"]) for k in systems] +
+                [_f(r["overlap_path_share"], 0, 100),
+                 "–" if r["height_error_mean_m"] is None else
+                 f"{_f(r['height_error_mean_m'], 1, 100)} ± {_f(r['height_error_std_m'], 1, 100)}"]
+                for d, r in data["distances"].items()]),
+        "", f"**Gallery {large['gallery_size']}** (the {c['test']} test identities, the camera-01 images of "
+        f"{c['pku']} PKU identities and {c['fine_distractors']} further fine-detail identities enrolled from one "
+        "frame at 5.5 m, none of them probed or trained on; easier than 316 real people: the PKU images are "
+        "another domain than the rendered probes and the procedural people differ more than real ones). "
+        "Same probes.", "",
+        _table(["distance [m]", "fisheye alone", "rectilinear alone", "fused, no height gate", "fused + height gate"],
+               [[d] + [_pm(r[k], r[f"{k}_std"]) for k in systems] for d, r in large["distances"].items()])]
+    return "\n".join(out)
 
 
 def overlap_plot(data: dict, path) -> None:
-    """Rank-1 per system across the overlap."""
+    """Rank-1 per system across the overlap, one panel per gallery size."""
     plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(8, 4.5))
-    d = [float(k) for k in data["distances"]]
-    for key, style in (("fisheye", "o-"), ("rectilinear", "s-"), ("multipath_no_height", "^:"), ("multipath", "D-")):
-        ax.plot(d, [r[key] for r in data["distances"].values()], style, label=key.replace("_", " "))
-    ax.set(xlabel="distance [m]", ylabel="rank-1 [%]", ylim=(0, 100))
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.5), sharey=True)
+    for ax, block in zip(axes, (data, data["large_gallery"])):
+        d = [float(k) for k in block["distances"]]
+        for key, style in (("fisheye", "o-"), ("rectilinear", "s-"), ("multipath_no_height", "^:"),
+                           ("multipath", "D-")):
+            rows = list(block["distances"].values())
+            std = [r[f"{key}_std"] or 0.0 for r in rows]
+            ax.errorbar(d, [r[key] for r in rows], yerr=std, fmt=style, capsize=2,
+                        label=_LABELS[key].replace("multipath", "fused") + (" + height gate" if key == "multipath"
+                                                                            else ""))
+        ax.set(xlabel="distance [m]", ylim=(0, 100), title=f"gallery {block['gallery_size']}")
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("rank-1 [%]")
+    axes[0].legend(fontsize=8, loc="lower left")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -263,7 +305,9 @@ def working_distance_markdown(data: dict, details: dict, config) -> str:
         "Per path: the distance at which the probe is still 128 px tall (the gallery resolution; from the "
         "measured probe heights, px ∝ 1/Z) and the distance up to which rank-1 stays within 10 points of its "
         "near value (best rank-1 where the probe is at least gallery height; linear interpolation; '≥': "
-        f"still within at the farthest distance tried). Same trials as the overlap section; with "
-        f"{config.probes} probes one miss is {100 / config.probes:.1f} points, so the rank-1 distance is coarse.",
+        "still within at the farthest distance tried). Same protocol and trials as the overlap section "
+        f"(gallery of the test identities, {config.overlap_splits} splits), at every distance tried "
+        f"({', '.join(f'{d:g}' for d in config.distances)} m). The fisheye path's boxes come from the stereo "
+        "stage of the detector, which looks no farther than 12 m: beyond, the fisheye alone has no probe.",
         "", _table(["path", "gallery height reached up to [m]", "near rank-1 [%]", "rank-1 within 10 points up to [m]"],
                    rows)])

@@ -2,9 +2,14 @@
 
 The person stands at ``distance`` [m] straight ahead of the rig centre (world x), heading
 as given. Views: the dewarped fisheye (near path; the dewarp node's default view,
-1280 x 960 px at 120 deg, scaled with the rig) and the raw rectilinear image. The true box
-comes from the renderer; the fisheye's raw box is mapped into the dewarped view as the
-detector node does. ``scale`` < 1 renders a rig whose images and focal lengths are scaled:
+1280 x 960 px at 120 deg, scaled with the rig) and the raw rectilinear image.
+
+Boxes (``boxes``): ``detector`` (default) runs the image detector the graph uses (the
+``stereo`` backend, perception/stereo_detection.py, on the rectified pair at the dewarp
+node's default scale, boxes in the raw rectilinear and the dewarped view) and takes its
+highest-scoring detection per view: a view where it finds nobody has no crop. ``true`` is
+the ablation with the renderer's true boxes (the fisheye's raw box mapped into the dewarped
+view as the detector node does). ``scale`` < 1 renders a rig whose images and focal lengths are scaled:
 a person at distance Z is ``scale`` times as many pixels tall as on the full rig, so it
 looks like the full rig's person at Z / scale (the field of view, hence which view sees
 the whole person, does not change).
@@ -16,7 +21,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+import cv2
+
 from ..perception.detection import detections_in_view, groundtruth_detections
+from ..perception.stereo_detection import StereoPersonDetector, StereoRig
 from ..stereo.geometry import StereoGeometry
 from ..rectify.dewarp import DEFAULT_HFOV_DEG, DEFAULT_SIZE, PerspectiveDewarper
 from ..rectify.stereo_rectify import StereoRectifier
@@ -26,6 +34,8 @@ from ..sim.world import Person, WorldState, rig_centre
 
 LUX = 500.0  # nominal light: the sensor noise is at its floor
 FISHEYE, RECTILINEAR = "fisheye", "rectilinear"
+DETECTOR_BOXES, TRUE_BOXES = "detector", "true"
+BOX_SOURCES = (DETECTOR_BOXES, TRUE_BOXES)
 
 
 @dataclass(frozen=True)
@@ -54,9 +64,12 @@ def _crop(image: np.ndarray, box) -> tuple[tuple, np.ndarray] | None:
 class Scene:
     """Renderer, dewarper and stereo rectifier of the (optionally scaled) default rig."""
 
-    def __init__(self, scale: float = 1.0, rig: Rig | None = None):
+    def __init__(self, scale: float = 1.0, rig: Rig | None = None, boxes: str = DETECTOR_BOXES):
         if not 0.05 <= scale <= 1.0:
             raise ValueError(f"scale: must be within [0.05, 1], got {scale!r}")
+        if boxes not in BOX_SOURCES:
+            raise ValueError(f"boxes: expected one of {', '.join(BOX_SOURCES)}, got {boxes!r}")
+        self.boxes = boxes
         base = rig if rig is not None else default_rig()
         self.scale = scale
         self.rig = base if scale == 1.0 else scaled_rig(base, scale)
@@ -69,6 +82,14 @@ class Scene:
         self.geometry = StereoGeometry(left.fx, left.fy, left.cx, left.cy, self.rectifier.baseline_m,
                                        self.rectifier.rotation_left)
         self._lateral = float(rig_centre(self.rig)[1])
+        self.detector = None
+        if boxes == DETECTOR_BOXES:
+            # The pair the graph gives the detector: dewarp_node's default rectification.
+            self._pair = StereoRectifier(self.rig)
+            self.detector = StereoPersonDetector(
+                StereoRig(self._pair.left_camera, self._pair.baseline_m, self._pair.rotation_left,
+                          self.rig.rectilinear, self.dewarper.camera, self.rig.rotation, self.rig.translation),
+                self.rig.mounting)
 
     @property
     def sizes(self) -> dict:
@@ -77,9 +98,9 @@ class Scene:
         return {FISHEYE: (d.width, d.height), RECTILINEAR: (r.width, r.height)}
 
     def person(self, person_id: str, appearance, distance: float, heading_rad: float, height_m: float,
-               lateral: float = 0.0) -> Person:
-        """``person_id`` ``distance`` m ahead of the rig centre, ``lateral`` m to its left."""
-        return Person(person_id, distance, self._lateral + lateral, heading_rad, height_m, appearance)
+               lateral: float = 0.0, body=None) -> Person:
+        """``person_id`` ``distance`` m ahead of the rig centre, ``lateral`` m to its left (``body``: articulated)."""
+        return Person(person_id, distance, self._lateral + lateral, heading_rad, height_m, appearance, body)
 
     def render(self, person: Person, rng: np.random.Generator) -> SimFrame:
         """Return the rendered frame of ``person`` alone at the experiments' light level."""
@@ -87,6 +108,8 @@ class Scene:
 
     def views(self, frame: SimFrame) -> dict:
         """View name -> ViewCrop of the frame's (single) person, or None where it is not seen."""
+        if self.detector is not None:
+            return self._detected_views(frame)
         out = {FISHEYE: None, RECTILINEAR: None}
         rect = frame.people[RECTILINEAR]
         if rect and (c := _crop(frame.rectilinear, rect[0].box)):
@@ -100,4 +123,23 @@ class Scene:
                 # A box clipped by the dewarped view's border has lost part of the person.
                 inside = x > 0 and y > 0 and x + bw < w and y + bh < h
                 out[FISHEYE] = ViewCrop(c[0], c[1], fish[0].fully_visible and inside)
+        return out
+
+    def _detected_views(self, frame: SimFrame) -> dict:
+        pair = self._pair.apply(frame.rectilinear, frame.fisheye)
+        left, right = (cv2.cvtColor(im, cv2.COLOR_RGB2GRAY) for im in pair)
+        found = self.detector.detect(left, right, frame.rectilinear)
+        images = {RECTILINEAR: frame.rectilinear}
+        if found[FISHEYE]:
+            images[FISHEYE] = self.dewarper.apply(frame.fisheye)
+        out = {FISHEYE: None, RECTILINEAR: None}
+        for view, image in images.items():
+            if not found[view]:
+                continue
+            best = max(found[view], key=lambda d: d.score)
+            if c := _crop(image, best.box):
+                x, y, bw, bh = c[0]
+                # The detector clips its boxes to the image: one touching the border has lost part of the person.
+                inside = x > 0 and y > 0 and x + bw < image.shape[1] and y + bh < image.shape[0]
+                out[view] = ViewCrop(c[0], c[1], inside)
         return out

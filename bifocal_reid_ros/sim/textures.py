@@ -131,6 +131,78 @@ def procedural_appearance(rng: np.random.Generator, shirt_rgb=None, trousers_rgb
     return Appearance((np.clip(image, 0, 255).astype(np.uint8),), "procedural")
 
 
+# Fine-detail people (``fine_detail_appearance``): textures 4x the PKU crop, whose identities
+# differ mainly in patterns finer than the dewarped fisheye resolves at 6-12 m.
+FINE_TEXTURE_SIZE = (512, 192)  # rows, columns
+# Pattern periods as pixels of a 128 px tall person (the gallery resolution): a period
+# below 2 px is lost (Nyquist), so at 58 px tall (the dewarped fisheye at 12 m) only the
+# coarsest survives, at 128 px (the rectilinear at 12 m) all do.
+FINE_PERIODS_PX = (2.5, 3.5, 5.0, 7.0)
+FINE_PATTERNS = ("horizontal stripes", "vertical stripes", "diagonal stripes", "checks", "dots")
+# Few garment base colours, so that many identities share their coarse look (what a
+# blurred view keeps: the pattern averages to its base colour).
+_SHIRT_PALETTE = ((170, 40, 40), (40, 70, 160), (60, 130, 60), (200, 190, 170), (90, 90, 90), (200, 140, 40))
+_TROUSER_PALETTE = ((40, 40, 50), (60, 70, 110), (120, 100, 80), (150, 150, 150))
+
+
+def _pattern(kind: str, rows: int, cols: int, period: float, rng: np.random.Generator) -> np.ndarray:
+    """Zero-mean pattern in [-1, 1] of ``kind`` with ``period`` texels, random phase."""
+    y, x = np.mgrid[0:rows, 0:cols].astype(np.float64)
+    phase = rng.uniform(0.0, 2.0 * math.pi, 2)
+    if kind == "horizontal stripes":
+        return np.sign(np.sin(2.0 * math.pi * y / period + phase[0]))
+    if kind == "vertical stripes":
+        return np.sign(np.sin(2.0 * math.pi * x / period + phase[0]))
+    if kind == "diagonal stripes":
+        slope = rng.choice([-1.0, 1.0])
+        return np.sign(np.sin(2.0 * math.pi * (y + slope * x) / (period * math.sqrt(2.0)) + phase[0]))
+    if kind == "checks":
+        return np.sign(np.sin(2.0 * math.pi * y / period + phase[0]) * np.sin(2.0 * math.pi * x / period + phase[1]))
+    # Dots of a third of the period on a square lattice; rescaled to zero mean.
+    dy = np.mod(y + phase[0] * period / (2.0 * math.pi), period) - period / 2
+    dx = np.mod(x + phase[1] * period / (2.0 * math.pi), period) - period / 2
+    dots = (dx * dx + dy * dy <= (period / 3.0) ** 2).astype(np.float64)
+    return (dots - dots.mean()) / max(dots.std(), 1e-9) * 0.5
+
+
+def fine_detail_appearance(rng: np.random.Generator) -> Appearance:
+    """Return a person whose identity lies in fine patterns (see ``FINE_PERIODS_PX``).
+
+    A FINE_TEXTURE_SIZE texture: hair, face, shirt, trousers, shoes as in
+    ``procedural_appearance``, with shirt and trousers base colours from small palettes and
+    each garment patterned (one of FINE_PATTERNS, a period of FINE_PERIODS_PX, a second colour
+    drawn per identity) symmetrically about its base colour, so a view that does not resolve
+    the pattern sees the base colour that many identities share. Deterministic for the
+    state of ``rng``.
+    """
+    rows, cols = FINE_TEXTURE_SIZE
+    texels_per_px = rows / PERSON_TEXTURE_SIZE[0]
+    hair = rng.uniform(15, 90) * np.array([1.0, 0.85, 0.7])
+    skin = rng.uniform(0.55, 1.0) * np.array([230.0, 185.0, 150.0])
+    shoes = np.full(3, rng.uniform(15, 60))
+    image = np.empty((rows, cols, 3))
+    y = np.arange(rows) / rows
+    top = 0.0
+    for bottom, colour, palette in ((0.08, hair, None), (0.14, skin, None), (0.50, None, _SHIRT_PALETTE),
+                                    (0.94, None, _TROUSER_PALETTE), (1.01, shoes, None)):
+        band = (y >= top) & (y < bottom)
+        top = bottom
+        if palette is None:
+            image[band] = colour
+            continue
+        base = np.asarray(palette[rng.integers(len(palette))], dtype=np.float64)
+        # The pattern's two colours: base +- a contrast of 35-60 grey levels in a random hue.
+        direction = rng.normal(size=3)
+        swing = rng.uniform(35.0, 60.0) * direction / np.linalg.norm(direction)
+        swing = np.minimum(np.abs(swing), np.minimum(base, 255.0 - base)) * np.sign(swing)
+        kind = FINE_PATTERNS[rng.integers(len(FINE_PATTERNS))]
+        period = FINE_PERIODS_PX[rng.integers(len(FINE_PERIODS_PX))] * texels_per_px
+        pattern = _pattern(kind, int(band.sum()), cols, period, rng)
+        image[band] = base + pattern[..., None] * swing
+    image += 6.0 * _smooth_noise(rng, (rows, cols), 1.5)[..., None]
+    return Appearance((np.clip(image, 0, 255).astype(np.uint8),), "fine-detail procedural")
+
+
 def ground_texture() -> np.ndarray:
     """Periodic RGB float32 paving tile (GROUND_TEXELS square over GROUND_TILE_M)."""
     rng = np.random.default_rng(_GROUND_SEED)
