@@ -244,8 +244,8 @@ def test_paper_writes_every_section(tmp_path):
     assert all(set(r) == {"rank_wc", "rank_monte_carlo"} for r in paper["rejection"].values())
     overlap = paper["overlap"]
     assert list(overlap["distances"]) == ["3", "8"] and overlap["gallery_size"] == 3
-    # 14 = the 3 test identities + the 8 PKU-layout ones + 3 further fine-detail ones.
-    assert overlap["large_gallery"]["gallery_size"] == 14 and overlap["composition"]["fine_distractors"] == 3
+    # 14 = the 3 test identities + the 8 PKU-layout ones + 3 procedural ones.
+    assert overlap["large_gallery"]["gallery_size"] == 14 and overlap["composition"]["procedural"] == 3
     assert overlap["trials_per_distance"] == 2 * 3 and overlap["boxes"] == "true"
     for block in (overlap, overlap["large_gallery"]):
         assert set(block["distances"]["3"]) >= {"fisheye", "rectilinear", "multipath", "multipath_no_height",
@@ -277,8 +277,10 @@ def test_fine_detail_identities_are_deterministic_distinct_and_finer_than_the_fa
         at = {rows: cv2.resize(shirt, (round(shirt.shape[1] * rows / 512), round(shirt.shape[0] * rows / 512)),
                                interpolation=cv2.INTER_AREA) for rows in (128, 58)}
         assert np.allclose(at[58].mean(axis=(0, 1)), shirt.mean(axis=(0, 1)), atol=3)
-        kept.append((at[128].std(axis=(0, 1)).sum(), at[58].std(axis=(0, 1)).sum()))
-    assert np.median([far / near for near, far in kept]) < 0.6
+        kept.append([shirt.std(axis=(0, 1)).sum()] + [at[rows].std(axis=(0, 1)).sum() for rows in (128, 58)])
+    full, near, far = np.array(kept).T
+    assert np.median(near / full) > 0.8
+    assert np.median(far / near) < 0.7 and np.min(far / near) < 0.4  # the finest patterns are gone
 
 
 def test_gallery_distractors_are_ranked_but_not_trained_on(pku):

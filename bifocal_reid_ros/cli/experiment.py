@@ -106,6 +106,8 @@ def build_parser() -> ArgumentParser:
       help="paper: random identity splits of experiments 2/3")
     a("--large-gallery", type=int, default=PaperConfig.large_gallery,
       help="paper: size of experiment 2's large gallery (test identities, PKU, further fine-detail ones)")
+    a("--workers", type=int, default=PaperConfig.workers,
+      help="paper: processes rendering experiments 2/3's frames (results do not depend on it)")
     a("--sections", default=",".join(_PAPER_SECTIONS),
       help=f"paper: comma-separated sections to run, of {','.join(_PAPER_SECTIONS)}")
     return p
@@ -156,6 +158,12 @@ def _write(out: Path, name: str, title: str, command: str, seconds: float, notes
     return text
 
 
+def _cpu_seconds() -> float:
+    """CPU time [s] of this process and its finished children (the paper's worker processes), all threads."""
+    t = os.times()
+    return t.user + t.system + t.children_user + t.children_system
+
+
 def _paper(args, dataset, command: str, out: Path) -> int:
     names = [n.strip() for n in args.sections.split(",") if n.strip()]
     unknown = sorted(set(names) - set(_PAPER_SECTIONS))
@@ -163,9 +171,9 @@ def _paper(args, dataset, command: str, out: Path) -> int:
         print(f"error: --sections: unknown {unknown or 'none given'}; known: {','.join(_PAPER_SECTIONS)}",
               file=sys.stderr)
         return 1
-    if min(args.splits, args.gallery_size, args.monte_carlo_trials, args.overlap_splits) < 1 or \
+    if min(args.splits, args.gallery_size, args.monte_carlo_trials, args.overlap_splits, args.workers) < 1 or \
             args.overlap_identities < 4:
-        print("error: --splits, --gallery-size, --monte-carlo-trials and --overlap-splits must be >= 1, "
+        print("error: --splits, --gallery-size, --monte-carlo-trials, --overlap-splits and --workers must be >= 1, "
               "--overlap-identities >= 4", file=sys.stderr)
         return 1
     reid_root = Path(args.reid_root) if args.reid_root else DEFAULT_REID_ROOT
@@ -174,16 +182,16 @@ def _paper(args, dataset, command: str, out: Path) -> int:
                          gallery_size=args.gallery_size, monte_carlo_trials=args.monte_carlo_trials,
                          distances=tuple(args.distances or PaperConfig.distances),
                          overlap_identities=args.overlap_identities, overlap_splits=args.overlap_splits,
-                         large_gallery=args.large_gallery, boxes=args.boxes, scale=args.scale,
+                         large_gallery=args.large_gallery, boxes=args.boxes, workers=args.workers, scale=args.scale,
                          feature=args.feature, height_error=_height_error_options(args))
     load = os.getloadavg()
-    start, start_cpu = time.perf_counter(), time.process_time()
+    start, start_cpu = time.perf_counter(), _cpu_seconds()
     try:
         data, sections = run_paper(config, out, [_PAPER_SECTIONS[n] for n in names], progress_bar(args.progress))
     except (ValueError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
-    seconds, cpu_seconds = time.perf_counter() - start, time.process_time() - start_cpu
+    seconds, cpu_seconds = time.perf_counter() - start, _cpu_seconds() - start_cpu
     load = [round(v, 1) for v in load + os.getloadavg()]
     data["meta"] = {"command": command, "seed": args.seed, "dataset": dataset.name if dataset else "procedural",
                     "reid_root": str(reid_root), "run_time_s": seconds, "cpu_time_s": cpu_seconds,
@@ -195,8 +203,9 @@ def _paper(args, dataset, command: str, out: Path) -> int:
              f"{overlap.get('gallery_size', '–')} and {args.large_gallery}, {args.feature}+XQDA, boxes "
              f"{args.boxes}, rig scale {args.scale:g}, PKU part {dataset.name if dataset else 'none'}; "
              f"rejection: s = {args.gallery_size}, {args.monte_carlo_trials} Monte-Carlo galleries per e",
-             f"Run: {seconds / 60:.1f} min wall, {cpu_seconds / 60:.1f} CPU-minutes (all threads; "
-             f"{cpu_seconds / 120:.1f} min is the bound on 2 idle cores); load average (1, 5, 15 min) "
+             f"Run: {seconds / 60:.1f} min wall, {cpu_seconds / 60:.1f} CPU-minutes (all threads and "
+             f"{args.workers} worker processes; {cpu_seconds / 120:.1f} min is the bound on 2 idle cores); "
+             "load average (1, 5, 15 min) "
              f"{load[:3]} at the start, {load[3:]} at the end: the machine was shared",
              "Section run times [s]: " + ", ".join(f"{s.key} {s.seconds:.0f}" for s in sections)]
     titles = {"sweep": "1. Resolution sweep (Fig. 8 protocol)", "overlap": "2. Overlap gain",

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import multiprocessing
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -173,77 +174,124 @@ def run_distance(scene: Scene, reid: ReidSetup, distances, trials: int, seed: in
 
 LATERAL_M = 0.3  # probes stand up to this far left or right of the axis (fresh pixel phases)
 ENROL_DISTANCES_M = (4.0, 7.0)  # the rectilinear view sees the person at 2-3 x gallery height there
+ENROL_ATTEMPTS = 4
 
 
 def _walking(rng: np.random.Generator) -> Body:
     return Body(Build.draw(rng), float(rng.uniform(0.0, 2.0 * math.pi)))
 
 
+_TASK = None  # the task of the forked workers (set before the fork, so they inherit it and its scene)
+
+
+def _run_task(item):
+    return _TASK(item)
+
+
+def in_workers(task, items: list, workers: int = 1, progress=None, label: str = "") -> list:
+    """Return ``[task(item) for item in items]``, computed in ``workers`` forked processes (1: here).
+
+    The workers inherit the caller's memory (scene caches, trained metrics), so ``task`` may
+    be any callable; each item's result must not depend on which process computes it.
+    """
+    global _TASK
+    if workers < 1:
+        raise ValueError(f"workers: must be >= 1, got {workers!r}")
+    out = []
+    if workers == 1:
+        results = map(task, items)
+        pool = None
+    else:
+        _TASK = task
+        pool = multiprocessing.get_context("fork").Pool(workers)
+        results = pool.imap(_run_task, items)
+    try:
+        for n, result in enumerate(results):
+            out.append(result)
+            if progress:
+                progress(n + 1, len(items), label)
+    finally:
+        if pool is not None:
+            pool.close()
+            pool.join()
+            _TASK = None
+    return out
+
+
 def enrol_rendered(scene: Scene, people: list[Identity], seed: int, distances=ENROL_DISTANCES_M,
-                   progress=None) -> list[Identity]:
+                   progress=None, workers: int = 1) -> list[Identity]:
     """Return ``people`` enrolled from the simulator, as the graph enrols from its camera.
 
     Per identity and distance one frame (articulated body at a random gait phase, the
     scene's boxes): the rectilinear crop is a gallery image, the dewarped fisheye crop a
     training image of the other camera, and the SGM height on the overlap path goes into the
     gallery height (mean, eq. (4) sigma / sqrt(n)); none measured: the stature. An identity
-    without any rectilinear box raises ValueError.
+    without any rectilinear box gets further frames (new gait phase and offset), up to
+    ENROL_ATTEMPTS passes over ``distances``, as enrolment waits for a detection; then
+    ValueError.
     """
     settings, matcher, estimator = _tools(scene)
-    out = []
-    for n, person in enumerate(people):
+
+    def enrol(n: int) -> Identity:
+        person = people[n]
         enrolled, other, heights = [], [], []
-        for i, distance in enumerate(distances):
-            rng = np.random.default_rng([seed, 104729, n, i])
-            probe = render_probe(scene, person, person.height_m, ENROL_ORIENTATION, float(distance), rng, matcher,
-                                 estimator, settings, float(rng.uniform(-LATERAL_M, LATERAL_M)), _walking(rng))
-            if probe.views[RECTILINEAR] is not None:
-                enrolled.append(probe.views[RECTILINEAR].crop)
-            if probe.views[FISHEYE] is not None:
-                other.append(probe.views[FISHEYE].crop)
-            if probe.height is not None:
-                heights.append((probe.height.height, probe.height.sigma))
+        attempt = 0
+        while not enrolled and attempt < ENROL_ATTEMPTS:
+            for i, distance in enumerate(distances):
+                rng = np.random.default_rng([seed, 104729, n, i, attempt])
+                probe = render_probe(scene, person, person.height_m, ENROL_ORIENTATION, float(distance), rng,
+                                     matcher, estimator, settings, float(rng.uniform(-LATERAL_M, LATERAL_M)),
+                                     _walking(rng))
+                if probe.views[RECTILINEAR] is not None:
+                    enrolled.append(probe.views[RECTILINEAR].crop)
+                if probe.views[FISHEYE] is not None:
+                    other.append(probe.views[FISHEYE].crop)
+                if probe.height is not None:
+                    heights.append((probe.height.height, probe.height.sigma))
+            attempt += 1
         if not enrolled:
             raise ValueError(f"{person.person_id}: not found in any enrolment frame")
         gallery_height = (float(np.mean([h for h, _ in heights])),
                           float(np.mean([s for _, s in heights]) / math.sqrt(len(heights)))) if heights else None
-        out.append(dataclasses.replace(person, enrolled=tuple(enrolled), training=tuple(other) or tuple(enrolled),
-                                       gallery_height=gallery_height))
-        if progress:
-            progress(n + 1, len(people), "enrolment")
-    return out
+        return dataclasses.replace(person, enrolled=tuple(enrolled), training=tuple(other) or tuple(enrolled),
+                                   gallery_height=gallery_height)
+    return in_workers(enrol, list(range(len(people))), workers, progress, "enrolment")
 
 
-def run_splits(scene: Scene, setups: list[ReidSetup], distances, seed: int, progress=None) -> dict:
+def run_splits(scene: Scene, setups: list[ReidSetup], distances, seed: int, progress=None,
+               workers: int = 1) -> dict:
     """Experiments 2 and 3's trials: every identity of the splits' pool rendered once per distance.
 
     Each identity (its own stature, an articulated body at a random gait phase and lateral
-    offset, walking away) is rendered once per distance and ranked in every split whose test half holds
-    it: against that split's whole gallery (test identities and distractors) and against
-    its test identities alone. Returns ``{"test": trials, "all": trials}`` (TrialResult
-    with its split index).
+    offset, walking away) is rendered once per distance and ranked in every split whose
+    test half holds it: against that split's whole gallery (test identities and
+    distractors) and against its test identities alone. Returns ``{"test": trials, "all":
+    trials}`` (TrialResult with its split index).
     """
     settings, matcher, estimator = _tools(scene)
     pool = {p.person_id: p for reid in setups for p in reid.test}
     order = sorted(pool)
-    out = {"test": [], "all": []}
-    total = len(distances) * len(order)
-    for i, distance in enumerate(distances):
-        for j, pid in enumerate(order):
-            person = pool[pid]
-            rng = np.random.default_rng([seed, i, j])
-            probe = render_probe(scene, person, person.height_m, ENROL_ORIENTATION, float(distance), rng, matcher,
-                                 estimator, settings, float(rng.uniform(-LATERAL_M, LATERAL_M)), _walking(rng))
-            for k, reid in enumerate(setups):
-                test_ids = {p.person_id for p in reid.test}
-                if pid not in test_ids:
-                    continue
-                seen = [v for v in (FISHEYE, RECTILINEAR) if probe.views[v] is not None]
+    tested = [{p.person_id for p in reid.test} for reid in setups]
+
+    def trials(item: tuple) -> list:
+        i, j = item
+        person = pool[order[j]]
+        rng = np.random.default_rng([seed, i, j])
+        probe = render_probe(scene, person, person.height_m, ENROL_ORIENTATION, float(distances[i]), rng, matcher,
+                             estimator, settings, float(rng.uniform(-LATERAL_M, LATERAL_M)), _walking(rng))
+        seen = [v for v in (FISHEYE, RECTILINEAR) if probe.views[v] is not None]
+        out = []
+        for k, reid in enumerate(setups):
+            if person.person_id in tested[k]:
                 rankings = dict(zip(seen, reid.rankings([probe.views[v].crop for v in seen]))) if seen else {}
-                out["all"].append(rank_probe(probe, reid, settings, rankings, split=k))
-                out["test"].append(rank_probe(probe, reid, settings, rankings, test_ids, split=k))
-            if progress:
-                progress(i * len(order) + j + 1, total, "overlap probes")
+                out.append(("all", rank_probe(probe, reid, settings, rankings, split=k)))
+                out.append(("test", rank_probe(probe, reid, settings, rankings, tested[k], split=k)))
+        return out
+    items = [(i, j) for i in range(len(distances)) for j in range(len(order))]
+    out = {"test": [], "all": []}
+    for results in in_workers(trials, items, workers, progress, "overlap probes"):
+        for key, trial in results:
+            out[key].append(trial)
     return out
 
 

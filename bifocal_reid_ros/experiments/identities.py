@@ -69,8 +69,13 @@ def load_identities(dataset_dir, seed: int) -> list[Identity]:
     if dataset_dir is not None:
         return [Identity(pid, dataset_appearance(dataset_dir, pid), tuple(gallery_images(dataset_dir, pid)))
                 for pid in dataset_identities(dataset_dir)]
+    return procedural_identities(PROCEDURAL_PEOPLE, seed)
+
+
+def procedural_identities(count: int, seed: int) -> list[Identity]:
+    """``count`` procedural people (ids ``p<index>``), enrolled with second-camera copies of their texture."""
     people = []
-    for i in range(PROCEDURAL_PEOPLE):
+    for i in range(count):
         rng = np.random.default_rng([seed, i])
         look = procedural_appearance(rng)
         people.append(Identity(f"p{i:03d}", look, tuple(_second_camera(look.images[0], rng)

@@ -12,9 +12,9 @@ the other half); each pool identity is rendered once per distance (single shot, 
 body, its own stature) and ranked in every split that tests it, against the test
 identities alone (31 with the default pool: the size of the PKU test half the other
 experiments use) and against the large gallery (316: the test identities, every PKU
-identity's camera-01 images and further fine-detail people enrolled from one frame; easier
-than 316 real people, since the PKU images come from another domain than the rendered
-probes). Boxes: the image
+identity's camera-01 images and procedural people of the plain generator, enrolled with
+second-camera copies of their texture, not rendered; easier than 316 real people, since
+neither kind looks like the rendered fine-detail probes). Boxes: the image
 detector's (scene.py), the true boxes only as the labelled ablation ``boxes="true"``.
 """
 from __future__ import annotations
@@ -30,7 +30,8 @@ from ..reid.evaluation import SWEEP_LEVELS
 from . import report
 from .distance import enrol_rendered, rank1_table, run_splits
 from .height_error import height_error_markdown, height_error_plot, run_height_error
-from .identities import MU_HEIGHT_M, SIGMA_HEIGHT_M, ReidSetup, fine_detail_identities, load_identities
+from .identities import (MU_HEIGHT_M, SIGMA_HEIGHT_M, ReidSetup, fine_detail_identities, load_identities,
+                         procedural_identities)
 from .rejection import candidate_rejection
 from .scene import DETECTOR_BOXES, FISHEYE, RECTILINEAR, Scene
 from .sweep import SWEEP_METHODS, SWEEP_SPLITS, sweep_datasets
@@ -39,7 +40,6 @@ GALLERY_HEIGHT_PX = 128
 OVERLAP_RANGE_M = (2.0, 12.0)
 WITHIN_POINTS = 10.0
 PATHS = (FISHEYE, RECTILINEAR)
-DISTRACTOR_ENROL_M = (5.5,)  # one gallery image per further fine-detail identity (half the renders)
 
 
 @dataclass
@@ -56,11 +56,12 @@ class PaperConfig:
     mu_p: float = MU_HEIGHT_M
     sigma_p: float = SIGMA_HEIGHT_M
     monte_carlo_trials: int = 2000
-    distances: tuple = (2, 3, 4, 5, 6, 8, 10, 12, 16)
+    distances: tuple = (2, 3, 4, 6, 8, 10, 12, 16)
     overlap_identities: int = 62   # fine-detail pool of experiments 2/3; each split tests half
-    overlap_splits: int = 5
-    large_gallery: int = 316       # test half + PKU identities + further fine-detail identities
+    overlap_splits: int = 3
+    large_gallery: int = 316       # test half + PKU identities + plain procedural identities
     boxes: str = DETECTOR_BOXES
+    workers: int = 2               # processes rendering experiments 2/3's frames (the 2-core target)
     scale: float = 1.0
     feature: str = "lomo"
     height_error: dict = field(default_factory=dict)  # run_height_error's keyword arguments
@@ -109,11 +110,11 @@ def rejection_section(config: PaperConfig, context: dict, out: Path, progress=No
 def _gallery_composition(config: PaperConfig, pku: list) -> dict:
     """Identity counts of the experiments 2/3 protocol: pool, test half, the large gallery's parts."""
     test = config.overlap_identities // 2
-    fine = config.large_gallery - test - len(pku)
-    if test < 2 or fine < 0:
+    procedural = config.large_gallery - test - len(pku)
+    if test < 2 or procedural < 0:
         raise ValueError(f"overlap: a pool of {config.overlap_identities} fine-detail identities and "
                          f"{len(pku)} PKU ones cannot make a gallery of {config.large_gallery}")
-    return {"pool": config.overlap_identities, "test": test, "pku": len(pku), "fine_distractors": fine}
+    return {"pool": config.overlap_identities, "test": test, "pku": len(pku), "procedural": procedural}
 
 
 def _split_rows(config: PaperConfig, context: dict, progress) -> dict:
@@ -127,13 +128,12 @@ def _split_rows(config: PaperConfig, context: dict, progress) -> dict:
         scene = Scene(config.scale, boxes=config.boxes)
         pku = load_identities(config.dataset, config.seed) if config.dataset else []
         composition = _gallery_composition(config, pku)
-        pool = fine_detail_identities(config.overlap_identities, config.seed)
-        extra = fine_detail_identities(composition["fine_distractors"], config.seed, first=len(pool))
-        pool = enrol_rendered(scene, pool, config.seed, progress=progress)
-        extra = enrol_rendered(scene, extra, config.seed, DISTRACTOR_ENROL_M, progress)
+        pool = enrol_rendered(scene, fine_detail_identities(config.overlap_identities, config.seed), config.seed,
+                              progress=progress, workers=config.workers)
+        extra = procedural_identities(composition["procedural"], config.seed)
         setups = [ReidSetup(pool, config.seed + k, config.feature, distractors=extra + pku)
                   for k in range(config.overlap_splits)]
-        trials = run_splits(scene, setups, config.distances, config.seed, progress)
+        trials = run_splits(scene, setups, config.distances, config.seed, progress, config.workers)
         context["splits"] = {"test": rank1_table(trials["test"]), "all": rank1_table(trials["all"]),
                              "composition": composition, "trials": len(trials["test"]) // len(config.distances),
                              "seconds": time.perf_counter() - start}
@@ -163,7 +163,7 @@ def overlap_section(config: PaperConfig, context: dict, out: Path, progress=None
     found = _split_rows(config, context, progress)
     c = found["composition"]
     data = _overlap_rows(found["test"], c["test"])
-    data.update(large_gallery=_overlap_rows(found["all"], c["test"] + c["pku"] + c["fine_distractors"]),
+    data.update(large_gallery=_overlap_rows(found["all"], c["test"] + c["pku"] + c["procedural"]),
                 trials_per_distance=found["trials"], splits=config.overlap_splits, boxes=config.boxes,
                 composition=c, identities="fine-detail procedural (sim/textures.py fine_detail_appearance)")
     report.overlap_plot(data, out / "overlap.png")

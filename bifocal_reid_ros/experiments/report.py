@@ -262,10 +262,9 @@ def overlap_markdown(data: dict, config) -> str:
                  f"{_f(r['height_error_mean_m'], 1, 100)} ± {_f(r['height_error_std_m'], 1, 100)}"]
                 for d, r in data["distances"].items()]),
         "", f"**Gallery {large['gallery_size']}** (the {c['test']} test identities, the camera-01 images of "
-        f"{c['pku']} PKU identities and {c['fine_distractors']} further fine-detail identities enrolled from one "
-        "frame at 5.5 m, none of them probed or trained on; easier than 316 real people: the PKU images are "
-        "another domain than the rendered probes and the procedural people differ more than real ones). "
-        "Same probes.", "",
+        f"{c['pku']} PKU identities and {c['procedural']} procedural identities of the plain generator, enrolled "
+        "with second-camera copies of their texture; none of them probed or trained on. Easier than 316 real "
+        "people: neither kind looks like the rendered fine-detail probes). Same probes.", "",
         _table(["distance [m]", "fisheye alone", "rectilinear alone", "fused, no height gate", "fused + height gate"],
                [[d] + [_pm(r[k], r[f"{k}_std"]) for k in systems] for d, r in large["distances"].items()])]
     return "\n".join(out)
