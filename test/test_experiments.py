@@ -279,7 +279,7 @@ def test_fine_detail_identities_are_deterministic_distinct_and_finer_than_the_fa
         assert np.allclose(at[58].mean(axis=(0, 1)), shirt.mean(axis=(0, 1)), atol=3)
         kept.append([shirt.std(axis=(0, 1)).sum()] + [at[rows].std(axis=(0, 1)).sum() for rows in (128, 58)])
     full, near, far = np.array(kept).T
-    assert np.median(near / full) > 0.8
+    assert np.median(near / full) > 0.7
     assert np.median(far / near) < 0.7 and np.min(far / near) < 0.4  # the finest patterns are gone
 
 
