@@ -57,10 +57,10 @@ def test_the_person_box_is_the_detection_overlapping_the_true_box():
 
 def test_a_small_run_reports_every_key_and_the_calibration_draws():
     rows = run_height_error(distances=(8.0,), mountings=("robot",), lux_levels=(1000.0,), regions=("centre",),
-                            tracks=2, seed=1, boxes="truth")
+                            tracks=2, seed=1, boxes="true")
     assert len(rows) == 1
     r = rows[0]
-    assert r["boxes"] == "truth" and r["missed"] == 0
+    assert r["boxes"] == "true" and r["missed"] == 0
     for key in ("distance_m", "region", "pitch_deg", "lux", "single_sigma_m", "track_1s_sigma_m",
                 "track_3s_sigma_m", "predicted_sigma_m"):
         assert key in r and r[key] == r[key], key  # present and not NaN

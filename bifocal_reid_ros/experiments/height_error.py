@@ -22,7 +22,7 @@ black into one textureless area it ignores), rectified with the estimated rig at
 fisheye's, as in the graph), the person's box from the default ``stereo`` detector
 (perception/stereo_detection.py, on the estimated rig; the detection overlapping the true
 box by IoU >= ``MATCH_IOU`` is the person's, none is a missed frame) or, with
-``boxes="truth"`` (the ablation), the renderer's true box; SGM (stereo/sgm.py) on the box's
+``boxes="true"`` (the ablation), the renderer's true box; SGM (stereo/sgm.py) on the box's
 torso band (the only disparities a mounting-ground height uses), and the project's
 HeightEstimator for the height and the head and foot points. HeightFilter combines the
 middle 1 s and the whole 3 s of a track.
@@ -58,6 +58,7 @@ from ..sim.world import Person, WorldState, camera_poses
 from ..stereo.geometry import StereoGeometry
 from ..stereo.sgm import SgmMatcher
 from .report import _pyplot
+from .scene import BOX_SOURCES, DETECTOR_BOXES
 
 MOUNTINGS = {"robot": Mounting(1.2, 0.0), "security_30": Mounting(4.5, 30.0), "security_45": Mounting(4.5, 45.0)}
 LUX_LEVELS = (300.0, 1000.0)
@@ -74,7 +75,6 @@ RATE_HZ = 2.0
 TRACK_FRAMES = 7    # 3 s from the first to the last frame
 SHORT_FRAMES = 3    # the middle ones: 1 s of video
 DEFAULT_TRACKS = 2
-BOXES = ("detector", "truth")  # the default stereo detector's boxes, or the ablation with the true ones
 MATCH_IOU = 0.5
 
 
@@ -95,7 +95,7 @@ def _estimating(rig: Rig, errors: dict | None, settings: HeightSettings, boxes: 
     left = rectifier.left_camera
     geometry = StereoGeometry(left.fx, left.fy, left.cx, left.cy, rectifier.baseline_m, rectifier.rotation_left)
     detector = None
-    if boxes == "detector":
+    if boxes == DETECTOR_BOXES:
         detector = StereoPersonDetector(StereoRig(left, rectifier.baseline_m, rectifier.rotation_left, rig.rectilinear,
                                                   None, rig.rotation, rig.translation), rig.mounting)
     return _Estimating(rig, errors, rectifier, geometry, HeightEstimator(rig.rectilinear, rig.mounting, settings),
@@ -232,11 +232,11 @@ def predicted_sigmas(rig: Rig, settings: HeightSettings, point: np.ndarray, foca
 
 def run_height_error(distances=DISTANCES_M, mountings=tuple(MOUNTINGS), lux_levels=LUX_LEVELS, regions=REGIONS,
                      tracks: int = DEFAULT_TRACKS, seed: int = 0, realism: Realism = REALISTIC,
-                     settings: HeightSettings = HeightSettings(), boxes: str = "detector", dataset=None,
+                     settings: HeightSettings = HeightSettings(), boxes: str = DETECTOR_BOXES, dataset=None,
                      progress=None) -> list[dict]:
     """One dict per (mounting, lux, region, distance): measured error statistics and eqs. (1)-(4).
 
-    ``boxes``: "detector" (the default stereo detector) or "truth" (the ablation);
+    ``boxes``: "detector" (the default stereo detector) or "true" (the ablation);
     ``dataset``: PKU-layout folder whose identities the people wear (None: procedural).
     Keys: distance_m, region, mounting, mounting_height_m, pitch_deg, lux, boxes, tracks, frames,
     missed (frames without the person's box), failed (frames without a height, missed ones
@@ -245,8 +245,8 @@ def run_height_error(distances=DISTANCES_M, mountings=tuple(MOUNTINGS), lux_leve
     predicted_track_3s_sigma_m, head_error_m / foot_error_m ({x, y, z}: {sigma, bias, rms,
     n}), predicted_head_sigma_m ({x, y, z}), calibration_errors (per track draw, or None).
     """
-    if boxes not in BOXES:
-        raise ValueError(f"boxes: expected one of {', '.join(BOXES)}, got {boxes!r}")
+    if boxes not in BOX_SOURCES:
+        raise ValueError(f"boxes: expected one of {', '.join(BOX_SOURCES)}, got {boxes!r}")
     if tracks < 2:
         raise ValueError(f"tracks: need >= 2 per condition for a spread, got {tracks!r}")
     unknown = [m for m in mountings if m not in MOUNTINGS]
