@@ -19,8 +19,8 @@
    two people pressed together are one too-wide cluster and missed.
 4. **Appearance verification** at the scale the distance implies: the candidate's box in the
    raw rectilinear image (the person as an upright cylinder on the ground, projected through
-   the raw camera model) is scored by HOG at exactly that scale (within ``FAR_CANDIDATE_M``
-   ``FarPeopleSearch.refine``, farther ``AppearanceDetector.verify`` at three scales);
+   the raw camera model) is scored by HOG around that scale (``AppearanceDetector.verify``,
+   three scales);
    ``verify_threshold`` is the lowest accepted score (0: shape alone decides). A sure
    verification (margin from ``REFINE_MARGIN``) gives the rectilinear box: HOG places the
    person more exactly than the coarse cluster, whose distance and centre the disparity's
@@ -333,11 +333,9 @@ class StereoPersonDetector:
             rect = boxes.get("rectilinear")
             score = 1.0
             if rect is not None and rect[3] >= 24:
-                # Nearer than FAR_CANDIDATE_M the check only places the box: HOG at the implied
-                # scale alone does (same accuracy, a third of the work); farther it must confirm
-                # the cluster, at three scales (the coarse distance is off by metres there).
-                check = (self.appearance.verify(grey, rect, min_iou=VERIFY_MIN_IOU) if c.distance_m >= FAR_CANDIDATE_M
-                         else self.far.refine(grey, rect, min_iou=VERIFY_MIN_IOU))
+                # Three scales at every distance: HOG at the implied scale alone (a third of the
+                # work) loses walking people at 5 m, whose legs move the best window's scale.
+                check = self.appearance.verify(grey, rect, min_iou=VERIFY_MIN_IOU)
                 score = 0.0 if check is None else check.score
                 if score < (s.verify_threshold if c.distance_m < FAR_CANDIDATE_M else
                             max(s.verify_threshold, FAR_CANDIDATE_SCORE)):
