@@ -222,7 +222,9 @@ def test_views_1_ms_apart_pair_only_in_approximate_mode(ros, tmp_path, approxima
         assert warned, pairing()[-2:]
         values = {v.key: v.value for v in warned[-1].values}
         assert int(values["unpaired fisheye"]) > 0 and int(values["sets paired"]) == 0
-        assert "differ by 1.000 ms" in warned[-1].message and "exact stamps" in warned[-1].message
+        # A sample taken between the two arrays of one second sees the previous second's partner.
+        assert any("differ by 1.000 ms" in s.message for s in warned), warned[-1].message
+        assert "exact stamps" in warned[-1].message
 
 
 def test_dewarp_rectified_pair_of_independent_cameras_takes_the_rectilinear_stamp(ros, tmp_path):
