@@ -119,9 +119,13 @@ class RosTest:
         assert client.wait_for_service(timeout_sec=15), f"/{node_name} parameter service not available"
         request = SetParametersAtomically.Request(
             parameters=[Parameter(name, value=value).to_parameter_msg() for name, value in values.items()])
-        future = client.call_async(request)
-        assert self.wait_for(future.done, 10), f"/{node_name} did not answer set_parameters"
-        return future.result().result
+        # A reply sent before the node has matched this client's reply reader is lost (the
+        # service is "available" once the request side matched); setting values is idempotent.
+        for _ in range(3):
+            future = client.call_async(request)
+            if self.wait_for(future.done, 5):
+                return future.result().result
+        raise AssertionError(f"/{node_name} did not answer set_parameters (3 tries)")
 
     def wait_for(self, predicate, timeout: float, poll: float = 0.02, process: NodeProcess | None = None) -> bool:
         """Wait until predicate() is true; fail early if ``process`` died."""

@@ -42,6 +42,7 @@ from bifocal_reid_ros.capture.pair_source import simulated_scenario
 from bifocal_reid_ros.bench.domains import acquire_domain_id
 from bifocal_reid_ros.graph import GROUNDTRUTH_ABLATION, GraphRunner, exit_reason, load_graph
 from bifocal_reid_ros.perception.detection import detections_in_view, groundtruth_detections, iou_matrix
+from bifocal_reid_ros.perception.height import TORSO_HALF_DEPTH_M
 from bifocal_reid_ros.perception.fusion import FusionSettings, ViewObservation, choose_path
 from bifocal_reid_ros.reid.matcher import Matcher
 from bifocal_reid_ros.rectify.dewarp import dewarped_camera
@@ -49,6 +50,7 @@ from bifocal_reid_ros.rig.precision import depth_sigma, height_sigma, lateral_si
 from bifocal_reid_ros.rig.rig import load_rig
 from bifocal_reid_ros.ros_io.image import array_to_image
 from bifocal_reid_ros.demo import train_model
+from bifocal_reid_ros.sim.world import PERSON_RADIUS_M
 from bifocal_reid_ros.sim.textures import dataset_identities, gallery_images, procedural_appearance
 from ros_harness import NodeProcess, RosTest
 
@@ -436,8 +438,13 @@ def test_heights_within_three_sigma_and_sigma_from_eq4(replay):
             sigma_y = lateral_sigma(head[1] / z * fy, z, fy, sigma_z, SIGMA_ROW_PX)
             single = float(height_sigma(0.0, sigma_z, sigma_y))
             history[h.track_id].append((h.num_measurements, h.sigma, single))
-            assert abs(h.height - truth[person]) <= 3 * h.sigma, \
-                (person, h.track_id, h.num_measurements, h.height, h.sigma, truth[person])
+            # The simulator's person is a flat-topped cylinder: its box top is the top's front rim,
+            # which the estimator (built for round heads, axis TORSO_HALF_DEPTH_M behind the torso
+            # front) raises by this much; largest at the nearest depth so far, it bounds the average.
+            rim = (truth[person] - replay.rig.mounting.height_m) * (PERSON_RADIUS_M - TORSO_HALF_DEPTH_M) \
+                / max(z - PERSON_RADIUS_M, 0.5)
+            assert abs(h.height - truth[person]) <= 3 * h.sigma + max(rim, 0.0), \
+                (person, h.track_id, h.num_measurements, h.height, h.sigma, truth[person], rim)
             checked[person] += 1
     assert checked[OWNER] >= 10 and checked[STRANGER] >= 10, checked
     # Inverse-variance filter: 1/sigma_n^2 - 1/sigma_(n-1)^2 is the new measurement's 1/sigma^2,

@@ -41,6 +41,11 @@ def run(node_class, name: str, args=None) -> int:
             raise
         rclpy.logging.get_logger(name).error(f"cannot start: {err}")
         return 1
+    except RuntimeError:
+        # A signal's shutdown racing the executor as it builds its wait set raises RCLError
+        # ("context is not valid"): that is the normal end, not a failure.
+        if node is None or node.context.ok():
+            raise
     finally:
         if node is not None:
             node.destroy_node()
