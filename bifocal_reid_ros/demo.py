@@ -6,10 +6,9 @@ the ablation with the simulator's true boxes) -> reid
 per view -> height -> fusion) under realistic conditions (config/scenarios/robot_walk_realistic.yaml:
 calibration error, advertised by camera_node in CameraInfo and TF, an articulated walking
 owner with hair and shoe soles, a stature drawn from the population, sensor noise; ``--ideal``
-is the ablation with the ideal simulator, robot_walk.yaml). The nodes that read
-``rig.mounting.*`` (detector, height, fusion) keep config/rig.yaml's exact mounting: given the
-estimated rig file instead, reid_node and disparity_node stopped pairing their inputs in every
-run tried (not understood yet).
+is the ablation with the ideal simulator, robot_walk.yaml). Every node is given the scenario's
+estimated rig as its rig file (``rig`` launch argument), as a robot's calibration file would
+hold it: the mounting the detector, height and fusion nodes read carries the error too.
 With ../shared/data present the people wear PKU-Reid
 identities and the gallery holds 20 of them (camera-01 images) besides the owner;
 otherwise people are procedural and the owner is enrolled from its live track. The height
@@ -42,6 +41,7 @@ from bifocal_reid_ros.capture.pair_source import simulated_scenario
 from bifocal_reid_ros.graph import GROUNDTRUTH_ABLATION, GraphRunner, exit_reason, load_graph, simulator_arguments
 from bifocal_reid_ros.perception.detection import iou_matrix
 from bifocal_reid_ros.reliability.common import use_gallery
+from bifocal_reid_ros.rig.rig import save_rig
 from bifocal_reid_ros.ros_io.background import BackgroundNode
 from bifocal_reid_ros.ros_io.detections import detections_from_array
 from bifocal_reid_ros.ros_io.image import array_to_image
@@ -288,6 +288,17 @@ def train_model(dataset: Path, exclude: set, work: Path) -> Path:
     return model
 
 
+def demo_nodes(graph: Path, scenario_path: Path, scenario, detector: str, work: Path) -> list:
+    """Return the graph's nodes on the simulator, every one given the scenario's calibration as its rig file.
+
+    The rig file (written into ``work``) is the rig the estimating side knows: with the
+    scenario's calibration error the estimated one, otherwise the rendered one.
+    """
+    rig_file = work / "rig.yaml"
+    save_rig(scenario.advertised_rig, rig_file)
+    return load_graph(graph, {**simulator_arguments(scenario_path, detector), "rig": str(rig_file)})
+
+
 def main(argv=None) -> int:
     """Run the demo: the graph on the simulated walk, enrolment, a report; return the exit code (1 if a node died)."""
     share = Path(get_package_share_directory("bifocal_reid_ros"))
@@ -312,7 +323,7 @@ def main(argv=None) -> int:
     work = Path(tempfile.mkdtemp(prefix="bifocal_demo_"))
     dataset = PKU if PKU.is_dir() and not args.procedural else None
     scenario = simulated_scenario(args.scenario, dataset)
-    nodes = load_graph(args.graph, simulator_arguments(args.scenario, args.detector))
+    nodes = demo_nodes(args.graph, args.scenario, scenario, args.detector, work)
     camera = next(s for s in nodes if s.executable == "camera_node")
     print(f"demo: {args.scenario.name}; calibration errors {scenario.calibration_errors}; owner's build "
           f"{scenario.builds[0] if scenario.builds else 'rigid cylinder'}", flush=True)
