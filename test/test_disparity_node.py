@@ -123,7 +123,7 @@ def test_disparity_image_fields_values_and_points(ros):
 
 
 def test_roi_mode_matches_only_the_boxes_of_recent_detections(ros):
-    node = ros.start("disparity_node", params={**SMALL, "roi_mode": True, "roi_max_age_s": 1.0}, remaps=REMAPS)
+    node = ros.start("disparity_node", params={**SMALL, "roi_mode": True}, remaps=REMAPS)
     disparities = ros.collect(DisparityImage, "stereo/disparity")
     publisher = PairPublisher(ros)
     detections = ros.node.create_publisher(PersonDetectionArray, "rectilinear/detections", PUBLISHER)
@@ -160,6 +160,61 @@ def test_roi_mode_matches_only_the_boxes_of_recent_detections(ros):
     assert np.mean(np.abs(roi - SHIFT) <= 0.25) > 0.99
     full = SgmMatcher(SgmParameters(**SMALL)).compute(images["rectilinear"], images["fisheye"])
     assert np.mean(roi == full[inside]) > 0.99
+
+
+def test_roi_mode_waits_for_the_detections_of_each_pairs_own_stamp(ros):
+    """A detector one frame behind at 4 Hz (each frame's boxes arrive after the next pair, 0.25 s
+    of stamps later): each pair is matched on its own frame's boxes, never on the previous
+    frame's; a pair whose detections never come is not matched, and the pairs after it still are."""
+    node = ros.start("disparity_node", params={**SMALL, "roi_mode": True}, remaps=REMAPS)
+    disparities = ros.collect(DisparityImage, "stereo/disparity")
+    publisher = PairPublisher(ros)
+    detections = ros.node.create_publisher(PersonDetectionArray, "rectilinear/detections", PUBLISHER)
+    raw_info = ros.node.create_publisher(CameraInfo, "rectilinear/camera_info", PUBLISHER)
+    images = pair()
+    boxes = [(30, 60, 60, 80), (200, 100, 60, 80)]  # x, y, width, height: alternating, disjoint
+    frames, skipped = 14, 6  # the detector never publishes frame 6's boxes
+
+    def header(frame):
+        h = Header(frame_id=FRAME)
+        h.stamp.sec, h.stamp.nanosec = 100 + frame // 4, 250_000_000 * (frame % 4)
+        return h
+
+    def publish_pair(frame):
+        raw_info.publish(publisher.infos["rectilinear"])
+        for cam, (image_pub, info_pub) in publisher.pubs.items():
+            info = publisher.infos[cam]
+            info.header = header(frame)
+            info_pub.publish(info)
+            image_pub.publish(array_to_image(images[cam], "mono8", header(frame)))
+
+    def publish_detections(frame):
+        array = PersonDetectionArray(header=header(frame), detections=[PersonDetection(track_id=1, score=0.9)])
+        roi = array.detections[0].roi
+        roi.x_offset, roi.y_offset, roi.width, roi.height = boxes[frame % 2]
+        detections.publish(array)
+
+    assert ros.wait_for(lambda: publisher.connected() and detections.get_subscription_count()
+                        and raw_info.get_subscription_count(), 20)
+    for frame in range(frames + 1):
+        if frame < frames:
+            publish_pair(frame)
+        ros.wait_for(lambda: False, 0.15, process=node)
+        if frame > 0 and frame - 1 != skipped:
+            publish_detections(frame - 1)
+        ros.wait_for(lambda: False, 0.15, process=node)
+    last = header(frames - 1).stamp
+    ros.wait_for(lambda: any(m.header.stamp == last for m in disparities.messages), 5, process=node)
+    got = {(m.header.stamp.sec - 100) * 4 + m.header.stamp.nanosec // 250_000_000: image_to_array(m.image)
+           for m in disparities.messages}
+    assert skipped not in got, sorted(got)
+    assert len(got) >= frames - 4 and max(got) == frames - 1, (sorted(got), node.output())
+    for frame, disparity in got.items():
+        x, y, w, h = boxes[frame % 2]
+        near = np.zeros((H, W), bool)
+        near[y - 1:y + h + 1, x - 1:x + w + 1] = True
+        assert (disparity[~near] == -1).all(), f"frame {frame}: pixels matched outside its own box"
+        assert np.mean(np.abs(disparity[y:y + h, x:x + w] - SHIFT) <= 0.25) > 0.99, frame
 
 
 def test_parameters_are_validated_and_bad_input_is_rejected(ros):

@@ -11,8 +11,12 @@ has a subscriber.
 
 ``roi_mode``: only the boxes of ``left/detections`` are matched (each in a window
 grown by ``roi_margin`` context and the disparity search reach), pixels outside the boxes
-are invalid; no detections, no output. The detections of the image's own stamp are used
-when they have arrived, otherwise the latest not further than ``roi_max_age_s`` from it.
+are invalid; no detections, no output. The detections are a fifth input of the pairing: the
+rectified pair waits for the detections of its own stamp (they trail it by the detector's
+time) while that stamp is within ``pairing_window_s`` of the newest one received, and is
+matched once they arrive; boxes of another frame are never used. A pair whose detections do
+not come within the window (the detector skipped that frame: it works on the newest only)
+is not matched, and counted as unpaired on ``/diagnostics``.
 The boxes are in the raw left image, so they are mapped into the rectified left image
 through the raw ``left/raw/camera_info`` and the rectified left R and P (an identity R with
 the same K and no distortion maps them unchanged).
@@ -34,7 +38,7 @@ from bifocal_reid_ros.ros_io.parameters import Param, ParameterSchema
 from bifocal_reid_ros.ros_io.rejections import RejectionLog
 from bifocal_reid_ros.ros_io.qos import LATEST_ONLY, PUBLISHER, SENSOR_SUBSCRIBER
 from bifocal_reid_ros.ros_io.spin import main_for
-from bifocal_reid_ros.ros_io.sync import stamp_key, stamp_seconds
+from bifocal_reid_ros.ros_io.sync import stamp_key
 from bifocal_reid_ros.stereo.geometry import StereoGeometry
 from bifocal_reid_ros.stereo.points import XYZRGB_DTYPE, baseline_from_projection, disparity_to_points, \
     points_to_xyzrgb
@@ -43,8 +47,6 @@ from bifocal_reid_ros.stereo.sgm import PARAMETER_RANGES, SgmMatcher, SgmParamet
 SIDES = ("left", "right")
 # OpenCV's fixed-point disparities have 4 fractional bits; without subpixel they are rounded.
 SUBPIXEL_STEP = 1.0 / 16.0
-# Detection arrays kept for roi_mode: they usually arrive before the rectified pair of their stamp.
-_RECENT_DETECTIONS = 8
 _POINT_FIELDS = [PointField(name=name, offset=XYZRGB_DTYPE.fields[name][1], datatype=PointField.FLOAT32, count=1)
                  for name in XYZRGB_DTYPE.names]
 
@@ -58,11 +60,11 @@ PARAMS = [
     *(_core_param(f.name, f.default) for f in fields(SgmParameters)),
     Param("roi_mode", False, "Match only the boxes of left/detections (plus roi_margin and the "
           "search reach); pixels outside them are invalid", read_only=True),
-    Param("roi_max_age_s", 0.5, "Detections older (or newer) than this relative to the image stamp are ignored [s]",
-          min=0.0, max=3600.0),
     Param("points_organized", False, "points2 keeps the image grid with NaN points (otherwise only "
           "valid points, is_dense)"),
-    *sync_params(), *DIAGNOSTICS_PARAMS,
+    # In roi_mode the pair waits for its detections, which trail it by the detector's time: by
+    # time, not by count; 10 pairs cap the memory.
+    *sync_params(queue_size=10, window_s=1.0), *DIAGNOSTICS_PARAMS,
 ]
 
 
@@ -155,8 +157,8 @@ class DisparityNode(Node):
         self._reject = RejectionLog(self)
         self.info_seen = {side: False for side in SIDES}
         self.inputs = InputMonitor(self._reject, self.schema)
-        self.sync = self.inputs.pairing(("left", "right", "left_info", "right_info"),
-                                        on_reject=lambda _, why: self._reject("stereo pair", why))
+        keys = ("left", "right", "left_info", "right_info") + (("detections",) if values["roi_mode"] else ())
+        self.sync = self.inputs.pairing(keys, on_reject=lambda _, why: self._reject("stereo pair", why))
         self.disparity_pub = self.inputs.publisher(DisparityImage, "disparity", PUBLISHER)
         self.points_pub = self.inputs.publisher(PointCloud2, "points2", PUBLISHER)
         for side in SIDES:
@@ -164,10 +166,9 @@ class DisparityNode(Node):
                                   LATEST_ONLY)
             self.inputs.subscribe(CameraInfo, f"{side}/camera_info", lambda m, s=side: self._on_info(s, m),
                                   LATEST_ONLY)
-        self.detections: dict[tuple, PersonDetectionArray] = {}  # by stamp, oldest first
         self.raw_camera = None
         if values["roi_mode"]:
-            self.inputs.subscribe(PersonDetectionArray, "left/detections", self._on_detections,
+            self.inputs.subscribe(PersonDetectionArray, "left/detections", lambda m: self._add("detections", m),
                                   SENSOR_SUBSCRIBER)
             self.inputs.subscribe(CameraInfo, "left/raw/camera_info", self._on_raw_info, SENSOR_SUBSCRIBER)
         self.add_post_set_parameters_callback(self._rebuild)
@@ -188,11 +189,6 @@ class DisparityNode(Node):
             self.raw_camera = None
             self._reject(self.resolve_topic_name("left/raw/camera_info"), str(err))
 
-    def _on_detections(self, msg: PersonDetectionArray):
-        self.detections[stamp_key(msg.header)] = msg
-        while len(self.detections) > _RECENT_DETECTIONS:
-            del self.detections[next(iter(self.detections))]
-
     def _on_image(self, side: str, msg: Image):
         if not self.info_seen[side]:
             return self._reject(self.resolve_topic_name(f"{side}/image_rect"),
@@ -209,7 +205,7 @@ class DisparityNode(Node):
         left, right = pair["left"], pair["right"]
         try:
             geometry = stereo_geometry(pair["left_info"], pair["right_info"], left.width, left.height)
-            boxes = self._boxes(left, pair["left_info"]) if self.schema.values["roi_mode"] else None
+            boxes = self._boxes(pair["detections"], left, pair["left_info"]) if "detections" in pair else None
             if boxes == []:
                 return
             disparity = match_pair(self.matcher, left, right, boxes)
@@ -221,14 +217,9 @@ class DisparityNode(Node):
             self.points_pub.publish(point_cloud(disparity, colours, geometry, self.matcher.params.min_disparity,
                                                 self.schema.values["points_organized"], left.header))
 
-    def _boxes(self, left: Image, left_info: CameraInfo):
-        """Boxes (x0, y0, x1, y1) of the detections in the rectified left image ([] = none)."""
-        if not self.detections:
-            return []
-        stamp = stamp_key(left.header)
-        det = self.detections.get(stamp) or next(reversed(self.detections.values()))
-        age = abs(stamp_seconds(det.header.stamp) - stamp_seconds(left.header.stamp))
-        if not det.detections or age > self.schema.values["roi_max_age_s"]:
+    def _boxes(self, det: PersonDetectionArray, left: Image, left_info: CameraInfo):
+        """Boxes (x0, y0, x1, y1) of the frame's detections in the rectified left image ([] = none)."""
+        if not det.detections:
             return []
         if self.raw_camera is None:
             raise ValueError("roi_mode needs left/raw/camera_info to map the detections; none received yet")
