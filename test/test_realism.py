@@ -15,7 +15,7 @@ from bifocal_reid_ros.sim.realism import REALISTIC_SENSOR, CalibrationQuality, p
 from bifocal_reid_ros.sim.render import NO_PERSON, renderer_for, scaled_rig
 from bifocal_reid_ros.sim.scenario import ScenarioError, load_scenario
 from bifocal_reid_ros.sim.textures import procedural_appearance
-from bifocal_reid_ros.sim.world import PERSON_RADIUS_M, Person, WorldState
+from bifocal_reid_ros.sim.world import Person, WorldState
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "config" / "scenarios"
 PERSON = """
@@ -148,9 +148,11 @@ def test_hair_and_shoes_raise_the_top_and_the_head_is_narrower_than_the_torso(si
     f = side_rig.rectilinear.fy
     # The top row moves up by (hair + sole) f / Z (level camera, small angles).
     assert bald[0].box[1] - hair.box[1] == pytest.approx(0.07 * f / distance, abs=1.5)
-    # Barefoot and without hair the top is the stature on the axis; the cylinder's rim is R nearer.
-    rim_px = (stature - side_rig.mounting.height_m) * f * (1 / (distance - PERSON_RADIUS_M) - 1 / distance)
-    assert bald[0].box[1] - cylinder.box[1] == pytest.approx(rim_px, abs=1.5)
+    # Barefoot and without hair the top is the stature on the axis, and so is the rigid person's round
+    # top: its highest grazing ray passes R (1 / cos - 1) above the pole there, 1.4 mm at 5 m.
+    pole_row = side_rig.rectilinear.cy - (stature - side_rig.mounting.height_m) * f / distance
+    assert cylinder.box[1] - 0.5 == pytest.approx(pole_row, abs=1.5)
+    assert bald[0].box[1] == pytest.approx(cylinder.box[1], abs=1.5)
     x, y, w, h = hair.box
     mine = labels[y:y + h, x:x + w] != NO_PERSON
     head_width = mine[round(0.04 * h)].sum()   # rows through the head

@@ -56,29 +56,43 @@ def pixel_rays(cam):
     return cam.unproject(np.stack([u, v], axis=-1).astype(float))
 
 
-def cylinder_depth(rays, axis_cam, height_m_top, height_m_bottom):
-    """Z of the first hit of camera rays with a vertical cylinder (axis along camera y, level rig)."""
+def person_depth(rays, axis_cam, height_m_top, height_m_bottom):
+    """Z of the first hit of camera rays with the rigid person (axis along camera y, level rig): a
+    vertical cylinder whose top is a hemisphere of its radius, the pole at ``height_m_top``."""
     ax, az = axis_cam[0], axis_cam[2]
     rx, ry, rz = rays[..., 0], rays[..., 1], rays[..., 2]
     a = rx * rx + rz * rz
     b = rx * ax + rz * az
     disc = b * b - a * (ax * ax + az * az - R * R)
+    shoulder = height_m_top + R  # camera y is down: the side spans y in [shoulder, y_bottom]
+    centre = np.array([ax, shoulder, az])
+    b_top = rays @ centre
+    disc_top = b_top * b_top - np.sum(rays * rays, axis=-1) * (centre @ centre - R * R)
     with np.errstate(invalid="ignore", divide="ignore"):
         t = (b - np.sqrt(disc)) / a
-    y = t * ry  # camera y is down: the body spans y in [y_top, y_bottom]
-    hit = (disc >= 0) & (t > 0) & (y >= height_m_top) & (y <= height_m_bottom)
-    return np.where(hit, t * rz, np.inf)
+        t_top = (b_top - np.sqrt(disc_top)) / np.sum(rays * rays, axis=-1)
+    side = (disc >= 0) & (t > 0) & (t * ry >= shoulder) & (t * ry <= height_m_bottom)
+    top = (disc_top >= 0) & (t_top > 0) & (t_top * ry <= shoulder)
+    return np.minimum(np.where(side, t * rz, np.inf), np.where(top, t_top * rz, np.inf))
+
+
+def top_tangent(camera_height, x, height):
+    """World point at the axis' distance ``x`` straight ahead on the highest ray that grazes the round
+    top (its near side seen from below, its far side from above): the top of the mask."""
+    rise, distance = height - R - camera_height, math.hypot(x, height - R - camera_height)
+    elevation = math.atan2(rise, x) + math.asin(R / distance)
+    return np.array([[x, 0.0, camera_height + x * math.tan(elevation)]])
 
 
 @pytest.mark.parametrize("view", ["fisheye", "rectilinear"])
 def test_head_row_matches_projection_level_rig(robot, view):
-    """Camera below the head: the top of the mask is the rim point nearest the camera."""
+    """Camera below the head: the top of the mask is the highest ray grazing the round top."""
     height, x = 1.75, 6.0
     y = 0.0 if view == "rectilinear" else -BASELINE  # straight ahead of the view's camera
     frame = render_pair(robot, WorldState((person("a", x, y, height),)), 500.0, np.random.default_rng(0))
     cam = robot.camera(view)
-    front = np.array([[x - R, y, height]])
-    u, v = cam.project(to_camera(front, 1.2, 0.0, view))[0]
+    grazing = top_tangent(1.2, x, height) + [0.0, y, 0.0]
+    u, v = cam.project(to_camera(grazing, 1.2, 0.0, view))[0]
     column = frame.labels[view][:, int(round(u))]
     top_row = np.flatnonzero(column == 0)[0]
     assert abs(top_row - v) <= 1.0, (top_row, v)
@@ -88,12 +102,12 @@ def test_head_row_matches_projection_level_rig(robot, view):
 
 @pytest.mark.parametrize("view", ["fisheye", "rectilinear"])
 def test_head_row_matches_projection_from_above(security, view):
-    """Camera above the head: the top of the mask is the far edge of the head cap."""
+    """Camera above the head: the top of the mask is the ray grazing the far side of the round top."""
     height, x = 1.80, 7.0
     y = 0.0 if view == "rectilinear" else -BASELINE
     frame = render_pair(security, WorldState((person("a", x, y, height),)), 500.0, np.random.default_rng(0))
     cam = security.camera(view)
-    far = np.array([[x + R, y, height]])
+    far = top_tangent(4.0, x, height) + [0.0, y, 0.0]
     u, v = cam.project(to_camera(far, 4.0, 30.0, view))[0]
     top_row = np.flatnonzero(frame.labels[view][:, int(round(u))] == 0)[0]
     assert abs(top_row - v) <= 1.0, (top_row, v)
@@ -103,12 +117,12 @@ def test_head_row_matches_projection_from_above(security, view):
     ("fisheye", 4.0, 0.6, True), ("rectilinear", 4.0, 0.6, True),
     ("fisheye", 1.0, -0.3, True), ("rectilinear", 1.0, -0.3, False),  # near: strong distortion / cut off
 ])
-def test_person_mask_and_depth_match_ray_cylinder(robot, view, x, y, whole):
+def test_person_mask_and_depth_match_ray_round_topped_cylinder(robot, view, x, y, whole):
     height = 1.70
     frame = render_pair(robot, WorldState((person("a", x, y, height),)), 500.0, np.random.default_rng(0))
     cam = robot.camera(view)
     axis = to_camera(np.array([x, y, 0.0]), 1.2, 0.0, view)
-    expected = cylinder_depth(pixel_rays(cam), axis, 1.2 - height, 1.2)
+    expected = person_depth(pixel_rays(cam), axis, 1.2 - height, 1.2)
     mask = frame.labels[view] == 0
     hit = np.isfinite(expected)
     # Pixels whose ray grazes the silhouette may differ (float32 rays); nothing else.

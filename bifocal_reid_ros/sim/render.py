@@ -2,7 +2,7 @@
 
 Per rig, once: every pixel's ray (camera model ``unproject``) in the world frame, and the
 ground (static relative to the rig) intersected, textured (mip-mapped against aliasing)
-and cached with its depth. Per frame: each person's cylinder is intersected analytically
+and cached with its depth. Per frame: each person's round-topped cylinder is intersected analytically
 with only the rays inside its projected bounding box, nearest hit wins (z-buffer on depth),
 the texture is looked up with ``cv2.remap``, and the sensor model adds light-level
 dependent noise. Static clutter (sim/clutter.py) is rendered into the cached background once
@@ -26,7 +26,7 @@ from .body import intersect_capsules
 from .sensor import SensorModel
 from .textures import GROUND_TEXELS, GROUND_TILE_M, ground_texture
 from .world import (PERSON_RADIUS_M, CameraPose, Person, WorldState, camera_poses, facing_direction,
-                    relative_heading)
+                    relative_heading, top_radius_m)
 
 VIEWS = ("fisheye", "rectilinear")
 SKY_RADIANCE = (175.0, 195.0, 220.0)
@@ -226,24 +226,28 @@ class _View:
 
 
 def _intersect(rays: np.ndarray, valid: np.ndarray, centre: np.ndarray, person: Person) -> np.ndarray:
-    """Distance along each world ray to the person's cylinder (side or top cap) or body; inf: miss."""
+    """Distance along each world ray to the person's cylinder (side or rounded top) or body; inf: miss."""
     if person.body is not None:
         return np.where(valid, intersect_capsules(centre, rays, *person.capsules()), np.inf)
     d = rays.astype(np.float64)
     dx, dy, dz = d[..., 0], d[..., 1], d[..., 2]
     ox, oy, oz = centre[0] - person.x, centre[1] - person.y, centre[2]
-    r, h = PERSON_RADIUS_M, person.height_m
+    r, shoulder = PERSON_RADIUS_M, person.height_m - top_radius_m(person.height_m)
     a = dx * dx + dy * dy
     half_b = ox * dx + oy * dy
     disc = half_b * half_b - a * (ox * ox + oy * oy - r * r)
+    # The top: a hemisphere on the side's upper edge, its pole at the person's height.
+    rt, ot = top_radius_m(person.height_m), oz - shoulder
+    half_b_top = half_b + ot * dz
+    disc_top = half_b_top * half_b_top - (a + dz * dz) * (ox * ox + oy * oy + ot * ot - rt * rt)
     with np.errstate(divide="ignore", invalid="ignore"):
         t_side = (-half_b - np.sqrt(disc)) / a  # the nearer root: where the ray enters
         z_side = oz + t_side * dz
-        t = np.where(valid & (disc >= 0) & (t_side > 0) & (z_side >= 0) & (z_side <= h), t_side, np.inf)
-        t_cap = (h - oz) / dz
-        qx, qy = ox + t_cap * dx, oy + t_cap * dy
-    cap = valid & (t_cap > 0) & (qx * qx + qy * qy <= r * r) & (t_cap < t)
-    return np.where(cap, t_cap, t)
+        t = np.where(valid & (disc >= 0) & (t_side > 0) & (z_side >= 0) & (z_side <= shoulder), t_side, np.inf)
+        t_top = (-half_b_top - np.sqrt(disc_top)) / (a + dz * dz)
+        z_top = oz + t_top * dz
+    top = valid & (disc_top >= 0) & (t_top > 0) & (z_top >= shoulder) & (t_top < t)
+    return np.where(top, t_top, t)
 
 
 def _texture_for(person: Person, rig: Rig, box_height_px: int) -> np.ndarray:

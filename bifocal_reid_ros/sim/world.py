@@ -5,14 +5,17 @@ World frame: z up, origin on the ground straight below the rectilinear camera, x
 pitched down by the mounting pitch about its x axis; the fisheye follows from the rig
 extrinsics ``X_rectilinear = R @ X_fisheye + t``.
 
-A person is a vertical cylinder of radius PERSON_RADIUS_M (0.5 m wide) and the person's
-height, standing on the ground. Its texture is wrapped over the half facing the rig, so
+A person is a vertical cylinder of radius PERSON_RADIUS_M (0.5 m wide) standing on the
+ground, topped by a hemisphere of that radius (``top_radius_m``) whose pole is at the person's
+height: a round top, as a head is, so that the box top is the top of the person's axis seen
+from the rig (a flat top's near rim would read high under the estimator's round-head
+geometry, perception/height.py). Its texture is wrapped over the half facing the rig, so
 the rig sees a curved surface (disparity varies across the body): a surface point at angle
 a from the facing direction and height z takes texture column (1 + sin a) / 2 (so the image
 looks undistorted from the rig) and row 1 - z / height; the far half repeats it mirrored.
-The solid cylinder with a top cap keeps the silhouette consistent from both cameras and
-from above (the cap takes the texture's top row). A person with a ``body`` (sim/body.py) is
-instead a walking set of capsules, textured the same way over its apparent height.
+The solid keeps the silhouette consistent from both cameras and from above. A person with
+a ``body`` (sim/body.py) is instead a walking set of capsules, textured the same way over
+its apparent height.
 """
 from __future__ import annotations
 
@@ -26,6 +29,11 @@ from .body import Body, capsules, top_m
 from .textures import Appearance
 
 PERSON_RADIUS_M = 0.25
+
+
+def top_radius_m(height_m: float) -> float:
+    """Return the radius of the rigid person's hemispherical top [m] (the body radius; less for a person lower)."""
+    return min(PERSON_RADIUS_M, height_m)
 
 
 @dataclass(frozen=True, eq=False)
