@@ -42,12 +42,12 @@ from bifocal_reid_ros.capture.pair_source import simulated_scenario
 from bifocal_reid_ros.bench.domains import acquire_domain_id
 from bifocal_reid_ros.graph import GROUNDTRUTH_ABLATION, GraphRunner, exit_reason, load_graph
 from bifocal_reid_ros.perception.detection import detections_in_view, groundtruth_detections, iou_matrix
-from bifocal_reid_ros.perception.height import TORSO_HALF_DEPTH_M
 from bifocal_reid_ros.perception.fusion import FusionSettings, ViewObservation, choose_path
+from bifocal_reid_ros.perception.height import TORSO_HALF_DEPTH_M
 from bifocal_reid_ros.reid.matcher import Matcher
 from bifocal_reid_ros.rectify.dewarp import dewarped_camera
 from bifocal_reid_ros.rig.precision import depth_sigma, height_sigma, lateral_sigma
-from bifocal_reid_ros.rig.rig import load_rig
+from bifocal_reid_ros.rig.rig import load_rig, save_rig
 from bifocal_reid_ros.ros_io.image import array_to_image
 from bifocal_reid_ros.demo import train_model
 from bifocal_reid_ros.sim.world import PERSON_RADIUS_M
@@ -96,13 +96,16 @@ people:
 """
 
 
-def with_textures(scenario_text: str, textures: dict) -> str:
-    """The scenario with the given people wearing the named data-set identities."""
-    if not textures:
+def with_textures(scenario_text: str, textures: dict, calibration_error: bool = False) -> str:
+    """The scenario with the given people wearing the named data-set identities (and with the
+    realism's calibration error: the bag advertises an estimated rig)."""
+    if not textures and not calibration_error:
         return scenario_text
     doc = yaml.safe_load(scenario_text)
     for person in doc["people"]:
-        person["texture"] = textures.get(person["id"], person["texture"])
+        person["texture"] = (textures or {}).get(person["id"], person["texture"])
+    if calibration_error:
+        doc["realism"] = {"calibration": True}
     return yaml.safe_dump(doc, sort_keys=False)
 
 
@@ -152,6 +155,20 @@ class Truth:
         return self.names[labels[best]] if iou[best] >= MIN_IOU else None
 
 
+def model_bias_bounds(height: float, camera_height: float, depth: float) -> tuple[float, float]:
+    """(low, high) bounds [m] of the estimator's bias on the ideal simulator's person at ``depth``.
+
+    The estimator puts the body axis TORSO_HALF_DEPTH_M behind the torso front, the rigid person's
+    axis is PERSON_RADIUS_M behind it: the ray to the top of its head meets that plane nearer and
+    lower, by (height - camera height) (R - T) / depth. The round top's highest grazing ray passes
+    above the pole, by R (1 / cos(elevation) - 1) at the axis. Largest at the nearest depth so far,
+    both bound the filter's average too.
+    """
+    r, rise = PERSON_RADIUS_M, height - PERSON_RADIUS_M - camera_height
+    elevation = math.atan2(rise, depth) + math.asin(min(1.0, r / math.hypot(depth, rise)))
+    return (height - camera_height) * (r - TORSO_HALF_DEPTH_M) / depth, r * (1 / math.cos(elevation) - 1)
+
+
 def clipped(box, size):
     x, y, w, h = box
     x0, y0, x1, y1 = max(x, 0), max(y, 0), min(x + w, size[0]), min(y + h, size[1])
@@ -182,7 +199,7 @@ class Replay:
     """The running graph, the observer's collections and the bags' ground truth."""
 
     def __init__(self, ros: RosTest, folder, dataset=None, bags=("walk", "cross"), textures=None,
-                 detector=GROUNDTRUTH_ABLATION):
+                 detector=GROUNDTRUTH_ABLATION, calibration_error=False):
         self.ros, self.folder, self.dataset, self.detector = ros, folder, dataset, detector
         rig_file, view_file = write_rig_files(folder, SCALE)
         self.rig = load_rig(rig_file)
@@ -194,7 +211,7 @@ class Replay:
         scenarios = {"walk": (WALK, WALK_START_S), "cross": (CROSS, CROSS_START_S)}
         for name in bags:
             text, start = scenarios[name]
-            (folder / f"{name}.yaml").write_text(with_textures(text, textures or {}))
+            (folder / f"{name}.yaml").write_text(with_textures(text, textures or {}, calibration_error))
             dataset_args = ["--dataset", str(dataset)] if dataset else []
             result = subprocess.run([shutil.which("bifocal_sim"), "bag", str(folder / f"{name}.yaml"), "-o",
                                      str(folder / name), "--start-time", str(start), *dataset_args],
@@ -209,6 +226,9 @@ class Replay:
             self.distractors = [i for i in dataset_identities(dataset) if i not in rendered][:VISITORS]
             self.model = train_model(dataset, rendered | set(self.distractors), folder)
             reid["model"] = str(self.model)
+        if calibration_error:  # every node reads the rig the bag advertises, as a robot's rig file holds it
+            rig_file = folder / "estimated_rig.yaml"
+            save_rig(self.walk.estimated_rig, rig_file)
         # By default the true boxes (the named ablation): tracking, paths and heights are judged against them.
         nodes = graph_nodes(rig_file, view_file, folder / "gallery.db", reid=reid, detector=detector)
         for spec in nodes:
@@ -438,13 +458,9 @@ def test_heights_within_three_sigma_and_sigma_from_eq4(replay):
             sigma_y = lateral_sigma(head[1] / z * fy, z, fy, sigma_z, SIGMA_ROW_PX)
             single = float(height_sigma(0.0, sigma_z, sigma_y))
             history[h.track_id].append((h.num_measurements, h.sigma, single))
-            # The simulator's person is a flat-topped cylinder: its box top is the top's front rim,
-            # which the estimator (built for round heads, axis TORSO_HALF_DEPTH_M behind the torso
-            # front) raises by this much; largest at the nearest depth so far, it bounds the average.
-            rim = (truth[person] - replay.rig.mounting.height_m) * (PERSON_RADIUS_M - TORSO_HALF_DEPTH_M) \
-                / max(z - PERSON_RADIUS_M, 0.5)
-            assert abs(h.height - truth[person]) <= 3 * h.sigma + max(rim, 0.0), \
-                (person, h.track_id, h.num_measurements, h.height, h.sigma, truth[person], rim)
+            low, high = model_bias_bounds(truth[person], replay.rig.mounting.height_m, z)
+            assert -low - 3 * h.sigma <= h.height - truth[person] <= high + 3 * h.sigma, \
+                (person, h.track_id, h.num_measurements, h.height, h.sigma, truth[person], z, low, high)
             checked[person] += 1
     assert checked[OWNER] >= 10 and checked[STRANGER] >= 10, checked
     # Inverse-variance filter: 1/sigma_n^2 - 1/sigma_(n-1)^2 is the new measurement's 1/sigma^2,
@@ -539,6 +555,42 @@ def test_pku_textured_owner_is_identified(tmp_path, shared_data):
         r.enroll()
         r.play("walk")
         assert_owner_identified(*owner_and_stranger_decisions(r))
+    finally:
+        r.runner.stop()
+        ros.close()
+        lock.close()
+
+
+def test_graph_on_an_estimated_rig_file_identifies_and_measures_heights(tmp_path):
+    """The walk rendered with calibration error (sim/realism.py: the bag advertises the estimated
+    rig in CameraInfo and TF) and every node given the estimated rig file, its mounting included:
+    reid_node and disparity_node still pair their inputs, the owner is identified and the heights
+    are within the filter's 3 sigma and the ideal person's model bias plus what the drawn mounting
+    error moves a head at that depth."""
+    domain_id, lock = acquire_domain_id()
+    ros = RosTest(domain_id, tmp_path)
+    r = Replay(ros, tmp_path, bags=("walk",), calibration_error=True)
+    try:
+        errors = r.walk.calibration_errors
+        assert abs(errors["pitch_deg"]) > 0.05, errors  # the mounting is not the rendered one
+        r.start()
+        r.enroll()
+        r.play("walk")
+        assert_owner_identified(*owner_and_stranger_decisions(r))
+        people, truth = r.track_people("walk"), r.truth["walk"].heights
+        checked = Counter()
+        for key, msg in sorted(r.in_bag("walk", r.heights.messages).items()):
+            for h in msg.heights:
+                person = r.who(people, key, h.track_id)
+                if person is None:
+                    continue
+                depth = float(np.hypot(h.head.x, h.head.z))
+                low, high = model_bias_bounds(truth[person], r.rig.mounting.height_m, depth)
+                mounting = depth * math.radians(abs(errors["pitch_deg"])) + abs(errors["height_mm"]) / 1e3
+                assert -low - 3 * h.sigma - mounting <= h.height - truth[person] <= high + 3 * h.sigma + mounting, \
+                    (person, h.height, h.sigma, truth[person], depth, low, high, mounting)
+                checked[person] += 1
+        assert checked[OWNER] >= 10 and checked[STRANGER] >= 10, checked
     finally:
         r.runner.stop()
         ros.close()
