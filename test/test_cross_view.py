@@ -12,7 +12,7 @@ from bifocal_reid_ros.rectify.dewarp import PerspectiveDewarper
 from bifocal_reid_ros.rig.rig import Mounting, default_rig
 from bifocal_reid_ros.sim.render import renderer_for, scaled_rig
 from bifocal_reid_ros.sim.textures import procedural_appearance
-from bifocal_reid_ros.sim.world import Person, WorldState
+from bifocal_reid_ros.sim.world import PERSON_RADIUS_M, Person, WorldState
 
 MOUNTINGS = {"robot": Mounting(1.2, 0.0), "security": Mounting(4.0, 30.0)}
 
@@ -76,9 +76,15 @@ def test_dewarped_view_predictions_match_boxes_seen_there():
     def to_fisheye(X):
         return rig.rotation.T @ (np.asarray(X) - rig.translation)
 
-    head, foot = (dewarper.camera.project(to_fisheye(X)) for X in (p.head, p.foot))
+    # The box bottom is the body's front on the ground, PERSON_RADIUS_M nearer than the axis foot.
+    b = math.radians(rig.mounting.pitch_deg)
+    up = np.array([0.0, -math.cos(b), -math.sin(b)])  # world up in the rectilinear frame
+    toward = -(p.foot - (p.foot @ up) * up)
+    front_foot = p.foot + PERSON_RADIUS_M * toward / np.linalg.norm(toward)
+    head, foot, front = (dewarper.camera.project(to_fisheye(X)) for X in (p.head, p.foot, front_foot))
     x, y, w, h = CrossViewMatcher.from_rig(rig, dewarper.camera).predict(p.box)
-    assert y - 2 <= head[1] <= y + 0.1 * h and y + 0.9 * h <= foot[1] <= y + h + 2
+    assert y - 2 <= head[1] <= y + 0.1 * h
+    assert abs(y + h - front[1]) <= 2 and y + 0.8 * h <= foot[1] <= y + h
     assert x <= head[0] <= x + w and x <= foot[0] <= x + w
 
 
