@@ -97,9 +97,10 @@ class RosTest:
         self.node = self._observer.node
 
     def start(self, executable: str, params: dict | None = None, params_file=None,
-              name: str | None = None, remaps: dict | None = None) -> NodeProcess:
-        argv = NodeSpec(executable, params or {}, [params_file] if params_file else [], name or "",
-                        remaps or {}).argv()
+              name: str | None = None, remaps: dict | None = None, prefix: tuple = ()) -> NodeProcess:
+        """Start ``executable`` as a node; ``prefix`` is a command it runs under (such as nsenter)."""
+        argv = [*prefix, *NodeSpec(executable, params or {}, [params_file] if params_file else [], name or "",
+                                   remaps or {}).argv()]
         log = self.tmp_path / f"{name or executable}-{len(self.processes)}.log"
         process = NodeProcess(argv, self.env, log)
         self.processes.append(process)

@@ -3,6 +3,7 @@ within a few seconds), a publisher vanishing or a stream ending leaves subscribe
 and a read-only or full gallery gives a clear service error instead of a crash."""
 import os
 import resource
+import shlex
 import signal
 import subprocess
 import time
@@ -94,25 +95,64 @@ def test_stream_ending_mid_graph_leaves_subscribers_running(ros, small_graph):
     assert ros.wait_for(lambda: len(out) > n, 20, process=dewarp), dewarp.output()
 
 
-@contextmanager
-def small_filesystem(path, size):
-    """A tmpfs of ``size`` at ``path`` (needs root: CAP_SYS_ADMIN), unmounted afterwards.
+# Opt-out for machines that allow no user or mount namespaces: the read-only and full gallery
+# tests that need one then skip instead of failing.
+NO_NAMESPACE_OPT_OUT = "BIFOCAL_TEST_NO_NAMESPACES"
+# A user namespace needs no privilege (root without CAP_SYS_ADMIN, as in CI, or any user); a
+# plain mount namespace is the fallback for root where user namespaces are switched off.
+NAMESPACES = (("unshare", "-r", "-m"), ("unshare", "-m"))
 
-    Without root the unprivileged tests below cover a full and a read-only gallery, so this
-    skips; as root without the right to mount it skips too, naming the gap: nothing else then
-    covers a read-only file (root ignores file permissions).
+
+class SmallFilesystem:
+    """A tmpfs of ``size`` at ``path``, mounted in a mount namespace of its own (a context manager).
+
+    A holder process keeps the namespace alive; nodes started under ``prefix`` (nsenter) see
+    the tmpfs, DDS reaches them as usual (same network namespace), and nothing is mounted
+    outside: the mount ends with the namespace. Fails when neither a user nor a mount
+    namespace can be made, unless the environment opts out (NO_NAMESPACE_OPT_OUT=1): nothing
+    else covers a read-only file system (nor, for root, which ignores file permissions, a
+    read-only file).
     """
-    path.mkdir()
-    if os.geteuid() != 0:
-        pytest.skip("not root: the tmpfs variant of the unprivileged file-size-limit and read-only tests")
-    done = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(path)], capture_output=True)
-    if done.returncode:
-        pytest.skip(f"root but cannot mount a tmpfs here: {done.stderr.decode().strip()} "
-                    "(the read-only gallery is untested on this machine)")
-    try:
-        yield path
-    finally:
-        subprocess.run(["umount", "-l", str(path)], capture_output=True)
+
+    def __init__(self, path, size):
+        self.path, self.holder, failures = path, None, []
+        path.mkdir()
+        mount = f"mount -t tmpfs -o size={size} tmpfs {shlex.quote(str(path))} && echo mounted && exec sleep infinity"
+        for unshare in NAMESPACES:
+            try:
+                holder = subprocess.Popen([*unshare, "sh", "-c", mount], stdout=subprocess.PIPE,
+                                          stderr=subprocess.PIPE, text=True)
+            except OSError as error:
+                failures.append(f"{' '.join(unshare)}: {error}")
+                continue
+            if holder.stdout.readline().strip() == "mounted":
+                self.holder, self.user_namespace = holder, "-r" in unshare
+                break
+            holder.wait()
+            failures.append(f"{' '.join(unshare)}: {holder.stderr.read().strip() or holder.returncode}")
+        if self.holder is None:
+            reason = "cannot mount a tmpfs in a namespace (" + "; ".join(failures) + ")"
+            if os.environ.get(NO_NAMESPACE_OPT_OUT) == "1":
+                pytest.skip(f"{reason}; {NO_NAMESPACE_OPT_OUT}=1 opts out")
+            pytest.fail(f"{reason}: the read-only and full gallery are untested; set {NO_NAMESPACE_OPT_OUT}=1 "
+                        "to skip on a machine without user or mount namespaces")
+
+    @property
+    def prefix(self) -> tuple:
+        """The command that runs a program inside the namespace."""
+        return ("nsenter", "-t", str(self.holder.pid), *(("-U",) if self.user_namespace else ()), "-m", "--")
+
+    def remount_read_only(self):
+        subprocess.run([*self.prefix, "mount", "-o", "remount,ro", str(self.path)], check=True, capture_output=True)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.holder.kill()
+        self.holder.wait()
+        self.holder.stdout.close()
+        self.holder.stderr.close()
 
 
 @contextmanager
@@ -143,23 +183,38 @@ def test_gallery_beyond_the_file_size_limit_gives_a_clear_error(ros, tmp_path):
     assert node.stop() == 0
 
 
-def _permissions_bind(folder) -> bool:
-    """Whether this process is refused writing a file without write permission (root is not)."""
+# Root ignores file permissions; in a user namespace of its own without a uid map it keeps its
+# uid (and so owns its files) but loses the capabilities that override permissions on them.
+PERMISSIONS_BOUND = ("unshare", "-U")
+
+
+def unprivileged_prefix(folder) -> tuple:
+    """Return the command under which a process is refused writing a file without write permission.
+
+    Empty when this process already is; ``PERMISSIONS_BOUND`` for root. Fails when neither
+    works, unless the environment opts out (NO_NAMESPACE_OPT_OUT=1).
+    """
     probe = folder / "permission_probe"
     probe.touch(mode=0o444)
     probe.chmod(0o444)
     try:
-        probe.open("a").close()
-        return False
-    except PermissionError:
-        return True
+        for prefix in ((), PERMISSIONS_BOUND):
+            try:
+                done = subprocess.run([*prefix, "sh", "-c", f"true 2>/dev/null >> {shlex.quote(str(probe))} || exit 3"])
+            except OSError:
+                continue
+            if done.returncode == 3:  # refused (not: the namespace could not be made)
+                return prefix
     finally:
         probe.unlink()
+    reason = f"file permissions bind this process neither directly nor under {' '.join(PERMISSIONS_BOUND)}"
+    if os.environ.get(NO_NAMESPACE_OPT_OUT) == "1":
+        pytest.skip(f"{reason}; {NO_NAMESPACE_OPT_OUT}=1 opts out")
+    pytest.fail(f"{reason}: a read-only gallery file is untested; set {NO_NAMESPACE_OPT_OUT}=1 to skip")
 
 
 def test_read_only_gallery_file_gives_a_clear_error_unprivileged(ros, tmp_path):
-    if not _permissions_bind(tmp_path):
-        pytest.skip("file permissions do not bind this user (root): the tmpfs test remounts read-only instead")
+    prefix = unprivileged_prefix(tmp_path)
     folder = tmp_path / "galleries"  # not tmp_path itself: the node logs go there
     folder.mkdir()
     path = folder / "gallery.sqlite"
@@ -171,7 +226,7 @@ def test_read_only_gallery_file_gives_a_clear_error_unprivileged(ros, tmp_path):
     try:
         # Unlike a read-only file system (tmpfs test: reads served, writes refused), a file
         # without write permission is refused at start, by name and reason.
-        node, _, _ = reid_t.start(ros, path)
+        node, _, _ = reid_t.start(ros, path, prefix=prefix)
         assert node.wait(30) == 1, node.output()
         assert f"cannot start: gallery {path}: file is read-only" in node.output(), node.output()
     finally:
@@ -180,9 +235,9 @@ def test_read_only_gallery_file_gives_a_clear_error_unprivileged(ros, tmp_path):
 
 
 def test_read_only_and_full_gallery_give_clear_errors(ros, tmp_path):
-    with small_filesystem(tmp_path / "fs", "1m") as fs:
-        path = fs / "gallery.sqlite"
-        node, gallery, _ = reid_t.start(ros, path)
+    with SmallFilesystem(tmp_path / "fs", "1m") as fs:
+        path = fs.path / "gallery.sqlite"
+        node, gallery, _ = reid_t.start(ros, path, prefix=fs.prefix)
         assert gallery.enroll_images("alice", reid_t.enrolment_crops("alice", (1,))).success
         assert gallery.enroll_images("bob", reid_t.enrolment_crops("bob", (2,))).success
         # 1 MB holds a few LOMO samples (~107 kB each): a batch of 8 does not fit.
@@ -195,8 +250,8 @@ def test_read_only_and_full_gallery_give_clear_errors(ros, tmp_path):
 
         # The file system turns read-only (a file that is open for writing keeps it busy, so
         # the node is restarted on it): a clear refusal, not a crash.
-        subprocess.run(["mount", "-o", "remount,ro", str(fs)], check=True)
-        node, gallery, _ = reid_t.start(ros, path)
+        fs.remount_read_only()
+        node, gallery, _ = reid_t.start(ros, path, prefix=fs.prefix)
         assert gallery.listing() == {"alice": 1, "bob": 1}, node.output()  # reads still work
         response = gallery.enroll_images("dave", reid_t.enrolment_crops("bob", (3,)))
         assert not response.success and "file is read-only; nothing was written" in response.message, \

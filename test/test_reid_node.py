@@ -161,8 +161,9 @@ class GalleryClient:
         return dict(zip(response.person_ids, response.num_samples))
 
 
-def start(ros, gallery_path, **params):
-    node = ros.start("reid_node", params={**PARAMS, "gallery": str(gallery_path), **params}, remaps=REMAPS)
+def start(ros, gallery_path, prefix=(), **params):
+    node = ros.start("reid_node", params={**PARAMS, "gallery": str(gallery_path), **params}, remaps=REMAPS,
+                     prefix=prefix)
     return node, GalleryClient(ros, node), Camera(ros)
 
 
