@@ -2,7 +2,8 @@
 
 The walk bag of test_graph_replay (half scale, 4 Hz, an enrolled owner and a stranger) is
 played through the graph of config/graph.yaml with its default (image) detector twice, first
-as one process per node and then composed (``composed()``: every node in one
+as one process per node (the session fixture ``image_detector_walk``, which
+test_graph_image_detector checks too) and then composed (``composed()``: every node in one
 bifocal_container), each with a fresh gallery and the same enrolment, at a quarter of its
 speed so that the detector sees most frames on a loaded machine. Every node works on header stamps only, so
 with no frame dropped both graphs decide the same. Timing enters only where a loaded machine
@@ -21,17 +22,13 @@ import yaml
 
 from sensor_msgs.msg import Image
 
-from bifocal_reid_msgs.msg import IdentityArray
-
 from bifocal_reid_ros.bench.graph import default_detector, graph_nodes, write_graph_file
-from bifocal_reid_ros.bench.domains import acquire_domain_id
 from bifocal_reid_ros.graph import CONTAINER, GraphRunner, composed, exit_reason, load_graph
 from bifocal_reid_ros.rig.rig import default_rig, save_rig
 from bifocal_reid_ros.sim.render import scaled_rig
-from ros_harness import NodeProcess, RosTest
-from test_graph_replay import Replay, stamp_ns
+from ros_harness import NodeProcess
+from test_graph_replay import IMAGE_DETECTOR_RATE, replay_session, stamp_ns
 
-PLAY_RATE = 0.25  # the bag's 4 Hz at 1 Hz: the image detector keeps up on a loaded machine
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 GRAPH = os.path.join(REPO, "config", "graph.yaml")
 
@@ -123,45 +120,36 @@ def test_camera_node_runs_in_the_container_and_feeds_its_neighbours(ros, tmp_pat
     assert code == 0, box.log_path.read_text()
 
 
+def identity_decisions(replay) -> dict:
+    """{(stamp, track id): (person id, path)} of what the graph decided."""
+    return {(stamp_ns(m.header), i.track_id): (i.person_id, i.path)
+            for m in replay.identities.messages for i in m.identities}
+
+
 @pytest.fixture(scope="module")
-def decisions(tmp_path_factory):
+def decisions(tmp_path_factory, image_detector_walk):
     """{mode: {(stamp, track id): (person id, path)}} of the walk, and the bag's stamps."""
+    processes = image_detector_walk  # played through one process per node (session fixture)
+    out = {"processes": identity_decisions(processes),
+           "processes_frames": {stamp_ns(m.header) for m in processes.identities.messages},
+           "processes_processes": dict(processes.runner.processes),
+           "processes_exit": processes.runner.stop()}  # stopped already: the exit codes
     folder = tmp_path_factory.mktemp("container")
-    domain_id, lock = acquire_domain_id()
-    ros = RosTest(domain_id, folder)
-    replay = Replay(ros, folder, bags=("walk",), detector=default_detector())
-    out, runners = {}, []
-    try:
-        for mode in ("processes", "composed"):
-            nodes = graph_nodes(folder / "rig.yaml", folder / "views.yaml", folder / f"gallery_{mode}.db",
-                                detector=default_detector())
-            graph = write_graph_file(folder / f"graph_{mode}.yaml", nodes)
-            nodes = load_graph(graph)
-            specs = composed(nodes, graph) if mode == "composed" else nodes
-            replay.runner = runner = GraphRunner(specs, folder / f"logs_{mode}", env=ros.env)
-            runners.append(runner)
-            replay.identities = ros.collect(IdentityArray, "persons/identities")
-            runner.start()
-            names = {s.label for s in nodes}
-            assert ros.wait_for(lambda: names <= set(ros.node.get_node_names()) or runner.poll(), 60), \
-                replay._logs()
-            assert not runner.poll(), replay._logs()
-            replay.enroll()
-            replay.play("walk", settle_s=20.0, rate=PLAY_RATE)
-            out[mode] = {(stamp_ns(m.header), i.track_id): (i.person_id, i.path)
-                         for m in replay.identities.messages for i in m.identities}
-            out[mode + "_frames"] = {stamp_ns(m.header) for m in replay.identities.messages}
-            processes = dict(runner.processes)
-            codes = runner.stop()
-            out[mode + "_exit"] = codes
-            out[mode + "_processes"] = processes
-        out["stamps"] = set(replay.truth["walk"].stamps)
-        yield out
-    finally:
-        for runner in runners:
-            runner.stop()
-        ros.close()
-        lock.close()
+    with replay_session(folder, bags=("walk",), detector=default_detector()) as replay:
+        nodes = graph_nodes(folder / "rig.yaml", folder / "views.yaml", folder / "gallery_composed.db",
+                            detector=default_detector())
+        graph = write_graph_file(folder / "graph_composed.yaml", nodes)
+        nodes = load_graph(graph)
+        replay.runner = runner = GraphRunner(composed(nodes, graph), folder / "logs_composed", env=replay.ros.env)
+        replay.start(node_names={s.label for s in nodes})
+        replay.enroll()
+        replay.play("walk", settle_s=20.0, rate=IMAGE_DETECTOR_RATE)
+        out["composed"] = identity_decisions(replay)
+        out["composed_frames"] = {stamp_ns(m.header) for m in replay.identities.messages}
+        out["composed_processes"] = dict(runner.processes)
+        out["composed_exit"] = runner.stop()
+    out["stamps"] = set(processes.truth["walk"].stamps)
+    return out
 
 
 def test_composed_graph_is_one_process_with_every_node(decisions):

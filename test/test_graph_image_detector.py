@@ -3,39 +3,24 @@
 The walk bag of test_graph_replay (half scale: an enrolled owner walks in from 11 m to 1.4 m,
 an unenrolled stranger at 4-8 m) is played through every node of config/graph.yaml with
 detector_node's default backend, so the boxes come from the images and not from the
-simulator. The bag is played at half speed: on a loaded machine the detector then still sees
-most frames (it works on the newest set and drops the stale ones), and images wait for their
-late detections within reid_node's pairing window. The bag's true boxes (read from the bag
-file, never played) only tell the test which track is whom.
+simulator. The bag is played at a quarter of its speed: on a loaded machine the detector then
+still sees most frames (it works on the newest set and drops the stale ones), and images wait
+for their late detections within reid_node's pairing window. The run is the session fixture
+``image_detector_walk``, which test_container compares with the composed graph. The bag's true
+boxes (read from the bag file, never played) only tell the test which track is whom.
 """
 from collections import Counter
 
 import pytest
 
-from bifocal_reid_ros.bench.domains import acquire_domain_id
 from bifocal_reid_ros.bench.graph import default_detector
 from bifocal_reid_ros.graph import GROUNDTRUTH_ABLATION
-from ros_harness import RosTest
-from test_graph_replay import OWNER, STRANGER, Replay, owner_and_stranger_decisions
-
-PLAY_RATE = 0.5
+from test_graph_replay import OWNER, STRANGER, owner_and_stranger_decisions
 
 
-@pytest.fixture(scope="module")
-def replay(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("graph_image_detector")
-    domain_id, lock = acquire_domain_id()
-    ros = RosTest(domain_id, folder)
-    r = Replay(ros, folder, bags=("walk",), detector=default_detector())
-    try:
-        r.start()
-        r.enroll()
-        r.play("walk", settle_s=20.0, rate=PLAY_RATE)
-        yield r
-    finally:
-        r.runner.stop()
-        ros.close()
-        lock.close()
+@pytest.fixture
+def replay(image_detector_walk):
+    return image_detector_walk
 
 
 def test_the_default_detector_is_an_image_detector():

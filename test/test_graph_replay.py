@@ -26,6 +26,7 @@ import signal
 import subprocess
 import time
 from collections import Counter, defaultdict
+from contextlib import contextmanager
 
 import numpy as np
 import pytest
@@ -37,7 +38,7 @@ from bifocal_reid_msgs.msg import IdentityArray, PersonDetectionArray, PersonHei
 from bifocal_reid_msgs.srv import Enroll, ListGallery
 
 from bifocal_reid_ros.bags.storage import deserialize, read_bag
-from bifocal_reid_ros.bench.graph import graph_nodes, write_graph_file, write_rig_files
+from bifocal_reid_ros.bench.graph import default_detector, graph_nodes, write_graph_file, write_rig_files
 from bifocal_reid_ros.capture.pair_source import simulated_scenario
 from bifocal_reid_ros.bench.domains import acquire_domain_id
 from bifocal_reid_ros.graph import GROUNDTRUTH_ABLATION, GraphRunner, exit_reason, load_graph
@@ -178,6 +179,25 @@ def rule_margin(box, size, settings) -> float:
     return min(abs(inside), abs(height))
 
 
+# Rendered bags by what determines them (scenario, start time, data set; the rig is the same
+# SCALE everywhere): several modules replay the same walk, and rendering takes seconds of CPU.
+RENDERED_BAGS = {}
+
+
+def rendered_bag(folder, name, start, dataset, env):
+    """Render the scenario ``folder/name.yaml`` into the bag ``folder/name``, or reuse an identical
+    bag rendered before in this session; return the bag's path."""
+    key = ((folder / f"{name}.yaml").read_text(), start, str(dataset))
+    if key not in RENDERED_BAGS:
+        dataset_args = ["--dataset", str(dataset)] if dataset else []
+        result = subprocess.run([shutil.which("bifocal_sim"), "bag", str(folder / f"{name}.yaml"), "-o",
+                                 str(folder / name), "--start-time", str(start), *dataset_args],
+                                capture_output=True, text=True, timeout=120, env=env)
+        assert result.returncode == 0, result.stderr
+        RENDERED_BAGS[key] = folder / name
+    return RENDERED_BAGS[key]
+
+
 class Replay:
     """The running graph, the observer's collections and the bags' ground truth."""
 
@@ -195,12 +215,7 @@ class Replay:
         for name in bags:
             text, start = scenarios[name]
             (folder / f"{name}.yaml").write_text(with_textures(text, textures or {}))
-            dataset_args = ["--dataset", str(dataset)] if dataset else []
-            result = subprocess.run([shutil.which("bifocal_sim"), "bag", str(folder / f"{name}.yaml"), "-o",
-                                     str(folder / name), "--start-time", str(start), *dataset_args],
-                                    capture_output=True, text=True, timeout=120, env=ros.env)
-            assert result.returncode == 0, result.stderr
-            self.bags[name] = folder / name
+            self.bags[name] = rendered_bag(folder, name, start, dataset, ros.env)
         # as bifocal_sim renders it: named textures kept, procedural people given data-set identities
         self.walk = simulated_scenario(folder / "walk.yaml", dataset)
         reid = {}
@@ -225,9 +240,10 @@ class Replay:
         self.diagnostics = ros.collect(DiagnosticArray, "/diagnostics")
         self.played = {}  # bag name -> (start, end) of its play, time.monotonic
 
-    def start(self):
+    def start(self, node_names=None):
+        """Start the graph and wait until ``node_names`` (default: its entries' labels) are up."""
         self.runner.start()
-        names = {s.label for s in self.runner.nodes}
+        names = node_names or {s.label for s in self.runner.nodes}
         assert self.ros.wait_for(lambda: names <= set(self.ros.node.get_node_names()) or self.runner.poll(), 60), \
             self._logs()
         assert not self.runner.poll(), self._logs()
@@ -323,22 +339,49 @@ class Replay:
         return choose_path(obs_f, obs_r, self.settings), margin
 
 
-@pytest.fixture(scope="module")
-def replay(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("graph_replay")
+@contextmanager
+def replay_session(folder, **replay_args):
+    """Yield a Replay(``replay_args``) in ``folder`` on a ROS domain of its own, not started.
+
+    On exit its graph, the processes and the observer end and the domain is released.
+    """
     domain_id, lock = acquire_domain_id()
     ros = RosTest(domain_id, folder)
-    r = Replay(ros, folder)
+    replay = None
     try:
+        replay = Replay(ros, folder, **replay_args)
+        yield replay
+    finally:
+        if replay is not None:
+            replay.runner.stop()
+        ros.close()
+        lock.close()
+
+
+# The walk's 4 Hz at 1 Hz through the image detector: it sees most frames on a loaded machine
+# (it works on the newest set and drops the stale ones).
+IMAGE_DETECTOR_RATE = 0.25
+
+
+def play_image_detector_walk(folder) -> Replay:
+    """Play the walk through config/graph.yaml's default (image) detector graph, a process per
+    node, at IMAGE_DETECTOR_RATE; return the Replay once its graph has stopped (conftest runs
+    this once for test_graph_image_detector and test_container)."""
+    with replay_session(folder, bags=("walk",), detector=default_detector()) as replay:
+        replay.start()
+        replay.enroll()
+        replay.play("walk", settle_s=20.0, rate=IMAGE_DETECTOR_RATE)
+    return replay
+
+
+@pytest.fixture(scope="module")
+def replay(tmp_path_factory):
+    with replay_session(tmp_path_factory.mktemp("graph_replay")) as r:
         r.start()
         r.enroll()
         r.play("walk")
         r.play("cross")
         yield r
-    finally:
-        r.runner.stop()
-        ros.close()
-        lock.close()
 
 
 def walk_rows(replay):
@@ -530,16 +573,9 @@ def test_pku_textured_owner_is_identified(tmp_path, shared_data):
     dataset = shared_data / "reid" / "pku_reid_62"
     if not dataset.is_dir():
         pytest.skip(f"needs {dataset}")
-    domain_id, lock = acquire_domain_id()
-    ros = RosTest(domain_id, tmp_path)
-    r = Replay(ros, tmp_path, dataset=dataset, bags=("walk",), textures=PKU_TEXTURES)
-    try:
+    with replay_session(tmp_path, dataset=dataset, bags=("walk",), textures=PKU_TEXTURES) as r:
         assert dataset_rank1(r, OWNER) == OWNER, "the model misses the owner on the data set itself"
         r.start()
         r.enroll()
         r.play("walk")
         assert_owner_identified(*owner_and_stranger_decisions(r))
-    finally:
-        r.runner.stop()
-        ros.close()
-        lock.close()
