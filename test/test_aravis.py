@@ -96,6 +96,8 @@ class FakeGigECamera:
             self.process.wait(5)
 
 
+# Tests name fake_gv before ros, so that their nodes stop while the camera still answers: with
+# the camera gone first, camera_node takes more than the harness's 5 s grace to end on SIGINT.
 @pytest.fixture
 def fake_gv():
     camera = FakeGigECamera()
@@ -220,7 +222,7 @@ def stamps(collector):
 
 
 @needs_aravis
-def test_pairs_carry_one_exposure_stamp_at_the_set_rate(ros, tmp_path, fake_gv):
+def test_pairs_carry_one_exposure_stamp_at_the_set_rate(fake_gv, ros, tmp_path):
     fish, rect = ros.collect(Image, "fisheye/image_raw"), ros.collect(Image, "rectilinear/image_raw")
     # Both fakes expose on the wall clock's grid of their period, so free-running fakes are in step.
     node = start_node(ros, tmp_path, {"fisheye.pixel_format": "Mono8", "rectilinear.pixel_format": "Mono8",
@@ -238,7 +240,7 @@ def test_pairs_carry_one_exposure_stamp_at_the_set_rate(ros, tmp_path, fake_gv):
 
 
 @needs_aravis
-def test_bayer_is_published_as_bayer_and_debayers_to_the_fakes_test_pattern(ros, tmp_path, fake_gv):
+def test_bayer_is_published_as_bayer_and_debayers_to_the_fakes_test_pattern(fake_gv, ros, tmp_path):
     fish, rect = ros.collect(Image, "fisheye/image_raw"), ros.collect(Image, "rectilinear/image_raw")
     node = start_node(ros, tmp_path, {"fisheye.pixel_format": "BayerRG8", "rectilinear.pixel_format": "RGB8"},
                       fisheye="Fake_1", rectilinear=GV_ID)
@@ -256,7 +258,7 @@ def test_bayer_is_published_as_bayer_and_debayers_to_the_fakes_test_pattern(ros,
 
 
 @needs_aravis
-def test_software_trigger_by_default_exposes_both_together(ros, tmp_path, fake_gv):
+def test_software_trigger_by_default_exposes_both_together(fake_gv, ros, tmp_path):
     fish, rect = ros.collect(Image, "fisheye/image_raw"), ros.collect(Image, "rectilinear/image_raw")
     node = start_node(ros, tmp_path, {"rate_hz": 4.0, "fisheye.frame_rate": 20.0, "rectilinear.frame_rate": 20.0})
     assert ros.wait_for(lambda: len(fish) >= 10 and len(rect) >= 10, 30, process=node), node.output()
@@ -271,7 +273,7 @@ def camera_levels(diagnostics, cam):
 
 
 @needs_aravis
-def test_a_camera_that_disappears_is_an_error_the_other_streams_and_it_reconnects(ros, tmp_path, fake_gv):
+def test_a_camera_that_disappears_is_an_error_the_other_streams_and_it_reconnects(fake_gv, ros, tmp_path):
     fish, rect = ros.collect(Image, "fisheye/image_raw"), ros.collect(Image, "rectilinear/image_raw")
     diagnostics = ros.collect(DiagnosticArray, "/diagnostics")
     node = start_node(ros, tmp_path, {"require_both": False})
@@ -289,7 +291,7 @@ def test_a_camera_that_disappears_is_an_error_the_other_streams_and_it_reconnect
 
 
 @needs_aravis
-def test_live_settings_are_checked_against_the_camera(ros, tmp_path, fake_gv):
+def test_live_settings_are_checked_against_the_camera(fake_gv, ros, tmp_path):
     fish = ros.collect(Image, "fisheye/image_raw")
     node = start_node(ros, tmp_path)
     assert ros.wait_for(lambda: len(fish) >= 2, 30, process=node), node.output()
@@ -308,7 +310,7 @@ def test_live_settings_are_checked_against_the_camera(ros, tmp_path, fake_gv):
     ({"rectilinear.source": "/dev/video0"}, "both cameras must be aravis:"),
     ({"fisheye.width": 640}, "640x240"),
 ])
-def test_bad_start_up_settings_exit_1_naming_them(ros, tmp_path, fake_gv, params, expected):
+def test_bad_start_up_settings_exit_1_naming_them(fake_gv, ros, tmp_path, params, expected):
     node = start_node(ros, tmp_path, params)
     assert node.wait(30) == 1
     assert expected in node.output()
