@@ -11,7 +11,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 from bifocal_reid_ros.reliability.common import clean_shared_memory  # noqa: E402
 from bifocal_reid_ros.bench.domains import acquire_domain_id  # noqa: E402
 from ros_harness import RosTest  # noqa: E402
-from test_graph_replay import play_image_detector_walk  # noqa: E402
+from test_graph_replay import play_image_detector_walks  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED_DATA = REPO.parent / "shared" / "data"
@@ -75,9 +75,10 @@ def ros(tmp_path):
 
 
 @pytest.fixture(scope="session")
-def image_detector_walk(tmp_path_factory):
-    """The walk played through the image-detector graph once (``play_image_detector_walk``), finished."""
-    return play_image_detector_walk(tmp_path_factory.mktemp("image_detector_walk"))
+def image_detector_walks(tmp_path_factory):
+    """The walk played through the image-detector graph as processes and composed, once per
+    session (``play_image_detector_walks``), finished."""
+    return play_image_detector_walks(tmp_path_factory.mktemp("image_detector_walks"))
 
 
 def pytest_sessionfinish(session, exitstatus):

@@ -1,17 +1,17 @@
 """bifocal_container: the graph's nodes in one process, against the same nodes as processes.
 
 The walk bag of test_graph_replay (half scale, 4 Hz, an enrolled owner and a stranger) is
-played through the graph of config/graph.yaml with its default (image) detector twice, first
-as one process per node (the session fixture ``image_detector_walk``, which
-test_graph_image_detector checks too) and then composed (``composed()``: every node in one
-bifocal_container), each with a fresh gallery and the same enrolment, at a quarter of its
-speed so that the detector sees most frames on a loaded machine. Every node works on header stamps only, so
-with no frame dropped both graphs decide the same. Timing enters only where a loaded machine
-drops a frame in one run (the detector works on the newest set): that frame is then missing
-from its decisions, or fusion decides it on the one view whose re-id arrived (it does not wait
-for a silent view), which can change that decision. So the test requires each graph to decide
-at least half of the bag's frames and the same (person, path) for at least 95 % of the (stamp,
-track) pairs both decided.
+played through the graph of config/graph.yaml with its default (image) detector twice, at the
+same time on two domains: as one process per node and composed (``composed()``: every node in
+one bifocal_container), each with a fresh gallery and the same enrolment, at a quarter of its
+speed so that the detector sees most frames on a loaded machine (the session fixture
+``image_detector_walks``; test_graph_image_detector checks the processes' run too). Every node
+works on header stamps only, so with no frame dropped both graphs decide the same. Timing
+enters only where a loaded machine drops a frame in one run (the detector works on the newest
+set): that frame is then missing from its decisions, or fusion decides it on the one view whose
+re-id arrived (it does not wait for a silent view), which can change that decision. So the test
+requires each graph to decide at least half of the bag's frames and the same (person, path) for
+at least 95 % of the (stamp, track) pairs both decided.
 """
 import os
 import shutil
@@ -22,12 +22,11 @@ import yaml
 
 from sensor_msgs.msg import Image
 
-from bifocal_reid_ros.bench.graph import default_detector, graph_nodes, write_graph_file
-from bifocal_reid_ros.graph import CONTAINER, GraphRunner, composed, exit_reason, load_graph
+from bifocal_reid_ros.graph import CONTAINER, composed, exit_reason, load_graph
 from bifocal_reid_ros.rig.rig import default_rig, save_rig
 from bifocal_reid_ros.sim.render import scaled_rig
 from ros_harness import NodeProcess
-from test_graph_replay import IMAGE_DETECTOR_RATE, replay_session, stamp_ns
+from test_graph_replay import stamp_ns
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 GRAPH = os.path.join(REPO, "config", "graph.yaml")
@@ -120,35 +119,16 @@ def test_camera_node_runs_in_the_container_and_feeds_its_neighbours(ros, tmp_pat
     assert code == 0, box.log_path.read_text()
 
 
-def identity_decisions(replay) -> dict:
-    """{(stamp, track id): (person id, path)} of what the graph decided."""
-    return {(stamp_ns(m.header), i.track_id): (i.person_id, i.path)
-            for m in replay.identities.messages for i in m.identities}
-
-
 @pytest.fixture(scope="module")
-def decisions(tmp_path_factory, image_detector_walk):
+def decisions(image_detector_walks):
     """{mode: {(stamp, track id): (person id, path)}} of the walk, and the bag's stamps."""
-    processes = image_detector_walk  # played through one process per node (session fixture)
-    out = {"processes": identity_decisions(processes),
-           "processes_frames": {stamp_ns(m.header) for m in processes.identities.messages},
-           "processes_processes": dict(processes.runner.processes),
-           "processes_exit": processes.runner.stop()}  # stopped already: the exit codes
-    folder = tmp_path_factory.mktemp("container")
-    with replay_session(folder, bags=("walk",), detector=default_detector()) as replay:
-        nodes = graph_nodes(folder / "rig.yaml", folder / "views.yaml", folder / "gallery_composed.db",
-                            detector=default_detector())
-        graph = write_graph_file(folder / "graph_composed.yaml", nodes)
-        nodes = load_graph(graph)
-        replay.runner = runner = GraphRunner(composed(nodes, graph), folder / "logs_composed", env=replay.ros.env)
-        replay.start(node_names={s.label for s in nodes})
-        replay.enroll()
-        replay.play("walk", settle_s=20.0, rate=IMAGE_DETECTOR_RATE)
-        out["composed"] = identity_decisions(replay)
-        out["composed_frames"] = {stamp_ns(m.header) for m in replay.identities.messages}
-        out["composed_processes"] = dict(runner.processes)
-        out["composed_exit"] = runner.stop()
-    out["stamps"] = set(processes.truth["walk"].stamps)
+    out = {"stamps": set(image_detector_walks["processes"].truth["walk"].stamps)}
+    for mode, replay in image_detector_walks.items():
+        out[mode] = {(stamp_ns(m.header), i.track_id): (i.person_id, i.path)
+                     for m in replay.identities.messages for i in m.identities}
+        out[mode + "_frames"] = {stamp_ns(m.header) for m in replay.identities.messages}
+        out[mode + "_processes"] = dict(replay.runner.processes)
+        out[mode + "_exit"] = replay.runner.stop()  # stopped already: the exit codes
     return out
 
 

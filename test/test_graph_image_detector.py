@@ -6,7 +6,7 @@ detector_node's default backend, so the boxes come from the images and not from 
 simulator. The bag is played at a quarter of its speed: on a loaded machine the detector then
 still sees most frames (it works on the newest set and drops the stale ones), and images wait
 for their late detections within reid_node's pairing window. The run is the session fixture
-``image_detector_walk``, which test_container compares with the composed graph. The bag's true
+``image_detector_walks``, which test_container compares with the composed graph. The bag's true
 boxes (read from the bag file, never played) only tell the test which track is whom.
 """
 from collections import Counter
@@ -19,8 +19,8 @@ from test_graph_replay import OWNER, STRANGER, owner_and_stranger_decisions
 
 
 @pytest.fixture
-def replay(image_detector_walk):
-    return image_detector_walk
+def replay(image_detector_walks):
+    return image_detector_walks["processes"]
 
 
 def test_the_default_detector_is_an_image_detector():

@@ -26,6 +26,7 @@ import signal
 import subprocess
 import time
 from collections import Counter, defaultdict
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 
 import numpy as np
@@ -41,7 +42,7 @@ from bifocal_reid_ros.bags.storage import deserialize, read_bag
 from bifocal_reid_ros.bench.graph import default_detector, graph_nodes, write_graph_file, write_rig_files
 from bifocal_reid_ros.capture.pair_source import simulated_scenario
 from bifocal_reid_ros.bench.domains import acquire_domain_id
-from bifocal_reid_ros.graph import GROUNDTRUTH_ABLATION, GraphRunner, exit_reason, load_graph
+from bifocal_reid_ros.graph import GROUNDTRUTH_ABLATION, GraphRunner, composed, exit_reason, load_graph
 from bifocal_reid_ros.perception.detection import detections_in_view, groundtruth_detections, iou_matrix
 from bifocal_reid_ros.perception.height import TORSO_HALF_DEPTH_M
 from bifocal_reid_ros.perception.fusion import FusionSettings, ViewObservation, choose_path
@@ -199,10 +200,14 @@ def rendered_bag(folder, name, start, dataset, env):
 
 
 class Replay:
-    """The running graph, the observer's collections and the bags' ground truth."""
+    """The running graph, the observer's collections and the bags' ground truth.
+
+    ``one_process``: the graph's nodes composed into one bifocal_container (``composed()``)
+    instead of a process per node.
+    """
 
     def __init__(self, ros: RosTest, folder, dataset=None, bags=("walk", "cross"), textures=None,
-                 detector=GROUNDTRUTH_ABLATION):
+                 detector=GROUNDTRUTH_ABLATION, one_process=False):
         self.ros, self.folder, self.dataset, self.detector = ros, folder, dataset, detector
         rig_file, view_file = write_rig_files(folder, SCALE)
         self.rig = load_rig(rig_file)
@@ -231,7 +236,9 @@ class Replay:
             # frame a second of the crossing: judged against half that, not the default 1 Hz.
             spec.params["diagnostics.min_rate_hz"] = 0.5
         graph = write_graph_file(folder / "graph.yaml", nodes)
-        self.runner = GraphRunner(load_graph(graph), folder / "logs", env=ros.env)
+        specs = load_graph(graph)
+        self.node_names = {s.label for s in specs}
+        self.runner = GraphRunner(composed(specs, graph) if one_process else specs, folder / "logs", env=ros.env)
         self.truth = {name: Truth(bag, self.rig, self.dewarped) for name, bag in self.bags.items()}
         self.identities = ros.collect(IdentityArray, "persons/identities")
         self.heights = ros.collect(PersonHeightArray, "persons/heights")
@@ -240,11 +247,10 @@ class Replay:
         self.diagnostics = ros.collect(DiagnosticArray, "/diagnostics")
         self.played = {}  # bag name -> (start, end) of its play, time.monotonic
 
-    def start(self, node_names=None):
-        """Start the graph and wait until ``node_names`` (default: its entries' labels) are up."""
+    def start(self):
         self.runner.start()
-        names = node_names or {s.label for s in self.runner.nodes}
-        assert self.ros.wait_for(lambda: names <= set(self.ros.node.get_node_names()) or self.runner.poll(), 60), \
+        assert self.ros.wait_for(lambda: self.node_names <= set(self.ros.node.get_node_names()) or self.runner.poll(),
+                                 60), \
             self._logs()
         assert not self.runner.poll(), self._logs()
 
@@ -345,6 +351,7 @@ def replay_session(folder, **replay_args):
 
     On exit its graph, the processes and the observer end and the domain is released.
     """
+    folder.mkdir(parents=True, exist_ok=True)
     domain_id, lock = acquire_domain_id()
     ros = RosTest(domain_id, folder)
     replay = None
@@ -363,15 +370,26 @@ def replay_session(folder, **replay_args):
 IMAGE_DETECTOR_RATE = 0.25
 
 
-def play_image_detector_walk(folder) -> Replay:
-    """Play the walk through config/graph.yaml's default (image) detector graph, a process per
-    node, at IMAGE_DETECTOR_RATE; return the Replay once its graph has stopped (conftest runs
-    this once for test_graph_image_detector and test_container)."""
-    with replay_session(folder, bags=("walk",), detector=default_detector()) as replay:
-        replay.start()
-        replay.enroll()
-        replay.play("walk", settle_s=20.0, rate=IMAGE_DETECTOR_RATE)
-    return replay
+def play_image_detector_walks(folder) -> dict:
+    """Play the walk through config/graph.yaml's default (image) detector graph twice at once, on
+    two domains, at IMAGE_DETECTOR_RATE: a process per node, and composed into one process,
+    each with a fresh gallery and the same enrolment; return {"processes": Replay, "composed":
+    Replay} once both graphs have stopped (conftest runs this once for test_graph_image_detector
+    and test_container)."""
+    with replay_session(folder / "processes", bags=("walk",), detector=default_detector()) as processes, \
+            replay_session(folder / "composed", bags=("walk",), detector=default_detector(),
+                           one_process=True) as one_process:
+        replays = {"processes": processes, "composed": one_process}
+        with ThreadPoolExecutor(len(replays)) as pool:
+            for done in [pool.submit(_start_enroll_and_play_the_walk, r) for r in replays.values()]:
+                done.result()
+    return replays
+
+
+def _start_enroll_and_play_the_walk(replay):
+    replay.start()
+    replay.enroll()
+    replay.play("walk", settle_s=20.0, rate=IMAGE_DETECTOR_RATE)
 
 
 @pytest.fixture(scope="module")
