@@ -1,16 +1,17 @@
 """bifocal_container: the graph's nodes in one process, against the same nodes as processes.
 
 The walk bag of test_graph_replay (half scale, 4 Hz, an enrolled owner and a stranger) is
-played through the graph of config/graph.yaml with its default (image) detector twice, first
-as one process per node and then composed (``composed()``: every node in one
-bifocal_container), each with a fresh gallery and the same enrolment, at a quarter of its
-speed so that the detector sees most frames on a loaded machine. Every node works on header stamps only, so
-with no frame dropped both graphs decide the same. Timing enters only where a loaded machine
-drops a frame in one run (the detector works on the newest set): that frame is then missing
-from its decisions, or fusion decides it on the one view whose re-id arrived (it does not wait
-for a silent view), which can change that decision. So the test requires each graph to decide
-at least half of the bag's frames and the same (person, path) for at least 95 % of the (stamp,
-track) pairs both decided.
+played through the graph of config/graph.yaml with its default (image) detector twice, at the
+same time on two domains: as one process per node and composed (``composed()``: every node in
+one bifocal_container), each with a fresh gallery and the same enrolment, at a quarter of its
+speed so that the detector sees most frames on a loaded machine (the session fixture
+``image_detector_walks``; test_graph_image_detector checks the processes' run too). Every node
+works on header stamps only, so with no frame dropped both graphs decide the same. Timing
+enters only where a loaded machine drops a frame in one run (the detector works on the newest
+set): that frame is then missing from its decisions, or fusion decides it on the one view whose
+re-id arrived (it does not wait for a silent view), which can change that decision. So the test
+requires each graph to decide at least half of the bag's frames and the same (person, path) for
+at least 95 % of the (stamp, track) pairs both decided.
 """
 import os
 import shutil
@@ -21,17 +22,12 @@ import yaml
 
 from sensor_msgs.msg import Image
 
-from bifocal_reid_msgs.msg import IdentityArray
-
-from bifocal_reid_ros.bench.graph import default_detector, graph_nodes, write_graph_file
-from bifocal_reid_ros.bench.domains import acquire_domain_id
-from bifocal_reid_ros.graph import CONTAINER, GraphRunner, composed, exit_reason, load_graph
+from bifocal_reid_ros.graph import CONTAINER, composed, exit_reason, load_graph
 from bifocal_reid_ros.rig.rig import default_rig, save_rig
 from bifocal_reid_ros.sim.render import scaled_rig
-from ros_harness import NodeProcess, RosTest
-from test_graph_replay import Replay, stamp_ns
+from ros_harness import NodeProcess
+from test_graph_replay import stamp_ns
 
-PLAY_RATE = 0.25  # the bag's 4 Hz at 1 Hz: the image detector keeps up on a loaded machine
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 GRAPH = os.path.join(REPO, "config", "graph.yaml")
 
@@ -124,44 +120,16 @@ def test_camera_node_runs_in_the_container_and_feeds_its_neighbours(ros, tmp_pat
 
 
 @pytest.fixture(scope="module")
-def decisions(tmp_path_factory):
+def decisions(image_detector_walks):
     """{mode: {(stamp, track id): (person id, path)}} of the walk, and the bag's stamps."""
-    folder = tmp_path_factory.mktemp("container")
-    domain_id, lock = acquire_domain_id()
-    ros = RosTest(domain_id, folder)
-    replay = Replay(ros, folder, bags=("walk",), detector=default_detector())
-    out, runners = {}, []
-    try:
-        for mode in ("processes", "composed"):
-            nodes = graph_nodes(folder / "rig.yaml", folder / "views.yaml", folder / f"gallery_{mode}.db",
-                                detector=default_detector())
-            graph = write_graph_file(folder / f"graph_{mode}.yaml", nodes)
-            nodes = load_graph(graph)
-            specs = composed(nodes, graph) if mode == "composed" else nodes
-            replay.runner = runner = GraphRunner(specs, folder / f"logs_{mode}", env=ros.env)
-            runners.append(runner)
-            replay.identities = ros.collect(IdentityArray, "persons/identities")
-            runner.start()
-            names = {s.label for s in nodes}
-            assert ros.wait_for(lambda: names <= set(ros.node.get_node_names()) or runner.poll(), 60), \
-                replay._logs()
-            assert not runner.poll(), replay._logs()
-            replay.enroll()
-            replay.play("walk", settle_s=20.0, rate=PLAY_RATE)
-            out[mode] = {(stamp_ns(m.header), i.track_id): (i.person_id, i.path)
-                         for m in replay.identities.messages for i in m.identities}
-            out[mode + "_frames"] = {stamp_ns(m.header) for m in replay.identities.messages}
-            processes = dict(runner.processes)
-            codes = runner.stop()
-            out[mode + "_exit"] = codes
-            out[mode + "_processes"] = processes
-        out["stamps"] = set(replay.truth["walk"].stamps)
-        yield out
-    finally:
-        for runner in runners:
-            runner.stop()
-        ros.close()
-        lock.close()
+    out = {"stamps": set(image_detector_walks["processes"].truth["walk"].stamps)}
+    for mode, replay in image_detector_walks.items():
+        out[mode] = {(stamp_ns(m.header), i.track_id): (i.person_id, i.path)
+                     for m in replay.identities.messages for i in m.identities}
+        out[mode + "_frames"] = {stamp_ns(m.header) for m in replay.identities.messages}
+        out[mode + "_processes"] = dict(replay.runner.processes)
+        out[mode + "_exit"] = replay.runner.stop()  # stopped already: the exit codes
+    return out
 
 
 def test_composed_graph_is_one_process_with_every_node(decisions):

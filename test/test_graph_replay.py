@@ -26,6 +26,8 @@ import signal
 import subprocess
 import time
 from collections import Counter, defaultdict
+from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager
 
 import numpy as np
 import pytest
@@ -37,10 +39,10 @@ from bifocal_reid_msgs.msg import IdentityArray, PersonDetectionArray, PersonHei
 from bifocal_reid_msgs.srv import Enroll, ListGallery
 
 from bifocal_reid_ros.bags.storage import deserialize, read_bag
-from bifocal_reid_ros.bench.graph import graph_nodes, write_graph_file, write_rig_files
+from bifocal_reid_ros.bench.graph import default_detector, graph_nodes, write_graph_file, write_rig_files
 from bifocal_reid_ros.capture.pair_source import simulated_scenario
 from bifocal_reid_ros.bench.domains import acquire_domain_id
-from bifocal_reid_ros.graph import GROUNDTRUTH_ABLATION, GraphRunner, exit_reason, load_graph
+from bifocal_reid_ros.graph import GROUNDTRUTH_ABLATION, GraphRunner, composed, exit_reason, load_graph
 from bifocal_reid_ros.perception.detection import detections_in_view, groundtruth_detections, iou_matrix
 from bifocal_reid_ros.perception.fusion import FusionSettings, ViewObservation, choose_path
 from bifocal_reid_ros.perception.height import TORSO_HALF_DEPTH_M
@@ -195,11 +197,34 @@ def rule_margin(box, size, settings) -> float:
     return min(abs(inside), abs(height))
 
 
+# Rendered bags by what determines them (scenario, start time, data set; the rig is the same
+# SCALE everywhere): several modules replay the same walk, and rendering takes seconds of CPU.
+RENDERED_BAGS = {}
+
+
+def rendered_bag(folder, name, start, dataset, env):
+    """Render the scenario ``folder/name.yaml`` into the bag ``folder/name``, or reuse an identical
+    bag rendered before in this session; return the bag's path."""
+    key = ((folder / f"{name}.yaml").read_text(), start, str(dataset))
+    if key not in RENDERED_BAGS:
+        dataset_args = ["--dataset", str(dataset)] if dataset else []
+        result = subprocess.run([shutil.which("bifocal_sim"), "bag", str(folder / f"{name}.yaml"), "-o",
+                                 str(folder / name), "--start-time", str(start), *dataset_args],
+                                capture_output=True, text=True, timeout=120, env=env)
+        assert result.returncode == 0, result.stderr
+        RENDERED_BAGS[key] = folder / name
+    return RENDERED_BAGS[key]
+
+
 class Replay:
-    """The running graph, the observer's collections and the bags' ground truth."""
+    """The running graph, the observer's collections and the bags' ground truth.
+
+    ``one_process``: the graph's nodes composed into one bifocal_container (``composed()``)
+    instead of a process per node.
+    """
 
     def __init__(self, ros: RosTest, folder, dataset=None, bags=("walk", "cross"), textures=None,
-                 detector=GROUNDTRUTH_ABLATION, calibration_error=False):
+                 detector=GROUNDTRUTH_ABLATION, calibration_error=False, one_process=False):
         self.ros, self.folder, self.dataset, self.detector = ros, folder, dataset, detector
         rig_file, view_file = write_rig_files(folder, SCALE)
         self.rig = load_rig(rig_file)
@@ -212,12 +237,7 @@ class Replay:
         for name in bags:
             text, start = scenarios[name]
             (folder / f"{name}.yaml").write_text(with_textures(text, textures or {}, calibration_error))
-            dataset_args = ["--dataset", str(dataset)] if dataset else []
-            result = subprocess.run([shutil.which("bifocal_sim"), "bag", str(folder / f"{name}.yaml"), "-o",
-                                     str(folder / name), "--start-time", str(start), *dataset_args],
-                                    capture_output=True, text=True, timeout=120, env=ros.env)
-            assert result.returncode == 0, result.stderr
-            self.bags[name] = folder / name
+            self.bags[name] = rendered_bag(folder, name, start, dataset, ros.env)
         # as bifocal_sim renders it: named textures kept, procedural people given data-set identities
         self.walk = simulated_scenario(folder / "walk.yaml", dataset)
         reid = {}
@@ -236,7 +256,9 @@ class Replay:
             # frame a second of the crossing: judged against half that, not the default 1 Hz.
             spec.params["diagnostics.min_rate_hz"] = 0.5
         graph = write_graph_file(folder / "graph.yaml", nodes)
-        self.runner = GraphRunner(load_graph(graph), folder / "logs", env=ros.env)
+        specs = load_graph(graph)
+        self.node_names = {s.label for s in specs}
+        self.runner = GraphRunner(composed(specs, graph) if one_process else specs, folder / "logs", env=ros.env)
         self.truth = {name: Truth(bag, self.rig, self.dewarped) for name, bag in self.bags.items()}
         self.identities = ros.collect(IdentityArray, "persons/identities")
         self.heights = ros.collect(PersonHeightArray, "persons/heights")
@@ -247,8 +269,8 @@ class Replay:
 
     def start(self):
         self.runner.start()
-        names = {s.label for s in self.runner.nodes}
-        assert self.ros.wait_for(lambda: names <= set(self.ros.node.get_node_names()) or self.runner.poll(), 60), \
+        assert self.ros.wait_for(lambda: self.node_names <= set(self.ros.node.get_node_names()) or self.runner.poll(),
+                                 60), \
             self._logs()
         assert not self.runner.poll(), self._logs()
 
@@ -343,22 +365,61 @@ class Replay:
         return choose_path(obs_f, obs_r, self.settings), margin
 
 
-@pytest.fixture(scope="module")
-def replay(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("graph_replay")
+@contextmanager
+def replay_session(folder, **replay_args):
+    """Yield a Replay(``replay_args``) in ``folder`` on a ROS domain of its own, not started.
+
+    On exit its graph, the processes and the observer end and the domain is released.
+    """
+    folder.mkdir(parents=True, exist_ok=True)
     domain_id, lock = acquire_domain_id()
     ros = RosTest(domain_id, folder)
-    r = Replay(ros, folder)
+    replay = None
     try:
+        replay = Replay(ros, folder, **replay_args)
+        yield replay
+    finally:
+        if replay is not None:
+            replay.runner.stop()
+        ros.close()
+        lock.close()
+
+
+# The walk's 4 Hz at 1 Hz through the image detector: it sees most frames on a loaded machine
+# (it works on the newest set and drops the stale ones).
+IMAGE_DETECTOR_RATE = 0.25
+
+
+def play_image_detector_walks(folder) -> dict:
+    """Play the walk through config/graph.yaml's default (image) detector graph twice at once, on
+    two domains, at IMAGE_DETECTOR_RATE: a process per node, and composed into one process,
+    each with a fresh gallery and the same enrolment; return {"processes": Replay, "composed":
+    Replay} once both graphs have stopped (conftest runs this once for test_graph_image_detector
+    and test_container)."""
+    with replay_session(folder / "processes", bags=("walk",), detector=default_detector()) as processes, \
+            replay_session(folder / "composed", bags=("walk",), detector=default_detector(),
+                           one_process=True) as one_process:
+        replays = {"processes": processes, "composed": one_process}
+        with ThreadPoolExecutor(len(replays)) as pool:
+            for done in [pool.submit(_start_enroll_and_play_the_walk, r) for r in replays.values()]:
+                done.result()
+    return replays
+
+
+def _start_enroll_and_play_the_walk(replay):
+    replay.start()
+    replay.enroll()
+    replay.play("walk", settle_s=20.0, rate=IMAGE_DETECTOR_RATE)
+
+
+@pytest.fixture(scope="module")
+def replay(tmp_path_factory):
+    with replay_session(tmp_path_factory.mktemp("graph_replay")) as r:
         r.start()
         r.enroll()
         r.play("walk")
         r.play("cross")
         yield r
-    finally:
-        r.runner.stop()
-        ros.close()
-        lock.close()
 
 
 def walk_rows(replay):
@@ -546,19 +607,12 @@ def test_pku_textured_owner_is_identified(tmp_path, shared_data):
     dataset = shared_data / "reid" / "pku_reid_62"
     if not dataset.is_dir():
         pytest.skip(f"needs {dataset}")
-    domain_id, lock = acquire_domain_id()
-    ros = RosTest(domain_id, tmp_path)
-    r = Replay(ros, tmp_path, dataset=dataset, bags=("walk",), textures=PKU_TEXTURES)
-    try:
+    with replay_session(tmp_path, dataset=dataset, bags=("walk",), textures=PKU_TEXTURES) as r:
         assert dataset_rank1(r, OWNER) == OWNER, "the model misses the owner on the data set itself"
         r.start()
         r.enroll()
         r.play("walk")
         assert_owner_identified(*owner_and_stranger_decisions(r))
-    finally:
-        r.runner.stop()
-        ros.close()
-        lock.close()
 
 
 def test_graph_on_an_estimated_rig_file_identifies_and_measures_heights(tmp_path):
@@ -567,10 +621,7 @@ def test_graph_on_an_estimated_rig_file_identifies_and_measures_heights(tmp_path
     reid_node and disparity_node still pair their inputs, the owner is identified and the heights
     are within the filter's 3 sigma and the ideal person's model bias plus what the drawn mounting
     error moves a head at that depth."""
-    domain_id, lock = acquire_domain_id()
-    ros = RosTest(domain_id, tmp_path)
-    r = Replay(ros, tmp_path, bags=("walk",), calibration_error=True)
-    try:
+    with replay_session(tmp_path, bags=("walk",), calibration_error=True) as r:
         errors = r.walk.calibration_errors
         assert abs(errors["pitch_deg"]) > 0.05, errors  # the mounting is not the rendered one
         r.start()
@@ -591,7 +642,3 @@ def test_graph_on_an_estimated_rig_file_identifies_and_measures_heights(tmp_path
                     (person, h.height, h.sigma, truth[person], depth, low, high, mounting)
                 checked[person] += 1
         assert checked[OWNER] >= 10 and checked[STRANGER] >= 10, checked
-    finally:
-        r.runner.stop()
-        ros.close()
-        lock.close()
