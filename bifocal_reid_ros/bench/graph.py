@@ -46,19 +46,21 @@ import yaml
 from bifocal_reid_ros.bench.transport import GRAPH_IMAGE_HOPS, hop_costs
 from bifocal_reid_ros.bench.domains import acquire_domain_id
 from bifocal_reid_ros.graph import (GROUNDTRUTH_ABLATION, GraphRunner, NodeSpec, composed, exit_reason, graph_remaps,
-                                    read_graph)
+                                    load_graph, read_graph)
 from bifocal_reid_ros.reliability.procstats import cpu_s, rss_kib
 from bifocal_reid_ros.rectify.stereo_rectify import default_rectified_size, native_focal_px
 from bifocal_reid_ros.rig.rig import Mounting, default_rig, load_rig, save_rig
 from bifocal_reid_ros.sim.render import scaled_rig
 
 # graph.yaml at the reference resolution: dewarped view 1280x960 (120 deg), the rectified
-# pair at dewarp_node's default (the fisheye's scale, 968x608), 64 disparities.
+# pair at dewarp_node's default (the fisheye's scale, 968x608).
 DEWARP_SIZE = (1280, 960)
-DISPARITY_RANGE = 64
 ROBOT_MOUNTING = Mounting(1.2, 0.0)
+GRAPH_FILE = Path(__file__).resolve().parents[2] / "config" / "graph.yaml"
 # The graph's topics: its remaps of the generic names (disparity_node, reid_node).
-REMAPS = graph_remaps(Path(__file__).resolve().parents[2] / "config" / "graph.yaml")
+REMAPS = graph_remaps(GRAPH_FILE)
+# disparity_node as the graph runs it: ROI mode and its matcher settings.
+DISPARITY_PARAMS = next(spec.params for spec in load_graph(GRAPH_FILE) if spec.label == "disparity_node")
 
 
 def write_rig_files(folder: Path, scale: float, mounting: Mounting = ROBOT_MOUNTING) -> tuple[Path, Path]:
@@ -101,7 +103,7 @@ def graph_nodes(rig_file: Path, view_file: Path, gallery: Path, camera: dict | N
     nodes = [NodeSpec("camera_node", dict(camera), files)] if camera is not None else []
     nodes += [
         NodeSpec("dewarp_node", {}, files),
-        NodeSpec("disparity_node", {"roi_mode": True, "disparity_range": DISPARITY_RANGE}, files,
+        NodeSpec("disparity_node", dict(DISPARITY_PARAMS), files,
                  remaps=REMAPS["disparity_node"]),
         NodeSpec("detector_node", {"backend": "external"}, files, remaps=GROUNDTRUTH_DETECTIONS)
         if detector == GROUNDTRUTH_ABLATION else NodeSpec("detector_node", {"backend": detector}, files),
@@ -456,7 +458,8 @@ def bench_graph(seconds: float = 10.0, rates=(5.0, 8.0, 10.0, 12.0), runs: int =
     common = {
         "scale": scale, "image": f"{round(1936 * scale)}x{round(1216 * scale)} rgb8", "people": 3,
         "gallery_people": 3 + GALLERY_VISITORS,
-        "disparity": f"ROI mode, rectified {rectified[0]}x{rectified[1]}, {DISPARITY_RANGE} disparities",
+        "disparity": f"ROI mode, rectified {rectified[0]}x{rectified[1]}, " + ", ".join(
+            f"{k} {v}" for k, v in DISPARITY_PARAMS.items() if k not in ("roi_mode", "use_sim_time")),
         "bag": f"{bag_seconds:g} s at {bag_rate_hz:g} Hz, looped with restamped stamps", "runs": runs,
         "seconds": seconds, "rates_hz": sorted(rates),
         "ladder": "per mode the graph is started once and the player restarted at each rate, in increasing order",
