@@ -6,8 +6,8 @@ import math
 import numpy as np
 import pytest
 
-from bifocal_reid_ros.perception.height import (HeightError, HeightEstimator, HeightFilter, HeightMeasurement,
-                                                HeightSettings, robust_disparity)
+from bifocal_reid_ros.perception.height import (CROWN_OVER_STATURE_M, HeightError, HeightEstimator, HeightFilter,
+                                                HeightMeasurement, HeightSettings, robust_disparity)
 from bifocal_reid_ros.rectify.stereo_rectify import StereoRectifier
 from bifocal_reid_ros.rig.rig import Mounting, default_rig
 from bifocal_reid_ros.sim.body import Body, Build
@@ -58,7 +58,11 @@ def eq4_sigma(depth, head_row, geometry, pitch_deg, sigma_m=SIGMA_M, sigma_row=1
 
 
 def estimator(rig, **settings):
-    return HeightEstimator(rig.rectilinear, rig.mounting, HeightSettings(sigma_m_px=SIGMA_M, **settings))
+    # The rendered rig is the estimator's exactly and these people have no hair, soles or gait:
+    # no mounting uncertainty and no crown over the stature, unless a test sets them.
+    exact = dict(sigma_m_px=SIGMA_M, crown_over_stature_m=0.0, mounting_height_sigma_m=0.0,
+                 mounting_pitch_sigma_deg=0.0)
+    return HeightEstimator(rig.rectilinear, rig.mounting, HeightSettings(**{**exact, **settings}))
 
 
 @pytest.mark.parametrize("distance", [3.0, 5.0, 8.0])
@@ -247,3 +251,55 @@ def test_fitted_ground_plane_adds_its_own_variance():
     assert predicted > 0
     # Sample std of 60 draws: within 4 x 1/sqrt(2 * 59) = 37 % of the truth.
     assert np.std(heights, ddof=1) == pytest.approx(predicted, rel=0.4)
+
+
+def test_crown_over_stature_is_the_body_models_walking_mean():
+    """The stated correction is what the articulated people (sim/body.py) carry on average while
+    walking: mean hair and soles above the stature, less the pelvis drop over a stride."""
+    from bifocal_reid_ros.sim.body import HAIR_RANGE_M, SOLE_RANGE_M, top_m
+    mean_build = Build(float(np.mean(HAIR_RANGE_M)), float(np.mean(SOLE_RANGE_M)))
+    phases = np.linspace(0.0, 2.0 * math.pi, 360, endpoint=False)
+    walking = np.mean([top_m(1.75, Body(mean_build, float(p))) for p in phases]) - 1.75
+    assert CROWN_OVER_STATURE_M == pytest.approx(walking, abs=0.002)
+    # Standing, the whole hair and soles: the correction is for walkers (module doc of perception/height.py).
+    assert top_m(1.75, Body(mean_build)) - 1.75 == pytest.approx(mean_build.hair_m + mean_build.sole_m, abs=1e-9)
+
+
+def test_reported_height_is_the_crown_less_the_crown_over_stature():
+    ideal, mask, truth, geometry = scene(LEVEL, 5.0)
+    crown = estimator(LEVEL).measure(ideal, geometry, truth.box, MIN_DISPARITY)
+    stature = estimator(LEVEL, crown_over_stature_m=0.03).measure(ideal, geometry, truth.box, MIN_DISPARITY)
+    assert stature.height == pytest.approx(crown.height - 0.03, abs=1e-12)
+    assert np.allclose(stature.head, crown.head)  # the head point stays the crown
+
+
+@pytest.mark.parametrize("rig, distance", [(LEVEL, 5.0), (LEVEL, 10.0), (SECURITY, 8.0)])
+def test_a_mounting_pitch_error_moves_the_height_within_the_systematic_sigma(rig, distance):
+    """A pitch error of the mounting's stated sigma moves the height by about the distance times
+    that angle, which the measurement's systematic sigma states."""
+    ideal, mask, truth, geometry = scene(rig, distance)
+    pitch_sigma = 0.3
+    settings = dict(mounting_height_sigma_m=0.01, mounting_pitch_sigma_deg=pitch_sigma)
+    m = estimator(rig, **settings).measure(ideal, geometry, truth.box, MIN_DISPARITY)
+    b = math.radians(rig.mounting.pitch_deg)
+    up = np.array([0.0, -math.cos(b), -math.sin(b)])  # world up in the optical frame (rectified = rectilinear)
+    horizontal = np.linalg.norm(m.head - (m.head @ up) * up)
+    assert m.systematic_sigma == pytest.approx(math.hypot(0.01, horizontal * math.radians(pitch_sigma)), rel=1e-9)
+    tilted = dataclasses.replace(rig, mounting=Mounting(rig.mounting.height_m, rig.mounting.pitch_deg - pitch_sigma))
+    moved = estimator(tilted).measure(ideal, geometry, truth.box, MIN_DISPARITY)
+    shift = moved.height - m.height
+    assert shift == pytest.approx(horizontal * math.radians(pitch_sigma), rel=0.15)
+    assert abs(shift) < m.systematic_sigma
+
+
+def test_filter_sigma_keeps_the_systematic_part():
+    """Measurements sharing a systematic error: the track's sigma is sqrt(sigma^2 / n + s^2), not sigma / sqrt(n)."""
+    f = HeightFilter(max_age_s=10.0)
+    for k in range(25):
+        track = f.update(1, 0.1 * k, HeightMeasurement(1.7, 0.05, np.zeros(3), np.zeros(3), 5.0, 100,
+                                                       systematic_sigma=0.02))
+    assert track.sigma == pytest.approx(math.hypot(0.05 / 5.0, 0.02), rel=1e-9)
+    # Its systematic part is the weighted mean of the measurements' (fully correlated errors).
+    f.update(2, 0.0, HeightMeasurement(1.7, 0.01, np.zeros(3), np.zeros(3), 5.0, 100, systematic_sigma=0.01))
+    both = f.update(2, 0.1, HeightMeasurement(1.7, 0.03, np.zeros(3), np.zeros(3), 5.0, 100, systematic_sigma=0.05))
+    assert both.sigma == pytest.approx(math.hypot(0.03 / math.sqrt(10), (9 * 0.01 + 0.05) / 10), rel=1e-9)

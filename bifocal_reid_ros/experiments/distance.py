@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..perception.fusion import PATH_OVERLAP, FusionSettings, ViewObservation, choose_path, decide
-from ..perception.height import HeightFilter, TrackHeight
+from ..perception.height import HeightFilter, HeightMeasurement, TrackHeight
 from ..sim.body import Body, Build
 from ..stereo.sgm import SgmMatcher
 from .height import estimator_for, sgm_height
@@ -82,6 +82,7 @@ class Probe:
     true_height: float
     views: dict                      # view -> ViewCrop or None
     height: TrackHeight | None = None
+    measurement: HeightMeasurement | None = None
 
 
 def render_probe(scene: Scene, person, true_height: float, orientation: int, distance: float,
@@ -99,9 +100,9 @@ def render_probe(scene: Scene, person, true_height: float, orientation: int, dis
     seen = {v: ViewObservation(views[v].box, views[v].height_px, ()) for v in (FISHEYE, RECTILINEAR) if views[v]}
     if seen and choose_path(seen.get(FISHEYE), seen.get(RECTILINEAR), settings) == PATH_OVERLAP:
         box = None if scene.boxes == TRUE_BOXES else views[RECTILINEAR].box
-        measured = sgm_height(scene, frame, matcher, estimator, box)
-        if measured is not None:
-            probe.height = HeightFilter(max_age_s=1.0).update(0, 0.0, measured)
+        probe.measurement = sgm_height(scene, frame, matcher, estimator, box)
+        if probe.measurement is not None:
+            probe.height = HeightFilter(max_age_s=1.0).update(0, 0.0, probe.measurement)
     return probe
 
 
@@ -224,8 +225,9 @@ def enrol_rendered(scene: Scene, people: list[Identity], seed: int, distances=EN
 
     Per identity and distance one frame (articulated body at a random gait phase, the
     scene's boxes): the rectilinear crop is a gallery image, the dewarped fisheye crop a
-    training image of the other camera, and the SGM height on the overlap path goes into the
-    gallery height (mean, eq. (4) sigma / sqrt(n)); none measured: the stature. An identity
+    training image of the other camera, and the SGM heights on the overlap path go into the
+    gallery height through HeightFilter, as a live-track enrolment stores height_node's track
+    (its sigma holds the shared systematic part); none measured: the stature. An identity
     without any rectilinear box gets further frames (new gait phase and offset), up to
     ENROL_ATTEMPTS passes over ``distances``, as enrolment waits for a detection; then
     ValueError.
@@ -246,13 +248,17 @@ def enrol_rendered(scene: Scene, people: list[Identity], seed: int, distances=EN
                     enrolled.append(probe.views[RECTILINEAR].crop)
                 if probe.views[FISHEYE] is not None:
                     other.append(probe.views[FISHEYE].crop)
-                if probe.height is not None:
-                    heights.append((probe.height.height, probe.height.sigma))
+                if probe.measurement is not None:
+                    heights.append(probe.measurement)
             attempt += 1
         if not enrolled:
             raise ValueError(f"{person.person_id}: not found in any enrolment frame")
-        gallery_height = (float(np.mean([h for h, _ in heights])),
-                          float(np.mean([s for _, s in heights]) / math.sqrt(len(heights)))) if heights else None
+        gallery_height = None
+        if heights:
+            track = HeightFilter(max_age_s=math.inf)
+            for k, m in enumerate(heights):
+                last = track.update(0, float(k), m)
+            gallery_height = (last.height, last.sigma)
         return dataclasses.replace(person, enrolled=tuple(enrolled), training=tuple(other) or tuple(enrolled),
                                    gallery_height=gallery_height)
     return in_workers(enrol, list(range(len(people))), workers, progress, "enrolment")

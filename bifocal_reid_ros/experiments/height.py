@@ -21,7 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..perception.height import HeightError, HeightEstimator, HeightFilter, HeightMeasurement, HeightSettings
+from ..perception.height import (CROWN_OVER_STATURE_M, HeightError, HeightEstimator, HeightFilter, HeightMeasurement,
+                                 HeightSettings)
 from ..stereo.sgm import SgmMatcher
 from .identities import MU_HEIGHT_M, SIGMA_HEIGHT_M
 from .scene import RECTILINEAR, Scene
@@ -33,10 +34,15 @@ RATE_HZ = 10.0
 METHODS = ("sgm", "true_depth")
 
 
-def estimator_for(scene: Scene, sigma_m_px: float = SIGMA_M_PX) -> HeightEstimator:
-    """Return a height estimator for the scene's rig with the experiments' sigmas."""
+def estimator_for(scene: Scene, sigma_m_px: float = SIGMA_M_PX,
+                  crown_over_stature_m: float = CROWN_OVER_STATURE_M) -> HeightEstimator:
+    """Return a height estimator for the scene's rig with the experiments' sigmas.
+
+    ``crown_over_stature_m``: the default for articulated people, 0 for the rigid cylinders.
+    """
     return HeightEstimator(scene.rig.rectilinear, scene.rig.mounting,
-                           HeightSettings(sigma_m_px=sigma_m_px, sigma_row_px=SIGMA_ROW_PX))
+                           HeightSettings(sigma_m_px=sigma_m_px, sigma_row_px=SIGMA_ROW_PX,
+                                          crown_over_stature_m=crown_over_stature_m))
 
 
 def sgm_height(scene: Scene, frame, matcher: SgmMatcher, estimator: HeightEstimator,
@@ -120,7 +126,7 @@ def _row(distance, method, per_track, failed) -> HeightRow:
 def run_height(scene: Scene, identities, distances, tracks: int, frames: int, seed: int,
                sigma_m_px: float = SIGMA_M_PX, methods=METHODS, progress=None) -> list[HeightRow]:
     """Per distance and method, the height error statistics over ``tracks`` tracks of ``frames`` frames."""
-    estimator = estimator_for(scene, sigma_m_px)
+    estimator = estimator_for(scene, sigma_m_px, crown_over_stature_m=0.0)  # rigid cylinders: top = stature
     matcher = SgmMatcher()
     rows = []
     for i, distance in enumerate(distances):

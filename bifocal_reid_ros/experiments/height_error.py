@@ -252,6 +252,8 @@ def run_height_error(distances=DISTANCES_M, mountings=tuple(MOUNTINGS), lux_leve
     unknown = [m for m in mountings if m not in MOUNTINGS]
     if unknown:
         raise ValueError(f"mountings: unknown {unknown} (known: {', '.join(MOUNTINGS)})")
+    if not realism.bodies:  # the rigid cylinders' top is the stature: no hair, soles or gait
+        settings = dataclasses.replace(settings, crown_over_stature_m=0.0)
     matcher = SgmMatcher()
     rows = []
     total = len(mountings) * len(lux_levels) * len(regions) * len(distances) * tracks

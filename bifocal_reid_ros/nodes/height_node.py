@@ -15,7 +15,8 @@ from sensor_msgs.msg import CameraInfo
 from stereo_msgs.msg import DisparityImage
 
 from bifocal_reid_msgs.msg import PersonDetection, PersonDetectionArray, PersonHeight, PersonHeightArray
-from bifocal_reid_ros.perception.height import HeightError, HeightEstimator, HeightFilter, HeightSettings
+from bifocal_reid_ros.perception.height import (CROWN_OVER_STATURE_M, HeightError, HeightEstimator, HeightFilter,
+                                                HeightSettings)
 from bifocal_reid_ros.ros_io.camera_info import CameraInfoError, camera_info_key, model_from_camera_info
 from bifocal_reid_ros.ros_io.detections import detections_from_array, point
 from bifocal_reid_ros.ros_io.diagnostics import DIAGNOSTICS_PARAMS, InputMonitor, sync_params
@@ -35,6 +36,13 @@ PARAMS = [
           min=0.0, max=20.0),
     Param("ground_model", "mounting", "ground plane from rig.mounting (height, pitch) or fitted to the "
           "disparity below each person", choices=HeightEstimator.GROUND_MODELS),
+    Param("crown_over_stature_m", CROWN_OVER_STATURE_M, "the box top (crown over hair, on shoe soles, walking) "
+          "above the stature reported as the height [m] (perception/height.py; 0 for rigid simulated people)",
+          min=-0.2, max=0.2),
+    Param("mounting_height_sigma_m", 0.01, "calibration standard deviation of rig.mounting.height_m [m]: shared "
+          "by every frame, so part of a track's sigma that no filtering reduces", min=0.0, max=1.0),
+    Param("mounting_pitch_sigma_deg", 0.3, "calibration standard deviation of rig.mounting.pitch_deg [deg] "
+          "(times a person's horizontal distance: shared by every frame too)", min=0.0, max=10.0),
     Param("filter_max_age_s", 2.0, "a track not measured for this long starts a new height estimate [s]",
           min=0.01, max=3600.0),
     Param("min_valid_pixels", 30, "valid disparity pixels needed in the torso band (and on the ground "
@@ -80,7 +88,8 @@ class HeightNode(Node):
             return  # built when the first rectilinear/camera_info arrives
         values = self.schema.values
         settings = HeightSettings(values["sigma_m_px"], values["sigma_row_px"], values["ground_model"],
-                                  values["min_valid_pixels"])
+                                  values["min_valid_pixels"], values["crown_over_stature_m"],
+                                  values["mounting_height_sigma_m"], values["mounting_pitch_sigma_deg"])
         self.estimator = HeightEstimator(self.camera, mounting_from_values(values), settings)
         # New settings or a new calibration change every sigma: earlier measurements are not comparable.
         self.filter = HeightFilter(values["filter_max_age_s"])

@@ -14,11 +14,17 @@ of an image (and of several searches of it, :meth:`AppearanceDetector.search`) s
 threads, the costliest first, so that both cores stay busy (OpenCV releases the GIL).
 
 The window's box is larger than the person (margins around the body). ``BOX_CALIBRATION``
-maps a window to the box of the person's extent; it was measured on rendered people of
-known boxes (``bifocal_detect_eval --calibrate``: median offsets and size ratios of the
-true box relative to the matched window; 85 people in every 15th frame of the clutter,
-security_4m and robot_walk scenarios with PKU-Reid textures). The simulator's true box bounds
-the 0.5 m wide body cylinder, so the calibrated box is that wide.
+maps a window to the box of the person's extent. Vertically it is the geometry the people SVM
+was trained on (INRIA windows: the person's ``WINDOW_PERSON_PX`` rows centred in the 128, from
+16 px below the window top): the box top is the crown, which heights are measured from. The
+horizontal part was measured on rendered people of known boxes (``bifocal_detect_eval
+--calibrate``: median offsets and width ratios of the true box relative to the matched window;
+85 people in every 15th frame of the clutter, security_4m and robot_walk scenarios with
+PKU-Reid textures), whose true box bounds the 0.5 m wide body cylinder, so the calibrated box
+is that wide. The vertical part measured the same way (top at 0.096, height 0.769 of the
+window) described the cylinder's flat top, not a head: on articulated people (sim/body.py) it
+put the box top 7-8 cm above the crown at 5-10 m, where the true crown lies at 0.12 of the
+window and the soles at 0.87-0.89 (robot rig, 1000 lx, 33 detections).
 
 ``verify`` scores one candidate box (from stereo) at exactly the scale it implies: the
 image around it is resized so the candidate is 96 px tall and a handful of windows around
@@ -62,8 +68,8 @@ from .detection import Detection, iou_matrix, margin_score, non_max_suppression
 WINDOW = (64, 128)          # HOG detection window (w, h) [px]
 WINDOW_PERSON_PX = 96.0     # person height inside the window the default people SVM was trained on
 # True person box relative to a HOG window (x offset, y offset as fractions of the window size,
-# width and height as fractions): measured, see the module doc.
-BOX_CALIBRATION = (0.287, 0.096, 0.443, 0.769)
+# width and height as fractions): x and width measured, y and height the training geometry (module doc).
+BOX_CALIBRATION = (0.287, (WINDOW[1] - WINDOW_PERSON_PX) / 2.0 / WINDOW[1], 0.443, WINDOW_PERSON_PX / WINDOW[1])
 # Ratio by which a person's height may differ from the perspective's: body heights and detection
 # noise (on vtest.avi 90 % of the people are within 0.77..1.18 of the fitted line; 1.35 cut
 # small people boxed a little short).

@@ -15,10 +15,18 @@ torso's front surface: the person's vertical axis lies ``TORSO_HALF_DEPTH_M`` fu
 the horizontal line of sight. Head and foot are where the rays through the box's top and
 bottom edge meet the vertical plane through that axis, facing the camera (not at the
 torso's camera depth: on a pitched camera the head is nearer along the optical axis than
-the torso, by 0.45 m at 45 deg). Height is the head's signed distance from the ground plane,
-which comes from the mounting (height, pitch) or from a plane fitted to ground disparities
-below the box (RANSAC, then least squares, in (u, v, d) space where a 3D plane is linear
-and the noise is the disparity's own).
+the torso, by 0.45 m at 45 deg). The head point's signed distance from the ground plane is the
+crown's height; the ground comes from the mounting (height, pitch) or from a plane fitted to
+ground disparities below the box (RANSAC, then least squares, in (u, v, d) space where a 3D
+plane is linear and the noise is the disparity's own).
+
+The reported height is the stature (barefoot, standing, as a person states it): the crown's
+height less ``crown_over_stature_m`` (default ``CROWN_OVER_STATURE_M``, 1.8 cm), what a box
+that bounds a walking person includes beyond the stature: hair over the skull (0-4 cm, mean
+2 cm) and shoe soles (1.5-3.5 cm, mean 2.5 cm), less the mean drop of the pelvis while the
+legs swing +-20 deg (L (1 - J0(20 deg)) = 2.7 cm for a 0.91 m leg; the head bobs 0-5 cm). Those
+are the body model's ranges (sim/body.py, where the articulated people are built from them);
+standing people carry 4.5 cm, the rigid cylinder of the ideal simulator 0.
 
 sigma per measurement: eq. (1) sigma_Z at the person's depth, eq. (3) sigma_Y at the head
 row, eq. (4) with the pitch of the rectified axis toward the ground; a fitted plane adds
@@ -27,6 +35,11 @@ of sigma_Y as independent of the sin(beta) sigma_Z term: exact for a level camer
 approximate (by the cross term 2 sin(beta) cos(beta) (y - ppy)/f sigma_Z^2) when pitched.
 The foot point's 3x3 covariance is eqs. (1)-(3) with their correlations (rig/precision.py
 point_covariance: sigma_m on the disparity, sigma_row_px on both pixel axes of the foot).
+
+``systematic_sigma`` per measurement: what every frame of a rig shares and no filter averages
+away, the mounting's calibration uncertainty (``mounting_height_sigma_m``; the pitch's,
+``mounting_pitch_sigma_deg``, times the head's horizontal distance: 0.3 deg is 2.6 cm at
+5 m). The mounting ground only; a fitted plane's own uncertainty is in ``sigma``.
 """
 from __future__ import annotations
 
@@ -47,6 +60,8 @@ TORSO_COLS = (0.25, 0.75)
 # Torso front to the body's vertical axis [m]: half an adult's chest depth (0.2-0.3 m) and
 # about the simulated articulated torso's radius (0.16 m, sim/body.py).
 TORSO_HALF_DEPTH_M = 0.15
+# Crown of a walking person's box over the stature [m] (module doc): hair 0.02 + soles 0.025 - gait drop 0.027.
+CROWN_OVER_STATURE_M = 0.018
 OUTLIER_MADS = 3.0
 MAD_TO_SIGMA = 1.4826
 # Ground sampled for the plane fit: below the box, half a box height deep, the box width
@@ -166,6 +181,7 @@ class HeightMeasurement:
     distance: float
     valid_pixels: int
     foot_covariance: np.ndarray | None = None
+    systematic_sigma: float = 0.0
 
 
 def robust_disparity(disparity: np.ndarray, box, min_disparity: float, min_pixels: int) -> tuple[float, int]:
@@ -218,12 +234,15 @@ def on_vertical_plane(geometry: StereoGeometry, u: float, v: float, axis_point: 
 
 @dataclass(frozen=True)
 class HeightSettings:
-    """Settings of the height estimator: matching and row sigmas, ground model, minimum valid pixels."""
+    """Settings of the height estimator: sigmas, ground model, minimum valid pixels, crown over stature."""
 
     sigma_m_px: float = 0.5      # matching sigma of the box's disparity [px]
     sigma_row_px: float = 1.0    # localisation sigma of the head row [px] (eq. 3's sigma_y)
     ground: str = "mounting"     # "mounting" or "plane"
     min_valid_pixels: int = 30
+    crown_over_stature_m: float = CROWN_OVER_STATURE_M  # box top over the stature (module doc)
+    mounting_height_sigma_m: float = 0.01   # calibration sigma of the mounting height [m]
+    mounting_pitch_sigma_deg: float = 0.3   # and of its pitch [deg]
 
 
 class HeightEstimator:
@@ -235,6 +254,11 @@ class HeightEstimator:
                  seed: int = 0):
         if settings.ground not in self.GROUND_MODELS:
             raise ValueError(f"ground: must be one of {', '.join(self.GROUND_MODELS)}, got {settings.ground!r}")
+        if not abs(settings.crown_over_stature_m) <= 0.2:
+            raise ValueError(f"crown_over_stature_m: must be within [-0.2, 0.2], got {settings.crown_over_stature_m!r}")
+        if not (settings.mounting_height_sigma_m >= 0 and settings.mounting_pitch_sigma_deg >= 0):
+            raise ValueError("mounting_height_sigma_m, mounting_pitch_sigma_deg: must be >= 0, got "
+                             f"{settings.mounting_height_sigma_m!r}, {settings.mounting_pitch_sigma_deg!r}")
         self.camera, self.mounting, self.settings = camera, mounting, settings
         self.rng = np.random.default_rng(seed)
 
@@ -290,11 +314,17 @@ class HeightEstimator:
         sigma_y = lateral_sigma(y0 - geometry.cy, depth, geometry.fy, sigma_z, s.sigma_row_px)
         variance = float(height_sigma(plane.pitch_deg, sigma_z, sigma_y)) ** 2
         variance += _plane_height_variance(plane, geometry, head)
+        systematic = 0.0
+        if s.ground == "mounting":
+            # A pitch error tilts the ground about the camera: heights move by the horizontal distance.
+            lever = float(np.linalg.norm(head - (head @ plane.normal) * plane.normal))
+            systematic = math.hypot(s.mounting_height_sigma_m, lever * math.radians(s.mounting_pitch_sigma_deg))
         foot_covariance = point_covariance(u, y1, depth, geometry.fx, geometry.baseline_m, s.sigma_m_px,
                                            geometry.cx, geometry.cy, s.sigma_row_px, s.sigma_row_px)
         back = geometry.rotation.T  # rectified -> rectilinear frame
-        return HeightMeasurement(plane.height(head), math.sqrt(variance), back @ head, back @ foot,
-                                 float((back @ axis)[2]), used, back @ foot_covariance @ back.T)
+        return HeightMeasurement(plane.height(head) - s.crown_over_stature_m, math.sqrt(variance), back @ head,
+                                 back @ foot, float((back @ axis)[2]), used, back @ foot_covariance @ back.T,
+                                 systematic)
 
 
 @dataclass(frozen=True)
@@ -319,17 +349,20 @@ class TrackHeight:
 class HeightFilter:
     """Per track, the inverse-variance weighted mean of its measurements.
 
-    sigma = 1 / sqrt(sum 1 / sigma_i^2), which shrinks as 1/sqrt(n) only if the measurements'
-    errors are independent: SGM errors of a person standing still repeat from frame to
-    frame, so then sigma is optimistic. Tracks not measured for ``max_age_s`` are forgotten
-    (a reused track id must not inherit another person's height).
+    sigma^2 = 1 / sum(1 / sigma_i^2) + s^2: the first part shrinks as 1/sqrt(n) only if the
+    measurements' errors are independent (SGM errors of a person standing still repeat from
+    frame to frame, so then it is optimistic); s, the same weighted mean of the measurements'
+    ``systematic_sigma``, does not shrink: those errors are one draw shared by every frame (the
+    mounting's calibration). Stored as a gallery height, the track's sigma therefore holds both.
+    Tracks not measured for ``max_age_s`` are forgotten (a reused track id must not inherit
+    another person's height).
     """
 
     def __init__(self, max_age_s: float):
         if not max_age_s > 0:
             raise ValueError(f"max_age_s: must be > 0, got {max_age_s!r}")
         self.max_age_s = max_age_s
-        self._sums: dict[int, tuple[float, float]] = {}
+        self._sums: dict[int, tuple[float, float, float]] = {}
         self._tracks: dict[int, TrackHeight] = {}
 
     def update(self, track_id: int, stamp: float, m: HeightMeasurement) -> TrackHeight:
@@ -341,13 +374,15 @@ class HeightFilter:
             raise HeightError(f"track {track_id}: measurement height {m.height} sigma {m.sigma} is not usable")
         if previous is not None and stamp - previous.stamp > self.max_age_s:
             self.forget(track_id)
-        weight_sum, weighted = self._sums.get(track_id, (0.0, 0.0))
+        weight_sum, weighted, systematic = self._sums.get(track_id, (0.0, 0.0, 0.0))
         weight = 1.0 / m.sigma ** 2
         weight_sum, weighted = weight_sum + weight, weighted + weight * m.height
-        self._sums[track_id] = (weight_sum, weighted)
+        systematic += weight * m.systematic_sigma
+        self._sums[track_id] = (weight_sum, weighted, systematic)
         count = 1 if track_id not in self._tracks else self._tracks[track_id].count + 1
-        track = TrackHeight(track_id, weighted / weight_sum, 1.0 / math.sqrt(weight_sum), count, m.head, m.foot,
-                            m.distance, stamp, m.foot_covariance)
+        sigma = math.sqrt(1.0 / weight_sum + (systematic / weight_sum) ** 2)
+        track = TrackHeight(track_id, weighted / weight_sum, sigma, count, m.head, m.foot, m.distance, stamp,
+                            m.foot_covariance)
         self._tracks[track_id] = track
         return track
 
