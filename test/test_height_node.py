@@ -76,8 +76,11 @@ def run_until(ros, node, play, done, start=1, timeout=20, **kwargs):
 @pytest.fixture
 def height_node(ros):
     # No rig file: the raw rectilinear camera comes from rectilinear/camera_info, the mounting
-    # keeps its default (1.2 m, level), as the truth scene.
-    node = ros.start("height_node", params={"sigma_m_px": SIGMA_M, "filter_max_age_s": 1000.0})
+    # keeps its default (1.2 m, level), as the truth scene: exact, so no mounting uncertainty; and the
+    # rigid cylinder's top is its stature (no crown over it).
+    node = ros.start("height_node", params={"sigma_m_px": SIGMA_M, "filter_max_age_s": 1000.0,
+                                            "crown_over_stature_m": 0.0, "mounting_height_sigma_m": 0.0,
+                                            "mounting_pitch_sigma_deg": 0.0})
     return node
 
 

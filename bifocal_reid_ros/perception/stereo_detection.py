@@ -24,7 +24,8 @@
    ``verify_threshold`` is the lowest accepted score (0: shape alone decides). A sure
    verification (margin from ``REFINE_MARGIN``) gives the rectilinear box: HOG places the
    person more exactly than the coarse cluster, whose distance and centre the disparity's
-   bleeding shifts.
+   bleeding shifts; the better of two window grids half a stride apart vertically, so that
+   the box top is the crown within 2 % of the height (heights are measured from it).
 5. **Boxes in both views**: the same cylinder projected into the raw rectilinear image and into
    the fisheye-side image (the dewarped near-path view, through the rig pose).
 
@@ -61,7 +62,7 @@ from ..rectify.boxes import rectified_boxes
 from ..rig.camera_model import CameraModel
 from ..rig.rig import Mounting
 from ..stereo.sgm import SGBM_MODE_NAMES, SgmMatcher, SgmParameters
-from .appearance import AppearanceDetector
+from .appearance import WINDOW, AppearanceDetector, window_for
 from .detection import Detection, margin_score, non_max_suppression
 from .far_people import FarPeopleSearch, FarSearchSettings
 from .height import mounting_ground
@@ -343,7 +344,7 @@ class StereoPersonDetector:
                 if score >= margin_score(REFINE_MARGIN):
                     # HOG places the person more exactly than the coarse cluster (its distance
                     # and centre are off by the disparity's bleeding).
-                    boxes["rectilinear"] = check.box
+                    boxes["rectilinear"] = _finer_rows(self.appearance, grey, rect, check).box
             score = max(score, 1e-3)
             for view, box in boxes.items():
                 found[view].append(Detection(box, score))
@@ -452,6 +453,18 @@ class StereoSequenceDetector:
         # stereo box over them, a disparity spike): one frame's drop must not end the track.
         self._far_people = far
         return d.merged(d.stereo_detections(disparity, grey), far, disparity)
+
+
+def _finer_rows(appearance: AppearanceDetector, grey: np.ndarray, box, check: Detection) -> Detection:
+    """Return the better of ``check`` (``box`` verified) and the verification half a window stride lower.
+
+    The window grid's rows are a stride apart (8 of its 128 rows: 8 % of the person's height),
+    so the best window's top alone misplaces the crown, where heights are measured from, by up
+    to 4 % of the height (7 cm); the shifted grid halves that.
+    """
+    half_stride = 0.5 * appearance.settings.win_stride * window_for(box)[3] / WINDOW[1]
+    shifted = appearance.verify(grey, (box[0], box[1] + half_stride, box[2], box[3]), min_iou=VERIFY_MIN_IOU)
+    return check if shifted is None or shifted.score <= check.score else shifted
 
 
 def _shared(a, b, axis: int) -> float:
