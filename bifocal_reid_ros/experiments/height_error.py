@@ -29,10 +29,12 @@ middle 1 s and the whole 3 s of a track.
 
 Errors: measured minus true, the head and foot points in the true rectilinear optical
 frame (the estimate's frame is the estimated rig's: its rotation error is part of the
-error), the height against the stature (hair and shoe soles make the box top higher than
-the stature: part of the error). Predictions: eqs. (1)-(4) with the estimator's sigma_m and
-head-row sigma at the condition's true depth, head row and pitch, divided by sqrt(n frames)
-for the filters (independent errors). ``*_sigma_m``: standard deviation of the errors,
+error), the height against the stature (the estimator reports the box top less the body
+model's mean crown over the stature, perception/height.py; a person's own hair, soles and
+gait phase differ from that mean: part of the error; with ``realism.bodies`` off the people
+are rigid cylinders whose top is the stature, measured with no such correction).
+Predictions: eqs. (1)-(4) with the estimator's sigma_m and head-row sigma at the condition's
+true depth, head row and pitch, divided by sqrt(n frames) for the filters (independent errors). ``*_sigma_m``: standard deviation of the errors,
 ``*_bias_m``: their mean, ``*_rms_m``: their root mean square.
 """
 from __future__ import annotations

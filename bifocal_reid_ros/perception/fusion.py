@@ -18,10 +18,11 @@ height lies outside [h - 2e, h + 2e] are dropped; people of unknown height are n
 A gallery height with its own sigma s_g (measured at enrolment) widens the interval to
 e = sqrt(e_track^2 + s_g^2), the sigma of the difference of two independent estimates, and
 ``height_floor_m`` f adds what neither sigma holds: e = sqrt(e_track^2 + s_g^2 + f^2). The
-filter's sigma is the stereo noise only; posture, head bob, hair, shoes and the box's extent
-shift a person's measured height by centimetres between two sightings (experiment 4 measures
-2-4 cm RMS per measurement with true boxes on the robot rig), and a gate narrower than that
-rejects the very person it should keep.
+filter's sigma is the stereo noise and the mounting's calibration uncertainty (perception/height.py:
+shared by a track's frames, so it stays in a live-track gallery height's sigma too); posture,
+head bob, hair, shoes and the box's extent shift a person's measured height by centimetres
+between two sightings (experiment 4 measures 2-4 cm RMS per measurement with true boxes on the
+robot rig), and a gate narrower than that rejects the very person it should keep.
 It is applied whenever the track has a height: measured in the overlap, it still holds when
 the person walks on into the near or long range under the same track id.
 
