@@ -34,8 +34,9 @@ model's mean crown over the stature, perception/height.py; a person's own hair, 
 gait phase differ from that mean: part of the error; with ``realism.bodies`` off the people
 are rigid cylinders whose top is the stature, measured with no such correction).
 Predictions: eqs. (1)-(4) with the estimator's sigma_m and head-row sigma at the condition's
-true depth, head row and pitch, divided by sqrt(n frames) for the filters (independent errors). ``*_sigma_m``: standard deviation of the errors,
-``*_bias_m``: their mean, ``*_rms_m``: their root mean square.
+true depth, head row and pitch, divided by sqrt(n frames) for the filters (independent errors).
+``*_sigma_m``: standard deviation of the errors, ``*_bias_m``: their mean, ``*_rms_m``: their
+root mean square.
 """
 from __future__ import annotations
 
