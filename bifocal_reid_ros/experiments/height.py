@@ -21,8 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..perception.height import (CROWN_OVER_STATURE_M, HeightError, HeightEstimator, HeightFilter, HeightMeasurement,
-                                 HeightSettings)
+from ..perception.height import HeightError, HeightEstimator, HeightFilter, HeightMeasurement, HeightSettings
 from ..stereo.sgm import SgmMatcher
 from .identities import MU_HEIGHT_M, SIGMA_HEIGHT_M
 from .scene import RECTILINEAR, Scene
@@ -34,15 +33,14 @@ RATE_HZ = 10.0
 METHODS = ("sgm", "true_depth")
 
 
-def estimator_for(scene: Scene, sigma_m_px: float = SIGMA_M_PX,
-                  crown_over_stature_m: float = CROWN_OVER_STATURE_M) -> HeightEstimator:
+def estimator_for(scene: Scene, sigma_m_px: float = SIGMA_M_PX, **settings) -> HeightEstimator:
     """Return a height estimator for the scene's rig with the experiments' sigmas.
 
-    ``crown_over_stature_m``: the default for articulated people, 0 for the rigid cylinders.
+    ``settings``: further HeightSettings fields (default: the graph's, for articulated people
+    on a calibrated rig).
     """
     return HeightEstimator(scene.rig.rectilinear, scene.rig.mounting,
-                           HeightSettings(sigma_m_px=sigma_m_px, sigma_row_px=SIGMA_ROW_PX,
-                                          crown_over_stature_m=crown_over_stature_m))
+                           HeightSettings(sigma_m_px=sigma_m_px, sigma_row_px=SIGMA_ROW_PX, **settings))
 
 
 def sgm_height(scene: Scene, frame, matcher: SgmMatcher, estimator: HeightEstimator,
@@ -126,7 +124,9 @@ def _row(distance, method, per_track, failed) -> HeightRow:
 def run_height(scene: Scene, identities, distances, tracks: int, frames: int, seed: int,
                sigma_m_px: float = SIGMA_M_PX, methods=METHODS, progress=None) -> list[HeightRow]:
     """Per distance and method, the height error statistics over ``tracks`` tracks of ``frames`` frames."""
-    estimator = estimator_for(scene, sigma_m_px, crown_over_stature_m=0.0)  # rigid cylinders: top = stature
+    # Rigid cylinders on the scene's exact rig: their top is the stature, the mounting is known exactly.
+    estimator = estimator_for(scene, sigma_m_px, crown_over_stature_m=0.0, mounting_height_sigma_m=0.0,
+                              mounting_pitch_sigma_deg=0.0)
     matcher = SgmMatcher()
     rows = []
     for i, distance in enumerate(distances):
