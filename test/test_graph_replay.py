@@ -215,6 +215,11 @@ class Replay:
             # The bags play at 4 Hz; on a loaded 2-core machine a busy reid node takes about one
             # frame a second of the crossing: judged against half that, not the default 1 Hz.
             spec.params["diagnostics.min_rate_hz"] = 0.5
+            if spec.executable == "height_node":
+                # The rendered rig is the nodes' exactly and its people are rigid cylinders: no
+                # mounting uncertainty, and their top is the stature (the sigma check below is eq. 4).
+                spec.params.update(crown_over_stature_m=0.0, mounting_height_sigma_m=0.0,
+                                   mounting_pitch_sigma_deg=0.0)
         graph = write_graph_file(folder / "graph.yaml", nodes)
         self.runner = GraphRunner(load_graph(graph), folder / "logs", env=ros.env)
         self.truth = {name: Truth(bag, self.rig, self.dewarped) for name, bag in self.bags.items()}
