@@ -33,10 +33,14 @@ RATE_HZ = 10.0
 METHODS = ("sgm", "true_depth")
 
 
-def estimator_for(scene: Scene, sigma_m_px: float = SIGMA_M_PX) -> HeightEstimator:
-    """Return a height estimator for the scene's rig with the experiments' sigmas."""
+def estimator_for(scene: Scene, sigma_m_px: float = SIGMA_M_PX, **settings) -> HeightEstimator:
+    """Return a height estimator for the scene's rig with the experiments' sigmas.
+
+    ``settings``: further HeightSettings fields (default: the graph's, for articulated people
+    on a calibrated rig).
+    """
     return HeightEstimator(scene.rig.rectilinear, scene.rig.mounting,
-                           HeightSettings(sigma_m_px=sigma_m_px, sigma_row_px=SIGMA_ROW_PX))
+                           HeightSettings(sigma_m_px=sigma_m_px, sigma_row_px=SIGMA_ROW_PX, **settings))
 
 
 def sgm_height(scene: Scene, frame, matcher: SgmMatcher, estimator: HeightEstimator,
@@ -120,7 +124,9 @@ def _row(distance, method, per_track, failed) -> HeightRow:
 def run_height(scene: Scene, identities, distances, tracks: int, frames: int, seed: int,
                sigma_m_px: float = SIGMA_M_PX, methods=METHODS, progress=None) -> list[HeightRow]:
     """Per distance and method, the height error statistics over ``tracks`` tracks of ``frames`` frames."""
-    estimator = estimator_for(scene, sigma_m_px)
+    # Rigid cylinders on the scene's exact rig: their top is the stature, the mounting is known exactly.
+    estimator = estimator_for(scene, sigma_m_px, crown_over_stature_m=0.0, mounting_height_sigma_m=0.0,
+                              mounting_pitch_sigma_deg=0.0)
     matcher = SgmMatcher()
     rows = []
     for i, distance in enumerate(distances):
