@@ -7,8 +7,9 @@ simulator's procedural people, which HOG does not take for people): the single-p
 (``StereoPersonDetector.detect``, the whole far search every pair) against the sequence
 detector detector_node runs (``StereoSequenceDetector``, the far search spread over
 ``FAR_PHASES`` pairs), alternating in the same run; wall and CPU time. The sequence figure is
-the mean over the frames (amortised) and its worst frame; the recall and precision of both
-on the same frames (IoU 0.5, every person counted by perception/detection_eval.py) show what
+the mean over the frames (amortised) and its worst frame, beside the sequence detector with
+its far search on the calling thread (the baseline of the far-search thread); the recall and
+precision of each on the same frames (IoU 0.5, every person counted by perception/detection_eval.py) show what
 the spreading costs.
 
 ``python -m bifocal_reid_ros.bench.detector`` prints the results.
@@ -16,6 +17,7 @@ the spreading costs.
 from __future__ import annotations
 
 import math
+import os
 import statistics
 import time
 from pathlib import Path
@@ -99,33 +101,43 @@ def _run(detect, frames, focal: float) -> tuple:
 def bench_stereo_detector(repeats: int = 3, frames: int = 40, phases: int = FAR_PHASES, dataset=None) -> dict:
     """Time the stereo detector per full-resolution pair: single pair against the sequence detector.
 
-    ``repeats`` passes of each over ``frames`` consecutive frames, alternating (a fresh
-    sequence detector per pass); ``dataset`` PKU-layout folder (default: ../shared/data's when
-    present). Per detector: the median over the passes of the median and mean CPU / wall time
-    per frame [ms], the worst frame's CPU time (median over passes), and rectilinear recall /
-    precision per distance band (the same in every pass: the detector is deterministic).
+    ``repeats`` passes of each over ``frames`` consecutive frames, in rotating order (a fresh
+    sequence detector per pass): the single-pair detector, the sequence detector (both with
+    the far search in a thread beside the stereo stage, as detector_node runs them) and the
+    sequence detector with the far search after the stereo stage on the calling thread
+    (``sequence_serial``: the baseline of the thread). ``dataset`` PKU-layout folder
+    (default: ../shared/data's when present). Per detector: the median over the passes of
+    the median and mean CPU / wall time per frame [ms], of the worst frame's CPU and wall
+    time, and rectilinear recall / precision per distance band (of the first pass).
     """
     if dataset is None and PKU.is_dir():
         dataset = PKU
     scenario, rig, frames_ = street_frames(frames, dataset)
     focal = scenario.rig.rectilinear.fy
-    single = StereoPersonDetector(rig, scenario.rig.mounting)
-    runs = {"single": [], "sequence": []}
+    concurrent = StereoPersonDetector(rig, scenario.rig.mounting)
+    serial = StereoPersonDetector(rig, scenario.rig.mounting, concurrent=False)
+    detectors = {"single": lambda: concurrent.detect,
+                 "sequence": lambda: StereoSequenceDetector(concurrent, phases).detect,
+                 "sequence_serial": lambda: StereoSequenceDetector(serial, phases).detect}
+    names = list(detectors)
+    runs = {name: [] for name in names}
     for k in range(repeats):
-        for name in (("single", "sequence") if k % 2 == 0 else ("sequence", "single")):
-            detect = single.detect if name == "single" else StereoSequenceDetector(single, phases).detect
-            runs[name].append(_run(detect, frames_, focal))
+        for name in names[k % len(names):] + names[:k % len(names)]:
+            runs[name].append(_run(detectors[name](), frames_, focal))
     out = {"size": (scenario.rig.rectilinear.width, scenario.rig.rectilinear.height), "frames": len(frames_),
-           "repeats": repeats, "phases": phases, "people": "PKU-Reid" if dataset is not None else "procedural"}
+           "repeats": repeats, "phases": phases, "people": "PKU-Reid" if dataset is not None else "procedural",
+           "load_average": os.getloadavg()}
     for name, passes in runs.items():
         out[name] = {"cpu_median_ms": statistics.median(float(np.median(c)) for c, _, _ in passes),
                      "cpu_mean_ms": statistics.median(float(np.mean(c)) for c, _, _ in passes),
                      "cpu_worst_ms": statistics.median(float(np.max(c)) for c, _, _ in passes),
                      "wall_median_ms": statistics.median(float(np.median(w)) for _, w, _ in passes),
                      "wall_mean_ms": statistics.median(float(np.mean(w)) for _, w, _ in passes),
+                     "wall_worst_ms": statistics.median(float(np.max(w)) for _, w, _ in passes),
                      "recall_precision": {f"{lo:g}-{hi:g}": (c.summary()["recall"], c.summary()["precision"])
                                           for (lo, hi), c in zip(BANDS, passes[0][2])}}
     out["sequence_over_single_cpu"] = out["sequence"]["cpu_mean_ms"] / out["single"]["cpu_mean_ms"]
+    out["sequence_over_serial_wall"] = out["sequence"]["wall_mean_ms"] / out["sequence_serial"]["wall_mean_ms"]
     return out
 
 

@@ -52,6 +52,7 @@ stereo stage.
 from __future__ import annotations
 
 import math
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import cv2
@@ -186,13 +187,16 @@ class StereoPersonDetector:
     """People detector on the rectified pair, verified by appearance.
 
     See the module doc. ``detect`` takes the rectified pair (grey or RGB) and the raw
-    rectilinear image (for verification) and returns detections per view.
+    rectilinear image (for verification) and returns detections per view. ``concurrent``: the
+    far search runs in a thread beside the disparity and the stereo stage (both are mostly
+    OpenCV, which releases the GIL): the same work, on both cores at once.
     """
 
     def __init__(self, rig: StereoRig, mounting: Mounting,
                  settings: StereoDetectionSettings = StereoDetectionSettings(),
-                 appearance: AppearanceDetector | None = None):
+                 appearance: AppearanceDetector | None = None, concurrent: bool = True):
         self.rig, self.settings = rig, settings
+        self._far_thread = ThreadPoolExecutor(max_workers=1) if concurrent else None
         self.appearance = appearance or AppearanceDetector()
         s = settings.scale
         cam = rig.rectified
@@ -250,11 +254,11 @@ class StereoPersonDetector:
                            minlength=rows * self.size[0]).reshape(rows, self.size[0])
         # 4-connected: the few pixels of intermediate disparity at a person's edge (the matcher's
         # fattening) must not bridge a person to whatever stands behind.
-        count, labels = cv2.connectedComponents((grid > CELL_MIN_M).astype(np.uint8), connectivity=4)
+        stats = cv2.connectedComponentsWithStats((grid > CELL_MIN_M).astype(np.uint8), connectivity=4)[2]
         out = []
-        for k in range(1, count):
-            ds, us = np.nonzero(labels == k)
-            d0, d1, u0, u1 = ds.min(), ds.max(), us.min(), us.max()
+        # Each blob's bounding cells (first column, first disparity, columns, disparities).
+        for u0, d0, width, depth, _ in stats[1:]:
+            d1, u1 = d0 + depth - 1, u0 + width - 1
             # The object's columns: those with at least half the tallest column's extent (the
             # coarse disparity bleeds past its sides); separate runs are separate objects.
             profile = grid[d0:d1 + 1, u0:u1 + 1].sum(axis=0)
@@ -320,9 +324,22 @@ class StereoPersonDetector:
         stereo candidates in both views, appearance-only far people in the rectilinear view
         (the whole far search).
         """
-        disparity = self.disparity(left, right)
+        return self.detect_frame(left, right, rectilinear)[0]
+
+    def detect_frame(self, left: np.ndarray, right: np.ndarray, rectilinear: np.ndarray, levels=None,
+                     known=()) -> tuple[dict, list[Detection]]:
+        """Detect people as :meth:`detect`, the far search as :meth:`far_detections` (``levels``, ``known``).
+
+        Returns (detections per view, the verified far people before the merge with the stereo
+        boxes).
+        """
         grey = _grey(rectilinear)
-        return self.merged(self.stereo_detections(disparity, grey), self.far_detections(grey), disparity)
+        if self._far_thread is not None:
+            far_job = self._far_thread.submit(self.far_detections, grey, levels, known)
+        disparity = self.disparity(left, right)
+        found = self.stereo_detections(disparity, grey)
+        far = far_job.result() if self._far_thread is not None else self.far_detections(grey, levels, known)
+        return self.merged(found, far, disparity), far
 
     def stereo_detections(self, disparity: np.ndarray, grey: np.ndarray) -> dict:
         """Return the verified stereo candidates as detections per view (``grey``: the raw rectilinear image)."""
@@ -443,15 +460,13 @@ class StereoSequenceDetector:
 
     def detect(self, left: np.ndarray, right: np.ndarray, rectilinear: np.ndarray) -> dict:
         """Detect people in the next frame (rectified pair, raw rectilinear image); detections per view."""
-        d = self.detector
-        disparity = d.disparity(left, right)
-        grey = _grey(rectilinear)
-        far = d.far_detections(grey, self.groups[self._frame % len(self.groups)], self._far_people)
+        found, far = self.detector.detect_frame(left, right, rectilinear, self.groups[self._frame % len(self.groups)],
+                                                self._far_people)
         self._frame += 1
         # All verified far people are remembered, also those the merge drops in this frame (a
         # stereo box over them, a disparity spike): one frame's drop must not end the track.
         self._far_people = far
-        return d.merged(d.stereo_detections(disparity, grey), far, disparity)
+        return found
 
 
 def _shared(a, b, axis: int) -> float:
