@@ -116,6 +116,8 @@ PARAMS = [
     Param("stereo.far_phases", FAR_PHASES, "frames one whole far-people HOG search is spread over (round robin "
           "over its levels; people found are re-verified near their box every frame); 1: all of it every frame",
           min=1, max=16),
+    Param("stereo.far_thread", True, "run the far-people HOG search in a thread beside the coarse disparity and "
+          "the stereo stage (the same CPU, on both cores at once: shorter time per set); false: one after the other"),
     Param("onnx.model", "", "ONNX detector file for backend onnx (YOLOv5, YOLOv8/v11 or end-to-end export)",
           read_only=True),
     Param("onnx.layout", "auto", "output layout of onnx.model: auto (from its output shape), yolov5 "
@@ -294,8 +296,8 @@ class DetectorNode(Node):
         except ValueError as err:
             raise CameraInfoError(str(err)) from None
         # Consecutive sets of one rig: the far search spread over them (rebuilt with the cameras).
-        return StereoSequenceDetector(StereoPersonDetector(rig, mounting_from_values(values), settings, self.detector),
-                                      values["stereo.far_phases"])
+        return StereoSequenceDetector(StereoPersonDetector(rig, mounting_from_values(values), settings, self.detector,
+                                                           values["stereo.far_thread"]), values["stereo.far_phases"])
 
     def _on_stereo_input(self, key: str, msg: Image):
         """One image of the stereo backend's set; the set is detected once all four arrived."""
