@@ -32,6 +32,7 @@ from .height import GroundPlane
 
 HEIGHT_SLACK = 1.15     # a hit's implied person height may leave the range by this factor (box jitter)
 REFINE_STRIDES = 3      # a known person is looked for this many window steps around its box (motion)
+CHUNK_PX = 2048         # a level image is searched in column chunks about this wide (threads share the work evenly)
 _SAMPLE_COLUMNS = 9     # sample people across the image width, for the strips
 _SAMPLE_HEIGHTS = 5     # and over the height range
 
@@ -133,24 +134,44 @@ class FarPeopleSearch:
             px *= s.scale_step
         return levels
 
-    def _level_windows(self, grey: np.ndarray, level: Level):
+    def _level_image(self, grey: np.ndarray, level: Level) -> np.ndarray | None:
+        """Return the level's strip of ``grey`` at its scale, None when it holds no window."""
         y0, y1 = level.rows
         strip = grey[y0:y1]
         f = level.factor
         size = (max(1, round(strip.shape[1] * f)), max(1, round(strip.shape[0] * f)))
         if size[0] < WINDOW[0] or size[1] < WINDOW[1]:
-            return np.zeros((0, 4)), np.zeros(0)
-        image = cv2.resize(strip, size, interpolation=cv2.INTER_LINEAR if f > 1 else cv2.INTER_AREA)
+            return None
+        return cv2.resize(strip, size, interpolation=cv2.INTER_LINEAR if f > 1 else cv2.INTER_AREA)
+
+    def _chunks(self, width: int) -> list[tuple[int, int, int]]:
+        """Split a level image ``width`` wide into column chunks (first column, end, first window column kept).
+
+        Each chunk is about ``CHUNK_PX`` wide and overlaps its neighbours by a window and one
+        stride: its windows from the kept column on (the previous chunk has the others) see the
+        same pixels and gradients as in the whole image, so the chunks' windows are exactly the
+        whole image's.
+        """
         stride = self.settings.win_stride
-        points, margins = self._hog.detect(image, hitThreshold=self.settings.hit_threshold,
-                                           winStride=(stride, stride), padding=(0, 0))
+        count = max(1, round(width / CHUNK_PX))
+        starts = [stride * round(k * width / count / stride) for k in range(count)]
+        return [(max(0, x - stride), min(width, (starts[k + 1] if k + 1 < count else width) + WINDOW[0]), x)
+                for k, x in enumerate(starts)]
+
+    def _chunk_windows(self, image: np.ndarray, chunk) -> tuple[np.ndarray, np.ndarray]:
+        """Return the window origins (x, y) [level px] and margins of one column chunk of a level image."""
+        x0, x1, keep = chunk
+        stride = self.settings.win_stride
+        points, margins = self._hog.detect(np.ascontiguousarray(image[:, x0:x1]),
+                                           hitThreshold=self.settings.hit_threshold, winStride=(stride, stride),
+                                           padding=(0, 0))
         if not len(points):
-            return np.zeros((0, 4)), np.zeros(0)
-        points = np.asarray(points, dtype=np.float64).reshape(-1, 2)
-        sx, sy = size[0] / strip.shape[1], size[1] / strip.shape[0]
-        windows = np.column_stack([points[:, 0] / sx, points[:, 1] / sy + y0,
-                                   np.full(len(points), WINDOW[0] / sx), np.full(len(points), WINDOW[1] / sy)])
-        return windows, np.ravel(margins).astype(np.float64)
+            return np.zeros((0, 2)), np.zeros(0)
+        points = np.asarray(points, dtype=np.float64).reshape(-1, 2) + (x0, 0)
+        margins = np.ravel(margins).astype(np.float64)
+        # Windows left of the kept column are the previous chunk's; the last one ends at the chunk's end.
+        ours = (points[:, 0] >= keep) & (points[:, 0] + WINDOW[0] <= x1 - (stride if x1 < image.shape[1] else 0))
+        return points[ours], margins[ours]
 
     def standing(self, boxes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Measure the person each box (N, 4) would be if standing on the ground.
@@ -245,23 +266,44 @@ class FarPeopleSearch:
             return None
         return Detection(tuple(float(v) for v in people[best]), margin_score(float(margins[best])))
 
-    def detect(self, image: np.ndarray, levels=None) -> list[Detection]:
+    def detect(self, image: np.ndarray, levels=None, known=(), scales=(1.0,)) -> tuple[list[Detection], list]:
         """Find people in an 8-bit grey image of ``camera`` (boxes calibrated to the person).
 
-        ``levels``: search only these (one of :meth:`phases`); default all.
+        ``levels``: search only these (one of :meth:`phases`); default all. ``known``: person
+        boxes of an earlier frame, each looked for again by :meth:`refine` at ``scales``, in the
+        same threads as the levels' column chunks. Returns (people found by the levels, the
+        refined known people: a Detection or None each).
         """
         if image.dtype != np.uint8 or image.ndim != 2:
             raise ValueError(f"image: expected uint8 (H, W) grey, got {image.dtype} {image.shape}")
         levels = self.levels if levels is None else levels
-        run = (lambda level: self._level_windows(image, level))
-        found = list(self._pool.map(run, levels)) if self._pool is not None else [run(v) for v in levels]
-        if not found:
-            return []
-        windows, margins = np.concatenate([w for w, _ in found]), np.concatenate([m for _, m in found])
-        if not len(windows):
-            return []
+        images = [(level, self._level_image(image, level)) for level in levels]
+        images = [(level, im) for level, im in images if im is not None]
+        tasks = [(lambda im=im, c=c: self._chunk_windows(im, c)) for _, im in images for c in self._chunks(im.shape[1])]
+        tasks += [(lambda box=box: self.refine(image, box, scales=scales)) for box in known]
+        results = list(self._pool.map(lambda task: task(), tasks)) if self._pool is not None else [t() for t in tasks]
+        refined = results[len(results) - len(known):]
+        windows, margins = [], []
+        for (level, im), found in zip(images, _per_level(results, [len(self._chunks(im.shape[1])) for _, im in images])):
+            points = np.concatenate([p for p, _ in found])
+            sx, sy = im.shape[1] / image.shape[1], im.shape[0] / (level.rows[1] - level.rows[0])
+            windows.append(np.column_stack([points[:, 0] / sx, points[:, 1] / sy + level.rows[0],
+                                            np.full(len(points), WINDOW[0] / sx), np.full(len(points), WINDOW[1] / sy)]))
+            margins += [m for _, m in found]
+        if not windows or not sum(len(w) for w in windows):
+            return [], refined
+        windows, margins = np.concatenate(windows), np.concatenate(margins)
         people = np.column_stack(calibrate_box(windows.T))
         keep = self.on_ground(people)
         people, margins = people[keep], margins[keep]
         kept = non_max_suppression(people, margins, self.settings.nms_iou)
-        return [Detection(tuple(float(v) for v in people[i]), margin_score(float(margins[i]))) for i in kept]
+        return [Detection(tuple(float(v) for v in people[i]), margin_score(float(margins[i]))) for i in kept], refined
+
+
+def _per_level(results: list, counts: list[int]) -> list[list]:
+    """Group the first ``sum(counts)`` task results into consecutive runs of ``counts``."""
+    out, start = [], 0
+    for n in counts:
+        out.append(results[start:start + n])
+        start += n
+    return out

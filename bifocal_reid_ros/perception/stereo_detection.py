@@ -413,16 +413,16 @@ class StereoPersonDetector:
         grey = _grey(rectilinear)
         accept = margin_score(self.appearance.settings.hit_threshold)
         verified = margin_score(FAR_VERIFIED_MARGIN)
+        proposals, refined = self.far.detect(grey, levels, [d.box for d in known], KNOWN_SCALES)
         found = []
-        for d in self.far.detect(grey, levels):
+        for d in proposals:
             if d.score < accept:
                 d = self.appearance.verify(grey, d.box)
                 if d is None or d.score < verified:
                     continue
             found.append(d)
         # A person seen in the last frame must only still look like a proposal (hysteresis).
-        for d in known:
-            d = self.far.refine(grey, d.box, scales=KNOWN_SCALES)
+        for d in refined:
             if d is not None and d.score >= margin_score(FAR_PROPOSAL_MARGIN) and self.far.on_ground([d.box])[0]:
                 found.append(d)
         # Verification moves boxes: two hits now sharing most of their columns and rows are one
