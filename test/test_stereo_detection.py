@@ -6,6 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from bifocal_reid_ros.perception import far_people
 from bifocal_reid_ros.perception.appearance import (WINDOW_PERSON_PX, AppearanceDetector, AppearanceSettings,
                                                     calibrate_box, window_for)
 from bifocal_reid_ros.perception.detection import iou_matrix
@@ -173,3 +174,48 @@ def test_sequence_detector_keeps_a_far_person_between_passes_of_its_level(shared
     for person in (col for col in tracked.T if col.any()):
         start = int(np.argmax(person))
         assert person[start:].sum() >= len(person) - start - 1, tracked.astype(int).tolist()
+
+
+def test_far_search_column_chunks_hold_exactly_the_whole_level_images_windows(monkeypatch):
+    rig = default_rig()
+    people = [Person(f"p{i}", x, y, math.pi, h, procedural_appearance(np.random.default_rng(i)))
+              for i, (x, y, h) in enumerate([(12.0, -1.0, 1.7), (20.0, 2.0, 1.8)])]
+    grey = renderer_for(rig).render(WorldState(tuple(people)), 500.0, np.random.default_rng(0)).rectilinear[..., 1]
+    search = full_rig_detector(rig)[1].far
+    # Every window a hit (threshold far below any margin), chunks much narrower than the default.
+    search.settings = dataclasses.replace(search.settings, hit_threshold=-20.0)
+    monkeypatch.setattr(far_people, "CHUNK_PX", 300)
+    level = search.levels[0]
+    image = search._level_image(grey, level)
+    chunks = search._chunks(image.shape[1])
+    assert len(chunks) >= 8
+    parts = [search._chunk_windows(image, c) for c in chunks]
+    points = np.concatenate([p for p, _ in parts])
+    margins = np.concatenate([m for _, m in parts])
+    stride = search.settings.win_stride
+    whole, whole_margins = search._hog.detect(image, hitThreshold=-20.0, winStride=(stride, stride), padding=(0, 0))
+    whole = np.asarray(whole, dtype=np.float64).reshape(-1, 2)
+    order, whole_order = np.lexsort(points.T), np.lexsort(whole.T)
+    assert len(points) == len(whole)  # no window lost or counted twice
+    assert np.array_equal(points[order], whole[whole_order])
+    np.testing.assert_allclose(margins[order], np.ravel(whole_margins)[whole_order], atol=1e-9)
+
+
+def test_far_search_in_a_thread_finds_what_the_serial_detector_finds(shared_data):
+    dataset = shared_data / "reid" / "pku_reid_62"
+    ids = dataset_identities(dataset)[:3]
+    rig = default_rig()
+    rect, threaded = full_rig_detector(rig)
+    serial = StereoPersonDetector(threaded.rig, rig.mounting, concurrent=False)
+    sequences = [StereoSequenceDetector(threaded), StereoSequenceDetector(serial)]
+    renderer, rng = renderer_for(rig), np.random.default_rng(1)
+    found_any = False
+    for k in range(3):
+        people = [Person(f"p{i}", x, y - 0.15 * k, math.pi, h, dataset_appearance(dataset, ids[i]))
+                  for i, (x, y, h) in enumerate([(4.0, 0.5, 1.7), (9.0, -1.5, 1.8), (17.0, 2.0, 1.75)])]
+        frame = renderer.render(WorldState(tuple(people)), 500.0, rng)
+        pair = rect.apply(frame.rectilinear, frame.fisheye)
+        a, b = (s.detect(*pair, frame.rectilinear) for s in sequences)
+        assert a == b
+        found_any = found_any or bool(a["rectilinear"])
+    assert found_any

@@ -12,6 +12,9 @@ top of a pole or on a sign above the street).
 
 ``phases`` splits the levels into groups of similar work for a search spread over frames;
 ``refine`` looks for a person known from an earlier frame near its box at its own scale.
+``detect`` runs the level images in column chunks (``CHUNK_PX``, overlapping so that the
+chunks hold exactly the whole image's windows) and the refinements in two threads (OpenCV
+releases the GIL): a wide level of small people is then not one long run on one core.
 
 Boxes are calibrated to the person's extent with the appearance detector's calibration
 (``perception/appearance.py``).
@@ -21,6 +24,7 @@ from __future__ import annotations
 import math
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from functools import partial
 
 import cv2
 import numpy as np
@@ -278,17 +282,18 @@ class FarPeopleSearch:
             raise ValueError(f"image: expected uint8 (H, W) grey, got {image.dtype} {image.shape}")
         levels = self.levels if levels is None else levels
         images = [(level, self._level_image(image, level)) for level in levels]
-        images = [(level, im) for level, im in images if im is not None]
-        tasks = [(lambda im=im, c=c: self._chunk_windows(im, c)) for _, im in images for c in self._chunks(im.shape[1])]
-        tasks += [(lambda box=box: self.refine(image, box, scales=scales)) for box in known]
+        chunked = [(level, im, self._chunks(im.shape[1])) for level, im in images if im is not None]
+        tasks = [partial(self._chunk_windows, im, chunk) for _, im, chunks in chunked for chunk in chunks]
+        tasks += [partial(self.refine, image, box, scales=scales) for box in known]
         results = list(self._pool.map(lambda task: task(), tasks)) if self._pool is not None else [t() for t in tasks]
         refined = results[len(results) - len(known):]
-        windows, margins = [], []
-        for (level, im), found in zip(images, _per_level(results, [len(self._chunks(im.shape[1])) for _, im in images])):
+        windows, margins, start = [], [], 0
+        for level, im, chunks in chunked:
+            found, start = results[start:start + len(chunks)], start + len(chunks)
             points = np.concatenate([p for p, _ in found])
             sx, sy = im.shape[1] / image.shape[1], im.shape[0] / (level.rows[1] - level.rows[0])
-            windows.append(np.column_stack([points[:, 0] / sx, points[:, 1] / sy + level.rows[0],
-                                            np.full(len(points), WINDOW[0] / sx), np.full(len(points), WINDOW[1] / sy)]))
+            size = np.full((len(points), 2), (WINDOW[0] / sx, WINDOW[1] / sy))
+            windows.append(np.column_stack([points[:, 0] / sx, points[:, 1] / sy + level.rows[0], size]))
             margins += [m for _, m in found]
         if not windows or not sum(len(w) for w in windows):
             return [], refined
@@ -297,13 +302,5 @@ class FarPeopleSearch:
         keep = self.on_ground(people)
         people, margins = people[keep], margins[keep]
         kept = non_max_suppression(people, margins, self.settings.nms_iou)
-        return [Detection(tuple(float(v) for v in people[i]), margin_score(float(margins[i]))) for i in kept], refined
-
-
-def _per_level(results: list, counts: list[int]) -> list[list]:
-    """Group the first ``sum(counts)`` task results into consecutive runs of ``counts``."""
-    out, start = [], 0
-    for n in counts:
-        out.append(results[start:start + n])
-        start += n
-    return out
+        found = [Detection(tuple(float(v) for v in people[i]), margin_score(float(margins[i]))) for i in kept]
+        return found, refined
