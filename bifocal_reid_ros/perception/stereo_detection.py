@@ -42,7 +42,8 @@ of a near person) is dropped, and so is one inside a stereo box.
 
 On consecutive frames (``StereoSequenceDetector``, detector_node) the far search is spread
 over ``FAR_PHASES`` frames and the far people of the previous frame are re-verified near
-their box in every frame.
+their box in every frame. The far search runs in a thread beside the coarse disparity and
+the stereo stage (``concurrent``): it needs only the raw rectilinear image, the merge both.
 
 Limits: flat ground (the mounting's plane); a person must be separated in depth or laterally
 from other above-ground objects by about a body width; people closer than the shortest
