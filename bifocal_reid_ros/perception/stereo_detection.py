@@ -189,8 +189,9 @@ class StereoPersonDetector:
 
     See the module doc. ``detect`` takes the rectified pair (grey or RGB) and the raw
     rectilinear image (for verification) and returns detections per view. ``concurrent``: the
-    far search runs in a thread beside the disparity and the stereo stage (both are mostly
-    OpenCV, which releases the GIL): the same work, on both cores at once.
+    far search runs in a thread beside the disparity and the stereo stage, and the candidates'
+    verifications in two threads (mostly OpenCV, which releases the GIL): the same work, on
+    both cores at once.
     """
 
     def __init__(self, rig: StereoRig, mounting: Mounting,
@@ -198,6 +199,7 @@ class StereoPersonDetector:
                  appearance: AppearanceDetector | None = None, concurrent: bool = True):
         self.rig, self.settings = rig, settings
         self._far_thread = ThreadPoolExecutor(max_workers=1) if concurrent else None
+        self._verify_pool = ThreadPoolExecutor(max_workers=2) if concurrent else None
         self.appearance = appearance or AppearanceDetector()
         s = settings.scale
         cam = rig.rectified
@@ -346,14 +348,21 @@ class StereoPersonDetector:
         """Return the verified stereo candidates as detections per view (``grey``: the raw rectilinear image)."""
         s = self.settings
         found = {"rectilinear": [], "fisheye": []}
-        for c in self.candidates(disparity):
-            boxes = self.boxes(c)
+        candidates = self.candidates(disparity)
+        all_boxes = [self.boxes(c) for c in candidates]
+
+        def verify(boxes):
+            rect = boxes.get("rectilinear")
+            # Three scales at every distance: HOG at the implied scale alone (a third of the
+            # work) loses walking people at 5 m, whose legs move the best window's scale.
+            return self.appearance.verify(grey, rect, min_iou=VERIFY_MIN_IOU) if rect is not None and rect[3] >= 24 \
+                else None
+        # The candidates' HOG in two threads (OpenCV releases the GIL): the stereo stage's longest part.
+        checks = list((self._verify_pool.map if self._verify_pool is not None else map)(verify, all_boxes))
+        for c, boxes, check in zip(candidates, all_boxes, checks):
             rect = boxes.get("rectilinear")
             score = 1.0
             if rect is not None and rect[3] >= 24:
-                # Three scales at every distance: HOG at the implied scale alone (a third of the
-                # work) loses walking people at 5 m, whose legs move the best window's scale.
-                check = self.appearance.verify(grey, rect, min_iou=VERIFY_MIN_IOU)
                 score = 0.0 if check is None else check.score
                 if score < (s.verify_threshold if c.distance_m < FAR_CANDIDATE_M else
                             max(s.verify_threshold, FAR_CANDIDATE_SCORE)):
