@@ -117,7 +117,8 @@ PARAMS = [
           "over its levels; people found are re-verified near their box every frame); 1: all of it every frame",
           min=1, max=16),
     Param("stereo.far_thread", True, "run the far-people HOG search in a thread beside the coarse disparity and "
-          "the stereo stage (the same CPU, on both cores at once: shorter time per set); false: one after the other"),
+          "the stereo stage, and the stereo candidates' HOG in two threads (the same CPU, on both cores at once: "
+          "shorter time per set); false: one after the other"),
     Param("onnx.model", "", "ONNX detector file for backend onnx (YOLOv5, YOLOv8/v11 or end-to-end export)",
           read_only=True),
     Param("onnx.layout", "auto", "output layout of onnx.model: auto (from its output shape), yolov5 "
