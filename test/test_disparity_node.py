@@ -122,12 +122,18 @@ def test_disparity_image_fields_values_and_points(ros):
     assert xyz[v, u, 1] == pytest.approx((v - CY) * depth / FOCAL, rel=1e-3)
 
 
-def test_roi_mode_matches_only_the_boxes_of_recent_detections(ros):
+def start_roi_mode(ros):
+    """disparity_node in ROI mode with its disparity collected; the pair's, the detections' and
+    the raw camera_info's publishers."""
     node = ros.start("disparity_node", params={**SMALL, "roi_mode": True}, remaps=REMAPS)
     disparities = ros.collect(DisparityImage, "stereo/disparity")
-    publisher = PairPublisher(ros)
     detections = ros.node.create_publisher(PersonDetectionArray, "rectilinear/detections", PUBLISHER)
     raw_info = ros.node.create_publisher(CameraInfo, "rectilinear/camera_info", PUBLISHER)
+    return node, disparities, PairPublisher(ros), detections, raw_info
+
+
+def test_roi_mode_matches_only_the_boxes_of_recent_detections(ros):
+    node, disparities, publisher, detections, raw_info = start_roi_mode(ros)
     images = pair()
     box = (150, 90, 60, 50)  # x, y, width, height in the raw image = the rectified one here
 
@@ -166,11 +172,7 @@ def test_roi_mode_waits_for_the_detections_of_each_pairs_own_stamp(ros):
     """A detector one frame behind at 4 Hz (each frame's boxes arrive after the next pair, 0.25 s
     of stamps later): each pair is matched on its own frame's boxes, never on the previous
     frame's; a pair whose detections never come is not matched, and the pairs after it still are."""
-    node = ros.start("disparity_node", params={**SMALL, "roi_mode": True}, remaps=REMAPS)
-    disparities = ros.collect(DisparityImage, "stereo/disparity")
-    publisher = PairPublisher(ros)
-    detections = ros.node.create_publisher(PersonDetectionArray, "rectilinear/detections", PUBLISHER)
-    raw_info = ros.node.create_publisher(CameraInfo, "rectilinear/camera_info", PUBLISHER)
+    node, disparities, publisher, detections, raw_info = start_roi_mode(ros)
     images = pair()
     boxes = [(30, 60, 60, 80), (200, 100, 60, 80)]  # x, y, width, height: alternating, disjoint
     frames, skipped = 14, 6  # the detector never publishes frame 6's boxes

@@ -437,6 +437,16 @@ def walk_rows(replay):
     return rows
 
 
+def walk_heights(replay):
+    """(true person, height message entry) of every height of the walk whose track is a known person."""
+    people = replay.track_people("walk")
+    for key, msg in sorted(replay.in_bag("walk", replay.heights.messages).items()):
+        for h in msg.heights:
+            person = replay.who(people, key, h.track_id)
+            if person is not None:
+                yield person, h
+
+
 def test_every_stage_delivers_most_frames(replay):
     # Sanity for the assertions below: the graph keeps up with the 4 Hz replay.
     frames = len(replay.truth["walk"].stamps)
@@ -508,26 +518,21 @@ def test_heights_within_three_sigma_and_sigma_from_eq4(replay):
     fx, fy = p[0, 0], p[1, 1]
     rotation = np.asarray(info.r).reshape(3, 3)
     baseline = replay.rig.baseline_m
-    people = replay.track_people("walk")
     truth = replay.truth["walk"].heights
     history = defaultdict(list)  # track -> [(n, sigma, single-measurement sigma by eq. 4)]
     checked = Counter()
-    for key, msg in sorted(replay.in_bag("walk", replay.heights.messages).items()):
-        for h in msg.heights:
-            person = replay.who(people, key, h.track_id)
-            if person is None:
-                continue
-            # eq. (1), (3), (4) for this measurement (level rig: beta = 0, rectified frame)
-            head = rotation @ np.array([h.head.x, h.head.y, h.head.z])
-            z = head[2]
-            sigma_z = depth_sigma(z, fx, baseline, SIGMA_M_PX)
-            sigma_y = lateral_sigma(head[1] / z * fy, z, fy, sigma_z, SIGMA_ROW_PX)
-            single = float(height_sigma(0.0, sigma_z, sigma_y))
-            history[h.track_id].append((h.num_measurements, h.sigma, single))
-            low, high = model_bias_bounds(truth[person], replay.rig.mounting.height_m, z)
-            assert -low - 3 * h.sigma <= h.height - truth[person] <= high + 3 * h.sigma, \
-                (person, h.track_id, h.num_measurements, h.height, h.sigma, truth[person], z, low, high)
-            checked[person] += 1
+    for person, h in walk_heights(replay):
+        # eq. (1), (3), (4) for this measurement (level rig: beta = 0, rectified frame)
+        head = rotation @ np.array([h.head.x, h.head.y, h.head.z])
+        z = head[2]
+        sigma_z = depth_sigma(z, fx, baseline, SIGMA_M_PX)
+        sigma_y = lateral_sigma(head[1] / z * fy, z, fy, sigma_z, SIGMA_ROW_PX)
+        single = float(height_sigma(0.0, sigma_z, sigma_y))
+        history[h.track_id].append((h.num_measurements, h.sigma, single))
+        low, high = model_bias_bounds(truth[person], replay.rig.mounting.height_m, z)
+        assert -low - 3 * h.sigma <= h.height - truth[person] <= high + 3 * h.sigma, \
+            (person, h.track_id, h.num_measurements, h.height, h.sigma, truth[person], z, low, high)
+        checked[person] += 1
     assert checked[OWNER] >= 10 and checked[STRANGER] >= 10, checked
     # Inverse-variance filter: 1/sigma_n^2 - 1/sigma_(n-1)^2 is the new measurement's 1/sigma^2,
     # which must be eq. (4) at that measurement's depth and head row.
@@ -633,17 +638,13 @@ def test_graph_on_an_estimated_rig_file_identifies_and_measures_heights(tmp_path
         r.enroll()
         r.play("walk")
         assert_owner_identified(*owner_and_stranger_decisions(r))
-        people, truth = r.track_people("walk"), r.truth["walk"].heights
+        truth = r.truth["walk"].heights
         checked = Counter()
-        for key, msg in sorted(r.in_bag("walk", r.heights.messages).items()):
-            for h in msg.heights:
-                person = r.who(people, key, h.track_id)
-                if person is None:
-                    continue
-                depth = float(np.hypot(h.head.x, h.head.z))
-                low, high = model_bias_bounds(truth[person], r.rig.mounting.height_m, depth)
-                mounting = depth * math.radians(abs(errors["pitch_deg"])) + abs(errors["height_mm"]) / 1e3
-                assert -low - 3 * h.sigma - mounting <= h.height - truth[person] <= high + 3 * h.sigma + mounting, \
-                    (person, h.height, h.sigma, truth[person], depth, low, high, mounting)
-                checked[person] += 1
+        for person, h in walk_heights(r):
+            depth = float(np.hypot(h.head.x, h.head.z))
+            low, high = model_bias_bounds(truth[person], r.rig.mounting.height_m, depth)
+            mounting = depth * math.radians(abs(errors["pitch_deg"])) + abs(errors["height_mm"]) / 1e3
+            assert -low - 3 * h.sigma - mounting <= h.height - truth[person] <= high + 3 * h.sigma + mounting, \
+                (person, h.height, h.sigma, truth[person], depth, low, high, mounting)
+            checked[person] += 1
         assert checked[OWNER] >= 10 and checked[STRANGER] >= 10, checked
