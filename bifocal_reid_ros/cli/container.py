@@ -61,9 +61,9 @@ def run(nodes: list[NodeSpec], threads: int | None = None, ros_args: list[str] |
     """
     import rclpy
     import rclpy.logging
-    from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+    from rclpy.executors import MultiThreadedExecutor
 
-    from bifocal_reid_ros.ros_io.spin import StartupError
+    from bifocal_reid_ros.ros_io.spin import StartupError, spin_to_shutdown
 
     signal.signal(signal.SIGTERM, lambda *_: rclpy.try_shutdown())
     rclpy.init(args=["bifocal_container", *(ros_args or [])])
@@ -80,9 +80,9 @@ def run(nodes: list[NodeSpec], threads: int | None = None, ros_args: list[str] |
         executor = MultiThreadedExecutor(num_threads=threads or len(made))
         for node in made:
             executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
+        spin_to_shutdown(executor.spin, executor.context)
+    except KeyboardInterrupt:
+        pass  # SIGINT while the nodes are built
     finally:
         if executor is not None:
             executor.shutdown()

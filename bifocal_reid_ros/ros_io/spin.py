@@ -21,6 +21,21 @@ def request_exit(node, code: int) -> None:
     rclpy.try_shutdown(context=node.context)
 
 
+def spin_to_shutdown(spin, context) -> None:
+    """Call ``spin()`` until shutdown (a signal, the end of a stream, a node's request).
+
+    A signal's shutdown racing the executor as it builds its wait set raises RCLError ("context
+    is not valid"): that is the normal end too; any other error is raised.
+    """
+    try:
+        spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except RuntimeError:
+        if context.ok():
+            raise
+
+
 def run(node_class, name: str, args=None) -> int:
     """Spin a ``node_class`` node until shutdown; return the process exit code.
 
@@ -33,19 +48,14 @@ def run(node_class, name: str, args=None) -> int:
     node = None
     try:
         node = node_class()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
+        spin_to_shutdown(lambda: rclpy.spin(node), node.context)
+    except KeyboardInterrupt:
+        pass  # SIGINT while the node is built
     except (StartupError, ValueError) as err:
         if node is not None:
             raise
         rclpy.logging.get_logger(name).error(f"cannot start: {err}")
         return 1
-    except RuntimeError:
-        # A signal's shutdown racing the executor as it builds its wait set raises RCLError
-        # ("context is not valid"): that is the normal end, not a failure.
-        if node is None or node.context.ok():
-            raise
     finally:
         if node is not None:
             node.destroy_node()
