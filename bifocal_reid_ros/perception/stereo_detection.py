@@ -356,11 +356,16 @@ class StereoPersonDetector:
             rect = boxes.get("rectilinear")
             # Three scales at every distance: HOG at the implied scale alone (a third of the
             # work) loses walking people at 5 m, whose legs move the best window's scale.
-            return self.appearance.verify(grey, rect, min_iou=VERIFY_MIN_IOU) if rect is not None and rect[3] >= 24 \
-                else None
+            if rect is None or rect[3] < 24:
+                return None, None
+            check = self.appearance.verify(grey, rect, min_iou=VERIFY_MIN_IOU)
+            # A clear hit is refined on the finer grid in the same thread (see the loop below).
+            refined = _finer_rows(self.appearance, grey, rect, check) \
+                if check is not None and check.score >= margin_score(REFINE_MARGIN) else None
+            return check, refined
         # The candidates' HOG in two threads (OpenCV releases the GIL): the stereo stage's longest part.
         checks = list((self._verify_pool.map if self._verify_pool is not None else map)(verify, all_boxes))
-        for c, boxes, check in zip(candidates, all_boxes, checks):
+        for c, boxes, (check, refined) in zip(candidates, all_boxes, checks):
             rect = boxes.get("rectilinear")
             score = 1.0
             if rect is not None and rect[3] >= 24:
@@ -371,7 +376,7 @@ class StereoPersonDetector:
                 if score >= margin_score(REFINE_MARGIN):
                     # HOG places the person more exactly than the coarse cluster (its distance
                     # and centre are off by the disparity's bleeding).
-                    boxes["rectilinear"] = _finer_rows(self.appearance, grey, rect, check).box
+                    boxes["rectilinear"] = refined.box
             score = max(score, 1e-3)
             for view, box in boxes.items():
                 found[view].append(Detection(box, score))
