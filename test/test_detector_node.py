@@ -219,8 +219,9 @@ def test_stereo_backend_detects_a_rendered_person_in_both_views_and_refuses_a_wr
              "fisheye/dewarped/camera_info": camera_info_from_model(dewarp.camera),
              "stereo/rectilinear/camera_info": camera_info_msg(rect.camera_info("left")),
              "stereo/fisheye/camera_info": camera_info_msg(rect.camera_info("right"))}
+    # No fisheye/dewarped/image: the dewarped boxes come from the stereo candidates, the frame's
+    # header and camera from fisheye/dewarped/camera_info.
     images = {"rectilinear/image_raw": (frame.rectilinear, "rgb8"),
-              "fisheye/dewarped/image": (dewarp.apply(frame.fisheye), "rgb8"),
               "stereo/rectilinear/image_rect": (left, "rgb8" if left.ndim == 3 else "mono8"),
               "stereo/fisheye/image_rect": (right, "rgb8" if right.ndim == 3 else "mono8")}
     pubs = {t: ros.node.create_publisher(CameraInfo if t.endswith("camera_info") else Image, t, PUBLISHER)

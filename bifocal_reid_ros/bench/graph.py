@@ -20,6 +20,9 @@ detectors (``beside``) are measured in the same run, alternating. Measured per r
 * per process: CPU % (utime + stime, reliability/procstats.py, over the window), the graph's
   CPU per input pair, and resident memory at the end (VmRSS); the bag player is reported apart
   (it is the cameras),
+* where frames are lost inside the nodes: per second, the counters of every pairing and
+  newest-wins status on ``/diagnostics`` (messages received and unpaired per input, sets paired,
+  sets submitted, processed and dropped as stale),
 * what rclpy's serialisation and copies cost per frame on the image hops (bench/transport.py
   ``hop_costs`` with the running graph's subscriber counts).
 
@@ -92,21 +95,25 @@ def default_detector() -> str:
 
 
 def graph_nodes(rig_file: Path, view_file: Path, gallery: Path, camera: dict | None = None,
-                owner_id: str = "owner", reid: dict | None = None, detector: str = "stereo") -> list[NodeSpec]:
+                owner_id: str = "owner", reid: dict | None = None, detector: str = "stereo",
+                detector_params: dict | None = None) -> list[NodeSpec]:
     """Return the nodes of config/graph.yaml with the given rig and view files (every node gets both).
 
     ``camera``: camera_node parameters, or None for no camera (a bag feeds the graph);
-    ``detector``: detector_node's backend, or ``groundtruth`` for the ablation with the true boxes.
+    ``detector``: detector_node's backend, or ``groundtruth`` for the ablation with the true boxes;
+    ``detector_params``: further detector_node parameters.
     """
     files = [rig_file, view_file]
     reid = dict(reid or {}, gallery=str(gallery))
     nodes = [NodeSpec("camera_node", dict(camera), files)] if camera is not None else []
+    detector_spec = NodeSpec("detector_node", {**(detector_params or {}), "backend": "external"}, files,
+                             remaps=GROUNDTRUTH_DETECTIONS) if detector == GROUNDTRUTH_ABLATION \
+        else NodeSpec("detector_node", {**(detector_params or {}), "backend": detector}, files)
     nodes += [
         NodeSpec("dewarp_node", {}, files),
         NodeSpec("disparity_node", dict(DISPARITY_PARAMS), files,
                  remaps=REMAPS["disparity_node"]),
-        NodeSpec("detector_node", {"backend": "external"}, files, remaps=GROUNDTRUTH_DETECTIONS)
-        if detector == GROUNDTRUTH_ABLATION else NodeSpec("detector_node", {"backend": detector}, files),
+        detector_spec,
         NodeSpec("reid_node", dict(reid, view="fisheye"), files, "reid_fisheye", REMAPS["reid_fisheye"]),
         NodeSpec("reid_node", dict(reid, view="rectilinear"), files, "reid_rectilinear", REMAPS["reid_rectilinear"]),
         NodeSpec("height_node", {}, files),
@@ -204,6 +211,7 @@ class _Observer:
               "rectilinear/detections": "PersonDetectionArray", "rectilinear/camera_info": None}
 
     def __init__(self, domain_id: int):
+        from diagnostic_msgs.msg import DiagnosticArray
         from sensor_msgs.msg import CameraInfo
 
         import bifocal_reid_msgs.msg as msgs
@@ -217,6 +225,20 @@ class _Observer:
         for topic, type_name in self.TOPICS.items():
             msg_type = CameraInfo if type_name is None else getattr(msgs, type_name)
             self.node.create_subscription(msg_type, topic, lambda m, t=topic: self._on(t, m), SENSOR_SUBSCRIBER)
+        self.counters: dict[str, dict[str, float]] = {}  # the newest counts per diagnostics status
+        self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, 50)
+
+    def _on_diagnostics(self, msg):
+        with self.lock:
+            for status in msg.status:
+                if status.name.endswith(COUNTED_STATUSES):
+                    self.counters[status.name] = {kv.key: float(kv.value) for kv in status.values
+                                                  if kv.key.startswith(COUNTED_VALUES)}
+
+    def counts(self) -> dict:
+        """Return a copy of the newest counters per counted status."""
+        with self.lock:
+            return {name: dict(values) for name, values in self.counters.items()}
 
     def _on(self, topic, msg):
         now = time.time()
@@ -275,6 +297,18 @@ def _player(bag: Path, rate_hz: float, bag_rate_hz: float, topics: list[str], st
     return NodeSpec("bifocal_bag", name="bag_player", arguments=[
         "play", str(bag), "--loop", "--restamp", *offset, "--rate", f"{rate_hz / bag_rate_hz:g}",
         "--wait-for-subscribers", "--topics", *topics])
+
+
+# Where frames are lost inside the nodes: the counters of their pairing and newest-wins statuses
+# on /diagnostics (ros_io/diagnostics.py, ros_io/newest.py), as rates over the window.
+COUNTED_STATUSES = (": pairing", ": stereo sets")
+COUNTED_VALUES = ("received ", "unpaired ", "sets paired", "submitted", "processed", "dropped as stale")
+
+
+def _count_rates(before: dict, after: dict, seconds: float) -> dict:
+    """Return {node status: {counter: per second}} over the window between two counter snapshots."""
+    return {name: {key: round((value - before[name].get(key, 0.0)) / seconds, 2) for key, value in values.items()}
+            for name, values in sorted(after.items()) if name in before}
 
 
 # Each rate's play is restamped this far past the previous one: the running graph needs increasing stamps.
@@ -343,9 +377,11 @@ def _measure_rate(mode: str, runner: GraphRunner, player: GraphRunner, observer:
     image_subscribers = {t: observer.node.count_subscribers(t) for t in GRAPH_IMAGE_HOPS}
     groups = {name: _group_pids(p.pid) for name, p in {**runner.processes, **player.processes}.items()}
     cpu0 = {name: _total(cpu_s, pids) for name, pids in groups.items()}
+    counts0 = observer.counts()
     start_wall, start_mono = time.time(), time.monotonic()
     time.sleep(seconds)
     elapsed = time.monotonic() - start_mono
+    counts = _count_rates(counts0, observer.counts(), elapsed)
     end_wall = start_wall + elapsed
     cpu = {name: 100.0 * (_total(cpu_s, pids) - cpu0[name]) / elapsed for name, pids in groups.items()}
     rss = {name: _total(rss_kib, pids) / 1024.0 for name, pids in groups.items()}
@@ -375,6 +411,7 @@ def _measure_rate(mode: str, runner: GraphRunner, player: GraphRunner, observer:
         "graph_cpu_ms_per_input_pair": 10.0 * sum(graph_cpu.values()) / (len(inputs) / (elapsed - LATE_S))
         if inputs else None,
         "player_cpu_percent": cpu[player_name], "image_subscribers": image_subscribers,
+        "node_counts_hz": counts,
     }
 
 
@@ -388,7 +425,7 @@ def _median_of(runs: list[dict]) -> dict:
     out = {}
     for key, value in runs[0].items():
         if isinstance(value, dict):
-            out[key] = _median_of([r[key] for r in runs])
+            out[key] = _median_of([r.get(key) or {} for r in runs])
         else:
             out[key] = _median([r.get(key) for r in runs])
     return out
@@ -425,12 +462,14 @@ def _detector_name(detector: str) -> str:
 
 def bench_graph(seconds: float = 10.0, rates=(5.0, 8.0, 10.0, 12.0), runs: int = 1, modes=MODES, scale: float = 1.0,
                 bag_rate_hz: float = 10.0, bag_seconds: float = 6.0, warmup_s: float = 4.0,
-                echo: bool = False, detector: str | None = None, beside=()) -> dict:
+                echo: bool = False, detector: str | None = None, beside=(),
+                detector_params: dict | None = None) -> dict:
     """Measure the graph from a replayed bag on a rate ladder, each mode ``runs`` times (module docstring).
 
     ``detector``: detector_node's backend, None for config/graph.yaml's default (``groundtruth``:
     the ablation on the bag's true boxes); ``beside``: further backends measured in the same
-    run, alternating with it (reported under ``beside``, the same keys).
+    run, alternating with it (reported under ``beside``, the same keys); ``detector_params``:
+    further detector_node parameters for all of them.
     """
     detectors = [detector or default_detector(), *beside]
     work = Path(tempfile.mkdtemp(prefix="bifocal_bench_graph_"))
@@ -442,7 +481,8 @@ def bench_graph(seconds: float = 10.0, rates=(5.0, 8.0, 10.0, 12.0), runs: int =
         bag, scenario = render_bag(work, bag_rate_hz, bag_seconds)
         graphs = {}
         for name in detectors:
-            nodes = graph_nodes(rig_file, view_file, work / "gallery.db", detector=name)
+            nodes = graph_nodes(rig_file, view_file, work / "gallery.db", detector=name,
+                                detector_params=detector_params)
             graphs[name] = nodes, write_graph_file(work / f"graph_{name}.yaml", nodes)
         measured = {name: {mode: {rate: [] for rate in rates} for mode in modes} for name in detectors}
         for _ in range(runs):  # detectors and modes alternate within a run: all see the same machine load
@@ -464,6 +504,7 @@ def bench_graph(seconds: float = 10.0, rates=(5.0, 8.0, 10.0, 12.0), runs: int =
         "seconds": seconds, "rates_hz": sorted(rates),
         "ladder": "per mode the graph is started once and the player restarted at each rate, in increasing order",
         "load_avg_1min": {"min": round(min(load), 2), "max": round(max(load), 2)},
+        **({"detector_params": detector_params} if detector_params else {}),
     }
     result = {**common, "detector": _detector_name(detectors[0]), **_summary(measured[detectors[0]], modes, rates)}
     if beside:
@@ -478,6 +519,14 @@ def bench_graph(seconds: float = 10.0, rates=(5.0, 8.0, 10.0, 12.0), runs: int =
 
 def _ratio(a, b):
     return round(a / b, 3) if a is not None and b else None
+
+
+def _detector_param(text: str) -> tuple[str, object]:
+    import argparse
+    name, sep, value = text.partition("=")
+    if not sep or not name:
+        raise argparse.ArgumentTypeError(f"{text!r} is not NAME=VALUE")
+    return name, yaml.safe_load(value)
 
 
 def main(argv=None) -> int:
@@ -497,9 +546,13 @@ def main(argv=None) -> int:
                         "ablation with the bag's true boxes")
     parser.add_argument("--beside", nargs="*", default=[], choices=("stereo", "appearance", GROUNDTRUTH_ABLATION),
                         help="backends measured in the same run, alternating with --detector")
+    parser.add_argument("--detector-param", action="append", default=[], metavar="NAME=VALUE",
+                        type=_detector_param, help="a detector_node parameter (VALUE as YAML, e.g. "
+                        "stereo.far_thread=false); repeatable")
     args = parser.parse_args(argv)
     print(json.dumps(bench_graph(args.seconds, args.rate, args.runs, args.modes, args.scale, echo=args.echo,
-                                 detector=args.detector, beside=args.beside),
+                                 detector=args.detector, beside=args.beside,
+                                 detector_params=dict(args.detector_param)),
                      indent=2))
     return 0
 

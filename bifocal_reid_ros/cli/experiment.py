@@ -211,7 +211,7 @@ def _paper(args, dataset, command: str, out: Path) -> int:
              f"Run: {seconds / 60:.1f} min wall, {cpu_seconds / 60:.1f} CPU-minutes (all threads and "
              f"{args.workers} worker processes; {cpu_seconds / 120:.1f} min is the bound on 2 idle cores); "
              "load average (1, 5, 15 min) "
-             f"{load[:3]} at the start, {load[3:]} at the end: the machine was shared",
+             f"{load[:3]} at the start, {load[3:]} at the end (the run's own work included)",
              "Section run times [s]: " + ", ".join(f"{s.key} {s.seconds:.0f}" for s in sections)]
     titles = {"sweep": "1. Resolution sweep (Fig. 8 protocol)", "overlap": "2. Overlap gain",
               "working_distance": "3. Working distance",

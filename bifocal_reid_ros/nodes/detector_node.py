@@ -2,8 +2,9 @@
 
 ``backend: stereo`` (perception/stereo_detection.py) subscribes the rectified overlap pair
 (``stereo/{rectilinear,fisheye}/image_rect`` + ``camera_info``), ``rectilinear/image_raw`` (appearance
-verification, far people) and, for the fisheye view, ``fisheye/dewarped/image`` (its header: the
-dewarped boxes come from the stereo candidates); all of one stamp are processed together, as
+verification, far people) and, for the fisheye view, ``fisheye/dewarped/camera_info`` (its header and
+camera: the dewarped boxes come from the stereo candidates, so the dewarped image itself is not
+needed); all of one stamp are processed together, as
 consecutive frames (``StereoSequenceDetector``: the far search spread over ``stereo.far_phases`` sets).
 Otherwise it subscribes per view in ``views`` either the image (``backend: appearance``, the
 multi-scale HOG of perception/appearance.py, ``hog``, the plain OpenCV detector, or ``onnx``,
@@ -202,9 +203,10 @@ class DetectorNode(Node):
             if self.backend == "external":
                 self.inputs.subscribe(PersonDetectionArray, f"{view}/external/detections",
                                       lambda m, v=view: self._on_external(v, m), SENSOR_SUBSCRIBER)
-            elif self.stereo:
-                topic = "fisheye/dewarped/image" if view == "fisheye" else "rectilinear/image_raw"
-                self.inputs.subscribe(Image, topic, lambda m, v=view: self._on_stereo_input(v, m), SENSOR_SUBSCRIBER)
+            elif self.stereo:  # the fisheye member of a set is its dewarped camera_info (_on_info)
+                if view == "rectilinear":
+                    self.inputs.subscribe(Image, "rectilinear/image_raw",
+                                          lambda m: self._on_stereo_input("rectilinear", m), SENSOR_SUBSCRIBER)
             else:
                 topic = ("fisheye/dewarped/image" if values["fisheye.view"] == "dewarped" else "fisheye/image_raw") \
                     if view == "fisheye" else "rectilinear/image_raw"
@@ -251,6 +253,8 @@ class DetectorNode(Node):
             self.infos[key], self.info_keys[key], self.cameras = msg, content, None
             self.get_logger().info(f"{INFO_TOPICS[key]}: calibration {msg.width}x{msg.height} "
                                    f"k={[round(float(v), 3) for v in msg.k]}; cameras follow it")
+        if self.stereo and key == "dewarped":  # published with each dewarped frame, with its header
+            self._on_stereo_input("fisheye", msg)
 
     def _cameras(self) -> dict:
         """Image camera per view (and the raw fisheye); CameraInfoError naming what is missing or bad."""
@@ -300,8 +304,8 @@ class DetectorNode(Node):
         return StereoSequenceDetector(StereoPersonDetector(rig, mounting_from_values(values), settings, self.detector,
                                                            values["stereo.far_thread"]), values["stereo.far_phases"])
 
-    def _on_stereo_input(self, key: str, msg: Image):
-        """One image of the stereo backend's set; the set is detected once all four arrived."""
+    def _on_stereo_input(self, key: str, msg: Image | CameraInfo):
+        """One message of the stereo backend's set; the set is detected once all four arrived."""
         if not self._wanted():
             return
         frame = self.sync.add(key, stamp_key(msg.header), msg)
