@@ -32,9 +32,10 @@ nodes:
   # mapped here onto the rig's: left is the rectilinear camera, right the fisheye.
   # Heights take the median disparity of a person's torso band, so the matcher runs its cheapest
   # mode that keeps them (README, "Speed levers"): SGBM_3WAY, no left-right check, no weighted
-  # median (0.36x the CPU of the node defaults on these windows, heights within 4 mm).
+  # median, no hole filling (0.20x the CPU of the node defaults on these windows, heights within 4 mm).
   - executable: disparity_node
-    params: {roi_mode: true, disparity_range: 64, sgbm_mode: 2, left_right_check: false, median_radius: 0}
+    params: {roi_mode: true, disparity_range: 64, sgbm_mode: 2, left_right_check: false, median_radius: 0,
+             fill_holes: false}
     remaps: {left/image_rect: stereo/rectilinear/image_rect, left/camera_info: stereo/rectilinear/camera_info,
              right/image_rect: stereo/fisheye/image_rect, right/camera_info: stereo/fisheye/camera_info,
              disparity: stereo/disparity, points2: stereo/points2,
