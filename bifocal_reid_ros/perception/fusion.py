@@ -19,7 +19,11 @@ A gallery height with its own sigma s_g (measured at enrolment) widens the inter
 e = sqrt(e_track^2 + s_g^2), the sigma of the difference of two independent estimates, and
 ``height_floor_m`` f adds what neither sigma holds: e = sqrt(e_track^2 + s_g^2 + f^2). The
 filter's sigma is the stereo noise and the mounting's calibration uncertainty (perception/height.py:
-shared by a track's frames, so it stays in a live-track gallery height's sigma too); posture,
+shared by a track's frames, so it stays in a live-track gallery height's sigma too). A gallery
+height measured by the same rig shares that mounting error with the probe, so their difference
+holds only its pitch part times the difference of the two distances: adding both sigmas as if
+independent makes the gate wider than it has to be, never narrower (the conservative side;
+telling the parts apart would need each height's distance in the gallery). Posture,
 head bob, hair, shoes and the box's extent shift a person's measured height by centimetres
 between two sightings (experiment 4 measures 2-4 cm RMS per measurement with true boxes on the
 robot rig), and a gate narrower than that rejects the very person it should keep.
