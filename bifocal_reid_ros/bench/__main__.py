@@ -109,10 +109,13 @@ def _aravis():
 
 
 def _graph():
-    """Measure the whole graph with the default detector, the ground-truth ablation beside it in the same run."""
+    """Measure the whole graph with the default detector, the ground-truth ablation beside it in the same run.
+
+    Three starts (medians): what one start of the graph delivers varies by a few identities/s.
+    """
     from bifocal_reid_ros.bench.graph import bench_graph
     from bifocal_reid_ros.graph import GROUNDTRUTH_ABLATION
-    return bench_graph(seconds=10.0, rates=(5.0, 8.0, 10.0, 12.0), runs=1, beside=(GROUNDTRUTH_ABLATION,))
+    return bench_graph(seconds=10.0, rates=(5.0, 8.0, 10.0, 12.0), runs=3, beside=(GROUNDTRUTH_ABLATION,))
 
 
 def _graph_groundtruth():
