@@ -120,12 +120,19 @@ def row_max_histograms(patterns: np.ndarray, bins: int, block: int, step: int) -
     cell = (cell_row[:, None] * cell_cols + cell_col[None, :])[None]
     image = np.arange(count)[:, None, None]
     index = ((image * cell_rows * cell_cols + cell) * bins + cropped).ravel()
-    cells = np.bincount(index, minlength=count * cell_rows * cell_cols * bins)
+    # A window holds at most block^2 pixels: counts in the smallest type that holds them, so
+    # the window sums below move a fraction of int64's memory (they dominate the time).
+    counts = np.min_scalar_type(block * block)
+    cells = np.bincount(index, minlength=count * cell_rows * cell_cols * bins).astype(counts)
     cells = cells.reshape(count, cell_rows, cell_cols, bins)
     # A window is k x k cells: sum k shifted cell slices along each axis.
-    windows = sum(cells[:, i:i + rows] for i in range(k))
-    windows = sum(windows[:, :, j:j + cols] for j in range(k))
-    return windows.max(axis=2)
+    windows = cells[:, :rows].copy()
+    for i in range(1, k):
+        windows += cells[:, i:i + rows]
+    row_windows = windows[:, :, :cols].copy()
+    for j in range(1, k):
+        row_windows += windows[:, :, j:j + cols]
+    return row_windows.max(axis=2).astype(np.int64)
 
 
 def _pool(images: np.ndarray) -> np.ndarray:
