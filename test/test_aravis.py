@@ -96,8 +96,8 @@ class FakeGigECamera:
             self.process.wait(5)
 
 
-# Tests name fake_gv before ros, so that their nodes stop while the camera still answers: with
-# the camera gone first, camera_node takes more than the harness's 5 s grace to end on SIGINT.
+# Tests name fake_gv before ros, so that their nodes stop while the camera still answers (a node
+# whose camera has gone ends promptly too: test_sigint_ends_the_node_promptly_after_its_camera_is_gone).
 @pytest.fixture
 def fake_gv():
     camera = FakeGigECamera()
@@ -288,6 +288,22 @@ def test_a_camera_that_disappears_is_an_error_the_other_streams_and_it_reconnect
     assert ros.wait_for(lambda: len(fish) >= lost_at + 5, 20, process=node), node.output()
     assert ros.wait_for(lambda: camera_levels(diagnostics, "fisheye")[-1] == 0, 5)
     assert node.returncode is None
+
+
+@needs_aravis
+def test_sigint_ends_the_node_promptly_after_its_camera_is_gone(fake_gv, ros, tmp_path):
+    diagnostics = ros.collect(DiagnosticArray, "/diagnostics")
+    node = start_node(ros, tmp_path, {"require_both": False})
+    assert ros.wait_for(lambda: 0 in camera_levels(diagnostics, "fisheye"), 30, process=node), node.output()
+    fake_gv.kill()
+    assert ros.wait_for(lambda: 2 in camera_levels(diagnostics, "fisheye"), 30, process=node), node.output()
+    time.sleep(2.0)  # into the reconnect attempts
+    node.signal(signal.SIGINT)
+    start = time.monotonic()
+    code = node.wait(20)
+    # ros2 launch escalates to SIGTERM 5 s after SIGINT: a clean end must come well before.
+    assert time.monotonic() - start < 3.0 and code == 0, (time.monotonic() - start, code, node.output())
+    assert "Traceback" not in node.output(), node.output()
 
 
 @needs_aravis

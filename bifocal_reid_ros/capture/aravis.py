@@ -548,10 +548,17 @@ class StreamingCamera:
         self.clock = "clock latch"
         self.on_latch(*sample)
 
-    def close(self) -> None:
-        """Stop the camera thread and close the camera."""
+    def close(self, timeout_s: float = 1.0) -> None:
+        """Stop the camera thread and close the camera.
+
+        A thread still busy after ``timeout_s`` is inside an Aravis call to a device that has
+        gone (each control command then waits out its retries, seconds): it is left to end
+        with the process (a daemon thread), and the camera it holds is not closed under it.
+        """
         self._stop.set()
-        self._thread.join(timeout=5)
+        self._thread.join(timeout=timeout_s)
+        if self._thread.is_alive():
+            return
         with self._lock:
             if self.camera is not None:
                 self.camera.close()

@@ -280,7 +280,12 @@ class CameraNode(Node):
             pair = self.pair_source.next_pair(0.2)
             if pair is not None:
                 self.frame_rate.produced()
-                self._publish(pair.frames, Time(nanoseconds=pair.stamp_ns).to_msg())
+                try:
+                    self._publish(pair.frames, Time(nanoseconds=pair.stamp_ns).to_msg())
+                except RuntimeError:  # rclpy's RCLError once a signal has shut the context down
+                    if self.context.ok():
+                        raise
+                    return
 
     def _read_pair(self):
         try:
