@@ -82,6 +82,7 @@ TOP_BLEED_PX = 2.5          # coarse pixels the disparity bleeds above an object
 MIN_POINTS = 20             # an object needs this many matched pixels
 MIN_FILL = 0.6              # share of a candidate's height x width (in pixels) its points must fill
 CELL_MIN_M = 0.4            # vertical extent a u-disparity cell needs to count as upright structure
+BODY_HALF_DEPTH_M = 0.3     # a walking person's surface in one image column spans about +-0.3 m of depth (limbs)
 PERSON_RADIUS_M = 0.25      # boxes: a person as a 0.5 m wide cylinder (width is not measured finely enough)
 FAR_NEAR_SHARE = 1.15       # a far hit whose body disparity exceeds 1.15 x that its standing depth implies is near
 FAR_CANDIDATE_M = 9.0       # beyond, a 1 px disparity error is 2 m: a cluster needs HOG's support
@@ -216,6 +217,11 @@ class StereoPersonDetector:
         self._rays = np.stack([(u - self.cx) / self.fx, (v - self.cy) / self.fy, np.ones_like(u)], axis=-1)
         # A point's height above the ground is linear in its depth along its pixel's ray.
         self._ray_up = (self._rays @ self.ground.normal).astype(np.float32)
+        # A disparity bin's depth span shrinks with the square of the distance (9 cm at 2 m): each
+        # bin's window of the bins within a walking body's depth, for the upright-structure test.
+        bins = np.arange(settings.disparity_range + 1)
+        half = np.floor(BODY_HALF_DEPTH_M * bins ** 2 / (self.fx * rig.baseline_m) + 0.5).astype(int)
+        self._window_lo, self._window_hi = np.maximum(bins - half, 0), np.minimum(bins + half, bins[-1]) + 1
         self.stereo_range_m = settings.max_distance_m
         self._projection = np.array([[self.fx, 0.0, self.cx, 0.0], [0.0, self.fy, self.cy, 0.0], [0.0, 0.0, 1.0, 0.0]])
         a = self.appearance.settings
@@ -256,9 +262,7 @@ class StereoPersonDetector:
         cells = pb * self.size[0] + cols_up
         grid = np.bincount(cells, weights=pz / self.fy,  # metres of vertical extent per pixel
                            minlength=rows * self.size[0]).reshape(rows, self.size[0])
-        # 4-connected: the few pixels of intermediate disparity at a person's edge (the matcher's
-        # fattening) must not bridge a person to whatever stands behind.
-        stats = cv2.connectedComponentsWithStats((grid > CELL_MIN_M).astype(np.uint8), connectivity=4)[2]
+        stats = cv2.connectedComponentsWithStats(self._upright_cells(grid), connectivity=4)[2]
         out = []
         # Each blob's bounding cells (first column, first disparity, columns, disparities).
         for u0, d0, width, depth, _ in stats[1:]:
@@ -279,13 +283,27 @@ class StereoPersonDetector:
             np.maximum.at(tops, u - u0, h)
             tops = cv2.medianBlur(tops.astype(np.float32)[None, :], 3)[0] if len(tops) >= 3 else tops
             cuts = (np.diff(core) > MAX_COLUMN_GAP) | (np.abs(np.diff(tops[core])) > TOP_JUMP_M)
-            for run in np.split(core, np.flatnonzero(cuts) + 1):
-                ua, ub = u0 + run[0], u0 + run[-1]
+            for first, last in _widened_runs(np.split(core, np.flatnonzero(cuts) + 1), profile):
+                ua, ub = u0 + first, u0 + last
                 members = inside[(u >= ua) & (u <= ub)]
                 depth = pz[members]
                 rays = self._rays[rows_up[members], cols_up[members]]
                 out += self._cluster(rays * depth[:, None], ph[members], depth, ub - ua + 1)
         return out
+
+    def _upright_cells(self, grid: np.ndarray) -> np.ndarray:
+        """Return the u-disparity cells of upright structure (uint8 mask of ``grid``, disparity bins x columns).
+
+        A cell counts when its column holds ``CELL_MIN_M`` of vertical extent within a walking
+        body's depth of it (``BODY_HALF_DEPTH_M``; at 2 m a person's column spreads over up to 9
+        bins, at 4 m its extent is split between two), and the cell itself at least its even
+        share of that: the few pixels of intermediate disparity at a person's edge (the matcher's
+        fattening) must not bridge a person to whatever stands behind (hence also 4-connected).
+        """
+        summed = np.vstack([np.zeros((1, grid.shape[1])), np.cumsum(grid, axis=0)])
+        support = summed[self._window_hi] - summed[self._window_lo]
+        share = CELL_MIN_M / (self._window_hi - self._window_lo)[:, None]
+        return ((support > CELL_MIN_M) & (grid > share)).astype(np.uint8)
 
     def _cluster(self, pts: np.ndarray, heights: np.ndarray, depths: np.ndarray, columns: int) -> list[Candidate]:
         s = self.settings
@@ -300,7 +318,8 @@ class StereoPersonDetector:
                 and top >= MIN_ASPECT * width):
             return []
         # A solid object fills its silhouette; far ground noise above the threshold height is sparse.
-        if len(pts) < MIN_FILL * top * width * (self.fx / distance) * (self.fy / distance):
+        # Its points are those above MIN_POINT_HEIGHT_M: the silhouette they can fill starts there.
+        if len(pts) < MIN_FILL * (top - MIN_POINT_HEIGHT_M) * width * (self.fx / distance) * (self.fy / distance):
             return []
         ground = pts - np.outer(pts @ self.ground.normal + self.ground.offset, self.ground.normal)
         return [Candidate(np.median(ground, axis=0), top, width, distance)]
@@ -483,6 +502,36 @@ class StereoSequenceDetector:
         # stereo box over them, a disparity spike): one frame's drop must not end the track.
         self._far_people = far
         return found
+
+
+def _widened_runs(runs: list[np.ndarray], profile: np.ndarray) -> list[tuple[int, int]]:
+    """Return the (first, last) column of each core run, widened over its object's adjacent upright columns.
+
+    A person's tallest columns are those through its legs; beside them a column holds the torso
+    and an arm alone (about 40 % of the tallest), under the core share: the core spans the legs
+    (0.2 m side-on in mid-stance), the person is as wide as its upper body. A run is widened
+    while the next column still holds ``CELL_MIN_M`` of vertical extent (``profile``, per
+    column), up to the lowest column between it and the neighbouring run, which neither takes.
+    """
+    upright = profile >= CELL_MIN_M
+    out = []
+    for i, run in enumerate(runs):
+        lo = 0 if i == 0 else _valley(profile, runs[i - 1][-1], run[0]) + 1
+        hi = len(profile) - 1 if i == len(runs) - 1 else _valley(profile, run[-1], runs[i + 1][0]) - 1
+        first, last = int(run[0]), int(run[-1])
+        while first > lo and upright[first - 1]:
+            first -= 1
+        while last < hi and upright[last + 1]:
+            last += 1
+        out.append((first, last))
+    return out
+
+
+def _valley(profile: np.ndarray, left_end: int, right_start: int) -> int:
+    """Return the lowest column strictly between two runs, or ``right_start`` when they touch (a top jump)."""
+    if right_start - left_end < 2:
+        return right_start
+    return left_end + 1 + int(np.argmin(profile[left_end + 1:right_start]))
 
 
 def _finer_rows(appearance: AppearanceDetector, grey: np.ndarray, box, check: Detection) -> Detection:
