@@ -12,13 +12,14 @@ from bifocal_reid_ros.perception.appearance import (WINDOW_PERSON_PX, Appearance
 from bifocal_reid_ros.perception.detection import iou_matrix
 from bifocal_reid_ros.perception.stereo_detection import (FAR_NEAR_M, StereoDetectionSettings,
                                                           StereoPersonDetector, StereoRig, StereoSequenceDetector)
-from bifocal_reid_ros.rectify.dewarp import PerspectiveDewarper
+from bifocal_reid_ros.rectify.dewarp import DEFAULT_HFOV_DEG, DEFAULT_SIZE, PerspectiveDewarper
 from bifocal_reid_ros.rectify.stereo_rectify import StereoRectifier
 from bifocal_reid_ros.rig.rig import Mounting, default_rig
+from bifocal_reid_ros.sim.body import Body, Build
 from bifocal_reid_ros.sim.render import renderer_for, scaled_rig
 from bifocal_reid_ros.sim.scenario import load_scenario
 from bifocal_reid_ros.sim.textures import dataset_appearance, dataset_identities, procedural_appearance
-from bifocal_reid_ros.sim.world import Person, WorldState
+from bifocal_reid_ros.sim.world import Person, WorldState, rig_centre
 
 SECURITY = Mounting(4.0, 30.0)
 
@@ -88,6 +89,33 @@ def test_clutter_is_never_reported_as_a_person_in_a_scene_without_people():
     sequence = StereoSequenceDetector(detector)
     for _ in sequence.groups:
         assert sequence.detect(*rect.apply(frame.rectilinear, frame.fisheye), frame.rectilinear) == found
+
+
+def test_stereo_finds_near_side_on_walking_people_at_their_box_in_both_views():
+    # The robot rig as the graph runs it: full resolution, dewarp_node's default view. Side on,
+    # a walking person's leg columns (its tallest) span 0.15-0.6 m over a stride and each of
+    # its columns spreads over several disparity bins at 2 m: once missed as too narrow.
+    rig = default_rig()
+    rect = StereoRectifier(rig)
+    dewarp = PerspectiveDewarper(rig.fisheye, *DEFAULT_SIZE, hfov_deg=DEFAULT_HFOV_DEG)
+    detector = StereoPersonDetector(StereoRig(rect.left_camera, rect.baseline_m, rect.rotation_left, rig.rectilinear,
+                                              dewarp.camera, rig.rotation, rig.translation), rig.mounting)
+    renderer = renderer_for(rig)
+    lateral = float(rig_centre(rig)[1])  # straight ahead, between the two cameras
+    missed = []
+    for i, (distance, phase) in enumerate([(2.0, 0.0), (2.0, math.pi / 2), (2.5, 0.0), (3.0, math.pi / 4)]):
+        for heading in (math.pi / 2, -math.pi / 2):
+            person = Person("p", distance, lateral, heading, 1.75, procedural_appearance(np.random.default_rng(i)),
+                            Body(Build(0.02, 0.025), phase))
+            frame = renderer.render(WorldState((person,)), 500.0, np.random.default_rng(i))
+            truth = frame.people["rectilinear"][0]
+            assert truth.fully_visible
+            found = detector.detect(*rect.apply(frame.rectilinear, frame.fisheye), frame.rectilinear)
+            if not found["rectilinear"] or iou_matrix([d.box for d in found["rectilinear"]], [truth.box]).max() < 0.5:
+                missed.append((distance, phase, heading))
+            elif len(found["rectilinear"]) != 1 or len(found["fisheye"]) != 1:
+                missed.append((distance, phase, heading, "not one person in each view"))
+    assert missed == []
 
 
 def full_rig_detector(rig):
