@@ -8,11 +8,15 @@
    between ``MIN_POINT_HEIGHT_M`` and ``MAX_POINT_HEIGHT_M``.
 3. **Upright clusters**: those points are accumulated in a u-disparity grid, each weighted by
    the vertical extent of its pixel [m], so an upright object is a connected blob whatever
-   its distance; blobs become clusters with a distance (median disparity), a 3D width and a
-   top height; its width counts the columns with at least half the tallest column's extent
-   (the coarse disparity bleeds past an object's sides). A cluster of person size
-   (``min_height_m``..``max_height_m`` tall, filling ``MIN_FILL`` of its silhouette: far ground
-   noise is sparse), ``min_width_m``..``max_width_m`` wide, at least
+   its distance (a cell is upright structure when its column holds ``CELL_MIN_M`` within a
+   walking body's depth, ``BODY_HALF_DEPTH_M``, of it: near, one disparity bin is a few cm
+   deep and a person's column spreads over several); blobs become clusters with a distance
+   (median disparity), a 3D width and a top height. Its core columns hold at least half the
+   tallest column's extent (the coarse disparity bleeds past an object's sides); for a person
+   those are the legs' columns, so each run of core columns is widened over the adjacent
+   columns still holding ``CELL_MIN_M`` (torso and arms) for its width. A cluster of person
+   size (``min_height_m``..``max_height_m`` tall, filling ``MIN_FILL`` of its silhouette above
+   ``MIN_POINT_HEIGHT_M``: far ground noise is sparse), ``min_width_m``..``max_width_m`` wide, at least
    ``MIN_ASPECT`` x as tall as wide) is a candidate. People side by side are separate when more
    than ``MAX_COLUMN_GAP`` columns between them are lower than half the taller one, and a
    person beside a pole, sign or wall where the columns' top height jumps (``TOP_JUMP_M``);
