@@ -14,7 +14,8 @@
    (median disparity), a 3D width and a top height. Its core columns hold at least half the
    tallest column's extent (the coarse disparity bleeds past an object's sides); for a person
    those are the legs' columns, so each run of core columns is widened over the adjacent
-   columns still holding ``CELL_MIN_M`` (torso and arms) for its width. A cluster of person
+   columns still holding ``CELL_MIN_M`` (torso and arms) for its width and fill; its distance
+   and ground point stay the core's (a person stands on its legs). A cluster of person
    size (``min_height_m``..``max_height_m`` tall, filling ``MIN_FILL`` of its silhouette above
    ``MIN_POINT_HEIGHT_M``: far ground noise is sparse), ``min_width_m``..``max_width_m`` wide, at least
    ``MIN_ASPECT`` x as tall as wide) is a candidate. People side by side are separate when more
@@ -287,12 +288,14 @@ class StereoPersonDetector:
             np.maximum.at(tops, u - u0, h)
             tops = cv2.medianBlur(tops.astype(np.float32)[None, :], 3)[0] if len(tops) >= 3 else tops
             cuts = (np.diff(core) > MAX_COLUMN_GAP) | (np.abs(np.diff(tops[core])) > TOP_JUMP_M)
-            for first, last in _widened_runs(np.split(core, np.flatnonzero(cuts) + 1), profile):
-                ua, ub = u0 + first, u0 + last
-                members = inside[(u >= ua) & (u <= ub)]
+            runs = np.split(core, np.flatnonzero(cuts) + 1)
+            for run, (first, last) in zip(runs, _widened_runs(runs, profile)):
+                # Its size from the widened columns, its place from the core's (a person's legs).
+                members = inside[(u >= u0 + first) & (u <= u0 + last)]
+                in_core = (cols_up[members] >= u0 + run[0]) & (cols_up[members] <= u0 + run[-1])
                 depth = pz[members]
                 rays = self._rays[rows_up[members], cols_up[members]]
-                out += self._cluster(rays * depth[:, None], ph[members], depth, ub - ua + 1)
+                out += self._cluster(rays * depth[:, None], ph[members], depth, last - first + 1, in_core)
         return out
 
     def _upright_cells(self, grid: np.ndarray) -> np.ndarray:
@@ -309,11 +312,12 @@ class StereoPersonDetector:
         share = CELL_MIN_M / (self._window_hi - self._window_lo)[:, None]
         return ((support > CELL_MIN_M) & (grid > share)).astype(np.uint8)
 
-    def _cluster(self, pts: np.ndarray, heights: np.ndarray, depths: np.ndarray, columns: int) -> list[Candidate]:
+    def _cluster(self, pts: np.ndarray, heights: np.ndarray, depths: np.ndarray, columns: int,
+                 in_core: np.ndarray) -> list[Candidate]:
         s = self.settings
-        if len(pts) < MIN_POINTS:
+        if in_core.sum() < MIN_POINTS:
             return []
-        distance = float(np.median(depths))
+        distance = float(np.median(depths[in_core]))
         width = columns * distance / self.fx
         # The coarse disparity bleeds ~2.5 of its pixels above the head (measured on the
         # simulator: +0.03 m at 4 m, +0.15 m at 11 m before this correction).
@@ -325,7 +329,7 @@ class StereoPersonDetector:
         # Its points are those above MIN_POINT_HEIGHT_M: the silhouette they can fill starts there.
         if len(pts) < MIN_FILL * (top - MIN_POINT_HEIGHT_M) * width * (self.fx / distance) * (self.fy / distance):
             return []
-        ground = pts - np.outer(pts @ self.ground.normal + self.ground.offset, self.ground.normal)
+        ground = pts[in_core] - np.outer(pts[in_core] @ self.ground.normal + self.ground.offset, self.ground.normal)
         return [Candidate(np.median(ground, axis=0), top, width, distance)]
 
     def boxes(self, candidate: Candidate) -> dict:
