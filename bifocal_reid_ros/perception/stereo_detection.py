@@ -319,9 +319,10 @@ class StereoPersonDetector:
             return []
         distance = float(np.median(depths[in_core]))
         width = columns * distance / self.fx
-        # The coarse disparity bleeds ~2.5 of its pixels above the head (measured on the
-        # simulator: +0.03 m at 4 m, +0.15 m at 11 m before this correction).
-        top = float(np.percentile(heights, 98)) - TOP_BLEED_PX * distance / self.fy
+        # The top from the core columns (through the head), not the lower arms beside them. The
+        # coarse disparity bleeds ~2.5 of its pixels above the head (measured on the simulator:
+        # +0.03 m at 4 m, +0.15 m at 11 m before this correction).
+        top = float(np.percentile(heights[in_core], 98)) - TOP_BLEED_PX * distance / self.fy
         if not (s.min_height_m <= top <= s.max_height_m and s.min_width_m <= width <= s.max_width_m
                 and top >= MIN_ASPECT * width):
             return []
