@@ -106,9 +106,9 @@ def graph_nodes(rig_file: Path, view_file: Path, gallery: Path, camera: dict | N
     files = [rig_file, view_file]
     reid = dict(reid or {}, gallery=str(gallery))
     nodes = [NodeSpec("camera_node", dict(camera), files)] if camera is not None else []
-    detector_spec = NodeSpec("detector_node", {**(detector_params or {}), "backend": "external"}, files,
-                             remaps=GROUNDTRUTH_DETECTIONS) if detector == GROUNDTRUTH_ABLATION \
-        else NodeSpec("detector_node", {**(detector_params or {}), "backend": detector}, files)
+    truth = detector == GROUNDTRUTH_ABLATION  # the external backend on the bag's true boxes
+    detector_spec = NodeSpec("detector_node", {**(detector_params or {}), "backend": "external" if truth else detector},
+                             files, remaps=dict(GROUNDTRUTH_DETECTIONS) if truth else {})
     nodes += [
         NodeSpec("dewarp_node", {}, files),
         NodeSpec("disparity_node", dict(DISPARITY_PARAMS), files,
