@@ -4,8 +4,8 @@ import dataclasses
 import numpy as np
 import pytest
 
-from bifocal_reid_ros.perception.fusion import (PATH_LONG, PATH_NEAR, PATH_OVERLAP, FusionSettings, ViewObservation,
-                                                choose_path, decide, fuse_rankings, reject_by_height)
+from bifocal_reid_ros.perception.fusion import (PATH_LONG, PATH_NEAR, PATH_OVERLAP, FusionSettings, TrackEvidence,
+                                                ViewObservation, choose_path, decide, fuse_rankings, reject_by_height)
 from bifocal_reid_ros.perception.height import TrackHeight
 
 # Fisheye view 200 x 150, rectilinear 320 x 240; usable probes are >= 0.5 * 128 = 64 px tall.
@@ -118,3 +118,51 @@ def test_height_floor_keeps_a_person_measured_a_few_centimetres_off():
     assert decide(1, fisheye, None, track_height(1.75, 0.01), gallery, SETTINGS).person_id == "owner"
     no_floor = dataclasses.replace(SETTINGS, height_floor_m=0.0)
     assert decide(1, fisheye, None, track_height(1.75, 0.01), gallery, no_floor).person_id == ""
+
+
+def test_track_evidence_carries_a_clear_frame_over_noisy_ones_within_its_window():
+    # One clear frame of "owner" (0.2 against a typical 1.0), then frames where the owner is only
+    # marginally first (0.95 against 1.0: confidence 0.05 - epsilon, unknown on their own).
+    clear = (("owner", 0.2), ("b", 1.0), ("c", 1.1))
+    noisy = (("owner", 0.96), ("b", 1.0), ("c", 1.05))
+    box = (50, 20, 40, 100)
+    evidence = TrackEvidence(window_s=1.0)
+    assert decide(1, obs(box, ranking=clear), None, None, {}, SETTINGS, evidence, 0.0).person_id == "owner"
+    alone = [decide(1, obs(box, ranking=noisy), None, None, {}, SETTINGS).person_id for _ in range(3)]
+    pooled = [decide(1, obs(box, ranking=noisy), None, None, {}, SETTINGS, evidence, t).person_id
+              for t in (0.1, 0.2, 0.3)]
+    assert alone == ["", "", ""] and pooled == ["owner"] * 3
+    # Past the window only the noisy frames are left: the track is unknown again.
+    later = decide(1, obs(box, ranking=noisy), None, None, {}, SETTINGS, evidence, 1.25)
+    assert later.person_id == "" and later.ranking[0][0] == "owner"
+
+
+def test_track_evidence_window_zero_decides_each_frame_alone_and_tracks_stay_apart():
+    evidence = TrackEvidence(window_s=0.0)
+    first, second = (("a", 0.3), ("b", 1.0)), (("b", 0.3), ("a", 1.0))
+    box = (50, 20, 40, 100)
+    assert decide(1, obs(box, ranking=first), None, None, {}, SETTINGS, evidence, 0.0).person_id == "a"
+    assert decide(1, obs(box, ranking=second), None, None, {}, SETTINGS, evidence, 0.1).person_id == "b"
+    pooling = TrackEvidence(window_s=5.0)
+    assert pooling.pool(1, 0.0, first)[0][0] == "a"
+    assert pooling.pool(2, 0.0, second)[0][0] == "b"  # another track's frames do not mix in
+
+
+def test_track_evidence_scores_a_person_missing_from_a_frame_with_its_largest():
+    evidence = TrackEvidence(window_s=5.0)
+    evidence.pool(1, 0.0, [("a", 0.5), ("b", 1.0), ("c", 2.0)])
+    pooled = dict(evidence.pool(1, 1.0, [("b", 0.4), ("a", 0.8)]))  # c not listed: takes 0.8
+    assert pooled == pytest.approx({"a": 0.65, "b": 0.7, "c": 1.4})
+
+
+def test_track_evidence_forgets_silent_tracks_and_refuses_older_stamps():
+    evidence = TrackEvidence(window_s=1.0)
+    evidence.pool(1, 0.0, [("a", 0.5), ("b", 1.0)])
+    evidence.expire(0.5)
+    assert evidence.pool(1, 0.6, [("b", 0.5), ("a", 1.0)]) == [("a", 0.75), ("b", 0.75)]
+    evidence.expire(2.0)  # no frame of track 1 within [1.0, 2.0]: a new track 1 starts afresh
+    assert evidence.pool(1, 2.0, [("b", 0.5), ("a", 1.0)]) == [("b", 0.5), ("a", 1.0)]
+    with pytest.raises(ValueError, match="older than its last"):
+        evidence.pool(1, 1.5, [("a", 0.5)])
+    with pytest.raises(ValueError, match="window_s"):
+        TrackEvidence(-1.0)

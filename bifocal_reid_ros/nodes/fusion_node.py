@@ -6,7 +6,8 @@ within the tolerance with ``approximate_sync``; a view silent for
 ``view_max_age_s`` is not waited for, and an array whose partner does not come within
 ``pairing_window_s``, or before a later pair completes, is decided alone) decide every track
 they contain, with the track's
-latest height (if not older than ``height_max_age_s``): one decision per track and frame.
+latest height (if not older than ``height_max_age_s``): one decision per track and frame, on
+the track's fused scores averaged over its last ``evidence_window_s`` (perception/fusion.py).
 Every output is in ``base_frame`` (z up) whatever view triggered it, stamped with the input's
 stamp: ``persons/identities`` (IdentityArray), ``persons/markers`` (an upright cylinder and a
 text per identified person with a position) and, for ``owner_id``, ``owner/pose``
@@ -39,7 +40,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from bifocal_reid_msgs.msg import GalleryMatch, Identity, IdentityArray, PersonDetection, PersonHeightArray, \
     ReIdResultArray
-from bifocal_reid_ros.perception.fusion import PATH_NEAR, FusionSettings, ViewObservation, decide
+from bifocal_reid_ros.perception.fusion import PATH_NEAR, FusionSettings, TrackEvidence, ViewObservation, decide
 from bifocal_reid_ros.perception.height import TrackHeight, mounting_ground
 from bifocal_reid_ros.perception.positions import STEREO, Headings, Position, PositionError, ground_foot_point, \
     ground_plane_in, transformed, yaw_quaternion
@@ -86,6 +87,8 @@ PARAMS = [
     Param("height_floor_m", 0.04, "height error the measurement and gallery sigmas do not hold (posture, hair, "
           "shoes, box extent), added in quadrature to the height gate's sigma [m]", min=0.0, max=1.0),
     Param("min_confidence", 0.05, "unknown when the confidence (s2 - s1) / s2 is below", min=0.0, max=1.0),
+    Param("evidence_window_s", 1.0, "a track's fused scores are averaged over its frames of this last window "
+          "before the decision (0 = every frame alone) [s]", min=0.0, max=60.0),
     Param("marker_lifetime_s", 1.0, "lifetime of the markers [s]", min=0.0, max=3600.0),
     BASE_FRAME_PARAM,
     Param("foot_sigma_px", 2.0, "localisation sigma of the near-path foot pixel (on the box's bottom edge in the "
@@ -114,6 +117,7 @@ class FusionNode(Node):
         self.schema = ParameterSchema(PARAMS)
         self.view_sizes = {view: None for view in VIEWS}  # (width, height) from each view's CameraInfo
         values = self.schema.declare(self)
+        self.evidence = None  # TrackEvidence, built with the settings
         self._build_settings(values)
         self._reject = RejectionLog(self)
         self.gallery = HeightReader(Path(values["gallery"]).expanduser())
@@ -168,6 +172,8 @@ class FusionNode(Node):
         sizes = [self.view_sizes[view] or (0, 0) for view in VIEWS]
         self.mounting = mounting_from_values(values)
         self.headings = Headings(values["heading_window_s"], values["heading_min_speed_mps"])
+        if self.evidence is None or self.evidence.window_s != values["evidence_window_s"]:
+            self.evidence = TrackEvidence(values["evidence_window_s"])  # a new window starts afresh
         self.settings = FusionSettings(*sizes, values["gallery_height_px"], values["min_height_fraction"],
                                        values["border_px"], values["unknown_distance"], values["min_confidence"],
                                        values["height_floor_m"])
@@ -246,6 +252,7 @@ class FusionNode(Node):
         self.heights = {t: h for t, h in self.heights.items() if stamp - h.stamp <= v["height_max_age_s"]}
         self.height_frames = {t: f for t, f in self.height_frames.items() if t in self.heights}
         self.headings.expire(stamp)
+        self.evidence.expire(stamp)
         frames = {view: msg.header.frame_id for view, msg in arrays.items()}
         seen = {view: {} for view in VIEWS}
         for view, msg in arrays.items():
@@ -263,7 +270,7 @@ class FusionNode(Node):
         for track_id in sorted(set(seen["fisheye"]) | set(seen["rectilinear"])):
             try:
                 d = decide(track_id, seen["fisheye"].get(track_id), seen["rectilinear"].get(track_id),
-                           self.heights.get(track_id), self.gallery.heights, self.settings)
+                           self.heights.get(track_id), self.gallery.heights, self.settings, self.evidence, stamp)
             except ValueError as err:
                 self._reject(f"track {track_id}", str(err))
                 continue

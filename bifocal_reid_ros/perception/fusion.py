@@ -30,6 +30,14 @@ robot rig), and a gate narrower than that rejects the very person it should keep
 It is applied whenever the track has a height: measured in the overlap, it still holds when
 the person walks on into the near or long range under the same track id.
 
+Evidence over time (``TrackEvidence``): a tracked person is the same person from frame to
+frame, so a track's fused scores are averaged over its frames of the last ``window_s`` seconds
+(a person missing from a frame's ranking takes that frame's largest score, as across views)
+before the rejection and the decision. One frame's re-id of a small or blurred probe is noisy;
+the mean over ten frames is not, while a window of about a second still follows a track that
+the tracker hands over to another person within that second. ``window_s`` 0 decides every
+frame alone.
+
 Decision: the best remaining candidate, with confidence = (s2 - s1) / s2 from the best two
 fused scores (1 when only one candidate is left). The track is unknown (empty person id)
 when s1 > ``unknown_distance`` (the best is not clearly closer than a typical gallery
@@ -38,6 +46,7 @@ person) or the confidence is below ``min_confidence``.
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Mapping, Sequence
 
@@ -150,12 +159,47 @@ def reject_by_height(ranking: Sequence, gallery_heights: Mapping, height: float,
     return kept, [pid for pid, _ in ranking if not keep.get(pid, True)]
 
 
+class TrackEvidence:
+    """Each track's fused rankings of the last ``window_s`` seconds, pooled (module docstring)."""
+
+    def __init__(self, window_s: float):
+        if not window_s >= 0:
+            raise ValueError(f"window_s: must be >= 0, got {window_s!r}")
+        self.window_s = window_s
+        self._frames = {}  # track id -> deque of (stamp [s], {person_id: fused score})
+
+    def pool(self, track_id: int, stamp: float, ranking: Sequence) -> list:
+        """Add the track's fused ``ranking`` of ``stamp``; return the mean over its window, best first."""
+        frames = self._frames.setdefault(track_id, deque())
+        if frames and stamp < frames[-1][0]:
+            raise ValueError(f"track {track_id}: stamp {stamp:.9f} s is older than its last {frames[-1][0]:.9f} s")
+        if ranking:
+            frames.append((stamp, dict(ranking)))
+        while frames and frames[0][0] < stamp - self.window_s:
+            frames.popleft()
+        people = sorted({pid for _, scores in frames for pid in scores})
+        pooled = [(pid, float(np.mean([scores.get(pid, max(scores.values())) for _, scores in frames])))
+                  for pid in people]
+        return sorted(pooled, key=lambda item: (item[1], item[0]))
+
+    def expire(self, stamp: float):
+        """Forget the tracks without a frame within the window before ``stamp``."""
+        self._frames = {t: f for t, f in self._frames.items() if f and f[-1][0] >= stamp - self.window_s}
+
+
 def decide(track_id: int, fisheye: ViewObservation | None, rectilinear: ViewObservation | None,
-           height: TrackHeight | None, gallery_heights: Mapping, settings: FusionSettings) -> Decision:
-    """Decide the identity of one track from its views' re-id and its height (see the module docstring)."""
+           height: TrackHeight | None, gallery_heights: Mapping, settings: FusionSettings,
+           evidence: TrackEvidence | None = None, stamp: float = 0.0) -> Decision:
+    """Decide the identity of one track from its views' re-id and its height (see the module docstring).
+
+    With ``evidence`` the frame's fused ranking (at ``stamp`` [s]) is pooled with the track's
+    earlier frames first; without, the frame is decided alone.
+    """
     path = choose_path(fisheye, rectilinear, settings)
     views = {PATH_NEAR: [fisheye], PATH_LONG: [rectilinear], PATH_OVERLAP: [fisheye, rectilinear]}[path]
     ranking = fuse_rankings([v.ranking for v in views])
+    if evidence is not None:
+        ranking = evidence.pool(track_id, stamp, ranking)
     rejected = []
     if height is not None and math.isfinite(height.height) and math.isfinite(height.sigma):
         ranking, rejected = reject_by_height(ranking, gallery_heights, height.height, height.sigma,
