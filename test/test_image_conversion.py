@@ -1,6 +1,7 @@
 """sensor_msgs/Image <-> numpy for every supported encoding, through real serialisation."""
 import array
 
+import cv2
 import numpy as np
 import pytest
 from rclpy.serialization import deserialize_message, serialize_message
@@ -128,6 +129,21 @@ def test_bayer_debayers_to_the_mosaiced_colour(encoding):
     assert out == "rgb8" and rgb.shape == (8, 10, 3)
     np.testing.assert_allclose(rgb[2:-2, 2:-2].reshape(-1, 3), np.tile(colour, (24, 1)), atol=1)
     assert abs(int(convert_encoding(mosaic, encoding, "mono8")[4, 4]) - 0.299 * 200 - 0.587 * 120 - 0.114 * 40) <= 2
+
+
+@pytest.mark.parametrize("encoding", ["bayer_rggb8", "bayer_bggr8", "bayer_gbrg8", "bayer_grbg8"])
+def test_rgb_mosaics_as_a_camera_of_that_pattern_takes_it(encoding):
+    # Each 2x2 cell holds the colour the pattern's letter names, at the letter's place.
+    rgb = np.zeros((6, 8, 3), np.uint8)
+    rgb[..., 0], rgb[..., 1], rgb[..., 2] = 200, 120, 40
+    mosaic = convert_encoding(rgb, "rgb8", encoding)
+    assert mosaic.shape == (6, 8) and mosaic.dtype == np.uint8
+    for i, letter in enumerate(encoding[len("bayer_"):-1]):
+        assert np.all(mosaic[i // 2::2, i % 2::2] == rgb[0, 0, _CELL[letter]]), (encoding, i, letter)
+    # A smooth image comes back through the camera's decoding within a grey level or two.
+    smooth = cv2.resize(_random_pixels("rgb8")[:4, :4], (40, 32), interpolation=cv2.INTER_CUBIC)
+    back, _ = decoded(convert_encoding(smooth, "rgb8", encoding), encoding)
+    assert np.abs(back[4:-4, 4:-4].astype(int) - smooth[4:-4, 4:-4]).mean() < 3
 
 
 @pytest.mark.parametrize("encoding, order", [("yuv422", "UYVY"), ("uyvy", "UYVY"),

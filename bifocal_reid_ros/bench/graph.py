@@ -51,6 +51,7 @@ from bifocal_reid_ros.bench.domains import acquire_domain_id
 from bifocal_reid_ros.graph import (GROUNDTRUTH_ABLATION, GraphRunner, NodeSpec, composed, exit_reason, graph_remaps,
                                     load_graph, read_graph)
 from bifocal_reid_ros.reliability.procstats import cpu_s, rss_kib
+from bifocal_reid_ros.ros_io.image import encodings_from
 from bifocal_reid_ros.rectify.stereo_rectify import default_rectified_size, native_focal_px
 from bifocal_reid_ros.rig.rig import Mounting, default_rig, load_rig, save_rig
 from bifocal_reid_ros.sim.render import scaled_rig
@@ -165,12 +166,12 @@ LATE_S = 1.0            # identities later than this after their frame count as 
 TARGETS = {"identities_hz": 10.0, "latency_p50_ms": 100.0, "latency_p95_ms": 200.0}
 
 
-def render_bag(folder: Path, rate_hz: float, seconds: float) -> tuple[Path, Path]:
+def render_bag(folder: Path, rate_hz: float, seconds: float, encoding: str = "rgb8") -> tuple[Path, Path]:
     """(bag, scenario): the 3-person scenario on ``folder``'s rig.yaml rendered for ``seconds``."""
     scenario = folder / "three_people.yaml"
     scenario.write_text(BENCH_SCENARIO.format(rate=float(rate_hz)))
     bag = folder / "three_people_bag"
-    subprocess.run([shutil.which("bifocal_sim"), "bag", str(scenario), "-o", str(bag),
+    subprocess.run([shutil.which("bifocal_sim"), "bag", str(scenario), "-o", str(bag), "--encoding", encoding,
                     "--frames", str(round(seconds * rate_hz))], check=True, capture_output=True, text=True)
     return bag, scenario
 
@@ -463,7 +464,7 @@ def _detector_name(detector: str) -> str:
 def bench_graph(seconds: float = 10.0, rates=(5.0, 8.0, 10.0, 12.0), runs: int = 1, modes=MODES, scale: float = 1.0,
                 bag_rate_hz: float = 10.0, bag_seconds: float = 6.0, warmup_s: float = 4.0,
                 echo: bool = False, detector: str | None = None, beside=(),
-                detector_params: dict | None = None) -> dict:
+                detector_params: dict | None = None, encoding: str = "rgb8") -> dict:
     """Measure the graph from a replayed bag on a rate ladder, each mode ``runs`` times (module docstring).
 
     ``detector``: detector_node's backend, None for config/graph.yaml's default (``groundtruth``:
@@ -478,7 +479,7 @@ def bench_graph(seconds: float = 10.0, rates=(5.0, 8.0, 10.0, 12.0), runs: int =
         rig_file, view_file = write_rig_files(work, scale)
         rig = load_rig(rig_file)
         rectified = default_rectified_size(rig, native_focal_px(rig))
-        bag, scenario = render_bag(work, bag_rate_hz, bag_seconds)
+        bag, scenario = render_bag(work, bag_rate_hz, bag_seconds, encoding)
         graphs = {}
         for name in detectors:
             nodes = graph_nodes(rig_file, view_file, work / "gallery.db", detector=name,
@@ -496,7 +497,7 @@ def bench_graph(seconds: float = 10.0, rates=(5.0, 8.0, 10.0, 12.0), runs: int =
     finally:
         shutil.rmtree(work, ignore_errors=True)
     common = {
-        "scale": scale, "image": f"{round(1936 * scale)}x{round(1216 * scale)} rgb8", "people": 3,
+        "scale": scale, "image": f"{round(1936 * scale)}x{round(1216 * scale)} {encoding}", "people": 3,
         "gallery_people": 3 + GALLERY_VISITORS,
         "disparity": f"ROI mode, rectified {rectified[0]}x{rectified[1]}, " + ", ".join(
             f"{k} {v}" for k, v in DISPARITY_PARAMS.items() if k not in ("roi_mode", "use_sim_time")),
@@ -549,10 +550,12 @@ def main(argv=None) -> int:
     parser.add_argument("--detector-param", action="append", default=[], metavar="NAME=VALUE",
                         type=_detector_param, help="a detector_node parameter (VALUE as YAML, e.g. "
                         "stereo.far_thread=false); repeatable")
+    parser.add_argument("--encoding", default="rgb8", choices=encodings_from("rgb8"),
+                        help="the bag's image encoding (bayer_rggb8: as a colour GigE camera delivers)")
     args = parser.parse_args(argv)
     print(json.dumps(bench_graph(args.seconds, args.rate, args.runs, args.modes, args.scale, echo=args.echo,
                                  detector=args.detector, beside=args.beside,
-                                 detector_params=dict(args.detector_param)),
+                                 detector_params=dict(args.detector_param), encoding=args.encoding),
                      indent=2))
     return 0
 

@@ -157,10 +157,21 @@ _CONVERSIONS = {
 }
 
 
+def _mosaic(rgb: np.ndarray, encoding: str) -> np.ndarray:
+    """Return the Bayer frame a colour camera with ``encoding``'s filter pattern takes of ``rgb``."""
+    pattern = encoding[len("bayer_"):-1]  # bayer_rggb8 -> "rggb": rows 0 and 1, columns 0 and 1
+    out = np.empty(rgb.shape[:2], np.uint8)
+    for i, colour in enumerate(pattern):
+        out[i // 2::2, i % 2::2] = rgb[i // 2::2, i % 2::2, "rgb".index(colour)]
+    return out
+
+
 def convert_encoding(pixels: np.ndarray, source: str, target: str) -> np.ndarray:
     """``pixels`` of encoding ``source`` as ``target`` (the same array when they agree)."""
     if source == target or {source, target} <= {"mono8", "8UC1"}:
         return pixels
+    if source == "rgb8" and target in _BAYER:  # what a camera delivers: simulated frames as raw ones
+        return _mosaic(pixels, target)
     try:
         return cv2.cvtColor(pixels, _CONVERSIONS[(source, target)])
     except KeyError:
@@ -169,7 +180,7 @@ def convert_encoding(pixels: np.ndarray, source: str, target: str) -> np.ndarray
 
 def encodings_from(source: str) -> tuple[str, ...]:
     """Return the encodings ``convert_encoding`` makes from ``source`` (``source`` first)."""
-    return (source, *(target for s, target in _CONVERSIONS if s == source))
+    return (source, *(target for s, target in _CONVERSIONS if s == source), *(_BAYER if source == "rgb8" else ()))
 
 
 COLOUR_ENCODINGS = ("rgb8", "bgr8", "rgba8", "bgra8", *RAW_ENCODINGS)
