@@ -88,3 +88,20 @@ def test_bifocal_detect_eval_gives_the_true_boxes_full_marks(tmp_path):
     assert all(b["recall"] == 1.0 and b["precision"] == 1.0 and b["ap"] == pytest.approx(1.0) for b in bands)
     assert (tmp_path / "recall.png").stat().st_size > 0
     assert "| rectilinear |" in (tmp_path / "evaluation.md").read_text()
+
+
+def test_bifocal_detect_eval_runs_detector_node_s_sequence_detector_on_consecutive_frames(tmp_path):
+    scenario = tmp_path / "two_people.yaml"
+    scenario.write_text("rig: {file: default, height_m: 1.2, pitch_deg: 0.0}\nduration_s: 1.0\nrate_hz: 10.0\n"
+                        "lux: 500.0\nseed: 3\npeople:\n"
+                        "  - {id: a, texture: procedural, height_m: 1.75, waypoints: [[3.0, 0.6], [3.4, 0.0]], "
+                        "speed_mps: 0.8, mode: once}\n"
+                        "  - {id: b, texture: procedural, height_m: 1.70, waypoints: [[4.5, -1.0]], speed_mps: 0.0, "
+                        "mode: once}\n")
+    out = run("bifocal_reid_ros.cli.detect_eval", str(scenario), "--backend", "stereo_sequence", "--every", "1",
+              "--out", str(tmp_path / "o"))
+    assert out.returncode == 0, out.stderr
+    views = json.loads((tmp_path / "o" / "evaluation.json").read_text())["results"]["stereo_sequence"]["views"]
+    near = views["rectilinear"][0]  # 2-5 m (procedural people: HOG-verified only this near)
+    assert near["truths"] == 20  # two people on all 10 consecutive frames
+    assert near["recall"] >= 0.9 and near["precision"] >= 0.9, near

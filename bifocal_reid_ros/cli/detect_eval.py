@@ -9,7 +9,10 @@ Counting rules: perception/detection_eval.py. Writes ``evaluation.md``, ``evalua
 ``recall.png`` into ``--out``. ``--calibrate`` prints the HOG window -> person box calibration
 measured on the matched detections (needs people HOG recognises: ``--dataset``). Backend
 ``onnx`` runs the YOLO-family ONNX file ``--onnx-model`` on both views (default settings of
-perception/onnx_detection.py).
+perception/onnx_detection.py). Backend ``stereo_sequence`` is the stereo detector as detector_node
+runs it, on consecutive frames (``StereoSequenceDetector``: the far search spread over
+``FAR_PHASES`` frames, the previous frame's far people re-verified): evaluate it with
+``--every 1``, since on every N-th frame its memory of the last frame is N frames old.
 """
 from __future__ import annotations
 
@@ -26,7 +29,7 @@ from bifocal_reid_ros.perception.appearance import AppearanceDetector, Appearanc
 from bifocal_reid_ros.perception.detection import HogDetector, groundtruth_detections, iou_matrix
 from bifocal_reid_ros.perception.detection_eval import BandCounts, match_frame, truth_box
 from bifocal_reid_ros.perception.onnx_detection import OnnxDetectionModel, OnnxPersonDetector
-from bifocal_reid_ros.perception.stereo_detection import StereoPersonDetector, StereoRig
+from bifocal_reid_ros.perception.stereo_detection import StereoPersonDetector, StereoRig, StereoSequenceDetector
 from bifocal_reid_ros.rectify.dewarp import DEFAULT_HFOV_DEG, DEFAULT_SIZE, PerspectiveDewarper
 from bifocal_reid_ros.rectify.remap import Remap
 from bifocal_reid_ros.rectify.stereo_rectify import StereoRectifier
@@ -35,7 +38,7 @@ from bifocal_reid_ros.sim.scenario import ScenarioError, load_scenario, with_dat
 
 BANDS = {"rectilinear": [(2.0, 5.0), (5.0, 10.0), (10.0, 15.0), (15.0, 25.0)],
          "fisheye": [(1.0, 3.0), (3.0, 6.0), (6.0, 10.0)]}
-BACKENDS = ("stereo", "appearance", "hog", "onnx", "groundtruth")
+BACKENDS = ("stereo", "stereo_sequence", "appearance", "hog", "onnx", "groundtruth")
 
 
 class RigSetup:
@@ -73,8 +76,10 @@ def _distance(state, person_id: str) -> float:
 
 def make_backend(name: str, setup: RigSetup, onnx_model=None):
     """Return a callable (frame, images) -> {view: detections} for one backend (onnx: the file ``onnx_model``)."""
-    if name == "stereo":
+    if name in ("stereo", "stereo_sequence"):
         detector = StereoPersonDetector(setup.stereo_rig, setup.rig.mounting)
+        if name == "stereo_sequence":
+            detector = StereoSequenceDetector(detector)
         return lambda f, im: detector.detect(im["left"], im["right"], f.rectilinear)
     if name == "appearance":
         detector = AppearanceDetector(AppearanceSettings())
