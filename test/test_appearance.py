@@ -101,6 +101,26 @@ def test_a_person_is_found_at_several_sizes_with_a_box_that_scales_with_them(sha
     assert sum(whole_body) >= 10, whole_body
 
 
+def test_verification_on_the_finer_row_grid_holds_the_coarse_grid_and_the_rows_between(shared_data):
+    frame = _vtest_frames(shared_data, 700, 1)[0]
+    detector = AppearanceDetector()
+    people = [d for d in detector.detect(frame) if d.box[3] > 100 and d.score > 0.7]
+    assert people, "no clear near person in frame 700"
+    box = people[0].box
+    stride_px = detector.settings.win_stride * box[3] / 128  # one window row step in image pixels
+    better = 0
+    for dy in np.linspace(-stride_px, stride_px, 9):  # the candidate anywhere on or between grid rows
+        moved = (box[0], box[1] + dy, box[2], box[3])
+        coarse = detector.verify(frame, moved)
+        fine = detector.verify(frame, moved, fine_rows=True)
+        assert coarse is not None and fine is not None
+        # Its windows are a superset of the coarse grid's: never a worse best window ...
+        assert fine.score >= coarse.score - 1e-9, (dy, coarse, fine)
+        better += fine.score > coarse.score + 1e-9
+    # ... and for some placements a better one between the coarse grid's rows.
+    assert better >= 1
+
+
 def test_the_sequence_detector_keeps_people_between_its_partial_searches(shared_data):
     frames = _vtest_frames(shared_data, 300, 40)
     sequence = SequenceDetector(AppearanceDetector())

@@ -222,10 +222,11 @@ class AppearanceDetector:
         # the levels run in threads (OpenCV releases the GIL), the largest first.
         self._pool = ThreadPoolExecutor(max_workers=threads) if threads > 1 else None
 
-    def _windows(self, grey: np.ndarray, factor: float, threshold: float, rows=None):
+    def _windows(self, grey: np.ndarray, factor: float, threshold: float, rows=None, row_stride=None):
         """Return window boxes (x, y, w, h) in ``grey``'s pixels and margins at one scale ``factor``.
 
-        Only the rows ``rows`` (first, end) are searched when given.
+        Only the rows ``rows`` (first, end) are searched when given; ``row_stride``: the window
+        grid's step down the rows [level px] (default the settings' stride, as across).
         """
         h, w = grey.shape
         size = (max(1, round(w * factor)), max(1, round(h * factor)))
@@ -242,7 +243,7 @@ class AppearanceDetector:
             level = level[top:int(math.ceil(rows[1] * sy))]
             if level.shape[0] < WINDOW[1]:
                 return np.zeros((0, 4)), np.zeros(0)
-        points, margins = self._hog.detect(level, hitThreshold=threshold, winStride=(stride, stride),
+        points, margins = self._hog.detect(level, hitThreshold=threshold, winStride=(stride, row_stride or stride),
                                            padding=(0, 0))
         if not len(points):
             return np.zeros((0, 4)), np.zeros(0)
@@ -334,12 +335,15 @@ class AppearanceDetector:
         end = math.ceil(last_foot + (1.0 - _FOOT_IN_WINDOW) * window_h + stride) - top
         return max(0, first), min(height, end)
 
-    def verify(self, image: np.ndarray, person_box, min_iou: float = 0.5) -> Detection | None:
+    def verify(self, image: np.ndarray, person_box, min_iou: float = 0.5, fine_rows: bool = False
+               ) -> Detection | None:
         """Verify a candidate person box with HOG at the scale it implies.
 
         The best HOG window at the scale ``person_box`` implies (its height is the person's),
         calibrated, overlapping the candidate by ``min_iou``; None when no window fits. The
         score is the logistic of the SVM margin (no hit threshold: the caller decides).
+        ``fine_rows``: windows half a stride apart down the rows, which halves the error of the
+        best window's top (the grid's rows are 8 % of a person's height apart).
         """
         grey = _check_image(image)
         wx, wy, ww, wh = window_for(person_box)
@@ -351,9 +355,10 @@ class AppearanceDetector:
         if x1 - x0 < 2 or y1 - y0 < 2:
             return None
         crop = grey[y0:y1, x0:x1]
+        row_stride = self.settings.win_stride // 2 if fine_rows else None
         best = None
         for f in (factor / 1.1, factor, factor * 1.1):
-            b, m = self._windows_padded(crop, f)
+            b, m = self._windows_padded(crop, f, row_stride)
             if not len(b):
                 continue
             person = np.column_stack(calibrate_box(b.T))
@@ -366,7 +371,7 @@ class AppearanceDetector:
                     best = (tuple(float(v) for v in person[i]), float(m[i]))
         return None if best is None else Detection(best[0], margin_score(best[1]))
 
-    def _windows_padded(self, crop: np.ndarray, factor: float):
+    def _windows_padded(self, crop: np.ndarray, factor: float, row_stride=None):
         """Return every HOG window of a crop padded at its borders.
 
         As :meth:`_windows` with every margin returned (threshold far below any margin) on a
@@ -374,7 +379,7 @@ class AppearanceDetector:
         """
         pad = 16
         padded = cv2.copyMakeBorder(crop, pad, pad, pad, pad, cv2.BORDER_REPLICATE)
-        b, m = self._windows(padded, factor, -10.0)
+        b, m = self._windows(padded, factor, -10.0, row_stride=row_stride)
         if len(b):
             b[:, :2] -= pad
         return b, m

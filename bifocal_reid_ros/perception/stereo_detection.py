@@ -29,7 +29,7 @@
    ``verify_threshold`` is the lowest accepted score (0: shape alone decides). A sure
    verification (margin from ``REFINE_MARGIN``) gives the rectilinear box: HOG places the
    person more exactly than the coarse cluster, whose distance and centre the disparity's
-   bleeding shifts; the better of two window grids half a stride apart vertically, so that
+   bleeding shifts; its windows are half a stride apart vertically (``fine_rows``), so that
    the box top is the crown within 2 % of the height (heights are measured from it).
 5. **Boxes in both views**: the same cylinder projected into the raw rectilinear image and into
    the fisheye-side image (the dewarped near-path view, through the rig pose).
@@ -69,7 +69,7 @@ from ..rectify.boxes import rectified_boxes
 from ..rig.camera_model import CameraModel
 from ..rig.rig import Mounting
 from ..stereo.sgm import SGBM_MODE_NAMES, SgmMatcher, SgmParameters
-from .appearance import WINDOW, AppearanceDetector, window_for
+from .appearance import AppearanceDetector
 from .detection import Detection, margin_score, non_max_suppression
 from .far_people import FarPeopleSearch, FarSearchSettings
 from .height import mounting_ground
@@ -385,15 +385,12 @@ class StereoPersonDetector:
             # Three scales at every distance: HOG at the implied scale alone (a third of the
             # work) loses walking people at 5 m, whose legs move the best window's scale.
             if rect is None or rect[3] < 24:
-                return None, None
-            check = self.appearance.verify(grey, rect, min_iou=VERIFY_MIN_IOU)
-            # A clear hit is refined on the finer grid in the same thread (see the loop below).
-            refined = _finer_rows(self.appearance, grey, rect, check) \
-                if check is not None and check.score >= margin_score(REFINE_MARGIN) else None
-            return check, refined
+                return None
+            # On the finer row grid: a clear hit's box is the candidate's (the loop below).
+            return self.appearance.verify(grey, rect, min_iou=VERIFY_MIN_IOU, fine_rows=True)
         # The candidates' HOG in two threads (OpenCV releases the GIL): the stereo stage's longest part.
         checks = list((self._verify_pool.map if self._verify_pool is not None else map)(verify, all_boxes))
-        for c, boxes, (check, refined) in zip(candidates, all_boxes, checks):
+        for c, boxes, check in zip(candidates, all_boxes, checks):
             rect = boxes.get("rectilinear")
             score = 1.0
             if rect is not None and rect[3] >= 24:
@@ -404,7 +401,7 @@ class StereoPersonDetector:
                 if score >= margin_score(REFINE_MARGIN):
                     # HOG places the person more exactly than the coarse cluster (its distance
                     # and centre are off by the disparity's bleeding).
-                    boxes["rectilinear"] = refined.box
+                    boxes["rectilinear"] = check.box
             score = max(score, 1e-3)
             for view, box in boxes.items():
                 found[view].append(Detection(box, score))
@@ -541,18 +538,6 @@ def _valley(profile: np.ndarray, left_end: int, right_start: int) -> int:
     if right_start - left_end < 2:
         return right_start
     return left_end + 1 + int(np.argmin(profile[left_end + 1:right_start]))
-
-
-def _finer_rows(appearance: AppearanceDetector, grey: np.ndarray, box, check: Detection) -> Detection:
-    """Return the better of ``check`` (``box`` verified) and the verification half a window stride lower.
-
-    The window grid's rows are a stride apart (8 of its 128 rows: 8 % of the person's height),
-    so the best window's top alone misplaces the crown, where heights are measured from, by up
-    to 4 % of the height (7 cm); the shifted grid halves that.
-    """
-    half_stride = 0.5 * appearance.settings.win_stride * window_for(box)[3] / WINDOW[1]
-    shifted = appearance.verify(grey, (box[0], box[1] + half_stride, box[2], box[3]), min_iou=VERIFY_MIN_IOU)
-    return check if shifted is None or shifted.score <= check.score else shifted
 
 
 def _shared(a, b, axis: int) -> float:
