@@ -120,21 +120,24 @@ def test_height_floor_keeps_a_person_measured_a_few_centimetres_off():
     assert decide(1, fisheye, None, track_height(1.75, 0.01), gallery, no_floor).person_id == ""
 
 
-def test_track_evidence_carries_a_clear_frame_over_noisy_ones_within_its_window():
-    # One clear frame of "owner" (0.2 against a typical 1.0), then frames where the owner is only
-    # marginally first (0.95 against 1.0: confidence 0.05 - epsilon, unknown on their own).
-    clear = (("owner", 0.2), ("b", 1.0), ("c", 1.1))
-    noisy = (("owner", 0.96), ("b", 1.0), ("c", 1.05))
+def test_track_evidence_keeps_a_track_named_through_a_bad_frame_within_its_window():
+    # Clear frames of "owner" (0.5 against a typical 1.0), then one bad frame (a cut box): the
+    # owner far down (1.6), "b" first. Alone that frame names b.
+    clear = (("owner", 0.5), ("b", 1.0), ("c", 1.1))
+    bad = (("b", 0.7), ("c", 1.1), ("owner", 1.6))
     box = (50, 20, 40, 100)
     evidence = TrackEvidence(window_s=1.0)
-    assert decide(1, obs(box, ranking=clear), None, None, {}, SETTINGS, evidence, 0.0).person_id == "owner"
-    alone = [decide(1, obs(box, ranking=noisy), None, None, {}, SETTINGS).person_id for _ in range(3)]
-    pooled = [decide(1, obs(box, ranking=noisy), None, None, {}, SETTINGS, evidence, t).person_id
-              for t in (0.1, 0.2, 0.3)]
-    assert alone == ["", "", ""] and pooled == ["owner"] * 3
-    # Past the window only the noisy frames are left: the track is unknown again.
-    later = decide(1, obs(box, ranking=noisy), None, None, {}, SETTINGS, evidence, 1.25)
-    assert later.person_id == "" and later.ranking[0][0] == "owner"
+    for t in (0.0, 0.1, 0.2):
+        assert decide(1, obs(box, ranking=clear), None, None, {}, SETTINGS, evidence, t).person_id == "owner"
+    assert decide(1, obs(box, ranking=bad), None, None, {}, SETTINGS).person_id == "b"
+    pooled = decide(1, obs(box, ranking=bad), None, None, {}, SETTINGS, evidence, 0.3)
+    assert pooled.person_id == "owner"
+    # The median, not the mean: the bad frame does not move the owner's score (the mean: 0.74).
+    assert dict(pooled.ranking)["owner"] == pytest.approx(0.5)
+    # Once most of the window is bad frames, they decide.
+    for t in (0.4, 0.5, 0.6):
+        later = decide(1, obs(box, ranking=bad), None, None, {}, SETTINGS, evidence, t)
+    assert later.person_id == "b"
 
 
 def test_track_evidence_window_zero_decides_each_frame_alone_and_tracks_stay_apart():

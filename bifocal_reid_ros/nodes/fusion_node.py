@@ -7,7 +7,7 @@ within the tolerance with ``approximate_sync``; a view silent for
 ``pairing_window_s``, or before a later pair completes, is decided alone) decide every track
 they contain, with the track's
 latest height (if not older than ``height_max_age_s``): one decision per track and frame, on
-the track's fused scores averaged over its last ``evidence_window_s`` (perception/fusion.py).
+each person's median fused score over the track's last ``evidence_window_s`` (perception/fusion.py).
 Every output is in ``base_frame`` (z up) whatever view triggered it, stamped with the input's
 stamp: ``persons/identities`` (IdentityArray), ``persons/markers`` (an upright cylinder and a
 text per identified person with a position) and, for ``owner_id``, ``owner/pose``
@@ -87,8 +87,8 @@ PARAMS = [
     Param("height_floor_m", 0.04, "height error the measurement and gallery sigmas do not hold (posture, hair, "
           "shoes, box extent), added in quadrature to the height gate's sigma [m]", min=0.0, max=1.0),
     Param("min_confidence", 0.05, "unknown when the confidence (s2 - s1) / s2 is below", min=0.0, max=1.0),
-    Param("evidence_window_s", 1.0, "a track's fused scores are averaged over its frames of this last window "
-          "before the decision (0 = every frame alone) [s]", min=0.0, max=60.0),
+    Param("evidence_window_s", 1.0, "a track is decided on each person's median fused score over its frames of "
+          "this last window (0 = every frame alone) [s]", min=0.0, max=60.0),
     Param("marker_lifetime_s", 1.0, "lifetime of the markers [s]", min=0.0, max=3600.0),
     BASE_FRAME_PARAM,
     Param("foot_sigma_px", 2.0, "localisation sigma of the near-path foot pixel (on the box's bottom edge in the "

@@ -31,12 +31,15 @@ It is applied whenever the track has a height: measured in the overlap, it still
 the person walks on into the near or long range under the same track id.
 
 Evidence over time (``TrackEvidence``): a tracked person is the same person from frame to
-frame, so a track's fused scores are averaged over its frames of the last ``window_s`` seconds
-(a person missing from a frame's ranking takes that frame's largest score, as across views)
-before the rejection and the decision. One frame's re-id of a small or blurred probe is noisy;
-the mean over ten frames is not, while a window of about a second still follows a track that
-the tracker hands over to another person within that second. ``window_s`` 0 decides every
-frame alone.
+frame, so each person's fused score for a track is the median over the track's frames of the
+last ``window_s`` seconds (a person missing from a frame's ranking takes that frame's largest
+score, as across views), before the rejection and the decision. One frame's re-id of a small
+or blurred probe is noisy; the median of ten frames is steadier, and unlike the mean one bad
+frame (a cut box, a person missing from a view's top-k) does not drag it: a person walking in
+from afar, whose older frames are the worse ones, is named as soon as most of the window is good
+(the mean lost a fifth of the owner's frames in test_graph_image_detector's walk). A window of
+about a second still follows a track the tracker hands over to another person within it.
+``window_s`` 0 decides every frame alone.
 
 Decision: the best remaining candidate, with confidence = (s2 - s1) / s2 from the best two
 fused scores (1 when only one candidate is left). The track is unknown (empty person id)
@@ -160,7 +163,7 @@ def reject_by_height(ranking: Sequence, gallery_heights: Mapping, height: float,
 
 
 class TrackEvidence:
-    """Each track's fused rankings of the last ``window_s`` seconds, pooled (module docstring)."""
+    """Each track's fused rankings of the last ``window_s`` seconds, pooled by the median (module docstring)."""
 
     def __init__(self, window_s: float):
         if not window_s >= 0:
@@ -169,7 +172,7 @@ class TrackEvidence:
         self._frames = {}  # track id -> deque of (stamp [s], {person_id: fused score})
 
     def pool(self, track_id: int, stamp: float, ranking: Sequence) -> list:
-        """Add the track's fused ``ranking`` of ``stamp``; return the mean over its window, best first."""
+        """Add the track's fused ``ranking`` of ``stamp``; return the median over its window, best first."""
         frames = self._frames.setdefault(track_id, deque())
         if frames and stamp < frames[-1][0]:
             raise ValueError(f"track {track_id}: stamp {stamp:.9f} s is older than its last {frames[-1][0]:.9f} s")
@@ -178,7 +181,7 @@ class TrackEvidence:
         while frames and frames[0][0] < stamp - self.window_s:
             frames.popleft()
         people = sorted({pid for _, scores in frames for pid in scores})
-        pooled = [(pid, float(np.mean([scores.get(pid, max(scores.values())) for _, scores in frames])))
+        pooled = [(pid, float(np.median([scores.get(pid, max(scores.values())) for _, scores in frames])))
                   for pid in people]
         return sorted(pooled, key=lambda item: (item[1], item[0]))
 
