@@ -255,6 +255,12 @@ class Replay:
             # The bags play at 4 Hz; on a loaded 2-core machine a busy reid node takes about one
             # frame a second of the crossing: judged against half that, not the default 1 Hz.
             spec.params["diagnostics.min_rate_hz"] = 0.5
+            if spec.executable == "fusion_node":
+                # Each frame decided alone: over a track (evidence_window_s) a frame's decision
+                # depends on which earlier frames the loaded graph got through, which differs
+                # between runs and between the processes and the composed graph; these tests
+                # judge and compare single frames (the track's median: test_fusion.py, the demo).
+                spec.params["evidence_window_s"] = 0.0
             if spec.executable == "height_node":
                 # The rendered rig is the nodes' exactly and its people are rigid cylinders: no
                 # mounting uncertainty, and their top is the stature (the sigma check below is eq. 4).
