@@ -169,7 +169,7 @@ class TrackEvidence:
         if not window_s >= 0:
             raise ValueError(f"window_s: must be >= 0, got {window_s!r}")
         self.window_s = window_s
-        self._frames = {}  # track id -> deque of (stamp [s], {person_id: fused score})
+        self._frames = {}  # track id -> deque of (stamp [s], {person_id: fused score}, largest score)
 
     def pool(self, track_id: int, stamp: float, ranking: Sequence) -> list:
         """Add the track's fused ``ranking`` of ``stamp``; return the median over its window, best first."""
@@ -177,11 +177,12 @@ class TrackEvidence:
         if frames and stamp < frames[-1][0]:
             raise ValueError(f"track {track_id}: stamp {stamp:.9f} s is older than its last {frames[-1][0]:.9f} s")
         if ranking:
-            frames.append((stamp, dict(ranking)))
+            scores = dict(ranking)
+            frames.append((stamp, scores, max(scores.values())))
         while frames and frames[0][0] < stamp - self.window_s:
             frames.popleft()
-        people = sorted({pid for _, scores in frames for pid in scores})
-        pooled = [(pid, float(np.median([scores.get(pid, max(scores.values())) for _, scores in frames])))
+        people = sorted({pid for _, scores, _ in frames for pid in scores})
+        pooled = [(pid, float(np.median([scores.get(pid, largest) for _, scores, largest in frames])))
                   for pid in people]
         return sorted(pooled, key=lambda item: (item[1], item[0]))
 
